@@ -1,0 +1,3 @@
+"""benchmarks package of columna-gym."""
+
+__all__: list[str] = []

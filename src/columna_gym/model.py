@@ -1,0 +1,114 @@
+"""The Column A equations, written once in CasADi SX.
+
+Every consumer (simulator, steady-state solver, linearizer, MPC, gate) takes a
+:class:`ColumnAModel` and uses its symbolic right-hand side, so the Jacobians are exact and
+there is a single source of the physics (SPEC §1.3, §1.4).
+
+State ``X`` (82): ``X[0:41]`` light-component liquid mole fractions, reboiler -> condenser;
+``X[41:82]`` liquid holdups in kmol, same order. ``x_B = X[0]``, ``y_D = X[40]``.
+"""
+
+from __future__ import annotations
+
+from functools import cached_property
+
+import casadi as ca
+
+from .params import ColumnAParameters, LevelLoops
+
+__all__ = ["IDX_MB", "IDX_MD", "IDX_XB", "IDX_YD", "LV_INPUTS", "OPEN_INPUTS", "ColumnAModel"]
+
+#: Inputs of the open-loop model (kmol/min except zF mole fraction and qF dimensionless).
+OPEN_INPUTS = ("LT", "VB", "D", "B", "F", "zF", "qF")
+#: Inputs of the LV-closed model: D and B come from the level loops.
+LV_INPUTS = ("LT", "VB", "F", "zF", "qF")
+
+IDX_XB, IDX_YD, IDX_MB, IDX_MD = 0, 40, 41, 81
+
+
+def _stage_balances(par: ColumnAParameters, X, LT, VB, D, B, F, zF, qF):
+    """dX/dt for the 41-stage column; SPEC §1.3 step by step. Works on SX or numbers."""
+    n, nf = par.n_stages, par.feed_index
+    x = [X[i] for i in range(n)]
+    M = [X[n + i] for i in range(n)]
+    # 1. VLE on the equilibrium stages (the condenser is not one).
+    y = [par.alpha * x[i] / (1 + (par.alpha - 1) * x[i]) for i in range(n - 1)]
+    # 2. Vapour leaving stage i; the feed's vapour fraction joins above the feed stage.
+    V = [VB if i < nf else VB + (1 - qF) * F for i in range(n - 1)]
+    # 3. Liquid leaving stage i, linearized hydraulics around the *nominal* flows.
+    L = [None] * n
+    for i in range(1, n - 1):
+        if i <= nf:
+            L[i] = par.L0b + (M[i] - par.M0) / par.tau_L + par.lam * (V[i - 1] - par.V0)
+        else:
+            L[i] = par.L0 + (M[i] - par.M0) / par.tau_L + par.lam * (V[i - 1] - par.V0t)
+    L[n - 1] = LT
+    dM = [None] * n
+    dMx = [None] * n
+    for i in range(1, n - 1):
+        dM[i] = L[i + 1] - L[i] + V[i - 1] - V[i]
+        dMx[i] = L[i + 1] * x[i + 1] - L[i] * x[i] + V[i - 1] * y[i - 1] - V[i] * y[i]
+    dM[nf] = dM[nf] + F
+    dMx[nf] = dMx[nf] + F * zF
+    # Reboiler and total condenser.
+    dM[0] = L[1] - V[0] - B
+    dMx[0] = L[1] * x[1] - V[0] * y[0] - B * x[0]
+    dM[n - 1] = V[n - 2] - LT - D
+    dMx[n - 1] = V[n - 2] * y[n - 2] - (LT + D) * x[n - 1]
+    dx = [(dMx[i] - x[i] * dM[i]) / M[i] for i in range(n)]
+    return dx + dM
+
+
+class ColumnAModel:
+    """Symbolic Column A with its LV level loops.
+
+    Attributes (CasADi):
+        X: SX state (82).
+        U: SX open-loop inputs ``OPEN_INPUTS`` (7).
+        P: SX LV-closed inputs ``LV_INPUTS`` (5).
+        f_open: Function (X, U) -> dX/dt.
+        f_lv: Function (X, P) -> dX/dt with D, B from the P level loops (continuous law).
+        jac_lv: Function (X, P) -> (df/dX, df/dP) exact.
+        level_flows: Function (X) -> (D, B) of the level loops.
+    """
+
+    def __init__(
+        self, *, params: ColumnAParameters | None = None, level: LevelLoops | None = None
+    ) -> None:
+        self.params = params or ColumnAParameters()
+        self.level = level or LevelLoops()
+        n = self.params.n_stages
+        self.n_states = 2 * n
+        self.X = ca.SX.sym("X", self.n_states)
+        self.U = ca.SX.sym("U", len(OPEN_INPUTS))
+        self.P = ca.SX.sym("P", len(LV_INPUTS))
+        self.ode_open = ca.vertcat(*_stage_balances(self.params, self.X, *ca.vertsplit(self.U)))
+        D, B = self.level_law(self.X)
+        LT, VB, F, zF, qF = ca.vertsplit(self.P)
+        self.ode_lv = ca.vertcat(*_stage_balances(self.params, self.X, LT, VB, D, B, F, zF, qF))
+
+    def level_law(self, X):
+        """(D, B) in kmol/min from the P level loops on M_D = X[81] and M_B = X[41]."""
+        lv = self.level
+        D = lv.D_bias + lv.Kc_D * (X[IDX_MD] - lv.M_D_sp)
+        B = lv.B_bias + lv.Kc_B * (X[IDX_MB] - lv.M_B_sp)
+        return D, B
+
+    @cached_property
+    def f_open(self) -> ca.Function:
+        return ca.Function("f_open", [self.X, self.U], [self.ode_open], ["X", "U"], ["dX"])
+
+    @cached_property
+    def f_lv(self) -> ca.Function:
+        return ca.Function("f_lv", [self.X, self.P], [self.ode_lv], ["X", "P"], ["dX"])
+
+    @cached_property
+    def jac_lv(self) -> ca.Function:
+        A = ca.jacobian(self.ode_lv, self.X)
+        Bp = ca.jacobian(self.ode_lv, self.P)
+        return ca.Function("jac_lv", [self.X, self.P], [A, Bp], ["X", "P"], ["A", "B"])
+
+    @cached_property
+    def level_flows(self) -> ca.Function:
+        D, B = self.level_law(self.X)
+        return ca.Function("level_flows", [self.X], [D, B], ["X"], ["D", "B"])

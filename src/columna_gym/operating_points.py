@@ -1,0 +1,215 @@
+"""The benchmark's operating points: natural steady states at nominal MVs and on-spec
+pre-stages on the 16-point grid (SPEC §2.4, §2.5), cached as package data.
+
+Regenerate the cache with ``python scripts/generate_operating_points.py``; a test re-solves a
+few points and compares them with the cache.
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass
+from functools import lru_cache
+from importlib import resources
+from pathlib import Path
+
+import numpy as np
+
+from .column import ColumnA
+from .errors import ColumnaError, PreStageInfeasibleError
+
+__all__ = [
+    "GRID_F",
+    "GRID_ZF",
+    "NOMINAL_OP",
+    "OperatingPoint",
+    "UnknownOperatingPointError",
+    "compute_operating_point",
+    "compute_operating_points",
+    "grid_points",
+    "load_operating_points",
+    "operating_point",
+    "save_operating_points",
+]
+
+GRID_F = (0.8, 0.9, 1.1, 1.2)
+GRID_ZF = (0.45, 0.475, 0.525, 0.55)
+NOMINAL_OP = (1.0, 0.5)
+SPEC_TARGET = (0.99, 0.01)
+_LOOKUP_TOL = 1e-6
+_DATA_FILE = "operating_points.json"
+
+
+class UnknownOperatingPointError(ColumnaError, KeyError):
+    """The (F, zF) pair is not in the cache; the message lists the cached points."""
+
+    def __str__(self) -> str:  # KeyError would quote the message
+        return str(self.args[0])
+
+
+@dataclass(frozen=True, kw_only=True, eq=False)
+class OperatingPoint:
+    """One operating point (F kmol/min, zF mole fraction) with its two start states.
+
+    Attributes:
+        natural_state: LV-closed steady state at nominal LT, VB (target-acquisition start).
+        LT_star, VB_star, pre_stage_state: the on-spec pre-stage (disturbance-rejection start),
+            ``None`` when infeasible (then ``pre_stage_error`` says why).
+        cond_natural, cond_pre_stage: cond(G_mv) at each state.
+        drift_rel: ‖A − A_nom‖₂ / ‖A_nom‖₂ at the natural state.
+    """
+
+    F: float
+    zF: float
+    qF: float
+    natural_state: np.ndarray
+    cond_natural: float
+    drift_rel: float
+    LT_star: float | None
+    VB_star: float | None
+    pre_stage_state: np.ndarray | None
+    cond_pre_stage: float | None
+    pre_stage_error: str | None = None
+
+    @property
+    def key(self) -> tuple[float, float]:
+        return (self.F, self.zF)
+
+    @property
+    def has_pre_stage(self) -> bool:
+        return self.pre_stage_state is not None
+
+    def to_json(self) -> dict:
+        d = {
+            k: getattr(self, k)
+            for k in (
+                "F",
+                "zF",
+                "qF",
+                "cond_natural",
+                "drift_rel",
+                "LT_star",
+                "VB_star",
+                "cond_pre_stage",
+                "pre_stage_error",
+            )
+        }
+        d["natural_y_D"], d["natural_x_B"] = (
+            float(self.natural_state[40]),
+            float(self.natural_state[0]),
+        )
+        d["natural_state"] = self.natural_state.tolist()
+        d["pre_stage_state"] = (
+            None if self.pre_stage_state is None else (self.pre_stage_state.tolist())
+        )
+        return d
+
+    @classmethod
+    def from_json(cls, d: dict) -> OperatingPoint:
+        ps = d["pre_stage_state"]
+        return cls(
+            F=d["F"],
+            zF=d["zF"],
+            qF=d["qF"],
+            natural_state=np.array(d["natural_state"]),
+            cond_natural=d["cond_natural"],
+            drift_rel=d["drift_rel"],
+            LT_star=d["LT_star"],
+            VB_star=d["VB_star"],
+            pre_stage_state=None if ps is None else np.array(ps),
+            cond_pre_stage=d["cond_pre_stage"],
+            pre_stage_error=d["pre_stage_error"],
+        )
+
+
+def grid_points(*, include_nominal: bool = True) -> list[tuple[float, float]]:
+    """The 16 grid points (F outer, zF inner), optionally preceded by the nominal point."""
+    pts = [(F, zF) for F in GRID_F for zF in GRID_ZF]
+    return [NOMINAL_OP, *pts] if include_nominal else pts
+
+
+def compute_operating_point(
+    col: ColumnA, F: float, zF: float, *, qF: float = 1.0, A_nom: np.ndarray | None = None
+) -> OperatingPoint:
+    """Solve one operating point from scratch (Newton on the exact Jacobian)."""
+    p = col.params
+    natural = col.steady_state(F=F, zF=zF, qF=qF)
+    lin = col.linearize(natural, LT=p.L0, VB=p.V0, F=F, zF=zF, qF=qF)
+    if A_nom is None:
+        x_nom = col.nominal_state()
+        A_nom = col.linearize(x_nom, LT=p.L0, VB=p.V0).A
+    drift = float(np.linalg.norm(lin.A - A_nom, 2) / np.linalg.norm(A_nom, 2))
+    try:
+        ps = col.pre_stage(F=F, zF=zF, qF=qF, target=SPEC_TARGET)
+    except PreStageInfeasibleError as exc:
+        return OperatingPoint(
+            F=F,
+            zF=zF,
+            qF=qF,
+            natural_state=natural,
+            cond_natural=lin.cond,
+            drift_rel=drift,
+            LT_star=None,
+            VB_star=None,
+            pre_stage_state=None,
+            cond_pre_stage=None,
+            pre_stage_error=str(exc),
+        )
+    cond_ps = col.linearize(ps.state, LT=ps.LT, VB=ps.VB, F=F, zF=zF, qF=qF).cond
+    return OperatingPoint(
+        F=F,
+        zF=zF,
+        qF=qF,
+        natural_state=natural,
+        cond_natural=lin.cond,
+        drift_rel=drift,
+        LT_star=ps.LT,
+        VB_star=ps.VB,
+        pre_stage_state=ps.state,
+        cond_pre_stage=cond_ps,
+    )
+
+
+def compute_operating_points(
+    col: ColumnA | None = None, points: list[tuple[float, float]] | None = None
+) -> list[OperatingPoint]:
+    col = col or ColumnA()
+    return [compute_operating_point(col, F, zF) for F, zF in (points or grid_points())]
+
+
+def save_operating_points(ops: list[OperatingPoint], path: Path) -> None:
+    """Write the cache atomically (temporary file, then rename)."""
+    payload = {
+        "schema_version": 1,
+        "description": "Column A operating points: natural LV-closed steady states at nominal "
+        "MVs and on-spec pre-stages (y_D = 0.99, x_B = 0.01). Regenerate with "
+        "scripts/generate_operating_points.py.",
+        "target": list(SPEC_TARGET),
+        "points": [op.to_json() for op in ops],
+    }
+    path = Path(path)
+    tmp = path.with_suffix(".tmp")
+    tmp.write_text(json.dumps(payload, indent=1))
+    tmp.replace(path)
+
+
+@lru_cache(maxsize=1)
+def _cached() -> dict[tuple[float, float], OperatingPoint]:
+    text = resources.files("columna_gym.data").joinpath(_DATA_FILE).read_text()
+    return {(d["F"], d["zF"]): OperatingPoint.from_json(d) for d in json.loads(text)["points"]}
+
+
+def load_operating_points() -> dict[tuple[float, float], OperatingPoint]:
+    """All cached operating points keyed by (F, zF)."""
+    return dict(_cached())
+
+
+def operating_point(F: float, zF: float) -> OperatingPoint:
+    """The cached point within 1e-6 of (F, zF); :class:`UnknownOperatingPointError` otherwise."""
+    for (f, z), op in _cached().items():
+        if abs(f - F) <= _LOOKUP_TOL and abs(z - zF) <= _LOOKUP_TOL:
+            return op
+    valid = ", ".join(f"({f:g}, {z:g})" for f, z in _cached())
+    raise UnknownOperatingPointError(
+        f"no cached operating point at (F={F:g}, zF={zF:g}); cached points: {valid}"
+    )

@@ -1,0 +1,64 @@
+"""Argument checks shared by the plant API: every failure names its argument."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from .errors import InvalidInputError
+from .params import N_STATES
+
+__all__ = ["check_flow", "check_fraction", "check_state", "check_time_grid"]
+
+
+def check_state(x, name: str = "x0", *, n_states: int = N_STATES) -> np.ndarray:
+    """A finite (82,) state with compositions in [0, 1] and positive holdups."""
+    arr = np.asarray(x, dtype=float)
+    if arr.shape != (n_states,):
+        raise InvalidInputError(name, f"expected shape ({n_states},), got {arr.shape}")
+    if not np.all(np.isfinite(arr)):
+        raise InvalidInputError(name, "contains NaN or inf")
+    n = n_states // 2
+    comp, hold = arr[:n], arr[n:]
+    if comp.min() < 0.0 or comp.max() > 1.0:
+        i = int(np.argmax((comp < 0) | (comp > 1)))
+        raise InvalidInputError(name, f"composition x[{i}] = {comp[i]!r} outside [0, 1]")
+    if hold.min() <= 0.0:
+        i = int(np.argmin(hold))
+        raise InvalidInputError(name, f"holdup M[{i}] = {hold[i]!r} kmol must be positive")
+    return arr
+
+
+def _check_scalar_or_series(value, name: str, lo: float, hi: float, what: str) -> np.ndarray:
+    arr = np.asarray(value, dtype=float)
+    if arr.ndim > 1:
+        raise InvalidInputError(name, f"expected a scalar or a 1-D series, got shape {arr.shape}")
+    if not np.all(np.isfinite(arr)):
+        raise InvalidInputError(name, "contains NaN or inf")
+    if arr.size and (arr.min() < lo or arr.max() > hi):
+        bad = arr.min() if arr.min() < lo else arr.max()
+        raise InvalidInputError(name, f"{what} {bad!r} outside [{lo:g}, {hi:g}]")
+    return arr
+
+
+def check_flow(value, name: str) -> np.ndarray:
+    """A non-negative finite flow in kmol/min (scalar or series)."""
+    return _check_scalar_or_series(value, name, 0.0, math.inf, "flow")
+
+
+def check_fraction(value, name: str) -> np.ndarray:
+    """A finite fraction in [0, 1] (scalar or series)."""
+    return _check_scalar_or_series(value, name, 0.0, 1.0, "fraction")
+
+
+def check_time_grid(t_eval, name: str = "t_eval") -> np.ndarray:
+    """A finite, strictly increasing 1-D time grid (min) with at least two points."""
+    t = np.asarray(t_eval, dtype=float)
+    if t.ndim != 1 or t.size < 2:
+        raise InvalidInputError(name, f"expected a 1-D grid of >= 2 times, got shape {t.shape}")
+    if not np.all(np.isfinite(t)):
+        raise InvalidInputError(name, "contains NaN or inf")
+    if np.any(np.diff(t) <= 0):
+        raise InvalidInputError(name, "must be strictly increasing")
+    return t

@@ -1,0 +1,3 @@
+"""gate package of columna-gym."""
+
+__all__: list[str] = []

@@ -1,0 +1,3 @@
+"""supervisors package of columna-gym."""
+
+__all__: list[str] = []
