@@ -1,0 +1,80 @@
+"""Bad input gets a named error that says which argument; failures carry t and state."""
+
+import numpy as np
+import pytest
+
+from columna_gym import (
+    ColumnA,
+    ColumnaError,
+    IntegrationError,
+    IntegratorSettings,
+    InvalidInputError,
+    NonPhysicalStateError,
+)
+
+T = [0.0, 5.0]
+
+
+@pytest.mark.parametrize(
+    ("kwargs", "argument"),
+    [
+        ({"LT": float("nan")}, "LT"),
+        ({"VB": float("inf")}, "VB"),
+        ({"VB": -0.1}, "VB"),
+        ({"F": -1.0}, "F"),
+        ({"zF": 1.2}, "zF"),
+        ({"zF": -0.01}, "zF"),
+        ({"qF": float("nan")}, "qF"),
+        ({"LT": [2.7, 2.7, 2.7]}, "LT"),
+    ],
+)
+def test_bad_inputs_name_the_argument(col, kwargs, argument):
+    with pytest.raises(InvalidInputError, match=rf"^{argument}:") as exc:
+        col.simulate(col.nominal_state(), T, **kwargs)
+    assert exc.value.argument == argument
+    assert isinstance(exc.value, ValueError) and isinstance(exc.value, ColumnaError)
+
+
+def test_bad_states_name_x0(col):
+    x = col.nominal_state()
+    for bad, what in [
+        (x[:81], "shape"),
+        (np.r_[np.nan, x[1:]], "NaN"),
+        (np.r_[1.2, x[1:]], "outside"),
+        (np.r_[x[:41], -x[41:]], "positive"),
+    ]:
+        with pytest.raises(InvalidInputError, match=rf"^x0: .*{what}"):
+            col.simulate(bad, T)
+
+
+def test_bad_time_grid(col):
+    for bad in ([0.0], [0.0, 0.0], [5.0, 1.0], [0.0, np.nan]):
+        with pytest.raises(InvalidInputError, match=r"^t_eval:"):
+            col.simulate(col.nominal_state(), bad)
+
+
+def test_steady_state_and_linearize_validate(col):
+    with pytest.raises(InvalidInputError, match=r"^zF:"):
+        col.steady_state(zF=2.0)
+    with pytest.raises(InvalidInputError, match=r"^xs:"):
+        col.linearize(np.zeros(10), LT=2.7, VB=3.2)
+
+
+def test_solver_failure_carries_time_and_last_good_state():
+    col = ColumnA(integrator=IntegratorSettings(max_num_steps=3))
+    x0 = col.nominal_state()
+    with pytest.raises(IntegrationError, match="CV_TOO_MUCH_WORK") as exc:
+        col.simulate(x0, [0.0, 10.0, 20.0], LT=3.0)
+    assert exc.value.t == 0.0
+    np.testing.assert_array_equal(exc.value.state, x0)
+
+
+def test_leaving_physics_is_an_error_not_a_silent_state(col):
+    # Full reflux with no boilup drains the condenser: M_D goes negative with finite numbers.
+    x0 = col.nominal_state()
+    t = [0.0, 0.01, 0.02, 10.0]
+    with pytest.raises(NonPhysicalStateError, match=r"holdup M\[40\]") as exc:
+        col.simulate(x0, t, LT=10.0, VB=0.0)
+    assert exc.value.t == 0.02 and exc.value.state[81] > 0
+    X = col.simulate(x0, t, LT=10.0, VB=0.0, check_physics=False)  # opt-out is explicit
+    assert X[-1, 81] < 0
