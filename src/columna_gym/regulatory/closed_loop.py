@@ -1,0 +1,416 @@
+"""The regulatory tick, compiled: rate limiter → setpoint filter → two PI loops → static
+decoupler → MV clamp → LV level loops (ZOH) → one tick of the plant (SPEC §3.1).
+
+One CasADi function advances ``n`` ticks in a single call (``mapaccum``), JIT-compiled where a
+C compiler exists; both backends run through it. The PI backend uses the loops; the MPC
+backend holds its computed MVs by setting the PI gains to zero with the MVs as the bias, so a
+"hold" is the same compiled code with ``Kp = Ki = Kd = 0``.
+
+Within a tick the inputs are held (zero-order hold): D and B from the holdups at the tick's
+start, LT and VB from the loops. The plant is advanced on ``substeps``
+sub-intervals with ROS2, an L-stable linearly implicit scheme whose banded Jacobian
+factorization is written out symbolically (cheap: the Jacobian is banded when the states are
+interleaved). Being L-stable it needs no stability argument over the MV box; an explicit RK4
+is offered for speed where that matters more. ``method="cvodes"`` integrates each tick with
+CVODES instead (the reference-grade cross-check).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Literal
+
+import casadi as ca
+import numpy as np
+
+from ..model import IDX_MB, IDX_MD, IDX_XB, IDX_YD, ColumnAModel
+from ..simulator import jit_available
+
+__all__ = [
+    "TRAJ_FIELDS",
+    "ControllerState",
+    "LoopParams",
+    "TickBlock",
+    "TickSettings",
+    "loop_vector",
+    "tick_block",
+]
+
+#: Per-tick trajectory rows returned by a block. State-derived entries are at the tick's end;
+#: flows are the ones applied during the tick.
+TRAJ_FIELDS = (
+    "y_D",
+    "x_B",
+    "LT",
+    "VB",
+    "D",
+    "B",
+    "M_D",
+    "M_B",
+    "x_min",
+    "x_max",
+    "L_min",
+    "sp_y_D",
+    "sp_x_B",
+    "M_min",
+)
+_N_Z = 8  # v_top, v_bot, e_prev_top, e_prev_bot, limiter_y, limiter_x, filter_y, filter_x
+_P_FIELDS = (
+    "req_y",
+    "req_x",
+    "F",
+    "zF",
+    "qF",
+    "Kp_t",
+    "Ki_t",
+    "Kd_t",
+    "Kp_b",
+    "Ki_b",
+    "Kd_b",
+    "max_rate",
+    "filter_a",
+    "mv_lo",
+    "mv_hi",
+    "D11",
+    "D12",
+    "D21",
+    "D22",
+    "bias_L",
+    "bias_V",
+)
+
+
+@dataclass(frozen=True, kw_only=True)
+class TickSettings:
+    """How a regulatory tick is integrated.
+
+    Attributes:
+        dt_min: tick length (min); 0.05 min = 3 s as in the reference.
+        substeps: sub-intervals per tick (2 → h = 0.025 min).
+        method: ``"ros2"`` (compiled, L-stable Rosenbrock W-method: stable for any state and
+            MV, the default), ``"rk4"`` (compiled explicit, ≈ 30 % faster, stable only while
+            h·|λ| ≲ 2.8, i.e. not near a drained holdup) or ``"cvodes"`` (CVODES BDF per tick
+            at rtol 1e-8: the reference, ≈ 60× slower).
+        jit: compile the block with the system C compiler (``"auto"``: when one exists).
+    """
+
+    dt_min: float = 0.05
+    substeps: int = 2
+    method: Literal["ros2", "rk4", "cvodes"] = "ros2"
+    jit: bool | Literal["auto"] = "auto"
+
+
+@dataclass(frozen=True, kw_only=True)
+class LoopParams:
+    """Numbers that configure the two loops for one block call (PI form, SPEC §3.2)."""
+
+    Kp: tuple[float, float] = (0.0, 0.0)
+    Ki: tuple[float, float] = (0.0, 0.0)
+    Kd: tuple[float, float] = (0.0, 0.0)
+    max_rate: float = 1e9  # mole fraction / min; effectively no limiter
+    filter_tau_min: float = 0.0  # 0: no setpoint filter
+    mv_bounds: tuple[float, float] = (0.0, 10.0)
+    decoupler: tuple[float, float, float, float] = (1.0, 0.0, 0.0, 1.0)
+    decoupler_bias: tuple[float, float] = (2.70629, 3.20629)
+
+
+@dataclass(frozen=True)
+class ControllerState:
+    """The evolving part of the regulatory layer (a value: copy-free snapshots).
+
+    ``v`` is the integral contribution Ki·∫e (seeded with the bias for a bumpless start),
+    ``limiter`` the rate-limited setpoints held, ``filtered`` the setpoint filter's output.
+    """
+
+    v: tuple[float, float]
+    e_prev: tuple[float, float]
+    limiter: tuple[float, float]
+    filtered: tuple[float, float]
+
+    def as_array(self) -> np.ndarray:
+        return np.array([*self.v, *self.e_prev, *self.limiter, *self.filtered], dtype=float)
+
+    @classmethod
+    def from_array(cls, z: np.ndarray) -> ControllerState:
+        z = [float(a) for a in np.asarray(z).ravel()]
+        return cls(v=(z[0], z[1]), e_prev=(z[2], z[3]), limiter=(z[4], z[5]), filtered=(z[6], z[7]))
+
+
+def _clip(u, lo, hi):
+    return ca.fmin(ca.fmax(u, lo), hi)
+
+
+def _interleave(n_states: int) -> tuple[list[int], list[int]]:
+    """(x_0, M_0, x_1, M_1, ...) ordering: the Jacobian is then banded (lower 2, upper 3)."""
+    n = n_states // 2
+    perm = [k for i in range(n) for k in (i, n + i)]
+    inv = [0] * n_states
+    for pos, k in enumerate(perm):
+        inv[k] = pos
+    return perm, inv
+
+
+_LOWER, _UPPER = 2, 3
+
+
+def _band_lu(A, n: int) -> dict:
+    """In-place banded LU without pivoting (A = I − γhJ is diagonally dominant here)."""
+    a = {
+        (i, j): A[i, j] for i in range(n) for j in range(max(0, i - _LOWER), min(n, i + _UPPER + 1))
+    }
+    for k in range(n):
+        for i in range(k + 1, min(n, k + _LOWER + 1)):
+            a[i, k] = a[i, k] / a[k, k]
+            for j in range(k + 1, min(n, k + _UPPER + 1)):
+                a[i, j] = a[i, j] - a[i, k] * a[k, j]
+    return a
+
+
+def _band_solve(a: dict, b, n: int):
+    y = [None] * n
+    for i in range(n):
+        acc = b[i]
+        for k in range(max(0, i - _LOWER), i):
+            acc = acc - a[i, k] * y[k]
+        y[i] = acc
+    out = [None] * n
+    for i in reversed(range(n)):
+        acc = y[i]
+        for k in range(i + 1, min(n, i + _UPPER + 1)):
+            acc = acc - a[i, k] * out[k]
+        out[i] = acc / a[i, i]
+    return ca.vertcat(*out)
+
+
+_GAMMA = 1.0 + 1.0 / np.sqrt(2.0)
+
+
+def _ros2(model: ColumnAModel, x, u, h: float, n_sub: int):
+    """ROS2 (Verwer et al. 1999), an L-stable 2-stage Rosenbrock W-method of order 2.
+
+    The Jacobian (held inputs) and its banded LU are formed once per tick and reused on
+    every sub-step; a W-method keeps its order with such an approximate Jacobian.
+    """
+    n = model.n_states
+    perm, inv = _interleave(n)
+    J = ca.Function("J", [model.X, model.U], [ca.jacobian(model.ode_open, model.X)[perm, perm]])(
+        x, u
+    )
+    hs = h / n_sub
+    lu = _band_lu(ca.SX.eye(n) - _GAMMA * hs * J, n)
+    f = model.f_open
+    for _ in range(n_sub):
+        f0 = f(x, u)[perm]
+        k1 = _band_solve(lu, ca.vertsplit(f0), n)
+        f1 = f(x + hs * k1[inv], u)[perm]
+        k2 = _band_solve(lu, ca.vertsplit(f1 - 2 * k1), n)
+        x = x + (1.5 * hs * k1 + 0.5 * hs * k2)[inv]
+    return x
+
+
+def _rk4(f, x, u, h: float, n: int):
+    hs = h / n
+    for _ in range(n):
+        k1 = f(x, u)
+        k2 = f(x + hs / 2 * k1, u)
+        k3 = f(x + hs / 2 * k2, u)
+        k4 = f(x + hs * k3, u)
+        x = x + hs / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+    return x
+
+
+def _build_tick(model: ColumnAModel, s: TickSettings) -> ca.Function:
+    dt = s.dt_min
+    x = ca.SX.sym("x", model.n_states)
+    z = ca.SX.sym("z", _N_Z)
+    p = ca.SX.sym("p", len(_P_FIELDS))
+    P = dict(zip(_P_FIELDS, ca.vertsplit(p), strict=True))
+    v_t, v_b, ep_t, ep_b, lim_y, lim_x, fil_y, fil_x = ca.vertsplit(z)
+    # 3. rate limiter, 4. first-order setpoint filter
+    step = P["max_rate"] * dt
+    lim_y = lim_y + _clip(P["req_y"] - lim_y, -step, step)
+    lim_x = lim_x + _clip(P["req_x"] - lim_x, -step, step)
+    fil_y = fil_y + P["filter_a"] * (lim_y - fil_y)
+    fil_x = fil_x + P["filter_a"] * (lim_x - fil_x)
+    # 5. PI(D): top direct-acting on y_D, bottom reverse-acting on x_B
+    lo, hi = P["mv_lo"], P["mv_hi"]
+    e_t = fil_y - x[IDX_YD]
+    e_b = x[IDX_XB] - fil_x
+    u_t = P["Kp_t"] * e_t + v_t + P["Kd_t"] * (e_t - ep_t) / dt
+    u_b = P["Kp_b"] * e_b + v_b + P["Kd_b"] * (e_b - ep_b) / dt
+    wind_t = ca.logic_or(ca.logic_and(u_t > hi, e_t > 0), ca.logic_and(u_t < lo, e_t < 0))
+    wind_b = ca.logic_or(ca.logic_and(u_b > hi, e_b > 0), ca.logic_and(u_b < lo, e_b < 0))
+    v_t = ca.if_else(wind_t, v_t, v_t + P["Ki_t"] * dt * e_t)
+    v_b = ca.if_else(wind_b, v_b, v_b + P["Ki_b"] * dt * e_b)
+    LT_pid, VB_pid = _clip(u_t, lo, hi), _clip(u_b, lo, hi)
+    # 6. static decoupler in deviation form around its bias, then the physical MV clamp
+    dL, dV = LT_pid - P["bias_L"], VB_pid - P["bias_V"]
+    LT = _clip(P["bias_L"] + P["D11"] * dL + P["D12"] * dV, lo, hi)
+    VB = _clip(P["bias_V"] + P["D21"] * dL + P["D22"] * dV, lo, hi)
+    # 7. LV closure from the holdups at the tick's start (ZOH)
+    D, B = model.level_law(x)
+    U = ca.vertcat(LT, VB, D, B, P["F"], P["zF"], P["qF"])
+    # 9. one tick of the plant
+    if s.method == "rk4":
+        xn = _rk4(model.f_open, x, U, dt, s.substeps)
+    else:  # ros2, and the controller part of the cvodes path
+        xn = _ros2(model, x, U, dt, s.substeps)
+    zn = ca.vertcat(v_t, v_b, e_t, e_b, lim_y, lim_x, fil_y, fil_x)
+    n = model.n_states // 2
+    par = model.params
+    comps = xn[:n]
+    L_int = [
+        (par.L0b if i <= par.feed_index else par.L0) + (xn[n + i] - par.M0) / par.tau_L
+        for i in range(1, n - 1)
+    ]
+    traj = ca.vertcat(
+        xn[IDX_YD],
+        xn[IDX_XB],
+        LT,
+        VB,
+        D,
+        B,
+        xn[IDX_MD],
+        xn[IDX_MB],
+        ca.mmin(comps),
+        ca.mmax(comps),
+        ca.mmin(ca.vertcat(*L_int)),
+        fil_y,
+        fil_x,
+        ca.mmin(xn[n:]),
+    )
+    return ca.Function("tick", [x, z, p], [xn, zn, traj], ["x", "z", "p"], ["xn", "zn", "traj"])
+
+
+class TickBlock:
+    """``n`` regulatory ticks in one compiled call: (x, z, p) → (x_end, z_end, traj (13, n))."""
+
+    def __init__(self, model: ColumnAModel, settings: TickSettings, n_ticks: int) -> None:
+        self.model, self.settings, self.n_ticks = model, settings, n_ticks
+        tick = _build_tick(model, settings)
+        if settings.method == "cvodes":
+            self._tick = tick
+            self._fun = None
+            self._cvodes = self._build_cvodes(model, settings)
+            return
+        acc = tick.mapaccum("acc", n_ticks, 2)
+        ins = [ca.MX.sym("x", model.n_states), ca.MX.sym("z", _N_Z), ca.MX.sym("p", len(_P_FIELDS))]
+        xs, zs, traj = acc(ins[0], ins[1], ca.repmat(ins[2], 1, n_ticks))
+        # Return only the end state: the accumulated (82, n) history would cost more to
+        # convert than the ticks cost to compute.
+        use_jit = settings.jit is True or (settings.jit == "auto" and jit_available())
+        opts = (
+            {"jit": True, "compiler": "shell", "jit_options": {"flags": ["-O2"], "verbose": False}}
+            if use_jit
+            else {}
+        )
+        self._fun = ca.Function("block", ins, [xs[:, -1], zs[:, -1], traj], opts)
+        # CasADi's buffer call path costs ~2 µs instead of ~30 µs per numpy call.
+        self._buf, self._trigger = self._fun.buffer()
+        nx = model.n_states
+        self._in = [np.zeros(nx), np.zeros(_N_Z), np.zeros(len(_P_FIELDS))]
+        self._out = [np.zeros(nx), np.zeros(_N_Z), np.zeros((n_ticks, len(TRAJ_FIELDS)))]
+        for i, a in enumerate(self._in):
+            self._buf.set_arg(i, memoryview(a))
+        for i, a in enumerate(self._out):
+            self._buf.set_res(i, memoryview(a))
+
+    @staticmethod
+    def _build_cvodes(model: ColumnAModel, s: TickSettings) -> ca.Function:
+        dae = {"x": model.X, "p": model.U, "ode": model.ode_open}
+        return ca.integrator(
+            "tick_cvodes",
+            "cvodes",
+            dae,
+            0.0,
+            s.dt_min,
+            {
+                "reltol": 1e-8,
+                "abstol": 1e-10,
+                "error_on_fail": True,
+                "disable_internal_warnings": True,
+            },
+        )
+
+    def __call__(self, x: np.ndarray, z: np.ndarray, p: np.ndarray):
+        if self._fun is not None:
+            self._in[0][:] = x
+            self._in[1][:] = z
+            self._in[2][:] = p
+            self._trigger()
+            # traj is column-major (fields, n): the buffer holds it as (n, fields).
+            return self._out[0].copy(), self._out[1].copy(), self._out[2].T.copy()
+        return self._call_cvodes(x, z, p)
+
+    def _call_cvodes(self, x, z, p):
+        # The RK4 tick computes the controller; CVODES re-integrates the plant from the same U.
+        rows = []
+        m = self.model
+        for _ in range(self.n_ticks):
+            _, zn, traj = self._tick(x, z, p)
+            traj = np.asarray(traj).ravel()
+            D, B = (float(v) for v in m.level_flows(x))
+            U = [traj[2], traj[3], D, B, p[2], p[3], p[4]]
+            xn = np.asarray(self._cvodes(x0=x, p=U)["xf"]).ravel()
+            traj = self._state_rows(xn, traj)
+            rows.append(traj)
+            x, z = xn, np.asarray(zn).ravel()
+        return x, z, np.column_stack(rows)
+
+    def _state_rows(self, xn: np.ndarray, traj: np.ndarray) -> np.ndarray:
+        par = self.model.params
+        n = self.model.n_states // 2
+        i = np.arange(1, n - 1)
+        L0 = np.where(i <= par.feed_index, par.L0b, par.L0)
+        L_int = L0 + (xn[n + i] - par.M0) / par.tau_L
+        traj = traj.copy()
+        traj[[0, 1, 6, 7, 8, 9, 10, 13]] = [
+            xn[IDX_YD],
+            xn[IDX_XB],
+            xn[IDX_MD],
+            xn[IDX_MB],
+            xn[:n].min(),
+            xn[:n].max(),
+            L_int.min(),
+            xn[n:].min(),
+        ]
+        return traj
+
+
+_BLOCKS: dict[tuple, TickBlock] = {}
+
+
+def tick_block(model: ColumnAModel, settings: TickSettings, n_ticks: int) -> TickBlock:
+    """The cached compiled block for (model, settings, n_ticks); built once per process."""
+    key = (id(model), settings, n_ticks)
+    blk = _BLOCKS.get(key)
+    if blk is None:
+        blk = _BLOCKS[key] = TickBlock(model, settings, n_ticks)
+    return blk
+
+
+def loop_vector(
+    *, req: tuple[float, float], feed: tuple[float, float, float], loops: LoopParams, dt_min: float
+) -> np.ndarray:
+    """Pack the block's parameter vector (order of ``_P_FIELDS``)."""
+    tau = loops.filter_tau_min
+    a = 1.0 if tau <= 0 else dt_min / (tau + dt_min)  # SIMC-2DoF filter coefficient
+    return np.array(
+        [
+            req[0],
+            req[1],
+            *feed,
+            loops.Kp[0],
+            loops.Ki[0],
+            loops.Kd[0],
+            loops.Kp[1],
+            loops.Ki[1],
+            loops.Kd[1],
+            loops.max_rate,
+            a,
+            *loops.mv_bounds,
+            *loops.decoupler,
+            *loops.decoupler_bias,
+        ],
+        dtype=float,
+    )

@@ -1,0 +1,374 @@
+"""Linear MPC on the LV-closed linearization (C1 and the agent backend; SPEC §4).
+
+The plant model is the twin's exact linearization (level loops inside A), discretized once
+per linearization point, condensed into a box-constrained QP over the 2·N MV deviations and
+solved through ``qpsolvers`` (OSQP by default, at tight tolerances). Cost, as in the paper:
+
+    q Σ_{k=1..N} ‖y_k − y_sp‖² + r Σ_{k=0..N−1} ‖u_k − u_{k−1}‖²,
+
+with u_{−1} the move applied at the previous solve of the same controller: 0 (the bias) for a
+fresh controller. Full-state feedback; the current F and zF enter as constant measured
+disturbances over the horizon (no forecast); no offset-free term unless ``offset_free``.
+
+Discretization ``"collocation"`` is what do-mpc does by default (orthogonal collocation,
+Radau, degree 2, one element per step), which for a linear model is one step of the 2-stage
+Radau IIA method: x⁺ = R(hA)x + (R(hA) − I)A⁻¹(Bu + B_d d), R(Z) = (I − 2Z/3 + Z²/6)⁻¹(I + Z/3).
+``"zoh"`` is the exact matrix-exponential hold.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass, replace
+from typing import Any, Literal
+
+import numpy as np
+import qpsolvers
+from scipy import sparse
+from scipy.linalg import expm
+
+from ..linear import Linearization, linearize
+from ..model import ColumnAModel
+from .base import RegulatoryBackendError, StepOutput
+from .closed_loop import ControllerState, LoopParams, TickSettings, loop_vector, tick_block
+
+__all__ = [
+    "MPC_PRESETS",
+    "LinearMPC",
+    "MPCBackend",
+    "MPCSettings",
+    "MPCSolveError",
+    "discretize",
+    "mpc_preset",
+]
+
+
+class MPCSolveError(RegulatoryBackendError):
+    """The QP solver failed or returned no solution."""
+
+
+@dataclass(frozen=True, kw_only=True)
+class MPCSettings:
+    """Settings of the linear MPC backend.
+
+    Attributes:
+        name: a label recorded in manifests.
+        sample_min: sampling (and re-solve) time, min; must divide the 5-min env step.
+        horizon: prediction and control horizon N (steps).
+        q: output weights (y_D, x_B).
+        r: move-penalty weights (LT, VB) before ``multiplier``.
+        multiplier: the regularization multiplier on r (×1, ×10, ×100, ×1000 in the paper).
+        discretization: ``"collocation"`` (do-mpc default, the paper) or ``"zoh"``.
+        linearization: ``"start"`` linearizes at the episode's start state and MVs (per
+            operating point); ``"nominal"`` always at the nominal steady state.
+        memory: ``"episode"`` a fresh controller each episode; ``"persistent"`` one
+            controller carried across episodes (the reference's reused-MPC pattern);
+            ``"cycle"`` a fresh controller every supervisory step (the paper's agent backend).
+        offset_free: estimate a constant state disturbance from the one-step prediction
+            error and add it to the model (removes the steady-state offset).
+        max_rate: setpoint rate limit in mole fraction/min, or ``None`` (targets as steps).
+        solver: any ``qpsolvers`` solver name installed; ``solver_options`` are passed on.
+        mv_bounds: absolute MV bounds, kmol/min.
+    """
+
+    name: str = "custom"
+    sample_min: float = 5.0
+    horizon: int = 20
+    q: tuple[float, float] = (1e4, 1e4)
+    r: tuple[float, float] = (0.1, 0.1)
+    multiplier: float = 1.0
+    discretization: Literal["collocation", "zoh"] = "collocation"
+    linearization: Literal["start", "nominal"] = "start"
+    memory: Literal["episode", "persistent", "cycle"] = "episode"
+    offset_free: bool = False
+    max_rate: float | None = None
+    solver: str = "osqp"
+    solver_options: tuple[tuple[str, Any], ...] = (
+        ("eps_abs", 1e-11),
+        ("eps_rel", 1e-11),
+        ("max_iter", 200_000),
+        ("polish", False),
+        ("verbose", False),
+    )
+    mv_bounds: tuple[float, float] = (0.0, 10.0)
+
+    def __post_init__(self) -> None:
+        checks = {
+            "discretization": ("collocation", "zoh"),
+            "linearization": ("start", "nominal"),
+            "memory": ("episode", "persistent", "cycle"),
+        }
+        for attr, valid in checks.items():
+            if getattr(self, attr) not in valid:
+                raise RegulatoryBackendError(
+                    f"MPCSettings.{attr}={getattr(self, attr)!r}; valid: {', '.join(valid)}"
+                )
+        if self.sample_min <= 0 or self.horizon < 1 or self.multiplier <= 0:
+            raise RegulatoryBackendError(
+                "MPCSettings: sample_min, horizon and multiplier must be positive"
+            )
+
+    @property
+    def r_effective(self) -> tuple[float, float]:
+        return (self.r[0] * self.multiplier, self.r[1] * self.multiplier)
+
+
+MPC_PRESETS: dict[str, MPCSettings] = {
+    # The published C1 baseline: per-OP linearization, fresh controller per episode.
+    "paper_c1": MPCSettings(name="paper_c1"),
+    # The same, one controller reused across the episodes of an operating point.
+    "paper_c1_reused": MPCSettings(name="paper_c1_reused", memory="persistent"),
+    # What the paper's C2/C3 ran on: nominal linearization, fresh controller every cycle.
+    "paper_agent": MPCSettings(name="paper_agent", linearization="nominal", memory="cycle"),
+    # What a control engineer would use today: exact hold, offset-free, 1-min sampling.
+    "modern": MPCSettings(
+        name="modern", discretization="zoh", offset_free=True, sample_min=1.0, horizon=60
+    ),
+}
+
+
+def mpc_preset(name: str, *, multiplier: float | None = None) -> MPCSettings:
+    """A preset by name (``MPC_PRESETS``), optionally with another r multiplier."""
+    try:
+        s = MPC_PRESETS[name]
+    except KeyError:
+        raise RegulatoryBackendError(
+            f"unknown MPC preset {name!r}; valid: {', '.join(MPC_PRESETS)}"
+        ) from None
+    if multiplier is not None:
+        s = replace(s, multiplier=float(multiplier), name=f"{name}_x{multiplier:g}")
+    return s
+
+
+def discretize(lin: Linearization, h: float, method: str) -> tuple[np.ndarray, ...]:
+    """(Ad, Bu, Bdd) for the sample time h (min)."""
+    A, Bu, Bd = lin.A, lin.B, lin.Bd
+    n = A.shape[0]
+    Id = np.eye(n)
+    if method == "zoh":
+        M = np.zeros((n + 4, n + 4))
+        M[:n, :n], M[:n, n : n + 2], M[:n, n + 2 :] = A, Bu, Bd
+        E = expm(M * h)
+        return E[:n, :n], E[:n, n : n + 2], E[:n, n + 2 :]
+    Z = h * A
+    R = np.linalg.solve(Id - 2 * Z / 3 + Z @ Z / 6, Id + Z / 3)
+    G = np.linalg.solve(A.T, (R - Id).T).T  # (R − I) A⁻¹
+    return R, G @ Bu, G @ Bd
+
+
+@dataclass(frozen=True, kw_only=True, eq=False)
+class _Condensed:
+    Ad: np.ndarray
+    Bu: np.ndarray
+    Bdd: np.ndarray
+    H: sparse.csc_matrix
+    M_x: np.ndarray
+    M_c: np.ndarray
+    M_sp: np.ndarray
+    M_prev: np.ndarray
+    C: np.ndarray
+
+
+def _condense(lin: Linearization, s: MPCSettings) -> _Condensed:
+    Ad, Bu, Bdd = discretize(lin, s.sample_min, s.discretization)
+    C, N, n = lin.C, s.horizon, lin.A.shape[0]
+    Phi = np.zeros((2 * N, n))
+    Psi = np.zeros((2 * N, n))
+    CA = [C]  # C A^k
+    for _ in range(N):
+        CA.append(CA[-1] @ Ad)
+    acc = np.zeros((2, n))
+    for k in range(1, N + 1):
+        Phi[2 * (k - 1) : 2 * k] = CA[k]
+        acc = acc + CA[k - 1]
+        Psi[2 * (k - 1) : 2 * k] = acc
+    Gam = np.zeros((2 * N, 2 * N))
+    CAB = [M @ Bu for M in CA]
+    for k in range(1, N + 1):
+        for j in range(k):
+            Gam[2 * (k - 1) : 2 * k, 2 * j : 2 * j + 2] = CAB[k - 1 - j]
+    Q = np.diag(np.tile(s.q, N))
+    R = np.diag(np.tile(s.r_effective, N))
+    Dm = np.eye(2 * N) - np.eye(2 * N, k=-2)
+    E = np.zeros((2 * N, 2))
+    E[:2] = np.eye(2)
+    T = np.tile(np.eye(2), (N, 1))
+    GQ = 2 * Gam.T @ Q
+    H = 2 * (Gam.T @ Q @ Gam + Dm.T @ R @ Dm)
+    H = sparse.csc_matrix(0.5 * (H + H.T))  # what OSQP takes without a conversion
+    return _Condensed(
+        Ad=Ad,
+        Bu=Bu,
+        Bdd=Bdd,
+        H=H,
+        M_x=GQ @ Phi,
+        M_c=GQ @ Psi,
+        M_sp=GQ @ T,
+        M_prev=2 * Dm.T @ R @ E,
+        C=C,
+    )
+
+
+class LinearMPC:
+    """One controller: a linearization, its condensed QP and its memory (u_{−1}, w)."""
+
+    def __init__(
+        self, lin: Linearization, settings: MPCSettings, *, qp: _Condensed | None = None
+    ) -> None:
+        self.lin, self.settings = lin, settings
+        self.qp = qp if qp is not None else _condense(lin, settings)
+        N = settings.horizon
+        lo, hi = settings.mv_bounds
+        self._lb = np.tile(lo - lin.u_ss, N)
+        self._ub = np.tile(hi - lin.u_ss, N)
+        self.reset_memory()
+
+    def reset_memory(self) -> None:
+        self.u_prev = np.zeros(2)
+        self.w = np.zeros(self.lin.A.shape[0])
+        self._last = None  # (dx, u, dd) of the previous solve, for the disturbance estimate
+
+    def solve(
+        self, x: np.ndarray, *, feed: tuple[float, float], setpoint: tuple[float, float]
+    ) -> np.ndarray:
+        """Absolute MVs (LT, VB) for the plant state ``x``; updates the memory."""
+        lin, qp = self.lin, self.qp
+        dx = x - lin.x_ss
+        dd = np.asarray(feed, float) - lin.d_ss
+        if self.settings.offset_free and self._last is not None:
+            px, pu, pd = self._last
+            self.w = dx - (qp.Ad @ px + qp.Bu @ pu + qp.Bdd @ pd)
+        c = qp.Bdd @ dd + self.w
+        ysp = np.asarray(setpoint, float) - lin.C @ lin.x_ss
+        g = qp.M_x @ dx + qp.M_c @ c - qp.M_sp @ ysp - qp.M_prev @ self.u_prev
+        opts = dict(self.settings.solver_options)
+        try:
+            U = qpsolvers.solve_qp(
+                qp.H, g, lb=self._lb, ub=self._ub, solver=self.settings.solver, **opts
+            )
+        except Exception as exc:  # solver-specific exception types
+            raise MPCSolveError(f"QP solver {self.settings.solver!r} failed: {exc}") from exc
+        if U is None or not np.all(np.isfinite(U)):
+            raise MPCSolveError(f"QP solver {self.settings.solver!r} returned no solution")
+        u0 = np.clip(U[:2], self._lb[:2], self._ub[:2])
+        self.u_prev = u0
+        self._last = (dx, u0, dd)
+        return lin.u_ss + u0
+
+    def get_memory(self) -> tuple:
+        last = None if self._last is None else tuple(a.copy() for a in self._last)
+        return (self.u_prev.copy(), self.w.copy(), last)
+
+    def set_memory(self, mem: tuple) -> None:
+        self.u_prev, self.w = mem[0].copy(), mem[1].copy()
+        self._last = None if mem[2] is None else tuple(a.copy() for a in mem[2])
+
+
+# Linearizations and condensed QPs, built once per (settings, linearization point).
+_CONTROLLERS: dict[tuple, tuple[Linearization, _Condensed]] = {}
+
+
+def _point_key(x: np.ndarray, mv, feed) -> tuple:
+    return (np.asarray(x, float).tobytes(), tuple(map(float, mv)), tuple(map(float, feed)))
+
+
+class MPCBackend:
+    """Linear MPC over the compiled regulatory tick; MVs held between solves (ZOH)."""
+
+    name = "mpc"
+
+    def __init__(
+        self,
+        model: ColumnAModel,
+        *,
+        settings: MPCSettings | None = None,
+        tick: TickSettings | None = None,
+        nominal_state: np.ndarray,
+    ) -> None:
+        self.model = model
+        self.settings = settings or MPC_PRESETS["paper_c1"]
+        self.tick = tick or TickSettings()
+        self._nominal = np.asarray(nominal_state, float)
+        ratio = self.settings.sample_min / self.tick.dt_min
+        if abs(ratio - round(ratio)) > 1e-9:
+            raise RegulatoryBackendError("MPC sample_min must be a whole number of ticks")
+        self._ticks_per_sample = int(round(ratio))
+        self._ctrl: LinearMPC | None = None
+        self._z = np.zeros(8)
+        self.mv = (0.0, 0.0)
+        self._hold = LoopParams(
+            mv_bounds=self.settings.mv_bounds, max_rate=self.settings.max_rate or 1e9
+        )
+
+    def _controller_for(self, x0, mv0, feed) -> LinearMPC:
+        p = self.model.params
+        if self.settings.linearization == "nominal":
+            x_l, mv_l, d_l = self._nominal, (p.L0, p.V0), (p.F0, 0.5, p.qF0)
+        else:
+            x_l, mv_l, d_l = x0, mv0, feed
+        key = (id(self.model), dataclasses.astuple(self.settings), _point_key(x_l, mv_l, d_l))
+        cached = _CONTROLLERS.get(key)
+        if cached is None:
+            lin = linearize(self.model, x_l, np.array([*mv_l, *d_l], float))
+            cached = _CONTROLLERS[key] = (lin, _condense(lin, self.settings))
+        return LinearMPC(cached[0], self.settings, qp=cached[1])
+
+    def reset(
+        self,
+        *,
+        x0: np.ndarray,
+        mv0: tuple[float, float],
+        setpoint: tuple[float, float],
+        feed: tuple[float, float, float],
+        new_episode: bool = True,
+    ) -> None:
+        old = self._ctrl
+        self._ctrl = self._controller_for(x0, mv0, feed)
+        if self.settings.memory == "persistent" and old is not None:
+            self._ctrl.set_memory(old.get_memory())
+        self.mv = tuple(float(v) for v in mv0)
+        self._z = ControllerState(
+            v=self.mv, e_prev=(0.0, 0.0), limiter=tuple(setpoint), filtered=tuple(setpoint)
+        ).as_array()
+
+    def step(
+        self,
+        x: np.ndarray,
+        *,
+        requested: tuple[float, float],
+        feed: tuple[float, float, float],
+        n_ticks: int,
+    ) -> StepOutput:
+        if self._ctrl is None:
+            raise RegulatoryBackendError("MPCBackend.step before reset")
+        if self.settings.memory == "cycle":
+            self._ctrl.reset_memory()
+        k_s = self._ticks_per_sample
+        if n_ticks % k_s:
+            raise RegulatoryBackendError(
+                f"an env step of {n_ticks} ticks is not a whole number of {k_s}-tick MPC samples"
+            )
+        block = tick_block(self.model, self.tick, k_s)
+        trajs, solves = [], 0
+        for _ in range(n_ticks // k_s):
+            # The limiter (if any) runs inside the block; the MPC sees its held value.
+            sp = requested if self.settings.max_rate is None else (self._z[4], self._z[5])
+            self.mv = tuple(self._ctrl.solve(x, feed=feed[:2], setpoint=sp))
+            solves += 1
+            self._z[0], self._z[1] = self.mv
+            p = loop_vector(req=requested, feed=feed, loops=self._hold, dt_min=self.tick.dt_min)
+            x, self._z, traj = block(x, self._z, p)
+            trajs.append(traj)
+        return StepOutput(x=x, traj=np.hstack(trajs) if len(trajs) > 1 else trajs[0], solves=solves)
+
+    def get_state(self) -> tuple:
+        mem = None if self._ctrl is None else self._ctrl.get_memory()
+        return (self._z.copy(), self.mv, mem, self._ctrl)
+
+    def set_state(self, state: tuple) -> None:
+        z, mv, mem, ctrl = state
+        self._z, self.mv = np.array(z, float), tuple(mv)
+        # A private controller sharing the immutable matrices: forks never touch the parent.
+        self._ctrl = None if ctrl is None else LinearMPC(ctrl.lin, ctrl.settings, qp=ctrl.qp)
+        if self._ctrl is not None and mem is not None:
+            self._ctrl.set_memory(mem)

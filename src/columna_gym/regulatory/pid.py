@@ -1,0 +1,140 @@
+"""The PI backend (C0): two decentralized PI loops behind a setpoint rate limiter (SPEC §3)."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, replace
+
+import numpy as np
+
+from ..model import ColumnAModel
+from ..params import ColumnAParameters
+from .base import StepOutput
+from .closed_loop import ControllerState, LoopParams, TickSettings, loop_vector, tick_block
+
+__all__ = ["C0_GAINS", "PIBackend", "PISettings"]
+
+#: The C0 winner of the reference shootout: Tyreus–Luyben on the relay test (SPEC §3.6).
+#: ``tests/test_relay.py`` re-derives these from :func:`relay.relay_test`.
+C0_GAINS = {"Kp": (38.33522, 37.94545), "Ti": (23.99536, 11.85290)}
+
+
+@dataclass(frozen=True, kw_only=True)
+class PISettings:
+    """Settings of the PI backend.
+
+    Attributes:
+        Kp: proportional gains (top y_D→LT, bottom x_B→VB), (kmol/min) per mole fraction.
+        Ti: integral times (min); Ki = Kp/Ti. ``inf`` disables the integral.
+        Kd: derivative gains (kmol/min·min per mole fraction); zero in every paper config.
+        max_rate: setpoint rate limit, mole fraction/min on both channels.
+        filter_tau_min: first-order setpoint filter after the limiter (SIMC-2DoF); 0 = none.
+        decoupler: static decoupler [[D11, D12], [D21, D22]] in deviation form around the
+            nominal (L0, V0) (SPEC §3.1 step 6); ``None`` = identity.
+        mv_bounds: MV clamp, kmol/min.
+        bias: ``"start"`` seeds the integrals with the episode's starting MVs (bumpless at a
+            pre-stage); ``"nominal"`` always seeds with (L0, V0) as the reference C0 does.
+        detune: multiplies both Kp, leaving Ti unchanged.
+    """
+
+    Kp: tuple[float, float] = C0_GAINS["Kp"]
+    Ti: tuple[float, float] = C0_GAINS["Ti"]
+    Kd: tuple[float, float] = (0.0, 0.0)
+    max_rate: float = 0.01
+    filter_tau_min: float = 0.0
+    decoupler: tuple[tuple[float, float], tuple[float, float]] | None = None
+    mv_bounds: tuple[float, float] = (0.0, 10.0)
+    bias: str = "start"
+    detune: float = 1.0
+
+    def __post_init__(self) -> None:
+        if self.bias not in ("start", "nominal"):
+            raise ValueError(f"PISettings.bias must be 'start' or 'nominal', got {self.bias!r}")
+        if self.max_rate <= 0 or self.detune <= 0:
+            raise ValueError("PISettings.max_rate and detune must be positive")
+
+    def with_gains(self, *, Kp: tuple[float, float], Ti: tuple[float, float]) -> PISettings:
+        return replace(self, Kp=Kp, Ti=Ti)
+
+    def loop_params(self, params: ColumnAParameters) -> LoopParams:
+        Kp = tuple(self.detune * k for k in self.Kp)
+        Ki = tuple(
+            0.0 if not np.isfinite(ti) else kp / ti for kp, ti in zip(Kp, self.Ti, strict=True)
+        )
+        dec = (
+            (1.0, 0.0, 0.0, 1.0)
+            if self.decoupler is None
+            else (
+                self.decoupler[0][0],
+                self.decoupler[0][1],
+                self.decoupler[1][0],
+                self.decoupler[1][1],
+            )
+        )
+        return LoopParams(
+            Kp=Kp,
+            Ki=Ki,
+            Kd=self.Kd,
+            max_rate=self.max_rate,
+            filter_tau_min=self.filter_tau_min,
+            mv_bounds=self.mv_bounds,
+            decoupler=dec,
+            decoupler_bias=(params.L0, params.V0),
+        )
+
+
+class PIBackend:
+    """Decentralized PI on the LV plant, advanced in compiled blocks of ticks."""
+
+    name = "pid"
+
+    def __init__(
+        self,
+        model: ColumnAModel,
+        *,
+        settings: PISettings | None = None,
+        tick: TickSettings | None = None,
+    ) -> None:
+        self.model = model
+        self.settings = settings or PISettings()
+        self.tick = tick or TickSettings()
+        self._loops = self.settings.loop_params(model.params)
+        self._z = np.zeros(8)
+
+    def reset(
+        self,
+        *,
+        x0: np.ndarray,
+        mv0: tuple[float, float],
+        setpoint: tuple[float, float],
+        feed: tuple[float, float, float],
+        new_episode: bool = True,
+    ) -> None:
+        p = self.model.params
+        bias = mv0 if self.settings.bias == "start" else (p.L0, p.V0)
+        e0 = (setpoint[0] - x0[40], x0[0] - setpoint[1])
+        self._z = ControllerState(
+            v=tuple(bias), e_prev=e0, limiter=tuple(setpoint), filtered=tuple(setpoint)
+        ).as_array()
+
+    def step(
+        self,
+        x: np.ndarray,
+        *,
+        requested: tuple[float, float],
+        feed: tuple[float, float, float],
+        n_ticks: int,
+    ) -> StepOutput:
+        block = tick_block(self.model, self.tick, n_ticks)
+        p = loop_vector(req=requested, feed=feed, loops=self._loops, dt_min=self.tick.dt_min)
+        x_end, self._z, traj = block(x, self._z, p)
+        return StepOutput(x=x_end, traj=traj)
+
+    @property
+    def controller_state(self) -> ControllerState:
+        return ControllerState.from_array(self._z)
+
+    def get_state(self) -> tuple:
+        return (self._z.copy(),)
+
+    def set_state(self, state: tuple) -> None:
+        self._z = np.array(state[0], dtype=float)
