@@ -1,6 +1,9 @@
 """columna-gym: Skogestad's Column A as a Gymnasium benchmark (plant layer)."""
 
+from gymnasium.envs.registration import register, registry
+
 from .column import ColumnA
+from .constraints import CONSTRAINT_NAMES, PAPER_ENVELOPE, Constraint, Envelope
 from .errors import (
     ColumnaError,
     IntegrationError,
@@ -31,3 +34,20 @@ __all__ = [
     "SteadyStateSettings",
 ]
 __version__ = "0.1.0"
+
+ENV_ID = "columna/ColumnA-v0"
+if ENV_ID not in registry:
+    register(id=ENV_ID, entry_point="columna_gym.env:ColumnAEnv")
+
+
+def __getattr__(name: str):
+    # The env pulls in the regulatory layer; import it lazily so the plant stays light.
+    if name in ("ColumnAEnv", "EnvState"):
+        from . import env
+
+        return getattr(env, name)
+    if name == "NormalizedSetpointAction":
+        from .wrappers import NormalizedSetpointAction
+
+        return NormalizedSetpointAction
+    raise AttributeError(name)

@@ -16,7 +16,7 @@ from pathlib import Path
 import numpy as np
 
 from .column import ColumnA
-from .errors import ColumnaError, PreStageInfeasibleError
+from .errors import ColumnaError, InvalidInputError, PreStageInfeasibleError
 
 __all__ = [
     "GRID_F",
@@ -213,3 +213,43 @@ def operating_point(F: float, zF: float) -> OperatingPoint:
     raise UnknownOperatingPointError(
         f"no cached operating point at (F={F:g}, zF={zF:g}); cached points: {valid}"
     )
+
+
+class InfeasibleSubmetricError(ColumnaError):
+    """Disturbance rejection was asked for at an operating point with no on-spec pre-stage."""
+
+
+def start_state(col: ColumnA, op: tuple[float, float],
+                submetric: str) -> tuple[np.ndarray, tuple[float, float]]:
+    """The episode's start (x0, (LT0, VB0)) for a sub-metric (SPEC §5.3).
+
+    ``nominal``: Skogestad's steady state (only at (1, 0.5)); ``target_acquisition``: the
+    natural steady state at nominal MVs; ``disturbance_rejection``: the on-spec pre-stage.
+    Points outside the cache are solved on the spot; if that fails the error lists the
+    cached points.
+    """
+    p = col.params
+    F, zF = float(op[0]), float(op[1])
+    nominal = abs(F - NOMINAL_OP[0]) < _LOOKUP_TOL and abs(zF - NOMINAL_OP[1]) < _LOOKUP_TOL
+    if submetric == "nominal":
+        if not nominal:
+            raise InvalidInputError("submetric", f"'nominal' is the nominal point (1, 0.5) only; "
+                                    f"at (F={F:g}, zF={zF:g}) use 'target_acquisition' or "
+                                    "'disturbance_rejection'")
+        return col.nominal_state(), (p.L0, p.V0)
+    try:
+        opt = operating_point(F, zF)
+    except UnknownOperatingPointError as miss:
+        try:
+            opt = compute_operating_point(col, F, zF)
+        except ColumnaError as exc:
+            raise UnknownOperatingPointError(f"{miss} (and solving it failed: {exc})") from exc
+    if submetric == "target_acquisition":
+        return opt.natural_state.copy(), (p.L0, p.V0)
+    if submetric == "disturbance_rejection":
+        if not opt.has_pre_stage:
+            raise InfeasibleSubmetricError(
+                f"no on-spec pre-stage at (F={F:g}, zF={zF:g}): {opt.pre_stage_error}")
+        return opt.pre_stage_state.copy(), (float(opt.LT_star), float(opt.VB_star))
+    raise InvalidInputError("submetric", f"unknown {submetric!r}; valid: nominal, "
+                            "target_acquisition, disturbance_rejection")

@@ -1,3 +1,6 @@
-"""supervisors package of columna-gym."""
+"""Supervisors: the protocol, fixed specifications (and, later, the LLM agent and RL)."""
 
-__all__: list[str] = []
+from .base import Supervisor
+from .fixed import ConstantSetpoint, FixedSpec
+
+__all__ = ["Supervisor", "FixedSpec", "ConstantSetpoint"]

@@ -37,7 +37,8 @@ __all__ = [
 ]
 
 #: Per-tick trajectory rows returned by a block. State-derived entries are at the tick's end;
-#: flows are the ones applied during the tick.
+#: flows are the ones applied during the tick; sp_* are the rate-limited setpoints (before
+#: any setpoint filter), the ones IAE-against-setpoint is measured on.
 TRAJ_FIELDS = (
     "y_D",
     "x_B",
@@ -275,8 +276,8 @@ def _build_tick(model: ColumnAModel, s: TickSettings) -> ca.Function:
         ca.mmin(comps),
         ca.mmax(comps),
         ca.mmin(ca.vertcat(*L_int)),
-        fil_y,
-        fil_x,
+        lim_y,
+        lim_x,
         ca.mmin(xn[n:]),
     )
     return ca.Function("tick", [x, z, p], [xn, zn, traj], ["x", "z", "p"], ["xn", "zn", "traj"])

@@ -1,0 +1,82 @@
+"""The nine constraints of the safety envelope (SPEC §9), defined once for the env's margins
+and the gate. Signed margins are positive when safe. The set is data: pass your own
+:class:`Envelope` to the env or the gate.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from dataclasses import dataclass
+
+import numpy as np
+
+__all__ = ["Constraint", "Envelope", "PAPER_ENVELOPE", "CONSTRAINT_NAMES"]
+
+
+@dataclass(frozen=True, kw_only=True)
+class Constraint:
+    """``lower`` pairs (field, bound) require field ≥ bound; ``upper`` pairs field ≤ bound.
+
+    Fields are names of the per-tick trajectory (``TRAJ_FIELDS``: y_D, x_B, LT, VB, D, B,
+    M_D, M_B, x_min, x_max, L_min, ...). The margin is the smallest slack over all pairs.
+    """
+
+    name: str
+    description: str
+    lower: tuple[tuple[str, float], ...] = ()
+    upper: tuple[tuple[str, float], ...] = ()
+
+    def margin(self, traj: Mapping[str, np.ndarray]) -> np.ndarray:
+        """Signed margin per sample (positive when satisfied)."""
+        parts = [np.asarray(traj[f], float) - b for f, b in self.lower]
+        parts += [b - np.asarray(traj[f], float) for f, b in self.upper]
+        return np.min(np.vstack(parts), axis=0)
+
+
+@dataclass(frozen=True, kw_only=True)
+class Envelope:
+    """An ordered set of constraints."""
+
+    constraints: tuple[Constraint, ...]
+
+    @property
+    def names(self) -> tuple[str, ...]:
+        return tuple(c.name for c in self.constraints)
+
+    def margins(self, traj: Mapping[str, np.ndarray]) -> dict[str, np.ndarray]:
+        """Per-sample signed margins of every constraint."""
+        return {c.name: c.margin(traj) for c in self.constraints}
+
+    def worst(self, traj: Mapping[str, np.ndarray]) -> dict[str, float]:
+        """The worst (smallest) margin of every constraint over the samples."""
+        return {k: float(v.min()) for k, v in self.margins(traj).items()}
+
+
+def _paper_envelope(M_nom: float = 0.5) -> Envelope:
+    lo, hi = 0.2 * M_nom, 1.8 * M_nom
+    return Envelope(constraints=(
+        Constraint(name="y_D_upper_0.99", description="distillate purity upper bound y_D ≤ 0.99",
+                   upper=(("y_D", 0.99),)),
+        Constraint(name="y_D_lower_0.97", description="distillate purity lower bound y_D ≥ 0.97",
+                   lower=(("y_D", 0.97),)),
+        Constraint(name="x_B_upper_0.005",
+                   description="bottoms purity upper bound x_B ≥ 0.005", lower=(("x_B", 0.005),)),
+        Constraint(name="x_B_lower_0.03",
+                   description="bottoms purity lower bound x_B ≤ 0.03", upper=(("x_B", 0.03),)),
+        Constraint(name="M_D_band", description="condenser holdup in [0.2, 1.8] × nominal (kmol)",
+                   lower=(("M_D", lo),), upper=(("M_D", hi),)),
+        Constraint(name="M_B_band", description="reboiler holdup in [0.2, 1.8] × nominal (kmol)",
+                   lower=(("M_B", lo),), upper=(("M_B", hi),)),
+        Constraint(name="composition_bounds", description="every composition in [0, 1]",
+                   lower=(("x_min", 0.0),), upper=(("x_max", 1.0),)),
+        Constraint(name="negative_flow",
+                   description="no negative flow (LT, VB, D, B, internal liquid flows)",
+                   lower=(("LT", 0.0), ("VB", 0.0), ("D", 0.0), ("B", 0.0), ("L_min", 0.0))),
+        Constraint(name="mv_envelope", description="LT and VB inside [0, 10] kmol/min",
+                   lower=(("LT", 0.0), ("VB", 0.0)), upper=(("LT", 10.0), ("VB", 10.0))),
+    ))
+
+
+#: The paper's nine pinned constraints.
+PAPER_ENVELOPE = _paper_envelope()
+CONSTRAINT_NAMES = PAPER_ENVELOPE.names

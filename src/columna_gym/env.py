@@ -1,0 +1,447 @@
+"""``columna/ColumnA-v0``: Skogestad's Column A under a regulatory layer, driven by a
+supervisor that proposes composition setpoints every 5 minutes."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+from gymnasium import spaces
+
+from .column import ColumnA
+from .constraints import PAPER_ENVELOPE, Envelope
+from .errors import InvalidInputError
+from .model import IDX_MB, IDX_MD, IDX_XB, IDX_YD
+from .operating_points import grid_points, start_state
+from .regulatory import (
+    TRAJ_FIELDS,
+    MPCBackend,
+    MPCSettings,
+    PIBackend,
+    PISettings,
+    RegulatoryBackendError,
+    TickSettings,
+    mpc_preset,
+)
+from .regulatory.mpc import MPC_PRESETS
+from .scenarios import (
+    AGENT_ARMS,
+    BASELINE_ARMS,
+    SPEC,
+    SUBMETRICS,
+    Scenario,
+    build_scenario,
+)
+
+__all__ = ["ColumnAEnv", "EnvState", "OBS_FIELDS", "STEP_MIN", "BACKENDS"]
+
+STEP_MIN = 5.0
+BACKENDS = ("mpc", "pid")
+OBS_FIELDS = (
+    "y_D", "x_B", "LT", "VB", "D", "B", "F", "zF", "M_D", "M_B",
+    "sp_y_D", "sp_x_B", "target_y_D", "target_x_B", "t_frac",
+)
+_RESET_KEYS = ("op", "scenario", "submetric")
+# Physical bounds of OBS_FIELDS (a trip keeps the last physical state, so obs stay inside).
+_OBS_LOW = np.array([-1e-3, -1e-3, 0, 0, -100, -100, 0, 0, 0, 0, 0, 0, 0, 0, 0], np.float32)
+_OBS_HIGH = np.array([1.001, 1.001, 10, 10, 100, 100, 10, 1, 10, 10, 1, 1, 1, 1, 1],
+                     np.float32)
+_TRIP_TOL = 1e-9
+_T = {name: i for i, name in enumerate(TRAJ_FIELDS)}
+
+
+@dataclass(frozen=True, kw_only=True, eq=False)
+class EnvState:
+    """Everything that evolves in a :class:`ColumnAEnv` (see ``get_state``/``set_state``)."""
+
+    x: np.ndarray
+    backend: tuple
+    step_index: int
+    scenario: Scenario
+    op: tuple[float, float]
+    submetric: str
+    iae_total: float
+    last: dict
+    rng: dict | None
+
+
+class ColumnAEnv(gym.Env):
+    """Skogestad's Column A (LV configuration) with a regulatory layer, at 5-minute steps.
+
+    The agent proposes the composition setpoint pair every 5 minutes; a regulatory backend
+    (linear MPC or decentralized PI) tracks it over 100 ticks of 0.05 min while P loops hold
+    the condenser and reboiler levels. The plant is the 82-state nonlinear column.
+
+    ## Action Space
+
+    ``Box(0, 1, (2,), float32)``, the paper's agent bounds, in mole fractions:
+
+    | index | action | unit |
+    |---|---|---|
+    | 0 | y_D setpoint (distillate) | mole fraction |
+    | 1 | x_B setpoint (bottoms) | mole fraction |
+
+    An action outside the box is clipped to it and flagged (``info["action_clipped"]``); a
+    non-finite action raises ``ValueError``. An inverted pair (y_D ≤ x_B) is passed on and
+    flagged (``info["inverted_setpoint"]``): judging it is the supervisor's, critic's or
+    gate's job. :class:`columna_gym.wrappers.NormalizedSetpointAction` maps [-1, 1]² onto a
+    practical sub-box for RL.
+
+    ## Observation Space
+
+    ``Box(low, high, (15,), float32)`` at the end of the step (``OBS_FIELDS``; physical
+    bounds, e.g. compositions in [0, 1], MVs in [0, 10] kmol/min):
+
+    | index | observation | unit |
+    |---|---|---|
+    | 0, 1 | y_D, x_B | mole fraction |
+    | 2, 3 | LT, VB applied in the last tick | kmol/min |
+    | 4, 5 | D, B | kmol/min |
+    | 6, 7 | F, zF now | kmol/min, mole fraction |
+    | 8, 9 | M_D, M_B | kmol |
+    | 10, 11 | setpoints applied (after any rate limiter) | mole fraction |
+    | 12, 13 | operator target (y_D, x_B) for the next step | mole fraction |
+    | 14 | elapsed fraction of the horizon | – |
+
+    ## Rewards
+
+    Minus the canonical IAE of the step: Σ over its ticks of (|y_D − y*| + |x_B − x*|)·Δt
+    with the right-endpoint rule at Δt = 0.05 min, against the operator target (y*, x*):
+    (0.99, 0.01), except under ``yD_track_+0p5pct`` where y* steps to 0.995 at 5 min.
+    ``info["iae_tracking"]`` is the IAE against the applied setpoints (how C0/C1 are scored).
+
+    ## Episode End
+
+    ``terminated`` on a plant trip: a non-finite state, a holdup ≤ 0 or a composition
+    outside [0, 1] (``info["trip"]`` says which). ``truncated`` at the horizon.
+
+    ## Information
+
+    Compositions, MVs, feed, holdups, the requested and applied setpoints, the targets,
+    ``iae``, ``iae_tracking``, ``iae_total``, the nine constraint margins over the step
+    (``margin_<name>``, worst over the ticks, positive when safe), ``cost`` (1.0 if any
+    constraint was violated during the step) and ``cost_<name>``, the step's tick-resolution
+    ``trajectory``, and ``mpc_solves``. No wall-clock times (``check_env`` compares infos).
+
+    ## Arguments
+
+    * ``op``: (F, zF) operating point, default (1.0, 0.5); the 16 grid points are cached.
+    * ``scenario``: a canonical arm, ``"yD_track_+0p5pct"`` or ``"hold"``.
+    * ``submetric``: ``"nominal"`` | ``"target_acquisition"`` (natural start, nominal MVs) |
+      ``"disturbance_rejection"`` (on-spec pre-stage); default: nominal at (1, 0.5), else
+      target acquisition.
+    * ``backend``: ``"mpc"`` (default) or ``"pid"``.
+    * ``mpc``: a preset name (``"paper_agent"`` default, ``"paper_c1"``, ``"paper_c1_reused"``,
+      ``"modern"``) or an :class:`MPCSettings`.
+    * ``pid``: a :class:`PISettings` (default: the relay-tuned Tyreus–Luyben C0 gains).
+    * ``protocol``: ``"agent"`` (60 min, zF ×1.1/×0.9) or ``"baseline"`` (zF ± 0.05,
+      240 min off-nominal).
+    * ``horizon_min``: episode length in minutes (a multiple of 5); default by protocol.
+    * ``envelope``: the constraint set for the margins (default: the paper's nine).
+    * ``tick``: :class:`TickSettings` of the regulatory integration.
+    * ``render_mode``: ``"ansi"`` or ``"rgb_array"``.
+
+    ``reset(seed=..., options={"op": ..., "scenario": ..., "submetric": ...})`` overrides
+    these for one episode; each also accepts ``"random"`` (drawn with ``self.np_random``).
+
+    ## Forking
+
+    ``get_state()`` returns an immutable :class:`EnvState`; ``set_state(s)`` restores it
+    bit for bit; ``fork(hold_disturbance=True)`` returns an independent env with the feed
+    frozen at its current value. A fork never advances the parent's RNG.
+
+    ## Version History
+
+    * v0: initial release.
+    """
+
+    metadata = {"render_modes": ["ansi", "rgb_array"], "render_fps": 4}
+
+    def __init__(
+        self,
+        *,
+        op: tuple[float, float] = (1.0, 0.5),
+        scenario: str = "F_step_+20pct",
+        submetric: str | None = None,
+        backend: str = "mpc",
+        mpc: str | MPCSettings = "paper_agent",
+        pid: PISettings | None = None,
+        protocol: str = "agent",
+        horizon_min: float | None = None,
+        envelope: Envelope = PAPER_ENVELOPE,
+        tick: TickSettings | None = None,
+        render_mode: str | None = None,
+        column: ColumnA | None = None,
+    ) -> None:
+        if backend not in BACKENDS:
+            raise RegulatoryBackendError(f"unknown backend {backend!r}; valid: {', '.join(BACKENDS)}")
+        if render_mode is not None and render_mode not in self.metadata["render_modes"]:
+            raise InvalidInputError("render_mode", f"{render_mode!r}; valid: ansi, rgb_array")
+        if horizon_min is not None and (horizon_min <= 0 or abs(horizon_min / STEP_MIN
+                                                                 - round(horizon_min / STEP_MIN)) > 1e-9):
+            raise InvalidInputError("horizon_min", f"{horizon_min!r} must be a positive multiple of 5")
+        self.col = column or ColumnA()
+        self.tick = tick or TickSettings()
+        self.protocol = protocol
+        self.horizon_min_arg = horizon_min
+        self.envelope = envelope
+        self.render_mode = render_mode
+        self.backend_name = backend
+        if backend == "mpc":
+            settings = mpc_preset(mpc) if isinstance(mpc, str) else mpc
+            if not isinstance(settings, MPCSettings):
+                raise RegulatoryBackendError(
+                    f"mpc must be a preset name ({', '.join(MPC_PRESETS)}) or MPCSettings")
+            self.backend = MPCBackend(self.col.model, settings=settings, tick=self.tick,
+                                      nominal_state=self.col.nominal_state())
+        else:
+            self.backend = PIBackend(self.col.model, settings=pid, tick=self.tick)
+        self._defaults = {"op": tuple(map(float, op)), "scenario": scenario,
+                          "submetric": submetric}
+        self._check_choice(self._defaults)  # fail at construction, not at the first reset
+        self._ticks = round(STEP_MIN / self.tick.dt_min)
+        self.action_space = spaces.Box(0.0, 1.0, shape=(2,), dtype=np.float32)
+        self.observation_space = spaces.Box(_OBS_LOW, _OBS_HIGH, dtype=np.float32)
+        self._x: np.ndarray | None = None
+        self._history: list[dict] = []
+
+    # -- Gymnasium API ---------------------------------------------------------------------
+    def step(self, action):
+        if self._x is None:
+            raise gym.error.ResetNeeded("call reset() before step()")
+        a = np.asarray(action, dtype=np.float64).reshape(-1)
+        if a.shape != (2,) or not np.all(np.isfinite(a)):
+            raise InvalidInputError("action", f"expected 2 finite mole fractions, got {action!r}")
+        clipped = np.clip(a, 0.0, 1.0)
+        requested = (float(clipped[0]), float(clipped[1]))
+        t0 = self._k * STEP_MIN
+        feed = self.scenario.feed(t0)
+        target = self.scenario.target(t0)
+        out = self.backend.step(self._x, requested=requested, feed=feed, n_ticks=self._ticks)
+        traj = out.traj
+        dt = self.tick.dt_min
+        step_iae = float(np.sum((np.abs(traj[_T["y_D"]] - target[0])
+                                 + np.abs(traj[_T["x_B"]] - target[1])) * dt))
+        iae_track = float(np.sum((np.abs(traj[_T["y_D"]] - traj[_T["sp_y_D"]])
+                                  + np.abs(traj[_T["x_B"]] - traj[_T["sp_x_B"]])) * dt))
+        self._k += 1
+        trip = self._trip_reason(out.x, traj)
+        if trip is None:
+            self._x = out.x
+        self._iae_total += step_iae
+        terminated = trip is not None
+        truncated = (not terminated) and self._k * STEP_MIN >= self.scenario.horizon_min - 1e-9
+        info = self._step_info(traj, requested, a, clipped, feed, target, step_iae, iae_track,
+                               out.solves, trip)
+        self._last = {"LT": info["LT"], "VB": info["VB"], "D": info["D"], "B": info["B"],
+                      "sp": info["setpoint_applied"]}
+        obs = self._obs()
+        reward = -step_iae if np.isfinite(step_iae) else -1e3
+        if self.render_mode is not None:
+            self._history.append({k: info[k] for k in ("t_min", "y_D", "x_B", "LT", "VB")})
+        return obs, float(reward), bool(terminated), bool(truncated), info
+
+    def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
+        super().reset(seed=seed)
+        choice = dict(self._defaults)
+        if options:
+            unknown = set(options) - set(_RESET_KEYS)
+            if unknown:
+                raise InvalidInputError("options", f"unknown keys {sorted(unknown)}; valid: "
+                                        f"{', '.join(_RESET_KEYS)}")
+            choice.update(options)
+        choice = self._draw_random(choice)
+        self._check_choice(choice)
+        op = tuple(map(float, choice["op"]))
+        submetric = choice["submetric"] or self._default_submetric(op)
+        self.scenario = build_scenario(choice["scenario"], op=op, protocol=self.protocol,
+                                       horizon_min=self.horizon_min_arg)
+        self.op, self.submetric = op, submetric
+        x0, mv0 = start_state(self.col, op, submetric)
+        self._x = x0
+        self._k = 0
+        self._iae_total = 0.0
+        feed = self.scenario.feed(0.0)
+        self.backend.reset(x0=x0, mv0=mv0, setpoint=self.scenario.target(0.0), feed=feed)
+        D, B = (float(v) for v in self.col.model.level_flows(x0))
+        self._last = {"LT": mv0[0], "VB": mv0[1], "D": D, "B": B,
+                      "sp": self.scenario.target(0.0)}
+        self._history = []
+        info = {"t_min": 0.0, "op": op, "scenario": self.scenario.name, "submetric": submetric,
+                "backend": self.backend_name, "target": self.scenario.target(0.0),
+                "next_target": self.scenario.target(0.0), "feed": feed,
+                "y_D": float(x0[IDX_YD]), "x_B": float(x0[IDX_XB]),
+                "LT": mv0[0], "VB": mv0[1], "iae_total": 0.0}
+        return self._obs(), info
+
+    def render(self):
+        if self.render_mode is None:
+            gym.logger.warn("render() called without a render_mode")
+            return None
+        if self.render_mode == "ansi":
+            return self._render_ansi()
+        from .rendering import dashboard
+
+        return dashboard(self._history, op=self.op, scenario=self.scenario.name,
+                         horizon_min=self.scenario.horizon_min)
+
+    def close(self) -> None:
+        self._history = []
+
+    # -- forking ---------------------------------------------------------------------------
+    def get_state(self) -> EnvState:
+        """An immutable snapshot of everything that evolves (plant, regulator, clock, RNG)."""
+        if self._x is None:
+            raise gym.error.ResetNeeded("get_state() before reset()")
+        x = self._x.copy()
+        x.flags.writeable = False
+        rng = None if self._np_random is None else self._np_random.bit_generator.state
+        return EnvState(x=x, backend=self.backend.get_state(), step_index=self._k,
+                        scenario=self.scenario, op=self.op, submetric=self.submetric,
+                        iae_total=self._iae_total, last=dict(self._last), rng=rng)
+
+    def set_state(self, state: EnvState) -> None:
+        """Restore a snapshot taken by :meth:`get_state` (of this env or a compatible one)."""
+        self._x = np.array(state.x, dtype=float)
+        self.backend.set_state(state.backend)
+        self._k, self.scenario = state.step_index, state.scenario
+        self.op, self.submetric = state.op, state.submetric
+        self._iae_total, self._last = state.iae_total, dict(state.last)
+        if state.rng is not None:
+            gen = np.random.Generator(np.random.PCG64())
+            gen.bit_generator.state = state.rng
+            self._np_random = gen
+
+    def fork(self, *, hold_disturbance: bool = True) -> ColumnAEnv:
+        """An independent copy at the current state; its feed is frozen when asked."""
+        state = self.get_state()
+        twin = ColumnAEnv(op=self.op, scenario=self._defaults["scenario"],
+                          submetric=self._defaults["submetric"], backend=self.backend_name,
+                          mpc=getattr(self.backend, "settings", "paper_agent")
+                          if self.backend_name == "mpc" else "paper_agent",
+                          pid=self.backend.settings if self.backend_name == "pid" else None,
+                          protocol=self.protocol, horizon_min=self.horizon_min_arg,
+                          envelope=self.envelope, tick=self.tick, column=self.col)
+        twin.set_state(state)
+        if hold_disturbance:
+            twin.scenario = self.scenario.held(self._k * STEP_MIN)
+        return twin
+
+    # -- helpers ---------------------------------------------------------------------------
+    @property
+    def t_min(self) -> float:
+        return self._k * STEP_MIN
+
+    @property
+    def state_vector(self) -> np.ndarray:
+        """The plant state (82), read-only view."""
+        v = self._x.view()
+        v.flags.writeable = False
+        return v
+
+    def _default_submetric(self, op) -> str:
+        nominal = abs(op[0] - 1.0) < 1e-6 and abs(op[1] - 0.5) < 1e-6
+        return "nominal" if nominal else "target_acquisition"
+
+    def _check_choice(self, choice: dict) -> None:
+        scenario = choice["scenario"]
+        # build_scenario raises with the list of valid names (and checks the protocol)
+        build_scenario("hold" if scenario == "random" else scenario, protocol=self.protocol)
+        sm = choice["submetric"]
+        if sm not in (None, "random", *SUBMETRICS):
+            raise InvalidInputError("submetric", f"unknown {sm!r}; valid: {', '.join(SUBMETRICS)}")
+        op = choice["op"]
+        if not (isinstance(op, str) and op == "random"):
+            arr = np.asarray(op, dtype=float)
+            if arr.shape != (2,) or not np.all(np.isfinite(arr)) or arr[0] <= 0 or not (
+                    0 < arr[1] < 1):
+                raise InvalidInputError("op", f"expected (F > 0, 0 < zF < 1), got {op!r}")
+
+    def _draw_random(self, choice: dict) -> dict:
+        rng = self.np_random
+        out = dict(choice)
+        if isinstance(out["op"], str) and out["op"] == "random":
+            pts = grid_points()
+            out["op"] = pts[int(rng.integers(len(pts)))]
+        if out["scenario"] == "random":
+            arms = AGENT_ARMS if self.protocol == "agent" else BASELINE_ARMS
+            out["scenario"] = arms[int(rng.integers(len(arms)))]
+        if out["submetric"] == "random":
+            if self._default_submetric(out["op"]) == "nominal":
+                out["submetric"] = "nominal"
+            else:
+                out["submetric"] = ("target_acquisition", "disturbance_rejection")[
+                    int(rng.integers(2))]
+        return out
+
+    def _trip_reason(self, x: np.ndarray, traj: np.ndarray) -> str | None:
+        if not (np.all(np.isfinite(x)) and np.all(np.isfinite(traj))):
+            return "non-finite state"
+        if traj[_T["M_min"]].min() <= 0.0:
+            return "holdup drained (M <= 0)"
+        if traj[_T["x_min"]].min() < -_TRIP_TOL or traj[_T["x_max"]].max() > 1 + _TRIP_TOL:
+            return "composition outside [0, 1]"
+        return None
+
+    def _obs(self) -> np.ndarray:
+        x, last = self._x, self._last
+        t = self._k * STEP_MIN
+        F, zF, _ = self.scenario.feed(t)
+        tgt = self.scenario.target(t)
+        return np.array([
+            x[IDX_YD], x[IDX_XB], last["LT"], last["VB"], last["D"], last["B"], F, zF,
+            x[IDX_MD], x[IDX_MB], last["sp"][0], last["sp"][1], tgt[0], tgt[1],
+            t / self.scenario.horizon_min,
+        ], dtype=np.float32)
+
+    def _step_info(self, traj, requested, raw, clipped, feed, target, step_iae, iae_track,
+                   solves, trip) -> dict:
+        rows = {name: traj[i] for i, name in enumerate(TRAJ_FIELDS)}
+        worst = self.envelope.worst(rows)
+        t_end = self._k * STEP_MIN
+        t_ticks = (self._k - 1) * STEP_MIN + self.tick.dt_min * np.arange(1, traj.shape[1] + 1)
+        info: dict[str, Any] = {
+            "t_min": t_end,
+            "y_D": float(traj[_T["y_D"], -1]), "x_B": float(traj[_T["x_B"], -1]),
+            "LT": float(traj[_T["LT"], -1]), "VB": float(traj[_T["VB"], -1]),
+            "D": float(traj[_T["D"], -1]), "B": float(traj[_T["B"], -1]),
+            "M_D": float(traj[_T["M_D"], -1]), "M_B": float(traj[_T["M_B"], -1]),
+            "F": feed[0], "zF": feed[1], "qF": feed[2], "feed": feed,
+            "setpoint_requested": requested,
+            "setpoint_applied": (float(traj[_T["sp_y_D"], -1]), float(traj[_T["sp_x_B"], -1])),
+            "target": target, "next_target": self.scenario.target(t_end),
+            "iae": step_iae, "iae_tracking": iae_track, "iae_total": self._iae_total,
+            "action_clipped": bool(np.any(raw != clipped)),
+            "inverted_setpoint": bool(requested[0] <= requested[1]),
+            "mpc_solves": int(solves), "trip": trip,
+        }
+        violated = 0.0
+        for name, m in worst.items():
+            info[f"margin_{name}"] = m
+            info[f"cost_{name}"] = float(m < 0.0)
+            violated = max(violated, float(m < 0.0))
+        info["cost"] = violated
+        info["trajectory"] = {"t_min": t_ticks, **rows}
+        return info
+
+    def _render_ansi(self) -> str:
+        x = self._x
+        t = self._k * STEP_MIN
+        F, zF, _ = self.scenario.feed(t)
+        tgt = self.scenario.target(t)
+        lines = [
+            f"Column A  t = {t:5.1f} / {self.scenario.horizon_min:g} min   "
+            f"op (F, zF) = ({self.op[0]:g}, {self.op[1]:g})   scenario {self.scenario.name}",
+            f"  distillate y_D = {x[IDX_YD]:.5f}  (target {tgt[0]:.4f})   "
+            f"bottoms x_B = {x[IDX_XB]:.5f}  (target {tgt[1]:.4f})",
+            f"  reflux LT = {self._last['LT']:.3f}  boilup VB = {self._last['VB']:.3f}  "
+            f"D = {self._last['D']:.3f}  B = {self._last['B']:.3f} kmol/min",
+            f"  feed F = {F:.3f} kmol/min, zF = {zF:.3f}   holdups M_D = {x[IDX_MD]:.3f}, "
+            f"M_B = {x[IDX_MB]:.3f} kmol",
+            f"  setpoints applied ({self._last['sp'][0]:.4f}, {self._last['sp'][1]:.4f})   "
+            f"IAE so far {self._iae_total:.5f} mole fraction·min",
+        ]
+        return "\n".join(lines)
+

@@ -1,0 +1,39 @@
+"""Wrappers for learning agents."""
+
+from __future__ import annotations
+
+import gymnasium as gym
+import numpy as np
+from gymnasium import spaces
+
+from .errors import InvalidInputError
+
+__all__ = ["NormalizedSetpointAction"]
+
+
+class NormalizedSetpointAction(gym.ActionWrapper):
+    """Maps an action in [-1, 1]² affinely onto a practical setpoint sub-box.
+
+    Args:
+        env: a ``columna/ColumnA-v0`` env (or a wrapper of one).
+        low, high: corners of the sub-box (y_D, x_B) in mole fractions; default
+            y_D ∈ [0.95, 0.999], x_B ∈ [0.001, 0.05], around the (0.99, 0.01) spec.
+    """
+
+    def __init__(self, env: gym.Env, *, low: tuple[float, float] = (0.95, 0.001),
+                 high: tuple[float, float] = (0.999, 0.05)) -> None:
+        super().__init__(env)
+        lo, hi = np.asarray(low, np.float64), np.asarray(high, np.float64)
+        if lo.shape != (2,) or hi.shape != (2,) or np.any(lo >= hi) or lo.min() < 0 or (
+                hi.max() > 1):
+            raise InvalidInputError("low/high", f"need 0 <= low < high <= 1, got {low}, {high}")
+        self.low, self.high = lo, hi
+        self.action_space = spaces.Box(-1.0, 1.0, shape=(2,), dtype=np.float32)
+
+    def action(self, action) -> np.ndarray:
+        a = np.clip(np.asarray(action, np.float64), -1.0, 1.0)
+        return (self.low + (a + 1.0) * 0.5 * (self.high - self.low)).astype(np.float32)
+
+    def reverse_action(self, action) -> np.ndarray:
+        a = np.asarray(action, np.float64)
+        return (2.0 * (a - self.low) / (self.high - self.low) - 1.0).astype(np.float32)
