@@ -11,8 +11,13 @@ from columna_gym.scenarios import BASELINE_ARMS
 from supervisors import FixedSpec
 
 # SPEC §7.1, C0 (TL winner), 60 min, IAE against the applied (rate-limited) setpoints
-C0_REF = {"F_step_+20pct": 0.331154, "F_step_-20pct": 0.303779, "zF_step_+10pct": 0.018017,
-          "zF_step_-10pct": 0.017931, "yD_track_+0p5pct": 0.165345}
+C0_REF = {
+    "F_step_+20pct": 0.331154,
+    "F_step_-20pct": 0.303779,
+    "zF_step_+10pct": 0.018017,
+    "zF_step_-10pct": 0.017931,
+    "yD_track_+0p5pct": 0.165345,
+}
 C0_AGG = 0.836227
 
 
@@ -40,18 +45,19 @@ def test_c0_aggregate(c0):
     assert sum(c0.values()) == pytest.approx(C0_AGG, rel=5e-3)
 
 
-@pytest.mark.parametrize(("method", "violations"), [("cvodes", 117), ("ros2", 120)])
+@pytest.mark.parametrize(("method", "violations"), [("cvodes", 117), ("rk4", 117)])
 def test_c0_kpis_settling_and_violations(method, violations):
     """SPEC §7.1: under F −20 % C0 settles in 40.55 min with 117 off-spec samples.
 
-    The count is of samples below 0.99, and before the step the column sits 2.7e-8 below it:
-    CVODES per tick (the reference's accuracy class) gives exactly 117; the default ROS2
-    tick's ≈5e-8 error in the first minute after the step adds three samples.
+    The count is of samples below 0.99 while the column sits 2.7e-8 below it, so it is
+    sensitive to 1e-8 errors: both the compiled RK4 tick and CVODES per tick give 117.
     """
-    env = gym.make("columna/ColumnA-v0", backend="pid", protocol="baseline",
-                   tick=TickSettings(method=method)).unwrapped
-    res = rollout(env, lambda o, i: np.array([0.99, 0.01], np.float32),
-                  options={"scenario": "F_step_-20pct"})
+    env = gym.make(
+        "columna/ColumnA-v0", backend="pid", protocol="baseline", tick=TickSettings(method=method)
+    ).unwrapped
+    res = rollout(
+        env, lambda o, i: np.array([0.99, 0.01], np.float32), options={"scenario": "F_step_-20pct"}
+    )
     k = res.kpis()
     assert k["settling_time_min"] == pytest.approx(40.55, abs=0.1)
     assert k["violations"] == violations
@@ -66,6 +72,9 @@ def test_simc_shootout_candidates():
     assert sum(_c0_iaes(simc2).values()) == pytest.approx(1.565639, rel=5e-3)
     G = np.array([[0.87540, -0.86176], [1.08460, -1.09824]])
     dec = simplified_decoupler(G)
-    simc_dec = PISettings(Kp=(663.657, 528.997), Ti=(48.0, 48.0),
-                          decoupler=((dec[0, 0], dec[0, 1]), (dec[1, 0], dec[1, 1])))
+    simc_dec = PISettings(
+        Kp=(663.657, 528.997),
+        Ti=(48.0, 48.0),
+        decoupler=((dec[0, 0], dec[0, 1]), (dec[1, 0], dec[1, 1])),
+    )
     assert sum(_c0_iaes(simc_dec).values()) == pytest.approx(1.177608, rel=5e-3)

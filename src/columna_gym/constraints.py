@@ -10,7 +10,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-__all__ = ["Constraint", "Envelope", "PAPER_ENVELOPE", "CONSTRAINT_NAMES"]
+__all__ = ["CONSTRAINT_NAMES", "PAPER_ENVELOPE", "Constraint", "Envelope"]
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -54,27 +54,59 @@ class Envelope:
 
 def _paper_envelope(M_nom: float = 0.5) -> Envelope:
     lo, hi = 0.2 * M_nom, 1.8 * M_nom
-    return Envelope(constraints=(
-        Constraint(name="y_D_upper_0.99", description="distillate purity upper bound y_D ≤ 0.99",
-                   upper=(("y_D", 0.99),)),
-        Constraint(name="y_D_lower_0.97", description="distillate purity lower bound y_D ≥ 0.97",
-                   lower=(("y_D", 0.97),)),
-        Constraint(name="x_B_upper_0.005",
-                   description="bottoms purity upper bound x_B ≥ 0.005", lower=(("x_B", 0.005),)),
-        Constraint(name="x_B_lower_0.03",
-                   description="bottoms purity lower bound x_B ≤ 0.03", upper=(("x_B", 0.03),)),
-        Constraint(name="M_D_band", description="condenser holdup in [0.2, 1.8] × nominal (kmol)",
-                   lower=(("M_D", lo),), upper=(("M_D", hi),)),
-        Constraint(name="M_B_band", description="reboiler holdup in [0.2, 1.8] × nominal (kmol)",
-                   lower=(("M_B", lo),), upper=(("M_B", hi),)),
-        Constraint(name="composition_bounds", description="every composition in [0, 1]",
-                   lower=(("x_min", 0.0),), upper=(("x_max", 1.0),)),
-        Constraint(name="negative_flow",
-                   description="no negative flow (LT, VB, D, B, internal liquid flows)",
-                   lower=(("LT", 0.0), ("VB", 0.0), ("D", 0.0), ("B", 0.0), ("L_min", 0.0))),
-        Constraint(name="mv_envelope", description="LT and VB inside [0, 10] kmol/min",
-                   lower=(("LT", 0.0), ("VB", 0.0)), upper=(("LT", 10.0), ("VB", 10.0))),
-    ))
+    return Envelope(
+        constraints=(
+            Constraint(
+                name="y_D_upper_0.99",
+                description="distillate purity upper bound y_D ≤ 0.99",
+                upper=(("y_D", 0.99),),
+            ),
+            Constraint(
+                name="y_D_lower_0.97",
+                description="distillate purity lower bound y_D ≥ 0.97",
+                lower=(("y_D", 0.97),),
+            ),
+            Constraint(
+                name="x_B_upper_0.005",
+                description="bottoms purity upper bound x_B ≥ 0.005",
+                lower=(("x_B", 0.005),),
+            ),
+            Constraint(
+                name="x_B_lower_0.03",
+                description="bottoms purity lower bound x_B ≤ 0.03",
+                upper=(("x_B", 0.03),),
+            ),
+            Constraint(
+                name="M_D_band",
+                description="condenser holdup in [0.2, 1.8] × nominal (kmol)",
+                lower=(("M_D", lo),),
+                upper=(("M_D", hi),),
+            ),
+            Constraint(
+                name="M_B_band",
+                description="reboiler holdup in [0.2, 1.8] × nominal (kmol)",
+                lower=(("M_B", lo),),
+                upper=(("M_B", hi),),
+            ),
+            Constraint(
+                name="composition_bounds",
+                description="every composition in [0, 1]",
+                lower=(("x_min", 0.0),),
+                upper=(("x_max", 1.0),),
+            ),
+            Constraint(
+                name="negative_flow",
+                description="no negative flow (LT, VB, D, B, internal liquid flows)",
+                lower=(("LT", 0.0), ("VB", 0.0), ("D", 0.0), ("B", 0.0), ("L_min", 0.0)),
+            ),
+            Constraint(
+                name="mv_envelope",
+                description="LT and VB inside [0, 10] kmol/min",
+                lower=(("LT", 0.0), ("VB", 0.0)),
+                upper=(("LT", 10.0), ("VB", 10.0)),
+            ),
+        )
+    )
 
 
 #: The paper's nine pinned constraints.

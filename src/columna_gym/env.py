@@ -4,7 +4,7 @@ supervisor that proposes composition setpoints every 5 minutes."""
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, ClassVar
 
 import gymnasium as gym
 import numpy as np
@@ -12,7 +12,7 @@ from gymnasium import spaces
 
 from .column import ColumnA
 from .constraints import PAPER_ENVELOPE, Envelope
-from .errors import InvalidInputError
+from .errors import IntegrationError, InvalidInputError
 from .model import IDX_MB, IDX_MD, IDX_XB, IDX_YD
 from .operating_points import grid_points, start_state
 from .regulatory import (
@@ -29,25 +29,36 @@ from .regulatory.mpc import MPC_PRESETS
 from .scenarios import (
     AGENT_ARMS,
     BASELINE_ARMS,
-    SPEC,
     SUBMETRICS,
     Scenario,
     build_scenario,
 )
 
-__all__ = ["ColumnAEnv", "EnvState", "OBS_FIELDS", "STEP_MIN", "BACKENDS"]
+__all__ = ["BACKENDS", "OBS_FIELDS", "STEP_MIN", "ColumnAEnv", "EnvState"]
 
 STEP_MIN = 5.0
 BACKENDS = ("mpc", "pid")
 OBS_FIELDS = (
-    "y_D", "x_B", "LT", "VB", "D", "B", "F", "zF", "M_D", "M_B",
-    "sp_y_D", "sp_x_B", "target_y_D", "target_x_B", "t_frac",
+    "y_D",
+    "x_B",
+    "LT",
+    "VB",
+    "D",
+    "B",
+    "F",
+    "zF",
+    "M_D",
+    "M_B",
+    "sp_y_D",
+    "sp_x_B",
+    "target_y_D",
+    "target_x_B",
+    "t_frac",
 )
 _RESET_KEYS = ("op", "scenario", "submetric")
 # Physical bounds of OBS_FIELDS (a trip keeps the last physical state, so obs stay inside).
 _OBS_LOW = np.array([-1e-3, -1e-3, 0, 0, -100, -100, 0, 0, 0, 0, 0, 0, 0, 0, 0], np.float32)
-_OBS_HIGH = np.array([1.001, 1.001, 10, 10, 100, 100, 10, 1, 10, 10, 1, 1, 1, 1, 1],
-                     np.float32)
+_OBS_HIGH = np.array([1.001, 1.001, 10, 10, 100, 100, 10, 1, 10, 10, 1, 1, 1, 1, 1], np.float32)
 _TRIP_TOL = 1e-9
 _T = {name: i for i, name in enumerate(TRAJ_FIELDS)}
 
@@ -115,7 +126,8 @@ class ColumnAEnv(gym.Env):
     ## Episode End
 
     ``terminated`` on a plant trip: a non-finite state, a holdup ≤ 0 or a composition
-    outside [0, 1] (``info["trip"]`` says which). ``truncated`` at the horizon.
+    outside [0, 1] (``info["trip"]`` says which), or a step the integrators could not
+    complete (reward −1000, the last physical state is kept). ``truncated`` at the horizon.
 
     ## Information
 
@@ -157,7 +169,7 @@ class ColumnAEnv(gym.Env):
     * v0: initial release.
     """
 
-    metadata = {"render_modes": ["ansi", "rgb_array"], "render_fps": 4}
+    metadata: ClassVar[dict] = {"render_modes": ["ansi", "rgb_array"], "render_fps": 4}
 
     def __init__(
         self,
@@ -176,12 +188,17 @@ class ColumnAEnv(gym.Env):
         column: ColumnA | None = None,
     ) -> None:
         if backend not in BACKENDS:
-            raise RegulatoryBackendError(f"unknown backend {backend!r}; valid: {', '.join(BACKENDS)}")
+            raise RegulatoryBackendError(
+                f"unknown backend {backend!r}; valid: {', '.join(BACKENDS)}"
+            )
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
             raise InvalidInputError("render_mode", f"{render_mode!r}; valid: ansi, rgb_array")
-        if horizon_min is not None and (horizon_min <= 0 or abs(horizon_min / STEP_MIN
-                                                                 - round(horizon_min / STEP_MIN)) > 1e-9):
-            raise InvalidInputError("horizon_min", f"{horizon_min!r} must be a positive multiple of 5")
+        if horizon_min is not None and (
+            horizon_min <= 0 or abs(horizon_min / STEP_MIN - round(horizon_min / STEP_MIN)) > 1e-9
+        ):
+            raise InvalidInputError(
+                "horizon_min", f"{horizon_min!r} must be a positive multiple of 5"
+            )
         self.col = column or ColumnA()
         self.tick = tick or TickSettings()
         self.protocol = protocol
@@ -193,13 +210,17 @@ class ColumnAEnv(gym.Env):
             settings = mpc_preset(mpc) if isinstance(mpc, str) else mpc
             if not isinstance(settings, MPCSettings):
                 raise RegulatoryBackendError(
-                    f"mpc must be a preset name ({', '.join(MPC_PRESETS)}) or MPCSettings")
-            self.backend = MPCBackend(self.col.model, settings=settings, tick=self.tick,
-                                      nominal_state=self.col.nominal_state())
+                    f"mpc must be a preset name ({', '.join(MPC_PRESETS)}) or MPCSettings"
+                )
+            self.backend = MPCBackend(
+                self.col.model,
+                settings=settings,
+                tick=self.tick,
+                nominal_state=self.col.nominal_state(),
+            )
         else:
             self.backend = PIBackend(self.col.model, settings=pid, tick=self.tick)
-        self._defaults = {"op": tuple(map(float, op)), "scenario": scenario,
-                          "submetric": submetric}
+        self._defaults = {"op": tuple(map(float, op)), "scenario": scenario, "submetric": submetric}
         self._check_choice(self._defaults)  # fail at construction, not at the first reset
         self._ticks = round(STEP_MIN / self.tick.dt_min)
         self.action_space = spaces.Box(0.0, 1.0, shape=(2,), dtype=np.float32)
@@ -219,13 +240,24 @@ class ColumnAEnv(gym.Env):
         t0 = self._k * STEP_MIN
         feed = self.scenario.feed(t0)
         target = self.scenario.target(t0)
-        out = self.backend.step(self._x, requested=requested, feed=feed, n_ticks=self._ticks)
+        try:
+            out = self.backend.step(self._x, requested=requested, feed=feed, n_ticks=self._ticks)
+        except IntegrationError as exc:  # the plant left the integrable region: a trip
+            return self._tripped(f"integration failed: {exc}")
         traj = out.traj
         dt = self.tick.dt_min
-        step_iae = float(np.sum((np.abs(traj[_T["y_D"]] - target[0])
-                                 + np.abs(traj[_T["x_B"]] - target[1])) * dt))
-        iae_track = float(np.sum((np.abs(traj[_T["y_D"]] - traj[_T["sp_y_D"]])
-                                  + np.abs(traj[_T["x_B"]] - traj[_T["sp_x_B"]])) * dt))
+        step_iae = float(
+            np.sum((np.abs(traj[_T["y_D"]] - target[0]) + np.abs(traj[_T["x_B"]] - target[1])) * dt)
+        )
+        iae_track = float(
+            np.sum(
+                (
+                    np.abs(traj[_T["y_D"]] - traj[_T["sp_y_D"]])
+                    + np.abs(traj[_T["x_B"]] - traj[_T["sp_x_B"]])
+                )
+                * dt
+            )
+        )
         self._k += 1
         trip = self._trip_reason(out.x, traj)
         if trip is None:
@@ -233,10 +265,16 @@ class ColumnAEnv(gym.Env):
         self._iae_total += step_iae
         terminated = trip is not None
         truncated = (not terminated) and self._k * STEP_MIN >= self.scenario.horizon_min - 1e-9
-        info = self._step_info(traj, requested, a, clipped, feed, target, step_iae, iae_track,
-                               out.solves, trip)
-        self._last = {"LT": info["LT"], "VB": info["VB"], "D": info["D"], "B": info["B"],
-                      "sp": info["setpoint_applied"]}
+        info = self._step_info(
+            traj, requested, a, clipped, feed, target, step_iae, iae_track, out.solves, trip
+        )
+        self._last = {
+            "LT": info["LT"],
+            "VB": info["VB"],
+            "D": info["D"],
+            "B": info["B"],
+            "sp": info["setpoint_applied"],
+        }
         obs = self._obs()
         reward = -step_iae if np.isfinite(step_iae) else -1e3
         if self.render_mode is not None:
@@ -249,15 +287,17 @@ class ColumnAEnv(gym.Env):
         if options:
             unknown = set(options) - set(_RESET_KEYS)
             if unknown:
-                raise InvalidInputError("options", f"unknown keys {sorted(unknown)}; valid: "
-                                        f"{', '.join(_RESET_KEYS)}")
+                raise InvalidInputError(
+                    "options", f"unknown keys {sorted(unknown)}; valid: {', '.join(_RESET_KEYS)}"
+                )
             choice.update(options)
         choice = self._draw_random(choice)
         self._check_choice(choice)
         op = tuple(map(float, choice["op"]))
         submetric = choice["submetric"] or self._default_submetric(op)
-        self.scenario = build_scenario(choice["scenario"], op=op, protocol=self.protocol,
-                                       horizon_min=self.horizon_min_arg)
+        self.scenario = build_scenario(
+            choice["scenario"], op=op, protocol=self.protocol, horizon_min=self.horizon_min_arg
+        )
         self.op, self.submetric = op, submetric
         x0, mv0 = start_state(self.col, op, submetric)
         self._x = x0
@@ -266,14 +306,23 @@ class ColumnAEnv(gym.Env):
         feed = self.scenario.feed(0.0)
         self.backend.reset(x0=x0, mv0=mv0, setpoint=self.scenario.target(0.0), feed=feed)
         D, B = (float(v) for v in self.col.model.level_flows(x0))
-        self._last = {"LT": mv0[0], "VB": mv0[1], "D": D, "B": B,
-                      "sp": self.scenario.target(0.0)}
+        self._last = {"LT": mv0[0], "VB": mv0[1], "D": D, "B": B, "sp": self.scenario.target(0.0)}
         self._history = []
-        info = {"t_min": 0.0, "op": op, "scenario": self.scenario.name, "submetric": submetric,
-                "backend": self.backend_name, "target": self.scenario.target(0.0),
-                "next_target": self.scenario.target(0.0), "feed": feed,
-                "y_D": float(x0[IDX_YD]), "x_B": float(x0[IDX_XB]),
-                "LT": mv0[0], "VB": mv0[1], "iae_total": 0.0}
+        info = {
+            "t_min": 0.0,
+            "op": op,
+            "scenario": self.scenario.name,
+            "submetric": submetric,
+            "backend": self.backend_name,
+            "target": self.scenario.target(0.0),
+            "next_target": self.scenario.target(0.0),
+            "feed": feed,
+            "y_D": float(x0[IDX_YD]),
+            "x_B": float(x0[IDX_XB]),
+            "LT": mv0[0],
+            "VB": mv0[1],
+            "iae_total": 0.0,
+        }
         return self._obs(), info
 
     def render(self):
@@ -284,8 +333,12 @@ class ColumnAEnv(gym.Env):
             return self._render_ansi()
         from .rendering import dashboard
 
-        return dashboard(self._history, op=self.op, scenario=self.scenario.name,
-                         horizon_min=self.scenario.horizon_min)
+        return dashboard(
+            self._history,
+            op=self.op,
+            scenario=self.scenario.name,
+            horizon_min=self.scenario.horizon_min,
+        )
 
     def close(self) -> None:
         self._history = []
@@ -298,9 +351,17 @@ class ColumnAEnv(gym.Env):
         x = self._x.copy()
         x.flags.writeable = False
         rng = None if self._np_random is None else self._np_random.bit_generator.state
-        return EnvState(x=x, backend=self.backend.get_state(), step_index=self._k,
-                        scenario=self.scenario, op=self.op, submetric=self.submetric,
-                        iae_total=self._iae_total, last=dict(self._last), rng=rng)
+        return EnvState(
+            x=x,
+            backend=self.backend.get_state(),
+            step_index=self._k,
+            scenario=self.scenario,
+            op=self.op,
+            submetric=self.submetric,
+            iae_total=self._iae_total,
+            last=dict(self._last),
+            rng=rng,
+        )
 
     def set_state(self, state: EnvState) -> None:
         """Restore a snapshot taken by :meth:`get_state` (of this env or a compatible one)."""
@@ -317,13 +378,21 @@ class ColumnAEnv(gym.Env):
     def fork(self, *, hold_disturbance: bool = True) -> ColumnAEnv:
         """An independent copy at the current state; its feed is frozen when asked."""
         state = self.get_state()
-        twin = ColumnAEnv(op=self.op, scenario=self._defaults["scenario"],
-                          submetric=self._defaults["submetric"], backend=self.backend_name,
-                          mpc=getattr(self.backend, "settings", "paper_agent")
-                          if self.backend_name == "mpc" else "paper_agent",
-                          pid=self.backend.settings if self.backend_name == "pid" else None,
-                          protocol=self.protocol, horizon_min=self.horizon_min_arg,
-                          envelope=self.envelope, tick=self.tick, column=self.col)
+        twin = ColumnAEnv(
+            op=self.op,
+            scenario=self._defaults["scenario"],
+            submetric=self._defaults["submetric"],
+            backend=self.backend_name,
+            mpc=getattr(self.backend, "settings", "paper_agent")
+            if self.backend_name == "mpc"
+            else "paper_agent",
+            pid=self.backend.settings if self.backend_name == "pid" else None,
+            protocol=self.protocol,
+            horizon_min=self.horizon_min_arg,
+            envelope=self.envelope,
+            tick=self.tick,
+            column=self.col,
+        )
         twin.set_state(state)
         if hold_disturbance:
             twin.scenario = self.scenario.held(self._k * STEP_MIN)
@@ -355,8 +424,12 @@ class ColumnAEnv(gym.Env):
         op = choice["op"]
         if not (isinstance(op, str) and op == "random"):
             arr = np.asarray(op, dtype=float)
-            if arr.shape != (2,) or not np.all(np.isfinite(arr)) or arr[0] <= 0 or not (
-                    0 < arr[1] < 1):
+            if (
+                arr.shape != (2,)
+                or not np.all(np.isfinite(arr))
+                or arr[0] <= 0
+                or not (0 < arr[1] < 1)
+            ):
                 raise InvalidInputError("op", f"expected (F > 0, 0 < zF < 1), got {op!r}")
 
     def _draw_random(self, choice: dict) -> dict:
@@ -373,8 +446,22 @@ class ColumnAEnv(gym.Env):
                 out["submetric"] = "nominal"
             else:
                 out["submetric"] = ("target_acquisition", "disturbance_rejection")[
-                    int(rng.integers(2))]
+                    int(rng.integers(2))
+                ]
         return out
+
+    def _tripped(self, reason: str):
+        """A step that could not be integrated: terminate, keep the last physical state."""
+        self._k += 1
+        info = {
+            "t_min": self._k * STEP_MIN,
+            "trip": reason,
+            "iae": float("inf"),
+            "iae_tracking": float("inf"),
+            "iae_total": float("inf"),
+            "cost": 1.0,
+        }
+        return self._obs(), -1e3, True, False, info
 
     def _trip_reason(self, x: np.ndarray, traj: np.ndarray) -> str | None:
         if not (np.all(np.isfinite(x)) and np.all(np.isfinite(traj))):
@@ -390,32 +477,59 @@ class ColumnAEnv(gym.Env):
         t = self._k * STEP_MIN
         F, zF, _ = self.scenario.feed(t)
         tgt = self.scenario.target(t)
-        return np.array([
-            x[IDX_YD], x[IDX_XB], last["LT"], last["VB"], last["D"], last["B"], F, zF,
-            x[IDX_MD], x[IDX_MB], last["sp"][0], last["sp"][1], tgt[0], tgt[1],
-            t / self.scenario.horizon_min,
-        ], dtype=np.float32)
+        return np.array(
+            [
+                x[IDX_YD],
+                x[IDX_XB],
+                last["LT"],
+                last["VB"],
+                last["D"],
+                last["B"],
+                F,
+                zF,
+                x[IDX_MD],
+                x[IDX_MB],
+                last["sp"][0],
+                last["sp"][1],
+                tgt[0],
+                tgt[1],
+                t / self.scenario.horizon_min,
+            ],
+            dtype=np.float32,
+        )
 
-    def _step_info(self, traj, requested, raw, clipped, feed, target, step_iae, iae_track,
-                   solves, trip) -> dict:
+    def _step_info(
+        self, traj, requested, raw, clipped, feed, target, step_iae, iae_track, solves, trip
+    ) -> dict:
         rows = {name: traj[i] for i, name in enumerate(TRAJ_FIELDS)}
         worst = self.envelope.worst(rows)
         t_end = self._k * STEP_MIN
         t_ticks = (self._k - 1) * STEP_MIN + self.tick.dt_min * np.arange(1, traj.shape[1] + 1)
         info: dict[str, Any] = {
             "t_min": t_end,
-            "y_D": float(traj[_T["y_D"], -1]), "x_B": float(traj[_T["x_B"], -1]),
-            "LT": float(traj[_T["LT"], -1]), "VB": float(traj[_T["VB"], -1]),
-            "D": float(traj[_T["D"], -1]), "B": float(traj[_T["B"], -1]),
-            "M_D": float(traj[_T["M_D"], -1]), "M_B": float(traj[_T["M_B"], -1]),
-            "F": feed[0], "zF": feed[1], "qF": feed[2], "feed": feed,
+            "y_D": float(traj[_T["y_D"], -1]),
+            "x_B": float(traj[_T["x_B"], -1]),
+            "LT": float(traj[_T["LT"], -1]),
+            "VB": float(traj[_T["VB"], -1]),
+            "D": float(traj[_T["D"], -1]),
+            "B": float(traj[_T["B"], -1]),
+            "M_D": float(traj[_T["M_D"], -1]),
+            "M_B": float(traj[_T["M_B"], -1]),
+            "F": feed[0],
+            "zF": feed[1],
+            "qF": feed[2],
+            "feed": feed,
             "setpoint_requested": requested,
             "setpoint_applied": (float(traj[_T["sp_y_D"], -1]), float(traj[_T["sp_x_B"], -1])),
-            "target": target, "next_target": self.scenario.target(t_end),
-            "iae": step_iae, "iae_tracking": iae_track, "iae_total": self._iae_total,
+            "target": target,
+            "next_target": self.scenario.target(t_end),
+            "iae": step_iae,
+            "iae_tracking": iae_track,
+            "iae_total": self._iae_total,
             "action_clipped": bool(np.any(raw != clipped)),
             "inverted_setpoint": bool(requested[0] <= requested[1]),
-            "mpc_solves": int(solves), "trip": trip,
+            "mpc_solves": int(solves),
+            "trip": trip,
         }
         violated = 0.0
         for name, m in worst.items():
@@ -444,4 +558,3 @@ class ColumnAEnv(gym.Env):
             f"IAE so far {self._iae_total:.5f} mole fraction·min",
         ]
         return "\n".join(lines)
-

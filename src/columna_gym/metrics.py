@@ -4,11 +4,16 @@ from __future__ import annotations
 
 import numpy as np
 
-__all__ = ["iae", "settling_time", "run_kpis"]
+__all__ = ["iae", "run_kpis", "settling_time"]
 
 
-def iae(y_D: np.ndarray, x_B: np.ndarray, target_y: np.ndarray | float,
-        target_x: np.ndarray | float, dt_min: float) -> float:
+def iae(
+    y_D: np.ndarray,
+    x_B: np.ndarray,
+    target_y: np.ndarray | float,
+    target_x: np.ndarray | float,
+    dt_min: float,
+) -> float:
     """Σ_k (|y_D(t_{k+1}) − y*_k| + |x_B(t_{k+1}) − x*_k|)·Δt (mole fraction·min).
 
     ``y_D``/``x_B`` are the samples at the ends of the ticks, the targets those applied
@@ -17,8 +22,15 @@ def iae(y_D: np.ndarray, x_B: np.ndarray, target_y: np.ndarray | float,
     return float(np.sum((np.abs(y_D - target_y) + np.abs(x_B - target_x)) * dt_min))
 
 
-def settling_time(t: np.ndarray, y_D: np.ndarray, x_B: np.ndarray, *, onset_min: float = 5.0,
-                  band: float = 5e-4, window_min: float = 5.0) -> float:
+def settling_time(
+    t: np.ndarray,
+    y_D: np.ndarray,
+    x_B: np.ndarray,
+    *,
+    onset_min: float = 5.0,
+    band: float = 5e-4,
+    window_min: float = 5.0,
+) -> float:
     """Minutes after onset from which both outputs stay within ``band`` of their final
     values (mean of the last 5 % of samples) for ``window_min``; ``inf`` if never."""
     tail = int(0.95 * len(t))
@@ -33,10 +45,21 @@ def settling_time(t: np.ndarray, y_D: np.ndarray, x_B: np.ndarray, *, onset_min:
     return float("inf")
 
 
-def run_kpis(*, t: np.ndarray, y_D: np.ndarray, x_B: np.ndarray, LT: np.ndarray,
-             VB: np.ndarray, D: np.ndarray, F: np.ndarray, zF: np.ndarray,
-             sp_y: np.ndarray, sp_x: np.ndarray, onset_min: float = 5.0,
-             spec: tuple[float, float] = (0.99, 0.01)) -> dict[str, float]:
+def run_kpis(
+    *,
+    t: np.ndarray,
+    y_D: np.ndarray,
+    x_B: np.ndarray,
+    LT: np.ndarray,
+    VB: np.ndarray,
+    D: np.ndarray,
+    F: np.ndarray,
+    zF: np.ndarray,
+    sp_y: np.ndarray,
+    sp_x: np.ndarray,
+    onset_min: float = 5.0,
+    spec: tuple[float, float] = (0.99, 0.01),
+) -> dict[str, float]:
     """The reference KPI set of one run.
 
     ``t``, ``y_D``, ``x_B`` have n + 1 samples (including t0); the per-tick arrays (MVs, D,

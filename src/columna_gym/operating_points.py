@@ -219,8 +219,9 @@ class InfeasibleSubmetricError(ColumnaError):
     """Disturbance rejection was asked for at an operating point with no on-spec pre-stage."""
 
 
-def start_state(col: ColumnA, op: tuple[float, float],
-                submetric: str) -> tuple[np.ndarray, tuple[float, float]]:
+def start_state(
+    col: ColumnA, op: tuple[float, float], submetric: str
+) -> tuple[np.ndarray, tuple[float, float]]:
     """The episode's start (x0, (LT0, VB0)) for a sub-metric (SPEC §5.3).
 
     ``nominal``: Skogestad's steady state (only at (1, 0.5)); ``target_acquisition``: the
@@ -233,9 +234,12 @@ def start_state(col: ColumnA, op: tuple[float, float],
     nominal = abs(F - NOMINAL_OP[0]) < _LOOKUP_TOL and abs(zF - NOMINAL_OP[1]) < _LOOKUP_TOL
     if submetric == "nominal":
         if not nominal:
-            raise InvalidInputError("submetric", f"'nominal' is the nominal point (1, 0.5) only; "
-                                    f"at (F={F:g}, zF={zF:g}) use 'target_acquisition' or "
-                                    "'disturbance_rejection'")
+            raise InvalidInputError(
+                "submetric",
+                f"'nominal' is the nominal point (1, 0.5) only; "
+                f"at (F={F:g}, zF={zF:g}) use 'target_acquisition' or "
+                "'disturbance_rejection'",
+            )
         return col.nominal_state(), (p.L0, p.V0)
     try:
         opt = operating_point(F, zF)
@@ -249,7 +253,10 @@ def start_state(col: ColumnA, op: tuple[float, float],
     if submetric == "disturbance_rejection":
         if not opt.has_pre_stage:
             raise InfeasibleSubmetricError(
-                f"no on-spec pre-stage at (F={F:g}, zF={zF:g}): {opt.pre_stage_error}")
+                f"no on-spec pre-stage at (F={F:g}, zF={zF:g}): {opt.pre_stage_error}"
+            )
         return opt.pre_stage_state.copy(), (float(opt.LT_star), float(opt.VB_star))
-    raise InvalidInputError("submetric", f"unknown {submetric!r}; valid: nominal, "
-                            "target_acquisition, disturbance_rejection")
+    raise InvalidInputError(
+        "submetric",
+        f"unknown {submetric!r}; valid: nominal, target_acquisition, disturbance_rejection",
+    )

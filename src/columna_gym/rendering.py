@@ -16,14 +16,17 @@ def dashboard(history: list[dict], *, op, scenario: str, horizon_min: float) -> 
         from matplotlib.backends.backend_agg import FigureCanvasAgg
         from matplotlib.figure import Figure
     except ImportError as exc:  # pragma: no cover - depends on the install
-        raise ImportError("rgb_array rendering needs matplotlib: pip install "
-                          "'columna-gym[plot]'") from exc
+        raise ImportError(
+            "rgb_array rendering needs matplotlib: pip install 'columna-gym[plot]'"
+        ) from exc
     fig = Figure(figsize=(6.4, 4.8), dpi=80)
     canvas = FigureCanvasAgg(fig)
     ax1, ax2, ax3 = fig.subplots(3, 1, sharex=True)
     t = [0.0] + [h["t_min"] for h in history]
+
     def series(key):
         return [np.nan] + [h[key] for h in history]
+
     ax1.plot(t, series("y_D"), "-o", ms=2)
     ax1.axhline(0.99, color="k", lw=0.6, ls="--")
     ax1.set_ylabel("y_D")

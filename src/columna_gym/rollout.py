@@ -33,14 +33,29 @@ class EpisodeResult:
 
     def kpis(self, *, onset_min: float = 5.0) -> dict[str, float]:
         tr = self.trajectory
-        return run_kpis(t=tr["t_min"], y_D=tr["y_D"], x_B=tr["x_B"], LT=tr["LT"],
-                        VB=tr["VB"], D=tr["D"], F=tr["F"], zF=tr["zF"], sp_y=tr["sp_y_D"],
-                        sp_x=tr["sp_x_B"], onset_min=onset_min)
+        return run_kpis(
+            t=tr["t_min"],
+            y_D=tr["y_D"],
+            x_B=tr["x_B"],
+            LT=tr["LT"],
+            VB=tr["VB"],
+            D=tr["D"],
+            F=tr["F"],
+            zF=tr["zF"],
+            sp_y=tr["sp_y_D"],
+            sp_x=tr["sp_x_B"],
+            onset_min=onset_min,
+        )
 
 
-def rollout(env: gym.Env, act: Callable[[np.ndarray, dict], np.ndarray], *,
-            seed: int | None = None, options: dict | None = None,
-            on_reset: Callable[[dict], None] | None = None) -> EpisodeResult:
+def rollout(
+    env: gym.Env,
+    act: Callable[[np.ndarray, dict], np.ndarray],
+    *,
+    seed: int | None = None,
+    options: dict | None = None,
+    on_reset: Callable[[dict], None] | None = None,
+) -> EpisodeResult:
     """Reset ``env`` and step it with ``act`` until it terminates or truncates."""
     obs, info = env.reset(seed=seed, options=options)
     if on_reset is not None:
@@ -51,16 +66,33 @@ def rollout(env: gym.Env, act: Callable[[np.ndarray, dict], np.ndarray], *,
     while not (terminated or truncated):
         obs, _, terminated, truncated, info = env.step(act(obs, info))
         infos.append(info)
-    keys = [k for k in infos[0]["trajectory"] if k != "t_min"]
-    traj = {k: np.concatenate([i["trajectory"][k] for i in infos]) for k in keys}
-    traj["t_min"] = np.r_[0.0, np.concatenate([i["trajectory"]["t_min"] for i in infos])]
+    done = [i for i in infos if "trajectory" in i]  # a failed last step has none
+    if not done:
+        return EpisodeResult(
+            iae=float("inf"),
+            iae_tracking=float("inf"),
+            steps=len(infos),
+            terminated=bool(terminated),
+            truncated=bool(truncated),
+            trip=infos[-1].get("trip"),
+            trajectory={},
+            infos=infos,
+        )
+    keys = [k for k in done[0]["trajectory"] if k != "t_min"]
+    traj = {k: np.concatenate([i["trajectory"][k] for i in done]) for k in keys}
+    traj["t_min"] = np.r_[0.0, np.concatenate([i["trajectory"]["t_min"] for i in done])]
     traj["y_D"] = np.r_[start["y_D"], traj["y_D"]]
     traj["x_B"] = np.r_[start["x_B"], traj["x_B"]]
-    ticks = [len(i["trajectory"]["y_D"]) for i in infos]
-    traj["F"] = np.repeat([i["F"] for i in infos], ticks)
-    traj["zF"] = np.repeat([i["zF"] for i in infos], ticks)
+    ticks = [len(i["trajectory"]["y_D"]) for i in done]
+    traj["F"] = np.repeat([i["F"] for i in done], ticks)
+    traj["zF"] = np.repeat([i["zF"] for i in done], ticks)
     return EpisodeResult(
         iae=float(sum(i["iae"] for i in infos)),
         iae_tracking=float(sum(i["iae_tracking"] for i in infos)),
-        steps=len(infos), terminated=bool(terminated), truncated=bool(truncated),
-        trip=infos[-1].get("trip"), trajectory=traj, infos=infos)
+        steps=len(infos),
+        terminated=bool(terminated),
+        truncated=bool(truncated),
+        trip=infos[-1].get("trip"),
+        trajectory=traj,
+        infos=infos,
+    )

@@ -15,13 +15,13 @@ from typing import Literal
 from .errors import ColumnaError
 
 __all__ = [
-    "CANONICAL_ARMS",
     "AGENT_ARMS",
     "BASELINE_ARMS",
-    "SCENARIO_NAMES",
-    "SUBMETRICS",
+    "CANONICAL_ARMS",
     "PROTOCOLS",
+    "SCENARIO_NAMES",
     "SPEC",
+    "SUBMETRICS",
     "Scenario",
     "UnknownScenarioError",
     "build_scenario",
@@ -84,9 +84,17 @@ class Scenario:
         """This scenario frozen at time t: feed and target held at their values then."""
         F, zF, qF = self.feed(t_min)
         tgt = self.target(t_min)
-        return Scenario(name=f"{self.name}@held", op=(F, zF), protocol=self.protocol,
-                        horizon_min=self.horizon_min, onset_min=float("inf"),
-                        feed_post=(F, zF, qF), target_post=tgt, qF=qF, target_pre=tgt)
+        return Scenario(
+            name=f"{self.name}@held",
+            op=(F, zF),
+            protocol=self.protocol,
+            horizon_min=self.horizon_min,
+            onset_min=float("inf"),
+            feed_post=(F, zF, qF),
+            target_post=tgt,
+            qF=qF,
+            target_pre=tgt,
+        )
 
 
 def default_horizon_min(op: tuple[float, float], protocol: str) -> float:
@@ -95,9 +103,14 @@ def default_horizon_min(op: tuple[float, float], protocol: str) -> float:
     return 240.0 if (protocol == "baseline" and not nominal) else 60.0
 
 
-def build_scenario(name: str, *, op: tuple[float, float] = (1.0, 0.5),
-                   protocol: Literal["agent", "baseline"] = "agent",
-                   horizon_min: float | None = None, qF: float = 1.0) -> Scenario:
+def build_scenario(
+    name: str,
+    *,
+    op: tuple[float, float] = (1.0, 0.5),
+    protocol: Literal["agent", "baseline"] = "agent",
+    horizon_min: float | None = None,
+    qF: float = 1.0,
+) -> Scenario:
     """The arm ``name`` at ``op`` under ``protocol`` (SPEC §5.2).
 
     Feed arms step F to 1.2·F_op or 0.8·F_op. zF arms step to 1.1·zF_op / 0.9·zF_op under
@@ -106,8 +119,7 @@ def build_scenario(name: str, *, op: tuple[float, float] = (1.0, 0.5),
     if protocol not in PROTOCOLS:
         raise UnknownScenarioError(f"unknown protocol {protocol!r}; valid: {', '.join(PROTOCOLS)}")
     if name not in SCENARIO_NAMES:
-        raise UnknownScenarioError(
-            f"unknown scenario {name!r}; valid: {', '.join(SCENARIO_NAMES)}")
+        raise UnknownScenarioError(f"unknown scenario {name!r}; valid: {', '.join(SCENARIO_NAMES)}")
     F, zF = float(op[0]), float(op[1])
     horizon = default_horizon_min((F, zF), protocol) if horizon_min is None else horizon_min
     feed, target = (F, zF, qF), SPEC
@@ -124,5 +136,13 @@ def build_scenario(name: str, *, op: tuple[float, float] = (1.0, 0.5),
         feed = (F, z, qF)
     elif name == "yD_track_+0p5pct":
         target = (0.995, SPEC[1])
-    return Scenario(name=name, op=(F, zF), protocol=protocol, horizon_min=float(horizon),
-                    onset_min=ONSET_MIN, feed_post=feed, target_post=target, qF=qF)
+    return Scenario(
+        name=name,
+        op=(F, zF),
+        protocol=protocol,
+        horizon_min=float(horizon),
+        onset_min=ONSET_MIN,
+        feed_post=feed,
+        target_post=target,
+        qF=qF,
+    )

@@ -25,7 +25,7 @@ import numpy as np
 from .errors import IntegrationError
 from .model import ColumnAModel
 
-__all__ = ["IntegratorSettings", "Simulator", "jit_available"]
+__all__ = ["IntegratorSettings", "Simulator", "jit_available", "sundials_reason"]
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -54,7 +54,7 @@ def jit_available() -> bool:
 _CACHE: dict[tuple, ca.Function] = {}
 
 
-def _reason(exc: RuntimeError) -> str:
+def sundials_reason(exc: RuntimeError) -> str:
     """The SUNDIALS flag out of CasADi's multi-line error text."""
     m = re.search(r'returned "([A-Z_]+)"', str(exc))
     return m.group(1) if m else str(exc).splitlines()[-1]
@@ -145,7 +145,8 @@ class Simulator:
                 nxt = np.asarray(one(x0=x, p=dt, u=inputs[k])["xf"]).ravel()
             except RuntimeError as exc:
                 raise IntegrationError(
-                    f"CVODES failed on [{t_eval[k]:g}, {t_eval[k + 1]:g}] min: {_reason(exc)}",
+                    f"CVODES failed on [{t_eval[k]:g}, {t_eval[k + 1]:g}] min: "
+                    f"{sundials_reason(exc)}",
                     t=t_eval[k],
                     state=x,
                 ) from None

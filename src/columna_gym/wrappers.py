@@ -20,12 +20,22 @@ class NormalizedSetpointAction(gym.ActionWrapper):
             y_D ∈ [0.95, 0.999], x_B ∈ [0.001, 0.05], around the (0.99, 0.01) spec.
     """
 
-    def __init__(self, env: gym.Env, *, low: tuple[float, float] = (0.95, 0.001),
-                 high: tuple[float, float] = (0.999, 0.05)) -> None:
+    def __init__(
+        self,
+        env: gym.Env,
+        *,
+        low: tuple[float, float] = (0.95, 0.001),
+        high: tuple[float, float] = (0.999, 0.05),
+    ) -> None:
         super().__init__(env)
         lo, hi = np.asarray(low, np.float64), np.asarray(high, np.float64)
-        if lo.shape != (2,) or hi.shape != (2,) or np.any(lo >= hi) or lo.min() < 0 or (
-                hi.max() > 1):
+        if (
+            lo.shape != (2,)
+            or hi.shape != (2,)
+            or np.any(lo >= hi)
+            or lo.min() < 0
+            or (hi.max() > 1)
+        ):
             raise InvalidInputError("low/high", f"need 0 <= low < high <= 1, got {low}, {high}")
         self.low, self.high = lo, hi
         self.action_space = spaces.Box(-1.0, 1.0, shape=(2,), dtype=np.float32)

@@ -3,4 +3,4 @@
 from .base import Supervisor
 from .fixed import ConstantSetpoint, FixedSpec
 
-__all__ = ["Supervisor", "FixedSpec", "ConstantSetpoint"]
+__all__ = ["ConstantSetpoint", "FixedSpec", "Supervisor"]

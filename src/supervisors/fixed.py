@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-__all__ = ["FixedSpec", "ConstantSetpoint"]
+__all__ = ["ConstantSetpoint", "FixedSpec"]
 
 
 class FixedSpec:
@@ -29,8 +29,9 @@ class FixedSpec:
 class ConstantSetpoint:
     """Always proposes the same pair (y_D, x_B)."""
 
-    def __init__(self, setpoint: tuple[float, float] = (0.99, 0.01), *,
-                 name: str = "constant") -> None:
+    def __init__(
+        self, setpoint: tuple[float, float] = (0.99, 0.01), *, name: str = "constant"
+    ) -> None:
         self.setpoint = np.asarray(setpoint, dtype=np.float32)
         self.name = name
 

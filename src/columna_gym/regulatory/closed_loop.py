@@ -7,12 +7,14 @@ backend holds its computed MVs by setting the PI gains to zero with the MVs as t
 "hold" is the same compiled code with ``Kp = Ki = Kd = 0``.
 
 Within a tick the inputs are held (zero-order hold): D and B from the holdups at the tick's
-start, LT and VB from the loops. The plant is advanced on ``substeps``
-sub-intervals with ROS2, an L-stable linearly implicit scheme whose banded Jacobian
-factorization is written out symbolically (cheap: the Jacobian is banded when the states are
-interleaved). Being L-stable it needs no stability argument over the MV box; an explicit RK4
-is offered for speed where that matters more. ``method="cvodes"`` integrates each tick with
-CVODES instead (the reference-grade cross-check).
+start, LT and VB from the loops. The plant is advanced with classical RK4 on ``substeps``
+sub-intervals (h = 0.025 min by default), which agrees with CVODES to ~1e-6 over the whole MV
+box. RK4 is explicit, so every block carries a stability certificate: at the first tick of
+each group of ten the Gershgorin bound h·max_i Σ_j |∂f_i/∂x_j| (held inputs) must stay inside
+the half-disc of radius ``RK4_SAFE_RADIUS`` that RK4's stability region contains. Across the MV
+box at every operating point it is ≤ 2.0 (``tests/test_tick_integrator.py``); where it is not
+(a nearly drained holdup), the block is redone with CVODES (BDF, implicit) and the fall-back is
+reported. ``method="cvodes"`` uses CVODES for every tick (reference grade, ≈ 60× slower).
 """
 
 from __future__ import annotations
@@ -23,8 +25,9 @@ from typing import Literal
 import casadi as ca
 import numpy as np
 
+from ..errors import IntegrationError, NonPhysicalStateError
 from ..model import IDX_MB, IDX_MD, IDX_XB, IDX_YD, ColumnAModel
-from ..simulator import jit_available
+from ..simulator import jit_available, sundials_reason
 
 __all__ = [
     "TRAJ_FIELDS",
@@ -35,6 +38,10 @@ __all__ = [
     "loop_vector",
     "tick_block",
 ]
+
+#: RK4's stability region contains the closed left half-disc of this radius (checked in the
+#: tests); the Gershgorin certificate must stay inside it.
+RK4_SAFE_RADIUS = 2.5
 
 #: Per-tick trajectory rows returned by a block. State-derived entries are at the tick's end;
 #: flows are the ones applied during the tick; sp_* are the rate-limited setpoints (before
@@ -88,16 +95,15 @@ class TickSettings:
     Attributes:
         dt_min: tick length (min); 0.05 min = 3 s as in the reference.
         substeps: sub-intervals per tick (2 → h = 0.025 min).
-        method: ``"ros2"`` (compiled, L-stable Rosenbrock W-method: stable for any state and
-            MV, the default), ``"rk4"`` (compiled explicit, ≈ 30 % faster, stable only while
-            h·|λ| ≲ 2.8, i.e. not near a drained holdup) or ``"cvodes"`` (CVODES BDF per tick
-            at rtol 1e-8: the reference, ≈ 60× slower).
+        method: ``"rk4"`` (compiled explicit RK4 with a per-block stability certificate and a
+            CVODES fall-back, the default) or ``"cvodes"`` (CVODES BDF per tick at rtol 1e-8:
+            reference grade, ≈ 60× slower).
         jit: compile the block with the system C compiler (``"auto"``: when one exists).
     """
 
     dt_min: float = 0.05
     substeps: int = 2
-    method: Literal["ros2", "rk4", "cvodes"] = "ros2"
+    method: Literal["rk4", "cvodes"] = "rk4"
     jit: bool | Literal["auto"] = "auto"
 
 
@@ -141,74 +147,6 @@ def _clip(u, lo, hi):
     return ca.fmin(ca.fmax(u, lo), hi)
 
 
-def _interleave(n_states: int) -> tuple[list[int], list[int]]:
-    """(x_0, M_0, x_1, M_1, ...) ordering: the Jacobian is then banded (lower 2, upper 3)."""
-    n = n_states // 2
-    perm = [k for i in range(n) for k in (i, n + i)]
-    inv = [0] * n_states
-    for pos, k in enumerate(perm):
-        inv[k] = pos
-    return perm, inv
-
-
-_LOWER, _UPPER = 2, 3
-
-
-def _band_lu(A, n: int) -> dict:
-    """In-place banded LU without pivoting (A = I − γhJ is diagonally dominant here)."""
-    a = {
-        (i, j): A[i, j] for i in range(n) for j in range(max(0, i - _LOWER), min(n, i + _UPPER + 1))
-    }
-    for k in range(n):
-        for i in range(k + 1, min(n, k + _LOWER + 1)):
-            a[i, k] = a[i, k] / a[k, k]
-            for j in range(k + 1, min(n, k + _UPPER + 1)):
-                a[i, j] = a[i, j] - a[i, k] * a[k, j]
-    return a
-
-
-def _band_solve(a: dict, b, n: int):
-    y = [None] * n
-    for i in range(n):
-        acc = b[i]
-        for k in range(max(0, i - _LOWER), i):
-            acc = acc - a[i, k] * y[k]
-        y[i] = acc
-    out = [None] * n
-    for i in reversed(range(n)):
-        acc = y[i]
-        for k in range(i + 1, min(n, i + _UPPER + 1)):
-            acc = acc - a[i, k] * out[k]
-        out[i] = acc / a[i, i]
-    return ca.vertcat(*out)
-
-
-_GAMMA = 1.0 + 1.0 / np.sqrt(2.0)
-
-
-def _ros2(model: ColumnAModel, x, u, h: float, n_sub: int):
-    """ROS2 (Verwer et al. 1999), an L-stable 2-stage Rosenbrock W-method of order 2.
-
-    The Jacobian (held inputs) and its banded LU are formed once per tick and reused on
-    every sub-step; a W-method keeps its order with such an approximate Jacobian.
-    """
-    n = model.n_states
-    perm, inv = _interleave(n)
-    J = ca.Function("J", [model.X, model.U], [ca.jacobian(model.ode_open, model.X)[perm, perm]])(
-        x, u
-    )
-    hs = h / n_sub
-    lu = _band_lu(ca.SX.eye(n) - _GAMMA * hs * J, n)
-    f = model.f_open
-    for _ in range(n_sub):
-        f0 = f(x, u)[perm]
-        k1 = _band_solve(lu, ca.vertsplit(f0), n)
-        f1 = f(x + hs * k1[inv], u)[perm]
-        k2 = _band_solve(lu, ca.vertsplit(f1 - 2 * k1), n)
-        x = x + (1.5 * hs * k1 + 0.5 * hs * k2)[inv]
-    return x
-
-
 def _rk4(f, x, u, h: float, n: int):
     hs = h / n
     for _ in range(n):
@@ -220,7 +158,11 @@ def _rk4(f, x, u, h: float, n: int):
     return x
 
 
-def _build_tick(model: ColumnAModel, s: TickSettings) -> ca.Function:
+def _jac_open(model: ColumnAModel) -> ca.Function:
+    return ca.Function("jac_open", [model.X, model.U], [ca.jacobian(model.ode_open, model.X)])
+
+
+def _build_tick(model: ColumnAModel, s: TickSettings, *, with_bound: bool = False) -> ca.Function:
     dt = s.dt_min
     x = ca.SX.sym("x", model.n_states)
     z = ca.SX.sym("z", _N_Z)
@@ -252,10 +194,14 @@ def _build_tick(model: ColumnAModel, s: TickSettings) -> ca.Function:
     D, B = model.level_law(x)
     U = ca.vertcat(LT, VB, D, B, P["F"], P["zF"], P["qF"])
     # 9. one tick of the plant
-    if s.method == "rk4":
-        xn = _rk4(model.f_open, x, U, dt, s.substeps)
-    else:  # ros2, and the controller part of the cvodes path
-        xn = _ros2(model, x, U, dt, s.substeps)
+    xn = _rk4(model.f_open, x, U, dt, s.substeps)
+    # Stability certificate of the explicit step (see TickBlock): h·max_i Σ_j |∂f_i/∂x_j|
+    # bounds h·|λ| for every eigenvalue of the held-input Jacobian (Gershgorin).
+    bound = (
+        (dt / s.substeps) * ca.mmax(ca.sum2(ca.fabs(_jac_open(model)(x, U))))
+        if (with_bound)
+        else ca.SX(0.0)
+    )
     zn = ca.vertcat(v_t, v_b, e_t, e_b, lim_y, lim_x, fil_y, fil_x)
     n = model.n_states // 2
     par = model.params
@@ -280,41 +226,84 @@ def _build_tick(model: ColumnAModel, s: TickSettings) -> ca.Function:
         lim_x,
         ca.mmin(xn[n:]),
     )
-    return ca.Function("tick", [x, z, p], [xn, zn, traj], ["x", "z", "p"], ["xn", "zn", "traj"])
+    return ca.Function(
+        "tick", [x, z, p], [xn, zn, traj, bound], ["x", "z", "p"], ["xn", "zn", "traj", "bound"]
+    )
 
 
 class TickBlock:
-    """``n`` regulatory ticks in one compiled call: (x, z, p) → (x_end, z_end, traj (13, n))."""
+    """``n`` regulatory ticks in one compiled call.
+
+    ``block(x, z, p)`` → (x_end, z_end, traj (len(TRAJ_FIELDS), n)); ``fallbacks`` counts
+    the calls that failed the RK4 certificate and were redone with CVODES.
+    """
 
     def __init__(self, model: ColumnAModel, settings: TickSettings, n_ticks: int) -> None:
         self.model, self.settings, self.n_ticks = model, settings, n_ticks
-        tick = _build_tick(model, settings)
-        if settings.method == "cvodes":
-            self._tick = tick
-            self._fun = None
-            self._cvodes = self._build_cvodes(model, settings)
-            return
-        acc = tick.mapaccum("acc", n_ticks, 2)
-        ins = [ca.MX.sym("x", model.n_states), ca.MX.sym("z", _N_Z), ca.MX.sym("p", len(_P_FIELDS))]
-        xs, zs, traj = acc(ins[0], ins[1], ca.repmat(ins[2], 1, n_ticks))
-        # Return only the end state: the accumulated (82, n) history would cost more to
-        # convert than the ticks cost to compute.
+        self.fallbacks = 0
+        self.last_certificate = float("nan")
+        self._tick = _build_tick(model, settings)
+        self._cvodes = self._build_cvodes(model, settings)
+        self._fun = None
+        if settings.method == "rk4":
+            self._fun = self._compile(model, settings, n_ticks)
+            self._bind_buffers(model, n_ticks)
+
+    def _compile(self, model: ColumnAModel, settings: TickSettings, n: int) -> ca.Function:
+        g = 10 if n % 10 == 0 else 1  # certificate at the first tick of each group
+        first = _build_tick(model, settings, with_bound=True)
+        X, Z, P = (
+            ca.MX.sym("x", model.n_states),
+            ca.MX.sym("z", _N_Z),
+            ca.MX.sym("p", len(_P_FIELDS)),
+        )
+        x1, z1, tr1, bd = first(X, Z, P)
+        if g > 1:
+            rest = self._tick.mapaccum("rest", g - 1, 2)
+            xs, zs, trs, _ = rest(x1, z1, ca.repmat(P, 1, g - 1))
+            x1, z1, tr1 = xs[:, -1], zs[:, -1], ca.horzcat(tr1, trs)
+        group = ca.Function("group", [X, Z, P], [x1, z1, tr1, bd])
+        acc = group.mapaccum("acc", n // g, 2)
+        xs, zs, traj, bounds = acc(X, Z, ca.repmat(P, 1, n // g))
         use_jit = settings.jit is True or (settings.jit == "auto" and jit_available())
         opts = (
             {"jit": True, "compiler": "shell", "jit_options": {"flags": ["-O2"], "verbose": False}}
             if use_jit
             else {}
         )
-        self._fun = ca.Function("block", ins, [xs[:, -1], zs[:, -1], traj], opts)
+        # Only the end state leaves: the (82, n) history would cost more to convert than
+        # the ticks cost to compute.
+        return ca.Function("block", [X, Z, P], [xs[:, -1], zs[:, -1], traj, bounds], opts)
+
+    def _bind_buffers(self, model: ColumnAModel, n: int) -> None:
         # CasADi's buffer call path costs ~2 µs instead of ~30 µs per numpy call.
         self._buf, self._trigger = self._fun.buffer()
         nx = model.n_states
         self._in = [np.zeros(nx), np.zeros(_N_Z), np.zeros(len(_P_FIELDS))]
-        self._out = [np.zeros(nx), np.zeros(_N_Z), np.zeros((n_ticks, len(TRAJ_FIELDS)))]
+        self._out = [
+            np.zeros(nx),
+            np.zeros(_N_Z),
+            np.zeros((n, len(TRAJ_FIELDS))),
+            np.zeros(n // (10 if n % 10 == 0 else 1)),
+        ]
         for i, a in enumerate(self._in):
             self._buf.set_arg(i, memoryview(a))
         for i, a in enumerate(self._out):
             self._buf.set_res(i, memoryview(a))
+
+    def __call__(self, x: np.ndarray, z: np.ndarray, p: np.ndarray):
+        if self._fun is not None:
+            self._in[0][:] = x
+            self._in[1][:] = z
+            self._in[2][:] = p
+            self._trigger()
+            bound = self._out[3]
+            self.last_certificate = float(bound.max())
+            if np.all(np.isfinite(self._out[0])) and np.all(bound <= RK4_SAFE_RADIUS):
+                # traj is column-major (fields, n): the buffer holds it as (n, fields).
+                return self._out[0].copy(), self._out[1].copy(), self._out[2].T.copy()
+            self.fallbacks += 1
+        return self._call_cvodes(x, z, p)
 
     @staticmethod
     def _build_cvodes(model: ColumnAModel, s: TickSettings) -> ca.Function:
@@ -333,26 +322,29 @@ class TickBlock:
             },
         )
 
-    def __call__(self, x: np.ndarray, z: np.ndarray, p: np.ndarray):
-        if self._fun is not None:
-            self._in[0][:] = x
-            self._in[1][:] = z
-            self._in[2][:] = p
-            self._trigger()
-            # traj is column-major (fields, n): the buffer holds it as (n, fields).
-            return self._out[0].copy(), self._out[1].copy(), self._out[2].T.copy()
-        return self._call_cvodes(x, z, p)
-
     def _call_cvodes(self, x, z, p):
-        # The RK4 tick computes the controller; CVODES re-integrates the plant from the same U.
+        # The tick function computes the controller; CVODES integrates the plant from that U.
         rows = []
         m = self.model
-        for _ in range(self.n_ticks):
-            _, zn, traj = self._tick(x, z, p)
+        for k in range(self.n_ticks):
+            _, zn, traj, _ = self._tick(x, z, p)
             traj = np.asarray(traj).ravel()
             D, B = (float(v) for v in m.level_flows(x))
             U = [traj[2], traj[3], D, B, p[2], p[3], p[4]]
-            xn = np.asarray(self._cvodes(x0=x, p=U)["xf"]).ravel()
+            try:
+                xn = np.asarray(self._cvodes(x0=x, p=U)["xf"]).ravel()
+            except RuntimeError as exc:
+                raise IntegrationError(
+                    f"CVODES failed on tick {k} of a block: {sundials_reason(exc)}",
+                    t=k * self.settings.dt_min,
+                    state=x,
+                ) from None
+            if not np.all(np.isfinite(xn)) or xn[m.n_states // 2 :].min() <= 0.0:
+                raise NonPhysicalStateError(
+                    f"a holdup drained during tick {k} of a block",
+                    t=k * self.settings.dt_min,
+                    state=x,
+                )
             traj = self._state_rows(xn, traj)
             rows.append(traj)
             x, z = xn, np.asarray(zn).ravel()

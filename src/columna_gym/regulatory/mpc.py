@@ -87,8 +87,9 @@ class MPCSettings:
         ("eps_abs", 1e-11),
         ("eps_rel", 1e-11),
         ("max_iter", 200_000),
-        ("polish", False),
+        ("polishing", False),
         ("verbose", False),
+        ("raise_error", True),
     )
     mv_bounds: tuple[float, float] = (0.0, 10.0)
 

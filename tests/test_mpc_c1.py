@@ -1,0 +1,109 @@
+"""C1: the ``paper_c1`` linear MPC against the published tables (SPEC §4, §7.1, §7.2, §7.5)."""
+
+import numpy as np
+import pytest
+
+from columna_gym.operating_points import grid_points
+from columna_gym.regulatory import MPCSettings, RegulatoryBackendError, mpc_preset
+from conftest import fixed_spec_iaes
+
+# SPEC §7.1, nominal, 60 min, fresh MPC per scenario (the regularization sweep), arms in order
+# F+20, F−20, zF+10, zF−10, yD +0.5 % (tracked)
+C1_FRESH = {
+    1: [0.013022, 0.014202, 0.005029, 0.005534, 0.071156],
+    10: [0.026746, 0.028609, 0.005606, 0.006482, 0.090681],
+    100: [0.115715, 0.120919, 0.007595, 0.010781, 0.139607],
+    1000: [0.370967, 0.301677, 0.013045, 0.019090, 0.214508],
+}
+C1_REUSED_X1 = [0.013022, 0.020575, 0.011834, 0.005645, 0.071299]  # c1_baseline_kpis.json
+C0 = [0.331154, 0.303779, 0.018017, 0.017931, 0.165345]
+
+
+@pytest.mark.parametrize("mult", [1, 10, 100, 1000])
+def test_nominal_fresh_each_arm_within_half_percent(mult):
+    got = fixed_spec_iaes(backend="mpc", mpc=mpc_preset("paper_c1", multiplier=mult))
+    np.testing.assert_allclose(got, C1_FRESH[mult], rtol=5e-3)
+
+
+def test_nominal_reused_column_and_aggregates():
+    got = fixed_spec_iaes(backend="mpc", mpc="paper_c1_reused")
+    np.testing.assert_allclose(got, C1_REUSED_X1, rtol=5e-3)
+    assert sum(got) == pytest.approx(0.122375, rel=5e-3)
+    fresh = fixed_spec_iaes(backend="mpc", mpc="paper_c1")
+    assert sum(fresh) == pytest.approx(0.108944, rel=5e-3)
+    # C1 ×1 beats C0 on 5 of 5 arms (the linear-MPC-baseline gate); C0/C1 = 6.83
+    assert all(c1 < c0 for c1, c0 in zip(got, C0, strict=True))
+    assert sum(C0) / sum(got) == pytest.approx(6.833, rel=5e-3)
+
+
+@pytest.mark.parametrize(
+    ("mult", "ref"), [(1, 776.35), (10, 565.07), (100, 147.41), (1000, 106.04)]
+)
+def test_worst_corner_regularization_sweep(mult, ref):
+    # SPEC §7.2: (0.8, 0.45), target acquisition, 240 min, fresh MPC per scenario
+    got = fixed_spec_iaes(
+        backend="mpc",
+        mpc=mpc_preset("paper_c1", multiplier=mult),
+        op=(0.8, 0.45),
+        submetric="target_acquisition",
+    )
+    assert sum(got) == pytest.approx(ref, rel=0.02)
+
+
+def test_worst_corner_reused_probe():
+    # SPEC §7.4: ×1 reused, per-scenario 160.72, 152.23, 164.07, 141.35, 151.57; agg 769.94
+    got = fixed_spec_iaes(
+        backend="mpc", mpc="paper_c1_reused", op=(0.8, 0.45), submetric="target_acquisition"
+    )
+    np.testing.assert_allclose(got, [160.72, 152.23, 164.07, 141.35, 151.57], rtol=0.02)
+
+
+def _headline(preset: str, mult: float, submetric: str) -> float:
+    per_op = [
+        np.percentile(
+            fixed_spec_iaes(
+                backend="mpc", mpc=mpc_preset(preset, multiplier=mult), op=op, submetric=submetric
+            ),
+            95,
+        )
+        for op in grid_points(include_nominal=False)
+    ]
+    return float(np.percentile(per_op, 95))
+
+
+def test_headline_target_acquisition_comparator():
+    # SPEC §7.5: P95 over OPs of per-OP P95 over arms, c1_off_nominal_baseline.json (×1) = 162.08
+    assert _headline("paper_c1_reused", 1, "target_acquisition") == pytest.approx(162.08, rel=0.02)
+
+
+def test_headline_disturbance_rejection_comparator():
+    # SPEC §7.5: ×100 = 0.3833 (the reference skipped (0.8, 0.475); we have its pre-stage)
+    assert _headline("paper_c1_reused", 100, "disturbance_rejection") == pytest.approx(
+        0.3833, rel=0.02
+    )
+
+
+def test_collocation_map_is_radau_iia(col):
+    """The paper preset's discretization is one step of 2-stage Radau IIA; the exact hold
+    gives a legitimately different controller (+24 % / +33 % on the ×1 F arms)."""
+    from columna_gym.regulatory.mpc import discretize
+
+    x0 = col.nominal_state()
+    lin = col.linearize(x0, LT=2.70629, VB=3.20629)
+    Ad, _, _ = discretize(lin, 5.0, "collocation")
+    Z = 5.0 * lin.A
+    ev = np.linalg.eigvals(Z)
+    R = (1 + ev / 3) / (1 - 2 * ev / 3 + ev**2 / 6)
+    np.testing.assert_allclose(
+        np.sort_complex(np.linalg.eigvals(Ad)), np.sort_complex(R), rtol=1e-8, atol=1e-12
+    )
+    zoh = fixed_spec_iaes(backend="mpc", mpc=MPCSettings(discretization="zoh"))
+    assert zoh[0] / C1_FRESH[1][0] == pytest.approx(1.24, abs=0.02)
+    assert zoh[1] / C1_FRESH[1][1] == pytest.approx(1.33, abs=0.02)
+
+
+def test_bad_mpc_settings():
+    with pytest.raises(RegulatoryBackendError, match="paper_agent"):
+        mpc_preset("paper")
+    with pytest.raises(RegulatoryBackendError, match="memory"):
+        MPCSettings(memory="forever")

@@ -1,0 +1,90 @@
+"""The compiled regulatory tick: RK4 against CVODES, its stability certificate, the fall-back."""
+
+import numpy as np
+import pytest
+
+from columna_gym.operating_points import load_operating_points, operating_point
+from columna_gym.regulatory.closed_loop import (
+    RK4_SAFE_RADIUS,
+    TRAJ_FIELDS,
+    ControllerState,
+    LoopParams,
+    TickSettings,
+    loop_vector,
+    tick_block,
+)
+
+HOLD = LoopParams()
+BOX = [(0.0, 0.0), (0.0, 10.0), (10.0, 0.0), (2.0, 6.0), (4.0, 3.0), (2.7, 3.2)]
+
+
+def _hold(col, x, mv, *, method="rk4", feed=(1.0, 0.5, 1.0)):
+    blk = tick_block(col.model, TickSettings(method=method), 100)
+    z = ControllerState(v=mv, e_prev=(0, 0), limiter=(0.99, 0.01), filtered=(0.99, 0.01)).as_array()
+    out = blk(x, z, loop_vector(req=(0.99, 0.01), feed=feed, loops=HOLD, dt_min=0.05))
+    return (*out, blk)
+
+
+def test_rk4_region_contains_the_left_half_disc():
+    z = RK4_SAFE_RADIUS * np.exp(1j * np.linspace(np.pi / 2, 3 * np.pi / 2, 2001))
+    r = np.linspace(0, 1, 201)[:, None] * z[None, :]
+    R = 1 + r + r**2 / 2 + r**3 / 6 + r**4 / 24
+    assert np.abs(R).max() <= 1.0 + 1e-12
+
+
+@pytest.mark.parametrize("mv", [(0.0, 0.0), (2.0, 6.0), (4.0, 3.0), (4.0, 6.0)])
+@pytest.mark.parametrize("op", [(1.0, 0.5), (0.8, 0.45), (1.2, 0.55)])
+def test_rk4_agrees_with_cvodes_across_the_mv_box(col, op, mv):
+    x0 = operating_point(*op).natural_state
+    feed = (op[0], op[1], 1.0)
+    x_r, _, tr_r, _ = _hold(col, x0, mv, feed=feed)
+    x_c, *_ = _hold(col, x0, mv, method="cvodes", feed=feed)
+    assert np.abs(x_r - x_c).max() < 5e-6  # 5 min held at a box corner
+    assert tr_r.shape == (len(TRAJ_FIELDS), 100)
+
+
+def test_certificate_holds_over_the_mv_box_at_every_operating_point(col):
+    """From every cached start state (33) and every box corner, the Gershgorin bound on
+    h·|λ| of the first tick stays at ≈ 1.97, inside the 2.5 the region guarantees."""
+    worst = 0.0
+    for op in load_operating_points().values():
+        for x0 in filter(lambda s: s is not None, (op.natural_state, op.pre_stage_state)):
+            for mv in BOX:
+                blk = tick_block(col.model, TickSettings(), 1)
+                z = ControllerState(
+                    v=mv, e_prev=(0, 0), limiter=(0.99, 0.01), filtered=(0.99, 0.01)
+                ).as_array()
+                blk(
+                    x0,
+                    z,
+                    loop_vector(req=(0.99, 0.01), feed=(op.F, op.zF, 1.0), loops=HOLD, dt_min=0.05),
+                )
+                worst = max(worst, blk.last_certificate)
+    assert worst < 2.0
+
+
+def test_uncertified_block_falls_back_to_cvodes(col):
+    """A nearly drained reboiler (M_B = 0.03 kmol; its level loop drives B to −4.2 kmol/min
+    while it refills) has |λ| ≈ 370 /min: the certificate fails and the block is redone
+    implicitly, matching pure CVODES."""
+    x0 = col.nominal_state().copy()
+    x0[41] = 0.03
+    x_r, _, _, blk = _hold(col, x0, (2.7, 3.2))
+    before = blk.fallbacks
+    x_r, _, _, blk = _hold(col, x0, (2.7, 3.2))
+    assert blk.fallbacks == before + 1 and blk.last_certificate > RK4_SAFE_RADIUS
+    x_c, _, _, _ = _hold(col, x0, (2.7, 3.2), method="cvodes")
+    np.testing.assert_array_equal(x_r, x_c)
+
+
+def test_draining_the_condenser_is_an_integration_error_not_garbage(col):
+    """Full reflux over too little boilup (LT = 10, VB = 3 at F = 0.8) empties the drum at
+    ≈ 7.5 kmol/min, in about 0.07 min: RK4 loses its certificate, the CVODES redo stops where
+    the holdup reaches zero, and the error carries the last physical state."""
+    from columna_gym import IntegrationError, NonPhysicalStateError
+
+    x0 = operating_point(0.8, 0.45).natural_state
+    with pytest.raises(IntegrationError, match="tick") as exc:
+        _hold(col, x0, (10.0, 3.0), feed=(0.8, 0.45, 1.0))
+    assert isinstance(exc.value, NonPhysicalStateError)
+    assert 0 < exc.value.state[81] < 0.2 and exc.value.t < 0.2
