@@ -9,7 +9,9 @@ STAMP  := $(VENV)/.installed-stamp
 $(STAMP): pyproject.toml
 	$(PYTHON) -m venv $(VENV)
 	$(BIN)/pip install --quiet --upgrade pip
-	$(BIN)/pip install --quiet -e ".[dev,plot]"
+	# the CPU build of torch lies on this machine's disk; a plain "torch" pulls CUDA (GBs)
+	$(BIN)/pip install --quiet torch==2.13.0
+	$(BIN)/pip install --quiet -e ".[dev,plot,rl]"
 	touch $(STAMP)
 
 demo: $(STAMP)  ## the main job: step responses and the gain matrix

@@ -109,9 +109,73 @@ def plant_perf(*, repeat: int = 20) -> list[PerfResult]:
     return out
 
 
+def _scipy_pi_step(col: ColumnA, x0: np.ndarray, *, F: float, zF: float) -> np.ndarray:
+    """The reference code's pattern: one LSODA call per 0.05-min tick, PI in Python."""
+    from columna_gym.regulatory import C0_GAINS
+
+    f = col.model.f_open
+    p = col.params
+    (kt, kb), (tt, tb) = C0_GAINS["Kp"], C0_GAINS["Ti"]
+    v_t, v_b = p.L0, p.V0
+    x = x0.copy()
+    for k in range(100):
+        e_t, e_b = 0.99 - x[40], x[0] - 0.01
+        u_t, u_b = kt * e_t + v_t, kb * e_b + v_b
+        LT, VB = min(10.0, max(0.0, u_t)), min(10.0, max(0.0, u_b))
+        # conditional-integration anti-windup
+        if not ((u_t > 10 and e_t > 0) or (u_t < 0 and e_t < 0)):
+            v_t += kt / tt * 0.05 * e_t
+        if not ((u_b > 10 and e_b > 0) or (u_b < 0 and e_b < 0)):
+            v_b += kb / tb * 0.05 * e_b
+        D, B = 0.5 + 10 * (x[81] - 0.5), 0.5 + 10 * (x[41] - 0.5)
+        U = np.array([LT, VB, D, B, F, zF, 1.0])
+        sol = solve_ivp(lambda t, xx, U=U: np.asarray(f(xx, U)).ravel(),
+                        (0.05 * k, 0.05 * (k + 1)), x, method="LSODA", rtol=1e-8,
+                        atol=1e-10, max_step=0.05, t_eval=[0.05 * (k + 1)])
+        x = sol.y[:, -1]
+    return x
+
+
+def env_perf(*, repeat: int = 60) -> list[PerfResult]:
+    """One 5-min env step (PI and MPC backends) vs the scipy per-tick loop of the same step.
+
+    The step starts at the natural steady state at (1.2, 0.55) (off spec, nominal MVs), so the
+    PI loops work throughout it; the scipy loop runs the same PI law from the same state.
+    """
+    import gymnasium as gym
+
+    import columna_gym  # noqa: F401  (registers the env)
+    from columna_gym.operating_points import operating_point
+
+    col = ColumnA()
+    op = (1.2, 0.55)
+    x0 = operating_point(*op).natural_state
+    action = np.array([0.99, 0.01], np.float32)
+    t_base = time_call(lambda: _scipy_pi_step(col, x0, F=op[0], zF=op[1]), repeat=5, warmup=1)
+    x_base = _scipy_pi_step(col, x0, F=op[0], zF=op[1])
+    out = []
+    for backend in ("pid", "mpc"):
+        env = gym.make("columna/ColumnA-v0", backend=backend, op=op, scenario="hold",
+                       submetric="target_acquisition").unwrapped
+        env.reset(seed=0)
+        state = env.get_state()
+        times = []
+        for _ in range(repeat):
+            env.set_state(state)
+            t0 = time.perf_counter()
+            env.step(action)
+            times.append(time.perf_counter() - t0)
+        med = float(np.median(times))
+        diff = float(np.abs(env.state_vector - x_base).max()) if backend == "pid" else None
+        out.append(PerfResult(name=f"env.step 5 min, {backend} backend vs scipy loop",
+                              ours_s=med, baseline_s=t_base, max_abs_diff=diff,
+                              note=f"{1.0 / med:,.0f} steps/s"))
+    return out
+
+
 def main(argv: list[str] | None = None) -> int:
     print("columna-gym speed (median wall time; ratio = baseline / ours, same process)")
-    for r in plant_perf():
+    for r in [*plant_perf(), *env_perf()]:
         print(r.line())
     return 0
 
