@@ -129,9 +129,16 @@ def _scipy_pi_step(col: ColumnA, x0: np.ndarray, *, F: float, zF: float) -> np.n
             v_b += kb / tb * 0.05 * e_b
         D, B = 0.5 + 10 * (x[81] - 0.5), 0.5 + 10 * (x[41] - 0.5)
         U = np.array([LT, VB, D, B, F, zF, 1.0])
-        sol = solve_ivp(lambda t, xx, U=U: np.asarray(f(xx, U)).ravel(),
-                        (0.05 * k, 0.05 * (k + 1)), x, method="LSODA", rtol=1e-8,
-                        atol=1e-10, max_step=0.05, t_eval=[0.05 * (k + 1)])
+        sol = solve_ivp(
+            lambda t, xx, U=U: np.asarray(f(xx, U)).ravel(),
+            (0.05 * k, 0.05 * (k + 1)),
+            x,
+            method="LSODA",
+            rtol=1e-8,
+            atol=1e-10,
+            max_step=0.05,
+            t_eval=[0.05 * (k + 1)],
+        )
         x = sol.y[:, -1]
     return x
 
@@ -155,8 +162,13 @@ def env_perf(*, repeat: int = 60) -> list[PerfResult]:
     x_base = _scipy_pi_step(col, x0, F=op[0], zF=op[1])
     out = []
     for backend in ("pid", "mpc"):
-        env = gym.make("columna/ColumnA-v0", backend=backend, op=op, scenario="hold",
-                       submetric="target_acquisition").unwrapped
+        env = gym.make(
+            "columna/ColumnA-v0",
+            backend=backend,
+            op=op,
+            scenario="hold",
+            submetric="target_acquisition",
+        ).unwrapped
         env.reset(seed=0)
         state = env.get_state()
         times = []
@@ -167,9 +179,15 @@ def env_perf(*, repeat: int = 60) -> list[PerfResult]:
             times.append(time.perf_counter() - t0)
         med = float(np.median(times))
         diff = float(np.abs(env.state_vector - x_base).max()) if backend == "pid" else None
-        out.append(PerfResult(name=f"env.step 5 min, {backend} backend vs scipy loop",
-                              ours_s=med, baseline_s=t_base, max_abs_diff=diff,
-                              note=f"{1.0 / med:,.0f} steps/s"))
+        out.append(
+            PerfResult(
+                name=f"env.step 5 min, {backend} backend vs scipy loop",
+                ours_s=med,
+                baseline_s=t_base,
+                max_abs_diff=diff,
+                note=f"{1.0 / med:,.0f} steps/s",
+            )
+        )
     return out
 
 
