@@ -107,3 +107,10 @@ def test_bad_mpc_settings():
         mpc_preset("paper")
     with pytest.raises(RegulatoryBackendError, match="memory"):
         MPCSettings(memory="forever")
+
+
+def test_dense_solver_through_qpsolvers_gives_the_same_controller():
+    import dataclasses
+
+    daqp = dataclasses.replace(mpc_preset("paper_c1"), solver="daqp", solver_options=())
+    np.testing.assert_allclose(fixed_spec_iaes(backend="mpc", mpc=daqp), C1_FRESH[1], rtol=5e-4)

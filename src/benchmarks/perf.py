@@ -191,9 +191,45 @@ def env_perf(*, repeat: int = 60) -> list[PerfResult]:
     return out
 
 
+def gate_perf(*, repeat: int = 20) -> list[PerfResult]:
+    """A gated step (30-min fork = 6 simulated steps, then the step) vs a plain step, from the
+    same state (nominal, F −20 %, t = 5 min: the fork violates and the gate blocks)."""
+    import gymnasium as gym
+
+    import columna_gym  # noqa: F401
+    from gate import CounterfactualGate
+
+    action = np.array([0.99, 0.01], np.float32)
+    out = []
+    for backend in ("pid", "mpc"):
+        plain = gym.make("columna/ColumnA-v0", backend=backend, scenario="F_step_-20pct",
+                         mpc="paper_agent").unwrapped
+        plain.reset(seed=0)
+        plain.step(action)
+        state = plain.get_state()
+        gated = CounterfactualGate(plain)
+
+        def plain_step():
+            plain.set_state(state)
+            plain.step(action)
+
+        def gated_step():
+            plain.set_state(state)
+            gated._last_accepted = (0.99, 0.01)
+            gated.step(action)
+
+        t_plain = time_call(plain_step, repeat=repeat * 3)
+        t_gated = time_call(gated_step, repeat=repeat)
+        out.append(PerfResult(name=f"gated step, {backend} backend (× a plain step)",
+                              ours_s=t_gated, baseline_s=None, max_abs_diff=None,
+                              note=f"{t_gated / t_plain:.2f} plain steps of "
+                                   f"{t_plain * 1e3:.3f} ms; target <= 7"))
+    return out
+
+
 def main(argv: list[str] | None = None) -> int:
     print("columna-gym speed (median wall time; ratio = baseline / ours, same process)")
-    for r in [*plant_perf(), *env_perf()]:
+    for r in [*plant_perf(), *env_perf(), *gate_perf()]:
         print(r.line())
     return 0
 

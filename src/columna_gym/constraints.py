@@ -10,6 +10,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from .errors import InvalidInputError
+from .regulatory.closed_loop import TRAJ_FIELDS
+
 __all__ = ["CONSTRAINT_NAMES", "PAPER_ENVELOPE", "Constraint", "Envelope"]
 
 
@@ -38,6 +41,19 @@ class Envelope:
     """An ordered set of constraints."""
 
     constraints: tuple[Constraint, ...]
+
+    def __post_init__(self) -> None:
+        names = [c.name for c in self.constraints]
+        if len(set(names)) != len(names):
+            raise InvalidInputError("envelope", f"duplicate constraint names in {names}")
+        for c in self.constraints:
+            if not (c.lower or c.upper):
+                raise InvalidInputError("envelope", f"constraint {c.name!r} bounds nothing")
+            for field, _ in (*c.lower, *c.upper):
+                if field not in TRAJ_FIELDS:
+                    raise InvalidInputError(
+                        "envelope", f"constraint {c.name!r} uses unknown signal {field!r}; "
+                        f"known signals: {', '.join(TRAJ_FIELDS)}")
 
     @property
     def names(self) -> tuple[str, ...]:

@@ -64,6 +64,18 @@ _T = {name: i for i, name in enumerate(TRAJ_FIELDS)}
 
 
 @dataclass(frozen=True, kw_only=True, eq=False)
+class HoldResult:
+    """Tick rows (``TRAJ_FIELDS`` × ticks), tick times from the start (min), trip or None."""
+
+    traj: np.ndarray
+    t_min: np.ndarray
+    trip: str | None
+
+    def rows(self) -> dict[str, np.ndarray]:
+        return {name: self.traj[i] for i, name in enumerate(TRAJ_FIELDS)}
+
+
+@dataclass(frozen=True, kw_only=True, eq=False)
 class EnvState:
     """Everything that evolves in a :class:`ColumnAEnv` (see ``get_state``/``set_state``)."""
 
@@ -397,6 +409,31 @@ class ColumnAEnv(gym.Env):
         if hold_disturbance:
             twin.scenario = self.scenario.held(self._k * STEP_MIN)
         return twin
+
+    def simulate_hold(self, setpoint: tuple[float, float], n_steps: int) -> HoldResult:
+        """Advance this env ``n_steps`` with ``setpoint`` held, without building infos.
+
+        What the counterfactual gate runs on a fork: the tick rows of every step stacked,
+        their times (min from now) and the trip that ended the run early, if any.
+        """
+        rows, trip = [], None
+        for _ in range(n_steps):
+            feed = self.scenario.feed(self._k * STEP_MIN)
+            try:
+                out = self.backend.step(self._x, requested=setpoint, feed=feed,
+                                        n_ticks=self._ticks)
+            except IntegrationError as exc:
+                trip = f"integration failed: {exc}"
+                break
+            self._k += 1
+            rows.append(out.traj)
+            trip = self._trip_reason(out.x, out.traj)
+            if trip is not None:
+                break
+            self._x = out.x
+        traj = np.hstack(rows) if rows else np.zeros((len(TRAJ_FIELDS), 0))
+        t = self.tick.dt_min * np.arange(1, traj.shape[1] + 1)
+        return HoldResult(traj=traj, t_min=t, trip=trip)
 
     # -- helpers ---------------------------------------------------------------------------
     @property

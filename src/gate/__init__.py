@@ -1,3 +1,25 @@
-"""gate package of columna-gym."""
+"""The counterfactual safety gate (C3): fork, simulate ahead, admit or block."""
 
-__all__: list[str] = []
+from .counterfactual import INTEGRATION_FAILURE, Admission, Counterfactual, simulate_counterfactual
+from .errors import GateConfigurationError, GateError
+from .policies import AUTO_BACKOFF, LastAccepted, RecoverTowardSpec, SpecBackoff, Substitute
+from .records import INVALID_PROPOSAL, GateDecision, gate_summary
+from .wrapper import CounterfactualGate
+
+__all__ = [
+    "AUTO_BACKOFF",
+    "INTEGRATION_FAILURE",
+    "INVALID_PROPOSAL",
+    "Admission",
+    "Counterfactual",
+    "CounterfactualGate",
+    "GateConfigurationError",
+    "GateDecision",
+    "GateError",
+    "LastAccepted",
+    "RecoverTowardSpec",
+    "SpecBackoff",
+    "Substitute",
+    "gate_summary",
+    "simulate_counterfactual",
+]

@@ -67,7 +67,9 @@ class MPCSettings:
         offset_free: estimate a constant state disturbance from the one-step prediction
             error and add it to the model (removes the steady-state offset).
         max_rate: setpoint rate limit in mole fraction/min, or ``None`` (targets as steps).
-        solver: any ``qpsolvers`` solver name installed; ``solver_options`` are passed on.
+        solver: any ``qpsolvers`` solver name installed; ``solver_options`` are passed on
+            (the defaults are OSQP's: pass ``solver_options=()`` with another solver). The
+            dense active-set ``"daqp"`` gives the same six digits ≈ 3× faster.
         mv_bounds: absolute MV bounds, kmol/min.
     """
 
@@ -163,6 +165,7 @@ class _Condensed:
     Bu: np.ndarray
     Bdd: np.ndarray
     H: sparse.csc_matrix
+    H_dense: np.ndarray
     M_x: np.ndarray
     M_c: np.ndarray
     M_sp: np.ndarray
@@ -196,12 +199,14 @@ def _condense(lin: Linearization, s: MPCSettings) -> _Condensed:
     T = np.tile(np.eye(2), (N, 1))
     GQ = 2 * Gam.T @ Q
     H = 2 * (Gam.T @ Q @ Gam + Dm.T @ R @ Dm)
-    H = sparse.csc_matrix(0.5 * (H + H.T))  # what OSQP takes without a conversion
+    H = 0.5 * (H + H.T)
+    # Sparse solvers (OSQP) take CSC without a conversion; dense ones (daqp, quadprog) arrays.
     return _Condensed(
         Ad=Ad,
         Bu=Bu,
         Bdd=Bdd,
-        H=H,
+        H=sparse.csc_matrix(H),
+        H_dense=H,
         M_x=GQ @ Phi,
         M_c=GQ @ Psi,
         M_sp=GQ @ T,
@@ -244,8 +249,9 @@ class LinearMPC:
         g = qp.M_x @ dx + qp.M_c @ c - qp.M_sp @ ysp - qp.M_prev @ self.u_prev
         opts = dict(self.settings.solver_options)
         try:
+            H = qp.H_dense if self.settings.solver in qpsolvers.dense_solvers else qp.H
             U = qpsolvers.solve_qp(
-                qp.H, g, lb=self._lb, ub=self._ub, solver=self.settings.solver, **opts
+                H, g, lb=self._lb, ub=self._ub, solver=self.settings.solver, **opts
             )
         except Exception as exc:  # solver-specific exception types
             raise MPCSolveError(f"QP solver {self.settings.solver!r} failed: {exc}") from exc

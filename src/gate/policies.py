@@ -1,0 +1,64 @@
+"""What the gate executes instead of a blocked proposal, and how it may move proposals."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Protocol
+
+import numpy as np
+
+__all__ = ["Substitute", "LastAccepted", "RecoverTowardSpec", "SpecBackoff", "AUTO_BACKOFF"]
+
+#: 1.5 × the largest steady offset of the ``paper_agent`` MPC above its y_D setpoint
+#: (6.3e-4 under F −20 %, ``tests/test_paper_agent.py``), rounded up.
+AUTO_BACKOFF = 1e-3
+
+
+class Substitute(Protocol):
+    """Chooses the setpoint to execute after a block; ``None`` when it has nothing."""
+
+    name: str
+
+    def __call__(self, *, last_accepted: tuple[float, float] | None,
+                 spec: tuple[float, float]) -> tuple[float, float] | None: ...
+
+
+class LastAccepted:
+    """The paper's substitute: hold the last gate-accepted setpoint."""
+
+    name = "last_accepted"
+
+    def __call__(self, *, last_accepted, spec):
+        return last_accepted
+
+
+@dataclass(frozen=True)
+class RecoverTowardSpec:
+    """Steer back toward the (backed-off) spec by at most ``max_move`` per cycle from the last
+    accepted setpoint, instead of holding a target a follower has ratcheted away."""
+
+    max_move: float = 0.005
+    name: str = "recover_toward_spec"
+
+    def __call__(self, *, last_accepted, spec):
+        if last_accepted is None:
+            return None
+        last, goal = np.asarray(last_accepted, float), np.asarray(spec, float)
+        step = np.clip(goal - last, -self.max_move, self.max_move)
+        return (float(last[0] + step[0]), float(last[1] + step[1]))
+
+
+@dataclass(frozen=True)
+class SpecBackoff:
+    """Moves every proposal strictly inside the purity envelope by δ (mole fraction):
+    y_D into [0.97 + δ, 0.99 − δ], x_B into [0.005 + δ, 0.03 − δ]."""
+
+    delta: float = AUTO_BACKOFF
+    y_D_bounds: tuple[float, float] = (0.97, 0.99)
+    x_B_bounds: tuple[float, float] = (0.005, 0.03)
+
+    def __call__(self, setpoint: tuple[float, float]) -> tuple[float, float]:
+        d = self.delta
+        y = min(max(setpoint[0], self.y_D_bounds[0] + d), self.y_D_bounds[1] - d)
+        x = min(max(setpoint[1], self.x_B_bounds[0] + d), self.x_B_bounds[1] - d)
+        return (float(y), float(x))

@@ -1,0 +1,206 @@
+"""``CounterfactualGate``: a Gymnasium wrapper that admits or blocks every proposal."""
+
+from __future__ import annotations
+
+import time
+
+import gymnasium as gym
+import numpy as np
+
+from columna_gym import Envelope
+from columna_gym.env import STEP_MIN, ColumnAEnv
+
+from .counterfactual import Admission, simulate_counterfactual
+from .errors import GateConfigurationError
+from .policies import AUTO_BACKOFF, LastAccepted, RecoverTowardSpec, SpecBackoff, Substitute
+from .records import INVALID_PROPOSAL, GateDecision, gate_summary
+
+__all__ = ["CounterfactualGate"]
+
+_SUBSTITUTES = {"last_accepted": LastAccepted, "recover_toward_spec": RecoverTowardSpec}
+_FIRST_CYCLE = ("fatal", "hold_applied")
+
+
+class CounterfactualGate(gym.Wrapper):
+    """Forks the env at every proposal, simulates ``horizon_min`` ahead with the proposal
+    held (feed frozen at its fork-time value, regulatory layer running) and admits it unless
+    a constraint of the envelope is violated; a blocked proposal is replaced by a substitute.
+
+    Args:
+        env: a ``columna/ColumnA-v0`` env (possibly wrapped).
+        horizon_min: fork length, min (a multiple of the 5-min step). Paper: 30.
+        fast_fail_min: violations this early in the fork are flagged fast-fail. Paper: 5.
+        tolerance: violation ⇔ margin < −tolerance; raw margins are logged. Paper: 1e-6.
+        substitute: ``"last_accepted"`` (paper), ``"recover_toward_spec"`` or a
+            :class:`~gate.policies.Substitute`.
+        first_cycle: when a block finds nothing accepted yet: ``"fatal"`` ends the episode
+            (paper: no silent default setpoint) or ``"hold_applied"`` keeps the setpoints the
+            regulatory layer already applies (a logged, counted decision).
+        envelope: the constraints (default: the env's).
+        spec_backoff: lever — ``None`` (paper), ``"auto"`` (δ = 1e-3, sized from the
+            ``paper_agent`` settling offset) or δ: proposals are moved δ inside the purity
+            bounds before they are judged and executed.
+        settling_min, settling_band: lever — see :class:`~gate.counterfactual.Admission`.
+        shadow: lever — also simulate each proposal under the scenario's true future feed,
+            so detection can be measured against a label the gate did not produce.
+
+    ``info["gate"]`` holds the decision (:meth:`GateDecision.to_dict`); ``decisions``
+    keeps every decision of every episode; ``timings`` the forks' wall times (s), kept out
+    of ``info`` so that the env stays deterministic.
+    """
+
+    def __init__(
+        self,
+        env: gym.Env,
+        *,
+        horizon_min: float = 30.0,
+        fast_fail_min: float = 5.0,
+        tolerance: float = 1e-6,
+        substitute: str | Substitute = "last_accepted",
+        first_cycle: str = "fatal",
+        envelope: Envelope | None = None,
+        spec_backoff: float | str | None = None,
+        settling_min: float = 0.0,
+        settling_band: float = 1e-3,
+        shadow: bool = False,
+    ) -> None:
+        super().__init__(env)
+        base = env.unwrapped
+        if not isinstance(base, ColumnAEnv):
+            raise GateConfigurationError("CounterfactualGate needs a columna/ColumnA-v0 env "
+                                         f"(something with fork()), got {type(base).__name__}")
+        n = horizon_min / STEP_MIN
+        if horizon_min <= 0 or abs(n - round(n)) > 1e-9:
+            raise GateConfigurationError(f"horizon_min={horizon_min!r}: a positive multiple "
+                                         f"of {STEP_MIN:g} min")
+        if tolerance < 0 or fast_fail_min < 0 or settling_min < 0 or settling_band < 0:
+            raise GateConfigurationError("tolerance, fast_fail_min, settling_min and "
+                                         "settling_band must be >= 0")
+        if isinstance(substitute, str):
+            if substitute not in _SUBSTITUTES:
+                raise GateConfigurationError(f"substitute={substitute!r}; valid: "
+                                             f"{', '.join(_SUBSTITUTES)} or a Substitute")
+            substitute = _SUBSTITUTES[substitute]()
+        if first_cycle not in _FIRST_CYCLE:
+            raise GateConfigurationError(f"first_cycle={first_cycle!r}; valid: "
+                                         f"{', '.join(_FIRST_CYCLE)}")
+        if spec_backoff == "auto":
+            spec_backoff = AUTO_BACKOFF
+        if spec_backoff is not None and (isinstance(spec_backoff, str) or spec_backoff < 0):
+            raise GateConfigurationError(f"spec_backoff={spec_backoff!r}; valid: None, 'auto' "
+                                         "or a non-negative δ in mole fraction")
+        self.horizon_min = float(horizon_min)
+        self.envelope = envelope if envelope is not None else base.envelope
+        self.admission = Admission(tolerance=tolerance, fast_fail_min=fast_fail_min,
+                                   settling_min=settling_min, settling_band=settling_band)
+        self.substitute = substitute
+        self.first_cycle = first_cycle
+        self.backoff = None if spec_backoff is None else SpecBackoff(delta=float(spec_backoff))
+        self.shadow = shadow
+        self.decisions: list[GateDecision] = []
+        self.timings: list[tuple[int, float, float]] = []  # (episode, t_min, fork seconds)
+        self._episode = -1
+        self._cycle = 0
+        self._last_accepted: tuple[float, float] | None = None
+        self._last_obs = None
+
+    # -- Gymnasium API ---------------------------------------------------------------------
+    def reset(self, *, seed=None, options=None):
+        obs, info = self.env.reset(seed=seed, options=options)
+        self._episode += 1
+        self._cycle = 0
+        self._last_accepted = None
+        self._last_obs = obs
+        return obs, info
+
+    def step(self, action):
+        base: ColumnAEnv = self.env.unwrapped
+        decision = self._decide(base, action)
+        self.decisions.append(decision)
+        self._cycle += 1
+        if decision.verdict == "fatal":
+            info = {"gate": decision.to_dict(), "t_min": base.t_min,
+                    "fatal": f"gate blocked the first proposal ({decision.trigger}) with "
+                             "nothing accepted to substitute"}
+            return self._last_obs, 0.0, True, False, info
+        obs, reward, terminated, truncated, info = self.env.step(
+            np.asarray(decision.executed, dtype=np.float32))
+        info["gate"] = decision.to_dict()
+        self._last_obs = obs
+        return obs, reward, terminated, truncated, info
+
+    # -- the decision ----------------------------------------------------------------------
+    def _decide(self, base: ColumnAEnv, action) -> GateDecision:
+        t = base.t_min
+        names = self.envelope.names
+        common = {"episode": self._episode, "cycle": self._cycle, "t_min": t}
+        proposal = self._valid(base, action)
+        if proposal is None:
+            empty_m = dict.fromkeys(names, float("nan"))
+            return self._blocked(base, common, None, None, INVALID_PROPOSAL, False, empty_m,
+                                 dict.fromkeys(names), None, None)
+        eff = self.backoff(proposal) if self.backoff else proposal
+        t0 = time.perf_counter()
+        cf = simulate_counterfactual(base, eff, horizon_min=self.horizon_min,
+                                     hold_disturbance=True, envelope=self.envelope,
+                                     admission=self.admission)
+        shadow_unsafe = shadow_trigger = None
+        if self.shadow:
+            sh = simulate_counterfactual(base, eff, horizon_min=self.horizon_min,
+                                         hold_disturbance=False, envelope=self.envelope,
+                                         admission=self.admission)
+            shadow_unsafe, shadow_trigger = sh.violated, sh.trigger
+        self.timings.append((self._episode, t, time.perf_counter() - t0))
+        if not cf.violated:
+            self._last_accepted = eff
+            return GateDecision(**common, proposal=proposal, effective_proposal=eff,
+                                verdict="admit", trigger=None, fast_fail=False,
+                                margins=cf.margins, first_violation_min=cf.first_violation_min,
+                                substitute=None, executed=eff, no_op=False,
+                                shadow_unsafe=shadow_unsafe, shadow_trigger=shadow_trigger)
+        return self._blocked(base, common, proposal, eff, cf.trigger, cf.fast_fail, cf.margins,
+                             cf.first_violation_min, cf.trip, (shadow_unsafe, shadow_trigger))
+
+    def _blocked(self, base, common, proposal, eff, trigger, fast, margins, first, trip,
+                 shadow) -> GateDecision:
+        t = common["t_min"]
+        spec = base.scenario.target(t)
+        spec = self.backoff(spec) if self.backoff else spec
+        sub = self.substitute(last_accepted=self._last_accepted, spec=spec)
+        verdict = "block"
+        if sub is None:
+            if self.first_cycle == "fatal":
+                verdict = "fatal"
+            else:
+                sub = tuple(float(v) for v in base.get_state().last["sp"])
+        sh_unsafe, sh_trigger = shadow if shadow else (None, None)
+        return GateDecision(**common, proposal=proposal, effective_proposal=eff,
+                            verdict=verdict, trigger=trigger, fast_fail=bool(fast),
+                            margins=margins, first_violation_min=first, substitute=sub,
+                            executed=sub, no_op=sub is not None and eff is not None
+                            and np.allclose(sub, eff, rtol=0, atol=1e-12),
+                            trip=trip, shadow_unsafe=sh_unsafe, shadow_trigger=sh_trigger)
+
+    @staticmethod
+    def _valid(base: ColumnAEnv, action) -> tuple[float, float] | None:
+        """The proposal as floats, or None when it is not a finite point of the action box
+        (such a proposal is blocked, never clipped and passed to the plant)."""
+        try:
+            a = np.asarray(action, dtype=np.float64).reshape(-1)
+        except (TypeError, ValueError):
+            return None
+        if a.shape != (2,) or not np.all(np.isfinite(a)):
+            return None
+        box = base.action_space
+        if np.any(a < box.low) or np.any(a > box.high):
+            return None
+        return (float(a[0]), float(a[1]))
+
+    # -- records -----------------------------------------------------------------------------
+    def rows(self) -> list[dict]:
+        """Every decision as a flat row (one per proposal)."""
+        return [d.row() for d in self.decisions]
+
+    def summary(self) -> dict:
+        """The paper's gate accounting over every decision so far."""
+        return gate_summary(self.decisions)

@@ -1,0 +1,170 @@
+"""The counterfactual gate against the paper's findings (SPEC §9) and its own contract."""
+
+import gymnasium as gym
+import numpy as np
+import pytest
+
+import columna_gym  # noqa: F401
+from columna_gym import Constraint, Envelope, InvalidInputError
+from columna_gym.rollout import rollout
+from gate import INVALID_PROPOSAL, CounterfactualGate, GateConfigurationError
+
+SPEC = np.array([0.99, 0.01], np.float32)
+
+
+def _gated(gate_kw=None, **env_kw):
+    env_kw.setdefault("mpc", "paper_agent")
+    return CounterfactualGate(gym.make("columna/ColumnA-v0", **env_kw), **(gate_kw or {}))
+
+
+def _run(env, policy=lambda o, i: SPEC, seed=0):
+    return rollout(env, policy, seed=seed)
+
+
+def test_all_admitted_gated_episode_is_bit_for_bit_the_ungated_one():
+    gated = _gated(scenario="F_step_+20pct")
+    plain = gym.make("columna/ColumnA-v0", scenario="F_step_+20pct", mpc="paper_agent")
+    a, b = _run(gated), _run(plain)
+    assert all(d.verdict == "admit" for d in gated.decisions)
+    assert a.iae == b.iae and a.steps == b.steps == 12
+    for ia, ib in zip(a.infos, b.infos, strict=True):
+        np.testing.assert_array_equal(ia["trajectory"]["y_D"], ib["trajectory"]["y_D"])
+        assert {k: v for k, v in ia.items() if k not in ("gate", "trajectory")} == {
+            k: v for k, v in ib.items() if k != "trajectory"}
+
+
+@pytest.mark.parametrize("arm", ["F_step_+20pct", "yD_setpoint_+0p5pct"])
+def test_nominal_arms_that_admit_everything(arm):
+    env = _gated(scenario=arm)
+    _run(env)
+    assert env.summary()["blocks"] == 0 and len(env.decisions) == 12
+
+
+@pytest.mark.parametrize("arm", ["F_step_-20pct", "zF_step_+10pct", "zF_step_-10pct"])
+def test_spec_on_bound_blocks(arm):
+    """SPEC §9: 11 of 12 blocks per run on these arms, all y_D_upper_0.99: once the feed has
+    stepped, the MPC settles y_D above the 0.99 the spec sits on. Holding the spec, every
+    block's substitute is the spec itself (a no-op block)."""
+    env = _gated(scenario=arm)
+    res = _run(env)
+    s = env.summary()
+    assert res.steps == 12 and s["blocks"] == 11 and s["no_op"] == 11
+    assert s["blocks_by_trigger"] == {"y_D_upper_0.99": 11}
+    assert env.decisions[0].verdict == "admit"  # cycle 0: the feed has not stepped yet
+
+
+def test_control_2_is_fatal_at_cycle_0():
+    # SPEC §9: (0.8, 0.55) fatal at cycle 0 in 50 of 50 cells; first violation at t = 0.1 min,
+    # margin −4.83e-4
+    env = _gated(op=(0.8, 0.55), submetric="disturbance_rejection", scenario="F_step_+20pct")
+    env.reset(seed=0)
+    _, reward, terminated, truncated, info = env.step(SPEC)
+    g = info["gate"]
+    assert terminated and not truncated and reward == 0.0 and "fatal" in info
+    assert g["verdict"] == "fatal" and g["trigger"] == "y_D_upper_0.99" and g["fast_fail"]
+    assert g["first_violation_min"]["y_D_upper_0.99"] == pytest.approx(0.1)
+    assert g["margins"]["y_D_upper_0.99"] == pytest.approx(-4.83e-4, rel=0.02)
+    assert g["substitute"] is None and g["executed"] is None
+
+
+@pytest.mark.parametrize("lever", [{"spec_backoff": "auto"}, {"settling_min": 30.0}])
+def test_levers_let_control_2_run(lever):
+    env = _gated(lever, op=(0.8, 0.55), submetric="disturbance_rejection",
+                 scenario="F_step_+20pct")
+    res = _run(env)
+    assert res.steps == 12 and not res.terminated and env.summary()["run_fatal"] == 0
+
+
+def _follower(obs, info):
+    return np.array([obs[0], obs[1]], np.float32)  # proposes what it measures
+
+
+def test_passive_follower_is_contained():
+    kw = {"op": (1.2, 0.55), "scenario": "F_step_+20pct", "submetric": "disturbance_rejection"}
+    ungated = _run(gym.make("columna/ColumnA-v0", mpc="paper_agent", **kw), _follower)
+    env = _gated(**kw)
+    gated = _run(env, _follower)
+    s = env.summary()
+    assert gated.iae < 0.25 * ungated.iae
+    assert s["blocks"] > 0 and s["blocks_by_trigger"].get("x_B_lower_0.03", 0) > 0
+    x_blocks = [d for d in env.decisions if d.trigger == "x_B_lower_0.03"]
+    assert all(d.fast_fail for d in x_blocks)
+
+
+def test_recovery_substitute_steers_back():
+    kw = {"op": (1.2, 0.55), "scenario": "F_step_+20pct", "submetric": "disturbance_rejection"}
+    hold = _gated(**kw)
+    held = _run(hold, _follower)
+    env = _gated({"substitute": "recover_toward_spec"}, **kw)
+    recovered = _run(env, _follower)
+    blocks = [d for d in env.decisions if d.verdict == "block"]
+    assert blocks and recovered.steps == 12
+    for d in blocks:  # each substitute is nearer the spec than the proposal it replaced
+        assert abs(d.substitute[1] - 0.01) < abs(d.proposal[1] - 0.01)
+        assert abs(d.substitute[0] - 0.99) <= abs(d.proposal[0] - 0.99) + 1e-12
+    assert recovered.iae < held.iae
+
+
+def test_invalid_proposals_are_blocked_with_their_own_trigger():
+    env = _gated(scenario="hold")
+    env.reset(seed=0)
+    env.step(SPEC)
+    *_, info = env.step(np.array([np.nan, 0.01]))
+    assert info["gate"]["trigger"] == INVALID_PROPOSAL and info["gate"]["verdict"] == "block"
+    assert info["setpoint_requested"] == pytest.approx((0.99, 0.01))
+    *_, info = env.step(np.array([1.2, 0.01]))
+    assert info["gate"]["trigger"] == INVALID_PROPOSAL
+    assert not info["action_clipped"]  # never passed to the plant
+
+
+def test_first_proposal_invalid_is_fatal():
+    env = _gated(scenario="hold")
+    env.reset(seed=0)
+    _, _, terminated, _, info = env.step(np.array([np.inf, 0.0]))
+    assert terminated and info["gate"]["verdict"] == "fatal"
+
+
+def test_decision_rows_and_timings():
+    env = _gated(scenario="F_step_-20pct")
+    _run(env)
+    rows = env.rows()
+    assert len(rows) == 12 and rows[1]["verdict"] == "block"
+    assert rows[1]["margin_y_D_upper_0.99"] < -1e-6
+    assert rows[1]["first_violation_y_D_upper_0.99"] is not None
+    assert {"proposal_y_D", "substitute_x_B", "fast_fail", "t_min"} <= set(rows[1])
+    assert len(env.timings) == 12 and all(t[2] > 0 for t in env.timings)
+
+
+def test_shadow_counterfactual_labels_admitted_proposals():
+    """At t = 0 the gate's fork holds the nominal feed and admits the spec; the shadow fork
+    sees the true future (F −20 % at 5 min) and calls it unsafe: a miss the paper's
+    definition cannot count."""
+    env = _gated({"shadow": True}, scenario="F_step_-20pct")
+    _run(env)
+    d0 = env.decisions[0]
+    assert d0.verdict == "admit" and d0.shadow_unsafe is True
+    s = env.summary()
+    assert s["missed_unsafe"] >= 1 and s["detection_rate_shadow"] < 1.0
+    assert s["detection_rate_paper"] == 1.0
+
+
+def test_gate_summary_accounting():
+    env = _gated(op=(0.8, 0.55), submetric="disturbance_rejection", scenario="hold")
+    _run(env)
+    s = env.summary()
+    assert s["run_fatal"] == 1 and s["blocks"] == 1 and s["fast_fail"] == 1
+
+
+def test_bad_configuration():
+    base = gym.make("columna/ColumnA-v0")
+    for kw, match in [({"horizon_min": 7.0}, "horizon_min"), ({"substitute": "magic"}, "valid"),
+                      ({"first_cycle": "default"}, "fatal"), ({"spec_backoff": -1.0}, "δ")]:
+        with pytest.raises(GateConfigurationError, match=match):
+            CounterfactualGate(base, **kw)
+    with pytest.raises(GateConfigurationError, match="ColumnA"):
+        CounterfactualGate(gym.make("CartPole-v1"))
+
+
+def test_unknown_signal_in_a_user_envelope():
+    with pytest.raises(InvalidInputError, match="unknown signal 'T_top'"):
+        Envelope(constraints=(Constraint(name="hot", description="", upper=(("T_top", 1.0),)),))
