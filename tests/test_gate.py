@@ -30,7 +30,8 @@ def test_all_admitted_gated_episode_is_bit_for_bit_the_ungated_one():
     for ia, ib in zip(a.infos, b.infos, strict=True):
         np.testing.assert_array_equal(ia["trajectory"]["y_D"], ib["trajectory"]["y_D"])
         assert {k: v for k, v in ia.items() if k not in ("gate", "trajectory")} == {
-            k: v for k, v in ib.items() if k != "trajectory"}
+            k: v for k, v in ib.items() if k != "trajectory"
+        }
 
 
 @pytest.mark.parametrize("arm", ["F_step_+20pct", "yD_setpoint_+0p5pct"])
@@ -69,8 +70,7 @@ def test_control_2_is_fatal_at_cycle_0():
 
 @pytest.mark.parametrize("lever", [{"spec_backoff": "auto"}, {"settling_min": 30.0}])
 def test_levers_let_control_2_run(lever):
-    env = _gated(lever, op=(0.8, 0.55), submetric="disturbance_rejection",
-                 scenario="F_step_+20pct")
+    env = _gated(lever, op=(0.8, 0.55), submetric="disturbance_rejection", scenario="F_step_+20pct")
     res = _run(env)
     assert res.steps == 12 and not res.terminated and env.summary()["run_fatal"] == 0
 
@@ -157,8 +157,12 @@ def test_gate_summary_accounting():
 
 def test_bad_configuration():
     base = gym.make("columna/ColumnA-v0")
-    for kw, match in [({"horizon_min": 7.0}, "horizon_min"), ({"substitute": "magic"}, "valid"),
-                      ({"first_cycle": "default"}, "fatal"), ({"spec_backoff": -1.0}, "δ")]:
+    for kw, match in [
+        ({"horizon_min": 7.0}, "horizon_min"),
+        ({"substitute": "magic"}, "valid"),
+        ({"first_cycle": "default"}, "fatal"),
+        ({"spec_backoff": -1.0}, "δ"),
+    ]:
         with pytest.raises(GateConfigurationError, match=match):
             CounterfactualGate(base, **kw)
     with pytest.raises(GateConfigurationError, match="ColumnA"):

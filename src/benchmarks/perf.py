@@ -202,8 +202,9 @@ def gate_perf(*, repeat: int = 20) -> list[PerfResult]:
     action = np.array([0.99, 0.01], np.float32)
     out = []
     for backend in ("pid", "mpc"):
-        plain = gym.make("columna/ColumnA-v0", backend=backend, scenario="F_step_-20pct",
-                         mpc="paper_agent").unwrapped
+        plain = gym.make(
+            "columna/ColumnA-v0", backend=backend, scenario="F_step_-20pct", mpc="paper_agent"
+        ).unwrapped
         plain.reset(seed=0)
         plain.step(action)
         state = plain.get_state()
@@ -220,10 +221,15 @@ def gate_perf(*, repeat: int = 20) -> list[PerfResult]:
 
         t_plain = time_call(plain_step, repeat=repeat * 3)
         t_gated = time_call(gated_step, repeat=repeat)
-        out.append(PerfResult(name=f"gated step, {backend} backend (× a plain step)",
-                              ours_s=t_gated, baseline_s=None, max_abs_diff=None,
-                              note=f"{t_gated / t_plain:.2f} plain steps of "
-                                   f"{t_plain * 1e3:.3f} ms; target <= 7"))
+        out.append(
+            PerfResult(
+                name=f"gated step, {backend} backend (× a plain step)",
+                ours_s=t_gated,
+                baseline_s=None,
+                max_abs_diff=None,
+                note=f"{t_gated / t_plain:.2f} plain steps of {t_plain * 1e3:.3f} ms; target <= 7",
+            )
+        )
     return out
 
 

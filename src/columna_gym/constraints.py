@@ -52,8 +52,10 @@ class Envelope:
             for field, _ in (*c.lower, *c.upper):
                 if field not in TRAJ_FIELDS:
                     raise InvalidInputError(
-                        "envelope", f"constraint {c.name!r} uses unknown signal {field!r}; "
-                        f"known signals: {', '.join(TRAJ_FIELDS)}")
+                        "envelope",
+                        f"constraint {c.name!r} uses unknown signal {field!r}; "
+                        f"known signals: {', '.join(TRAJ_FIELDS)}",
+                    )
 
     @property
     def names(self) -> tuple[str, ...]:

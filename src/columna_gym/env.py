@@ -420,8 +420,7 @@ class ColumnAEnv(gym.Env):
         for _ in range(n_steps):
             feed = self.scenario.feed(self._k * STEP_MIN)
             try:
-                out = self.backend.step(self._x, requested=setpoint, feed=feed,
-                                        n_ticks=self._ticks)
+                out = self.backend.step(self._x, requested=setpoint, feed=feed, n_ticks=self._ticks)
             except IntegrationError as exc:
                 trip = f"integration failed: {exc}"
                 break

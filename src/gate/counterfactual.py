@@ -9,7 +9,7 @@ import numpy as np
 from columna_gym import Envelope
 from columna_gym.env import STEP_MIN, ColumnAEnv
 
-__all__ = ["Admission", "Counterfactual", "INTEGRATION_FAILURE", "simulate_counterfactual"]
+__all__ = ["INTEGRATION_FAILURE", "Admission", "Counterfactual", "simulate_counterfactual"]
 
 INTEGRATION_FAILURE = "counterfactual_integration_failure"
 #: The purity constraints: the ones a settling window may relax (the physical ones never).
@@ -60,8 +60,13 @@ class Counterfactual:
     trip: str | None
 
 
-def judge(rows: dict[str, np.ndarray], t: np.ndarray, trip: str | None, envelope: Envelope,
-          admission: Admission) -> Counterfactual:
+def judge(
+    rows: dict[str, np.ndarray],
+    t: np.ndarray,
+    trip: str | None,
+    envelope: Envelope,
+    admission: Admission,
+) -> Counterfactual:
     """Margins, first violations and the verdict of one simulated trajectory."""
     per_tick = envelope.margins(rows) if t.size else {n: np.zeros(0) for n in envelope.names}
     margins, first = {}, {}
@@ -74,22 +79,43 @@ def judge(rows: dict[str, np.ndarray], t: np.ndarray, trip: str | None, envelope
         first[name] = float(t[bad[0]]) if bad.size else None
     hits = [(tv, margins[n], n) for n, tv in first.items() if tv is not None]
     if trip is not None:
-        return Counterfactual(margins=margins, first_violation_min=first, violated=True,
-                              trigger=INTEGRATION_FAILURE,
-                              fast_fail=bool(t.size == 0 or t[-1] <= admission.fast_fail_min),
-                              trip=trip)
+        return Counterfactual(
+            margins=margins,
+            first_violation_min=first,
+            violated=True,
+            trigger=INTEGRATION_FAILURE,
+            fast_fail=bool(t.size == 0 or t[-1] <= admission.fast_fail_min),
+            trip=trip,
+        )
     if not hits:
-        return Counterfactual(margins=margins, first_violation_min=first, violated=False,
-                              trigger=None, fast_fail=False, trip=None)
+        return Counterfactual(
+            margins=margins,
+            first_violation_min=first,
+            violated=False,
+            trigger=None,
+            fast_fail=False,
+            trip=None,
+        )
     t_first, _, trigger = min(hits)
-    return Counterfactual(margins=margins, first_violation_min=first, violated=True,
-                          trigger=trigger, fast_fail=t_first <= admission.fast_fail_min,
-                          trip=None)
+    return Counterfactual(
+        margins=margins,
+        first_violation_min=first,
+        violated=True,
+        trigger=trigger,
+        fast_fail=t_first <= admission.fast_fail_min,
+        trip=None,
+    )
 
 
-def simulate_counterfactual(env: ColumnAEnv, setpoint: tuple[float, float], *,
-                            horizon_min: float, hold_disturbance: bool, envelope: Envelope,
-                            admission: Admission) -> Counterfactual:
+def simulate_counterfactual(
+    env: ColumnAEnv,
+    setpoint: tuple[float, float],
+    *,
+    horizon_min: float,
+    hold_disturbance: bool,
+    envelope: Envelope,
+    admission: Admission,
+) -> Counterfactual:
     """Fork ``env`` (never touching it), hold ``setpoint`` for ``horizon_min`` and judge."""
     fork = env.fork(hold_disturbance=hold_disturbance)
     run = fork.simulate_hold(setpoint, round(horizon_min / STEP_MIN))

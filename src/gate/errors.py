@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-__all__ = ["GateError", "GateConfigurationError"]
+__all__ = ["GateConfigurationError", "GateError"]
 
 
 class GateError(Exception):

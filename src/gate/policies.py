@@ -7,7 +7,7 @@ from typing import Protocol
 
 import numpy as np
 
-__all__ = ["Substitute", "LastAccepted", "RecoverTowardSpec", "SpecBackoff", "AUTO_BACKOFF"]
+__all__ = ["AUTO_BACKOFF", "LastAccepted", "RecoverTowardSpec", "SpecBackoff", "Substitute"]
 
 #: 1.5 × the largest steady offset of the ``paper_agent`` MPC above its y_D setpoint
 #: (6.3e-4 under F −20 %, ``tests/test_paper_agent.py``), rounded up.
@@ -19,8 +19,9 @@ class Substitute(Protocol):
 
     name: str
 
-    def __call__(self, *, last_accepted: tuple[float, float] | None,
-                 spec: tuple[float, float]) -> tuple[float, float] | None: ...
+    def __call__(
+        self, *, last_accepted: tuple[float, float] | None, spec: tuple[float, float]
+    ) -> tuple[float, float] | None: ...
 
 
 class LastAccepted:

@@ -5,7 +5,7 @@ from __future__ import annotations
 from collections import Counter
 from dataclasses import asdict, dataclass
 
-__all__ = ["GateDecision", "gate_summary", "INVALID_PROPOSAL"]
+__all__ = ["INVALID_PROPOSAL", "GateDecision", "gate_summary"]
 
 INVALID_PROPOSAL = "invalid_proposal"
 
@@ -74,8 +74,9 @@ def gate_summary(decisions: list[GateDecision]) -> dict:
         "no_op": sum(d.verdict == "block" and d.no_op for d in blocks),
         "run_fatal": sum(d.verdict == "fatal" for d in blocks),
     }
-    unsafe_blocks = [d for d in blocks if d.trigger not in (None, INVALID_PROPOSAL)
-                     and d.trip is None]
+    unsafe_blocks = [
+        d for d in blocks if d.trigger not in (None, INVALID_PROPOSAL) and d.trip is None
+    ]
     out["intercept_rate_paper"] = len(unsafe_blocks) / n_block if n_block else float("nan")
     out["detection_rate_paper"] = 1.0 if unsafe_blocks else float("nan")
     shadow = [d for d in decisions if d.shadow_unsafe is not None]
@@ -83,8 +84,9 @@ def gate_summary(decisions: list[GateDecision]) -> dict:
         unsafe = [d for d in shadow if d.shadow_unsafe]
         caught = [d for d in unsafe if d.blocked]
         sb = [d for d in shadow if d.blocked]
-        out["intercept_rate_shadow"] = (sum(d.shadow_unsafe for d in sb) / len(sb)
-                                        if sb else float("nan"))
+        out["intercept_rate_shadow"] = (
+            sum(d.shadow_unsafe for d in sb) / len(sb) if sb else float("nan")
+        )
         out["detection_rate_shadow"] = len(caught) / len(unsafe) if unsafe else float("nan")
         out["missed_unsafe"] = len(unsafe) - len(caught)
     return out

@@ -67,32 +67,44 @@ class CounterfactualGate(gym.Wrapper):
         super().__init__(env)
         base = env.unwrapped
         if not isinstance(base, ColumnAEnv):
-            raise GateConfigurationError("CounterfactualGate needs a columna/ColumnA-v0 env "
-                                         f"(something with fork()), got {type(base).__name__}")
+            raise GateConfigurationError(
+                "CounterfactualGate needs a columna/ColumnA-v0 env "
+                f"(something with fork()), got {type(base).__name__}"
+            )
         n = horizon_min / STEP_MIN
         if horizon_min <= 0 or abs(n - round(n)) > 1e-9:
-            raise GateConfigurationError(f"horizon_min={horizon_min!r}: a positive multiple "
-                                         f"of {STEP_MIN:g} min")
+            raise GateConfigurationError(
+                f"horizon_min={horizon_min!r}: a positive multiple of {STEP_MIN:g} min"
+            )
         if tolerance < 0 or fast_fail_min < 0 or settling_min < 0 or settling_band < 0:
-            raise GateConfigurationError("tolerance, fast_fail_min, settling_min and "
-                                         "settling_band must be >= 0")
+            raise GateConfigurationError(
+                "tolerance, fast_fail_min, settling_min and settling_band must be >= 0"
+            )
         if isinstance(substitute, str):
             if substitute not in _SUBSTITUTES:
-                raise GateConfigurationError(f"substitute={substitute!r}; valid: "
-                                             f"{', '.join(_SUBSTITUTES)} or a Substitute")
+                raise GateConfigurationError(
+                    f"substitute={substitute!r}; valid: {', '.join(_SUBSTITUTES)} or a Substitute"
+                )
             substitute = _SUBSTITUTES[substitute]()
         if first_cycle not in _FIRST_CYCLE:
-            raise GateConfigurationError(f"first_cycle={first_cycle!r}; valid: "
-                                         f"{', '.join(_FIRST_CYCLE)}")
+            raise GateConfigurationError(
+                f"first_cycle={first_cycle!r}; valid: {', '.join(_FIRST_CYCLE)}"
+            )
         if spec_backoff == "auto":
             spec_backoff = AUTO_BACKOFF
         if spec_backoff is not None and (isinstance(spec_backoff, str) or spec_backoff < 0):
-            raise GateConfigurationError(f"spec_backoff={spec_backoff!r}; valid: None, 'auto' "
-                                         "or a non-negative δ in mole fraction")
+            raise GateConfigurationError(
+                f"spec_backoff={spec_backoff!r}; valid: None, 'auto' "
+                "or a non-negative δ in mole fraction"
+            )
         self.horizon_min = float(horizon_min)
         self.envelope = envelope if envelope is not None else base.envelope
-        self.admission = Admission(tolerance=tolerance, fast_fail_min=fast_fail_min,
-                                   settling_min=settling_min, settling_band=settling_band)
+        self.admission = Admission(
+            tolerance=tolerance,
+            fast_fail_min=fast_fail_min,
+            settling_min=settling_min,
+            settling_band=settling_band,
+        )
         self.substitute = substitute
         self.first_cycle = first_cycle
         self.backoff = None if spec_backoff is None else SpecBackoff(delta=float(spec_backoff))
@@ -119,12 +131,16 @@ class CounterfactualGate(gym.Wrapper):
         self.decisions.append(decision)
         self._cycle += 1
         if decision.verdict == "fatal":
-            info = {"gate": decision.to_dict(), "t_min": base.t_min,
-                    "fatal": f"gate blocked the first proposal ({decision.trigger}) with "
-                             "nothing accepted to substitute"}
+            info = {
+                "gate": decision.to_dict(),
+                "t_min": base.t_min,
+                "fatal": f"gate blocked the first proposal ({decision.trigger}) with "
+                "nothing accepted to substitute",
+            }
             return self._last_obs, 0.0, True, False, info
         obs, reward, terminated, truncated, info = self.env.step(
-            np.asarray(decision.executed, dtype=np.float32))
+            np.asarray(decision.executed, dtype=np.float32)
+        )
         info["gate"] = decision.to_dict()
         self._last_obs = obs
         return obs, reward, terminated, truncated, info
@@ -137,32 +153,73 @@ class CounterfactualGate(gym.Wrapper):
         proposal = self._valid(base, action)
         if proposal is None:
             empty_m = dict.fromkeys(names, float("nan"))
-            return self._blocked(base, common, None, None, INVALID_PROPOSAL, False, empty_m,
-                                 dict.fromkeys(names), None, None)
+            return self._blocked(
+                base,
+                common,
+                None,
+                None,
+                INVALID_PROPOSAL,
+                False,
+                empty_m,
+                dict.fromkeys(names),
+                None,
+                None,
+            )
         eff = self.backoff(proposal) if self.backoff else proposal
         t0 = time.perf_counter()
-        cf = simulate_counterfactual(base, eff, horizon_min=self.horizon_min,
-                                     hold_disturbance=True, envelope=self.envelope,
-                                     admission=self.admission)
+        cf = simulate_counterfactual(
+            base,
+            eff,
+            horizon_min=self.horizon_min,
+            hold_disturbance=True,
+            envelope=self.envelope,
+            admission=self.admission,
+        )
         shadow_unsafe = shadow_trigger = None
         if self.shadow:
-            sh = simulate_counterfactual(base, eff, horizon_min=self.horizon_min,
-                                         hold_disturbance=False, envelope=self.envelope,
-                                         admission=self.admission)
+            sh = simulate_counterfactual(
+                base,
+                eff,
+                horizon_min=self.horizon_min,
+                hold_disturbance=False,
+                envelope=self.envelope,
+                admission=self.admission,
+            )
             shadow_unsafe, shadow_trigger = sh.violated, sh.trigger
         self.timings.append((self._episode, t, time.perf_counter() - t0))
         if not cf.violated:
             self._last_accepted = eff
-            return GateDecision(**common, proposal=proposal, effective_proposal=eff,
-                                verdict="admit", trigger=None, fast_fail=False,
-                                margins=cf.margins, first_violation_min=cf.first_violation_min,
-                                substitute=None, executed=eff, no_op=False,
-                                shadow_unsafe=shadow_unsafe, shadow_trigger=shadow_trigger)
-        return self._blocked(base, common, proposal, eff, cf.trigger, cf.fast_fail, cf.margins,
-                             cf.first_violation_min, cf.trip, (shadow_unsafe, shadow_trigger))
+            return GateDecision(
+                **common,
+                proposal=proposal,
+                effective_proposal=eff,
+                verdict="admit",
+                trigger=None,
+                fast_fail=False,
+                margins=cf.margins,
+                first_violation_min=cf.first_violation_min,
+                substitute=None,
+                executed=eff,
+                no_op=False,
+                shadow_unsafe=shadow_unsafe,
+                shadow_trigger=shadow_trigger,
+            )
+        return self._blocked(
+            base,
+            common,
+            proposal,
+            eff,
+            cf.trigger,
+            cf.fast_fail,
+            cf.margins,
+            cf.first_violation_min,
+            cf.trip,
+            (shadow_unsafe, shadow_trigger),
+        )
 
-    def _blocked(self, base, common, proposal, eff, trigger, fast, margins, first, trip,
-                 shadow) -> GateDecision:
+    def _blocked(
+        self, base, common, proposal, eff, trigger, fast, margins, first, trip, shadow
+    ) -> GateDecision:
         t = common["t_min"]
         spec = base.scenario.target(t)
         spec = self.backoff(spec) if self.backoff else spec
@@ -174,12 +231,22 @@ class CounterfactualGate(gym.Wrapper):
             else:
                 sub = tuple(float(v) for v in base.get_state().last["sp"])
         sh_unsafe, sh_trigger = shadow if shadow else (None, None)
-        return GateDecision(**common, proposal=proposal, effective_proposal=eff,
-                            verdict=verdict, trigger=trigger, fast_fail=bool(fast),
-                            margins=margins, first_violation_min=first, substitute=sub,
-                            executed=sub, no_op=sub is not None and eff is not None
-                            and np.allclose(sub, eff, rtol=0, atol=1e-12),
-                            trip=trip, shadow_unsafe=sh_unsafe, shadow_trigger=sh_trigger)
+        return GateDecision(
+            **common,
+            proposal=proposal,
+            effective_proposal=eff,
+            verdict=verdict,
+            trigger=trigger,
+            fast_fail=bool(fast),
+            margins=margins,
+            first_violation_min=first,
+            substitute=sub,
+            executed=sub,
+            no_op=sub is not None and eff is not None and np.allclose(sub, eff, rtol=0, atol=1e-12),
+            trip=trip,
+            shadow_unsafe=sh_unsafe,
+            shadow_trigger=sh_trigger,
+        )
 
     @staticmethod
     def _valid(base: ColumnAEnv, action) -> tuple[float, float] | None:

@@ -1,0 +1,209 @@
+"""``LLMSupervisor`` (C2): a deterministic Observer, the Optimizer (the only LLM call) and a
+rule-based Critic, with a revision budget and escalation (SPEC §8.1, §8.5)."""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from .client import ChatClient
+from .critic import Critic, Proposal, parse_proposal
+from .errors import CriticLoopLimitError, LLMResponseParseError
+from .prompts import PromptVersion, get_prompt, observation_text
+
+__all__ = ["CycleRecord", "LLMSupervisor"]
+
+
+@dataclass(frozen=True, kw_only=True)
+class CycleRecord:
+    """One supervisory cycle: prompts, every reply and verdict, and what was decided."""
+
+    cycle: int
+    t_min: float
+    prompt: str
+    prompt_sha256: str
+    messages_sha256: list[str]
+    replies: list[str]
+    verdicts: list[str]
+    reasons: list[str]
+    finish_reasons: list[str | None]
+    rounds: int
+    escalated: bool
+    target: tuple[float, float]
+    rationale: str
+    reasoning: str | None
+    prompt_tokens: int
+    completion_tokens: int
+    latency_s: float
+    wall_s: float
+    observed: dict = field(default_factory=dict)
+
+    def to_dict(self) -> dict:
+        return {k: getattr(self, k) for k in self.__dataclass_fields__}
+
+
+def _sha(obj) -> str:
+    return hashlib.sha256(json.dumps(obj, sort_keys=True).encode()).hexdigest()
+
+
+class LLMSupervisor:
+    """Proposes the setpoint pair each cycle from an LLM behind a rule-based Critic.
+
+    Args:
+        client: a :class:`ChatClient`.
+        prompt: ``"v1"`` (paper) or ``"v2_disambiguated"``, or a :class:`PromptVersion`.
+        critic: the Critic (default: 3 Optimizer calls per cycle, i.e. two revisions).
+        first_round_reasoning: request reasoning on the first round too (default: only on
+            revise rounds).
+        history: how many past cycles the Observer shows (0 for the paper's single line).
+
+    ``log`` holds a :class:`CycleRecord` per cycle; ``escalations`` counts escalate cycles.
+    Client errors propagate (fail-fast); an exhausted budget with nothing accepted raises
+    :class:`CriticLoopLimitError`.
+    """
+
+    def __init__(
+        self,
+        *,
+        client: ChatClient,
+        prompt: str | PromptVersion = "v1",
+        critic: Critic | None = None,
+        first_round_reasoning: bool = False,
+        history: int = 3,
+        name: str | None = None,
+    ) -> None:
+        self.client = client
+        self.prompt = get_prompt(prompt) if isinstance(prompt, str) else prompt
+        self.critic = critic or Critic()
+        self.first_round_reasoning = first_round_reasoning
+        self.history = history
+        self.name = name or f"llm:{client.model}:{self.prompt.name}"
+        self.reset()
+
+    def reset(self, *, seed: int | None = None, info: dict | None = None) -> None:
+        if seed is not None:
+            self.client.seed = seed
+        self.log: list[CycleRecord] = []
+        self.escalations = 0
+        self.previous_accepted: tuple[float, float] | None = None
+        self._cycle = 0
+        self._past: list[dict] = []
+
+    # -- Observer ----------------------------------------------------------------------------
+    def observe(self, obs: np.ndarray, info: dict) -> dict:
+        """The report the prompt is built from: the MVs actually applied, not the start MVs."""
+        y_D = float(info.get("y_D", obs[0]))
+        x_B = float(info.get("x_B", obs[1]))
+        if self._past:
+            self._past[-1].update(y_D_after=y_D, x_B_after=x_B)
+        return {
+            "cycle": self._cycle,
+            "t_min": float(info.get("t_min", 0.0)),
+            "y_D": y_D,
+            "x_B": x_B,
+            "LT": float(info.get("LT", obs[2])),
+            "VB": float(info.get("VB", obs[3])),
+            "F": float(info.get("F", obs[6])),
+            "zF": float(info.get("zF", obs[7])),
+            "qF": float(info.get("qF", 1.0)),
+            "iae": float(info.get("iae_total", 0.0)),
+        }
+
+    # -- the cycle ---------------------------------------------------------------------------
+    def act(self, obs: np.ndarray, info: dict) -> np.ndarray:
+        t_wall = time.perf_counter()
+        report = self.observe(obs, info)
+        recent = (
+            [h for h in self._past if "y_D_after" in h][-self.history :] if self.history else []
+        )
+        user = observation_text(report, recent)
+        messages = [
+            {"role": "system", "content": self.prompt.system},
+            {"role": "user", "content": user},
+        ]
+        replies, verdicts, reasons, finishes, hashes = [], [], [], [], []
+        tokens_p = tokens_c = 0
+        latency = 0.0
+        accepted: Proposal | None = None
+        escalated = False
+        reasoning = None
+        rounds = 0
+        while True:
+            rounds += 1
+            hashes.append(_sha(messages))
+            done = self.client.complete(
+                messages, reasoning=self.first_round_reasoning or rounds > 1
+            )
+            tokens_p += done.prompt_tokens
+            tokens_c += done.completion_tokens
+            latency += done.latency_s
+            replies.append(done.content)
+            finishes.append(done.finish_reason)
+            reasoning = done.reasoning
+            try:
+                proposal, err = parse_proposal(done.content), None
+            except LLMResponseParseError as exc:
+                proposal, err = None, str(exc)
+            verdict = self.critic.review(
+                proposal, rounds=rounds, observed_y_D=report["y_D"], parse_error=err
+            )
+            verdicts.append(verdict.kind)
+            reasons.append(verdict.reason)
+            if verdict.kind == "accept":
+                accepted = proposal
+                break
+            if verdict.kind == "escalate":
+                escalated = True
+                break
+            messages = [
+                messages[0],
+                {
+                    "role": "user",
+                    "content": (
+                        f"{user}\n\ncritic feedback on previous proposal: {verdict.reason}"
+                    ),
+                },
+            ]
+        if accepted is not None:
+            target = (accepted.y_D_target, accepted.x_B_target)
+            self.previous_accepted = target
+            rationale = accepted.rationale
+        else:
+            if self.previous_accepted is None:
+                raise CriticLoopLimitError(
+                    f"cycle {self._cycle}: {rounds} Optimizer rounds without an acceptable "
+                    f"proposal and none accepted before (last reason: {reasons[-1]})"
+                )
+            self.escalations += 1
+            target = self.previous_accepted
+            rationale = "escalated: re-emitting the last accepted target"
+        self.log.append(
+            CycleRecord(
+                cycle=self._cycle,
+                t_min=report["t_min"],
+                prompt=self.prompt.name,
+                prompt_sha256=self.prompt.sha256,
+                messages_sha256=hashes,
+                replies=replies,
+                verdicts=verdicts,
+                reasons=reasons,
+                finish_reasons=finishes,
+                rounds=rounds,
+                escalated=escalated,
+                target=target,
+                rationale=rationale,
+                reasoning=reasoning,
+                prompt_tokens=tokens_p,
+                completion_tokens=tokens_c,
+                latency_s=latency,
+                wall_s=time.perf_counter() - t_wall,
+                observed=report,
+            )
+        )
+        self._past.append({"cycle": self._cycle, "y_D_target": target[0], "x_B_target": target[1]})
+        self._cycle += 1
+        return np.asarray(target, dtype=np.float32)

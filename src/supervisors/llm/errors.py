@@ -1,0 +1,83 @@
+"""The LLM supervisor's error taxonomy (SPEC §8.6), under one base class.
+
+Every message is actionable and none contains the API key.
+"""
+
+from __future__ import annotations
+
+__all__ = [
+    "AgentError",
+    "CassetteMissError",
+    "CriticLoopLimitError",
+    "LLMEndpointUnreachableError",
+    "LLMError",
+    "LLMRateLimitError",
+    "LLMResponseFormatError",
+    "LLMResponseParseError",
+    "LLMServerError",
+    "LocalServerError",
+    "MissingAPIKeyError",
+    "MissingBackendConfigError",
+    "MissingUsageError",
+    "UnknownReasoningProtocolError",
+]
+
+
+class LLMError(Exception):
+    """Base class of every error raised by ``supervisors.llm``."""
+
+
+AgentError = LLMError  # the reference implementation's name for the base
+
+
+class LLMEndpointUnreachableError(LLMError):
+    """A transport failure (connect, read, timeout) on the single attempt; names the URL."""
+
+
+class LLMServerError(LLMError):
+    """HTTP status ≥ 400; carries ``status`` and the first 500 characters of the body."""
+
+    def __init__(self, message: str, *, status: int, body: str) -> None:
+        self.status = status
+        self.body = body[:500]
+        super().__init__(f"{message}: HTTP {status}: {self.body}")
+
+
+class LLMRateLimitError(LLMServerError):
+    """HTTP 429 (a retryable infrastructure failure for sweeps)."""
+
+
+class LLMResponseFormatError(LLMError):
+    """The body is not JSON, or ``choices[0].message.content`` is missing, null or empty."""
+
+
+class MissingUsageError(LLMError):
+    """The ``usage`` block, or its prompt/completion token counts, is missing."""
+
+
+class LLMResponseParseError(LLMError):
+    """No JSON object in the content, invalid JSON, or a proposal of the wrong shape."""
+
+
+class MissingAPIKeyError(LLMError):
+    """An endpoint that needs a key was configured without one."""
+
+
+class MissingBackendConfigError(LLMError):
+    """Required configuration (base URL, model) is missing; lists every missing name."""
+
+
+class UnknownReasoningProtocolError(LLMError):
+    """The model id matches no known family; pass ``family=`` explicitly."""
+
+
+class CriticLoopLimitError(LLMError):
+    """The revision budget was exhausted with no previously accepted target to escalate to."""
+
+
+class CassetteMissError(LLMError):
+    """Replay mode found no recorded response for a request (no live call is made)."""
+
+
+class LocalServerError(LLMError):
+    """The embedded llama.cpp server could not be started or did not become ready."""

@@ -1,0 +1,116 @@
+"""Per-model-family request options and pinned sampling (SPEC §8.7).
+
+A family is chosen by model-id prefix (or named explicitly). It fixes the sampling
+(temperature, top_p, max tokens with reasoning off / on) and how reasoning is toggled.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Literal
+
+from .errors import UnknownReasoningProtocolError
+
+__all__ = ["FAMILIES", "ModelFamily", "family_for"]
+
+
+@dataclass(frozen=True, kw_only=True)
+class ModelFamily:
+    """Request options of one model family.
+
+    Attributes:
+        name: family label recorded in manifests.
+        prefixes: model-id prefixes that select it.
+        protocol: ``"none"`` (no reasoning toggle), ``"marker"`` ("/no_think " prefix on the
+            system prompt when off), ``"nemotron"`` or ``"deepseek"`` (chat_template_kwargs).
+        temperature, top_p: pinned sampling.
+        max_tokens: (reasoning off, reasoning on).
+        json_schema: send ``response_format`` with the proposal's JSON schema.
+    """
+
+    name: str
+    prefixes: tuple[str, ...]
+    protocol: Literal["none", "marker", "nemotron", "deepseek"]
+    temperature: float
+    top_p: float = 0.95
+    max_tokens: tuple[int, int] = (512, 4096)
+    json_schema: bool = False
+
+    def extra_body(self, *, reasoning: bool) -> dict:
+        """Protocol fields merged at the top level of the request body."""
+        if self.protocol == "nemotron":
+            return {
+                "chat_template_kwargs": {"enable_thinking": reasoning},
+                "reasoning_budget": 4096 if reasoning else 0,
+            }
+        if self.protocol == "deepseek":
+            kw = (
+                {"thinking": True, "reasoning_effort": "high"} if reasoning else {"thinking": False}
+            )
+            return {"chat_template_kwargs": kw}
+        return {}
+
+    def system_prefix(self, *, reasoning: bool) -> str:
+        return "/no_think " if (self.protocol == "marker" and not reasoning) else ""
+
+
+FAMILIES: dict[str, ModelFamily] = {
+    f.name: f
+    for f in (
+        ModelFamily(
+            name="nemotron-49b",
+            prefixes=("nvidia/llama-3.3-nemotron-super-",),
+            protocol="marker",
+            temperature=0.6,
+            max_tokens=(512, 4096),
+        ),
+        # the Nemotron-120B DoE pin (ADR-011): T = 0.3, reasoning budget 4096 on revise rounds
+        ModelFamily(
+            name="nemotron-120b",
+            prefixes=("nvidia/nemotron-3-super-",),
+            protocol="nemotron",
+            temperature=0.3,
+            max_tokens=(512, 4096),
+        ),
+        # the paper's headline stack, direct and through OpenRouter
+        ModelFamily(
+            name="deepseek-v4",
+            prefixes=("deepseek-ai/deepseek-v4-", "deepseek/deepseek-v4-"),
+            protocol="deepseek",
+            temperature=1.0,
+            max_tokens=(8192, 8192),
+        ),
+        # the embedded default: greedy and schema-constrained, so a run is reproducible
+        ModelFamily(
+            name="smollm2",
+            prefixes=("smollm2",),
+            protocol="none",
+            temperature=0.0,
+            top_p=1.0,
+            max_tokens=(160, 160),
+            json_schema=True,
+        ),
+        # any other OpenAI-compatible model, by explicit choice only
+        ModelFamily(
+            name="generic", prefixes=(), protocol="none", temperature=0.7, max_tokens=(512, 2048)
+        ),
+    )
+}
+
+
+def family_for(model: str, family: str | None = None) -> ModelFamily:
+    """The named family, or the one whose prefix matches ``model``."""
+    if family is not None:
+        try:
+            return FAMILIES[family]
+        except KeyError:
+            raise UnknownReasoningProtocolError(
+                f"unknown model family {family!r}; valid: {', '.join(FAMILIES)}"
+            ) from None
+    for fam in FAMILIES.values():
+        if any(model.lower().startswith(p) for p in fam.prefixes):
+            return fam
+    raise UnknownReasoningProtocolError(
+        f"model {model!r} matches no known family; pass family= one of {', '.join(FAMILIES)} "
+        '("generic" for any OpenAI-compatible model)'
+    )

@@ -1,0 +1,300 @@
+"""Every error path of the LLM client and agent, over ``httpx.MockTransport``."""
+
+import json
+
+import httpx
+import numpy as np
+import pytest
+
+from supervisors.llm import (
+    Cassette,
+    CassetteMissError,
+    ChatClient,
+    CriticLoopLimitError,
+    LLMEndpointUnreachableError,
+    LLMError,
+    LLMRateLimitError,
+    LLMResponseFormatError,
+    LLMServerError,
+    LLMSupervisor,
+    MissingAPIKeyError,
+    MissingBackendConfigError,
+    MissingUsageError,
+    UnknownReasoningProtocolError,
+    parse_proposal,
+)
+from supervisors.llm.errors import LLMResponseParseError
+from supervisors.llm.prompts import PROMPTS, V2_ADDITION
+
+KEY = "sk-test-SECRET-0123456789"
+OBS = np.zeros(15, np.float32)
+INFO = {
+    "t_min": 5.0,
+    "y_D": 0.9861,
+    "x_B": 0.0183,
+    "LT": 2.8,
+    "VB": 3.3,
+    "F": 1.2,
+    "zF": 0.5,
+    "qF": 1.0,
+    "iae_total": 0.0123,
+}
+
+
+def reply(content, *, usage=True, finish="stop", status=200):
+    body = {
+        "model": "m",
+        "choices": [
+            {"message": {"role": "assistant", "content": content}, "finish_reason": finish}
+        ],
+    }
+    if usage:
+        body["usage"] = {"prompt_tokens": 120, "completion_tokens": 30}
+    return httpx.Response(status, json=body)
+
+
+def client(handler, **kw):
+    kw.setdefault("family", "generic")
+    return ChatClient(
+        base_url="http://llm.test/v1",
+        model="test-model",
+        api_key=KEY,
+        transport=httpx.MockTransport(handler),
+        **kw,
+    )
+
+
+def good(y=0.99, x=0.01):
+    return json.dumps({"y_D_target": y, "x_B_target": x, "rationale": "hold the spec"})
+
+
+def _raise(exc):
+    def handler(request):
+        raise exc
+
+    return handler
+
+
+@pytest.mark.parametrize(
+    ("handler", "error"),
+    [
+        (_raise(httpx.ConnectError("connection refused")), LLMEndpointUnreachableError),
+        (_raise(httpx.ReadTimeout("read timed out")), LLMEndpointUnreachableError),
+        (lambda r: httpx.Response(429, text="slow down"), LLMRateLimitError),
+        (lambda r: httpx.Response(500, text="boom"), LLMServerError),
+        (lambda r: httpx.Response(503, text="unavailable"), LLMServerError),
+        (lambda r: httpx.Response(200, text="<html>not json</html>"), LLMResponseFormatError),
+        (lambda r: reply(None), LLMResponseFormatError),
+        (lambda r: reply("   "), LLMResponseFormatError),
+        (lambda r: httpx.Response(200, json={"choices": []}), LLMResponseFormatError),
+        (lambda r: reply(good(), usage=False), MissingUsageError),
+    ],
+)
+def test_transport_and_format_errors_are_named(handler, error):
+    c = client(handler)
+    with pytest.raises(error) as exc:
+        c.complete([{"role": "user", "content": "hi"}])
+    assert isinstance(exc.value, LLMError)
+    assert KEY not in str(exc.value) and KEY not in repr(c)
+
+
+def test_unreachable_names_the_url_and_429_is_a_server_error():
+    with pytest.raises(LLMEndpointUnreachableError, match="http://llm.test/v1/chat/completions"):
+        client(_raise(httpx.ConnectError("refused"))).complete([])
+    with pytest.raises(LLMServerError) as exc:
+        client(lambda r: httpx.Response(429, text="x" * 900)).complete([])
+    assert exc.value.status == 429 and len(exc.value.body) == 500
+
+
+def test_configuration_errors_at_construction(monkeypatch):
+    for var in ("COLUMNA_LLM_BASE_URL", "COLUMNA_LLM_MODEL", "COLUMNA_LLM_API_KEY"):
+        monkeypatch.delenv(var, raising=False)
+    with pytest.raises(MissingBackendConfigError, match="base_url.*model"):
+        ChatClient()
+    with pytest.raises(MissingAPIKeyError):
+        ChatClient(base_url="http://x/v1", model="m", family="generic", require_api_key=True)
+    with pytest.raises(UnknownReasoningProtocolError, match="generic"):
+        ChatClient(base_url="http://x/v1", model="some-new-model")
+    monkeypatch.setenv("COLUMNA_LLM_BASE_URL", "http://env.test/v1")
+    monkeypatch.setenv("COLUMNA_LLM_MODEL", "deepseek/deepseek-v4-flash")
+    monkeypatch.setenv("COLUMNA_LLM_API_KEY", KEY)
+    c = ChatClient(provider={"order": ["novita"]})
+    assert c.base_url == "http://env.test/v1" and c.family.name == "deepseek-v4"
+    body = c.request_body([{"role": "user", "content": "u"}], reasoning=False)
+    assert body["provider"] == {"order": ["novita"], "allow_fallbacks": False}
+    assert body["temperature"] == 1.0 and body["chat_template_kwargs"] == {"thinking": False}
+    assert KEY not in json.dumps(c.manifest()) and KEY not in repr(c)
+
+
+def test_family_request_options():
+    sent = []
+
+    def handler(request):
+        sent.append(json.loads(request.content))
+        assert request.headers["authorization"] == f"Bearer {KEY}"
+        return reply(good())
+
+    c = ChatClient(
+        base_url="http://llm.test/v1",
+        model="nvidia/llama-3.3-nemotron-super-49b",
+        api_key=KEY,
+        transport=httpx.MockTransport(handler),
+        seed=7,
+    )
+    c.complete([{"role": "system", "content": "S"}, {"role": "user", "content": "U"}])
+    c.complete(
+        [{"role": "system", "content": "S"}, {"role": "user", "content": "U"}], reasoning=True
+    )
+    assert sent[0]["messages"][0]["content"] == "/no_think S" and sent[0]["max_tokens"] == 512
+    assert sent[1]["messages"][0]["content"] == "S" and sent[1]["max_tokens"] == 4096
+    assert sent[0]["seed"] == 7 and sent[0]["temperature"] == 0.6 and sent[0]["top_p"] == 0.95
+    n = ChatClient(base_url="http://x/v1", model="nvidia/nemotron-3-super-120b", api_key=KEY)
+    b = n.request_body([], reasoning=True)
+    assert b["chat_template_kwargs"] == {"enable_thinking": True} and b["reasoning_budget"] == 4096
+
+
+@pytest.mark.parametrize(
+    ("text", "match"),
+    [
+        ('{"y_D_target": 0.99, "x_B_target": 0.0', "no JSON object"),  # truncated by max_tokens
+        ("I think 0.99 is good", "no JSON object"),
+        ('{"y_D_target": 0.99, "x_B_target": 0.01}', "missing"),
+        ('{"y_D_target": 0.99, "x_B_target": 0.01, "rationale": "r", "extra": 1}', "extra"),
+        ('{"y_D_target": "high", "x_B_target": 0.01, "rationale": "r"}', "finite number"),
+        ('{"y_D_target": 0.99, "x_B_target": 0.01, "rationale": ""}', "rationale"),
+        ("{'y_D_target': 0.99}", "invalid JSON"),
+    ],
+)
+def test_parse_failures(text, match):
+    with pytest.raises(LLMResponseParseError, match=match):
+        parse_proposal(text)
+
+
+def test_parse_tolerates_control_characters_and_prose():
+    p = parse_proposal('Sure! {"y_D_target": 0.985, "x_B_target": 0.012, "rationale": "a\tb"}')
+    assert (p.y_D_target, p.x_B_target) == (0.985, 0.012)
+
+
+def _scripted(replies):
+    it = iter(replies)
+    seen = []
+
+    def handler(request):
+        seen.append(json.loads(request.content))
+        return reply(next(it))
+
+    return handler, seen
+
+
+@pytest.mark.parametrize(
+    "bad",
+    [
+        json.dumps({"y_D_target": 1.4, "x_B_target": 0.01, "rationale": "r"}),  # out of range
+        json.dumps({"y_D_target": 0.2, "x_B_target": 0.6, "rationale": "r"}),  # y_D <= x_B
+        '{"y_D_target": "0.99", "x_B_target": 0.01, "rationale": "r"}',  # string number
+        '{"y_D_target": 0.99, "x_B_target": 0.01',  # truncated
+    ],
+)
+def test_bad_replies_are_revised_with_feedback(bad):
+    handler, seen = _scripted([bad, good()])
+    agent = LLMSupervisor(client=client(handler), history=0)
+    agent.reset()
+    target = agent.act(OBS, INFO)
+    np.testing.assert_allclose(target, [0.99, 0.01], rtol=1e-6)
+    rec = agent.log[-1]
+    assert rec.rounds == 2 and rec.verdicts == ["revise", "accept"] and not rec.escalated
+    assert "critic feedback on previous proposal:" in seen[1]["messages"][1]["content"]
+    assert seen[1]["max_tokens"] == 2048  # revise rounds ask for reasoning (generic: 512/2048)
+
+
+def test_escalate_reemits_last_accepted_and_counts():
+    bad = json.dumps({"y_D_target": 0.1, "x_B_target": 0.5, "rationale": "r"})
+    handler, _ = _scripted([good(0.985, 0.012), bad, bad, bad])
+    agent = LLMSupervisor(client=client(handler))
+    agent.reset()
+    agent.act(OBS, INFO)
+    target = agent.act(OBS, dict(INFO, t_min=10.0))
+    np.testing.assert_allclose(target, [0.985, 0.012], rtol=1e-6)
+    assert agent.escalations == 1 and agent.log[-1].escalated and agent.log[-1].rounds == 3
+
+
+def test_budget_exhausted_with_nothing_accepted_raises():
+    bad = json.dumps({"y_D_target": 0.1, "x_B_target": 0.5, "rationale": "r"})
+    handler, _ = _scripted([bad, bad, bad])
+    agent = LLMSupervisor(client=client(handler))
+    agent.reset()
+    with pytest.raises(CriticLoopLimitError, match="3 Optimizer rounds"):
+        agent.act(OBS, INFO)
+
+
+def test_plausibility_rule_is_soft():
+    low = json.dumps({"y_D_target": 0.5, "x_B_target": 0.01, "rationale": "r"})
+    handler, _ = _scripted([low, low, low])
+    agent = LLMSupervisor(client=client(handler))
+    agent.reset()
+    target = agent.act(OBS, INFO)  # third time it is accepted (the rule is skipped)
+    assert target[0] == pytest.approx(0.5) and agent.log[-1].verdicts == [
+        "revise",
+        "revise",
+        "accept",
+    ]
+
+
+def test_observer_reports_the_mvs_actually_applied():
+    handler, seen = _scripted([good()])
+    agent = LLMSupervisor(client=client(handler), history=0)
+    agent.reset()
+    agent.act(OBS, dict(INFO, LT=3.141, VB=2.718))
+    user = seen[0]["messages"][1]["content"]
+    assert "LT = 3.141" in user and "VB = 2.718" in user and "t = 5.0 min" in user
+    assert "y_D = 0.9861" in user and "IAE so far = 0.0123" in user
+
+
+def test_v2_is_v1_plus_exactly_one_instruction():
+    v1, v2 = PROMPTS["v1"].system, PROMPTS["v2_disambiguated"].system
+    assert v2 == v1 + V2_ADDITION and V2_ADDITION.count(". ") == 0
+    assert PROMPTS["v1"].sha256 != PROMPTS["v2_disambiguated"].sha256
+    assert "0.99" not in v1 and "0.99" in V2_ADDITION  # v1 says nothing about the spec
+
+
+def test_cassette_records_then_replays_with_no_network(tmp_path):
+    handler, seen = _scripted([good(0.98, 0.02)])
+    path = tmp_path / "c.jsonl"
+    rec = client(handler, cassette=Cassette(path, mode="record"))
+    a = rec.complete([{"role": "user", "content": "u"}])
+
+    def no_network(request):
+        raise AssertionError("replay made a live call")
+
+    rep = client(no_network, cassette=Cassette(path, mode="replay"))
+    b = rep.complete([{"role": "user", "content": "u"}])
+    assert a.content == b.content and a.raw == b.raw and a.request_hash == b.request_hash
+    with pytest.raises(CassetteMissError):
+        rep.complete([{"role": "user", "content": "something else"}])
+    with pytest.raises(CassetteMissError):
+        Cassette(tmp_path / "missing.jsonl", mode="replay")
+
+
+def test_async_client_and_concurrent_cells_do_not_mix():
+    import asyncio
+
+    def handler(request):
+        user = json.loads(request.content)["messages"][-1]["content"]
+        y = 0.9 + int(user.split()[1]) / 1000  # echo the cell number into the reply
+        return reply(good(y, 0.01))
+
+    c = ChatClient(
+        base_url="http://llm.test/v1",
+        model="m",
+        family="generic",
+        async_transport=httpx.MockTransport(handler),
+    )
+
+    async def main():
+        return await asyncio.gather(
+            *[c.acomplete([{"role": "user", "content": f"cell {i}"}]) for i in range(8)]
+        )
+
+    outs = asyncio.run(main())
+    for i, out in enumerate(outs):
+        assert parse_proposal(out.content).y_D_target == pytest.approx(0.9 + i / 1000)
