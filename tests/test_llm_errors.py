@@ -99,7 +99,7 @@ def test_transport_and_format_errors_are_named(handler, error):
 
 
 def test_unreachable_names_the_url_and_429_is_a_server_error():
-    with pytest.raises(LLMEndpointUnreachableError, match="http://llm.test/v1/chat/completions"):
+    with pytest.raises(LLMEndpointUnreachableError, match=r"http://llm\.test/v1/chat/completions"):
         client(_raise(httpx.ConnectError("refused"))).complete([])
     with pytest.raises(LLMServerError) as exc:
         client(lambda r: httpx.Response(429, text="x" * 900)).complete([])
@@ -109,7 +109,7 @@ def test_unreachable_names_the_url_and_429_is_a_server_error():
 def test_configuration_errors_at_construction(monkeypatch):
     for var in ("COLUMNA_LLM_BASE_URL", "COLUMNA_LLM_MODEL", "COLUMNA_LLM_API_KEY"):
         monkeypatch.delenv(var, raising=False)
-    with pytest.raises(MissingBackendConfigError, match="base_url.*model"):
+    with pytest.raises(MissingBackendConfigError, match=r"base_url.*model"):
         ChatClient()
     with pytest.raises(MissingAPIKeyError):
         ChatClient(base_url="http://x/v1", model="m", family="generic", require_api_key=True)
@@ -258,7 +258,7 @@ def test_v2_is_v1_plus_exactly_one_instruction():
 
 
 def test_cassette_records_then_replays_with_no_network(tmp_path):
-    handler, seen = _scripted([good(0.98, 0.02)])
+    handler, _ = _scripted([good(0.98, 0.02)])
     path = tmp_path / "c.jsonl"
     rec = client(handler, cassette=Cassette(path, mode="record"))
     a = rec.complete([{"role": "user", "content": "u"}])

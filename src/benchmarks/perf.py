@@ -210,13 +210,13 @@ def gate_perf(*, repeat: int = 20) -> list[PerfResult]:
         state = plain.get_state()
         gated = CounterfactualGate(plain)
 
-        def plain_step():
+        def plain_step(plain=plain, state=state):
             plain.set_state(state)
             plain.step(action)
 
-        def gated_step():
+        def gated_step(plain=plain, state=state, gated=gated):
             plain.set_state(state)
-            gated._last_accepted = (0.99, 0.01)
+            gated._last_accepted = (0.99, 0.01)  # as after an admitted first cycle
             gated.step(action)
 
         t_plain = time_call(plain_step, repeat=repeat * 3)
