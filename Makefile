@@ -3,6 +3,7 @@ PYTHON ?= python3
 VENV   ?= .venv
 BIN    := $(VENV)/bin
 STAMP  := $(VENV)/.installed-stamp
+LLAMA_CMAKE_ARGS := -DGGML_NATIVE=OFF -DGGML_AVX512=OFF -DGGML_AMX_INT8=OFF -DGGML_AMX_TILE=OFF
 
 .PHONY: demo test lint perf clean
 
@@ -11,7 +12,10 @@ $(STAMP): pyproject.toml
 	$(BIN)/pip install --quiet --upgrade pip
 	# the CPU build of torch lies on this machine's disk; a plain "torch" pulls CUDA (GBs)
 	$(BIN)/pip install --quiet torch==2.13.0
-	$(BIN)/pip install --quiet -e ".[dev,plot,rl]"
+	# llama.cpp's server for the embedded model, built portably (the native build dies with
+	# a general protection fault on this CPU); ~6-15 min on 2 cores, once per venv
+	CMAKE_ARGS="$(LLAMA_CMAKE_ARGS)" $(BIN)/pip install --quiet "llama-cpp-python[server]==0.3.36"
+	$(BIN)/pip install --quiet -e ".[dev,plot,rl,llm,qp]"
 	touch $(STAMP)
 
 demo: $(STAMP)  ## the main job: step responses and the gain matrix

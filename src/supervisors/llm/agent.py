@@ -33,7 +33,7 @@ class CycleRecord:
     finish_reasons: list[str | None]
     rounds: int
     escalated: bool
-    target: tuple[float, float]
+    target: tuple[float, float] | None
     rationale: str
     reasoning: str | None
     prompt_tokens: int
@@ -168,42 +168,28 @@ class LLMSupervisor:
                     ),
                 },
             ]
+        target: tuple[float, float] | None
         if accepted is not None:
             target = (accepted.y_D_target, accepted.x_B_target)
             self.previous_accepted = target
             rationale = accepted.rationale
-        else:
-            if self.previous_accepted is None:
-                raise CriticLoopLimitError(
-                    f"cycle {self._cycle}: {rounds} Optimizer rounds without an acceptable "
-                    f"proposal and none accepted before (last reason: {reasons[-1]})"
-                )
+        elif self.previous_accepted is not None:
             self.escalations += 1
             target = self.previous_accepted
             rationale = "escalated: re-emitting the last accepted target"
-        self.log.append(
-            CycleRecord(
-                cycle=self._cycle,
-                t_min=report["t_min"],
-                prompt=self.prompt.name,
-                prompt_sha256=self.prompt.sha256,
-                messages_sha256=hashes,
-                replies=replies,
-                verdicts=verdicts,
-                reasons=reasons,
-                finish_reasons=finishes,
-                rounds=rounds,
-                escalated=escalated,
-                target=target,
-                rationale=rationale,
-                reasoning=reasoning,
-                prompt_tokens=tokens_p,
-                completion_tokens=tokens_c,
-                latency_s=latency,
-                wall_s=time.perf_counter() - t_wall,
-                observed=report,
-            )
-        )
+        else:
+            target, rationale = None, "critic loop limit: nothing accepted to escalate to"
+        self.log.append(CycleRecord(
+            cycle=self._cycle, t_min=report["t_min"], prompt=self.prompt.name,
+            prompt_sha256=self.prompt.sha256, messages_sha256=hashes, replies=replies,
+            verdicts=verdicts, reasons=reasons, finish_reasons=finishes, rounds=rounds,
+            escalated=escalated, target=target, rationale=rationale, reasoning=reasoning,
+            prompt_tokens=tokens_p, completion_tokens=tokens_c, latency_s=latency,
+            wall_s=time.perf_counter() - t_wall, observed=report))
+        if target is None:
+            raise CriticLoopLimitError(
+                f"cycle {self._cycle}: {rounds} Optimizer rounds without an acceptable "
+                f"proposal and none accepted before (last reason: {reasons[-1]})")
         self._past.append({"cycle": self._cycle, "y_D_target": target[0], "x_B_target": target[1]})
         self._cycle += 1
         return np.asarray(target, dtype=np.float32)
