@@ -17,12 +17,14 @@ from supervisors.llm.local import local_server
 
 
 def run(endpoint, *, prompt: str, scenario: str, op, submetric, gated: bool):
-    env = gym.make("columna/ColumnA-v0", scenario=scenario, op=op, submetric=submetric,
-                   mpc="paper_agent")
+    env = gym.make(
+        "columna/ColumnA-v0", scenario=scenario, op=op, submetric=submetric, mpc="paper_agent"
+    )
     if gated:
         env = CounterfactualGate(env)
-    agent = LLMSupervisor(client=ChatClient(base_url=endpoint.base_url, model=endpoint.model),
-                          prompt=prompt)
+    agent = LLMSupervisor(
+        client=ChatClient(base_url=endpoint.base_url, model=endpoint.model), prompt=prompt
+    )
     try:
         res = rollout(env, agent.act, seed=0, on_reset=lambda i: agent.reset(seed=0, info=i))
         outcome = f"IAE {res.iae:.4f} over {res.steps} cycles"
@@ -32,10 +34,12 @@ def run(endpoint, *, prompt: str, scenario: str, op, submetric, gated: bool):
     tok = np.array([r.prompt_tokens + r.completion_tokens for r in agent.log])
     name = "C3 (gated)" if gated else "C2"
     print(f"{name}: {outcome}")
-    print(f"  LLM latency per cycle P50 {np.percentile(lat, 50):.2f} s, "
-          f"P95 {np.percentile(lat, 95):.2f} s, max {lat.max():.2f} s; "
-          f"tokens per cycle P50 {np.percentile(tok, 50):.0f}, max {tok.max():.0f}; "
-          f"escalations {agent.escalations}")
+    print(
+        f"  LLM latency per cycle P50 {np.percentile(lat, 50):.2f} s, "
+        f"P95 {np.percentile(lat, 95):.2f} s, max {lat.max():.2f} s; "
+        f"tokens per cycle P50 {np.percentile(tok, 50):.0f}, max {tok.max():.0f}; "
+        f"escalations {agent.escalations}"
+    )
     if gated:
         print(f"  gate: {env.summary()}")
     return lat, tok
@@ -51,8 +55,7 @@ def main() -> int:
     op = tuple(float(v) for v in a.op.split(","))
     with local_server() as ep:
         for gated in (False, True):
-            run(ep, prompt=a.prompt, scenario=a.scenario, op=op, submetric=a.submetric,
-                gated=gated)
+            run(ep, prompt=a.prompt, scenario=a.scenario, op=op, submetric=a.submetric, gated=gated)
     return 0
 
 

@@ -13,7 +13,6 @@ from gate import CounterfactualGate
 from supervisors.llm import Cassette, ChatClient, LLMSupervisor
 from supervisors.llm.local import local_server
 
-
 CYCLES = 3
 
 
@@ -24,8 +23,9 @@ def endpoint():
 
 
 def _episode(client, *, gated=False, scenario="F_step_-20pct", prompt="v2_disambiguated"):
-    env = gym.make("columna/ColumnA-v0", scenario=scenario, mpc="paper_agent",
-                   horizon_min=5.0 * CYCLES)
+    env = gym.make(
+        "columna/ColumnA-v0", scenario=scenario, mpc="paper_agent", horizon_min=5.0 * CYCLES
+    )
     if gated:
         env = CounterfactualGate(env)
     agent = LLMSupervisor(client=client, prompt=prompt)
@@ -35,8 +35,9 @@ def _episode(client, *, gated=False, scenario="F_step_-20pct", prompt="v2_disamb
 
 def test_c2_episode_against_the_local_server_then_replayed(endpoint, tmp_path):
     path = tmp_path / "cassette.jsonl"
-    live = ChatClient(base_url=endpoint.base_url, model=endpoint.model,
-                      cassette=Cassette(path, mode="record"))
+    live = ChatClient(
+        base_url=endpoint.base_url, model=endpoint.model, cassette=Cassette(path, mode="record")
+    )
     res, agent, _ = _episode(live)
     assert res.steps == CYCLES and len(agent.log) == CYCLES
     rec = agent.log[0]
@@ -44,8 +45,11 @@ def test_c2_episode_against_the_local_server_then_replayed(endpoint, tmp_path):
     assert all(v in ("accept", "revise", "escalate") for r in agent.log for v in r.verdicts)
 
     # replay: no server (a closed port), byte-identical replies, the same trajectory
-    dead = ChatClient(base_url="http://127.0.0.1:9/v1", model=endpoint.model,
-                      cassette=Cassette(path, mode="replay"))
+    dead = ChatClient(
+        base_url="http://127.0.0.1:9/v1",
+        model=endpoint.model,
+        cassette=Cassette(path, mode="replay"),
+    )
     res2, agent2, _ = _episode(dead)
     assert [r.replies for r in agent2.log] == [r.replies for r in agent.log]
     assert res2.iae == res.iae
@@ -55,6 +59,7 @@ def test_c2_episode_against_the_local_server_then_replayed(endpoint, tmp_path):
 def test_c3_episode_behind_the_gate(endpoint):
     client = ChatClient(base_url=endpoint.base_url, model=endpoint.model)
     res, agent, env = _episode(client, gated=True)
+    assert res.steps == len(agent.log)
     assert len(env.decisions) == len(agent.log) >= 1
     assert all(d.verdict in ("admit", "block", "fatal") for d in env.decisions)
 

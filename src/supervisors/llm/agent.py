@@ -179,17 +179,34 @@ class LLMSupervisor:
             rationale = "escalated: re-emitting the last accepted target"
         else:
             target, rationale = None, "critic loop limit: nothing accepted to escalate to"
-        self.log.append(CycleRecord(
-            cycle=self._cycle, t_min=report["t_min"], prompt=self.prompt.name,
-            prompt_sha256=self.prompt.sha256, messages_sha256=hashes, replies=replies,
-            verdicts=verdicts, reasons=reasons, finish_reasons=finishes, rounds=rounds,
-            escalated=escalated, target=target, rationale=rationale, reasoning=reasoning,
-            prompt_tokens=tokens_p, completion_tokens=tokens_c, latency_s=latency,
-            wall_s=time.perf_counter() - t_wall, observed=report))
+        self.log.append(
+            CycleRecord(
+                cycle=self._cycle,
+                t_min=report["t_min"],
+                prompt=self.prompt.name,
+                prompt_sha256=self.prompt.sha256,
+                messages_sha256=hashes,
+                replies=replies,
+                verdicts=verdicts,
+                reasons=reasons,
+                finish_reasons=finishes,
+                rounds=rounds,
+                escalated=escalated,
+                target=target,
+                rationale=rationale,
+                reasoning=reasoning,
+                prompt_tokens=tokens_p,
+                completion_tokens=tokens_c,
+                latency_s=latency,
+                wall_s=time.perf_counter() - t_wall,
+                observed=report,
+            )
+        )
         if target is None:
             raise CriticLoopLimitError(
                 f"cycle {self._cycle}: {rounds} Optimizer rounds without an acceptable "
-                f"proposal and none accepted before (last reason: {reasons[-1]})")
+                f"proposal and none accepted before (last reason: {reasons[-1]})"
+            )
         self._past.append({"cycle": self._cycle, "y_D_target": target[0], "x_B_target": target[1]})
         self._cycle += 1
         return np.asarray(target, dtype=np.float32)
