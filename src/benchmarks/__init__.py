@@ -1,3 +1,26 @@
-"""benchmarks package of columna-gym."""
+"""Benchmark sweeps: configurations, cells and suites, runners, the store, statistics,
+reports, figures and the ``columna-bench`` CLI."""
 
-__all__: list[str] = []
+from .cells import SUITES, Cell, Group, UnknownSuiteError, suite_groups
+from .configs import CONFIGS, Config, UnknownConfigError, get_config
+from .runner import SweepResult, run_cell, run_sweep
+from .stats import summarize
+from .store import Store, StoreVersionError
+
+__all__ = [
+    "CONFIGS",
+    "SUITES",
+    "Cell",
+    "Config",
+    "Group",
+    "Store",
+    "StoreVersionError",
+    "SweepResult",
+    "UnknownConfigError",
+    "UnknownSuiteError",
+    "get_config",
+    "run_cell",
+    "run_sweep",
+    "suite_groups",
+    "summarize",
+]

@@ -15,6 +15,7 @@ from .errors import (
     LLMRateLimitError,
     LLMResponseFormatError,
     LLMServerError,
+    LLMTimeoutError,
     MissingAPIKeyError,
     MissingBackendConfigError,
     MissingUsageError,
@@ -193,6 +194,8 @@ class ChatClient:
         ) as http:
             try:
                 resp = await http.post(url, json=body)
+            except httpx.TimeoutException as exc:
+                raise LLMTimeoutError(_unreachable(url, exc)) from None
             except httpx.RequestError as exc:
                 raise LLMEndpointUnreachableError(_unreachable(url, exc)) from None
         done = _parse_response(resp, time.perf_counter() - t0)
@@ -205,6 +208,8 @@ class ChatClient:
         t0 = time.perf_counter()
         try:
             resp = self._http.post(url, json=body)
+        except httpx.TimeoutException as exc:
+            raise LLMTimeoutError(_unreachable(url, exc)) from None
         except httpx.RequestError as exc:
             raise LLMEndpointUnreachableError(_unreachable(url, exc)) from None
         return _parse_response(resp, time.perf_counter() - t0)

@@ -15,6 +15,7 @@ __all__ = [
     "LLMResponseFormatError",
     "LLMResponseParseError",
     "LLMServerError",
+    "LLMTimeoutError",
     "LocalServerError",
     "MissingAPIKeyError",
     "MissingBackendConfigError",
@@ -32,6 +33,10 @@ AgentError = LLMError  # the reference implementation's name for the base
 
 class LLMEndpointUnreachableError(LLMError):
     """A transport failure (connect, read, timeout) on the single attempt; names the URL."""
+
+
+class LLMTimeoutError(LLMEndpointUnreachableError):
+    """The single attempt timed out (connect, read, write or pool)."""
 
 
 class LLMServerError(LLMError):

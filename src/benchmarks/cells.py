@@ -1,0 +1,83 @@
+"""Cells and suites. A cell is (config, operating point, arm, sub-metric, seed); its id is
+stable and readable. Cells run in *groups* — the five arms of one (config, OP, sub-metric,
+seed) in canonical order on one env — so that a reused controller carries its memory from
+arm to arm exactly as the reference's baselines did."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+from columna_gym.operating_points import GRID_F, GRID_ZF, NOMINAL_OP, grid_points
+from columna_gym.scenarios import AGENT_ARMS, BASELINE_ARMS
+
+from .configs import Config, get_config
+
+__all__ = ["Cell", "Group", "SUITES", "suite_groups", "UnknownSuiteError", "arms_for"]
+
+
+class UnknownSuiteError(ValueError):
+    """A suite name that does not exist; the message lists the valid ones."""
+
+
+def arms_for(config: Config) -> tuple[str, ...]:
+    return BASELINE_ARMS if config.protocol == "baseline" else AGENT_ARMS
+
+
+@dataclass(frozen=True)
+class Cell:
+    config: str
+    op: tuple[float, float]
+    scenario: str
+    submetric: str
+    seed: int
+
+    @property
+    def id(self) -> str:
+        return (f"{self.config}__F={self.op[0]:g}_zF={self.op[1]:g}__{self.scenario}__"
+                f"{self.submetric}__seed{self.seed}")
+
+
+@dataclass(frozen=True)
+class Group:
+    config: str
+    op: tuple[float, float]
+    submetric: str
+    seed: int
+    scenarios: tuple[str, ...]
+
+    @property
+    def id(self) -> str:
+        return f"{self.config}__F={self.op[0]:g}_zF={self.op[1]:g}__{self.submetric}__seed{self.seed}"
+
+    def cells(self) -> list[Cell]:
+        return [Cell(self.config, self.op, s, self.submetric, self.seed) for s in self.scenarios]
+
+
+_SUBS = ("target_acquisition", "disturbance_rejection")
+SUITES: dict[str, tuple[list[tuple[float, float]], tuple[str, ...]]] = {
+    "nominal": ([NOMINAL_OP], ("nominal",)),
+    "headline16": (grid_points(include_nominal=False), _SUBS),
+    "screening": ([(F, z) for F in (GRID_F[0], GRID_F[-1]) for z in (GRID_ZF[0], GRID_ZF[-1])],
+                  _SUBS),
+    "gate_pass": ([NOMINAL_OP, (1.2, 0.55), (1.2, 0.45), (0.8, 0.55)], ("nominal",) + _SUBS),
+}
+
+
+def suite_groups(suite: str, configs: list[str], seeds: int = 1) -> list[Group]:
+    """All groups of a suite: configs × OPs × sub-metrics × seeds (deterministic configs run
+    seed 0 only). At the nominal point only the 'nominal' sub-metric applies, elsewhere only
+    target acquisition and disturbance rejection."""
+    if suite not in SUITES:
+        raise UnknownSuiteError(f"unknown suite {suite!r}; valid: {', '.join(SUITES)}")
+    ops, subs = SUITES[suite]
+    out = []
+    for name in configs:
+        cfg = get_config(name)
+        for op in ops:
+            nominal = op == NOMINAL_OP
+            for sm in subs:
+                if (sm == "nominal") != nominal:
+                    continue
+                for seed in range(seeds if cfg.stochastic else 1):
+                    out.append(Group(cfg.name, op, sm, seed, arms_for(cfg)))
+    return out

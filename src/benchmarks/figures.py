@@ -1,0 +1,190 @@
+"""Report figures (matplotlib, PNG). Each function writes one file and returns its path."""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import numpy as np
+
+__all__ = ["all_figures"]
+
+ARM_LABEL = {"F_step_+20pct": "F +20%", "F_step_-20pct": "F −20%", "zF_step_+10pct": "zF +10%",
+             "zF_step_-10pct": "zF −10%", "yD_setpoint_+0p5pct": "yD hold",
+             "yD_track_+0p5pct": "yD +0.5%"}
+
+
+def _plt():
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    return plt
+
+
+def per_scenario_iae(summary: dict, records: list[dict], out: Path) -> Path | None:
+    table = summary["per_scenario"].get("nominal")
+    if not table:
+        return None
+    plt = _plt()
+    configs = sorted(table)
+    fig, (ax, ax2) = plt.subplots(1, 2, figsize=(11, 4), gridspec_kw={"width_ratios": [3, 1]})
+    width = 0.8 / len(configs)
+    for i, cfg in enumerate(configs):
+        arms = list(table[cfg])
+        vals = [table[cfg][a]["median"] for a in arms]
+        vals = [v if math.isfinite(v) else np.nan for v in vals]
+        ax.bar(np.arange(len(arms)) + i * width, vals, width, label=cfg)
+    ax.set_xticks(np.arange(len(arms)) + 0.4 - width / 2)
+    ax.set_xticklabels([ARM_LABEL.get(a, a) for a in arms])
+    ax.set_yscale("log")
+    ax.set_ylabel("IAE (mole fraction·min), median over seeds")
+    ax.set_title("Nominal point: IAE per arm (5th arm: tracked for C0/C1, hold for C2/C3)")
+    ax.legend(fontsize=8)
+    wc = summary["wallclock"]
+    ax2.bar(range(len(configs)), [wc.get(c, {}).get("p95", np.nan) for c in configs])
+    ax2.set_xticks(range(len(configs)))
+    ax2.set_xticklabels(configs, rotation=45)
+    ax2.set_yscale("log")
+    ax2.set_ylabel("cycle wall clock P95 (s)")
+    ax2.set_title("Supervisory cycle cost")
+    fig.tight_layout()
+    path = out / "per_scenario_iae.png"
+    fig.savefig(path, dpi=100)
+    plt.close(fig)
+    return path
+
+
+def regime_map(records: list[dict], out: Path) -> Path | None:
+    """Per-OP P95-over-arms IAE on the F × zF grid, one panel per (config, sub-metric)."""
+    keys = sorted({(r["config"], r["submetric"]) for r in records if r["submetric"] != "nominal"})
+    if not keys:
+        return None
+    plt = _plt()
+    Fs = sorted({r["F"] for r in records if r["submetric"] != "nominal"})
+    Zs = sorted({r["zF"] for r in records if r["submetric"] != "nominal"})
+    fig, axes = plt.subplots(1, len(keys), figsize=(3.2 * len(keys), 3.2), squeeze=False)
+    for ax, (cfg, sm) in zip(axes[0], keys, strict=True):
+        grid = np.full((len(Fs), len(Zs)), np.nan)
+        for i, F in enumerate(Fs):
+            for j, z in enumerate(Zs):
+                v = [r["score"] for r in records if r["config"] == cfg and r["submetric"] == sm
+                     and r["F"] == F and r["zF"] == z]
+                if v and all(math.isfinite(x) for x in v):
+                    grid[i, j] = np.percentile(v, 95)
+        im = ax.imshow(np.log10(grid), origin="lower", cmap="viridis")
+        ax.set_xticks(range(len(Zs)), [f"{z:g}" for z in Zs])
+        ax.set_yticks(range(len(Fs)), [f"{F:g}" for F in Fs])
+        ax.set_xlabel("zF")
+        ax.set_ylabel("F")
+        ax.set_title(f"{cfg} {sm.replace('_', ' ')}", fontsize=8)
+        for (i, j), v in np.ndenumerate(grid):
+            ax.text(j, i, "∞" if np.isnan(v) else f"{v:.2g}", ha="center", va="center",
+                    fontsize=6, color="w")
+        fig.colorbar(im, ax=ax, shrink=0.7, label="log10 P95 IAE")
+    fig.suptitle("Regime map: per-OP P95 over arms (white ∞: failed cells)", fontsize=9)
+    fig.tight_layout()
+    path = out / "regime_map.png"
+    fig.savefig(path, dpi=100)
+    plt.close(fig)
+    return path
+
+
+def peak_deviation(records: list[dict], out: Path) -> Path | None:
+    rows = [r for r in records if r.get("peak_dev_y_D") is not None]
+    if not rows:
+        return None
+    plt = _plt()
+    configs = sorted({r["config"] for r in rows})
+    arms = sorted({r["scenario"] for r in rows})
+    M = np.full((len(configs), len(arms)), np.nan)
+    for i, c in enumerate(configs):
+        for j, a in enumerate(arms):
+            v = [max(r["peak_dev_y_D"], r["peak_dev_x_B"]) for r in rows
+                 if r["config"] == c and r["scenario"] == a]
+            if v:
+                M[i, j] = max(v)
+    fig, ax = plt.subplots(figsize=(1.6 * len(arms) + 2, 0.6 * len(configs) + 1.5))
+    im = ax.imshow(np.log10(M), cmap="magma_r", aspect="auto")
+    ax.set_xticks(range(len(arms)), [ARM_LABEL.get(a, a) for a in arms], rotation=30)
+    ax.set_yticks(range(len(configs)), configs)
+    for (i, j), v in np.ndenumerate(M):
+        ax.text(j, i, f"{v:.1e}", ha="center", va="center", fontsize=7)
+    fig.colorbar(im, ax=ax, label="log10 worst |y − spec| at step ends")
+    ax.set_title("Peak deviation from the spec (worst over OPs and seeds)")
+    fig.tight_layout()
+    path = out / "peak_deviation.png"
+    fig.savefig(path, dpi=100)
+    plt.close(fig)
+    return path
+
+
+def gate_timeline(records: list[dict], out: Path) -> Path | None:
+    rows = [r for r in records if r.get("gate")]
+    if not rows:
+        return None
+    plt = _plt()
+    rows = rows[:40]
+    colors = {"admit": "tab:green", "block": "tab:orange", "fatal": "tab:red"}
+    fig, ax = plt.subplots(figsize=(8, 0.25 * len(rows) + 1.5))
+    for i, r in enumerate(rows):
+        for d in r["gate"]:
+            ax.scatter(d["t_min"], i, c=colors[d["verdict"]], s=30,
+                       marker="x" if d["fast_fail"] else "o")
+    ax.set_yticks(range(len(rows)), [r["cell_id"].split("__seed")[0][-48:] for r in rows],
+                  fontsize=6)
+    ax.set_xlabel("t (min)")
+    for v, c in colors.items():
+        ax.scatter([], [], c=c, label=v)
+    ax.legend(fontsize=7, loc="upper right")
+    ax.set_title("Gate decisions per cycle (x: fast-fail)")
+    fig.tight_layout()
+    path = out / "gate_timeline.png"
+    fig.savefig(path, dpi=100)
+    plt.close(fig)
+    return path
+
+
+def dashboard(store, records: list[dict], out: Path) -> Path | None:
+    """Process (y_D, x_B) against control (LT, VB) for one arm, every config."""
+    arm = "F_step_-20pct"
+    rows = [r for r in records if r["scenario"] == arm and r["submetric"] == "nominal"
+            and r["seed"] == 0 and r["status"] == "done"]
+    if not rows:
+        return None
+    plt = _plt()
+    fig, axes = plt.subplots(2, 2, figsize=(10, 6), sharex=True)
+    for r in rows:
+        gid = r["cell_id"].replace(f"__{arm}", "")
+        try:
+            tr = store.trajectory(gid, arm)
+        except (FileNotFoundError, KeyError):
+            continue
+        t = tr["t_min"]
+        axes[0, 0].plot(t, tr["y_D"], label=r["config"])
+        axes[0, 1].plot(t, tr["x_B"], label=r["config"])
+        axes[1, 0].plot(t, tr["LT"], label=r["config"])
+        axes[1, 1].plot(t, tr["VB"], label=r["config"])
+    axes[0, 0].axhline(0.99, color="k", lw=0.6, ls="--")
+    axes[0, 1].axhline(0.01, color="k", lw=0.6, ls="--")
+    for ax, lab in zip(axes.flat, ["y_D", "x_B", "LT (kmol/min)", "VB (kmol/min)"],
+                       strict=True):
+        ax.set_ylabel(lab)
+    axes[1, 0].set_xlabel("t (min)")
+    axes[1, 1].set_xlabel("t (min)")
+    axes[0, 0].legend(fontsize=7)
+    fig.suptitle(f"Process vs control, nominal point, {ARM_LABEL[arm]} (dashed: the spec)")
+    fig.tight_layout()
+    path = out / "dashboard.png"
+    fig.savefig(path, dpi=100)
+    plt.close(fig)
+    return path
+
+
+def all_figures(store, records, summary, out: Path) -> list[Path]:
+    out.mkdir(parents=True, exist_ok=True)
+    made = [per_scenario_iae(summary, records, out), regime_map(records, out),
+            peak_deviation(records, out), gate_timeline(records, out),
+            dashboard(store, records, out)]
+    return [p for p in made if p is not None]

@@ -1,0 +1,150 @@
+"""The results store: crash-safe, resumable, one atomically written file per finished group.
+
+Layout of a sweep directory::
+
+    manifest.json            schema version, package version, suite, configs, seeds
+    groups/<group id>.json   the group's cell records
+    groups/<group id>.npz    their tick-resolution trajectories
+
+A group file appears only once complete (write to a temporary file, fsync, rename), so a
+killed sweep leaves either nothing or a whole group; rerunning skips what is there.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+from datetime import UTC, datetime
+from pathlib import Path
+
+import numpy as np
+
+__all__ = ["Store", "StoreVersionError", "SCHEMA_VERSION"]
+
+SCHEMA_VERSION = 1
+
+
+class StoreVersionError(RuntimeError):
+    """The directory was written by an incompatible version or for another sweep."""
+
+
+def _atomic_write(path: Path, data: bytes) -> None:
+    tmp = path.with_name(path.name + ".tmp")
+    with open(tmp, "wb") as fh:
+        fh.write(data)
+        fh.flush()
+        os.fsync(fh.fileno())
+    os.replace(tmp, path)
+
+
+def _json_default(o):
+    if isinstance(o, np.generic):
+        return o.item()
+    if isinstance(o, np.ndarray):
+        return o.tolist()
+    if isinstance(o, tuple):
+        return list(o)
+    raise TypeError(type(o).__name__)
+
+
+def _clean(o):
+    """JSON has no inf/NaN: store them as strings and read them back."""
+    if isinstance(o, float) and not math.isfinite(o):
+        return str(o)
+    if isinstance(o, dict):
+        return {k: _clean(v) for k, v in o.items()}
+    if isinstance(o, list | tuple):
+        return [_clean(v) for v in o]
+    return o
+
+
+def _revive(o):
+    if isinstance(o, str) and o in ("inf", "-inf", "nan"):
+        return float(o)
+    if isinstance(o, dict):
+        return {k: _revive(v) for k, v in o.items()}
+    if isinstance(o, list):
+        return [_revive(v) for v in o]
+    return o
+
+
+class Store:
+    """A sweep directory. ``open`` creates it or checks it matches the sweep being run."""
+
+    def __init__(self, root: str | Path) -> None:
+        self.root = Path(root)
+        self.groups_dir = self.root / "groups"
+
+    @classmethod
+    def open(cls, root: str | Path, *, sweep: dict) -> Store:
+        st = cls(root)
+        man = st.root / "manifest.json"
+        if man.exists():
+            old = st.manifest()
+            if old.get("schema_version") != SCHEMA_VERSION:
+                raise StoreVersionError(
+                    f"{st.root} was written with store schema {old.get('schema_version')!r}, "
+                    f"this version reads {SCHEMA_VERSION}: use another --out (nothing was "
+                    "overwritten)")
+            if old.get("sweep") != sweep:
+                raise StoreVersionError(
+                    f"{st.root} holds another sweep ({old.get('sweep')}); use another --out "
+                    "(nothing was overwritten)")
+        else:
+            st.groups_dir.mkdir(parents=True, exist_ok=True)
+            from .work import package_versions
+
+            _atomic_write(man, json.dumps({
+                "schema_version": SCHEMA_VERSION, "created_at": datetime.now(UTC).isoformat(),
+                "versions": package_versions(), "sweep": sweep}, indent=1).encode())
+        return st
+
+    def manifest(self) -> dict:
+        path = self.root / "manifest.json"
+        if not path.exists():
+            raise StoreVersionError(f"{self.root} is not a sweep directory (no manifest.json)")
+        try:
+            return json.loads(path.read_text())
+        except json.JSONDecodeError as exc:
+            raise StoreVersionError(f"{path} is corrupt: {exc}") from None
+
+    def done_ids(self) -> set[str]:
+        if not self.groups_dir.exists():
+            return set()
+        return {p.stem for p in self.groups_dir.glob("*.json")}
+
+    def commit(self, group_id: str, result: dict) -> None:
+        """Trajectories first, then the records: the .json marks the group as done."""
+        traj = result.get("traj") or {}
+        if traj:
+            import io
+
+            buf = io.BytesIO()
+            np.savez_compressed(buf, **{f"{arm}|{k}": v for arm, d in traj.items()
+                                        for k, v in d.items()})
+            _atomic_write(self.groups_dir / f"{group_id}.npz", buf.getvalue())
+        body = json.dumps(_clean(result["records"]), default=_json_default)
+        _atomic_write(self.groups_dir / f"{group_id}.json", body.encode())
+
+    def records(self) -> list[dict]:
+        out = []
+        self.manifest()  # a clear error for a non-sweep directory
+        for p in sorted(self.groups_dir.glob("*.json")):
+            out.extend(_revive(json.loads(p.read_text())))
+        return out
+
+    def trajectory(self, group_id: str, scenario: str) -> dict[str, np.ndarray]:
+        path = self.groups_dir / f"{group_id}.npz"
+        with np.load(path) as z:
+            return {k.split("|", 1)[1]: z[k] for k in z.files if k.startswith(scenario + "|")}
+
+    def to_parquet(self, path: str | Path) -> Path:
+        """The scalar columns of every record as a Parquet table."""
+        import pandas as pd
+
+        rows = [{k: v for k, v in r.items() if not isinstance(v, list | dict)}
+                for r in self.records()]
+        path = Path(path)
+        pd.DataFrame(rows).to_parquet(path)
+        return path
