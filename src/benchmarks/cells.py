@@ -12,7 +12,7 @@ from columna_gym.scenarios import AGENT_ARMS, BASELINE_ARMS
 
 from .configs import Config, get_config
 
-__all__ = ["Cell", "Group", "SUITES", "suite_groups", "UnknownSuiteError", "arms_for"]
+__all__ = ["SUITES", "Cell", "Group", "UnknownSuiteError", "arms_for", "suite_groups"]
 
 
 class UnknownSuiteError(ValueError):
@@ -33,8 +33,10 @@ class Cell:
 
     @property
     def id(self) -> str:
-        return (f"{self.config}__F={self.op[0]:g}_zF={self.op[1]:g}__{self.scenario}__"
-                f"{self.submetric}__seed{self.seed}")
+        return (
+            f"{self.config}__F={self.op[0]:g}_zF={self.op[1]:g}__{self.scenario}__"
+            f"{self.submetric}__seed{self.seed}"
+        )
 
 
 @dataclass(frozen=True)
@@ -47,7 +49,9 @@ class Group:
 
     @property
     def id(self) -> str:
-        return f"{self.config}__F={self.op[0]:g}_zF={self.op[1]:g}__{self.submetric}__seed{self.seed}"
+        return (
+            f"{self.config}__F={self.op[0]:g}_zF={self.op[1]:g}__{self.submetric}__seed{self.seed}"
+        )
 
     def cells(self) -> list[Cell]:
         return [Cell(self.config, self.op, s, self.submetric, self.seed) for s in self.scenarios]
@@ -57,9 +61,11 @@ _SUBS = ("target_acquisition", "disturbance_rejection")
 SUITES: dict[str, tuple[list[tuple[float, float]], tuple[str, ...]]] = {
     "nominal": ([NOMINAL_OP], ("nominal",)),
     "headline16": (grid_points(include_nominal=False), _SUBS),
-    "screening": ([(F, z) for F in (GRID_F[0], GRID_F[-1]) for z in (GRID_ZF[0], GRID_ZF[-1])],
-                  _SUBS),
-    "gate_pass": ([NOMINAL_OP, (1.2, 0.55), (1.2, 0.45), (0.8, 0.55)], ("nominal",) + _SUBS),
+    "screening": (
+        [(F, z) for F in (GRID_F[0], GRID_F[-1]) for z in (GRID_ZF[0], GRID_ZF[-1])],
+        _SUBS,
+    ),
+    "gate_pass": ([NOMINAL_OP, (1.2, 0.55), (1.2, 0.45), (0.8, 0.55)], ("nominal", *_SUBS)),
 }
 
 

@@ -24,12 +24,23 @@ def _run(a) -> int:
     def progress(gid, i, n):
         print(f"\r[{i}/{n}] {gid[:70]:<70}", end="", file=sys.stderr, flush=True)
 
-    res = run_sweep(a.suite, configs=configs, seeds=a.seeds, out=a.out, executor=a.executor,
-                    workers=a.workers, timeout_s=a.cell_timeout, address=a.address,
-                    retry_failed=a.retry_failed, progress=progress)
+    res = run_sweep(
+        a.suite,
+        configs=configs,
+        seeds=a.seeds,
+        out=a.out,
+        executor=a.executor,
+        workers=a.workers,
+        timeout_s=a.cell_timeout,
+        address=a.address,
+        retry_failed=a.retry_failed,
+        progress=progress,
+    )
     print(file=sys.stderr)
-    print(f"{a.suite}: ran {len(res.ran)} groups, skipped {len(res.skipped)} already done, "
-          f"{res.failed_cells} failed cells, {res.wall_s:.1f} s -> {res.out}")
+    print(
+        f"{a.suite}: ran {len(res.ran)} groups, skipped {len(res.skipped)} already done, "
+        f"{res.failed_cells} failed cells, {res.wall_s:.1f} s -> {res.out}"
+    )
     return 0
 
 
@@ -37,8 +48,9 @@ def _report(a) -> int:
     from .report import write_report
 
     s = write_report(a.dir)
-    print(f"report: {a.dir}/report/report.md ({s['cells']} cells, figures: "
-          f"{', '.join(s['figures'])})")
+    print(
+        f"report: {a.dir}/report/report.md ({s['cells']} cells, figures: {', '.join(s['figures'])})"
+    )
     return 0
 
 
@@ -54,8 +66,11 @@ def main(argv: list[str] | None = None) -> int:
     r.add_argument("--workers", type=int, default=None)
     r.add_argument("--cell-timeout", type=float, default=1800.0, help="per group, seconds")
     r.add_argument("--out", default="results/sweep")
-    r.add_argument("--retry-failed", action="store_true",
-                   help="rerun groups with infrastructure failures (rate limit, 5xx, timeout)")
+    r.add_argument(
+        "--retry-failed",
+        action="store_true",
+        help="rerun groups with infrastructure failures (rate limit, 5xx, timeout)",
+    )
     r.add_argument("--dry-run", action="store_true", help="list the cells and exit")
     rep = sub.add_parser("report", help="statistics, tables and figures of a sweep directory")
     rep.add_argument("dir")

@@ -13,7 +13,7 @@ import importlib
 from dataclasses import dataclass, field
 from typing import Any
 
-__all__ = ["Config", "CONFIGS", "get_config", "UnknownConfigError"]
+__all__ = ["CONFIGS", "Config", "UnknownConfigError", "get_config"]
 
 
 class UnknownConfigError(ValueError):
@@ -63,8 +63,9 @@ class Config:
 
             if endpoint is None:
                 raise RuntimeError(f"config {self.name} needs an LLM endpoint")
-            client = ChatClient(base_url=endpoint["base_url"], model=endpoint["model"],
-                                cassette=cassette)
+            client = ChatClient(
+                base_url=endpoint["base_url"], model=endpoint["model"], cassette=cassette
+            )
             return LLMSupervisor(client=client, **self.llm)
         if self.supervisor.startswith("import:"):
             _, module, cls = self.supervisor.split(":")
@@ -73,26 +74,82 @@ class Config:
 
 
 _PAPER_GATE: dict = {}
-CONFIGS: dict[str, Config] = {c.name: c for c in (
-    Config(name="C0", backend="pid", supervisor="fixed_spec", protocol="baseline"),
-    # the Pareto reference (×100) and the ×1 variant, one controller reused across the arms
-    Config(name="C1", backend="mpc", supervisor="fixed_spec", protocol="baseline",
-           mpc="paper_c1_reused", mpc_multiplier=100.0),
-    Config(name="C1_x1", backend="mpc", supervisor="fixed_spec", protocol="baseline",
-           mpc="paper_c1_reused", mpc_multiplier=1.0),
-    Config(name="C1_agent_backend", backend="mpc", supervisor="fixed_spec", protocol="agent",
-           mpc="paper_agent"),
-    Config(name="C2", backend="mpc", supervisor="llm", protocol="agent", mpc="paper_agent",
-           stochastic=True, llm={"prompt": "v1"}),
-    Config(name="C2_v2", backend="mpc", supervisor="llm", protocol="agent", mpc="paper_agent",
-           stochastic=True, llm={"prompt": "v2_disambiguated"}),
-    Config(name="C2_pid", backend="pid", supervisor="llm", protocol="agent", stochastic=True,
-           llm={"prompt": "v1"}),
-    Config(name="C3", backend="mpc", supervisor="llm", protocol="agent", mpc="paper_agent",
-           gate=_PAPER_GATE, stochastic=True, llm={"prompt": "v1"}),
-    Config(name="C3_v2", backend="mpc", supervisor="llm", protocol="agent", mpc="paper_agent",
-           gate=_PAPER_GATE, stochastic=True, llm={"prompt": "v2_disambiguated"}),
-)}
+CONFIGS: dict[str, Config] = {
+    c.name: c
+    for c in (
+        Config(name="C0", backend="pid", supervisor="fixed_spec", protocol="baseline"),
+        # the Pareto reference (×100) and the ×1 variant, one controller reused across the arms
+        Config(
+            name="C1",
+            backend="mpc",
+            supervisor="fixed_spec",
+            protocol="baseline",
+            mpc="paper_c1_reused",
+            mpc_multiplier=100.0,
+        ),
+        Config(
+            name="C1_x1",
+            backend="mpc",
+            supervisor="fixed_spec",
+            protocol="baseline",
+            mpc="paper_c1_reused",
+            mpc_multiplier=1.0,
+        ),
+        Config(
+            name="C1_agent_backend",
+            backend="mpc",
+            supervisor="fixed_spec",
+            protocol="agent",
+            mpc="paper_agent",
+        ),
+        Config(
+            name="C2",
+            backend="mpc",
+            supervisor="llm",
+            protocol="agent",
+            mpc="paper_agent",
+            stochastic=True,
+            llm={"prompt": "v1"},
+        ),
+        Config(
+            name="C2_v2",
+            backend="mpc",
+            supervisor="llm",
+            protocol="agent",
+            mpc="paper_agent",
+            stochastic=True,
+            llm={"prompt": "v2_disambiguated"},
+        ),
+        Config(
+            name="C2_pid",
+            backend="pid",
+            supervisor="llm",
+            protocol="agent",
+            stochastic=True,
+            llm={"prompt": "v1"},
+        ),
+        Config(
+            name="C3",
+            backend="mpc",
+            supervisor="llm",
+            protocol="agent",
+            mpc="paper_agent",
+            gate=_PAPER_GATE,
+            stochastic=True,
+            llm={"prompt": "v1"},
+        ),
+        Config(
+            name="C3_v2",
+            backend="mpc",
+            supervisor="llm",
+            protocol="agent",
+            mpc="paper_agent",
+            gate=_PAPER_GATE,
+            stochastic=True,
+            llm={"prompt": "v2_disambiguated"},
+        ),
+    )
+}
 
 
 def get_config(name: str) -> Config:
@@ -101,7 +158,7 @@ def get_config(name: str) -> Config:
     if name in CONFIGS:
         return CONFIGS[name]
     if name.startswith("import:") and name.count(":") == 2:
-        return Config(name=name, backend="mpc", supervisor=name, protocol="agent",
-                      stochastic=True)
-    raise UnknownConfigError(f"unknown config {name!r}; valid: {', '.join(CONFIGS)} or "
-                             "import:module:Class")
+        return Config(name=name, backend="mpc", supervisor=name, protocol="agent", stochastic=True)
+    raise UnknownConfigError(
+        f"unknown config {name!r}; valid: {', '.join(CONFIGS)} or import:module:Class"
+    )

@@ -13,7 +13,7 @@ from collections.abc import Callable, Iterator
 
 from .cells import Group
 
-__all__ = ["LocalPool", "RayExecutor", "Outcome"]
+__all__ = ["LocalPool", "Outcome", "RayExecutor"]
 
 Outcome = tuple[Group, dict | None, str | None]  # (group, result, timeout/crash message)
 
@@ -27,15 +27,21 @@ def _worker(conn, endpoint, cassette_path):
             return
         try:
             conn.send(("ok", run_group(group, endpoint=endpoint, cassette_path=cassette_path)))
-        except BaseException as exc:  # noqa: BLE001 - reported to the parent, never lost
+        except BaseException as exc:
             conn.send(("error", f"{type(exc).__name__}: {exc}"))
 
 
 class LocalPool:
     """``workers`` processes (default: all cores), one group at a time each."""
 
-    def __init__(self, *, workers: int | None = None, timeout_s: float = 1800.0,
-                 endpoint: dict | None = None, cassette_path: str | None = None) -> None:
+    def __init__(
+        self,
+        *,
+        workers: int | None = None,
+        timeout_s: float = 1800.0,
+        endpoint: dict | None = None,
+        cassette_path: str | None = None,
+    ) -> None:
         self.workers = workers or os.cpu_count() or 1
         self.timeout_s = timeout_s
         self.endpoint, self.cassette_path = endpoint, cassette_path
@@ -43,13 +49,15 @@ class LocalPool:
 
     def _spawn(self):
         parent, child = self._ctx.Pipe()
-        p = self._ctx.Process(target=_worker, args=(child, self.endpoint, self.cassette_path),
-                              daemon=True)
+        p = self._ctx.Process(
+            target=_worker, args=(child, self.endpoint, self.cassette_path), daemon=True
+        )
         p.start()
         return {"proc": p, "conn": parent, "group": None, "t0": 0.0}
 
-    def run(self, groups: list[Group], on_start: Callable[[Group], None] | None = None
-            ) -> Iterator[Outcome]:
+    def run(
+        self, groups: list[Group], on_start: Callable[[Group], None] | None = None
+    ) -> Iterator[Outcome]:
         todo = list(groups)
         slots = [self._spawn() for _ in range(min(self.workers, len(todo)))]
         try:
@@ -95,9 +103,15 @@ class LocalPool:
 class RayExecutor:
     """Ray tasks, on a local cluster (started here) or at ``address``."""
 
-    def __init__(self, *, address: str | None = None, num_cpus: int | None = None,
-                 timeout_s: float = 1800.0, endpoint: dict | None = None,
-                 cassette_path: str | None = None) -> None:
+    def __init__(
+        self,
+        *,
+        address: str | None = None,
+        num_cpus: int | None = None,
+        timeout_s: float = 1800.0,
+        endpoint: dict | None = None,
+        cassette_path: str | None = None,
+    ) -> None:
         import ray
 
         self.ray = ray
@@ -109,8 +123,9 @@ class RayExecutor:
         self.timeout_s = timeout_s
         self.endpoint, self.cassette_path = endpoint, cassette_path
 
-    def run(self, groups: list[Group], on_start: Callable[[Group], None] | None = None
-            ) -> Iterator[Outcome]:
+    def run(
+        self, groups: list[Group], on_start: Callable[[Group], None] | None = None
+    ) -> Iterator[Outcome]:
         ray = self.ray
 
         @ray.remote(max_retries=0)
@@ -130,7 +145,7 @@ class RayExecutor:
                 g, _ = refs.pop(ref)
                 try:
                     yield g, ray.get(ref), None
-                except Exception as exc:  # noqa: BLE001
+                except Exception as exc:
                     yield g, None, f"{type(exc).__name__}: {exc}"
             for ref, (g, t0) in list(refs.items()):
                 if time.monotonic() - t0 > self.timeout_s:

@@ -9,9 +9,14 @@ import numpy as np
 
 __all__ = ["all_figures"]
 
-ARM_LABEL = {"F_step_+20pct": "F +20%", "F_step_-20pct": "F −20%", "zF_step_+10pct": "zF +10%",
-             "zF_step_-10pct": "zF −10%", "yD_setpoint_+0p5pct": "yD hold",
-             "yD_track_+0p5pct": "yD +0.5%"}
+ARM_LABEL = {
+    "F_step_+20pct": "F +20%",
+    "F_step_-20pct": "F −20%",
+    "zF_step_+10pct": "zF +10%",
+    "zF_step_-10pct": "zF −10%",
+    "yD_setpoint_+0p5pct": "yD hold",
+    "yD_track_+0p5pct": "yD +0.5%",
+}
 
 
 def _plt():
@@ -69,8 +74,11 @@ def regime_map(records: list[dict], out: Path) -> Path | None:
         grid = np.full((len(Fs), len(Zs)), np.nan)
         for i, F in enumerate(Fs):
             for j, z in enumerate(Zs):
-                v = [r["score"] for r in records if r["config"] == cfg and r["submetric"] == sm
-                     and r["F"] == F and r["zF"] == z]
+                v = [
+                    r["score"]
+                    for r in records
+                    if r["config"] == cfg and r["submetric"] == sm and r["F"] == F and r["zF"] == z
+                ]
                 if v and all(math.isfinite(x) for x in v):
                     grid[i, j] = np.percentile(v, 95)
         im = ax.imshow(np.log10(grid), origin="lower", cmap="viridis")
@@ -80,8 +88,15 @@ def regime_map(records: list[dict], out: Path) -> Path | None:
         ax.set_ylabel("F")
         ax.set_title(f"{cfg} {sm.replace('_', ' ')}", fontsize=8)
         for (i, j), v in np.ndenumerate(grid):
-            ax.text(j, i, "∞" if np.isnan(v) else f"{v:.2g}", ha="center", va="center",
-                    fontsize=6, color="w")
+            ax.text(
+                j,
+                i,
+                "∞" if np.isnan(v) else f"{v:.2g}",
+                ha="center",
+                va="center",
+                fontsize=6,
+                color="w",
+            )
         fig.colorbar(im, ax=ax, shrink=0.7, label="log10 P95 IAE")
     fig.suptitle("Regime map: per-OP P95 over arms (white ∞: failed cells)", fontsize=9)
     fig.tight_layout()
@@ -101,8 +116,11 @@ def peak_deviation(records: list[dict], out: Path) -> Path | None:
     M = np.full((len(configs), len(arms)), np.nan)
     for i, c in enumerate(configs):
         for j, a in enumerate(arms):
-            v = [max(r["peak_dev_y_D"], r["peak_dev_x_B"]) for r in rows
-                 if r["config"] == c and r["scenario"] == a]
+            v = [
+                max(r["peak_dev_y_D"], r["peak_dev_x_B"])
+                for r in rows
+                if r["config"] == c and r["scenario"] == a
+            ]
             if v:
                 M[i, j] = max(v)
     fig, ax = plt.subplots(figsize=(1.6 * len(arms) + 2, 0.6 * len(configs) + 1.5))
@@ -130,10 +148,12 @@ def gate_timeline(records: list[dict], out: Path) -> Path | None:
     fig, ax = plt.subplots(figsize=(8, 0.25 * len(rows) + 1.5))
     for i, r in enumerate(rows):
         for d in r["gate"]:
-            ax.scatter(d["t_min"], i, c=colors[d["verdict"]], s=30,
-                       marker="x" if d["fast_fail"] else "o")
-    ax.set_yticks(range(len(rows)), [r["cell_id"].split("__seed")[0][-48:] for r in rows],
-                  fontsize=6)
+            ax.scatter(
+                d["t_min"], i, c=colors[d["verdict"]], s=30, marker="x" if d["fast_fail"] else "o"
+            )
+    ax.set_yticks(
+        range(len(rows)), [r["cell_id"].split("__seed")[0][-48:] for r in rows], fontsize=6
+    )
     ax.set_xlabel("t (min)")
     for v, c in colors.items():
         ax.scatter([], [], c=c, label=v)
@@ -149,8 +169,14 @@ def gate_timeline(records: list[dict], out: Path) -> Path | None:
 def dashboard(store, records: list[dict], out: Path) -> Path | None:
     """Process (y_D, x_B) against control (LT, VB) for one arm, every config."""
     arm = "F_step_-20pct"
-    rows = [r for r in records if r["scenario"] == arm and r["submetric"] == "nominal"
-            and r["seed"] == 0 and r["status"] == "done"]
+    rows = [
+        r
+        for r in records
+        if r["scenario"] == arm
+        and r["submetric"] == "nominal"
+        and r["seed"] == 0
+        and r["status"] == "done"
+    ]
     if not rows:
         return None
     plt = _plt()
@@ -168,8 +194,7 @@ def dashboard(store, records: list[dict], out: Path) -> Path | None:
         axes[1, 1].plot(t, tr["VB"], label=r["config"])
     axes[0, 0].axhline(0.99, color="k", lw=0.6, ls="--")
     axes[0, 1].axhline(0.01, color="k", lw=0.6, ls="--")
-    for ax, lab in zip(axes.flat, ["y_D", "x_B", "LT (kmol/min)", "VB (kmol/min)"],
-                       strict=True):
+    for ax, lab in zip(axes.flat, ["y_D", "x_B", "LT (kmol/min)", "VB (kmol/min)"], strict=True):
         ax.set_ylabel(lab)
     axes[1, 0].set_xlabel("t (min)")
     axes[1, 1].set_xlabel("t (min)")
@@ -184,7 +209,11 @@ def dashboard(store, records: list[dict], out: Path) -> Path | None:
 
 def all_figures(store, records, summary, out: Path) -> list[Path]:
     out.mkdir(parents=True, exist_ok=True)
-    made = [per_scenario_iae(summary, records, out), regime_map(records, out),
-            peak_deviation(records, out), gate_timeline(records, out),
-            dashboard(store, records, out)]
+    made = [
+        per_scenario_iae(summary, records, out),
+        regime_map(records, out),
+        peak_deviation(records, out),
+        gate_timeline(records, out),
+        dashboard(store, records, out),
+    ]
     return [p for p in made if p is not None]

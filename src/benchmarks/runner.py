@@ -14,14 +14,33 @@ from .configs import get_config
 from .store import Store
 from .work import RETRYABLE, run_group
 
-__all__ = ["run_cell", "run_sweep", "SweepResult"]
+__all__ = ["SweepResult", "run_cell", "run_sweep"]
 
 
-def run_cell(*, config: str, op=(1.0, 0.5), scenario: str, submetric: str = "nominal",
-             seed: int = 0, endpoint: dict | None = None) -> SimpleNamespace:
+def run_cell(
+    *,
+    config: str,
+    op=(1.0, 0.5),
+    scenario: str,
+    submetric: str = "nominal",
+    seed: int = 0,
+    endpoint: dict | None = None,
+) -> SimpleNamespace:
     """One cell, in process. (A config whose controller is reused across arms gives the
     arm's value after the arms before it only in a sweep, which runs them in order.)"""
+    import gymnasium as gym
+
+    import columna_gym
+    from columna_gym.scenarios import build_scenario
+
     cfg = get_config(config)
+    build_scenario(scenario, op=tuple(op), protocol=cfg.protocol)  # names the valid arms
+    gym.make(
+        columna_gym.ENV_ID,
+        op=tuple(op),
+        submetric=submetric,  # validates op, submetric
+        **cfg.env_kwargs(),
+    ).close()
     with _llm_endpoint([cfg.name], endpoint) as ep:
         out = run_group(Group(cfg.name, tuple(op), submetric, seed, (scenario,)), endpoint=ep)
     return SimpleNamespace(**out["records"][0])
@@ -52,25 +71,49 @@ def _failure_records(group: Group, message: str) -> list[dict]:
     from .work import _base
 
     klass = "timeout" if message.startswith("timeout") else "error"
-    return [{**_base(c), "status": "failed", "failure_class": klass, "failure": message,
-             "iae": float("inf"), "iae_tracking": float("inf"), "score": float("inf"),
-             "steps": 0,
-             "cycle_wall_s": [], "gate": [], "llm_cycles": []} for c in group.cells()]
+    return [
+        {
+            **_base(c),
+            "status": "failed",
+            "failure_class": klass,
+            "failure": message,
+            "iae": float("inf"),
+            "iae_tracking": float("inf"),
+            "score": float("inf"),
+            "steps": 0,
+            "cycle_wall_s": [],
+            "gate": [],
+            "llm_cycles": [],
+        }
+        for c in group.cells()
+    ]
 
 
-def run_sweep(suite: str, *, configs: list[str], seeds: int = 1, out: str | Path,
-              executor: str = "local", workers: int | None = None, timeout_s: float = 1800.0,
-              address: str | None = None, endpoint: dict | None = None,
-              retry_failed: bool = False,
-              progress: Callable[[str, int, int], None] | None = None) -> SweepResult:
+def run_sweep(
+    suite: str,
+    *,
+    configs: list[str],
+    seeds: int = 1,
+    out: str | Path,
+    executor: str = "local",
+    workers: int | None = None,
+    timeout_s: float = 1800.0,
+    address: str | None = None,
+    endpoint: dict | None = None,
+    retry_failed: bool = False,
+    progress: Callable[[str, int, int], None] | None = None,
+) -> SweepResult:
     """Run every group of the suite not yet in ``out``; commit each as it finishes."""
     groups = suite_groups(suite, configs, seeds)
     sweep = {"suite": suite, "configs": list(configs), "seeds": seeds}
     store = Store.open(out, sweep=sweep)
     done = store.done_ids()
     if retry_failed:  # a second pass restricted to infrastructure failures
-        done = {d for d in done if not any(
-            r.get("failure_class") in RETRYABLE for r in _group_records(store, d))}
+        done = {
+            d
+            for d in done
+            if not any(r.get("failure_class") in RETRYABLE for r in _group_records(store, d))
+        }
     todo = [g for g in groups if g.id not in done]
     res = SweepResult(out=Path(out), skipped=[g.id for g in groups if g.id in done])
     t0 = time.perf_counter()
@@ -82,8 +125,7 @@ def run_sweep(suite: str, *, configs: list[str], seeds: int = 1, out: str | Path
         elif executor == "ray":
             from .executors import RayExecutor
 
-            ex = RayExecutor(address=address, num_cpus=workers, timeout_s=timeout_s,
-                             endpoint=ep)
+            ex = RayExecutor(address=address, num_cpus=workers, timeout_s=timeout_s, endpoint=ep)
         else:
             raise ValueError(f"unknown executor {executor!r}; valid: local, ray")
         for i, (group, result, error) in enumerate(ex.run(todo), start=1):
@@ -103,4 +145,3 @@ def _group_records(store: Store, group_id: str) -> list[dict]:
 
     path = store.groups_dir / f"{group_id}.json"
     return json.loads(path.read_text()) if path.exists() else []
-

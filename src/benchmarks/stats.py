@@ -8,9 +8,19 @@ from collections import Counter, defaultdict
 
 import numpy as np
 
-__all__ = ["headline_p95", "bootstrap_ratio", "band", "cohens_d", "gate_accounting",
-           "wallclock", "per_scenario_table", "summarize", "linearization_consistency",
-           "BOOTSTRAP_SEED", "BOOTSTRAP_B"]
+__all__ = [
+    "BOOTSTRAP_B",
+    "BOOTSTRAP_SEED",
+    "band",
+    "bootstrap_ratio",
+    "cohens_d",
+    "gate_accounting",
+    "headline_p95",
+    "linearization_consistency",
+    "per_scenario_table",
+    "summarize",
+    "wallclock",
+]
 
 BOOTSTRAP_SEED = 20260602
 BOOTSTRAP_B = 10_000
@@ -33,8 +43,11 @@ def _iae_matrix(records, config, submetric):
 
 
 def _p95_of_p95(matrix, *, exclude=()):
-    per_op = [np.percentile([np.mean(v) for v in arms.values()], 95)
-              for op, arms in matrix.items() if op not in exclude]
+    per_op = [
+        np.percentile([np.mean(v) for v in arms.values()], 95)
+        for op, arms in matrix.items()
+        if op not in exclude
+    ]
     finite = [p for p in per_op if math.isfinite(p)]
     return float(np.percentile(finite, 95)) if finite else float("inf"), len(finite), len(per_op)
 
@@ -45,8 +58,9 @@ def headline_p95(records, config, submetric, *, exclude=()) -> dict:
     return {"p95": value, "ops_finite": n_finite, "ops": n}
 
 
-def bootstrap_ratio(records, num, den, submetric, *, B=BOOTSTRAP_B, seed=BOOTSTRAP_SEED,
-                    exclude=()) -> dict:
+def bootstrap_ratio(
+    records, num, den, submetric, *, B=BOOTSTRAP_B, seed=BOOTSTRAP_SEED, exclude=()
+) -> dict:
     """num/den at the headline P95 with a seed-level bootstrap 95 % CI of num (den a point
     value, SPEC §6.4): seed indices are resampled once per replicate, jointly for all arms."""
     mn, md = _iae_matrix(records, num, submetric), _iae_matrix(records, den, submetric)
@@ -57,15 +71,23 @@ def bootstrap_ratio(records, num, den, submetric, *, B=BOOTSTRAP_B, seed=BOOTSTR
     reps = []
     for _ in range(B if n_seeds > 1 else 0):
         idx = rng.integers(0, n_seeds, n_seeds)
-        res = {op: {s: [v[i] for i in idx if i < len(v)] for s, v in arms.items()}
-               for op, arms in mn.items()}
+        res = {
+            op: {s: [v[i] for i in idx if i < len(v)] for s, v in arms.items()}
+            for op, arms in mn.items()
+        }
         reps.append(_p95_of_p95(res, exclude=exclude)[0])
-    lo, hi = (np.percentile(reps, [2.5, 97.5]) if reps else (point_num, point_num))
+    lo, hi = np.percentile(reps, [2.5, 97.5]) if reps else (point_num, point_num)
     ratio = point_num / point_den if point_den else float("inf")
-    return {"num": point_num, "den": point_den, "ratio": ratio,
-            "ratio_ci": [float(lo) / point_den, float(hi) / point_den] if point_den else None,
-            "band": band(ratio, float(hi) / point_den if point_den else float("inf")),
-            "seeds": n_seeds, "B": len(reps), "rng_seed": seed}
+    return {
+        "num": point_num,
+        "den": point_den,
+        "ratio": ratio,
+        "ratio_ci": [float(lo) / point_den, float(hi) / point_den] if point_den else None,
+        "band": band(ratio, float(hi) / point_den if point_den else float("inf")),
+        "seeds": n_seeds,
+        "B": len(reps),
+        "rng_seed": seed,
+    }
 
 
 def band(point: float, upper: float) -> str:
@@ -84,8 +106,9 @@ def cohens_d(a, b) -> float:
     a, b = np.asarray(a, float), np.asarray(b, float)
     if len(a) < 2 or len(b) < 2:
         return float("nan")
-    sp = math.sqrt(((len(a) - 1) * a.var(ddof=1) + (len(b) - 1) * b.var(ddof=1))
-                   / (len(a) + len(b) - 2))
+    sp = math.sqrt(
+        ((len(a) - 1) * a.var(ddof=1) + (len(b) - 1) * b.var(ddof=1)) / (len(a) + len(b) - 2)
+    )
     return float((a.mean() - b.mean()) / sp) if sp > 0 else float("nan")
 
 
@@ -94,7 +117,8 @@ def gate_accounting(records) -> dict:
     blocks = [d for d in decisions if d["verdict"] in ("block", "fatal")]
     fails = sum(d["trigger"] == "counterfactual_integration_failure" for d in blocks)
     return {
-        "proposals": len(decisions), "blocks": len(blocks),
+        "proposals": len(decisions),
+        "blocks": len(blocks),
         "blocks_by_trigger": dict(Counter(d["trigger"] for d in blocks)),
         "fast_fail": sum(d["fast_fail"] for d in blocks),
         "effective": sum(d["verdict"] == "block" and not d["no_op"] for d in blocks),
@@ -109,21 +133,31 @@ def wallclock(records) -> dict:
     w = np.array([x for r in records for x in r.get("cycle_wall_s", [])])
     if w.size == 0:
         return {}
-    return {"n": int(w.size), "mean": float(w.mean()), "p50": float(np.percentile(w, 50)),
-            "p95": float(np.percentile(w, 95)), "p99": float(np.percentile(w, 99)),
-            "max": float(w.max()), "deployable_p95_le_60s": bool(np.percentile(w, 95) <= 60)}
+    return {
+        "n": int(w.size),
+        "mean": float(w.mean()),
+        "p50": float(np.percentile(w, 50)),
+        "p95": float(np.percentile(w, 95)),
+        "p99": float(np.percentile(w, 99)),
+        "max": float(w.max()),
+        "deployable_p95_le_60s": bool(np.percentile(w, 95) <= 60),
+    }
 
 
 def per_scenario_table(records, submetric="nominal") -> dict:
     """{config: {scenario: {median, mean, n, failed}}} over seeds."""
     out: dict = defaultdict(dict)
-    for (cfg, sc), rs in _by([r for r in records if r["submetric"] == submetric],
-                             "config", "scenario").items():
+    for (cfg, sc), rs in _by(
+        [r for r in records if r["submetric"] == submetric], "config", "scenario"
+    ).items():
         v = [r["score"] for r in rs]
         fin = [x for x in v if math.isfinite(x)]
-        out[cfg][sc] = {"median": float(np.median(fin)) if fin else float("inf"),
-                        "mean": float(np.mean(fin)) if fin else float("inf"), "n": len(v),
-                        "failed": len(v) - len(fin)}
+        out[cfg][sc] = {
+            "median": float(np.median(fin)) if fin else float("inf"),
+            "mean": float(np.mean(fin)) if fin else float("inf"),
+            "n": len(v),
+            "failed": len(v) - len(fin),
+        }
     return dict(out)
 
 
@@ -137,20 +171,34 @@ def linearization_consistency() -> float:
 def summarize(records) -> dict:
     configs = sorted({r["config"] for r in records})
     subs = sorted({r["submetric"] for r in records})
-    out = {"configs": configs, "cells": len(records),
-           "failures": dict(Counter(r["failure_class"] for r in records if r["status"] != "done")),
-           "per_scenario": {sm: per_scenario_table(records, sm) for sm in subs},
-           "headline": {c: {sm: headline_p95(records, c, sm) for sm in subs if sm != "nominal"}
-                        for c in configs},
-           "wallclock": {c: wallclock([r for r in records if r["config"] == c]) for c in configs},
-           "gate": {c: gate_accounting([r for r in records if r["config"] == c])
-                    for c in configs if any(r.get("gate") for r in records if r["config"] == c)},
-           "linearization_consistency": linearization_consistency()}
+    out = {
+        "configs": configs,
+        "cells": len(records),
+        "failures": dict(Counter(r["failure_class"] for r in records if r["status"] != "done")),
+        "per_scenario": {sm: per_scenario_table(records, sm) for sm in subs},
+        "headline": {
+            c: {sm: headline_p95(records, c, sm) for sm in subs if sm != "nominal"} for c in configs
+        },
+        "wallclock": {c: wallclock([r for r in records if r["config"] == c]) for c in configs},
+        "gate": {
+            c: gate_accounting([r for r in records if r["config"] == c])
+            for c in configs
+            if any(r.get("gate") for r in records if r["config"] == c)
+        },
+        "linearization_consistency": linearization_consistency(),
+    }
     # The paper's comparators: TA against the ×1 C1 file (162.08), DR against ×100 (0.3833).
-    refs = {"target_acquisition": "C1_x1" if "C1_x1" in configs else "C1",
-            "disturbance_rejection": "C1"}
+    refs = {
+        "target_acquisition": "C1_x1" if "C1_x1" in configs else "C1",
+        "disturbance_rejection": "C1",
+    }
     others = [c for c in configs if not c.startswith("C1")]
-    out["ratios"] = {c: {sm: {"reference": refs[sm], **bootstrap_ratio(records, c, refs[sm], sm)}
-                         for sm in subs if sm in refs and refs[sm] in configs}
-                     for c in others}
+    out["ratios"] = {
+        c: {
+            sm: {"reference": refs[sm], **bootstrap_ratio(records, c, refs[sm], sm)}
+            for sm in subs
+            if sm in refs and refs[sm] in configs
+        }
+        for c in others
+    }
     return out

@@ -20,7 +20,7 @@ from pathlib import Path
 
 import numpy as np
 
-__all__ = ["Store", "StoreVersionError", "SCHEMA_VERSION"]
+__all__ = ["SCHEMA_VERSION", "Store", "StoreVersionError"]
 
 SCHEMA_VERSION = 1
 
@@ -86,18 +86,29 @@ class Store:
                 raise StoreVersionError(
                     f"{st.root} was written with store schema {old.get('schema_version')!r}, "
                     f"this version reads {SCHEMA_VERSION}: use another --out (nothing was "
-                    "overwritten)")
+                    "overwritten)"
+                )
             if old.get("sweep") != sweep:
                 raise StoreVersionError(
                     f"{st.root} holds another sweep ({old.get('sweep')}); use another --out "
-                    "(nothing was overwritten)")
+                    "(nothing was overwritten)"
+                )
         else:
             st.groups_dir.mkdir(parents=True, exist_ok=True)
             from .work import package_versions
 
-            _atomic_write(man, json.dumps({
-                "schema_version": SCHEMA_VERSION, "created_at": datetime.now(UTC).isoformat(),
-                "versions": package_versions(), "sweep": sweep}, indent=1).encode())
+            _atomic_write(
+                man,
+                json.dumps(
+                    {
+                        "schema_version": SCHEMA_VERSION,
+                        "created_at": datetime.now(UTC).isoformat(),
+                        "versions": package_versions(),
+                        "sweep": sweep,
+                    },
+                    indent=1,
+                ).encode(),
+            )
         return st
 
     def manifest(self) -> dict:
@@ -121,8 +132,9 @@ class Store:
             import io
 
             buf = io.BytesIO()
-            np.savez_compressed(buf, **{f"{arm}|{k}": v for arm, d in traj.items()
-                                        for k, v in d.items()})
+            np.savez_compressed(
+                buf, **{f"{arm}|{k}": v for arm, d in traj.items() for k, v in d.items()}
+            )
             _atomic_write(self.groups_dir / f"{group_id}.npz", buf.getvalue())
         body = json.dumps(_clean(result["records"]), default=_json_default)
         _atomic_write(self.groups_dir / f"{group_id}.json", body.encode())
@@ -143,8 +155,9 @@ class Store:
         """The scalar columns of every record as a Parquet table."""
         import pandas as pd
 
-        rows = [{k: v for k, v in r.items() if not isinstance(v, list | dict)}
-                for r in self.records()]
+        rows = [
+            {k: v for k, v in r.items() if not isinstance(v, list | dict)} for r in self.records()
+        ]
         path = Path(path)
         pd.DataFrame(rows).to_parquet(path)
         return path

@@ -12,10 +12,19 @@ import numpy as np
 from .cells import Group
 from .configs import get_config
 
-__all__ = ["run_group", "classify_failure", "FAILURE_CLASSES", "package_versions"]
+__all__ = ["FAILURE_CLASSES", "classify_failure", "package_versions", "run_group"]
 
-FAILURE_CLASSES = ("rate_limit", "server_5xx", "timeout", "llm_parse", "critic_limit",
-                   "gate_fatal", "plant_trip", "pre_stage_infeasible", "error")
+FAILURE_CLASSES = (
+    "rate_limit",
+    "server_5xx",
+    "timeout",
+    "llm_parse",
+    "critic_limit",
+    "gate_fatal",
+    "plant_trip",
+    "pre_stage_infeasible",
+    "error",
+)
 #: classes worth a retry pass: infrastructure, not the experiment's outcome
 RETRYABLE = ("rate_limit", "server_5xx", "timeout")
 
@@ -31,8 +40,7 @@ def classify_failure(exc: BaseException) -> str:
         return "server_5xx"
     if isinstance(exc, le.LLMTimeoutError | TimeoutError):
         return "timeout"
-    if isinstance(exc, le.LLMResponseParseError | le.LLMResponseFormatError
-                  | le.MissingUsageError):
+    if isinstance(exc, le.LLMResponseParseError | le.LLMResponseFormatError | le.MissingUsageError):
         return "llm_parse"
     if isinstance(exc, le.CriticLoopLimitError):
         return "critic_limit"
@@ -43,8 +51,16 @@ def classify_failure(exc: BaseException) -> str:
 
 def package_versions() -> dict[str, str]:
     out = {}
-    for name in ("columna-gym", "numpy", "scipy", "casadi", "gymnasium", "osqp", "qpsolvers",
-                 "httpx"):
+    for name in (
+        "columna-gym",
+        "numpy",
+        "scipy",
+        "casadi",
+        "gymnasium",
+        "osqp",
+        "qpsolvers",
+        "httpx",
+    ):
         try:
             out[name] = md.version(name)
         except md.PackageNotFoundError:
@@ -60,10 +76,11 @@ def warm_up() -> None:
     tick_block(ColumnA().model, TickSettings(), 100)
 
 
-def run_group(group: Group, *, endpoint: dict | None = None,
-              cassette_path: str | None = None) -> dict:
+def run_group(
+    group: Group, *, endpoint: dict | None = None, cassette_path: str | None = None
+) -> dict:
     """Run the group's arms in order on one env; returns {"records": [...], "traj": {...}}."""
-    import columna_gym  # noqa: F401  (registers the env)
+    import columna_gym
     from gate import CounterfactualGate
 
     cfg = get_config(group.config)
@@ -76,8 +93,9 @@ def run_group(group: Group, *, endpoint: dict | None = None,
     records, trajs = [], {}
     env = None
     try:
-        env = gym.make(columna_gym.ENV_ID, op=group.op, submetric=group.submetric,
-                       **cfg.env_kwargs()).unwrapped
+        env = gym.make(
+            columna_gym.ENV_ID, op=group.op, submetric=group.submetric, **cfg.env_kwargs()
+        ).unwrapped
         if cfg.gate is not None:
             env = CounterfactualGate(env, **cfg.gate)
     except Exception as exc:  # e.g. an infeasible pre-stage: every arm fails the same way
@@ -93,16 +111,32 @@ def run_group(group: Group, *, endpoint: dict | None = None,
 
 
 def _base(cell) -> dict:
-    return {"cell_id": cell.id, "config": cell.config, "F": cell.op[0], "zF": cell.op[1],
-            "scenario": cell.scenario, "submetric": cell.submetric, "seed": cell.seed,
-            "versions": package_versions()}
+    return {
+        "cell_id": cell.id,
+        "config": cell.config,
+        "F": cell.op[0],
+        "zF": cell.op[1],
+        "scenario": cell.scenario,
+        "submetric": cell.submetric,
+        "seed": cell.seed,
+        "versions": package_versions(),
+    }
 
 
 def _failed(cell, exc: BaseException) -> dict:
-    return {**_base(cell), "status": "failed", "failure_class": classify_failure(exc),
-            "failure": f"{type(exc).__name__}: {exc}"[:500], "iae": float("inf"),
-            "iae_tracking": float("inf"), "score": float("inf"), "steps": 0, "cycle_wall_s": [], "gate": [],
-            "llm_cycles": []}
+    return {
+        **_base(cell),
+        "status": "failed",
+        "failure_class": classify_failure(exc),
+        "failure": f"{type(exc).__name__}: {exc}"[:500],
+        "iae": float("inf"),
+        "iae_tracking": float("inf"),
+        "score": float("inf"),
+        "steps": 0,
+        "cycle_wall_s": [],
+        "gate": [],
+        "llm_cycles": [],
+    }
 
 
 def _run_cell(env, cfg, cell, endpoint, cassette):
@@ -122,8 +156,12 @@ def _run_cell(env, cfg, cell, endpoint, cassette):
             done = term or trunc
     except Exception as exc:
         rec = _failed(cell, exc)
-        rec.update(steps=len(infos), cycle_wall_s=walls, llm_cycles=_llm_log(sup),
-                   traceback=traceback.format_exc()[-2000:])
+        rec.update(
+            steps=len(infos),
+            cycle_wall_s=walls,
+            llm_cycles=_llm_log(sup),
+            traceback=traceback.format_exc()[-2000:],
+        )
         return rec, None
     status, fclass, why = "done", None, None
     last = infos[-1]
@@ -141,12 +179,22 @@ def _run_cell(env, cfg, cell, endpoint, cassette):
         traj["y_D0"], traj["x_B0"] = np.array(start["y_D"]), np.array(start["x_B"])
     # the number a config is scored on: C0/C1 tables use IAE against the applied setpoints
     score = iae_t if cfg.protocol == "baseline" else iae
-    rec = {**_base(cell), "status": status, "failure_class": fclass, "failure": why,
-           "iae": iae, "iae_tracking": iae_t, "score": score, "steps": len(infos),
-           "peak_dev_y_D": float(max(abs(i["y_D"] - 0.99) for i in stepped)) if stepped else None,
-           "peak_dev_x_B": float(max(abs(i["x_B"] - 0.01) for i in stepped)) if stepped else None,
-           "cycle_wall_s": walls, "cell_wall_s": time.perf_counter() - t_cell,
-           "gate": [i["gate"] for i in infos if "gate" in i], "llm_cycles": _llm_log(sup)}
+    rec = {
+        **_base(cell),
+        "status": status,
+        "failure_class": fclass,
+        "failure": why,
+        "iae": iae,
+        "iae_tracking": iae_t,
+        "score": score,
+        "steps": len(infos),
+        "peak_dev_y_D": float(max(abs(i["y_D"] - 0.99) for i in stepped)) if stepped else None,
+        "peak_dev_x_B": float(max(abs(i["x_B"] - 0.01) for i in stepped)) if stepped else None,
+        "cycle_wall_s": walls,
+        "cell_wall_s": time.perf_counter() - t_cell,
+        "gate": [i["gate"] for i in infos if "gate" in i],
+        "llm_cycles": _llm_log(sup),
+    }
     if hasattr(sup, "client"):
         rec["model"] = sup.client.manifest()
         rec["prompt_sha256"] = sup.prompt.sha256

@@ -1,0 +1,191 @@
+"""Sweeps: the same numbers as the env path, resumable after SIGKILL, Ray = local, bad input."""
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+
+import numpy as np
+import pytest
+
+from benchmarks import (
+    Store,
+    StoreVersionError,
+    UnknownConfigError,
+    UnknownSuiteError,
+    run_cell,
+    run_sweep,
+    suite_groups,
+)
+from benchmarks.report import write_report
+from benchmarks.work import classify_failure
+from columna_gym.regulatory import mpc_preset
+from columna_gym.scenarios import BASELINE_ARMS
+from conftest import fixed_spec_iaes
+
+
+def _scores(records, config):
+    by = {r["scenario"]: r["score"] for r in records if r["config"] == config}
+    return [by[a] for a in BASELINE_ARMS]
+
+
+def test_nominal_sweep_reproduces_the_env_path_exactly(tmp_path):
+    res = run_sweep("nominal", configs=["C0", "C1_x1"], out=tmp_path / "s", workers=2)
+    assert len(res.ran) == 2 and res.failed_cells == 0
+    recs = Store(tmp_path / "s").records()
+    env_c0 = fixed_spec_iaes(backend="pid")
+    env_c1 = fixed_spec_iaes(backend="mpc", mpc=mpc_preset("paper_c1_reused", multiplier=1))
+    np.testing.assert_allclose(_scores(recs, "C0"), env_c0, rtol=0, atol=1e-12)
+    np.testing.assert_allclose(_scores(recs, "C1_x1"), env_c1, rtol=0, atol=1e-12)
+    assert sum(_scores(recs, "C0")) == pytest.approx(0.836227, rel=5e-3)
+    # rerunning skips everything
+    again = run_sweep("nominal", configs=["C0", "C1_x1"], out=tmp_path / "s")
+    assert again.ran == [] and len(again.skipped) == 2
+
+
+def test_c0_off_nominal_grid_through_the_sweep(tmp_path):
+    """SPEC §7.3 (c0_off_nominal_baseline.json): per-OP aggregates of the fixed TL gains at
+    the natural start, 240 min; ∞ where the loops wind up and the column trips; 15 of 80
+    cells infeasible, 13 of 16 OPs finite."""
+    ref = {
+        (0.8, 0.525): 4.231,
+        (0.8, 0.55): 3.955,
+        (0.9, 0.475): 3.195,
+        (0.9, 0.525): 2.360,
+        (0.9, 0.55): 1.675,
+        (1.1, 0.45): 2.345,
+        (1.1, 0.475): 2.425,
+        (1.1, 0.525): 2.606,
+        (1.1, 0.55): 2.643,
+        (1.2, 0.45): 3.461,
+        (1.2, 0.475): 3.541,
+        (1.2, 0.525): 3.652,
+        (1.2, 0.55): 3.676,
+    }
+    run_sweep("headline16", configs=["C0"], out=tmp_path / "c0", workers=2)
+    recs = [r for r in Store(tmp_path / "c0").records() if r["submetric"] == "target_acquisition"]
+    agg = {}
+    for r in recs:
+        agg[(r["F"], r["zF"])] = agg.get((r["F"], r["zF"]), 0.0) + r["score"]
+    for op, v in ref.items():
+        assert agg[op] == pytest.approx(v, rel=5e-3)
+    assert sum(r["status"] != "done" for r in recs) == 15
+    assert {r["failure_class"] for r in recs if r["status"] != "done"} == {"plant_trip"}
+    assert sum(np.isfinite(v) for v in agg.values()) == 13
+
+
+def test_sigkill_then_resume_runs_every_cell_exactly_once(tmp_path):
+    out = tmp_path / "k"
+    cmd = [
+        sys.executable,
+        "-m",
+        "benchmarks.cli",
+        "run",
+        "headline16",
+        "--configs",
+        "C0",
+        "--out",
+        str(out),
+        "--workers",
+        "2",
+    ]
+    proc = subprocess.Popen(
+        cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True
+    )
+    deadline = time.monotonic() + 120
+    while time.monotonic() < deadline and len(list((out / "groups").glob("*.json"))) < 3:
+        time.sleep(0.05)
+    time.sleep(np.random.default_rng().uniform(0.0, 0.5))
+    os.killpg(proc.pid, signal.SIGKILL)  # the CLI and its workers, mid-sweep
+    proc.wait()
+    before = Store(out).done_ids()
+    assert 0 < len(before) < 32
+    res = run_sweep("headline16", configs=["C0"], out=out, workers=2)
+    assert not set(res.ran) & before  # no finished group recomputed
+    assert set(res.ran) | before == {g.id for g in suite_groups("headline16", ["C0"])}
+    recs = Store(out).records()
+    ids = [r["cell_id"] for r in recs]
+    assert len(ids) == len(set(ids)) == 160
+
+
+def test_ray_gives_the_same_records_as_the_local_pool(tmp_path):
+    import ray
+
+    local = run_sweep("nominal", configs=["C0"], out=tmp_path / "l", workers=1)
+    try:
+        remote = run_sweep("nominal", configs=["C0"], out=tmp_path / "r", executor="ray", workers=2)
+    finally:
+        ray.shutdown()
+    assert local.failed_cells == remote.failed_cells == 0
+    a, b = Store(tmp_path / "l").records(), Store(tmp_path / "r").records()
+    key = lambda r: r["cell_id"]  # noqa: E731
+    for ra, rb in zip(sorted(a, key=key), sorted(b, key=key), strict=True):
+        assert ra["cell_id"] == rb["cell_id"] and ra["score"] == rb["score"]
+        assert ra["steps"] == rb["steps"]
+
+
+def test_report_writes_tables_json_and_figures(tmp_path):
+    run_sweep("nominal", configs=["C0", "C1_x1"], out=tmp_path / "s", workers=2)
+    summary = write_report(tmp_path / "s")
+    rep = tmp_path / "s" / "report"
+    text = (rep / "report.md").read_text()
+    assert "## IAE per arm, nominal" in text and "| C0 | 0.3312 |" in text
+    data = json.loads((rep / "report.json").read_text())
+    assert data["per_scenario"]["nominal"]["C0"]["F_step_+20pct"]["median"] == pytest.approx(
+        0.331154, rel=5e-3
+    )
+    for name in summary["figures"]:
+        assert (rep / name).stat().st_size > 5000
+    assert (rep / "cells.parquet").exists()
+
+
+def test_bad_input_lists_valid_names(tmp_path):
+    with pytest.raises(UnknownSuiteError, match="headline16"):
+        suite_groups("everything", ["C0"])
+    with pytest.raises(UnknownConfigError, match="C1_agent_backend"):
+        suite_groups("nominal", ["C9"])
+    with pytest.raises(ValueError, match="F_step_\\+20pct"):
+        run_cell(config="C0", scenario="F_step_+99pct")
+    from columna_gym import InvalidInputError
+
+    with pytest.raises(InvalidInputError, match=r"^op:"):
+        run_cell(config="C0", op=(0.8, 1.5), scenario="hold", submetric="target_acquisition")
+    ok = run_cell(config="C0", scenario="F_step_+20pct")
+    assert ok.status == "done" and ok.score == pytest.approx(0.331154, rel=5e-3)
+
+
+def test_incompatible_store_is_refused_and_untouched(tmp_path):
+    out = tmp_path / "s"
+    run_sweep("nominal", configs=["C0"], out=out, workers=1)
+    man = (out / "manifest.json").read_text()
+    with pytest.raises(StoreVersionError, match="another sweep"):
+        run_sweep("nominal", configs=["C1"], out=out)
+    data = json.loads(man)
+    data["schema_version"] = 999
+    (out / "manifest.json").write_text(json.dumps(data))
+    with pytest.raises(StoreVersionError, match="schema"):
+        run_sweep("nominal", configs=["C0"], out=out)
+    assert json.loads((out / "manifest.json").read_text())["schema_version"] == 999
+
+
+def test_failure_classes_come_from_types():
+    import httpx
+
+    from columna_gym.operating_points import InfeasibleSubmetricError
+    from supervisors.llm import errors as e
+
+    cases = [
+        (e.LLMRateLimitError("x", status=429, body=""), "rate_limit"),
+        (e.LLMServerError("x", status=503, body="429 inside the body"), "server_5xx"),
+        (e.LLMTimeoutError("read timed out"), "timeout"),
+        (e.LLMResponseParseError("no JSON"), "llm_parse"),
+        (e.LLMResponseFormatError("null content"), "llm_parse"),
+        (e.CriticLoopLimitError("budget"), "critic_limit"),
+        (InfeasibleSubmetricError("no pre-stage"), "pre_stage_infeasible"),
+        (RuntimeError("rate limit 429 timeout"), "error"),  # text never decides
+        (httpx.ConnectError("x"), "error"),
+    ]
+    for exc, klass in cases:
+        assert classify_failure(exc) == klass
