@@ -3,9 +3,10 @@ PYTHON ?= python3
 VENV   ?= .venv
 BIN    := $(VENV)/bin
 STAMP  := $(VENV)/.installed-stamp
+LADDER := C0,C1_x1,C1_agent_backend,C2,C3,C2_v2,C3_v2,RL,RL+gate
 LLAMA_CMAKE_ARGS := -DGGML_NATIVE=OFF -DGGML_AVX512=OFF -DGGML_AMX_INT8=OFF -DGGML_AMX_TILE=OFF
 
-.PHONY: demo test lint perf clean
+.PHONY: demo plant-demo test lint perf clean
 
 $(STAMP): pyproject.toml
 	$(PYTHON) -m venv $(VENV)
@@ -18,7 +19,13 @@ $(STAMP): pyproject.toml
 	$(BIN)/pip install --quiet -e ".[dev,plot,rl,llm,qp,sweep]"
 	touch $(STAMP)
 
-demo: $(STAMP)  ## the main job: step responses and the gain matrix
+# The main job: the nominal ladder C0, C1, C1 over the agents' backend, C2 and C3 (the
+# paper's v1 prompt and the disambiguated v2) on the embedded SmolLM2 model, then the report.
+demo: $(STAMP)
+	$(BIN)/columna-bench run nominal --configs $(LADDER) --out results/nominal
+	$(BIN)/columna-bench report results/nominal
+
+plant-demo: $(STAMP)  ## the gain matrix and three open-loop step responses
 	$(BIN)/python examples/step_responses.py
 
 test: $(STAMP)  ## the default test suite (slow validation is opt-in: -m slow)

@@ -67,6 +67,10 @@ class Config:
                 base_url=endpoint["base_url"], model=endpoint["model"], cassette=cassette
             )
             return LLMSupervisor(client=client, **self.llm)
+        if self.supervisor == "rl":
+            from supervisors.rl import RLSupervisor
+
+            return RLSupervisor()
         if self.supervisor.startswith("import:"):
             _, module, cls = self.supervisor.split(":")
             return getattr(importlib.import_module(module), cls)()
@@ -147,6 +151,16 @@ CONFIGS: dict[str, Config] = {
             gate=_PAPER_GATE,
             stochastic=True,
             llm={"prompt": "v2_disambiguated"},
+        ),
+        # the shipped stable-baselines3 policy (deterministic), bare and behind the gate
+        Config(name="RL", backend="mpc", supervisor="rl", protocol="agent", mpc="paper_agent"),
+        Config(
+            name="RL+gate",
+            backend="mpc",
+            supervisor="rl",
+            protocol="agent",
+            mpc="paper_agent",
+            gate=_PAPER_GATE,
         ),
     )
 }
