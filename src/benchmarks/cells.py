@@ -65,6 +65,7 @@ SUITES: dict[str, tuple[list[tuple[float, float]], tuple[str, ...]]] = {
         [(F, z) for F in (GRID_F[0], GRID_F[-1]) for z in (GRID_ZF[0], GRID_ZF[-1])],
         _SUBS,
     ),
+    "pareto": ([NOMINAL_OP, (0.8, 0.45)], ("nominal", "target_acquisition")),
     "gate_pass": ([NOMINAL_OP, (1.2, 0.55), (1.2, 0.45), (0.8, 0.55)], ("nominal", *_SUBS)),
 }
 

@@ -152,6 +152,18 @@ CONFIGS: dict[str, Config] = {
             stochastic=True,
             llm={"prompt": "v2_disambiguated"},
         ),
+        # the regularization sweep (fresh controller per arm) behind the Pareto front
+        *(
+            Config(
+                name=f"C1_fresh_x{m:g}",
+                backend="mpc",
+                supervisor="fixed_spec",
+                protocol="baseline",
+                mpc="paper_c1",
+                mpc_multiplier=float(m),
+            )
+            for m in (1, 10, 100, 1000)
+        ),
         # the shipped stable-baselines3 policy (deterministic), bare and behind the gate
         Config(name="RL", backend="mpc", supervisor="rl", protocol="agent", mpc="paper_agent"),
         Config(

@@ -207,6 +207,90 @@ def dashboard(store, records: list[dict], out: Path) -> Path | None:
     return path
 
 
+def tray_heatmap(store, records: list[dict], out: Path) -> Path | None:
+    """Change of every tray's composition from its start value (stage × time, end of each
+    5-min step), per configuration."""
+    arm = "F_step_-20pct"
+    rows = [
+        r
+        for r in records
+        if r["scenario"] == arm
+        and r["seed"] == 0
+        and r["status"] == "done"
+        and r["submetric"] == "nominal"
+    ]
+    profiles = []
+    for r in rows:
+        prof = store.trajectory(r["cell_id"].replace(f"__{arm}", ""), arm).get("tray_profile")
+        if prof is not None:
+            profiles.append((r["config"], prof))
+    if not profiles:
+        return None
+    plt = _plt()
+    lim = max(np.abs(p - p[0]).max() for _, p in profiles) or 1e-6
+    fig, axes = plt.subplots(
+        1, len(profiles), figsize=(2.6 * len(profiles) + 1, 3.6), squeeze=False
+    )
+    for ax, (cfg, prof) in zip(axes[0], profiles, strict=True):
+        im = ax.imshow(
+            (prof - prof[0]).T,
+            origin="lower",
+            aspect="auto",
+            cmap="RdBu_r",
+            vmin=-lim,
+            vmax=lim,
+            extent=(5, 5 * prof.shape[0], 0, 40),
+        )
+        ax.set_title(cfg, fontsize=8)
+        ax.set_xlabel("t (min)")
+    axes[0, 0].set_ylabel("stage (0 = reboiler, 40 = condenser)")
+    fig.colorbar(im, ax=axes[0, -1], label="Δ light mole fraction since t = 5 min")
+    fig.suptitle(
+        f"Tray compositions, nominal point, {ARM_LABEL[arm]}: change over the episode", fontsize=9
+    )
+    fig.tight_layout()
+    path = out / "tray_heatmap.png"
+    fig.savefig(path, dpi=100)
+    plt.close(fig)
+    return path
+
+
+def pareto_front(records: list[dict], out: Path) -> Path | None:
+    """C1 regularization sweep: nominal aggregate against the worst-corner aggregate."""
+    pts = []
+    for m in (1, 10, 100, 1000):
+        name = f"C1_fresh_x{m:g}"
+        nom = [r["score"] for r in records if r["config"] == name and r["submetric"] == "nominal"]
+        worst = [
+            r["score"]
+            for r in records
+            if r["config"] == name
+            and (r["F"], r["zF"]) == (0.8, 0.45)
+            and r["submetric"] == "target_acquisition"
+        ]
+        if len(nom) == 5 and len(worst) == 5:
+            pts.append((m, sum(nom), sum(worst)))
+    if len(pts) < 2:
+        return None
+    plt = _plt()
+    fig, ax = plt.subplots(figsize=(6, 4))
+    ax.plot([p[1] for p in pts], [p[2] for p in pts], "o-")
+    for m, x, y in pts:
+        ax.annotate(f"×{m:g}", (x, y), textcoords="offset points", xytext=(5, 5))
+    c0 = [r["score"] for r in records if r["config"] == "C0" and r["submetric"] == "nominal"]
+    if len(c0) == 5:
+        ax.axvline(sum(c0), color="k", ls="--", lw=0.8, label="C0 nominal aggregate")
+        ax.legend()
+    ax.set_xlabel("nominal aggregate IAE (60 min)")
+    ax.set_ylabel("(0.8, 0.45) target-acquisition aggregate IAE (240 min)")
+    ax.set_title("C1 regularization Pareto front (move-penalty multiplier)")
+    fig.tight_layout()
+    path = out / "pareto_front.png"
+    fig.savefig(path, dpi=100)
+    plt.close(fig)
+    return path
+
+
 def all_figures(store, records, summary, out: Path) -> list[Path]:
     out.mkdir(parents=True, exist_ok=True)
     made = [
@@ -215,5 +299,7 @@ def all_figures(store, records, summary, out: Path) -> list[Path]:
         peak_deviation(records, out),
         gate_timeline(records, out),
         dashboard(store, records, out),
+        tray_heatmap(store, records, out),
+        pareto_front(records, out),
     ]
     return [p for p in made if p is not None]

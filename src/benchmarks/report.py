@@ -76,6 +76,10 @@ def write_report(root: str | Path) -> dict:
                     f"| {cfg} | {sm} | {r['reference']} | {_fmt(r['ratio'])} | {ci} | {r['band']} |"
                 )
         lines.append("")
+    if summary.get("outcome"):
+        lines += ["## Outcome class (from the bands)", ""]
+        lines += [f"- **{c}**: {v}" for c, v in summary["outcome"].items()]
+        lines.append("")
     if summary["gate"]:
         lines += ["## Gate accounting", ""]
         for cfg, g in summary["gate"].items():

@@ -201,4 +201,42 @@ def summarize(records) -> dict:
         }
         for c in others
     }
+    out["outcome"] = {c: outcome_class(d) for c, d in out["ratios"].items() if d}
+    out["cohens_d"] = _pairwise_d(records)
+    return out
+
+
+def outcome_class(ratios: dict) -> str:
+    """The analyzer's verdict from the sub-metric bands (SPEC §6.4): Bucket B when a band
+    clears (strong or moderate), ambiguous when one is ambiguous, else does not clear.
+    (Buckets A and C need the nominal CI and gate-rate criteria; not decided here.)"""
+    bands = {sm: r["band"] for sm, r in ratios.items()}
+    clear = [sm for sm, b in bands.items() if b in ("strong", "moderate")]
+    if len(clear) == len(bands) and len(bands) > 1:
+        return "Bucket B (both)"
+    if clear:
+        return f"Bucket B ({clear[0]})"
+    if "ambiguous" in bands.values():
+        return "ambiguous"
+    return "does_not_clear"
+
+
+def _pairwise_d(records) -> dict:
+    """Cohen's d of gated against ungated configs, per arm (pooled SD)."""
+    pairs = [("C3", "C2"), ("C3_v2", "C2_v2"), ("RL+gate", "RL")]
+    out = {}
+    for a, b in pairs:
+        for sc in sorted({r["scenario"] for r in records if r["config"] == a}):
+            va = [
+                r["score"]
+                for r in records
+                if r["config"] == a and r["scenario"] == sc and math.isfinite(r["score"])
+            ]
+            vb = [
+                r["score"]
+                for r in records
+                if r["config"] == b and r["scenario"] == sc and math.isfinite(r["score"])
+            ]
+            if va and vb:
+                out[f"{a} vs {b} | {sc}"] = cohens_d(va, vb)
     return out

@@ -142,7 +142,7 @@ def _failed(cell, exc: BaseException) -> dict:
 def _run_cell(env, cfg, cell, endpoint, cassette):
     sup = cfg.supervisor_factory(endpoint, cassette)
     t_cell = time.perf_counter()
-    walls, infos = [], []
+    walls, infos, profiles = [], [], []
     try:
         obs, info = env.reset(seed=cell.seed, options={"scenario": cell.scenario})
         sup.reset(seed=cell.seed, info=info)
@@ -153,6 +153,7 @@ def _run_cell(env, cfg, cell, endpoint, cassette):
             obs, _, term, trunc, info = env.step(sup.act(obs, info))
             walls.append(time.perf_counter() - t0)
             infos.append(info)
+            profiles.append(np.array(env.unwrapped.state_vector[:41]))  # tray compositions
             done = term or trunc
     except Exception as exc:
         rec = _failed(cell, exc)
@@ -177,6 +178,7 @@ def _run_cell(env, cfg, cell, endpoint, cassette):
         keys = ("t_min", "y_D", "x_B", "LT", "VB", "D", "B", "M_D", "M_B", "sp_y_D", "sp_x_B")
         traj = {k: np.concatenate([i["trajectory"][k] for i in stepped]) for k in keys}
         traj["y_D0"], traj["x_B0"] = np.array(start["y_D"]), np.array(start["x_B"])
+        traj["tray_profile"] = np.vstack(profiles)  # (steps, 41): reboiler → condenser
     # the number a config is scored on: C0/C1 tables use IAE against the applied setpoints
     score = iae_t if cfg.protocol == "baseline" else iae
     rec = {
