@@ -28,32 +28,47 @@ def _plt():
     return plt
 
 
+_ARMS = (
+    ("F_step_+20pct",),
+    ("F_step_-20pct",),
+    ("zF_step_+10pct",),
+    ("zF_step_-10pct",),
+    ("yD_track_+0p5pct", "yD_setpoint_+0p5pct"),
+)
+_ARM_NAMES = ("F +20%", "F −20%", "zF +10%", "zF −10%", "yD arm\n(tracked / hold)")
+
+
 def per_scenario_iae(summary: dict, records: list[dict], out: Path) -> Path | None:
     table = summary["per_scenario"].get("nominal")
     if not table:
         return None
     plt = _plt()
     configs = sorted(table)
-    fig, (ax, ax2) = plt.subplots(1, 2, figsize=(11, 4), gridspec_kw={"width_ratios": [3, 1]})
+    fig, (ax, ax2) = plt.subplots(1, 2, figsize=(12, 4.2), gridspec_kw={"width_ratios": [3, 1]})
     width = 0.8 / len(configs)
     for i, cfg in enumerate(configs):
-        arms = list(table[cfg])
-        vals = [table[cfg][a]["median"] for a in arms]
-        vals = [v if math.isfinite(v) else np.nan for v in vals]
-        ax.bar(np.arange(len(arms)) + i * width, vals, width, label=cfg)
-    ax.set_xticks(np.arange(len(arms)) + 0.4 - width / 2)
-    ax.set_xticklabels([ARM_LABEL.get(a, a) for a in arms])
+        vals = [
+            next((table[cfg][a]["median"] for a in arms if a in table[cfg]), np.nan)
+            for arms in _ARMS
+        ]
+        failed = [not math.isfinite(v) for v in vals]
+        vals = [np.nan if f else v for v, f in zip(vals, failed, strict=True)]
+        klass = {r["failure_class"] for r in records if r["config"] == cfg and r["failure_class"]}
+        label = cfg + (f" (failed: {', '.join(sorted(klass))})" if all(failed) else "")
+        ax.bar(np.arange(len(_ARMS)) + i * width, vals, width, label=label)
+    ax.set_xticks(np.arange(len(_ARMS)) + 0.4 - width / 2)
+    ax.set_xticklabels(_ARM_NAMES, fontsize=8)
     ax.set_yscale("log")
-    ax.set_ylabel("IAE (mole fraction·min), median over seeds")
-    ax.set_title("Nominal point: IAE per arm (5th arm: tracked for C0/C1, hold for C2/C3)")
-    ax.legend(fontsize=8)
+    ax.set_ylabel("IAE (mole fraction·min), median")
+    ax.set_title("Nominal point: IAE per arm (C0/C1 against applied setpoints)", fontsize=9)
+    ax.legend(fontsize=7, loc="upper left", bbox_to_anchor=(1.0, 1.0))
     wc = summary["wallclock"]
     ax2.bar(range(len(configs)), [wc.get(c, {}).get("p95", np.nan) for c in configs])
     ax2.set_xticks(range(len(configs)))
-    ax2.set_xticklabels(configs, rotation=45)
+    ax2.set_xticklabels(configs, rotation=60, fontsize=7, ha="right")
     ax2.set_yscale("log")
     ax2.set_ylabel("cycle wall clock P95 (s)")
-    ax2.set_title("Supervisory cycle cost")
+    ax2.set_title("Supervisory cycle cost (Observer → end of plant step)", fontsize=8)
     fig.tight_layout()
     path = out / "per_scenario_iae.png"
     fig.savefig(path, dpi=100)

@@ -13,6 +13,16 @@ from .store import Store, _clean
 __all__ = ["write_report"]
 
 
+#: Table columns: the five arms, the setpoint arm merged (tracked for C0/C1, hold for agents).
+ARM_COLUMNS = {
+    ("F_step_+20pct",): "F +20 %",
+    ("F_step_-20pct",): "F −20 %",
+    ("zF_step_+10pct",): "zF +10 %",
+    ("zF_step_-10pct",): "zF −10 %",
+    ("yD_track_+0p5pct", "yD_setpoint_+0p5pct"): "yD arm (tracked / hold)",
+}
+
+
 def _fmt(v) -> str:
     if isinstance(v, float):
         return "∞" if math.isinf(v) else f"{v:.4g}"
@@ -36,20 +46,26 @@ def write_report(root: str | Path) -> dict:
         "",
     ]
     for sm, table in summary["per_scenario"].items():
-        arms = sorted({a for t in table.values() for a in t})
         lines += [
             f"## IAE per arm, {sm} (median over seeds; mole fraction·min; C0/C1 against "
             "the applied setpoints, as the paper's tables)",
             "",
-            "| config | " + " | ".join(arms) + " | sum |",
-            "|---" * (len(arms) + 2) + "|",
+            "| config | " + " | ".join(ARM_COLUMNS.values()) + " | sum |",
+            "|---" * (len(ARM_COLUMNS) + 2) + "|",
         ]
         for cfg, t in sorted(table.items()):
-            vals = [t.get(a, {}).get("median", float("nan")) for a in arms]
+            vals = [
+                next((t[a]["median"] for a in arms if a in t), float("nan")) for arms in ARM_COLUMNS
+            ]
             lines.append(
                 f"| {cfg} | " + " | ".join(_fmt(v) for v in vals) + f" | {_fmt(sum(vals))} |"
             )
-        lines.append("")
+        lines += [
+            "",
+            "The fifth arm is the tracked y_D step (0.99 → 0.995) for the baseline "
+            "configurations and the paper's undisturbed hold for the agent ones.",
+            "",
+        ]
     if any(summary["headline"].values()):
         lines += [
             "## Headline: P95 over OPs of per-OP P95 over arms",
