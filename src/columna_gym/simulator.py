@@ -13,8 +13,11 @@ orders inside the 1e-6 required against Skogestad's MATLAB code.
 
 from __future__ import annotations
 
+import atexit
+import os
 import re
 import shutil
+import tempfile
 import warnings
 from dataclasses import dataclass
 from typing import Literal
@@ -25,7 +28,7 @@ import numpy as np
 from .errors import IntegrationError
 from .model import ColumnAModel
 
-__all__ = ["IntegratorSettings", "Simulator", "jit_available", "sundials_reason"]
+__all__ = ["IntegratorSettings", "Simulator", "jit_available", "jit_options", "sundials_reason"]
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -52,6 +55,16 @@ def jit_available() -> bool:
 
 
 _CACHE: dict[tuple, ca.Function] = {}
+_JIT_DIR: list[str] = []
+
+
+def jit_options() -> dict:
+    """CasADi shell-compiler options: -O2, and a private temporary directory per process so
+    generated sources never land in the working directory."""
+    if not _JIT_DIR:
+        _JIT_DIR.append(tempfile.mkdtemp(prefix="columna_jit_"))
+        atexit.register(shutil.rmtree, _JIT_DIR[0], ignore_errors=True)
+    return {"flags": ["-O2"], "verbose": False, "directory": _JIT_DIR[0] + os.sep}
 
 
 def sundials_reason(exc: RuntimeError) -> str:
@@ -91,9 +104,7 @@ class Simulator:
             "disable_internal_warnings": True,
         }
         if jit:
-            opts.update(
-                jit=True, compiler="shell", jit_options={"flags": ["-O2"], "verbose": False}
-            )
+            opts.update(jit=True, compiler="shell", jit_options=jit_options())
         return opts
 
     def _integrator(self, grid: tuple[float, ...]) -> ca.Function:

@@ -27,7 +27,7 @@ import numpy as np
 
 from ..errors import IntegrationError, NonPhysicalStateError
 from ..model import IDX_MB, IDX_MD, IDX_XB, IDX_YD, ColumnAModel
-from ..simulator import jit_available, sundials_reason
+from ..simulator import jit_available, jit_options, sundials_reason
 
 __all__ = [
     "TRAJ_FIELDS",
@@ -266,11 +266,7 @@ class TickBlock:
         acc = group.mapaccum("acc", n // g, 2)
         xs, zs, traj, bounds = acc(X, Z, ca.repmat(P, 1, n // g))
         use_jit = settings.jit is True or (settings.jit == "auto" and jit_available())
-        opts = (
-            {"jit": True, "compiler": "shell", "jit_options": {"flags": ["-O2"], "verbose": False}}
-            if use_jit
-            else {}
-        )
+        opts = {"jit": True, "compiler": "shell", "jit_options": jit_options()} if use_jit else {}
         # Only the end state leaves: the (82, n) history would cost more to convert than
         # the ticks cost to compute.
         return ca.Function("block", [X, Z, P], [xs[:, -1], zs[:, -1], traj, bounds], opts)
