@@ -13,7 +13,6 @@ orders inside the 1e-6 required against Skogestad's MATLAB code.
 
 from __future__ import annotations
 
-import atexit
 import os
 import re
 import shutil
@@ -63,7 +62,6 @@ def jit_options() -> dict:
     generated sources never land in the working directory."""
     if not _JIT_DIR:
         _JIT_DIR.append(tempfile.mkdtemp(prefix="columna_jit_"))
-        atexit.register(shutil.rmtree, _JIT_DIR[0], ignore_errors=True)
     return {"flags": ["-O2"], "verbose": False, "directory": _JIT_DIR[0] + os.sep}
 
 
