@@ -144,6 +144,13 @@ def test_report_writes_tables_json_and_figures(tmp_path):
 def test_bad_input_lists_valid_names(tmp_path):
     with pytest.raises(UnknownSuiteError, match="headline16"):
         suite_groups("everything", ["C0"])
+    with pytest.raises(UnknownSuiteError, match="F/zF"):
+        suite_groups("custom:1.2-0.55", ["C0"])
+    groups = suite_groups("custom:1.2/0.55,1/0.5:target_acquisition,nominal", ["C0"])
+    assert [g.id for g in groups] == [
+        "C0__F=1.2_zF=0.55__target_acquisition__seed0",
+        "C0__F=1_zF=0.5__nominal__seed0",
+    ]
     with pytest.raises(UnknownConfigError, match="C1_agent_backend"):
         suite_groups("nominal", ["C9"])
     with pytest.raises(ValueError, match="F_step_\\+20pct"):

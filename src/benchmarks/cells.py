@@ -70,18 +70,38 @@ SUITES: dict[str, tuple[list[tuple[float, float]], tuple[str, ...]]] = {
 }
 
 
+def custom_suite(spec: str) -> tuple[list[tuple[float, float]], tuple[str, ...]]:
+    """``custom:OPS[:SUBMETRICS]``, e.g. ``custom:1.2/0.55,0.8/0.45:target_acquisition``."""
+    parts = spec.split(":")
+    if len(parts) not in (2, 3) or parts[0] != "custom" or not parts[1]:
+        raise UnknownSuiteError(f"custom suite {spec!r}: use custom:F/zF,F/zF[:submetric,...]")
+    try:
+        ops = [tuple(float(v) for v in op.split("/")) for op in parts[1].split(",")]
+    except ValueError:
+        raise UnknownSuiteError(f"custom suite {spec!r}: operating points are F/zF") from None
+    if any(len(op) != 2 for op in ops):
+        raise UnknownSuiteError(f"custom suite {spec!r}: operating points are F/zF")
+    subs = tuple(parts[2].split(",")) if len(parts) == 3 else ("nominal", *_SUBS)
+    return ops, subs
+
+
 def suite_groups(suite: str, configs: list[str], seeds: int = 1) -> list[Group]:
     """All groups of a suite: configs × OPs × sub-metrics × seeds (deterministic configs run
     seed 0 only). At the nominal point only the 'nominal' sub-metric applies, elsewhere only
     target acquisition and disturbance rejection."""
-    if suite not in SUITES:
-        raise UnknownSuiteError(f"unknown suite {suite!r}; valid: {', '.join(SUITES)}")
-    ops, subs = SUITES[suite]
+    if suite.startswith("custom:"):
+        ops, subs = custom_suite(suite)
+    elif suite in SUITES:
+        ops, subs = SUITES[suite]
+    else:
+        raise UnknownSuiteError(
+            f"unknown suite {suite!r}; valid: {', '.join(SUITES)} or custom:F/zF,...[:submetrics]"
+        )
     out = []
     for name in configs:
         cfg = get_config(name)
         for op in ops:
-            nominal = op == NOMINAL_OP
+            nominal = abs(op[0] - NOMINAL_OP[0]) < 1e-9 and abs(op[1] - NOMINAL_OP[1]) < 1e-9
             for sm in subs:
                 if (sm == "nominal") != nominal:
                     continue

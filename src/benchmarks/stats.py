@@ -201,15 +201,67 @@ def summarize(records) -> dict:
         }
         for c in others
     }
-    out["outcome"] = {c: outcome_class(d) for c, d in out["ratios"].items() if d}
+    out["bucket_a"] = {
+        c: bucket_a(records, c, "C1_x1" if "C1_x1" in configs else "C1")
+        for c in others
+        if any(r["config"] == c and r["submetric"] == "nominal" for r in records)
+        and ("C1_x1" in configs or "C1" in configs)
+    }
+    out["outcome"] = {
+        c: outcome_class(out["ratios"].get(c, {}), out["bucket_a"].get(c))
+        for c in others
+        if out["ratios"].get(c) or out["bucket_a"].get(c)
+    }
     out["cohens_d"] = _pairwise_d(records)
     return out
 
 
-def outcome_class(ratios: dict) -> str:
-    """The analyzer's verdict from the sub-metric bands (SPEC §6.4): Bucket B when a band
-    clears (strong or moderate), ambiguous when one is ambiguous, else does not clear.
-    (Buckets A and C need the nominal CI and gate-rate criteria; not decided here.)"""
+def _arm_kind(scenario: str) -> str:
+    """The setpoint arm is tracked for C0/C1 and a hold for agents: compare them as one."""
+    return "yD" if scenario.startswith("yD") else scenario
+
+
+def bucket_a(records, cfg: str, ref: str, *, B=BOOTSTRAP_B, seed=BOOTSTRAP_SEED) -> dict:
+    """SPEC §6.4 Bucket A at the nominal point: per arm, the bootstrap 95 % CI of the config's
+    seed-mean IAE lies wholly below the reference's point value with its upper bound at most
+    0.85 × the reference; Bucket A needs that in ≥ 4 of 5 arms."""
+    rng = np.random.default_rng(seed)
+    per_arm = {}
+    ref_by = {
+        r["scenario"][:6]: r["score"]
+        for r in records
+        if r["config"] == ref and r["submetric"] == "nominal"
+    }
+    for sc in sorted(
+        {r["scenario"] for r in records if r["config"] == cfg and r["submetric"] == "nominal"}
+    ):
+        v = np.array(
+            [
+                r["score"]
+                for r in records
+                if r["config"] == cfg and r["scenario"] == sc and r["submetric"] == "nominal"
+            ]
+        )
+        c1 = ref_by.get(_arm_kind(sc))
+        if c1 is None or not np.all(np.isfinite(v)):
+            per_arm[sc] = False
+            continue
+        means = v[rng.integers(0, len(v), (B, len(v)))].mean(axis=1) if len(v) > 1 else v
+        hi = float(np.percentile(means, 97.5))
+        per_arm[sc] = bool(hi < c1 and hi <= 0.85 * c1)
+    return {
+        "arms": per_arm,
+        "passes": sum(per_arm.values()),
+        "bucket_a": sum(per_arm.values()) >= 4,
+    }
+
+
+def outcome_class(ratios: dict, a: dict | None = None) -> str:
+    """The analyzer's verdict (SPEC §6.4): Bucket A from the nominal CIs; Bucket B when an
+    off-nominal band clears (strong or moderate); ambiguous when one is ambiguous; else does
+    not clear. (Bucket C needs gate-rate CIs and case studies; not decided here.)"""
+    if a and a["bucket_a"]:
+        return "Bucket A"
     bands = {sm: r["band"] for sm, r in ratios.items()}
     clear = [sm for sm, b in bands.items() if b in ("strong", "moderate")]
     if len(clear) == len(bands) and len(bands) > 1:
