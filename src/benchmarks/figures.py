@@ -113,7 +113,7 @@ def regime_map(records: list[dict], out: Path) -> Path | None:
                 color="w",
             )
         fig.colorbar(im, ax=ax, shrink=0.7, label="log10 P95 IAE")
-    fig.suptitle("Regime map: per-OP P95 over arms (white ∞: failed cells)", fontsize=9)
+    fig.suptitle("Regime map: per-OP P95 over arms (∞ on white: an arm failed)", fontsize=9)
     fig.tight_layout()
     path = out / "regime_map.png"
     fig.savefig(path, dpi=100)
