@@ -110,7 +110,7 @@ def regime_map(records: list[dict], out: Path) -> Path | None:
                 ha="center",
                 va="center",
                 fontsize=6,
-                color="w",
+                color="k" if np.isnan(v) else "w",
             )
         fig.colorbar(im, ax=ax, shrink=0.7, label="log10 P95 IAE")
     fig.suptitle("Regime map: per-OP P95 over arms (∞ on white: an arm failed)", fontsize=9)
