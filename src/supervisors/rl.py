@@ -191,12 +191,13 @@ def _curve(out: Path, evals: list[dict]) -> None:
     for f in sorted(out.glob("env*.monitor.csv")):
         with f.open() as fh:
             next(fh)
-            rows += [(float(r["l"]), -float(r["r"])) for r in csv.DictReader(fh)]
+            rows += [(float(r["t"]), float(r["l"]), -float(r["r"])) for r in csv.DictReader(fh)]
+    rows.sort()  # interleave the envs by wall time: steps are counted across all of them
     fig, ax = plt.subplots(figsize=(7, 4))
     if rows:
-        steps = np.cumsum([r[0] for r in rows])
+        steps = np.cumsum([r[1] for r in rows])
         ax.plot(
-            steps, [r[1] for r in rows], ".", ms=2, alpha=0.3, label="training episodes (all envs)"
+            steps, [r[2] for r in rows], ".", ms=2, alpha=0.3, label="training episodes (all envs)"
         )
     if evals:
         ax.plot(
