@@ -114,3 +114,28 @@ def test_dense_solver_through_qpsolvers_gives_the_same_controller():
 
     daqp = dataclasses.replace(mpc_preset("paper_c1"), solver="daqp", solver_options=())
     np.testing.assert_allclose(fixed_spec_iaes(backend="mpc", mpc=daqp), C1_FRESH[1], rtol=5e-4)
+
+
+@pytest.mark.parametrize("preset", ["modern", "offset_free_paper"])
+def test_offset_free_variants_remove_the_spec_on_bound_offset(preset):
+    """What an engineer would use today: with a disturbance estimate the steady offset that
+    puts y_D 6.3e-4 above its setpoint under F −20 % (paper_agent) disappears; ``modern`` also
+    samples every minute on the exact hold."""
+    import dataclasses
+
+    import gymnasium as gym
+
+    s = (
+        mpc_preset("modern")
+        if preset == "modern"
+        else dataclasses.replace(mpc_preset("paper_c1"), offset_free=True)
+    )
+    env = gym.make(
+        "columna/ColumnA-v0", scenario="F_step_-20pct", mpc=s, horizon_min=120.0
+    ).unwrapped
+    env.reset(seed=0)
+    for _ in range(24):
+        *_, info = env.step(np.array([0.99, 0.01], np.float32))
+    assert abs(info["y_D"] - 0.99) < 1e-6 and abs(info["x_B"] - 0.01) < 1e-6
+    if preset == "modern":
+        assert info["mpc_solves"] == 5  # five 1-min samples per 5-min step
