@@ -172,3 +172,25 @@ def test_bad_configuration():
 def test_unknown_signal_in_a_user_envelope():
     with pytest.raises(InvalidInputError, match="unknown signal 'T_top'"):
         Envelope(constraints=(Constraint(name="hot", description="", upper=(("T_top", 1.0),)),))
+
+
+def test_a_fork_that_cannot_be_integrated_blocks():
+    """A fork that trips (here: the condenser drains under full reflux) is inconclusive and
+    blocks under counterfactual_integration_failure; with nothing accepted yet, fatal."""
+    import dataclasses
+
+    from columna_gym.regulatory import PISettings
+    from gate import INTEGRATION_FAILURE
+
+    env = CounterfactualGate(
+        gym.make("columna/ColumnA-v0", backend="pid", pid=PISettings(Kp=(1000.0, 1000.0)))
+    )
+    env.reset(seed=0)
+    base = env.unwrapped
+    s = base.get_state()
+    x = np.array(s.x)
+    x[40], x[0] = 0.5, 0.0
+    base.set_state(dataclasses.replace(s, x=x))
+    _, _, terminated, _, info = env.step(np.array([1.0, 0.0], np.float32))
+    assert info["gate"]["trigger"] == INTEGRATION_FAILURE and info["gate"]["trip"]
+    assert terminated and info["gate"]["verdict"] == "fatal"

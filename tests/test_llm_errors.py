@@ -298,3 +298,10 @@ def test_async_client_and_concurrent_cells_do_not_mix():
     outs = asyncio.run(main())
     for i, out in enumerate(outs):
         assert parse_proposal(out.content).y_D_target == pytest.approx(0.9 + i / 1000)
+
+
+def test_openrouter_never_falls_back():
+    c = ChatClient(
+        base_url="https://openrouter.ai/api/v1", model="deepseek/deepseek-v4-flash", api_key=KEY
+    )
+    assert c.request_body([], reasoning=False)["provider"] == {"allow_fallbacks": False}

@@ -56,3 +56,20 @@ def test_shipped_policy_runs_an_episode():
         total -= r
         done = term or trunc
     assert np.isfinite(total) and total > 0
+
+
+def test_sac_pipeline_runs(tmp_path):
+    s = RLTrainSettings(
+        algo="sac",
+        total_steps=48,
+        n_envs=1,
+        vec="dummy",
+        backend="pid",
+        eval_every=48,
+        eval_episodes=1,
+        ops=((1.0, 0.5),),
+    )
+    train(s, tmp_path)
+    sup = RLSupervisor(tmp_path / "model.zip", algo="sac")
+    obs, info = make_env(s).reset(seed=0)
+    assert sup.act(obs, info).shape == (2,)

@@ -116,6 +116,8 @@ class ChatClient:
         self.model = model
         self.family: ModelFamily = family_for(model, family)
         self.seed = seed
+        if provider is None and "openrouter.ai" in self.base_url:
+            provider = {}  # a router: pin what is asked, never fall back to another provider
         self.provider = provider
         self.timeout_s = timeout_s
         self._key = key
