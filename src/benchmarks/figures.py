@@ -127,25 +127,40 @@ def peak_deviation(records: list[dict], out: Path) -> Path | None:
         return None
     plt = _plt()
     configs = sorted({r["config"] for r in rows})
-    arms = sorted({r["scenario"] for r in rows})
-    M = np.full((len(configs), len(arms)), np.nan)
+    M = np.full((len(configs), len(_ARMS)), np.nan)
     for i, c in enumerate(configs):
-        for j, a in enumerate(arms):
+        for j, arms in enumerate(_ARMS):
             v = [
                 max(r["peak_dev_y_D"], r["peak_dev_x_B"])
                 for r in rows
-                if r["config"] == c and r["scenario"] == a
+                if r["config"] == c and r["scenario"] in arms
             ]
             if v:
                 M[i, j] = max(v)
-    fig, ax = plt.subplots(figsize=(1.6 * len(arms) + 2, 0.6 * len(configs) + 1.5))
-    im = ax.imshow(np.log10(M), cmap="magma_r", aspect="auto")
-    ax.set_xticks(range(len(arms)), [ARM_LABEL.get(a, a) for a in arms], rotation=30)
+    fig, ax = plt.subplots(figsize=(1.8 * len(_ARMS) + 2.5, 0.6 * len(configs) + 1.6))
+    L = np.log10(M)
+    im = ax.imshow(L, cmap="magma_r", aspect="auto")
+    ax.set_xticks(
+        range(len(_ARMS)), [n.replace("\n", " ") for n in _ARM_NAMES], rotation=20, fontsize=8
+    )
     ax.set_yticks(range(len(configs)), configs)
+    mid = np.nanmean(L) if np.isfinite(L).any() else 0.0
     for (i, j), v in np.ndenumerate(M):
-        ax.text(j, i, f"{v:.1e}", ha="center", va="center", fontsize=7)
-    fig.colorbar(im, ax=ax, label="log10 worst |y − spec| at step ends")
-    ax.set_title("Peak deviation from the spec (worst over OPs and seeds)")
+        ax.text(
+            j,
+            i,
+            "—" if np.isnan(v) else f"{v:.1e}",
+            ha="center",
+            va="center",
+            fontsize=7,
+            color="w" if np.isfinite(L[i, j]) and L[i, j] > mid else "k",
+        )
+    fig.colorbar(im, ax=ax, label="log10 max(|y_D − 0.99|, |x_B − 0.01|)")
+    ax.set_title(
+        "Peak deviation from the spec at step ends (worst over OPs, sub-metrics and "
+        "seeds; completed cells)",
+        fontsize=9,
+    )
     fig.tight_layout()
     path = out / "peak_deviation.png"
     fig.savefig(path, dpi=100)
