@@ -78,6 +78,21 @@ class Config:
 
 
 _PAPER_GATE: dict = {}
+
+
+def _llm(name: str, *, prompt: str, backend: str = "mpc", gated: bool = False) -> Config:
+    return Config(
+        name=name,
+        backend=backend,
+        supervisor="llm",
+        protocol="agent",
+        mpc="paper_agent",
+        gate=_PAPER_GATE if gated else None,
+        stochastic=True,
+        llm={"prompt": prompt},
+    )
+
+
 CONFIGS: dict[str, Config] = {
     c.name: c
     for c in (
@@ -106,52 +121,12 @@ CONFIGS: dict[str, Config] = {
             protocol="agent",
             mpc="paper_agent",
         ),
-        Config(
-            name="C2",
-            backend="mpc",
-            supervisor="llm",
-            protocol="agent",
-            mpc="paper_agent",
-            stochastic=True,
-            llm={"prompt": "v1"},
-        ),
-        Config(
-            name="C2_v2",
-            backend="mpc",
-            supervisor="llm",
-            protocol="agent",
-            mpc="paper_agent",
-            stochastic=True,
-            llm={"prompt": "v2_disambiguated"},
-        ),
-        Config(
-            name="C2_pid",
-            backend="pid",
-            supervisor="llm",
-            protocol="agent",
-            stochastic=True,
-            llm={"prompt": "v1"},
-        ),
-        Config(
-            name="C3",
-            backend="mpc",
-            supervisor="llm",
-            protocol="agent",
-            mpc="paper_agent",
-            gate=_PAPER_GATE,
-            stochastic=True,
-            llm={"prompt": "v1"},
-        ),
-        Config(
-            name="C3_v2",
-            backend="mpc",
-            supervisor="llm",
-            protocol="agent",
-            mpc="paper_agent",
-            gate=_PAPER_GATE,
-            stochastic=True,
-            llm={"prompt": "v2_disambiguated"},
-        ),
+        # the LLM supervisor over the agents' MPC (and C2_pid over PI), ungated and gated
+        _llm("C2", prompt="v1"),
+        _llm("C2_v2", prompt="v2_disambiguated"),
+        _llm("C2_pid", prompt="v1", backend="pid"),
+        _llm("C3", prompt="v1", gated=True),
+        _llm("C3_v2", prompt="v2_disambiguated", gated=True),
         # the regularization sweep (fresh controller per arm) behind the Pareto front
         *(
             Config(

@@ -19,6 +19,17 @@ ARM_LABEL = {
 }
 
 
+def _save(fig, out: Path, name: str) -> Path:
+    """Lay out, write ``out/name`` at 100 dpi, free the figure."""
+    import matplotlib.pyplot as plt
+
+    fig.tight_layout()
+    path = out / name
+    fig.savefig(path, dpi=100)
+    plt.close(fig)
+    return path
+
+
 def _plt():
     import matplotlib
 
@@ -69,11 +80,7 @@ def per_scenario_iae(summary: dict, records: list[dict], out: Path) -> Path | No
     ax2.set_yscale("log")
     ax2.set_ylabel("cycle wall clock P95 (s)")
     ax2.set_title("Supervisory cycle cost (Observer → end of plant step)", fontsize=8)
-    fig.tight_layout()
-    path = out / "per_scenario_iae.png"
-    fig.savefig(path, dpi=100)
-    plt.close(fig)
-    return path
+    return _save(fig, out, "per_scenario_iae.png")
 
 
 def regime_map(records: list[dict], out: Path) -> Path | None:
@@ -114,11 +121,7 @@ def regime_map(records: list[dict], out: Path) -> Path | None:
             )
         fig.colorbar(im, ax=ax, shrink=0.7, label="log10 P95 IAE")
     fig.suptitle("Regime map: per-OP P95 over arms (∞ on white: an arm failed)", fontsize=9)
-    fig.tight_layout()
-    path = out / "regime_map.png"
-    fig.savefig(path, dpi=100)
-    plt.close(fig)
-    return path
+    return _save(fig, out, "regime_map.png")
 
 
 def peak_deviation(records: list[dict], out: Path) -> Path | None:
@@ -161,11 +164,7 @@ def peak_deviation(records: list[dict], out: Path) -> Path | None:
         "seeds; completed cells)",
         fontsize=9,
     )
-    fig.tight_layout()
-    path = out / "peak_deviation.png"
-    fig.savefig(path, dpi=100)
-    plt.close(fig)
-    return path
+    return _save(fig, out, "peak_deviation.png")
 
 
 def gate_timeline(records: list[dict], out: Path) -> Path | None:
@@ -189,11 +188,7 @@ def gate_timeline(records: list[dict], out: Path) -> Path | None:
         ax.scatter([], [], c=c, label=v)
     ax.legend(fontsize=7, loc="upper right")
     ax.set_title("Gate decisions per cycle (x: fast-fail)")
-    fig.tight_layout()
-    path = out / "gate_timeline.png"
-    fig.savefig(path, dpi=100)
-    plt.close(fig)
-    return path
+    return _save(fig, out, "gate_timeline.png")
 
 
 def dashboard(store, records: list[dict], out: Path) -> Path | None:
@@ -230,11 +225,7 @@ def dashboard(store, records: list[dict], out: Path) -> Path | None:
     axes[1, 1].set_xlabel("t (min)")
     axes[0, 0].legend(fontsize=7)
     fig.suptitle(f"Process vs control, nominal point, {ARM_LABEL[arm]} (dashed: the spec)")
-    fig.tight_layout()
-    path = out / "dashboard.png"
-    fig.savefig(path, dpi=100)
-    plt.close(fig)
-    return path
+    return _save(fig, out, "dashboard.png")
 
 
 def tray_heatmap(store, records: list[dict], out: Path) -> Path | None:
@@ -278,11 +269,7 @@ def tray_heatmap(store, records: list[dict], out: Path) -> Path | None:
     fig.suptitle(
         f"Tray compositions, nominal point, {ARM_LABEL[arm]}: change over the episode", fontsize=9
     )
-    fig.tight_layout()
-    path = out / "tray_heatmap.png"
-    fig.savefig(path, dpi=100)
-    plt.close(fig)
-    return path
+    return _save(fig, out, "tray_heatmap.png")
 
 
 def pareto_front(records: list[dict], out: Path) -> Path | None:
@@ -314,11 +301,7 @@ def pareto_front(records: list[dict], out: Path) -> Path | None:
     ax.set_xlabel("nominal aggregate IAE (60 min)")
     ax.set_ylabel("(0.8, 0.45) target-acquisition aggregate IAE (240 min)")
     ax.set_title("C1 regularization Pareto front (move-penalty multiplier)")
-    fig.tight_layout()
-    path = out / "pareto_front.png"
-    fig.savefig(path, dpi=100)
-    plt.close(fig)
-    return path
+    return _save(fig, out, "pareto_front.png")
 
 
 def all_figures(store, records, summary, out: Path) -> list[Path]:

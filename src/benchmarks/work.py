@@ -9,6 +9,8 @@ import traceback
 import gymnasium as gym
 import numpy as np
 
+from columna_gym.rollout import rollout
+
 from .cells import Group
 from .configs import get_config
 
@@ -143,18 +145,26 @@ def _run_cell(env, cfg, cell, endpoint, cassette):
     sup = cfg.supervisor_factory(endpoint, cassette)
     t_cell = time.perf_counter()
     walls, infos, profiles = [], [], []
-    try:
-        obs, info = env.reset(seed=cell.seed, options={"scenario": cell.scenario})
+    starts: list[dict] = []
+
+    def on_reset(info):
+        starts.append(info)
         sup.reset(seed=cell.seed, info=info)
-        start = info
-        done = False
-        while not done:
-            t0 = time.perf_counter()  # one supervisory cycle: Observer to end of the plant
-            obs, _, term, trunc, info = env.step(sup.act(obs, info))
-            walls.append(time.perf_counter() - t0)
-            infos.append(info)
-            profiles.append(np.array(env.unwrapped.state_vector[:41]))  # tray compositions
-            done = term or trunc
+
+    def on_step(info, wall_s):  # one supervisory cycle: Observer to end of the plant step
+        walls.append(wall_s)
+        infos.append(info)
+        profiles.append(np.array(env.unwrapped.state_vector[:41]))  # tray compositions
+
+    try:
+        rollout(
+            env,
+            sup.act,
+            seed=cell.seed,
+            options={"scenario": cell.scenario},
+            on_reset=on_reset,
+            on_step=on_step,
+        )
     except Exception as exc:
         rec = _failed(cell, exc)
         rec.update(
@@ -164,6 +174,7 @@ def _run_cell(env, cfg, cell, endpoint, cassette):
             traceback=traceback.format_exc()[-2000:],
         )
         return rec, None
+    start = starts[0]
     status, fclass, why = "done", None, None
     last = infos[-1]
     if last.get("fatal"):

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import time
 from collections.abc import Callable
 from dataclasses import dataclass
 
@@ -55,8 +56,14 @@ def rollout(
     seed: int | None = None,
     options: dict | None = None,
     on_reset: Callable[[dict], None] | None = None,
+    on_step: Callable[[dict, float], None] | None = None,
 ) -> EpisodeResult:
-    """Reset ``env`` and step it with ``act`` until it terminates or truncates."""
+    """Reset ``env`` and step it with ``act`` until it terminates or truncates.
+
+    ``on_step(info, wall_s)`` sees every step as it happens, with the wall time of one
+    supervisory cycle (the policy's decision plus the env step), so a caller keeps what an
+    exception mid-episode would otherwise lose.
+    """
     obs, info = env.reset(seed=seed, options=options)
     if on_reset is not None:
         on_reset(info)
@@ -64,8 +71,11 @@ def rollout(
     infos: list[dict] = []
     terminated = truncated = False
     while not (terminated or truncated):
+        t0 = time.perf_counter()
         obs, _, terminated, truncated, info = env.step(act(obs, info))
         infos.append(info)
+        if on_step is not None:
+            on_step(info, time.perf_counter() - t0)
     done = [i for i in infos if "trajectory" in i]  # a failed last step has none
     if not done:
         return EpisodeResult(
