@@ -88,3 +88,14 @@ def test_draining_the_condenser_is_an_integration_error_not_garbage(col):
         _hold(col, x0, (10.0, 3.0), feed=(0.8, 0.45, 1.0))
     assert isinstance(exc.value, NonPhysicalStateError)
     assert 0 < exc.value.state[81] < 0.2 and exc.value.t < 0.2
+
+
+def test_tick_and_fallback_summaries_come_from_the_model(col):
+    """The constraint signals of the compiled tick and of the CVODES path are the model's own
+    state_summary (one source for the hydraulics), so both paths agree."""
+    x0 = operating_point(1.2, 0.55).natural_state
+    _, _, tr_r, _ = _hold(col, x0, (4.0, 6.0), feed=(1.2, 0.55, 1.0))
+    _, _, tr_c, _ = _hold(col, x0, (4.0, 6.0), method="cvodes", feed=(1.2, 0.55, 1.0))
+    for name in ("y_D", "x_B", "M_D", "M_B", "x_min", "x_max", "L_min", "M_min"):
+        i = TRAJ_FIELDS.index(name)
+        np.testing.assert_allclose(tr_r[i], tr_c[i], atol=5e-6)

@@ -26,6 +26,22 @@ LV_INPUTS = ("LT", "VB", "F", "zF", "qF")
 IDX_XB, IDX_YD, IDX_MB, IDX_MD = 0, 40, 41, 81
 
 
+def _vapour_flows(par: ColumnAParameters, VB, F, qF) -> list:
+    """2. Vapour leaving stage i (0..39); the feed's vapour fraction joins above the feed."""
+    return [VB if i < par.feed_index else VB + (1 - qF) * F for i in range(par.n_stages - 1)]
+
+
+def _tray_liquid_flows(par: ColumnAParameters, M, V) -> list:
+    """3. Liquid leaving trays 1..39: linearized hydraulics around the *nominal* flows."""
+    out = []
+    for i in range(1, par.n_stages - 1):
+        if i <= par.feed_index:
+            out.append(par.L0b + (M[i] - par.M0) / par.tau_L + par.lam * (V[i - 1] - par.V0))
+        else:
+            out.append(par.L0 + (M[i] - par.M0) / par.tau_L + par.lam * (V[i - 1] - par.V0t))
+    return out
+
+
 def _stage_balances(par: ColumnAParameters, X, LT, VB, D, B, F, zF, qF):
     """dX/dt for the 41-stage column; SPEC §1.3 step by step. Works on SX or numbers."""
     n, nf = par.n_stages, par.feed_index
@@ -33,16 +49,8 @@ def _stage_balances(par: ColumnAParameters, X, LT, VB, D, B, F, zF, qF):
     M = [X[n + i] for i in range(n)]
     # 1. VLE on the equilibrium stages (the condenser is not one).
     y = [par.alpha * x[i] / (1 + (par.alpha - 1) * x[i]) for i in range(n - 1)]
-    # 2. Vapour leaving stage i; the feed's vapour fraction joins above the feed stage.
-    V = [VB if i < nf else VB + (1 - qF) * F for i in range(n - 1)]
-    # 3. Liquid leaving stage i, linearized hydraulics around the *nominal* flows.
-    L = [None] * n
-    for i in range(1, n - 1):
-        if i <= nf:
-            L[i] = par.L0b + (M[i] - par.M0) / par.tau_L + par.lam * (V[i - 1] - par.V0)
-        else:
-            L[i] = par.L0 + (M[i] - par.M0) / par.tau_L + par.lam * (V[i - 1] - par.V0t)
-    L[n - 1] = LT
+    V = _vapour_flows(par, VB, F, qF)
+    L = [None, *_tray_liquid_flows(par, M, V), LT]
     dM = [None] * n
     dMx = [None] * n
     for i in range(1, n - 1):
@@ -107,6 +115,27 @@ class ColumnAModel:
         A = ca.jacobian(self.ode_lv, self.X)
         Bp = ca.jacobian(self.ode_lv, self.P)
         return ca.Function("jac_lv", [self.X, self.P], [A, Bp], ["X", "P"], ["A", "B"])
+
+    @cached_property
+    def state_summary(self) -> ca.Function:
+        """(X, U) -> (y_D, x_B, M_D, M_B, min x, max x, min tray liquid flow, min holdup): the
+        signals the constraints and trip checks read, from the same equations as the RHS."""
+        n = self.params.n_stages
+        X, U = self.X, self.U
+        M = [X[n + i] for i in range(n)]
+        V = _vapour_flows(self.params, U[1], U[4], U[6])
+        L = ca.vertcat(*_tray_liquid_flows(self.params, M, V))
+        out = ca.vertcat(
+            X[IDX_YD],
+            X[IDX_XB],
+            X[IDX_MD],
+            X[IDX_MB],
+            ca.mmin(X[:n]),
+            ca.mmax(X[:n]),
+            ca.mmin(L),
+            ca.mmin(X[n:]),
+        )
+        return ca.Function("state_summary", [X, U], [out], ["X", "U"], ["summary"])
 
     @cached_property
     def level_flows(self) -> ca.Function:

@@ -26,7 +26,7 @@ import casadi as ca
 import numpy as np
 
 from ..errors import IntegrationError, NonPhysicalStateError
-from ..model import IDX_MB, IDX_MD, IDX_XB, IDX_YD, ColumnAModel
+from ..model import IDX_XB, IDX_YD, ColumnAModel
 from ..simulator import jit_available, jit_options, sundials_reason
 
 __all__ = [
@@ -203,29 +203,8 @@ def _build_tick(model: ColumnAModel, s: TickSettings, *, with_bound: bool = Fals
         else ca.SX(0.0)
     )
     zn = ca.vertcat(v_t, v_b, e_t, e_b, lim_y, lim_x, fil_y, fil_x)
-    n = model.n_states // 2
-    par = model.params
-    comps = xn[:n]
-    L_int = [
-        (par.L0b if i <= par.feed_index else par.L0) + (xn[n + i] - par.M0) / par.tau_L
-        for i in range(1, n - 1)
-    ]
-    traj = ca.vertcat(
-        xn[IDX_YD],
-        xn[IDX_XB],
-        LT,
-        VB,
-        D,
-        B,
-        xn[IDX_MD],
-        xn[IDX_MB],
-        ca.mmin(comps),
-        ca.mmax(comps),
-        ca.mmin(ca.vertcat(*L_int)),
-        lim_y,
-        lim_x,
-        ca.mmin(xn[n:]),
-    )
+    y_D, x_B, M_D, M_B, x_min, x_max, L_min, M_min = ca.vertsplit(model.state_summary(xn, U))
+    traj = ca.vertcat(y_D, x_B, LT, VB, D, B, M_D, M_B, x_min, x_max, L_min, lim_y, lim_x, M_min)
     return ca.Function(
         "tick", [x, z, p], [xn, zn, traj, bound], ["x", "z", "p"], ["xn", "zn", "traj", "bound"]
     )
@@ -341,28 +320,14 @@ class TickBlock:
                     t=k * self.settings.dt_min,
                     state=x,
                 )
-            traj = self._state_rows(xn, traj)
+            traj = self._state_rows(xn, U, traj)
             rows.append(traj)
             x, z = xn, np.asarray(zn).ravel()
         return x, z, np.column_stack(rows)
 
-    def _state_rows(self, xn: np.ndarray, traj: np.ndarray) -> np.ndarray:
-        par = self.model.params
-        n = self.model.n_states // 2
-        i = np.arange(1, n - 1)
-        L0 = np.where(i <= par.feed_index, par.L0b, par.L0)
-        L_int = L0 + (xn[n + i] - par.M0) / par.tau_L
+    def _state_rows(self, xn: np.ndarray, U: list, traj: np.ndarray) -> np.ndarray:
         traj = traj.copy()
-        traj[[0, 1, 6, 7, 8, 9, 10, 13]] = [
-            xn[IDX_YD],
-            xn[IDX_XB],
-            xn[IDX_MD],
-            xn[IDX_MB],
-            xn[:n].min(),
-            xn[:n].max(),
-            L_int.min(),
-            xn[n:].min(),
-        ]
+        traj[[0, 1, 6, 7, 8, 9, 10, 13]] = np.asarray(self.model.state_summary(xn, U)).ravel()
         return traj
 
 
