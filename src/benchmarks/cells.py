@@ -46,6 +46,7 @@ class Group:
     submetric: str
     seed: int
     scenarios: tuple[str, ...]
+    horizon_min: float | None = None  # an override of the protocol's horizon (smoke runs)
 
     @property
     def id(self) -> str:
@@ -85,7 +86,9 @@ def custom_suite(spec: str) -> tuple[list[tuple[float, float]], tuple[str, ...]]
     return ops, subs
 
 
-def suite_groups(suite: str, configs: list[str], seeds: int = 1) -> list[Group]:
+def suite_groups(
+    suite: str, configs: list[str], seeds: int = 1, *, horizon_min: float | None = None
+) -> list[Group]:
     """All groups of a suite: configs × OPs × sub-metrics × seeds (deterministic configs run
     seed 0 only). At the nominal point only the 'nominal' sub-metric applies, elsewhere only
     target acquisition and disturbance rejection."""
@@ -106,5 +109,5 @@ def suite_groups(suite: str, configs: list[str], seeds: int = 1) -> list[Group]:
                 if (sm == "nominal") != nominal:
                     continue
                 for seed in range(seeds if cfg.stochastic else 1):
-                    out.append(Group(cfg.name, op, sm, seed, arms_for(cfg)))
+                    out.append(Group(cfg.name, op, sm, seed, arms_for(cfg), horizon_min))
     return out

@@ -8,40 +8,164 @@ import sys
 __all__ = ["main"]
 
 
-def _run(a) -> int:
-    from .cells import suite_groups
-    from .runner import run_sweep
+def _split(text: str | None) -> list[str]:
+    return [c.strip() for c in (text or "").split(",") if c.strip()]
 
-    configs = [c.strip() for c in a.configs.split(",") if c.strip()]
-    groups = suite_groups(a.suite, configs, a.seeds)  # validates suite and configs
-    if a.dry_run:
-        for g in groups:
-            for c in g.cells():
-                print(c.id)
-        print(f"{sum(len(g.scenarios) for g in groups)} cells in {len(groups)} groups")
-        return 0
 
-    def progress(gid, i, n):
-        print(f"\r[{i}/{n}] {gid[:70]:<70}", end="", file=sys.stderr, flush=True)
+def _endpoints(a):
+    from supervisors.llm.endpoints import resolve_endpoints
 
-    res = run_sweep(
-        a.suite,
-        configs=configs,
-        seeds=a.seeds,
-        out=a.out,
-        executor=a.executor,
-        workers=a.workers,
-        timeout_s=a.cell_timeout,
-        address=a.address,
-        retry_failed=a.retry_failed,
-        progress=progress,
+    return resolve_endpoints(
+        base_url=a.llm_base_url,
+        model=a.llm_model,
+        family=a.llm_family,
+        api_key_env=a.llm_api_key_env,
+        endpoints_file=a.llm_endpoints,
+        names=_split(a.llm) or None,
+        max_concurrency=a.llm_max_concurrency,
+        requests_per_min=a.llm_requests_per_min,
     )
-    print(file=sys.stderr)
+
+
+def _dry_run(a, configs, specs) -> int:
+    from .llm import needs_llm
+    from .runner import sweep_groups
+
+    groups = sweep_groups(
+        a.suite, configs=configs, seeds=a.seeds, endpoints=specs, horizon_min=a.horizon_min
+    )
+    for g in groups:
+        for c in g.cells():
+            print(c.id)
+    print(f"{sum(len(g.scenarios) for g in groups)} cells in {len(groups)} groups")
+    if needs_llm(configs):
+        lo, hi = _llm_calls(groups)
+        print(f"LLM calls: {lo} (one Optimizer round per cycle) to {hi} (every cycle revised)")
+        if a.replay:
+            print(f"endpoint: replayed from {a.replay} (no request is made)")
+        elif specs is None:
+            print(f"endpoint: the embedded SmolLM2-135M server ({a.llm_slots} slot(s))")
+        for s in specs or ():
+            key = f"key from ${s.api_key_env}" if s.api_key_env else "no key"
+            rate = f", {s.requests_per_min:g}/min" if s.requests_per_min else ""
+            print(
+                f"endpoint {s.name}: {s.base_url} model {s.model} ({key}; "
+                f"{s.max_concurrency} in flight{rate})"
+            )
+    return 0
+
+
+def _llm_calls(groups) -> tuple[int, int]:
+    """Optimizer calls an LLM sweep makes: one per cycle, at most the Critic's budget."""
+    from columna_gym.env import STEP_MIN
+    from columna_gym.scenarios import build_scenario
+    from supervisors.llm import Critic
+
+    from .configs import get_config
+
+    lo = 0
+    for g in groups:
+        cfg = get_config(g.config)
+        if cfg.supervisor != "llm":
+            continue
+        for arm in g.scenarios:
+            sc = build_scenario(arm, op=g.op, protocol=cfg.protocol, horizon_min=g.horizon_min)
+            lo += round(sc.horizon_min / STEP_MIN)
+    return lo, lo * Critic().max_rounds
+
+
+def _run(a) -> int:
+    from .runner import check_supervisors, run_sweep
+
+    configs = _split(a.configs)
+    specs = None if a.replay else _endpoints(a)
+    if a.dry_run:
+        check_supervisors(configs)
+        return _dry_run(a, configs, specs)
+    display = _Progress(enabled=not a.no_progress)
+    with display:
+        res = run_sweep(
+            a.suite,
+            configs=configs,
+            seeds=a.seeds,
+            out=a.out,
+            executor=a.executor,
+            workers=a.workers,
+            timeout_s=a.group_timeout,
+            address=a.address,
+            endpoint=specs,
+            record=a.record,
+            replay=a.replay,
+            embedded_slots=a.llm_slots,
+            horizon_min=a.horizon_min,
+            retry_failed=a.retry_failed,
+            progress=display.update,
+            on_start=display.started,
+        )
     print(
         f"{a.suite}: ran {len(res.ran)} groups, skipped {len(res.skipped)} already done, "
-        f"{res.failed_cells} failed cells, {res.wall_s:.1f} s -> {res.out}"
+        f"{res.failed_cells} failed cells, {res.llm_retries} LLM retries "
+        f"({res.llm_wait_s:.1f} s waited), {res.wall_s:.1f} s -> {res.out}"
     )
     return 0
+
+
+class _Progress:
+    """rich's progress bar with done / failed / retrying counts and an ETA."""
+
+    def __init__(self, *, enabled: bool) -> None:
+        self.enabled = enabled and sys.stderr.isatty()
+        self.failed = self.retries = 0
+        self.task = None
+        self.bar = None
+
+    def __enter__(self):
+        if self.enabled:
+            from rich.progress import (
+                BarColumn,
+                MofNCompleteColumn,
+                Progress,
+                TextColumn,
+                TimeElapsedColumn,
+                TimeRemainingColumn,
+            )
+
+            self.bar = Progress(
+                TextColumn("[bold]groups"),
+                BarColumn(),
+                MofNCompleteColumn(),
+                TextColumn(
+                    "failed cells {task.fields[failed]} · LLM retries {task.fields[retries]}"
+                ),
+                TimeElapsedColumn(),
+                TextColumn("ETA"),
+                TimeRemainingColumn(),
+                transient=False,
+            )
+            self.bar.__enter__()
+        return self
+
+    def __exit__(self, *exc):
+        if self.bar is not None:
+            self.bar.__exit__(*exc)
+
+    def started(self, group) -> None:
+        if self.bar is not None and self.task is None:
+            self.task = self.bar.add_task("sweep", total=None, failed=0, retries=0)
+
+    def update(self, gid: str, i: int, n: int, counts: dict) -> None:
+        self.failed += counts.get("failed", 0)
+        self.retries += counts.get("retries", 0)
+        if self.bar is None:
+            print(
+                f"[{i}/{n}] {gid[:60]:<60} failed cells {self.failed} retries {self.retries}",
+                file=sys.stderr,
+                flush=True,
+            )
+            return
+        if self.task is None:
+            self.task = self.bar.add_task("sweep", total=n, failed=0, retries=0)
+        self.bar.update(self.task, total=n, completed=i, failed=self.failed, retries=self.retries)
 
 
 def _report(a) -> int:
@@ -54,28 +178,72 @@ def _report(a) -> int:
     return 0
 
 
-def main(argv: list[str] | None = None) -> int:
+def _parser() -> argparse.ArgumentParser:
+    from .cells import SUITES
+    from .configs import CONFIGS
+
     ap = argparse.ArgumentParser(prog="columna-bench", description=__doc__)
     sub = ap.add_subparsers(dest="command", required=True)
     r = sub.add_parser("run", help="run a suite of cells (resumable)")
-    r.add_argument("suite", help="nominal | headline16 | screening | gate_pass")
-    r.add_argument("--configs", default="C0,C1")
-    r.add_argument("--seeds", type=int, default=1)
+    r.add_argument("suite", help=f"{' | '.join(SUITES)} | custom:F/zF,F/zF[:submetric,...]")
+    r.add_argument(
+        "--configs",
+        default="C0,C1",
+        help=f"comma-separated: {', '.join(CONFIGS)}, NAME@endpoint, or import:module:Class",
+    )
+    r.add_argument("--seeds", type=int, default=1, help="seeds of the stochastic configs")
     r.add_argument("--executor", default="local", choices=["local", "ray"])
-    r.add_argument("--address", default=None, help="Ray cluster address")
-    r.add_argument("--workers", type=int, default=None)
-    r.add_argument("--cell-timeout", type=float, default=1800.0, help="per group, seconds")
+    r.add_argument("--address", default=None, help="Ray cluster address (ray start --head)")
+    r.add_argument("--workers", type=int, default=None, help="worker processes / Ray actors")
+    r.add_argument(
+        "--group-timeout",
+        "--cell-timeout",
+        dest="group_timeout",
+        type=float,
+        default=1800.0,
+        help="seconds per group (its five arms), from when a worker starts it",
+    )
     r.add_argument("--out", default="results/sweep")
+    r.add_argument(
+        "--horizon-min", type=float, default=None, help="override the protocol horizon (min)"
+    )
     r.add_argument(
         "--retry-failed",
         action="store_true",
         help="rerun groups with infrastructure failures (rate limit, 5xx, timeout)",
     )
-    r.add_argument("--dry-run", action="store_true", help="list the cells and exit")
+    r.add_argument("--dry-run", action="store_true", help="list cells, endpoint and LLM calls")
+    r.add_argument("--no-progress", action="store_true", help="plain log lines, no progress bar")
+    g = r.add_argument_group("LLM endpoint (default: the embedded SmolLM2-135M server)")
+    g.add_argument("--llm-base-url", help="OpenAI-compatible base URL, e.g. http://host:8000/v1")
+    g.add_argument("--llm-model", help="model id sent in each request")
+    g.add_argument("--llm-family", help="request family (default: from the model id); generic")
+    g.add_argument(
+        "--llm-api-key-env", help="NAME of the environment variable holding the key (never the key)"
+    )
+    g.add_argument("--llm-endpoints", help="endpoints file (TOML, one table per name)")
+    g.add_argument("--llm", help="NAME[,NAME...] of the endpoints file: one run per model")
+    g.add_argument(
+        "--llm-max-concurrency", type=int, help="requests in flight per endpoint, whole sweep"
+    )
+    g.add_argument("--llm-requests-per-min", type=float, help="request rate per endpoint")
+    g.add_argument(
+        "--llm-slots", type=int, default=1, help="embedded server processes (one request each)"
+    )
+    g.add_argument("--record", help="write every LLM group's transcript to this directory")
+    g.add_argument("--replay", help="rerun from recorded transcripts: zero requests")
     rep = sub.add_parser("report", help="statistics, tables and figures of a sweep directory")
     rep.add_argument("dir")
     sub.add_parser("perf", help="speed ratios against same-process baselines")
-    a = ap.parse_args(argv)
+    return ap
+
+
+def main(argv: list[str] | None = None) -> int:
+    a = _parser().parse_args(argv)
+    from columna_gym.errors import ColumnaError
+    from gate.errors import GateError
+    from supervisors.llm.errors import LLMError
+
     try:
         if a.command == "run":
             return _run(a)
@@ -84,8 +252,9 @@ def main(argv: list[str] | None = None) -> int:
         from .perf import main as perf_main
 
         return perf_main([])
-    except (ValueError, RuntimeError, KeyError) as exc:
-        print(f"columna-bench: error: {exc}", file=sys.stderr)
+    except (ColumnaError, LLMError, GateError, ValueError, RuntimeError, KeyError) as exc:
+        msg = " ".join(str(exc).split())
+        print(f"columna-bench: error: {type(exc).__name__}: {msg}", file=sys.stderr)
         return 2
 
 

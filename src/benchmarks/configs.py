@@ -5,15 +5,26 @@ protocol: the setpoint arm is tracked). C2/C3 are the LLM over the ``paper_agent
 (agent protocol: the setpoint arm is an undisturbed hold), C3 behind the gate. Since the paper's
 C1 came from a per-OP-linearized MPC and its C2/C3 from another backend, ``C1_agent_backend``
 runs the fixed spec over exactly the backend C2/C3 use.
+
+The paper's LLM configurations show the Observer's single line (history 0, SPEC §8.3); the
+``_h3`` variants show the last three cycles as well. With several endpoints an LLM config runs
+once per endpoint as ``C2@name`` (the endpoint is then part of the cell id).
 """
 
 from __future__ import annotations
 
 import importlib
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Any
 
-__all__ = ["CONFIGS", "Config", "UnknownConfigError", "get_config"]
+__all__ = [
+    "CONFIGS",
+    "Config",
+    "SupervisorImportError",
+    "UnknownConfigError",
+    "get_config",
+    "import_supervisor",
+]
 
 
 class UnknownConfigError(ValueError):
@@ -31,7 +42,8 @@ class Config:
         gate: keyword arguments of :class:`gate.CounterfactualGate`, or ``None``.
         protocol: ``"baseline"`` (C0/C1 tables) or ``"agent"`` (the paper's C2/C3).
         stochastic: whether seeds matter (deterministic configs run seed 0 only).
-        llm: options of the LLM supervisor (prompt).
+        llm: options of the LLM supervisor (prompt, history).
+        endpoint: the endpoint name of a ``config@name`` variant (``None``: the sweep's).
     """
 
     name: str
@@ -43,6 +55,7 @@ class Config:
     gate: dict | None = None
     stochastic: bool = False
     llm: dict = field(default_factory=dict)
+    endpoint: str | None = None
 
     def env_kwargs(self) -> dict[str, Any]:
         from columna_gym.regulatory import mpc_preset
@@ -52,35 +65,56 @@ class Config:
             kw["mpc"] = mpc_preset(self.mpc, multiplier=self.mpc_multiplier)
         return kw
 
-    def supervisor_factory(self, endpoint=None, cassette=None):
-        """A fresh supervisor for one cell."""
+    def supervisor_factory(self, llm=None, *, owner: str = ""):
+        """A fresh supervisor for one cell; ``llm`` is the sweep's
+        :class:`~benchmarks.llm.LLMRuntime`, ``owner`` the group id (limiter, cassette)."""
         if self.supervisor == "fixed_spec":
             from supervisors import FixedSpec
 
             return FixedSpec()
         if self.supervisor == "llm":
-            from supervisors.llm import ChatClient, LLMSupervisor
+            from supervisors.llm import LLMSupervisor
 
-            if endpoint is None:
+            if llm is None:
                 raise RuntimeError(f"config {self.name} needs an LLM endpoint")
-            client = ChatClient(
-                base_url=endpoint["base_url"], model=endpoint["model"], cassette=cassette
-            )
-            return LLMSupervisor(client=client, **self.llm)
+            return LLMSupervisor(client=llm.client(self.endpoint, owner=owner), **self.llm)
         if self.supervisor == "rl":
             from supervisors.rl import RLSupervisor
 
             return RLSupervisor()
         if self.supervisor.startswith("import:"):
-            _, module, cls = self.supervisor.split(":")
-            return getattr(importlib.import_module(module), cls)()
+            return import_supervisor(self.supervisor)()
         raise UnknownConfigError(f"unknown supervisor {self.supervisor!r}")
+
+
+class SupervisorImportError(UnknownConfigError):
+    """``import:module:Class`` that cannot be imported or is not a class."""
+
+
+def import_supervisor(spec: str):
+    """The class named by ``import:module:Class`` (modules resolve from the current
+    directory, as ``python -m`` would)."""
+    import os
+    import sys
+
+    _, module, cls = spec.split(":")
+    if os.getcwd() not in sys.path:
+        sys.path.insert(0, os.getcwd())
+    try:
+        obj = getattr(importlib.import_module(module), cls)
+    except (ImportError, AttributeError) as exc:
+        raise SupervisorImportError(f"{spec}: {type(exc).__name__}: {exc}") from None
+    if not callable(obj):
+        raise SupervisorImportError(f"{spec}: {cls} is not a class")
+    return obj
 
 
 _PAPER_GATE: dict = {}
 
 
-def _llm(name: str, *, prompt: str, backend: str = "mpc", gated: bool = False) -> Config:
+def _llm(
+    name: str, *, prompt: str, backend: str = "mpc", gated: bool = False, history: int = 0
+) -> Config:
     return Config(
         name=name,
         backend=backend,
@@ -89,7 +123,7 @@ def _llm(name: str, *, prompt: str, backend: str = "mpc", gated: bool = False) -
         mpc="paper_agent",
         gate=_PAPER_GATE if gated else None,
         stochastic=True,
-        llm={"prompt": prompt},
+        llm={"prompt": prompt, "history": history},
     )
 
 
@@ -127,6 +161,10 @@ CONFIGS: dict[str, Config] = {
         _llm("C2_pid", prompt="v1", backend="pid"),
         _llm("C3", prompt="v1", gated=True),
         _llm("C3_v2", prompt="v2_disambiguated", gated=True),
+        # beyond the paper: the Observer also shows the last three cycles
+        _llm("C2_h3", prompt="v1", history=3),
+        _llm("C2_v2_h3", prompt="v2_disambiguated", history=3),
+        _llm("C3_v2_h3", prompt="v2_disambiguated", gated=True, history=3),
         # the regularization sweep (fresh controller per arm) behind the Pareto front
         *(
             Config(
@@ -154,10 +192,17 @@ CONFIGS: dict[str, Config] = {
 
 
 def get_config(name: str) -> Config:
-    """A configuration by name, or ``import:module:Class`` for any Supervisor over
-    ``paper_agent`` (agent protocol)."""
+    """A configuration by name, ``NAME@endpoint`` for an LLM configuration on one named
+    endpoint of the sweep, or ``import:module:Class`` for any Supervisor over ``paper_agent``
+    (agent protocol)."""
     if name in CONFIGS:
         return CONFIGS[name]
+    if "@" in name and not name.startswith("import:"):
+        base, endpoint = name.split("@", 1)
+        cfg = get_config(base)
+        if cfg.supervisor != "llm" or not endpoint:
+            raise UnknownConfigError(f"{name!r}: only LLM configurations take @endpoint")
+        return replace(cfg, name=name, endpoint=endpoint)
     if name.startswith("import:") and name.count(":") == 2:
         return Config(name=name, backend="mpc", supervisor=name, protocol="agent", stochastic=True)
     raise UnknownConfigError(

@@ -1,13 +1,21 @@
 """Where groups run: a local pool of long-lived worker processes (default), or Ray.
 
-Both run the same function (``work.run_group``). The local pool enforces the per-group
-wall-clock limit even when a call hangs: the parent kills the worker and starts another.
+Both run the same function (``work.run_group``) on long-lived workers that compile the
+regulatory block once, and both time a group from the moment a worker *starts* it, so a
+sweep that queues never reports queueing as a timeout. A worker whose group overruns the
+limit is killed and replaced (a hung call cannot hold the sweep).
+
+The local pool starts its workers with the ``spawn`` method: a worker never inherits the
+driver's threads or locks (the progress display, httpx pools, Ray), which ``fork`` would copy
+in whatever state they were in.
 """
 
 from __future__ import annotations
 
 import multiprocessing as mp
+import multiprocessing.connection
 import os
+import sys
 import time
 from collections.abc import Callable, Iterator
 
@@ -18,7 +26,8 @@ __all__ = ["LocalPool", "Outcome", "RayExecutor"]
 Outcome = tuple[Group, dict | None, str | None]  # (group, result, timeout/crash message)
 
 
-def _worker(conn, endpoint, cassette_path):
+def _worker(conn, llm, sys_path):
+    sys.path[:0] = [p for p in sys_path if p not in sys.path]
     from .work import run_group
 
     while True:
@@ -26,33 +35,36 @@ def _worker(conn, endpoint, cassette_path):
         if group is None:
             return
         try:
-            conn.send(("ok", run_group(group, endpoint=endpoint, cassette_path=cassette_path)))
+            conn.send(("ok", run_group(group, llm=llm)))
         except BaseException as exc:
             conn.send(("error", f"{type(exc).__name__}: {exc}"))
 
 
-class LocalPool:
-    """``workers`` processes (default: all cores), one group at a time each."""
+def _timeout_message(limit_s: float) -> str:
+    return f"timeout: group exceeded {limit_s:g} s after it started"
 
-    def __init__(
-        self,
-        *,
-        workers: int | None = None,
-        timeout_s: float = 1800.0,
-        endpoint: dict | None = None,
-        cassette_path: str | None = None,
-    ) -> None:
+
+class LocalPool:
+    """``workers`` processes (default: all cores), one group at a time each.
+
+    Args:
+        workers: number of worker processes.
+        timeout_s: per group, from the moment a worker starts it.
+        llm: the sweep's :class:`~benchmarks.llm.LLMRuntime` (or ``None``).
+    """
+
+    def __init__(self, *, workers: int | None = None, timeout_s: float = 1800.0, llm=None):
         self.workers = workers or os.cpu_count() or 1
         self.timeout_s = timeout_s
-        self.endpoint, self.cassette_path = endpoint, cassette_path
-        self._ctx = mp.get_context("fork")
+        self.llm = llm
+        self._ctx = mp.get_context("spawn")
+        self._path = [os.getcwd(), *sys.path]
 
     def _spawn(self):
         parent, child = self._ctx.Pipe()
-        p = self._ctx.Process(
-            target=_worker, args=(child, self.endpoint, self.cassette_path), daemon=True
-        )
+        p = self._ctx.Process(target=_worker, args=(child, self.llm, self._path), daemon=True)
         p.start()
+        child.close()
         return {"proc": p, "conn": parent, "group": None, "t0": 0.0}
 
     def run(
@@ -88,7 +100,7 @@ class LocalPool:
                         s["proc"].kill()
                         s["proc"].join()
                         s.update(self._spawn())
-                        yield g, None, f"timeout: group exceeded {self.timeout_s:g} s"
+                        yield g, None, _timeout_message(self.timeout_s)
         finally:
             for s in slots:
                 try:
@@ -101,7 +113,12 @@ class LocalPool:
 
 
 class RayExecutor:
-    """Ray tasks, on a local cluster (started here) or at ``address``."""
+    """A pool of Ray actors, on a local cluster (started here) or at ``address``.
+
+    One actor per CPU of the cluster (or ``num_cpus``); a group is timed from when an idle
+    actor takes it. An actor that overruns is killed (``ray.kill``) and replaced, and the
+    group's limiter slots are returned.
+    """
 
     def __init__(
         self,
@@ -109,46 +126,111 @@ class RayExecutor:
         address: str | None = None,
         num_cpus: int | None = None,
         timeout_s: float = 1800.0,
-        endpoint: dict | None = None,
-        cassette_path: str | None = None,
+        llm=None,
     ) -> None:
         import ray
 
         self.ray = ray
         if not ray.is_initialized():
+            # the driver's directory travels with the job, so import:module:Class resolves
+            env = {"env_vars": {"PYTHONPATH": os.pathsep.join([os.getcwd(), *_src_path()])}}
             if address:
-                ray.init(address=address, log_to_driver=False)
+                ray.init(address=address, log_to_driver=False, runtime_env=env)
             else:
-                ray.init(num_cpus=num_cpus, include_dashboard=False, log_to_driver=False)
+                ray.init(
+                    num_cpus=num_cpus,
+                    include_dashboard=False,
+                    log_to_driver=False,
+                    runtime_env=env,
+                )
+        self.num_workers = num_cpus or int(ray.cluster_resources().get("CPU", 1))
         self.timeout_s = timeout_s
-        self.endpoint, self.cassette_path = endpoint, cassette_path
+        self.llm = llm
+
+    def _actor_class(self):
+        ray = self.ray
+
+        @ray.remote(num_cpus=1, max_restarts=0)
+        class GroupWorker:
+            def __init__(self, llm):
+                self.llm = llm
+
+            def ready(self) -> bool:
+                from benchmarks.work import warm_up
+
+                warm_up()
+                return True
+
+            def run(self, group):
+                from benchmarks.work import run_group
+
+                return run_group(group, llm=self.llm)
+
+        return GroupWorker
+
+    def _release(self, group: Group) -> None:
+        for lim in self.llm.limiters.values() if self.llm else ():
+            if hasattr(lim, "release_owner"):
+                lim.release_owner(group.id)
 
     def run(
         self, groups: list[Group], on_start: Callable[[Group], None] | None = None
     ) -> Iterator[Outcome]:
         ray = self.ray
+        cls = self._actor_class()
+        todo = list(groups)
+        n = max(1, min(self.num_workers, len(todo)))
+        pending_ready = {}
+        for _ in range(n):
+            a = cls.remote(self.llm)
+            pending_ready[a.ready.remote()] = a
+        idle: list = []
+        running: dict = {}  # ref -> (actor, group, t0)
+        try:
+            while todo or running:
+                if pending_ready:
+                    done, _ = ray.wait(
+                        list(pending_ready), num_returns=len(pending_ready), timeout=0
+                    )
+                    for ref in done:
+                        idle.append(pending_ready.pop(ref))
+                while idle and todo:
+                    a, g = idle.pop(), todo.pop(0)
+                    if on_start:
+                        on_start(g)
+                    running[a.run.remote(g)] = (a, g, time.monotonic())
+                if not running:
+                    time.sleep(0.05)
+                    continue
+                ready, _ = ray.wait(list(running), num_returns=1, timeout=0.2)
+                for ref in ready:
+                    a, g, _ = running.pop(ref)
+                    try:
+                        yield g, ray.get(ref), None
+                        idle.append(a)
+                    except Exception as exc:
+                        self._release(g)
+                        yield g, None, f"{type(exc).__name__}: {exc}"
+                        a = cls.remote(self.llm)
+                        pending_ready[a.ready.remote()] = a
+                for ref, (a, g, t0) in list(running.items()):
+                    if time.monotonic() - t0 > self.timeout_s:
+                        running.pop(ref)
+                        ray.kill(a)
+                        self._release(g)
+                        yield g, None, _timeout_message(self.timeout_s)
+                        b = cls.remote(self.llm)
+                        pending_ready[b.ready.remote()] = b
+        finally:
+            for a in idle:
+                ray.kill(a)
+            for a, _, _ in running.values():
+                ray.kill(a)
+            for a in pending_ready.values():
+                ray.kill(a)
 
-        @ray.remote(max_retries=0)
-        def task(group, endpoint, cassette_path):
-            from benchmarks.work import run_group
 
-            return run_group(group, endpoint=endpoint, cassette_path=cassette_path)
-
-        refs = {}
-        for g in groups:
-            if on_start:
-                on_start(g)
-            refs[task.remote(g, self.endpoint, self.cassette_path)] = (g, time.monotonic())
-        while refs:
-            ready, _ = ray.wait(list(refs), num_returns=1, timeout=0.5)
-            for ref in ready:
-                g, _ = refs.pop(ref)
-                try:
-                    yield g, ray.get(ref), None
-                except Exception as exc:
-                    yield g, None, f"{type(exc).__name__}: {exc}"
-            for ref, (g, t0) in list(refs.items()):
-                if time.monotonic() - t0 > self.timeout_s:
-                    ray.cancel(ref, force=True)
-                    refs.pop(ref)
-                    yield g, None, f"timeout: group exceeded {self.timeout_s:g} s"
+def _src_path() -> list[str]:
+    """Where this package is imported from (an editable install's src/)."""
+    here = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+    return [here]

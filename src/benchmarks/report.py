@@ -8,7 +8,7 @@ from pathlib import Path
 
 from .figures import all_figures
 from .stats import summarize
-from .store import Store, _clean
+from .store import Store, json_safe
 
 __all__ = ["write_report"]
 
@@ -38,7 +38,7 @@ def write_report(root: str | Path) -> dict:
     out = Path(root) / "report"
     figs = all_figures(store, records, summary, out)
     summary["figures"] = [p.name for p in figs]
-    (out / "report.json").write_text(json.dumps(_clean(summary), indent=1, default=str))
+    (out / "report.json").write_text(json.dumps(json_safe(summary), indent=1, default=str))
     lines = [
         f"# Sweep report: {store.manifest()['sweep']}",
         "",

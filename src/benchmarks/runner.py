@@ -2,19 +2,22 @@
 
 from __future__ import annotations
 
-import contextlib
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 from types import SimpleNamespace
 
+from supervisors.llm.client import RetryPolicy
+from supervisors.llm.endpoints import EndpointSpec
+
 from .cells import Group, suite_groups
 from .configs import get_config
+from .llm import expand_configs, llm_runtime
 from .store import Store
-from .work import RETRYABLE, run_group
+from .work import RETRYABLE, failed_record, run_group
 
-__all__ = ["SweepResult", "run_cell", "run_sweep"]
+__all__ = ["SweepResult", "check_supervisors", "run_cell", "run_sweep", "sweep_groups"]
 
 
 def run_cell(
@@ -24,7 +27,8 @@ def run_cell(
     scenario: str,
     submetric: str = "nominal",
     seed: int = 0,
-    endpoint: dict | None = None,
+    endpoint: EndpointSpec | dict | None = None,
+    horizon_min: float | None = None,
 ) -> SimpleNamespace:
     """One cell, in process. (A config whose controller is reused across arms gives the
     arm's value after the arms before it only in a sweep, which runs them in order.)"""
@@ -41,52 +45,70 @@ def run_cell(
         submetric=submetric,  # validates op, submetric
         **cfg.env_kwargs(),
     ).close()
-    with _llm_endpoint([cfg.name], endpoint) as ep:
-        out = run_group(Group(cfg.name, tuple(op), submetric, seed, (scenario,)), endpoint=ep)
+    with llm_runtime([cfg.name], endpoints=_as_specs(endpoint)) as llm:
+        group = Group(cfg.name, tuple(op), submetric, seed, (scenario,), horizon_min)
+        out = run_group(group, llm=llm)
     return SimpleNamespace(**out["records"][0])
 
 
 @dataclass
 class SweepResult:
+    """What a sweep did: groups run now, groups skipped as already stored, failed cells,
+    and the LLM retries and seconds waited on them."""
+
     out: Path
     ran: list[str] = field(default_factory=list)
     skipped: list[str] = field(default_factory=list)
     failed_cells: int = 0
+    llm_retries: int = 0
+    llm_wait_s: float = 0.0
     wall_s: float = 0.0
 
 
-@contextlib.contextmanager
-def _llm_endpoint(configs: list[str], endpoint: dict | None):
-    needs = any(get_config(c).supervisor == "llm" for c in configs)
-    if endpoint is not None or not needs:
-        yield endpoint
-        return
-    from supervisors.llm.local import local_server
-
-    with local_server() as ep:  # the embedded default, shared by all LLM cells
-        yield {"base_url": ep.base_url, "model": ep.model}
+def _as_specs(endpoint) -> list[EndpointSpec] | None:
+    """``endpoint=`` as a list of validated specs (a dict is the old ``base_url``/``model``)."""
+    if endpoint is None:
+        return None
+    if isinstance(endpoint, EndpointSpec):
+        return [endpoint.validate()]
+    if isinstance(endpoint, dict):
+        d = dict(endpoint)
+        return [EndpointSpec(name=d.pop("name", "endpoint"), **d).validate()]
+    return [e.validate() for e in endpoint]
 
 
 def _failure_records(group: Group, message: str) -> list[dict]:
-    from .work import _base
+    return [failed_record(c, message=message) for c in group.cells()]
 
-    klass = "timeout" if message.startswith("timeout") else "error"
-    return [
-        {
-            **_base(c),
-            "status": "failed",
-            "failure_class": klass,
-            "failure": message,
-            "iae": float("inf"),
-            "iae_tracking": float("inf"),
-            "score": float("inf"),
-            "steps": 0,
-            "cycle_wall_s": [],
-            "gate": [],
-            "llm_cycles": [],
-        }
-        for c in group.cells()
-    ]
+
+def sweep_groups(
+    suite: str,
+    *,
+    configs: list[str],
+    seeds: int = 1,
+    endpoints: list[EndpointSpec] | None = None,
+    horizon_min: float | None = None,
+) -> list[Group]:
+    """The groups a sweep runs (LLM configs once per endpoint when several are given)."""
+    names = [e.name for e in endpoints] if endpoints else []
+    return suite_groups(suite, expand_configs(configs, names), seeds, horizon_min=horizon_min)
+
+
+def check_supervisors(configs: list[str]) -> None:
+    """Import and construct every ``import:module:Class`` supervisor before any cell runs."""
+    from .configs import SupervisorImportError
+
+    for c in configs:
+        cfg = get_config(c)
+        if cfg.supervisor.startswith("import:"):
+            try:
+                cfg.supervisor_factory()
+            except SupervisorImportError:
+                raise
+            except Exception as exc:
+                raise SupervisorImportError(
+                    f"{cfg.supervisor}: constructing it failed: {type(exc).__name__}: {exc}"
+                ) from None
 
 
 def run_sweep(
@@ -99,49 +121,79 @@ def run_sweep(
     workers: int | None = None,
     timeout_s: float = 1800.0,
     address: str | None = None,
-    endpoint: dict | None = None,
+    endpoint: EndpointSpec | dict | list | None = None,
+    record: str | Path | None = None,
+    replay: str | Path | None = None,
+    embedded_slots: int | None = None,
+    retry: RetryPolicy | None = None,
+    horizon_min: float | None = None,
     retry_failed: bool = False,
-    progress: Callable[[str, int, int], None] | None = None,
+    progress: Callable[[str, int, int, dict], None] | None = None,
+    on_start: Callable[[Group], None] | None = None,
 ) -> SweepResult:
-    """Run every group of the suite not yet in ``out``; commit each as it finishes."""
-    groups = suite_groups(suite, configs, seeds)
-    sweep = {"suite": suite, "configs": list(configs), "seeds": seeds}
-    store = Store.open(out, sweep=sweep)
-    done = store.done_ids()
-    if retry_failed:  # a second pass restricted to infrastructure failures
-        done = {
-            d
-            for d in done
-            if not any(r.get("failure_class") in RETRYABLE for r in _group_records(store, d))
-        }
-    todo = [g for g in groups if g.id not in done]
-    res = SweepResult(out=Path(out), skipped=[g.id for g in groups if g.id in done])
+    """Run every group of the suite not yet in ``out``; commit each as it finishes.
+
+    ``endpoint``: one spec, several (then each LLM config runs once per endpoint as
+    ``config@name``), or ``None`` for the embedded default. ``record`` writes every LLM
+    group's transcript to that directory; ``replay`` reruns from one with no request.
+    ``timeout_s`` limits each group from when a worker starts it.
+    """
+    if executor not in ("local", "ray"):
+        raise ValueError(f"unknown executor {executor!r}; valid: local, ray")
+    specs = _as_specs(endpoint)
+    if replay is not None:
+        specs = None  # the recorded endpoints, read by llm_runtime
+    check_supervisors(configs)
     t0 = time.perf_counter()
-    with _llm_endpoint(configs, endpoint) as ep:
+    with llm_runtime(
+        configs,
+        endpoints=specs,
+        executor=executor,
+        record=record,
+        replay=replay,
+        embedded_slots=embedded_slots,
+        retry=retry,
+    ) as llm:
+        names = list(llm.endpoints) if llm is not None else []
+        expanded = expand_configs(configs, names)
+        groups = suite_groups(suite, expanded, seeds, horizon_min=horizon_min)
+        sweep = {"suite": suite, "configs": expanded, "seeds": seeds}
+        if horizon_min is not None:
+            sweep["horizon_min"] = horizon_min
+        store = Store.open(out, sweep=sweep)
+        done = store.done_ids()
+        if retry_failed:  # a second pass restricted to infrastructure failures
+            done = {
+                d
+                for d in done
+                if not any(r.get("failure_class") in RETRYABLE for r in store.group_records(d))
+            }
+        todo = [g for g in groups if g.id not in done]
+        res = SweepResult(out=Path(out), skipped=[g.id for g in groups if g.id in done])
         if executor == "local":
             from .executors import LocalPool
 
-            ex = LocalPool(workers=workers, timeout_s=timeout_s, endpoint=ep)
-        elif executor == "ray":
+            ex = LocalPool(workers=workers, timeout_s=timeout_s, llm=llm)
+        else:
             from .executors import RayExecutor
 
-            ex = RayExecutor(address=address, num_cpus=workers, timeout_s=timeout_s, endpoint=ep)
-        else:
-            raise ValueError(f"unknown executor {executor!r}; valid: local, ray")
-        for i, (group, result, error) in enumerate(ex.run(todo), start=1):
+            ex = RayExecutor(address=address, num_cpus=workers, timeout_s=timeout_s, llm=llm)
+        for i, (group, result, error) in enumerate(ex.run(todo, on_start=on_start), start=1):
             if result is None:
                 result = {"records": _failure_records(group, error or "error"), "traj": {}}
             store.commit(group.id, result)
             res.ran.append(group.id)
-            res.failed_cells += sum(r["status"] != "done" for r in result["records"])
+            recs = result["records"]
+            failed = sum(r["status"] != "done" for r in recs)
+            res.failed_cells += failed
+            res.llm_retries += sum(int(r.get("llm_retries") or 0) for r in recs)
+            res.llm_wait_s += sum(float(r.get("llm_wait_s") or 0.0) for r in recs)
             if progress:
-                progress(group.id, i, len(todo))
+                progress(
+                    group.id,
+                    i,
+                    len(todo),
+                    {"failed": failed, "retries": sum(r.get("llm_retries") or 0 for r in recs)},
+                )
     res.wall_s = time.perf_counter() - t0
     return res
-
-
-def _group_records(store: Store, group_id: str) -> list[dict]:
-    import json
-
-    path = store.groups_dir / f"{group_id}.json"
-    return json.loads(path.read_text()) if path.exists() else []

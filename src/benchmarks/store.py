@@ -20,7 +20,7 @@ from pathlib import Path
 
 import numpy as np
 
-__all__ = ["SCHEMA_VERSION", "Store", "StoreVersionError"]
+__all__ = ["SCHEMA_VERSION", "Store", "StoreVersionError", "atomic_write", "json_safe"]
 
 SCHEMA_VERSION = 1
 
@@ -29,7 +29,7 @@ class StoreVersionError(RuntimeError):
     """The directory was written by an incompatible version or for another sweep."""
 
 
-def _atomic_write(path: Path, data: bytes) -> None:
+def atomic_write(path: Path, data: bytes) -> None:
     tmp = path.with_name(path.name + ".tmp")
     with open(tmp, "wb") as fh:
         fh.write(data)
@@ -48,14 +48,14 @@ def _json_default(o):
     raise TypeError(type(o).__name__)
 
 
-def _clean(o):
+def json_safe(o):
     """JSON has no inf/NaN: store them as strings and read them back."""
     if isinstance(o, float) and not math.isfinite(o):
         return str(o)
     if isinstance(o, dict):
-        return {k: _clean(v) for k, v in o.items()}
+        return {k: json_safe(v) for k, v in o.items()}
     if isinstance(o, list | tuple):
-        return [_clean(v) for v in o]
+        return [json_safe(v) for v in o]
     return o
 
 
@@ -97,7 +97,7 @@ class Store:
             st.groups_dir.mkdir(parents=True, exist_ok=True)
             from .work import package_versions
 
-            _atomic_write(
+            atomic_write(
                 man,
                 json.dumps(
                     {
@@ -135,9 +135,14 @@ class Store:
             np.savez_compressed(
                 buf, **{f"{arm}|{k}": v for arm, d in traj.items() for k, v in d.items()}
             )
-            _atomic_write(self.groups_dir / f"{group_id}.npz", buf.getvalue())
-        body = json.dumps(_clean(result["records"]), default=_json_default)
-        _atomic_write(self.groups_dir / f"{group_id}.json", body.encode())
+            atomic_write(self.groups_dir / f"{group_id}.npz", buf.getvalue())
+        body = json.dumps(json_safe(result["records"]), default=_json_default)
+        atomic_write(self.groups_dir / f"{group_id}.json", body.encode())
+
+    def group_records(self, group_id: str) -> list[dict]:
+        """The records of one stored group ([] when it is not stored)."""
+        path = self.groups_dir / f"{group_id}.json"
+        return _revive(json.loads(path.read_text())) if path.exists() else []
 
     def records(self) -> list[dict]:
         out = []

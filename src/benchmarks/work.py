@@ -10,11 +10,22 @@ import gymnasium as gym
 import numpy as np
 
 from columna_gym.rollout import rollout
+from supervisors.llm.errors import LLMServerError
 
 from .cells import Group
 from .configs import get_config
 
-__all__ = ["FAILURE_CLASSES", "classify_failure", "package_versions", "run_group"]
+__all__ = [
+    "FAILURE_CLASSES",
+    "RETRYABLE",
+    "RUN_FIELDS",
+    "base_record",
+    "classify_failure",
+    "experiment_view",
+    "failed_record",
+    "package_versions",
+    "run_group",
+]
 
 FAILURE_CLASSES = (
     "rate_limit",
@@ -78,41 +89,41 @@ def warm_up() -> None:
     tick_block(ColumnA().model, TickSettings(), 100)
 
 
-def run_group(
-    group: Group, *, endpoint: dict | None = None, cassette_path: str | None = None
-) -> dict:
-    """Run the group's arms in order on one env; returns {"records": [...], "traj": {...}}."""
+def run_group(group: Group, *, llm=None) -> dict:
+    """Run the group's arms in order on one env; returns {"records": [...], "traj": {...}}.
+
+    ``llm`` is the sweep's :class:`~benchmarks.llm.LLMRuntime` (LLM configs only).
+    """
     import columna_gym
     from gate import CounterfactualGate
 
     cfg = get_config(group.config)
     warm_up()
-    cassette = None
-    if cassette_path is not None:
-        from supervisors.llm import Cassette
-
-        cassette = Cassette(cassette_path, mode="record")
+    if llm is not None:
+        llm.start_group(group.id)
     records, trajs = [], {}
     env = None
+    kw = cfg.env_kwargs()
+    if group.horizon_min is not None:
+        kw["horizon_min"] = group.horizon_min
     try:
-        env = gym.make(
-            columna_gym.ENV_ID, op=group.op, submetric=group.submetric, **cfg.env_kwargs()
-        ).unwrapped
+        env = gym.make(columna_gym.ENV_ID, op=group.op, submetric=group.submetric, **kw).unwrapped
         if cfg.gate is not None:
             env = CounterfactualGate(env, **cfg.gate)
     except Exception as exc:  # e.g. an infeasible pre-stage: every arm fails the same way
         for cell in group.cells():
-            records.append(_failed(cell, exc))
+            records.append(failed_record(cell, exc))
         return {"records": records, "traj": trajs}
     for cell in group.cells():
-        rec, traj = _run_cell(env, cfg, cell, endpoint, cassette)
+        rec, traj = _run_cell(env, cfg, cell, llm, owner=group.id)
         records.append(rec)
         if traj is not None:
             trajs[cell.scenario] = traj
     return {"records": records, "traj": trajs}
 
 
-def _base(cell) -> dict:
+def base_record(cell) -> dict:
+    """The fields every record of a cell carries, done or failed."""
     return {
         "cell_id": cell.id,
         "config": cell.config,
@@ -125,12 +136,18 @@ def _base(cell) -> dict:
     }
 
 
-def _failed(cell, exc: BaseException) -> dict:
+def failed_record(cell, exc: BaseException | None = None, *, message: str = "") -> dict:
+    """A failed cell: the class from the exception's type (``timeout`` for a killed group),
+    infinite IAE, nothing else made up."""
+    if exc is not None:
+        klass, why = classify_failure(exc), f"{type(exc).__name__}: {exc}"[:500]
+    else:
+        klass, why = ("timeout" if message.startswith("timeout") else "error"), message
     return {
-        **_base(cell),
+        **base_record(cell),
         "status": "failed",
-        "failure_class": classify_failure(exc),
-        "failure": f"{type(exc).__name__}: {exc}"[:500],
+        "failure_class": klass,
+        "failure": why,
         "iae": float("inf"),
         "iae_tracking": float("inf"),
         "score": float("inf"),
@@ -141,22 +158,71 @@ def _failed(cell, exc: BaseException) -> dict:
     }
 
 
-def _run_cell(env, cfg, cell, endpoint, cassette):
-    sup = cfg.supervisor_factory(endpoint, cassette)
+#: fields that measure the run, not the experiment: they differ between a live run and its
+#: replay (wall clocks, requests actually sent, retries and the waits they cost)
+RUN_FIELDS = (
+    "cycle_wall_s",
+    "cell_wall_s",
+    "llm_requests",
+    "llm_retries",
+    "llm_wait_s",
+    "llm_queue_s",
+    "traceback",
+)
+
+
+def experiment_view(rec: dict) -> dict:
+    """A record without the fields that measure the run (``RUN_FIELDS`` and each cycle's
+    wall clock): what a replay of a recorded sweep must reproduce exactly."""
+    out = {k: v for k, v in rec.items() if k not in RUN_FIELDS}
+    if out.get("llm_cycles"):
+        out["llm_cycles"] = [
+            {k: v for k, v in c.items() if k != "wall_s"} for c in out["llm_cycles"]
+        ]
+    return out
+
+
+def _llm_fields(sup, cfg) -> dict:
+    client = getattr(sup, "client", None)
+    if client is None:
+        return {}
+    out = {
+        "llm": cfg.endpoint or "default",
+        "model": client.manifest(),
+        "prompt_sha256": sup.prompt.sha256,
+        "llm_requests": client.requests,
+        "llm_retries": client.retries,
+        "llm_wait_s": client.retry_wait_s,
+        "llm_queue_s": client.queue_wait_s,
+        "prompt_tokens": client.prompt_tokens,
+        "completion_tokens": client.completion_tokens,
+        "llm_s": client.latency_s,
+        "cost_usd": None,
+    }
+    spec = getattr(client, "spec", None)
+    if spec is not None:
+        out["llm"] = spec.name
+        out["cost_usd"] = spec.cost_usd(client.prompt_tokens, client.completion_tokens)
+    return out
+
+
+def _run_cell(env, cfg, cell, llm, *, owner: str):
     t_cell = time.perf_counter()
     walls, infos, profiles = [], [], []
     starts: list[dict] = []
-
-    def on_reset(info):
-        starts.append(info)
-        sup.reset(seed=cell.seed, info=info)
-
-    def on_step(info, wall_s):  # one supervisory cycle: Observer to end of the plant step
-        walls.append(wall_s)
-        infos.append(info)
-        profiles.append(np.array(env.unwrapped.state_vector[:41]))  # tray compositions
-
+    sup = None
     try:
+        sup = cfg.supervisor_factory(llm, owner=owner)
+
+        def on_reset(info):
+            starts.append(info)
+            sup.reset(seed=cell.seed, info=info)
+
+        def on_step(info, wall_s):  # one supervisory cycle: Observer to end of the plant step
+            walls.append(wall_s)
+            infos.append(info)
+            profiles.append(np.array(env.unwrapped.state_vector[:41]))  # tray compositions
+
         rollout(
             env,
             sup.act,
@@ -166,13 +232,16 @@ def _run_cell(env, cfg, cell, endpoint, cassette):
             on_step=on_step,
         )
     except Exception as exc:
-        rec = _failed(cell, exc)
+        rec = failed_record(cell, exc)
         rec.update(
             steps=len(infos),
             cycle_wall_s=walls,
             llm_cycles=_llm_log(sup),
             traceback=traceback.format_exc()[-2000:],
+            **_llm_fields(sup, cfg),
         )
+        if isinstance(exc, LLMServerError):
+            rec["llm_attempts_last"] = exc.attempts
         return rec, None
     start = starts[0]
     status, fclass, why = "done", None, None
@@ -193,7 +262,7 @@ def _run_cell(env, cfg, cell, endpoint, cassette):
     # the number a config is scored on: C0/C1 tables use IAE against the applied setpoints
     score = iae_t if cfg.protocol == "baseline" else iae
     rec = {
-        **_base(cell),
+        **base_record(cell),
         "status": status,
         "failure_class": fclass,
         "failure": why,
@@ -207,10 +276,8 @@ def _run_cell(env, cfg, cell, endpoint, cassette):
         "cell_wall_s": time.perf_counter() - t_cell,
         "gate": [i["gate"] for i in infos if "gate" in i],
         "llm_cycles": _llm_log(sup),
+        **_llm_fields(sup, cfg),
     }
-    if hasattr(sup, "client"):
-        rec["model"] = sup.client.manifest()
-        rec["prompt_sha256"] = sup.prompt.sha256
     return rec, traj
 
 

@@ -73,7 +73,7 @@ class LLMSupervisor:
         prompt: str | PromptVersion = "v1",
         critic: Critic | None = None,
         first_round_reasoning: bool = False,
-        history: int = 3,
+        history: int = 0,
         name: str | None = None,
     ) -> None:
         self.client = client

@@ -1,11 +1,19 @@
-"""OpenAI Chat Completions over httpx: sync and async, fail-fast, one attempt, no fallback."""
+"""OpenAI Chat Completions over httpx: sync and async, fail-fast, no fallback provider.
+
+By default one attempt. With a :class:`RetryPolicy` (as sweeps use) a 429 or 5xx is retried,
+honouring the server's ``Retry-After`` up to a cap, otherwise with bounded jittered
+exponential backoff (tenacity); every retry and every second waited is counted. With a
+limiter (``supervisors.llm.limits``) each attempt holds one of the endpoint's slots.
+"""
 
 from __future__ import annotations
 
+import email.utils
 import json
 import os
 import time
 from dataclasses import dataclass, field
+from datetime import UTC, datetime
 from typing import Any
 
 import httpx
@@ -21,6 +29,7 @@ from .errors import (
     MissingUsageError,
 )
 from .families import ModelFamily, family_for
+from .limits import EndpointLimiter, slot
 
 __all__ = [
     "ENV_API_KEY",
@@ -29,6 +38,7 @@ __all__ = [
     "PROPOSAL_SCHEMA",
     "ChatClient",
     "Completion",
+    "RetryPolicy",
 ]
 
 ENV_BASE_URL, ENV_MODEL, ENV_API_KEY = (
@@ -48,6 +58,42 @@ PROPOSAL_SCHEMA = {
     "required": ["y_D_target", "x_B_target", "rationale"],
     "additionalProperties": False,
 }
+
+
+def proposal_schema(family: ModelFamily) -> dict:
+    """The proposal's JSON schema as a family sends it (with its rationale cap)."""
+    if family.rationale_max_chars is None:
+        return PROPOSAL_SCHEMA
+    props = dict(PROPOSAL_SCHEMA["properties"])
+    props["rationale"] = {"type": "string", "maxLength": family.rationale_max_chars}
+    return {**PROPOSAL_SCHEMA, "properties": props}
+
+
+@dataclass(frozen=True, kw_only=True)
+class RetryPolicy:
+    """How a client retries infrastructure failures (never a malformed reply).
+
+    Attributes:
+        max_attempts: attempts in all (the first included); then the error propagates.
+        statuses: HTTP statuses worth another attempt.
+        retry_after_cap_s: the longest ``Retry-After`` honoured; longer ones wait this long.
+        backoff_initial_s, backoff_max_s, jitter_s: exponential backoff without
+            ``Retry-After``: initial·2^k capped at max, plus uniform jitter in [0, jitter_s].
+    """
+
+    max_attempts: int = 6
+    statuses: tuple[int, ...] = (429, 500, 502, 503, 504)
+    retry_after_cap_s: float = 60.0
+    backoff_initial_s: float = 1.0
+    backoff_max_s: float = 30.0
+    jitter_s: float = 1.0
+
+    def __post_init__(self) -> None:
+        if self.max_attempts < 1:
+            raise ValueError(f"max_attempts must be ≥ 1, got {self.max_attempts}")
+
+    def retryable(self, exc: BaseException) -> bool:
+        return isinstance(exc, LLMServerError) and exc.status in self.statuses
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -80,6 +126,13 @@ class ChatClient:
             is always sent as false (fail-fast: no other provider).
         transport: an ``httpx`` transport (``MockTransport`` in tests).
         cassette: a :class:`~supervisors.llm.cassette.Cassette` to record or replay.
+        retry: a :class:`RetryPolicy` for 429 / 5xx (default: one attempt).
+        limiter: the endpoint's shared limiter; each attempt holds one slot.
+        replicas: further base URLs of the same model; slot i uses ``urls[i % n]``.
+        owner: who holds the limiter's slots (the sweep's group id).
+
+    Counters for the run's records: ``requests`` (attempts sent), ``retries``,
+    ``retry_wait_s`` (backoff and Retry-After sleeps), ``queue_wait_s`` (waiting for a slot).
     """
 
     def __init__(
@@ -96,6 +149,10 @@ class ChatClient:
         transport: httpx.BaseTransport | None = None,
         async_transport: httpx.AsyncBaseTransport | None = None,
         cassette: Any | None = None,
+        retry: RetryPolicy | None = None,
+        limiter: EndpointLimiter | None = None,
+        replicas: tuple[str, ...] = (),
+        owner: str = "",
     ) -> None:
         base_url = base_url or os.environ.get(ENV_BASE_URL)
         model = model or os.environ.get(ENV_MODEL)
@@ -122,12 +179,36 @@ class ChatClient:
         self.timeout_s = timeout_s
         self._key = key
         self.cassette = cassette
+        self.retry = retry
+        self.limiter = limiter
+        self.urls = (self.base_url, *(u.rstrip("/") for u in replicas))
+        self.owner = owner
+        self.spec = None  # the EndpointSpec when built by from_spec
+        self.requests = self.retries = 0
+        self.retry_wait_s = self.queue_wait_s = 0.0
+        self.prompt_tokens = self.completion_tokens = 0
+        self.latency_s = 0.0
         headers = {"Content-Type": "application/json"}
         if key:
             headers["Authorization"] = f"Bearer {key}"
         self._http = httpx.Client(timeout=timeout_s, transport=transport, headers=headers)
         self._async_transport = async_transport
         self._headers = headers
+
+    @classmethod
+    def from_spec(cls, spec, **kwargs) -> ChatClient:
+        """A client for an :class:`~supervisors.llm.endpoints.EndpointSpec` (its key read
+        from the variable the spec names)."""
+        client = cls(
+            base_url=spec.base_url,
+            model=spec.model,
+            family=spec.family,
+            api_key=spec.api_key(),
+            replicas=spec.replicas,
+            **kwargs,
+        )
+        client.spec = spec
+        return client
 
     def __repr__(self) -> str:  # never the key
         return (
@@ -153,7 +234,7 @@ class ChatClient:
         if self.seed is not None:
             body["seed"] = self.seed
         if fam.json_schema:
-            body["response_format"] = {"type": "json_object", "schema": PROPOSAL_SCHEMA}
+            body["response_format"] = {"type": "json_object", "schema": proposal_schema(fam)}
         if self.provider is not None:
             body["provider"] = {**self.provider, "allow_fallbacks": False}
         body.update(fam.extra_body(reasoning=reasoning))
@@ -173,17 +254,24 @@ class ChatClient:
             "seed": self.seed,
             "provider": self.provider,
             "json_schema": f.json_schema,
+            "rationale_max_chars": f.rationale_max_chars,
         }
 
     def complete(self, messages: list[dict], *, reasoning: bool = False) -> Completion:
         """One attempt; raises a named :class:`LLMError` on any failure."""
         body = self.request_body(messages, reasoning=reasoning)
         if self.cassette is not None:
-            return self.cassette.play(body, lambda: self._post(body))
-        return self._post(body)
+            done = self.cassette.play(body, lambda: self._post(body))
+        else:
+            done = self._post(body)
+        self.prompt_tokens += done.prompt_tokens
+        self.completion_tokens += done.completion_tokens
+        self.latency_s += done.latency_s
+        return done
 
     async def acomplete(self, messages: list[dict], *, reasoning: bool = False) -> Completion:
-        """The async twin of :meth:`complete` (one ``httpx.AsyncClient`` per call)."""
+        """The async twin of :meth:`complete` (one ``httpx.AsyncClient`` per call; one
+        attempt, no limiter: sweeps use the sync path)."""
         body = self.request_body(messages, reasoning=reasoning)
         if self.cassette is not None:
             recorded = self.cassette.lookup(body)
@@ -206,15 +294,52 @@ class ChatClient:
         return done
 
     def _post(self, body: dict) -> Completion:
-        url = f"{self.base_url}/chat/completions"
-        t0 = time.perf_counter()
+        """The live call: one attempt, or the retry policy's attempts."""
+        pol = self.retry
+        if pol is None:
+            return self._attempt(body)
+        import tenacity
+
+        backoff = tenacity.wait_exponential_jitter(
+            initial=pol.backoff_initial_s, max=pol.backoff_max_s, jitter=pol.jitter_s
+        )
+
+        def wait(state: tenacity.RetryCallState) -> float:
+            ra = getattr(state.outcome.exception(), "retry_after_s", None)
+            return min(ra, pol.retry_after_cap_s) if ra is not None else backoff(state)
+
+        def count(state: tenacity.RetryCallState) -> None:
+            self.retries += 1
+            self.retry_wait_s += state.next_action.sleep
+
+        retrying = tenacity.Retrying(
+            stop=tenacity.stop_after_attempt(pol.max_attempts),
+            wait=wait,
+            retry=tenacity.retry_if_exception(pol.retryable),
+            before_sleep=count,
+            reraise=True,
+        )
         try:
-            resp = self._http.post(url, json=body)
-        except httpx.TimeoutException as exc:
-            raise LLMTimeoutError(_unreachable(url, exc)) from None
-        except httpx.RequestError as exc:
-            raise LLMEndpointUnreachableError(_unreachable(url, exc)) from None
-        return _parse_response(resp, time.perf_counter() - t0)
+            return retrying(self._attempt, body)
+        except LLMServerError as exc:
+            exc.attempts = retrying.statistics.get("attempt_number", 1)
+            raise
+
+    def _attempt(self, body: dict) -> Completion:
+        with slot(self.limiter, self.owner) as (i, waited):
+            self.queue_wait_s += waited
+            url = f"{self.urls[i % len(self.urls)]}/chat/completions"
+            self.requests += 1
+            t0 = time.perf_counter()
+            # the group id lets a server's own accounting attribute requests to cells
+            headers = {"X-Columna-Group": self.owner} if self.owner else None
+            try:
+                resp = self._http.post(url, json=body, headers=headers)
+            except httpx.TimeoutException as exc:
+                raise LLMTimeoutError(_unreachable(url, exc)) from None
+            except httpx.RequestError as exc:
+                raise LLMEndpointUnreachableError(_unreachable(url, exc)) from None
+            return _parse_response(resp, time.perf_counter() - t0)
 
     def close(self) -> None:
         self._http.close()
@@ -232,15 +357,35 @@ def _unreachable(url: str, exc: httpx.RequestError) -> str:
 
 def _parse_response(resp: httpx.Response, latency: float) -> Completion:
     text = resp.text
+    after = retry_after_s(resp.headers.get("retry-after"))
     if resp.status_code == 429:
-        raise LLMRateLimitError("rate limited", status=429, body=text)
+        raise LLMRateLimitError("rate limited", status=429, body=text, retry_after_s=after)
     if resp.status_code >= 400:
-        raise LLMServerError("LLM server error", status=resp.status_code, body=text)
+        raise LLMServerError(
+            "LLM server error", status=resp.status_code, body=text, retry_after_s=after
+        )
     try:
         data = json.loads(text)
     except json.JSONDecodeError:
         raise LLMResponseFormatError(f"response body is not JSON: {text[:200]!r}") from None
     return completion_from_json(data, latency)
+
+
+def retry_after_s(value: str | None) -> float | None:
+    """``Retry-After`` as seconds (delta-seconds or an HTTP date); ``None`` if unreadable."""
+    if not value:
+        return None
+    try:
+        return max(0.0, float(value))
+    except ValueError:
+        pass
+    try:
+        when = email.utils.parsedate_to_datetime(value)
+    except (TypeError, ValueError):
+        return None
+    if when.tzinfo is None:
+        when = when.replace(tzinfo=UTC)
+    return max(0.0, (when - datetime.now(UTC)).total_seconds())
 
 
 def completion_from_json(data: dict, latency: float) -> Completion:

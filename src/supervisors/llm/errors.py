@@ -9,6 +9,7 @@ __all__ = [
     "AgentError",
     "CassetteMissError",
     "CriticLoopLimitError",
+    "EndpointConfigError",
     "LLMEndpointUnreachableError",
     "LLMError",
     "LLMRateLimitError",
@@ -20,6 +21,7 @@ __all__ = [
     "MissingAPIKeyError",
     "MissingBackendConfigError",
     "MissingUsageError",
+    "UnknownEndpointError",
     "UnknownReasoningProtocolError",
 ]
 
@@ -40,16 +42,31 @@ class LLMTimeoutError(LLMEndpointUnreachableError):
 
 
 class LLMServerError(LLMError):
-    """HTTP status ≥ 400; carries ``status`` and the first 500 characters of the body."""
+    """HTTP status ≥ 400; carries ``status``, the first 500 characters of the body, and the
+    server's ``Retry-After`` in seconds (``None`` when absent or unreadable)."""
 
-    def __init__(self, message: str, *, status: int, body: str) -> None:
+    def __init__(
+        self, message: str, *, status: int, body: str, retry_after_s: float | None = None
+    ) -> None:
         self.status = status
         self.body = body[:500]
+        self.retry_after_s = retry_after_s
+        self.attempts = 1
         super().__init__(f"{message}: HTTP {status}: {self.body}")
+
+    def __reduce__(self):  # keep the fields across processes (Ray, the local pool)
+        return (_rebuild_server_error, (type(self), self.args, self.__dict__))
 
 
 class LLMRateLimitError(LLMServerError):
     """HTTP 429 (a retryable infrastructure failure for sweeps)."""
+
+
+def _rebuild_server_error(cls, args, state):
+    exc = cls.__new__(cls)
+    Exception.__init__(exc, *args)
+    exc.__dict__.update(state)
+    return exc
 
 
 class LLMResponseFormatError(LLMError):
@@ -70,6 +87,14 @@ class MissingAPIKeyError(LLMError):
 
 class MissingBackendConfigError(LLMError):
     """Required configuration (base URL, model) is missing; lists every missing name."""
+
+
+class EndpointConfigError(LLMError):
+    """An endpoint spec that cannot work: no scheme, no model, a bad endpoints file."""
+
+
+class UnknownEndpointError(EndpointConfigError):
+    """``--llm NAME`` names no table of the endpoints file; the message lists the valid ones."""
 
 
 class UnknownReasoningProtocolError(LLMError):

@@ -26,6 +26,8 @@ class ModelFamily:
         temperature, top_p: pinned sampling.
         max_tokens: (reasoning off, reasoning on).
         json_schema: send ``response_format`` with the proposal's JSON schema.
+        rationale_max_chars: the schema's ``maxLength`` on the rationale (``None``: no cap);
+            a grammar-constrained server then cannot spend its budget on prose.
     """
 
     name: str
@@ -35,6 +37,7 @@ class ModelFamily:
     top_p: float = 0.95
     max_tokens: tuple[int, int] = (512, 4096)
     json_schema: bool = False
+    rationale_max_chars: int | None = None
 
     def extra_body(self, *, reasoning: bool) -> dict:
         """Protocol fields merged at the top level of the request body."""
@@ -89,6 +92,7 @@ FAMILIES: dict[str, ModelFamily] = {
             top_p=1.0,
             max_tokens=(160, 160),
             json_schema=True,
+            rationale_max_chars=60,
         ),
         # any other OpenAI-compatible model, by explicit choice only
         ModelFamily(

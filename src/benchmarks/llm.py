@@ -1,0 +1,200 @@
+"""The LLM side of a sweep: which endpoint each LLM cell talks to, the limiter shared by
+every worker, retries, and record / replay of every transcript.
+
+One :class:`LLMRuntime` is built by the driver and sent to every worker (it pickles: specs
+are data, limiters are handles, the key stays in the environment).
+"""
+
+from __future__ import annotations
+
+import contextlib
+import json
+from collections.abc import Iterator
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from supervisors.llm.client import RetryPolicy
+from supervisors.llm.endpoints import EndpointSpec
+from supervisors.llm.errors import CassetteMissError, EndpointConfigError
+
+__all__ = ["ENDPOINTS_FILE", "LLMRuntime", "llm_runtime"]
+
+#: the endpoints a recorded sweep used (no keys), beside its cassettes
+ENDPOINTS_FILE = "endpoints.json"
+_CASSETTES: dict = {}  # (directory, group id) -> Cassette, per process
+
+
+@dataclass(frozen=True, kw_only=True)
+class LLMRuntime:
+    """What a worker needs to build an LLM cell's client.
+
+    Attributes:
+        endpoints: by name. ``default``: the endpoint of configs without ``@name``.
+        limiters: one per endpoint name (``None`` in replay: no request is made).
+        retry: the retry policy for 429 / 5xx.
+        record_dir: write ``<group id>.jsonl`` per group; ``replay_dir``: read them, no calls.
+    """
+
+    endpoints: dict[str, EndpointSpec]
+    default: str | None = None
+    limiters: dict = field(default_factory=dict)
+    retry: RetryPolicy = field(default_factory=RetryPolicy)
+    record_dir: str | None = None
+    replay_dir: str | None = None
+
+    def spec_for(self, endpoint_name: str | None) -> EndpointSpec:
+        name = endpoint_name or self.default
+        if name is None or name not in self.endpoints:
+            raise EndpointConfigError(
+                f"no LLM endpoint {name!r} in this sweep; have: {', '.join(self.endpoints)}"
+            )
+        return self.endpoints[name]
+
+    def client(self, endpoint_name: str | None, *, owner: str):
+        """A fresh client for one cell; the group's cassette when recording or replaying."""
+        from supervisors.llm import ChatClient
+
+        spec = self.spec_for(endpoint_name)
+        return ChatClient.from_spec(
+            spec,
+            cassette=self.cassette(owner),
+            retry=self.retry,
+            limiter=self.limiters.get(spec.name),
+            owner=owner,
+        )
+
+    def cassette(self, owner: str):
+        """One cassette per group and process: its arms share it in the order they ran, so
+        identical requests replay in order. Recording starts the group's file anew."""
+        from supervisors.llm import Cassette
+
+        root = self.replay_dir or self.record_dir
+        if root is None:
+            return None
+        key = (root, owner)
+        if key not in _CASSETTES:
+            path = Path(root) / f"{owner}.jsonl"
+            if self.replay_dir is not None:
+                if not path.exists():
+                    raise CassetteMissError(f"no transcript {path} to replay (no live call)")
+                _CASSETTES[key] = Cassette(path, mode="replay")
+            else:
+                _CASSETTES[key] = Cassette(path, mode="record", fresh=True)
+        return _CASSETTES[key]
+
+    def start_group(self, owner: str) -> None:
+        """A group (re)starts: its cassette is opened anew on first use."""
+        root = self.replay_dir or self.record_dir
+        _CASSETTES.pop((root, owner), None)
+
+    def manifest(self) -> list[dict]:
+        return [s.manifest() for s in self.endpoints.values()]
+
+
+def needs_llm(configs: list[str]) -> bool:
+    from .configs import get_config
+
+    return any(get_config(c).supervisor == "llm" for c in configs)
+
+
+def expand_configs(configs: list[str], names: list[str]) -> list[str]:
+    """With several endpoints each LLM config runs once per endpoint, as ``config@name``."""
+    from .configs import get_config
+
+    if len(names) <= 1:
+        return list(configs)
+    out = []
+    for c in configs:
+        cfg = get_config(c)
+        if cfg.supervisor == "llm" and cfg.endpoint is None:
+            out.extend(f"{c}@{n}" for n in names)
+        else:
+            out.append(c)
+    return out
+
+
+@contextlib.contextmanager
+def llm_runtime(
+    configs: list[str],
+    *,
+    endpoints: list[EndpointSpec] | None,
+    executor: str = "local",
+    record: str | Path | None = None,
+    replay: str | Path | None = None,
+    embedded_slots: int | None = None,
+    retry: RetryPolicy | None = None,
+) -> Iterator[LLMRuntime | None]:
+    """The sweep's runtime, with the embedded server running when no endpoint is given
+    (``None`` when no config needs an LLM)."""
+    if not needs_llm(configs):
+        yield None
+        return
+    if record is not None and replay is not None:
+        raise EndpointConfigError("--record and --replay exclude each other")
+    retry = retry or RetryPolicy()
+    if replay is not None:
+        specs = _recorded_endpoints(Path(replay))
+        yield LLMRuntime(
+            endpoints={s.name: s for s in specs},
+            default=specs[0].name,
+            retry=retry,
+            replay_dir=str(replay),
+        )
+        return
+    with contextlib.ExitStack() as stack:
+        if endpoints is None:
+            endpoints = [stack.enter_context(_embedded(embedded_slots))]
+        names = [s.name for s in endpoints]
+        if len(set(names)) != len(names):
+            raise EndpointConfigError(f"endpoint names must differ, got {names}")
+        if record is not None:
+            Path(record).mkdir(parents=True, exist_ok=True)
+            _write_endpoints(Path(record), endpoints)
+        yield LLMRuntime(
+            endpoints={s.name: s for s in endpoints},
+            default=endpoints[0].name,
+            limiters={s.name: _limiter(s, executor) for s in endpoints},
+            retry=retry,
+            record_dir=None if record is None else str(record),
+        )
+
+
+@contextlib.contextmanager
+def _embedded(slots: int | None) -> Iterator[EndpointSpec]:
+    from supervisors.llm.local import local_server
+
+    with local_server(slots=slots or 1) as ep:
+        yield EndpointSpec(
+            name="smollm2",
+            base_url=ep.base_url,
+            model=ep.model,
+            replicas=ep.replicas,
+            max_concurrency=ep.slots,
+            embedded=True,
+        )
+
+
+def _limiter(spec: EndpointSpec, executor: str):
+    if executor == "ray":
+        from supervisors.llm.limits import RayLimiter
+
+        return RayLimiter(
+            max_concurrency=spec.max_concurrency, requests_per_min=spec.requests_per_min
+        )
+    from supervisors.llm.limits import FileLimiter
+
+    return FileLimiter(max_concurrency=spec.max_concurrency, requests_per_min=spec.requests_per_min)
+
+
+def _write_endpoints(root: Path, specs: list[EndpointSpec]) -> None:
+    from .store import atomic_write
+
+    body = json.dumps([s.manifest() for s in specs], indent=1).encode()
+    atomic_write(root / ENDPOINTS_FILE, body)
+
+
+def _recorded_endpoints(root: Path) -> list[EndpointSpec]:
+    path = root / ENDPOINTS_FILE
+    if not path.exists():
+        raise CassetteMissError(f"{root} holds no recorded sweep ({ENDPOINTS_FILE} missing)")
+    return [EndpointSpec.from_manifest(d) for d in json.loads(path.read_text())]

@@ -1,0 +1,93 @@
+"""A second OpenAI-compatible server for the tests: a counting, fault-injecting reverse proxy
+in front of a real upstream (the embedded llama.cpp server).
+
+It measures what only the server side can see — requests received, requests in flight at
+once, requests per ``X-Columna-Group`` — and can answer the first N chat requests with an
+HTTP status and a ``Retry-After`` header before it forwards any.
+"""
+
+from __future__ import annotations
+
+import threading
+from collections import Counter
+from http.server import BaseHTTPRequestHandler, ThreadingHTTPServer
+
+import httpx
+
+
+class OpenAIProxy:
+    def __init__(self, upstream: str, *, fail_first: int = 0, status: int = 429, retry_after="1"):
+        self.upstream = upstream.rstrip("/")
+        self.fail_first, self.status, self.retry_after = fail_first, status, retry_after
+        self.lock = threading.Lock()
+        self.requests = 0  # chat requests received (faulted ones included)
+        self.faulted = 0
+        self.in_flight = 0
+        self.max_in_flight = 0
+        self.by_group: Counter[str] = Counter()
+        self._server = ThreadingHTTPServer(("127.0.0.1", 0), self._handler())
+        self._server.daemon_threads = True
+        self._thread = threading.Thread(target=self._server.serve_forever, daemon=True)
+
+    @property
+    def base_url(self) -> str:
+        return f"http://127.0.0.1:{self._server.server_address[1]}/v1"
+
+    def __enter__(self) -> OpenAIProxy:
+        self._thread.start()
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self._server.shutdown()
+        self._server.server_close()
+
+    def _handler(self):
+        proxy = self
+
+        class Handler(BaseHTTPRequestHandler):
+            def log_message(self, *args):  # quiet
+                pass
+
+            def _reply(self, status: int, body: bytes, headers: dict | None = None):
+                self.send_response(status)
+                self.send_header("Content-Type", "application/json")
+                self.send_header("Content-Length", str(len(body)))
+                for k, v in (headers or {}).items():
+                    self.send_header(k, v)
+                self.end_headers()
+                self.wfile.write(body)
+
+            def do_GET(self):
+                r = httpx.get(proxy.upstream + self.path.removeprefix("/v1"), timeout=30)
+                self._reply(r.status_code, r.content)
+
+            def do_POST(self):
+                body = self.rfile.read(int(self.headers.get("Content-Length", 0)))
+                with proxy.lock:
+                    proxy.requests += 1
+                    proxy.by_group[self.headers.get("X-Columna-Group", "")] += 1
+                    fault = proxy.faulted < proxy.fail_first
+                    if fault:
+                        proxy.faulted += 1
+                    proxy.in_flight += 1
+                    proxy.max_in_flight = max(proxy.max_in_flight, proxy.in_flight)
+                try:
+                    if fault:
+                        self._reply(
+                            proxy.status,
+                            b'{"error": {"message": "injected"}}',
+                            {"Retry-After": proxy.retry_after},
+                        )
+                        return
+                    r = httpx.post(
+                        proxy.upstream + self.path.removeprefix("/v1"),
+                        content=body,
+                        headers={"Content-Type": "application/json"},
+                        timeout=120,
+                    )
+                    self._reply(r.status_code, r.content)
+                finally:
+                    with proxy.lock:
+                        proxy.in_flight -= 1
+
+        return Handler

@@ -1,0 +1,291 @@
+"""Endpoint selection, bad input before any cell runs, the retry policy (MockTransport error
+paths) and the limiter shared across processes."""
+
+import json
+import multiprocessing as mp
+import time
+
+import httpx
+import pytest
+
+from benchmarks.cli import main
+from supervisors.llm import ChatClient, LLMRateLimitError, LLMServerError
+from supervisors.llm.client import RetryPolicy, retry_after_s
+from supervisors.llm.endpoints import EndpointSpec, load_endpoints, resolve_endpoints
+from supervisors.llm.errors import (
+    EndpointConfigError,
+    MissingAPIKeyError,
+    UnknownEndpointError,
+    UnknownReasoningProtocolError,
+)
+from supervisors.llm.limits import FileLimiter
+
+MSGS = [{"role": "system", "content": "s"}, {"role": "user", "content": "u"}]
+OK = {
+    "model": "m",
+    "choices": [
+        {
+            "message": {"content": '{"y_D_target": 0.99, "x_B_target": 0.01, "rationale": "r"}'},
+            "finish_reason": "stop",
+        }
+    ],
+    "usage": {"prompt_tokens": 10, "completion_tokens": 5},
+}
+
+TOML = """
+[fast]
+base_url = "http://127.0.0.1:9/v1"
+model = "smollm2-135m-instruct"
+max_concurrency = 3
+requests_per_min = 600
+price_prompt_per_1m = 0.5
+price_completion_per_1m = 2.0
+
+[hosted]
+base_url = "https://api.example.invalid/v1"
+model = "deepseek-ai/deepseek-v4-flash"
+api_key_env = "COLUMNA_TEST_KEY"
+"""
+
+
+# -- selection and precedence ---------------------------------------------------------------
+def test_precedence_flags_then_env_then_embedded():
+    env = {"COLUMNA_LLM_BASE_URL": "http://e:1/v1", "COLUMNA_LLM_MODEL": "smollm2-x"}
+    assert resolve_endpoints(environ={}) is None  # the embedded default
+    (s,) = resolve_endpoints(environ=env)
+    assert (s.base_url, s.model) == ("http://e:1/v1", "smollm2-x")
+    (s,) = resolve_endpoints(base_url="http://f:2/v1", model="smollm2-y", environ=env)
+    assert (s.base_url, s.model) == ("http://f:2/v1", "smollm2-y")
+    (s,) = resolve_endpoints(
+        base_url="http://f:2/v1", model="my-model", family="generic", environ={}
+    )
+    assert s.family == "generic"
+
+
+def test_unknown_family_names_the_flag():
+    with pytest.raises(UnknownReasoningProtocolError, match="--llm-family generic"):
+        resolve_endpoints(base_url="http://f:2/v1", model="my-model", environ={})
+
+
+def test_endpoints_file_and_prices(tmp_path):
+    path = tmp_path / "ep.toml"
+    path.write_text(TOML)
+    table = load_endpoints(path)
+    assert set(table) == {"fast", "hosted"}
+    (fast,) = resolve_endpoints(endpoints_file=path, names=["fast"], environ={})
+    assert fast.max_concurrency == 3 and fast.requests_per_min == 600
+    assert fast.cost_usd(1_000_000, 500_000) == pytest.approx(0.5 + 1.0)
+    (h,) = resolve_endpoints(
+        endpoints_file=path, names=["hosted"], environ={"COLUMNA_TEST_KEY": "sk-secret"}
+    )
+    assert "sk-secret" not in json.dumps(h.manifest())
+    (over,) = resolve_endpoints(endpoints_file=path, names=["fast"], max_concurrency=1, environ={})
+    assert over.max_concurrency == 1
+
+
+def test_bad_specs_are_named_errors(tmp_path):
+    path = tmp_path / "ep.toml"
+    path.write_text(TOML)
+    with pytest.raises(UnknownEndpointError, match="valid: fast, hosted"):
+        resolve_endpoints(endpoints_file=path, names=["nope"], environ={})
+    with pytest.raises(EndpointConfigError, match="scheme"):
+        resolve_endpoints(base_url="127.0.0.1:8000/v1", model="smollm2", environ={})
+    with pytest.raises(MissingAPIKeyError, match=r"\$COLUMNA_TEST_KEY"):
+        resolve_endpoints(endpoints_file=path, names=["hosted"], environ={})
+    (tmp_path / "bad.toml").write_text("[x]\nbase_url = 'http://a/v1'\nmodel = 'm'\ntoken = 1\n")
+    with pytest.raises(EndpointConfigError, match="unknown keys"):
+        load_endpoints(tmp_path / "bad.toml")
+
+
+@pytest.mark.parametrize(
+    "extra, needle",
+    [
+        (["--llm-endpoints", "{toml}", "--llm", "nope"], "unknown endpoint 'nope'"),
+        (["--llm-base-url", "localhost:8000/v1", "--llm-model", "smollm2"], "scheme"),
+        (["--llm-endpoints", "{toml}", "--llm", "hosted"], "$COLUMNA_TEST_KEY"),
+        (["--configs", "import:no_such_module_xyz:Hold"], "No module named"),
+    ],
+)
+def test_cli_bad_input_is_one_line_and_writes_nothing(tmp_path, capsys, monkeypatch, extra, needle):
+    monkeypatch.delenv("COLUMNA_TEST_KEY", raising=False)
+    path = tmp_path / "ep.toml"
+    path.write_text(TOML)
+    out = tmp_path / "out"
+    args = ["run", "nominal", "--out", str(out)]
+    args += [a.replace("{toml}", str(path)) for a in extra]
+    if "--configs" not in extra:
+        args += ["--configs", "C2"]
+    assert main(args) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and needle in err
+    assert not out.exists()
+
+
+def test_dry_run_shows_endpoint_and_calls_never_the_key(tmp_path, capsys, monkeypatch):
+    monkeypatch.setenv("COLUMNA_TEST_KEY", "sk-very-secret")
+    path = tmp_path / "ep.toml"
+    path.write_text(TOML)
+    rc = main(
+        [
+            *("run", "nominal", "--configs", "C0,C2,C3", "--dry-run"),
+            *("--llm-endpoints", str(path), "--llm", "fast,hosted"),
+        ]
+    )
+    assert rc == 0
+    text = capsys.readouterr().out
+    assert "C2@fast__F=1_zF=0.5__F_step_+20pct__nominal__seed0" in text
+    assert "C3@hosted__F=1_zF=0.5__yD_setpoint_+0p5pct__nominal__seed0" in text
+    assert "C0__F=1_zF=0.5__F_step_+20pct__nominal__seed0" in text
+    assert "LLM calls: 240 " in text  # 4 LLM groups x 5 arms x 12 cycles, up to 3 rounds
+    assert "to 720" in text
+    assert "key from $COLUMNA_TEST_KEY" in text and "sk-very-secret" not in text
+
+
+def test_import_supervisor_resolves_from_the_current_directory(tmp_path, monkeypatch):
+    (tmp_path / "mysup.py").write_text(
+        "import numpy as np\n"
+        "class Hold:\n"
+        "    def reset(self, *, seed=None, info=None):\n"
+        "        pass\n"
+        "    def act(self, obs, info):\n"
+        "        return np.array([0.99, 0.01], np.float32)\n"
+    )
+    monkeypatch.chdir(tmp_path)
+    rc = main(
+        [
+            *("run", "nominal", "--configs", "import:mysup:Hold", "--workers", "1"),
+            *("--horizon-min", "10", "--out", str(tmp_path / "o"), "--no-progress"),
+        ]
+    )
+    assert rc == 0
+    from benchmarks import Store
+
+    recs = Store(tmp_path / "o").records()
+    assert len(recs) == 5 and all(r["status"] == "done" for r in recs)
+
+
+# -- the retry policy (MockTransport: the error paths) -----------------------------------------
+def _client(responses, **kw):
+    seen = []
+
+    def handler(request):
+        seen.append(request)
+        status, headers = responses[min(len(seen) - 1, len(responses) - 1)]
+        if status == 200:
+            return httpx.Response(200, json=OK)
+        return httpx.Response(status, headers=headers, text="busy")
+
+    c = ChatClient(
+        base_url="http://x/v1",
+        model="smollm2",
+        transport=httpx.MockTransport(handler),
+        owner="G1",
+        **kw,
+    )
+    return c, seen
+
+
+def test_retry_after_is_honoured_capped_and_counted(monkeypatch):
+    slept = []
+    monkeypatch.setattr(time, "sleep", slept.append)
+    pol = RetryPolicy(retry_after_cap_s=2.0)
+    c, seen = _client(
+        [(429, {"Retry-After": "1"}), (503, {"Retry-After": "30"}), (200, {})], retry=pol
+    )
+    done = c.complete(MSGS)
+    assert done.completion_tokens == 5
+    assert slept == [1.0, 2.0]  # 30 s capped at 2 s
+    assert (c.retries, c.retry_wait_s, c.requests) == (2, 3.0, 3)
+    assert all(r.headers["X-Columna-Group"] == "G1" for r in seen)
+
+
+def test_backoff_without_retry_after_is_bounded_then_the_error_propagates(monkeypatch):
+    slept = []
+    monkeypatch.setattr(time, "sleep", slept.append)
+    pol = RetryPolicy(max_attempts=4, backoff_initial_s=1, backoff_max_s=3, jitter_s=0.5)
+    c, seen = _client([(429, {})], retry=pol)
+    with pytest.raises(LLMRateLimitError) as info:
+        c.complete(MSGS)
+    assert info.value.attempts == 4 and len(seen) == 4 and c.retries == 3
+    assert len(slept) == 3 and all(0 < s <= 3.5 for s in slept)
+    assert slept[0] <= 1.5 and slept[-1] >= 2.0  # exponential, jittered, capped
+
+
+def test_client_errors_are_not_retried_and_default_is_one_attempt():
+    c, seen = _client([(400, {})], retry=RetryPolicy())
+    with pytest.raises(LLMServerError):
+        c.complete(MSGS)
+    assert len(seen) == 1
+    c, seen = _client([(429, {"Retry-After": "0"})])
+    with pytest.raises(LLMRateLimitError):
+        c.complete(MSGS)
+    assert len(seen) == 1
+
+
+def test_retry_after_parsing():
+    assert retry_after_s("2") == 2.0
+    assert retry_after_s(None) is None and retry_after_s("soon") is None
+    assert retry_after_s("Wed, 21 Oct 2015 07:28:00 GMT") == 0.0  # a date in the past
+    future = time.strftime("%a, %d %b %Y %H:%M:%S GMT", time.gmtime(time.time() + 100))
+    assert 90 < retry_after_s(future) <= 100
+
+
+# -- the limiter, across processes ------------------------------------------------------------
+def _hold(lim, counter, peak, lock, n):
+    for _ in range(n):
+        i = lim.acquire("p")
+        with lock:
+            counter.value += 1
+            peak.value = max(peak.value, counter.value)
+        time.sleep(0.02)
+        with lock:
+            counter.value -= 1
+        lim.release(i)
+
+
+@pytest.mark.parametrize("limit", [1, 2])
+def test_file_limiter_bounds_holders_across_processes(tmp_path, limit):
+    ctx = mp.get_context("spawn")
+    lim = FileLimiter(max_concurrency=limit, root=tmp_path)
+    counter, peak, lock = ctx.Value("i", 0), ctx.Value("i", 0), ctx.Lock()
+    procs = [ctx.Process(target=_hold, args=(lim, counter, peak, lock, 10)) for _ in range(4)]
+    for p in procs:
+        p.start()
+    for p in procs:
+        p.join(60)
+    assert all(p.exitcode == 0 for p in procs)
+    assert peak.value == limit
+
+
+def _grab_and_hang(lim):
+    lim.acquire("victim")
+    time.sleep(60)
+
+
+def test_a_killed_holder_gives_its_slot_back(tmp_path):
+    ctx = mp.get_context("spawn")
+    lim = FileLimiter(max_concurrency=1, root=tmp_path)
+    p = ctx.Process(target=_grab_and_hang, args=(lim,))
+    p.start()
+    time.sleep(3.0)  # it holds the only slot
+    p.kill()
+    p.join()
+    t0 = time.monotonic()
+    i = lim.acquire()
+    assert i == 0 and time.monotonic() - t0 < 1.0
+    lim.release(i)
+
+
+def test_file_limiter_rate(tmp_path):
+    lim = FileLimiter(max_concurrency=4, requests_per_min=600, root=tmp_path)  # one per 0.1 s
+    t0 = time.monotonic()
+    for _ in range(6):
+        lim.release(lim.acquire())
+    assert time.monotonic() - t0 >= 0.45
+
+
+def test_spec_validation_rejects_nonsense():
+    with pytest.raises(EndpointConfigError, match="max_concurrency"):
+        EndpointSpec(
+            name="a", base_url="http://a/v1", model="smollm2", max_concurrency=0
+        ).validate()
