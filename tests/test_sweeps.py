@@ -6,6 +6,7 @@ import signal
 import subprocess
 import sys
 import time
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -110,20 +111,89 @@ def test_sigkill_then_resume_runs_every_cell_exactly_once(tmp_path):
     assert len(ids) == len(set(ids)) == 160
 
 
-def test_ray_gives_the_same_records_as_the_local_pool(tmp_path):
-    import ray
+@pytest.fixture(scope="module")
+def ray_cluster():
+    """A Ray cluster started as a separate process, as a user would (ray start --head)."""
+    import socket
 
-    local = run_sweep("nominal", configs=["C0"], out=tmp_path / "l", workers=1)
+    with socket.socket() as sock:
+        sock.bind(("127.0.0.1", 0))
+        port = sock.getsockname()[1]
+    ray_bin = str(Path(sys.executable).parent / "ray")
+    subprocess.run(
+        [
+            *(ray_bin, "start", "--head", f"--port={port}", "--num-cpus=2"),
+            *("--include-dashboard=false", "--disable-usage-stats"),
+        ],
+        check=True,
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.DEVNULL,
+    )
     try:
-        remote = run_sweep("nominal", configs=["C0"], out=tmp_path / "r", executor="ray", workers=2)
+        yield f"127.0.0.1:{port}"
     finally:
+        import ray
+
         ray.shutdown()
+        subprocess.run([ray_bin, "stop", "--force"], stdout=subprocess.DEVNULL)
+
+
+def test_ray_cluster_times_groups_from_their_start_and_matches_the_local_pool(
+    tmp_path, ray_cluster
+):
+    """headline16 C0 on a 2-CPU cluster with an 8-s limit per group: each group takes under
+    a second, but 32 groups queue on 2 CPUs; a limit counted from submission timed out 105
+    of 160 cells. Counted from the start of each group: none."""
+    res = run_sweep(
+        "headline16",
+        configs=["C0"],
+        out=tmp_path / "h",
+        executor="ray",
+        address=ray_cluster,
+        timeout_s=8.0,
+    )
+    recs = Store(tmp_path / "h").records()
+    assert len(recs) == 160
+    assert not [r for r in recs if r["failure_class"] == "timeout"]
+    assert sum(r["status"] != "done" for r in recs) == res.failed_cells == 15  # the C0 trips
+    local = run_sweep("nominal", configs=["C0"], out=tmp_path / "l", workers=1)
+    remote = run_sweep(
+        "nominal", configs=["C0"], out=tmp_path / "r", executor="ray", address=ray_cluster
+    )
     assert local.failed_cells == remote.failed_cells == 0
     a, b = Store(tmp_path / "l").records(), Store(tmp_path / "r").records()
     key = lambda r: r["cell_id"]  # noqa: E731
     for ra, rb in zip(sorted(a, key=key), sorted(b, key=key), strict=True):
         assert ra["cell_id"] == rb["cell_id"] and ra["score"] == rb["score"]
         assert ra["steps"] == rb["steps"]
+
+
+def test_local_pool_kills_a_group_that_overruns_and_goes_on(tmp_path):
+    (tmp_path / "slowsup.py").write_text(
+        "import time\nimport numpy as np\n"
+        "class Sleepy:\n"
+        "    def reset(self, *, seed=None, info=None):\n"
+        "        pass\n"
+        "    def act(self, obs, info):\n"
+        "        time.sleep(60)\n"
+        "        return np.array([0.99, 0.01], np.float32)\n"
+    )
+    sys.path.insert(0, str(tmp_path))
+    try:
+        res = run_sweep(
+            "nominal",
+            configs=["import:slowsup:Sleepy", "C0"],
+            out=tmp_path / "t",
+            workers=2,
+            timeout_s=3.0,
+        )
+    finally:
+        sys.path.remove(str(tmp_path))
+    recs = Store(tmp_path / "t").records()
+    slow = [r for r in recs if r["config"].startswith("import:")]
+    assert {r["failure_class"] for r in slow} == {"timeout"} and len(slow) == 5
+    assert all(r["status"] == "done" for r in recs if r["config"] == "C0")
+    assert res.failed_cells == 5
 
 
 def test_report_writes_tables_json_and_figures(tmp_path):

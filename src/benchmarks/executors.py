@@ -28,8 +28,14 @@ Outcome = tuple[Group, dict | None, str | None]  # (group, result, timeout/crash
 
 def _worker(conn, llm, sys_path):
     sys.path[:0] = [p for p in sys_path if p not in sys.path]
-    from .work import run_group
+    from .work import run_group, warm_up
 
+    try:
+        warm_up()  # compile once, before the first group's clock starts
+    except BaseException as exc:
+        conn.send(("error", f"{type(exc).__name__}: {exc}"))
+        return
+    conn.send(("ready", None))
     while True:
         group = conn.recv()
         if group is None:
@@ -65,38 +71,50 @@ class LocalPool:
         p = self._ctx.Process(target=_worker, args=(child, self.llm, self._path), daemon=True)
         p.start()
         child.close()
-        return {"proc": p, "conn": parent, "group": None, "t0": 0.0}
+        return {"proc": p, "conn": parent, "group": None, "t0": 0.0, "ready": False}
 
     def run(
         self, groups: list[Group], on_start: Callable[[Group], None] | None = None
     ) -> Iterator[Outcome]:
         todo = list(groups)
+        self._failed_starts = 0
         slots = [self._spawn() for _ in range(min(self.workers, len(todo)))]
         try:
             while todo or any(s["group"] is not None for s in slots):
                 for s in slots:
-                    if s["group"] is None and todo:
+                    if s["ready"] and s["group"] is None and todo:
                         s["group"], s["t0"] = todo.pop(0), time.monotonic()
                         if on_start:
                             on_start(s["group"])
                         s["conn"].send(s["group"])
-                busy = [s for s in slots if s["group"] is not None]
-                ready = mp.connection.wait([s["conn"] for s in busy], timeout=0.2)
-                for s in busy:
+                waiting = [s for s in slots if s["group"] is not None or not s["ready"]]
+                ready = mp.connection.wait([s["conn"] for s in waiting], timeout=0.2)
+                for s in waiting:
                     g = s["group"]
                     if s["conn"] in ready:
                         try:
                             kind, payload = s["conn"].recv()
                         except EOFError:
                             kind, payload = "error", "worker process died"
+                        if kind == "ready":
+                            s["ready"] = True
+                            continue
                         s["group"] = None
+                        if g is None:  # died while starting: start another, a few times
+                            self._failed_starts += 1
+                            if self._failed_starts > 3:
+                                raise RuntimeError(
+                                    f"local pool: worker processes die at start ({payload})"
+                                )
+                            s.update(self._spawn())
+                            continue
                         if kind == "ok":
                             yield g, payload, None
                         else:
                             yield g, None, payload
                         if not s["proc"].is_alive():
                             s.update(self._spawn())
-                    elif time.monotonic() - s["t0"] > self.timeout_s:
+                    elif g is not None and time.monotonic() - s["t0"] > self.timeout_s:
                         s["proc"].kill()
                         s["proc"].join()
                         s.update(self._spawn())
