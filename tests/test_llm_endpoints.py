@@ -195,7 +195,8 @@ def test_retry_after_is_honoured_capped_and_counted(monkeypatch):
     done = c.complete(MSGS)
     assert done.completion_tokens == 5
     assert slept == [1.0, 2.0]  # 30 s capped at 2 s
-    assert (c.retries, c.retry_wait_s, c.requests) == (2, 3.0, 3)
+    assert (c.retries, c.requests) == (2, 3)
+    assert 0 <= c.retry_wait_s < 0.1  # measured around the (patched, instant) sleep
     assert all(r.headers["X-Columna-Group"] == "G1" for r in seen)
 
 

@@ -2,16 +2,19 @@
 by URL, and a second server (a counting, fault-injecting proxy in front of it) that measures
 what only a server sees — requests, requests in flight, requests per group."""
 
+import json
 import os
 import signal
 import subprocess
 import sys
 import time
+from dataclasses import replace
 
 import pytest
 
 from benchmarks import Store, run_sweep
 from benchmarks.cli import main
+from benchmarks.report import write_report
 from benchmarks.work import RUN_FIELDS, experiment_view
 from openai_proxy import OpenAIProxy
 from supervisors.llm.endpoints import resolve_endpoints
@@ -95,17 +98,48 @@ def test_flags_and_env_vars_reach_another_server_with_the_library_records(
 
 
 def test_429_with_retry_after_is_waited_out_and_counted(server, baseline, tmp_path):
-    clean, base = baseline
+    _, base = baseline
+    with OpenAIProxy(server.base_url) as proxy:  # the same path without faults (warm cache)
+        clean = _sweep(tmp_path / "clean", proxy.base_url)
     with OpenAIProxy(server.base_url, fail_first=3, retry_after="1") as proxy:
-        res = _sweep(tmp_path / "s", proxy.base_url)
+        spec = replace(_spec(proxy.base_url), price_prompt_per_1m=1.0, price_completion_per_1m=4.0)
+        res = run_sweep(
+            SUITE, configs=["C2_v2"], out=tmp_path / "s", endpoint=spec, horizon_min=HORIZON
+        )
         assert proxy.faulted == 3
     recs = Store(tmp_path / "s").records()
     assert res.failed_cells == 0 and all(r["status"] == "done" for r in recs)
     assert sum(r["llm_retries"] for r in recs) == res.llm_retries == 3
-    assert sum(r["llm_wait_s"] for r in recs) == pytest.approx(3.0)  # Retry-After: 1, ×3
+    waited = sum(r["llm_wait_s"] for r in recs)  # measured: Retry-After 1 s, three times
+    assert 3.0 <= waited < 3.2
     for r in recs:
-        assert _experiment(r) == _experiment(base[r["cell_id"]])  # a retry changes nothing
-    print(f"wall: clean {clean.wall_s:.1f} s, with three 429s {res.wall_s:.1f} s")
+        # a retry changes nothing (the prices only add a cost)
+        assert {**_experiment(r), "cost_usd": None} == _experiment(base[r["cell_id"]])
+
+    # The cells' wall clocks less the model's own seconds: the sweep's wall clock also
+    # counts starting a worker, and the model's compute varies by ±1 s on this machine.
+    def off_model(rs):
+        return sum(r["cell_wall_s"] - r["llm_s"] for r in rs)
+
+    clean_recs = Store(tmp_path / "clean").records()
+    print(
+        f"wall: clean {clean.wall_s:.1f} s, with three 429s {res.wall_s:.1f} s; off the model: "
+        f"{off_model(clean_recs):.2f} s vs {off_model(recs):.2f} s"
+    )
+    assert off_model(recs) >= off_model(clean_recs) + 3.0
+    # the report sums them, and prices the tokens
+    for r in recs:
+        assert r["cost_usd"] == pytest.approx(
+            (r["prompt_tokens"] * 1.0 + r["completion_tokens"] * 4.0) / 1e6
+        )
+    summary = write_report(tmp_path / "s")
+    u = summary["llm"]["C2_v2"]
+    assert (u["retries"], u["retry_wait_s"]) == (3, pytest.approx(waited))
+    assert u["cost_usd_total"] == pytest.approx(sum(r["cost_usd"] for r in recs))
+    md = (tmp_path / "s" / "report" / "report.md").read_text()
+    assert "## LLM usage per config and model" in md and "| 3 (3.0) |" in md
+    data = json.loads((tmp_path / "s" / "report" / "report.json").read_text())
+    assert data["llm"]["C2_v2"]["retries"] == 3
 
 
 def test_one_limiter_bounds_requests_in_flight_across_workers(server, tmp_path):

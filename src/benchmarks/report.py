@@ -29,6 +29,44 @@ def _fmt(v) -> str:
     return str(v)
 
 
+def _llm_section(usage: dict) -> list[str]:
+    """Tokens, pace, retries and cost per LLM config (and model)."""
+    if not usage:
+        return []
+
+    def p(d, k):
+        return _fmt(d[k]) if d else "–"
+
+    lines = [
+        "",
+        "## LLM usage per config and model",
+        "",
+        "LLM s per cycle against the 5-min (300 s) process period; cost only where the "
+        "endpoint file gives prices.",
+        "",
+        "| config | endpoint / model | cycles | tokens/cycle P50 / P95 | LLM s/cycle P50 / P95 / "
+        "max | requests | retries (s waited) | cost per cell | cost total |",
+        "|---|---|---|---|---|---|---|---|---|",
+    ]
+    total, priced = 0.0, False
+    for cfg, u in usage.items():
+        t, lat = u["tokens_per_cycle"], u["llm_s_per_cycle"]
+        cost = u["cost_usd_total"]
+        if cost is not None:
+            total, priced = total + cost, True
+        per_cell = "–" if u["cost_usd_per_cell"] is None else f"${u['cost_usd_per_cell']:.4f}"
+        tot = "–" if cost is None else f"${cost:.4f}"
+        lines.append(
+            f"| {cfg} | {', '.join(u['endpoint'])} / {', '.join(u['models'])} | {u['cycles']} "
+            f"| {p(t, 'p50')} / {p(t, 'p95')} | {p(lat, 'p50')} / {p(lat, 'p95')} / "
+            f"{p(lat, 'max')} | {u['requests']} | {u['retries']} ({u['retry_wait_s']:.1f}) "
+            f"| {per_cell} | {tot} |"
+        )
+    lines.append("")
+    lines.append(f"Sweep cost: {f'${total:.4f}' if priced else 'no prices given'}.")
+    return lines
+
+
 def write_report(root: str | Path) -> dict:
     store = Store(root)
     records = store.records()
@@ -113,6 +151,7 @@ def write_report(root: str | Path) -> dict:
                 f"| {cfg} | {_fmt(w['p50'])} | {_fmt(w['p95'])} | {_fmt(w['p99'])} "
                 f"| {_fmt(w['max'])} |"
             )
+    lines += _llm_section(summary.get("llm", {}))
     lines += [
         "",
         f"linearization_consistency = {summary['linearization_consistency']:.5f}",

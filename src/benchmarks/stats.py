@@ -148,6 +148,50 @@ def wallclock(records) -> dict:
     }
 
 
+def _pcts(v) -> dict:
+    v = np.asarray(v, float)
+    if v.size == 0:
+        return {}
+    return {
+        "n": int(v.size),
+        "p50": float(np.percentile(v, 50)),
+        "p95": float(np.percentile(v, 95)),
+        "max": float(v.max()),
+    }
+
+
+def llm_usage(records, *, period_s: float = 300.0) -> dict:
+    """An LLM config's bill and pace: tokens per cycle, LLM seconds per cycle against the
+    5-min process period, requests, retries and the seconds they waited, and cost where the
+    endpoint has prices (``None`` otherwise: no price is made up)."""
+    rs = [r for r in records if "prompt_tokens" in r]
+    if not rs:
+        return {}
+    cycles = [c for r in rs for c in r.get("llm_cycles", [])]
+    costs = [r.get("cost_usd") for r in rs]
+    priced = [c for c in costs if c is not None]
+    lat = [c["latency_s"] for c in cycles]
+    return {
+        "cells": len(rs),
+        "cycles": len(cycles),
+        "endpoint": sorted({r.get("llm", "") for r in rs}),
+        "models": sorted({(r.get("model") or {}).get("model", "") for r in rs}),
+        "prompt_tokens": int(sum(r["prompt_tokens"] for r in rs)),
+        "completion_tokens": int(sum(r["completion_tokens"] for r in rs)),
+        "tokens_per_cycle": _pcts([c["prompt_tokens"] + c["completion_tokens"] for c in cycles]),
+        "completion_tokens_per_cycle": _pcts([c["completion_tokens"] for c in cycles]),
+        "llm_s_per_cycle": _pcts(lat),
+        "llm_p95_fraction_of_period": (float(np.percentile(lat, 95)) / period_s) if lat else None,
+        "requests": int(sum(r.get("llm_requests") or 0 for r in rs)),
+        "retries": int(sum(r.get("llm_retries") or 0 for r in rs)),
+        "retry_wait_s": float(sum(r.get("llm_wait_s") or 0.0 for r in rs)),
+        "queue_wait_s": float(sum(r.get("llm_queue_s") or 0.0 for r in rs)),
+        "cost_usd_total": float(sum(priced)) if priced else None,
+        "cost_usd_per_cell": float(np.mean(priced)) if priced else None,
+        "cells_priced": len(priced),
+    }
+
+
 def per_scenario_table(records, submetric="nominal") -> dict:
     """{config: {scenario: {median, mean, n, failed}}} over seeds."""
     out: dict = defaultdict(dict)
@@ -184,6 +228,9 @@ def summarize(records) -> dict:
             c: {sm: headline_p95(records, c, sm) for sm in subs if sm != "nominal"} for c in configs
         },
         "wallclock": {c: wallclock([r for r in records if r["config"] == c]) for c in configs},
+        "llm": {
+            c: u for c in configs if (u := llm_usage([r for r in records if r["config"] == c]))
+        },
         "gate": {
             c: gate_accounting([r for r in records if r["config"] == c])
             for c in configs
@@ -213,8 +260,8 @@ def summarize(records) -> dict:
     }
     out["bucket_c"] = {
         g: bucket_c(records, g, u, "C1_x1" if "C1_x1" in configs else "C1")
-        for g, u in _GATED
-        if g in configs and u in configs and ("C1_x1" in configs or "C1" in configs)
+        for g, u in _gated_pairs(configs)
+        if "C1_x1" in configs or "C1" in configs
     }
     out["outcome"] = {
         c: outcome_class(out["ratios"].get(c, {}), out["bucket_a"].get(c), out["bucket_c"].get(c))
@@ -226,6 +273,17 @@ def summarize(records) -> dict:
 
 
 _GATED = (("C3", "C2"), ("C3_v2", "C2_v2"), ("RL+gate", "RL"))
+
+
+def _gated_pairs(configs) -> list[tuple[str, str]]:
+    """(gated, ungated) pairs present, per endpoint for ``config@endpoint`` names."""
+    out = []
+    for c in configs:
+        base, at, ep = c.partition("@")
+        for g, u in _GATED:
+            if base == g and (u + at + ep) in configs:
+                out.append((c, u + at + ep))
+    return out
 
 
 def bucket_c(

@@ -308,15 +308,17 @@ class ChatClient:
             ra = getattr(state.outcome.exception(), "retry_after_s", None)
             return min(ra, pol.retry_after_cap_s) if ra is not None else backoff(state)
 
-        def count(state: tenacity.RetryCallState) -> None:
+        def sleep(seconds: float) -> None:  # counted as slept, not as planned
             self.retries += 1
-            self.retry_wait_s += state.next_action.sleep
+            t0 = time.perf_counter()
+            time.sleep(seconds)
+            self.retry_wait_s += time.perf_counter() - t0
 
         retrying = tenacity.Retrying(
             stop=tenacity.stop_after_attempt(pol.max_attempts),
             wait=wait,
             retry=tenacity.retry_if_exception(pol.retryable),
-            before_sleep=count,
+            sleep=sleep,
             reraise=True,
         )
         try:
