@@ -44,7 +44,8 @@ def _dry_run(a, configs, specs) -> int:
         if a.replay:
             print(f"endpoint: replayed from {a.replay} (no request is made)")
         elif specs is None:
-            print(f"endpoint: the embedded SmolLM2-135M server ({a.llm_slots} slot(s))")
+            slots = f"{a.llm_slots} slot(s)" if a.llm_slots else "one slot per worker"
+            print(f"endpoint: the embedded SmolLM2-135M server ({slots})")
         for s in specs or ():
             key = f"key from ${s.api_key_env}" if s.api_key_env else "no key"
             rate = f", {s.requests_per_min:g}/min" if s.requests_per_min else ""
@@ -228,13 +229,18 @@ def _parser() -> argparse.ArgumentParser:
     )
     g.add_argument("--llm-requests-per-min", type=float, help="request rate per endpoint")
     g.add_argument(
-        "--llm-slots", type=int, default=1, help="embedded server processes (one request each)"
+        "--llm-slots",
+        type=int,
+        default=None,
+        help="embedded server processes, one request each (default: one per worker)",
     )
     g.add_argument("--record", help="write every LLM group's transcript to this directory")
     g.add_argument("--replay", help="rerun from recorded transcripts: zero requests")
     rep = sub.add_parser("report", help="statistics, tables and figures of a sweep directory")
     rep.add_argument("dir")
-    sub.add_parser("perf", help="speed ratios against same-process baselines")
+    pf = sub.add_parser("perf", help="speed ratios against same-process baselines")
+    pf.add_argument("--llm", action="store_true", help="also the embedded model's cycle latency")
+    pf.add_argument("--llm-slots", type=int, default=None, help="server processes when shared")
     return ap
 
 
@@ -251,7 +257,9 @@ def main(argv: list[str] | None = None) -> int:
             return _report(a)
         from .perf import main as perf_main
 
-        return perf_main([])
+        return perf_main(
+            (["--llm"] if a.llm else []) + ([f"--llm-slots={a.llm_slots}"] if a.llm_slots else [])
+        )
     except (ColumnaError, LLMError, GateError, ValueError, RuntimeError, KeyError) as exc:
         msg = " ".join(str(exc).split())
         print(f"columna-bench: error: {type(exc).__name__}: {msg}", file=sys.stderr)

@@ -233,10 +233,56 @@ def gate_perf(*, repeat: int = 20) -> list[PerfResult]:
     return out
 
 
+def llm_latency(*, shared: int = 3, slots: int | None = None) -> list[str]:
+    """Supervisory-cycle wall clock of C2_v2 on the embedded model, through the sweep path:
+    one cell alone (the nominal group, one worker, one server slot), then ``shared`` LLM
+    groups at once on one embedded endpoint (``slots`` server processes, default
+    min(shared, cores))."""
+    import os
+    import tempfile
+
+    from .runner import run_sweep
+    from .store import Store
+
+    def cycles(out):
+        recs = Store(out).records()
+        w = np.array([x for r in recs for x in r["cycle_wall_s"]])
+        return len(recs), w
+
+    lines = []
+    with tempfile.TemporaryDirectory() as tmp:
+        run_sweep("nominal", configs=["C2_v2"], out=f"{tmp}/a", workers=1, embedded_slots=1)
+        n, w = cycles(f"{tmp}/a")
+        lines.append(
+            f"embedded model alone, 1 slot: {w.size} cycles in {n} cells, P50 "
+            f"{np.percentile(w, 50):.2f} s, P95 {np.percentile(w, 95):.2f} s, max {w.max():.2f} s "
+            "(target P95 <= 3 s)"
+        )
+        configs = ["C2_v2", "C3_v2", "C2_v2_h3", "C3_v2_h3"][:shared]
+        k = slots or min(shared, os.cpu_count() or 1)
+        run_sweep("nominal", configs=configs, out=f"{tmp}/b", workers=shared, embedded_slots=k)
+        n, w = cycles(f"{tmp}/b")
+        lines.append(
+            f"{shared} cells sharing it, {k} slots: {w.size} cycles in {n} cells, P50 "
+            f"{np.percentile(w, 50):.2f} s, P95 {np.percentile(w, 95):.2f} s, max {w.max():.2f} s "
+            "(target P95 <= 6 s)"
+        )
+    return lines
+
+
 def main(argv: list[str] | None = None) -> int:
+    import argparse
+
+    ap = argparse.ArgumentParser(prog="columna-bench perf")
+    ap.add_argument("--llm", action="store_true", help="also the embedded model's cycle latency")
+    ap.add_argument("--llm-slots", type=int, default=None)
+    a = ap.parse_args(argv or [])
     print("columna-gym speed (median wall time; ratio = baseline / ours, same process)")
     for r in [*plant_perf(), *env_perf(), *gate_perf()]:
         print(r.line())
+    if a.llm:
+        for line in llm_latency(slots=a.llm_slots):
+            print(line)
     return 0
 
 

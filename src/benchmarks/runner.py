@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import os
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -144,6 +145,9 @@ def run_sweep(
     if replay is not None:
         specs = None  # the recorded endpoints, read by llm_runtime
     check_supervisors(configs)
+    if embedded_slots is None:  # one embedded server process per concurrent worker
+        cores = os.cpu_count() or 1
+        embedded_slots = min(workers or cores, cores)
     t0 = time.perf_counter()
     with llm_runtime(
         configs,
