@@ -245,3 +245,38 @@ def test_embedded_default_runs_with_its_slots_in_the_manifest(tmp_path):
     assert recs[0]["llm"] == "smollm2"
     assert all(r["prompt_tokens"] > 0 and r["completion_tokens"] > 0 for r in recs)
     assert all(r["cost_usd"] is None for r in recs)  # no prices: no made-up cost
+
+
+def test_rate_limit_past_the_bound_fails_the_cell_and_retry_failed_reruns_only_it(
+    server, baseline, tmp_path
+):
+    _, base = baseline
+    out = tmp_path / "s"
+    with OpenAIProxy(server.base_url, fail_first=10_000, retry_after="0") as proxy:
+        res = run_sweep(
+            SUITE,
+            configs=["C0", "C2_v2"],
+            out=out,
+            endpoint=_spec(proxy.base_url),
+            horizon_min=HORIZON,
+        )
+        assert proxy.requests == 5 * 6  # every arm: six attempts, then the cell fails
+    recs = {r["cell_id"]: r for r in Store(out).records()}
+    llm = [r for r in recs.values() if r["config"] == "C2_v2"]
+    assert res.failed_cells == 5 and {r["failure_class"] for r in llm} == {"rate_limit"}
+    assert all(r["llm_retries"] == 5 and r["llm_attempts_last"] == 6 for r in llm)
+    done_c0 = {cid for cid, r in recs.items() if r["config"] == "C0"}
+    assert all(recs[c]["status"] == "done" for c in done_c0)
+    again = run_sweep(
+        SUITE,
+        configs=["C0", "C2_v2"],
+        out=out,
+        endpoint=_spec(server.base_url),
+        horizon_min=HORIZON,
+        retry_failed=True,
+    )
+    assert again.ran == ["C2_v2__F=1_zF=0.5__nominal__seed0"]  # C0 is not rerun
+    for r in Store(out).records():
+        assert r["status"] == "done"
+        if r["config"] == "C2_v2":
+            assert _experiment(r) == _experiment(base[r["cell_id"]])
