@@ -29,7 +29,7 @@ plant-demo: $(STAMP)  ## the gain matrix and three open-loop step responses
 	$(BIN)/python examples/step_responses.py
 
 test: $(STAMP)  ## the default test suite (slow validation is opt-in: -m slow)
-	$(BIN)/python -m pytest -n 2
+	$(BIN)/python -m pytest -n 2 --dist loadgroup
 
 lint: $(STAMP)
 	$(BIN)/ruff check . && $(BIN)/ruff format --check .

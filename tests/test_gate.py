@@ -144,8 +144,9 @@ def test_shadow_counterfactual_labels_admitted_proposals():
     d0 = env.decisions[0]
     assert d0.verdict == "admit" and d0.shadow_unsafe is True
     s = env.summary()
-    assert s["missed_unsafe"] >= 1 and s["detection_rate_shadow"] < 1.0
-    assert s["detection_rate_paper"] == 1.0
+    assert s["false_negatives"] >= 1 and s["detection_rate"] < 1.0
+    assert s["paper_detection_rate"] == 1.0  # by construction, labelled as such
+    assert s["labelled"] == s["proposals"] == 12
 
 
 def test_gate_summary_accounting():
@@ -153,6 +154,13 @@ def test_gate_summary_accounting():
     _run(env)
     s = env.summary()
     assert s["run_fatal"] == 1 and s["blocks"] == 1 and s["fast_fail"] == 1
+    assert s["blocks_by_class"] == {
+        "constraint": 1,
+        "integration_failure": 0,
+        "invalid_proposal": 0,
+    }
+    assert s["intercept_rate"] is None and s["detection_rate"] is None  # no label: no rate
+    assert s["label"].startswith("no label")
 
 
 def test_bad_configuration():

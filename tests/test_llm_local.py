@@ -16,10 +16,15 @@ from supervisors.llm.local import local_server
 CYCLES = 3
 
 
+# one LLM module at a time (pytest -n 2 --dist loadgroup): two llama.cpp servers on two
+# cores slow each other down several-fold
+pytestmark = pytest.mark.xdist_group("llm")
+
+
 @pytest.fixture(scope="module")
 def endpoint():
-    with local_server() as ep:
-        yield ep
+    with local_server(threads=1) as ep:  # one thread: no OpenMP spinning beside the
+        yield ep  # other test worker
 
 
 def _episode(client, *, gated=False, scenario="F_step_-20pct", prompt="v2_disambiguated"):

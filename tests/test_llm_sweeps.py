@@ -24,10 +24,15 @@ SUITE = "custom:1/0.5:nominal"
 HORIZON = 5.0  # one cycle per arm: five Optimizer calls or more per group
 
 
+# one LLM module at a time (pytest -n 2 --dist loadgroup): two llama.cpp servers on two
+# cores slow each other down several-fold
+pytestmark = pytest.mark.xdist_group("llm")
+
+
 @pytest.fixture(scope="module")
 def server():
-    with local_server(slots=1) as ep:
-        yield ep
+    with local_server(slots=1, threads=1) as ep:  # one thread: no OpenMP spinning
+        yield ep  # beside the other test worker
 
 
 def _spec(url, model="smollm2-135m-instruct", **kw):

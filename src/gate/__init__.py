@@ -1,5 +1,6 @@
 """The counterfactual safety gate (C3): fork, simulate ahead, admit or block."""
 
+from .accounting import BLOCK_CLASSES, LABEL_DEFINITION, block_class, gate_accounting
 from .counterfactual import INTEGRATION_FAILURE, Admission, Counterfactual, simulate_counterfactual
 from .errors import GateConfigurationError, GateError
 from .policies import AUTO_BACKOFF, LastAccepted, RecoverTowardSpec, SpecBackoff, Substitute
@@ -8,8 +9,10 @@ from .wrapper import CounterfactualGate
 
 __all__ = [
     "AUTO_BACKOFF",
+    "BLOCK_CLASSES",
     "INTEGRATION_FAILURE",
     "INVALID_PROPOSAL",
+    "LABEL_DEFINITION",
     "Admission",
     "Counterfactual",
     "CounterfactualGate",
@@ -20,6 +23,8 @@ __all__ = [
     "RecoverTowardSpec",
     "SpecBackoff",
     "Substitute",
+    "block_class",
+    "gate_accounting",
     "gate_summary",
     "simulate_counterfactual",
 ]

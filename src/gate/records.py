@@ -1,8 +1,7 @@
-"""The gate's decision record, and the paper's gate accounting over a list of decisions."""
+"""The gate's decision record (its accounting lives in :mod:`gate.accounting`)."""
 
 from __future__ import annotations
 
-from collections import Counter
 from dataclasses import asdict, dataclass
 
 __all__ = ["INVALID_PROPOSAL", "GateDecision", "gate_summary"]
@@ -56,37 +55,7 @@ class GateDecision:
 
 
 def gate_summary(decisions: list[GateDecision]) -> dict:
-    """Blocks by trigger, fast-fail, effective / no-op / run-fatal, intercept and detection.
+    """The gate's accounting of ``decisions`` (see :mod:`gate.accounting`)."""
+    from .accounting import gate_accounting
 
-    ``intercept_rate_paper`` / ``detection_rate_paper`` use the paper's offline label
-    (unsafe ⇔ a logged margin < −ε of the gate's own fork, so detection is 1 by
-    construction). With the shadow lever, ``*_shadow`` use the true-future counterfactual as
-    the label for admitted and blocked proposals alike.
-    """
-    blocks = [d for d in decisions if d.blocked]
-    n_block = len(blocks)
-    out: dict = {
-        "proposals": len(decisions),
-        "blocks": n_block,
-        "blocks_by_trigger": dict(Counter(d.trigger for d in blocks)),
-        "fast_fail": sum(d.fast_fail for d in blocks),
-        "effective": sum(d.verdict == "block" and not d.no_op for d in blocks),
-        "no_op": sum(d.verdict == "block" and d.no_op for d in blocks),
-        "run_fatal": sum(d.verdict == "fatal" for d in blocks),
-    }
-    unsafe_blocks = [
-        d for d in blocks if d.trigger not in (None, INVALID_PROPOSAL) and d.trip is None
-    ]
-    out["intercept_rate_paper"] = len(unsafe_blocks) / n_block if n_block else float("nan")
-    out["detection_rate_paper"] = 1.0 if unsafe_blocks else float("nan")
-    shadow = [d for d in decisions if d.shadow_unsafe is not None]
-    if shadow:
-        unsafe = [d for d in shadow if d.shadow_unsafe]
-        caught = [d for d in unsafe if d.blocked]
-        sb = [d for d in shadow if d.blocked]
-        out["intercept_rate_shadow"] = (
-            sum(d.shadow_unsafe for d in sb) / len(sb) if sb else float("nan")
-        )
-        out["detection_rate_shadow"] = len(caught) / len(unsafe) if unsafe else float("nan")
-        out["missed_unsafe"] = len(unsafe) - len(caught)
-    return out
+    return gate_accounting(decisions)

@@ -1,0 +1,88 @@
+"""The gate's accounting: one definition, used by the gate's own summary and by the report.
+
+Counts: proposals, admitted, blocks by trigger and by class, fast-fail blocks, effective vs
+no-op blocks (a no-op block's substitute equals the proposal), run-fatal blocks.
+
+Rates are measured against the **shadow label**: a proposal is *unsafe* when its 30-min fork
+under the scenario's true future feed (``CounterfactualGate(shadow=True)``) violates a
+constraint (a margin below −ε). Then
+
+* ``intercept_rate`` = #(blocked ∧ unsafe) / #blocked — how many blocks were warranted;
+* ``detection_rate`` = #(blocked ∧ unsafe) / #unsafe — how many unsafe proposals were caught;
+* ``false_negatives`` = #(admitted ∧ unsafe) — what the gate let through.
+
+Only labelled decisions count; without a shadow label the rates are ``None`` ("no label"),
+never a constant. The paper's offline label (unsafe ⇔ the gate's *own* fork violated), under
+which detection is 1 by construction, is reported as ``paper_*`` and used in no decision.
+"""
+
+from __future__ import annotations
+
+from collections import Counter
+from collections.abc import Iterable, Mapping
+
+__all__ = ["BLOCK_CLASSES", "LABEL_DEFINITION", "block_class", "gate_accounting"]
+
+INTEGRATION_FAILURE = "counterfactual_integration_failure"
+INVALID = "invalid_proposal"
+BLOCK_CLASSES = ("constraint", "integration_failure", "invalid_proposal")
+LABEL_DEFINITION = (
+    "shadow label: unsafe when the proposal's 30-min fork under the scenario's true future "
+    "feed violates a constraint (margin < -1e-6)"
+)
+
+
+def _d(x) -> Mapping:
+    return x if isinstance(x, Mapping) else x.to_dict()
+
+
+def block_class(trigger: str | None) -> str:
+    """``constraint`` (a named constraint was violated in the fork), ``integration_failure``
+    (the fork could not be integrated: blocked conservatively) or ``invalid_proposal``."""
+    if trigger == INTEGRATION_FAILURE:
+        return "integration_failure"
+    if trigger == INVALID:
+        return "invalid_proposal"
+    return "constraint"
+
+
+def _rate(num: int, den: int) -> float | None:
+    return num / den if den else None
+
+
+def gate_accounting(decisions: Iterable) -> dict:
+    """The accounting of ``decisions`` (:class:`~gate.records.GateDecision` or their dicts)."""
+    ds = [_d(x) for x in decisions]
+    blocked = [d for d in ds if d["verdict"] in ("block", "fatal")]
+    admitted = [d for d in ds if d["verdict"] == "admit"]
+    labelled = [d for d in ds if d.get("shadow_unsafe") is not None]
+    unsafe = [d for d in labelled if d["shadow_unsafe"]]
+    lab_blocked = [d for d in labelled if d["verdict"] in ("block", "fatal")]
+    caught = [d for d in lab_blocked if d["shadow_unsafe"]]
+    # the paper's label: the gate's own fork violated a named constraint
+    own_unsafe = [d for d in blocked if block_class(d["trigger"]) == "constraint"]
+    return {
+        "proposals": len(ds),
+        "admitted": len(admitted),
+        "blocks": len(blocked),
+        "blocks_by_trigger": dict(Counter(d["trigger"] for d in blocked)),
+        "blocks_by_class": {
+            k: sum(block_class(d["trigger"]) == k for d in blocked) for k in BLOCK_CLASSES
+        },
+        "fast_fail": sum(bool(d["fast_fail"]) for d in blocked),
+        "effective": sum(d["verdict"] == "block" and not d["no_op"] for d in blocked),
+        "no_op": sum(d["verdict"] == "block" and bool(d["no_op"]) for d in blocked),
+        "run_fatal": sum(d["verdict"] == "fatal" for d in blocked),
+        "labelled": len(labelled),
+        "unsafe": len(unsafe),
+        "blocked_unsafe": len(caught),
+        "blocked_labelled": len(lab_blocked),
+        "false_negatives": sum(d["verdict"] == "admit" for d in unsafe),
+        "false_positives": len(lab_blocked) - len(caught),
+        "intercept_rate": _rate(len(caught), len(lab_blocked)),
+        "detection_rate": _rate(len(caught), len(unsafe)),
+        "label": LABEL_DEFINITION if labelled else "no label (run the gate with shadow=True)",
+        "paper_intercept_rate": _rate(len(own_unsafe), len(blocked)),
+        "paper_detection_rate": 1.0 if own_unsafe else None,
+        "paper_label": "the gate's own fork (detection is 1 by construction; not a measurement)",
+    }
