@@ -131,7 +131,9 @@ def test_429_with_retry_after_is_waited_out_and_counted(server, baseline, tmp_pa
         f"wall: clean {clean.wall_s:.1f} s, with three 429s {res.wall_s:.1f} s; off the model: "
         f"{off_model(clean_recs):.2f} s vs {off_model(recs):.2f} s"
     )
-    assert off_model(recs) >= off_model(clean_recs) + 3.0
+    # the waits lie inside the cells' own time (not only in a counter); the difference of two
+    # wall clocks is reported, not asserted: it moves by ±0.3 s with the other test worker
+    assert off_model(recs) >= waited
     # the report sums them, and prices the tokens
     for r in recs:
         assert r["cost_usd"] == pytest.approx(

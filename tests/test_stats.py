@@ -11,6 +11,8 @@ from benchmarks.stats import (
     cohens_d,
     headline_p95,
     outcome_class,
+    p95_failure_aware,
+    summarize,
 )
 
 ARMS = ("F_step_+20pct", "F_step_-20pct", "zF_step_+10pct", "zF_step_-10pct")
@@ -34,6 +36,7 @@ def rec(cfg, op, arm, seed, score, sub="target_acquisition", gate=None):
 def test_bands_follow_the_analyzer():
     assert band(0.3, 0.45) == "strong" and band(0.5, 0.6) == "moderate"
     assert band(0.6, 0.8) == "ambiguous" and band(0.9, 1.1) == "fails"
+    assert band(0.3, None) == "strong (point only)"  # no CI: said so
 
 
 def test_headline_is_p95_of_per_op_p95():
@@ -44,6 +47,39 @@ def test_headline_is_p95_of_per_op_p95():
     assert headline_p95(recs, "X", "target_acquisition")["p95"] == pytest.approx(
         np.percentile(per_op, 95)
     )
+
+
+def test_failure_aware_p95_counts_a_failure_as_infinite():
+    assert p95_failure_aware([1.0, 2.0, 3.0]) == pytest.approx(np.percentile([1, 2, 3], 95))
+    assert p95_failure_aware([*range(19), float("inf")]) == float("inf")  # 1 of 20 (5 %)
+    assert np.isfinite(p95_failure_aware([*range(39), float("inf")]))  # 1 of 40: below P95
+    ops = [(F, z) for F in (0.8, 0.9, 1.1, 1.2) for z in (0.45, 0.475, 0.525, 0.55)]
+    recs = [rec("X", op, a, 0, 1.0 + i) for i, op in enumerate(ops) for a in ARMS]
+    recs[-1]["score"] = float("inf")  # one arm failed at the last (hardest) OP
+    h = headline_p95(recs, "X", "target_acquisition")
+    assert (h["ops_finite"], h["ops"]) == (15, 16)
+    assert np.isfinite(h["p95"]) and h["p95_failure_aware"] == float("inf")
+
+
+def test_one_seed_has_no_ci_and_the_band_says_point_only():
+    recs = [rec("C1", (1.0, 0.5), a, 0, 1.0) for a in ARMS]
+    recs += [rec("C2", (1.0, 0.5), a, 0, 0.4) for a in ARMS]
+    r = bootstrap_ratio(recs, "C2", "C1", "target_acquisition")
+    assert r["ratio"] == pytest.approx(0.4)
+    assert r["ratio_ci"] is None and r["ci_note"] == "n/a (1 seed)" and r["B"] == 0
+    assert r["band"] == "strong (point only)"
+
+
+def test_paired_bootstrap_when_both_sides_ran_the_same_seeds():
+    rng = np.random.default_rng(3)
+    recs = []
+    for s in range(8):
+        common = rng.normal(0, 0.2)  # a seed effect both sides share
+        recs += [rec("C2", (1.0, 0.5), a, s, 1.0 + common) for a in ARMS]
+        recs += [rec("C3", (1.0, 0.5), a, s, 0.5 * (1.0 + common)) for a in ARMS]
+    r = bootstrap_ratio(recs, "C3", "C2", "target_acquisition", B=2000)
+    assert r["paired"] and r["ratio"] == pytest.approx(0.5)
+    assert r["ratio_ci"][1] - r["ratio_ci"][0] < 1e-9  # the shared seed effect cancels
 
 
 def test_bootstrap_ratio_is_seed_level_and_reproducible():
@@ -86,10 +122,95 @@ def test_bucket_a_and_c_and_the_decision_tree():
         "no_op": True,
         "shadow_unsafe": True,
     }
+    # the gate caught 4 of 8 unsafe proposals (detection 0.5): Bucket C must fail
     gated = [rec("C3", (1.0, 0.5), a, 0, 1.0, sub="nominal", gate=[miss, block]) for a in ARMS]
     c = bucket_c(nominal + close + gated, "C3", "C2", "C1", B=200)
-    assert c["within_20pct"] and c["rates_ok"] and c["false_negatives"] == 4 and c["bucket_c"]
-    assert outcome_class({}, None, c) == "Bucket C"
+    assert c["within_20pct"] and c["detection_rate"] == 0.5 and c["false_negatives"] == 4
+    assert not c["rates_ok"] and not c["bucket_c"]
+    # caught 40 of 44 (some cells better than others), every block warranted: it passes
+    cells = []
+    for i in range(8):
+        caught = [block] * (4 + i % 3)
+        cells.append(
+            rec("C3", (1.0, 0.5), ARMS[i % 4], i, 1.0, sub="nominal", gate=[*caught, miss])
+            if i < 4
+            else rec("C3", (1.0, 0.5), ARMS[i % 4], i, 1.0, sub="nominal", gate=caught)
+        )
+    c = bucket_c(nominal + close + cells, "C3", "C2", "C1", B=500)
+    assert c["detection_rate"] > 0.85 and c["intercept_rate"] == 1.0
+    assert c["rate_ci_low"]["detection"] > 0.7 and c["false_negatives"] == 4
+    assert c["bucket_c"] and outcome_class({}, None, c) == "Bucket C"
+    # no shadow label: no rate, no Bucket C
+    unlabelled = {**block, "shadow_unsafe": None}
+    g = [rec("C3", (1.0, 0.5), a, 0, 1.0, sub="nominal", gate=[unlabelled]) for a in ARMS]
+    c = bucket_c(nominal + close + g, "C3", "C2", "C1", B=200)
+    assert c["detection_rate"] is None and not c["bucket_c"]
     assert outcome_class(
         {"target_acquisition": {"band": "moderate"}, "disturbance_rejection": {"band": "fails"}}
     ) == ("Bucket B (target_acquisition)")
+
+
+def test_outcome_only_for_supervisors_with_a_reference_and_both_references_named():
+    recs = []
+    for cfg, v in (("C0", 2.0), ("C1_x1", 1.0), ("C1", 1.0), ("C1_agent_backend", 0.5)):
+        recs += [rec(cfg, (0.8, 0.45), a, 0, v) for a in ARMS]
+    recs += [rec("RL", (0.8, 0.45), a, 0, 0.4) for a in ARMS]
+    s = summarize(recs, B=200)
+    assert set(s["outcome"]) == {"RL"}  # not C0, not the references
+    rows = {r["kind"]: r for r in s["ratios"]["RL"] if r["submetric"] == "target_acquisition"}
+    assert rows["paper"]["reference"] == "C1_x1" and rows["paper"]["ratio"] == pytest.approx(0.4)
+    assert rows["same backend"]["reference"] == "C1_agent_backend"
+    assert rows["same backend"]["ratio"] == pytest.approx(0.8)
+    assert rows["paper"]["reference_backend"] == "mpc:paper_c1_reused×1"
+    assert rows["same backend"]["backend"] == rows["same backend"]["reference_backend"]
+    assert s["outcome"]["RL"] == {
+        "paper": "n/a (no CI: 1 seed)",
+        "same backend": "n/a (no CI: 1 seed)",
+    }
+
+
+def _store(tmp_path, records):
+    """A sweep directory holding ``records`` (one group file per config and seed)."""
+    from benchmarks import Store
+
+    st = Store.open(tmp_path / "s", sweep={"suite": "synthetic", "configs": [], "seeds": 3})
+    by = {}
+    for r in records:
+        by.setdefault(f"{r['config']}__seed{r['seed']}", []).append(
+            {**r, "cell_id": f"{r['config']}__{r['scenario']}__seed{r['seed']}", "steps": 12}
+        )
+    for gid, rs in by.items():
+        st.commit(gid, {"records": rs, "traj": {}})
+    return tmp_path / "s"
+
+
+@pytest.mark.parametrize("seeds", [1, 3])
+def test_report_cis_follow_the_seeds_and_md_matches_json(tmp_path, seeds):
+    import json
+
+    from benchmarks.report import fmt, write_report
+
+    rng = np.random.default_rng(7)
+    recs = []
+    for cfg, v in (("C1_x1", 1.0), ("C1", 1.0), ("C1_agent_backend", 0.5)):
+        recs += [rec(cfg, (0.8, 0.45), a, 0, v) for a in ARMS]
+    recs += [
+        rec("C2_v2", (0.8, 0.45), a, s, 0.3 + 0.05 * rng.random())
+        for a in ARMS
+        for s in range(seeds)
+    ]
+    root = _store(tmp_path, recs)
+    summary = write_report(root)
+    md = (root / "report" / "report.md").read_text()
+    data = json.loads((root / "report" / "report.json").read_text())
+    row = next(r for r in data["ratios"]["C2_v2"] if r["kind"] == "paper")
+    assert row["ratio"] == summary["ratios"]["C2_v2"][0]["ratio"]
+    assert f"| {fmt(row['ratio'])} |" in md
+    if seeds == 1:
+        assert "n/a (1 seed)" in md and row["ratio_ci"] is None
+        assert "[" not in md.split("## Ratios")[1].split("\n## ")[0]  # no CI anywhere
+    else:
+        lo, hi = row["ratio_ci"]
+        assert lo < row["ratio"] < hi and row["B"] == 10_000
+        assert f"[{fmt(lo)}, {fmt(hi)}]" in md
+        assert "B = 10000" in md and "scipy.stats.bootstrap" in md

@@ -20,7 +20,7 @@ from benchmarks import (
     run_sweep,
     suite_groups,
 )
-from benchmarks.report import write_report
+from benchmarks.report import fmt, write_report
 from benchmarks.work import classify_failure
 from columna_gym.regulatory import mpc_preset
 from columna_gym.scenarios import BASELINE_ARMS
@@ -75,6 +75,18 @@ def test_c0_off_nominal_grid_through_the_sweep(tmp_path):
     assert sum(r["status"] != "done" for r in recs) == 15
     assert {r["failure_class"] for r in recs if r["status"] != "done"} == {"plant_trip"}
     assert sum(np.isfinite(v) for v in agg.values()) == 13
+    # the headline: the reference analyzer's finite-only 1.183 over 13 of 16 OPs, and the
+    # failure-aware figure in which the 3 infeasible OPs count: ∞ (SPEC §7.3's C0 row)
+    summary = write_report(tmp_path / "c0")
+    h = summary["headline"]["C0"]["target_acquisition"]
+    assert h["p95"] == pytest.approx(1.183, abs=5e-4) and (h["ops_finite"], h["ops"]) == (13, 16)
+    assert h["p95_failure_aware"] == float("inf")
+    assert "C0" not in summary["outcome"]  # a baseline is not judged
+    md = (tmp_path / "c0" / "report" / "report.md").read_text()
+    data = json.loads((tmp_path / "c0" / "report" / "report.json").read_text())
+    jh = data["headline"]["C0"]["target_acquisition"]
+    assert f"| C0 | pid | target acquisition | {fmt(jh['p95'])} | 13/16 | ∞ |" in md
+    assert jh["p95_failure_aware"] == "inf"
 
 
 def test_sigkill_then_resume_runs_every_cell_exactly_once(tmp_path):

@@ -44,6 +44,11 @@ class Config:
         stochastic: whether seeds matter (deterministic configs run seed 0 only).
         llm: options of the LLM supervisor (prompt, history).
         endpoint: the endpoint name of a ``config@name`` variant (``None``: the sweep's).
+        role: ``"supervisor"`` (judged: ratios, outcome classes), ``"reference"`` (C1, the
+            fixed spec over the agents' backend) or ``"baseline"`` (C0).
+        same_backend_reference: the fixed spec over this config's own backend (the
+            like-for-like reference; default by backend).
+        ungated_twin: for a gated config, the same config without the gate.
     """
 
     name: str
@@ -56,6 +61,32 @@ class Config:
     stochastic: bool = False
     llm: dict = field(default_factory=dict)
     endpoint: str | None = None
+    role: str = "supervisor"
+    same_backend_reference: str | None = None
+    ungated_twin: str | None = None
+
+    @property
+    def backend_label(self) -> str:
+        """``pid`` or ``mpc:<preset>[×r]`` (what a ratio's two sides run on)."""
+        if self.backend == "pid":
+            return "pid"
+        m = "" if self.mpc_multiplier is None else f"×{self.mpc_multiplier:g}"
+        return f"mpc:{self.mpc}{m}"
+
+    def paper_references(self) -> dict[str, str]:
+        """The paper's comparators: C1 ×1 for target acquisition, C1 ×100 for disturbance
+        rejection (SPEC §7)."""
+        return dict(PAPER_REFERENCES)
+
+    def same_backend(self) -> dict[str, str]:
+        """The like-for-like comparator per sub-metric: the fixed spec over this backend."""
+        ref = self.same_backend_reference or ("C0" if self.backend == "pid" else "C1_agent_backend")
+        return {sm: ref for sm in PAPER_REFERENCES}
+
+    @property
+    def nominal_reference(self) -> str:
+        """Bucket A's reference at the nominal point (the paper's C1 ×1)."""
+        return PAPER_REFERENCES["target_acquisition"]
 
     def env_kwargs(self) -> dict[str, Any]:
         from columna_gym.regulatory import mpc_preset
@@ -110,12 +141,21 @@ def import_supervisor(spec: str):
 
 
 _PAPER_GATE: dict = {}
+#: the paper's comparators per sub-metric (SPEC §7: TA against the ×1 file, DR against ×100)
+PAPER_REFERENCES = {"target_acquisition": "C1_x1", "disturbance_rejection": "C1"}
 
 
 def _llm(
-    name: str, *, prompt: str, backend: str = "mpc", gated: bool = False, history: int = 0
+    name: str,
+    *,
+    prompt: str,
+    backend: str = "mpc",
+    gated: bool = False,
+    history: int = 0,
+    twin: str | None = None,
 ) -> Config:
     return Config(
+        ungated_twin=twin,
         name=name,
         backend=backend,
         supervisor="llm",
@@ -130,7 +170,9 @@ def _llm(
 CONFIGS: dict[str, Config] = {
     c.name: c
     for c in (
-        Config(name="C0", backend="pid", supervisor="fixed_spec", protocol="baseline"),
+        Config(
+            name="C0", backend="pid", supervisor="fixed_spec", protocol="baseline", role="baseline"
+        ),
         # the Pareto reference (×100) and the ×1 variant, one controller reused across the arms
         Config(
             name="C1",
@@ -139,6 +181,7 @@ CONFIGS: dict[str, Config] = {
             protocol="baseline",
             mpc="paper_c1_reused",
             mpc_multiplier=100.0,
+            role="reference",
         ),
         Config(
             name="C1_x1",
@@ -147,6 +190,7 @@ CONFIGS: dict[str, Config] = {
             protocol="baseline",
             mpc="paper_c1_reused",
             mpc_multiplier=1.0,
+            role="reference",
         ),
         Config(
             name="C1_agent_backend",
@@ -154,17 +198,18 @@ CONFIGS: dict[str, Config] = {
             supervisor="fixed_spec",
             protocol="agent",
             mpc="paper_agent",
+            role="reference",
         ),
         # the LLM supervisor over the agents' MPC (and C2_pid over PI), ungated and gated
         _llm("C2", prompt="v1"),
         _llm("C2_v2", prompt="v2_disambiguated"),
         _llm("C2_pid", prompt="v1", backend="pid"),
-        _llm("C3", prompt="v1", gated=True),
-        _llm("C3_v2", prompt="v2_disambiguated", gated=True),
+        _llm("C3", prompt="v1", gated=True, twin="C2"),
+        _llm("C3_v2", prompt="v2_disambiguated", gated=True, twin="C2_v2"),
         # beyond the paper: the Observer also shows the last three cycles
         _llm("C2_h3", prompt="v1", history=3),
         _llm("C2_v2_h3", prompt="v2_disambiguated", history=3),
-        _llm("C3_v2_h3", prompt="v2_disambiguated", gated=True, history=3),
+        _llm("C3_v2_h3", prompt="v2_disambiguated", gated=True, history=3, twin="C2_v2_h3"),
         # the regularization sweep (fresh controller per arm) behind the Pareto front
         *(
             Config(
@@ -174,6 +219,7 @@ CONFIGS: dict[str, Config] = {
                 protocol="baseline",
                 mpc="paper_c1",
                 mpc_multiplier=float(m),
+                role="reference",
             )
             for m in (1, 10, 100, 1000)
         ),
@@ -186,6 +232,7 @@ CONFIGS: dict[str, Config] = {
             protocol="agent",
             mpc="paper_agent",
             gate=_PAPER_GATE,
+            ungated_twin="RL",
         ),
     )
 }
@@ -202,7 +249,8 @@ def get_config(name: str) -> Config:
         cfg = get_config(base)
         if cfg.supervisor != "llm" or not endpoint:
             raise UnknownConfigError(f"{name!r}: only LLM configurations take @endpoint")
-        return replace(cfg, name=name, endpoint=endpoint)
+        twin = cfg.ungated_twin and f"{cfg.ungated_twin}@{endpoint}"
+        return replace(cfg, name=name, endpoint=endpoint, ungated_twin=twin)
     if name.startswith("import:") and name.count(":") == 2:
         return Config(name=name, backend="mpc", supervisor=name, protocol="agent", stochastic=True)
     raise UnknownConfigError(

@@ -84,44 +84,74 @@ def per_scenario_iae(summary: dict, records: list[dict], out: Path) -> Path | No
 
 
 def regime_map(records: list[dict], out: Path) -> Path | None:
-    """Per-OP P95-over-arms IAE on the F × zF grid, one panel per (config, sub-metric)."""
-    keys = sorted({(r["config"], r["submetric"]) for r in records if r["submetric"] != "nominal"})
-    if not keys:
+    """Per-OP P95-over-arms IAE on the F × zF grid: a grid of square panels, one row per
+    configuration and one column per sub-metric, on one shared colour scale."""
+    rows = [r for r in records if r["submetric"] != "nominal"]
+    configs = sorted({r["config"] for r in rows})
+    subs = sorted({r["submetric"] for r in rows})
+    if not rows:
         return None
     plt = _plt()
-    Fs = sorted({r["F"] for r in records if r["submetric"] != "nominal"})
-    Zs = sorted({r["zF"] for r in records if r["submetric"] != "nominal"})
-    fig, axes = plt.subplots(1, len(keys), figsize=(3.2 * len(keys), 3.2), squeeze=False)
-    for ax, (cfg, sm) in zip(axes[0], keys, strict=True):
-        grid = np.full((len(Fs), len(Zs)), np.nan)
-        for i, F in enumerate(Fs):
-            for j, z in enumerate(Zs):
-                v = [
-                    r["score"]
-                    for r in records
-                    if r["config"] == cfg and r["submetric"] == sm and r["F"] == F and r["zF"] == z
-                ]
-                if v and all(math.isfinite(x) for x in v):
-                    grid[i, j] = np.percentile(v, 95)
-        im = ax.imshow(np.log10(grid), origin="lower", cmap="viridis")
-        ax.set_xticks(range(len(Zs)), [f"{z:g}" for z in Zs])
-        ax.set_yticks(range(len(Fs)), [f"{F:g}" for F in Fs])
-        ax.set_xlabel("zF")
-        ax.set_ylabel("F")
-        ax.set_title(f"{cfg} {sm.replace('_', ' ')}", fontsize=8)
-        for (i, j), v in np.ndenumerate(grid):
+    Fs = sorted({r["F"] for r in rows})
+    Zs = sorted({r["zF"] for r in rows})
+    grids = {}
+    for cfg in configs:
+        for sm in subs:
+            g = np.full((len(Fs), len(Zs)), np.nan)
+            for i, F in enumerate(Fs):
+                for j, z in enumerate(Zs):
+                    v = [
+                        r["score"]
+                        for r in rows
+                        if r["config"] == cfg
+                        and r["submetric"] == sm
+                        and r["F"] == F
+                        and r["zF"] == z
+                    ]
+                    if v:
+                        g[i, j] = np.percentile(v, 95) if all(map(math.isfinite, v)) else np.inf
+            grids[cfg, sm] = g
+    finite = np.concatenate([g[np.isfinite(g)] for g in grids.values()] or [np.array([1.0])])
+    finite = finite[finite > 0]
+    vmin, vmax = (np.log10(finite.min()), np.log10(finite.max())) if finite.size else (0, 1)
+    fig, axes = plt.subplots(
+        len(configs),
+        len(subs),
+        figsize=(3.2 * len(subs) + 1.4, 3.0 * len(configs) + 0.5),
+        squeeze=False,
+        layout="constrained",
+    )
+    im = None
+    for (i, cfg), (j, sm) in ((a, b) for a in enumerate(configs) for b in enumerate(subs)):
+        ax, g = axes[i, j], grids[cfg, sm]
+        with np.errstate(divide="ignore", invalid="ignore"):
+            L = np.where(np.isfinite(g) & (g > 0), np.log10(g), np.nan)
+        im = ax.imshow(L, origin="lower", cmap="viridis", vmin=vmin, vmax=vmax)
+        ax.set_xticks(range(len(Zs)), [f"{z:g}" for z in Zs], fontsize=7)
+        ax.set_yticks(range(len(Fs)), [f"{F:g}" for F in Fs], fontsize=7)
+        if i == len(configs) - 1:
+            ax.set_xlabel("zF", fontsize=8)
+        if j == 0:
+            ax.set_ylabel("F (kmol/min)", fontsize=8)
+        ax.set_title(f"{cfg}: {sm.replace('_', ' ')}", fontsize=9)
+        for (a, b), v in np.ndenumerate(g):
+            if np.isnan(v):
+                continue
             ax.text(
-                j,
-                i,
-                "∞" if np.isnan(v) else f"{v:.2g}",
+                b,
+                a,
+                "∞" if np.isinf(v) else f"{v:.2g}",
                 ha="center",
                 va="center",
-                fontsize=6,
-                color="k" if np.isnan(v) else "w",
+                fontsize=7,
+                color="k" if np.isinf(v) else "w",
             )
-        fig.colorbar(im, ax=ax, shrink=0.7, label="log10 P95 IAE")
-    fig.suptitle("Regime map: per-OP P95 over arms (∞ on white: an arm failed)", fontsize=9)
-    return _save(fig, out, "regime_map.png")
+    fig.colorbar(im, ax=axes, shrink=0.6, label="log10 P95 IAE (mole fraction·min)")
+    fig.suptitle("Regime map: per-OP P95 over arms (∞ on white: an arm failed)", fontsize=10)
+    path = out / "regime_map.png"
+    fig.savefig(path, dpi=100)
+    plt.close(fig)
+    return path
 
 
 def peak_deviation(records: list[dict], out: Path) -> Path | None:
@@ -158,10 +188,10 @@ def peak_deviation(records: list[dict], out: Path) -> Path | None:
             fontsize=7,
             color="w" if np.isfinite(L[i, j]) and L[i, j] > mid else "k",
         )
-    fig.colorbar(im, ax=ax, label="log10 max(|y_D − 0.99|, |x_B − 0.01|)")
+    fig.colorbar(im, ax=ax, label="log10 max(|y_D − y*|, |x_B − x*|)")
     ax.set_title(
-        "Peak deviation from the spec at step ends (worst over OPs, sub-metrics and "
-        "seeds; completed cells)",
+        "Peak deviation from the operator's target (y*, x*) at step ends (worst over OPs, "
+        "sub-metrics and seeds; completed cells)",
         fontsize=9,
     )
     return _save(fig, out, "peak_deviation.png")

@@ -1,4 +1,5 @@
-"""``columna-bench report DIR``: Markdown + JSON of a sweep's statistics, and its figures."""
+"""``columna-bench report DIR``: the sweep's statistics as a document (Markdown + JSON, the
+same numbers in both) and its figures. One function per section."""
 
 from __future__ import annotations
 
@@ -10,7 +11,7 @@ from .figures import all_figures
 from .stats import summarize
 from .store import Store, json_safe
 
-__all__ = ["write_report"]
+__all__ = ["ARM_COLUMNS", "fmt", "write_report"]
 
 
 #: Table columns: the five arms, the setpoint arm merged (tracked for C0/C1, hold for agents).
@@ -22,11 +23,297 @@ ARM_COLUMNS = {
     ("yD_track_+0p5pct", "yD_setpoint_+0p5pct"): "yD arm (tracked / hold)",
 }
 
+#: what each figure shows, printed under it
+CAPTIONS = {
+    "per_scenario_iae": "Nominal point: median IAE per arm and configuration (log scale), and "
+    "each configuration's supervisory-cycle wall clock P95.",
+    "regime_map": "Per-OP P95 over arms of the IAE on the F × zF grid, one panel per "
+    "configuration (rows) and sub-metric (columns); ∞ where an arm failed.",
+    "peak_deviation": "Worst distance from the operator's target at step ends, per "
+    "configuration and arm (completed cells).",
+    "gate_timeline": "The gate's verdict on every proposal over time (first 40 gated cells).",
+    "dashboard": "Process (y_D, x_B) against control (LT, VB), nominal point, F −20 %.",
+    "tray_heatmap": "Change of every tray's composition over the episode, nominal point, F −20 %.",
+    "pareto_front": "C1's move-penalty sweep: nominal aggregate against the worst corner.",
+}
 
-def _fmt(v) -> str:
+
+def fmt(v) -> str:
+    """One number as every table prints it (report.md and the tests use this)."""
+    if v is None:
+        return "–"
+    if isinstance(v, bool):
+        return str(v)
     if isinstance(v, float):
+        if math.isnan(v):
+            return "–"
         return "∞" if math.isinf(v) else f"{v:.4g}"
     return str(v)
+
+
+def _table(header: list[str], rows: list[list]) -> list[str]:
+    return [
+        "| " + " | ".join(header) + " |",
+        "|" + "---|" * len(header),
+        *(
+            "| " + " | ".join(fmt(c) if not isinstance(c, str) else c for c in r) + " |"
+            for r in rows
+        ),
+        "",
+    ]
+
+
+def _run_section(store: Store, records: list[dict], summary: dict) -> list[str]:
+    man = store.manifest()
+    sweep = man.get("sweep", {})
+    models = sorted(
+        {
+            f"{(r.get('model') or {}).get('model')} at {(r.get('model') or {}).get('base_url')} "
+            f"(family {(r.get('model') or {}).get('family')}, T = "
+            f"{(r.get('model') or {}).get('temperature')})"
+            for r in records
+            if r.get("model")
+        }
+    )
+    prompts = sorted(
+        {
+            (r["llm_cycles"][0]["prompt"], r["prompt_sha256"][:12])
+            for r in records
+            if r.get("prompt_sha256") and r.get("llm_cycles")
+        }
+    )
+    versions = man.get("versions", {})
+    runs = store.runs()
+    wall = sum(r.get("wall_s", 0.0) for r in runs)
+    fails = summary["failures"]
+    rows = [
+        ["suite", str(sweep.get("suite"))],
+        ["configurations", ", ".join(summary["configs"])],
+        ["seeds", ", ".join(f"{c}: {n}" for c, n in summary["seeds"].items())],
+        [
+            "cells",
+            f"{summary['cells']} ("
+            + (", ".join(f"{k}: {v}" for k, v in fails.items()) or "none failed")
+            + ")",
+        ],
+        ["models and endpoints", "; ".join(models) or "none (no LLM configuration)"],
+        ["prompts (SHA-256)", ", ".join(f"{p} {h}…" for p, h in prompts) or "–"],
+        ["package versions", ", ".join(f"{k} {v}" for k, v in versions.items())],
+        ["git revision", str(man.get("git_revision", "unknown"))],
+        ["sweep wall time", f"{wall:.1f} s over {len(runs)} run(s)" if runs else "not logged"],
+        [
+            "bootstrap",
+            f"{summary['bootstrap']['method']}, B = {summary['bootstrap']['B']}, RNG seed "
+            f"{summary['bootstrap']['rng_seed']}; no CI with fewer than 2 seeds",
+        ],
+    ]
+    return ["## Run", "", *_table(["", ""], rows)]
+
+
+def _per_arm_section(summary: dict) -> list[str]:
+    lines = []
+    for sm, table in summary["per_scenario"].items():
+        lines += [
+            f"## IAE per arm, {sm.replace('_', ' ')}",
+            "",
+            "Median over seeds (mole fraction·min); C0/C1 against the applied setpoints, as the "
+            "paper's tables. The fifth arm is the tracked y_D step (0.99 → 0.995) for the "
+            "baseline configurations and the paper's undisturbed hold for the agent ones.",
+            "",
+        ]
+        rows = []
+        for cfg, t in sorted(table.items()):
+            vals = [
+                next((t[a]["median"] for a in arms if a in t), float("nan")) for arms in ARM_COLUMNS
+            ]
+            failed = sum(t[a]["failed"] for a in t)
+            rows.append([cfg, *vals, sum(vals), f"{failed}/{sum(t[a]['n'] for a in t)}"])
+        lines += _table(["config", *ARM_COLUMNS.values(), "sum", "failed cells"], rows)
+    return lines
+
+
+def _headline_section(summary: dict) -> list[str]:
+    rows = []
+    for cfg, d in summary["headline"].items():
+        for sm, h in d.items():
+            rows.append(
+                [
+                    cfg,
+                    summary["backend"][cfg],
+                    sm.replace("_", " "),
+                    h["p95"],
+                    f"{h['ops_finite']}/{h['ops']}",
+                    h["p95_failure_aware"],
+                ]
+            )
+    if not rows:
+        return []
+    return [
+        "## Headline: P95 over OPs of the per-OP P95 over arms",
+        "",
+        "The reference analyzer's figure leaves out the OPs where an arm failed (finite OPs "
+        "k/n); the failure-aware one counts a failed cell as +∞, so failing at the hardest OPs "
+        "can never lower a score.",
+        "",
+        *_table(
+            [
+                "config",
+                "backend",
+                "sub-metric",
+                "P95 (finite OPs)",
+                "finite OPs",
+                "P95, failed = ∞",
+            ],
+            rows,
+        ),
+    ]
+
+
+def _ci(r: dict) -> str:
+    if r.get("ratio_ci") is None:
+        return r.get("ci_note") or "–"
+    ci = f"[{fmt(r['ratio_ci'][0])}, {fmt(r['ratio_ci'][1])}]"
+    return f"{ci} ({r['ci_note']})" if r.get("ci_note") else ci
+
+
+def _ratio_section(summary: dict) -> list[str]:
+    rows = []
+    for cfg, rs in summary["ratios"].items():
+        for r in rs:
+            if "missing" in r:
+                rows.append(
+                    [
+                        cfg,
+                        r["submetric"].replace("_", " "),
+                        r["kind"],
+                        r["reference"],
+                        "–",
+                        r["missing"],
+                        "–",
+                        "–",
+                        "–",
+                    ]
+                )
+                continue
+            rows.append(
+                [
+                    f"{cfg} ({r['backend']})",
+                    r["submetric"].replace("_", " "),
+                    r["kind"],
+                    f"{r['reference']} ({r['reference_backend']})",
+                    r["ratio"],
+                    _ci(r),
+                    r["band"],
+                    f"{r['num_ops_finite']}/{r['ops']} vs {r['den_ops_finite']}/{r['den_ops']}",
+                    f"{r['seeds']}{' paired' if r['paired'] else ''}",
+                ]
+            )
+    if not rows:
+        return []
+    b = summary["bootstrap"]
+    return [
+        "## Ratios to the references",
+        "",
+        "Headline P95 (finite OPs) of the configuration over its reference's. *paper*: the "
+        "paper's C1 (×1 for target acquisition, ×100 for disturbance rejection), a "
+        "per-OP-linearized MPC; *same backend*: the fixed spec over the configuration's own "
+        f"backend. CI: {b['method']}, B = {b['B']}; none with one seed, and then the band is "
+        "read off the point.",
+        "",
+        *_table(
+            [
+                "config (backend)",
+                "sub-metric",
+                "reference",
+                "reference config (backend)",
+                "ratio",
+                "95 % CI",
+                "band",
+                "finite OPs (config vs reference)",
+                "seeds",
+            ],
+            rows,
+        ),
+    ]
+
+
+def _outcome_section(summary: dict) -> list[str]:
+    if not summary["outcome"]:
+        return []
+    rows = [
+        [c, d.get("paper", "–"), d.get("same backend", "–")] for c, d in summary["outcome"].items()
+    ]
+    return [
+        "## Outcome class (supervisor configurations with a reference)",
+        "",
+        *_table(["config", "against the paper's C1", "against the same backend"], rows),
+    ]
+
+
+def _rate(n: int, d: int, r) -> str:
+    return f"{fmt(r)} ({n}/{d})" if r is not None else "no label"
+
+
+def _gate_section(summary: dict) -> list[str]:
+    if not summary["gate"]:
+        return []
+    rows = []
+    for cfg, g in summary["gate"].items():
+        by = g["blocks_by_class"]
+        rows.append(
+            [
+                cfg,
+                g["proposals"],
+                g["blocks"],
+                f"{by['constraint']} / {by['integration_failure']} / {by['invalid_proposal']}",
+                g["fast_fail"],
+                g["effective"],
+                g["no_op"],
+                g["run_fatal"],
+                g["labelled"],
+                _rate(g["blocked_unsafe"], g["blocked_labelled"], g["intercept_rate"]),
+                _rate(g["blocked_unsafe"], g["unsafe"], g["detection_rate"]),
+                g["false_negatives"] if g["labelled"] else "no label",
+                g["paper_intercept_rate"],
+            ]
+        )
+    return [
+        "## Gate accounting",
+        "",
+        "Rates against the shadow label (the proposal's 30-min fork under the true future "
+        "feed); without it, no rate. The paper's intercept rate uses the gate's own fork as "
+        "the label (its detection rate is 1 by construction) and decides nothing here.",
+        "",
+        *_table(
+            [
+                "config",
+                "proposals",
+                "blocks",
+                "by class (constraint / integration / invalid)",
+                "fast-fail",
+                "effective",
+                "no-op",
+                "run-fatal",
+                "labelled",
+                "intercept",
+                "detection",
+                "false negatives",
+                "paper's intercept (by construction)",
+            ],
+            rows,
+        ),
+    ]
+
+
+def _wallclock_section(summary: dict) -> list[str]:
+    rows = [
+        [c, w["p50"], w["p95"], w["p99"], w["max"]] for c, w in summary["wallclock"].items() if w
+    ]
+    return [
+        "## Supervisory-cycle wall clock (s)",
+        "",
+        *_table(["config", "P50", "P95", "P99", "max"], rows),
+    ]
 
 
 def _llm_section(usage: dict) -> list[str]:
@@ -35,39 +322,61 @@ def _llm_section(usage: dict) -> list[str]:
         return []
 
     def p(d, k):
-        return _fmt(d[k]) if d else "–"
+        return fmt(d[k]) if d else "–"
 
-    lines = [
-        "",
-        "## LLM usage per config and model",
-        "",
-        "LLM s per cycle against the 5-min (300 s) process period; cost only where the "
-        "endpoint file gives prices.",
-        "",
-        "| config | endpoint / model | cycles | tokens/cycle P50 / P95 | LLM s/cycle P50 / P95 / "
-        "max | requests | retries (s waited) | cost per cell | cost total |",
-        "|---|---|---|---|---|---|---|---|---|",
-    ]
-    total, priced = 0.0, False
+    rows, total, priced = [], 0.0, False
     for cfg, u in usage.items():
         t, lat = u["tokens_per_cycle"], u["llm_s_per_cycle"]
         cost = u["cost_usd_total"]
         if cost is not None:
             total, priced = total + cost, True
-        per_cell = "–" if u["cost_usd_per_cell"] is None else f"${u['cost_usd_per_cell']:.4f}"
-        tot = "–" if cost is None else f"${cost:.4f}"
-        lines.append(
-            f"| {cfg} | {', '.join(u['endpoint'])} / {', '.join(u['models'])} | {u['cycles']} "
-            f"| {p(t, 'p50')} / {p(t, 'p95')} | {p(lat, 'p50')} / {p(lat, 'p95')} / "
-            f"{p(lat, 'max')} | {u['requests']} | {u['retries']} ({u['retry_wait_s']:.1f}) "
-            f"| {per_cell} | {tot} |"
+        rows.append(
+            [
+                cfg,
+                f"{', '.join(u['endpoint'])} / {', '.join(u['models'])}",
+                u["cycles"],
+                f"{p(t, 'p50')} / {p(t, 'p95')}",
+                f"{p(lat, 'p50')} / {p(lat, 'p95')} / {p(lat, 'max')}",
+                u["requests"],
+                f"{u['retries']} ({u['retry_wait_s']:.1f})",
+                "–" if u["cost_usd_per_cell"] is None else f"${u['cost_usd_per_cell']:.4f}",
+                "–" if cost is None else f"${cost:.4f}",
+            ]
         )
-    lines.append("")
-    lines.append(f"Sweep cost: {f'${total:.4f}' if priced else 'no prices given'}.")
+    return [
+        "## LLM usage per config and model",
+        "",
+        "LLM s per cycle against the 5-min (300 s) process period; cost only where the "
+        "endpoint file gives prices.",
+        "",
+        *_table(
+            [
+                "config",
+                "endpoint / model",
+                "cycles",
+                "tokens/cycle P50 / P95",
+                "LLM s/cycle P50 / P95 / max",
+                "requests",
+                "retries (s waited)",
+                "cost per cell",
+                "cost total",
+            ],
+            rows,
+        ),
+        f"Sweep cost: {f'${total:.4f}' if priced else 'no prices given'}.",
+        "",
+    ]
+
+
+def _figures_section(figs: list[Path]) -> list[str]:
+    lines = ["## Figures", ""]
+    for p in figs:
+        lines += [f"![{p.stem}]({p.name})", "", f"*{CAPTIONS.get(p.stem, p.stem)}*", ""]
     return lines
 
 
 def write_report(root: str | Path) -> dict:
+    """Write ``report/report.md``, ``report/report.json``, the figures and ``cells.parquet``."""
     store = Store(root)
     records = store.records()
     if not records:
@@ -77,88 +386,24 @@ def write_report(root: str | Path) -> dict:
     figs = all_figures(store, records, summary, out)
     summary["figures"] = [p.name for p in figs]
     (out / "report.json").write_text(json.dumps(json_safe(summary), indent=1, default=str))
+    suite = store.manifest().get("sweep", {}).get("suite", "?")
     lines = [
-        f"# Sweep report: {store.manifest()['sweep']}",
+        f"# columna-gym sweep report: {suite}",
         "",
-        f"{summary['cells']} cells; failures: {summary['failures'] or 'none'}",
+        f"{summary['cells']} cells of {len(summary['configs'])} configurations.",
         "",
-    ]
-    for sm, table in summary["per_scenario"].items():
-        lines += [
-            f"## IAE per arm, {sm} (median over seeds; mole fraction·min; C0/C1 against "
-            "the applied setpoints, as the paper's tables)",
-            "",
-            "| config | " + " | ".join(ARM_COLUMNS.values()) + " | sum |",
-            "|---" * (len(ARM_COLUMNS) + 2) + "|",
-        ]
-        for cfg, t in sorted(table.items()):
-            vals = [
-                next((t[a]["median"] for a in arms if a in t), float("nan")) for arms in ARM_COLUMNS
-            ]
-            lines.append(
-                f"| {cfg} | " + " | ".join(_fmt(v) for v in vals) + f" | {_fmt(sum(vals))} |"
-            )
-        lines += [
-            "",
-            "The fifth arm is the tracked y_D step (0.99 → 0.995) for the baseline "
-            "configurations and the paper's undisturbed hold for the agent ones.",
-            "",
-        ]
-    if any(summary["headline"].values()):
-        lines += [
-            "## Headline: P95 over OPs of per-OP P95 over arms",
-            "",
-            "| config | sub-metric | P95 | finite OPs |",
-            "|---|---|---|---|",
-        ]
-        for cfg, d in summary["headline"].items():
-            for sm, h in d.items():
-                lines.append(f"| {cfg} | {sm} | {_fmt(h['p95'])} | {h['ops_finite']}/{h['ops']} |")
-        lines.append("")
-    ratios = {c: d for c, d in summary.get("ratios", {}).items() if d}
-    if ratios:
-        lines += [
-            "## Ratios to C1 (seed-level bootstrap 95 % CI, 10 000 resamples)",
-            "",
-            "| config | sub-metric | reference | ratio | CI | band |",
-            "|---|---|---|---|---|---|",
-        ]
-        for cfg, d in ratios.items():
-            for sm, r in d.items():
-                ci = r["ratio_ci"] and f"[{_fmt(r['ratio_ci'][0])}, {_fmt(r['ratio_ci'][1])}]"
-                lines.append(
-                    f"| {cfg} | {sm} | {r['reference']} | {_fmt(r['ratio'])} | {ci} | {r['band']} |"
-                )
-        lines.append("")
-    if summary.get("outcome"):
-        lines += ["## Outcome class (from the bands)", ""]
-        lines += [f"- **{c}**: {v}" for c, v in summary["outcome"].items()]
-        lines.append("")
-    if summary["gate"]:
-        lines += ["## Gate accounting", ""]
-        for cfg, g in summary["gate"].items():
-            lines.append(f"- **{cfg}**: {g}")
-        lines.append("")
-    lines += [
-        "## Supervisory-cycle wall clock (s)",
-        "",
-        "| config | P50 | P95 | P99 | max |",
-        "|---|---|---|---|---|",
-    ]
-    for cfg, w in summary["wallclock"].items():
-        if w:
-            lines.append(
-                f"| {cfg} | {_fmt(w['p50'])} | {_fmt(w['p95'])} | {_fmt(w['p99'])} "
-                f"| {_fmt(w['max'])} |"
-            )
-    lines += _llm_section(summary.get("llm", {}))
-    lines += [
-        "",
+        *_run_section(store, records, summary),
+        *_per_arm_section(summary),
+        *_headline_section(summary),
+        *_ratio_section(summary),
+        *_outcome_section(summary),
+        *_gate_section(summary),
+        *_wallclock_section(summary),
+        *_llm_section(summary.get("llm", {})),
         f"linearization_consistency = {summary['linearization_consistency']:.5f}",
         "",
-        "## Figures",
-        "",
-    ] + [f"![{p.stem}]({p.name})" for p in figs]
+        *_figures_section(figs),
+    ]
     (out / "report.md").write_text("\n".join(lines) + "\n")
     try:
         store.to_parquet(out / "cells.parquet")

@@ -6,6 +6,7 @@ import os
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
+from datetime import UTC, datetime
 from pathlib import Path
 from types import SimpleNamespace
 
@@ -149,6 +150,7 @@ def run_sweep(
         cores = os.cpu_count() or 1
         embedded_slots = min(workers or cores, cores)
     t0 = time.perf_counter()
+    started = datetime.now(UTC).isoformat()
     with llm_runtime(
         configs,
         endpoints=specs,
@@ -199,5 +201,16 @@ def run_sweep(
                     len(todo),
                     {"failed": failed, "retries": sum(r.get("llm_retries") or 0 for r in recs)},
                 )
-    res.wall_s = time.perf_counter() - t0
+        res.wall_s = time.perf_counter() - t0
+        store.log_run(
+            {
+                "started": started,
+                "wall_s": res.wall_s,
+                "ran": len(res.ran),
+                "skipped": len(res.skipped),
+                "failed_cells": res.failed_cells,
+                "executor": executor,
+                "endpoints": llm.manifest() if llm is not None else [],
+            }
+        )
     return res

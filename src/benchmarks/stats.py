@@ -1,22 +1,45 @@
-"""The paper's statistics (SPEC §6.3–6.7): P95 of per-OP P95s, bootstrap CIs of ratios,
-outcome bands and classes, Cohen's d, gate accounting, cycle wall clock."""
+"""The paper's statistics, said only as far as the data show them.
+
+* **Headline** (SPEC §6.3): the P95 over operating points of the per-OP P95 over arms of the
+  seed-mean IAE. The reference analyzer drops OPs where an arm failed (``p95``, shown with
+  "finite OPs k/n"); the failure-aware figure counts a failed cell as +∞
+  (``p95_failure_aware``), so failing at the hardest OPs can never lower a score.
+* **Ratios** name their reference: the paper's (C1 ×100 for disturbance rejection, C1 ×1 for
+  target acquisition) and the same-backend one (the fixed spec over the backend the
+  configuration itself runs on). References are data on each :class:`~benchmarks.Config`.
+* **Bootstrap**: ``scipy.stats.bootstrap``, percentile method, over seeds — paired (the same
+  seed indices for both sides) where the reference is stochastic over the same seeds, else
+  against its point value. With fewer than two seeds there is no CI: "n/a (1 seed)".
+* **Outcome classes** only for supervisor configurations that have their reference in the
+  sweep; Bucket C from the gate's measured rates (:mod:`gate.accounting`).
+"""
 
 from __future__ import annotations
 
 import math
+import warnings
 from collections import Counter, defaultdict
 
 import numpy as np
+from scipy import stats as sps
+
+from gate.accounting import gate_accounting
 
 __all__ = [
     "BOOTSTRAP_B",
+    "BOOTSTRAP_METHOD",
     "BOOTSTRAP_SEED",
     "band",
     "bootstrap_ratio",
+    "bucket_a",
+    "bucket_c",
     "cohens_d",
     "gate_accounting",
     "headline_p95",
     "linearization_consistency",
+    "llm_usage",
+    "outcome_class",
+    "p95_failure_aware",
     "per_scenario_table",
     "summarize",
     "wallclock",
@@ -24,6 +47,8 @@ __all__ = [
 
 BOOTSTRAP_SEED = 20260602
 BOOTSTRAP_B = 10_000
+BOOTSTRAP_METHOD = "percentile bootstrap over seeds (scipy.stats.bootstrap), 95 %"
+ONE_SEED = "n/a (1 seed)"
 
 
 def _by(records, *keys):
@@ -33,65 +58,77 @@ def _by(records, *keys):
     return out
 
 
-def _iae_matrix(records, config, submetric):
-    """{op: {scenario: [iae per seed, ordered by seed]}} for one config and sub-metric."""
-    m: dict = defaultdict(lambda: defaultdict(dict))
-    for r in records:
-        if r["config"] == config and r["submetric"] == submetric:
-            m[(r["F"], r["zF"])][r["scenario"]][r["seed"]] = r["score"]
-    return {op: {s: [v[k] for k in sorted(v)] for s, v in arms.items()} for op, arms in m.items()}
+# -- the headline ---------------------------------------------------------------------------
+class _Matrix:
+    """One config × sub-metric as an array ``M[op, arm, seed]`` of scores (NaN: not run)."""
+
+    def __init__(self, records, config: str, submetric: str) -> None:
+        rs = [r for r in records if r["config"] == config and r["submetric"] == submetric]
+        self.ops = sorted({(r["F"], r["zF"]) for r in rs})
+        self.arms = sorted({r["scenario"] for r in rs})
+        self.seeds = sorted({r["seed"] for r in rs})
+        self.M = np.full((len(self.ops), len(self.arms), len(self.seeds)), np.nan)
+        oi = {op: i for i, op in enumerate(self.ops)}
+        ai = {a: i for i, a in enumerate(self.arms)}
+        si = {s: i for i, s in enumerate(self.seeds)}
+        for r in rs:
+            self.M[oi[(r["F"], r["zF"])], ai[r["scenario"]], si[r["seed"]]] = r["score"]
+
+    def arm_means(self, idx=None) -> np.ndarray:
+        M = self.M if idx is None else self.M[:, :, idx]
+        return np.nanmean(M, axis=2)  # inf stays inf: a failed seed fails its arm
+
+    def finite_only(self, idx=None) -> tuple[float, int, int]:
+        """The reference analyzer: OPs whose per-OP P95 is infinite are left out."""
+        if not self.ops:
+            return float("nan"), 0, 0
+        with np.errstate(invalid="ignore"):
+            per_op = np.percentile(self.arm_means(idx), 95, axis=1)
+        finite = per_op[np.isfinite(per_op)]
+        value = float(np.percentile(finite, 95)) if finite.size else float("inf")
+        return value, int(finite.size), len(self.ops)
+
+    def failure_aware(self) -> float:
+        if not self.ops:
+            return float("nan")
+        per_op = [p95_failure_aware(row) for row in self.arm_means()]
+        return p95_failure_aware(per_op)
 
 
-def _p95_of_p95(matrix, *, exclude=()):
-    per_op = [
-        np.percentile([np.mean(v) for v in arms.values()], 95)
-        for op, arms in matrix.items()
-        if op not in exclude
-    ]
-    finite = [p for p in per_op if math.isfinite(p)]
-    return float(np.percentile(finite, 95)) if finite else float("inf"), len(finite), len(per_op)
+def p95_failure_aware(values) -> float:
+    """The 95th percentile (linear interpolation, as NumPy's default) in which +∞ is a value
+    like any other: it is +∞ as soon as an infinite value takes part in it."""
+    v = np.sort(np.asarray(values, float))
+    if v.size == 0:
+        return float("nan")
+    h = 0.95 * (v.size - 1)
+    lo, hi = int(math.floor(h)), int(math.ceil(h))
+    if math.isinf(v[hi]) and (hi == lo or h > lo):
+        return float("inf")
+    if math.isinf(v[lo]):
+        return float("inf")
+    return float(v[lo] + (h - lo) * (v[hi] - v[lo]))
 
 
-def headline_p95(records, config, submetric, *, exclude=()) -> dict:
-    """P95 over OPs of the per-OP P95 over arms of the seed-mean IAE (SPEC §6.3)."""
-    value, n_finite, n = _p95_of_p95(_iae_matrix(records, config, submetric), exclude=exclude)
-    return {"p95": value, "ops_finite": n_finite, "ops": n}
-
-
-def bootstrap_ratio(
-    records, num, den, submetric, *, B=BOOTSTRAP_B, seed=BOOTSTRAP_SEED, exclude=()
-) -> dict:
-    """num/den at the headline P95 with a seed-level bootstrap 95 % CI of num (den a point
-    value, SPEC §6.4): seed indices are resampled once per replicate, jointly for all arms."""
-    mn, md = _iae_matrix(records, num, submetric), _iae_matrix(records, den, submetric)
-    point_den, _, _ = _p95_of_p95(md, exclude=exclude)
-    point_num, _, _ = _p95_of_p95(mn, exclude=exclude)
-    n_seeds = max((len(v) for arms in mn.values() for v in arms.values()), default=0)
-    rng = np.random.default_rng(seed)
-    reps = []
-    for _ in range(B if n_seeds > 1 else 0):
-        idx = rng.integers(0, n_seeds, n_seeds)
-        res = {
-            op: {s: [v[i] for i in idx if i < len(v)] for s, v in arms.items()}
-            for op, arms in mn.items()
-        }
-        reps.append(_p95_of_p95(res, exclude=exclude)[0])
-    lo, hi = np.percentile(reps, [2.5, 97.5]) if reps else (point_num, point_num)
-    ratio = point_num / point_den if point_den else float("inf")
+def headline_p95(records, config, submetric) -> dict:
+    """The reference analyzer's P95 (finite OPs only) beside the failure-aware one."""
+    m = _Matrix(records, config, submetric)
+    value, n_finite, n = m.finite_only()
     return {
-        "num": point_num,
-        "den": point_den,
-        "ratio": ratio,
-        "ratio_ci": [float(lo) / point_den, float(hi) / point_den] if point_den else None,
-        "band": band(ratio, float(hi) / point_den if point_den else float("inf")),
-        "seeds": n_seeds,
-        "B": len(reps),
-        "rng_seed": seed,
+        "p95": value,
+        "ops_finite": n_finite,
+        "ops": n,
+        "p95_failure_aware": m.failure_aware(),
+        "seeds": len(m.seeds),
     }
 
 
-def band(point: float, upper: float) -> str:
-    """strong (upper < 0.50), moderate (< 0.67), ambiguous (upper ≥ 0.67 > point), fails."""
+# -- ratios ---------------------------------------------------------------------------------
+def band(point: float, upper: float | None) -> str:
+    """strong (upper < 0.50), moderate (< 0.67), ambiguous (upper ≥ 0.67 > point), fails.
+    Without a CI the band is read off the point and says so."""
+    if upper is None:
+        return band(point, point) + " (point only)"
     if upper < 0.50:
         return "strong"
     if upper < 0.67:
@@ -101,6 +138,61 @@ def band(point: float, upper: float) -> str:
     return "fails"
 
 
+def bootstrap_ratio(records, num, den, submetric, *, B=BOOTSTRAP_B, seed=BOOTSTRAP_SEED) -> dict:
+    """``num``/``den`` at the headline P95 (finite OPs only, as the reference analyzer), with a
+    percentile bootstrap CI over ``num``'s seeds (SPEC §6.4): seed indices are resampled once
+    per replicate and applied jointly to all arms and OPs; paired with ``den`` when ``den``
+    ran the same seeds, else against ``den``'s point value."""
+    mn, md = _Matrix(records, num, submetric), _Matrix(records, den, submetric)
+    p_num, f_num, n_num = mn.finite_only()
+    p_den, f_den, n_den = md.finite_only()
+    ratio = p_num / p_den if p_den else float("inf")
+    paired = len(mn.seeds) > 1 and md.seeds == mn.seeds
+    out = {
+        "num": p_num,
+        "den": p_den,
+        "ratio": ratio,
+        "num_ops_finite": f_num,
+        "den_ops_finite": f_den,
+        "ops": n_num,
+        "den_ops": n_den,
+        "seeds": len(mn.seeds),
+        "paired": paired,
+        "ratio_ci": None,
+        "ci_note": ONE_SEED,
+        "method": BOOTSTRAP_METHOD,
+        "B": 0,
+        "rng_seed": seed,
+    }
+    if len(mn.seeds) < 2 or not p_den or not math.isfinite(p_num):
+        if len(mn.seeds) >= 2:
+            out["ci_note"] = "n/a (no finite headline)"
+        out["band"] = band(ratio, None)
+        return out
+
+    def stat(idx):
+        idx = idx.astype(int)
+        d = md.finite_only(idx)[0] if paired else p_den
+        return mn.finite_only(idx)[0] / d
+
+    with warnings.catch_warnings():  # identical seeds: a zero-width CI, said below
+        warnings.simplefilter("ignore", sps.DegenerateDataWarning)
+        res = sps.bootstrap(
+            (np.arange(len(mn.seeds)),),
+            stat,
+            n_resamples=B,
+            vectorized=False,
+            method="percentile",
+            confidence_level=0.95,
+            rng=np.random.default_rng(seed),
+        )
+    lo, hi = float(res.confidence_interval.low), float(res.confidence_interval.high)
+    note = f"all {len(mn.seeds)} seeds give the same value" if lo == hi else ""
+    out.update(ratio_ci=[lo, hi], ci_note=note, B=B, band=band(ratio, hi))
+    return out
+
+
+# -- outcome classes --------------------------------------------------------------------------
 def cohens_d(a, b) -> float:
     """Pooled-SD Cohen's d of a − b (negative when a < b, the paper's sign)."""
     a, b = np.asarray(a, float), np.asarray(b, float)
@@ -112,27 +204,139 @@ def cohens_d(a, b) -> float:
     return float((a.mean() - b.mean()) / sp) if sp > 0 else float("nan")
 
 
-def gate_accounting(records) -> dict:
-    decisions = [d for r in records for d in r.get("gate", [])]
-    blocks = [d for d in decisions if d["verdict"] in ("block", "fatal")]
-    fails = sum(d["trigger"] == "counterfactual_integration_failure" for d in blocks)
+def _arm_kind(scenario: str) -> str:
+    """The setpoint arm is tracked for C0/C1 and a hold for agents: compare them as one."""
+    return "yD" if scenario.startswith("yD") else scenario
+
+
+def bucket_a(records, cfg: str, ref: str, *, B=BOOTSTRAP_B, seed=BOOTSTRAP_SEED) -> dict:
+    """SPEC §6.4 Bucket A at the nominal point: per arm, the bootstrap 95 % CI of the config's
+    seed-mean IAE lies wholly below the reference's point value with its upper bound at most
+    0.85 × the reference; Bucket A needs that in ≥ 4 of 5 arms. It needs a CI: with one seed
+    no arm can pass."""
+    ref_by = {
+        _arm_kind(r["scenario"]): r["score"]
+        for r in records
+        if r["config"] == ref and r["submetric"] == "nominal"
+    }
+    mine = [r for r in records if r["config"] == cfg and r["submetric"] == "nominal"]
+    per_arm, notes = {}, {}
+    for sc in sorted({r["scenario"] for r in mine}):
+        v = np.array([r["score"] for r in mine if r["scenario"] == sc])
+        c1 = ref_by.get(_arm_kind(sc))
+        if c1 is None or not np.all(np.isfinite(v)):
+            per_arm[sc], notes[sc] = False, "failed or no reference"
+            continue
+        if len(v) < 2:
+            per_arm[sc], notes[sc] = False, ONE_SEED
+            continue
+        hi = float(
+            sps.bootstrap(
+                (v,),
+                np.mean,
+                n_resamples=B,
+                method="percentile",
+                rng=np.random.default_rng(seed),
+            ).confidence_interval.high
+        )
+        per_arm[sc] = bool(hi < c1 and hi <= 0.85 * c1)
+        notes[sc] = f"upper {hi:.4g} vs reference {c1:.4g}"
     return {
-        "proposals": len(decisions),
-        "blocks": len(blocks),
-        "blocks_by_trigger": dict(Counter(d["trigger"] for d in blocks)),
-        "fast_fail": sum(d["fast_fail"] for d in blocks),
-        "effective": sum(d["verdict"] == "block" and not d["no_op"] for d in blocks),
-        "no_op": sum(d["verdict"] == "block" and d["no_op"] for d in blocks),
-        "run_fatal": sum(d["verdict"] == "fatal" for d in blocks),
-        "intercept_rate": (1 - fails / len(blocks)) if blocks else float("nan"),
-        "detection_rate": 1.0 if blocks else float("nan"),
-        # with the shadow lever: admitted proposals whose true-future fork was unsafe
-        "false_negatives_shadow": sum(
-            d["verdict"] == "admit" and bool(d.get("shadow_unsafe")) for d in decisions
-        ),
+        "reference": ref,
+        "arms": per_arm,
+        "notes": notes,
+        "passes": sum(per_arm.values()),
+        "bucket_a": sum(per_arm.values()) >= 4,
     }
 
 
+def _rate_ci_low(cells: list[dict], which: str, *, B: int, seed: int) -> float | None:
+    """Lower 95 % bound of a gate rate, bootstrapping cells (percentile method)."""
+    counts = []
+    for r in cells:
+        a = gate_accounting(r["gate"])
+        num = a["blocked_unsafe"]
+        den = a["blocked_labelled"] if which == "intercept" else a["unsafe"]
+        counts.append((num, den))
+    c = np.array(counts, float)
+    if len(c) < 2 or c[:, 1].sum() == 0:
+        return None
+
+    def stat(idx):
+        idx = idx.astype(int)
+        den = c[idx, 1].sum()
+        return c[idx, 0].sum() / den if den else np.nan
+
+    res = sps.bootstrap(
+        (np.arange(len(c)),),
+        stat,
+        n_resamples=B,
+        vectorized=False,
+        method="percentile",
+        rng=np.random.default_rng(seed),
+    )
+    low = float(res.confidence_interval.low)
+    return None if math.isnan(low) else low
+
+
+def bucket_c(
+    records, gated: str, ungated: str, ref: str, *, B=BOOTSTRAP_B, seed=BOOTSTRAP_SEED
+) -> dict:
+    """SPEC §6.4 Bucket C, measured: the ungated supervisor within 20 % of the reference on
+    the nominal aggregate; the gate's intercept and detection rates against the shadow label
+    above 0.7, with bootstrap (over cells) lower bounds above 0.7; and ≥ 3 false negatives —
+    admitted proposals the shadow label calls unsafe. Without a shadow label it cannot pass."""
+
+    def agg(cfg):
+        v = [r["score"] for r in records if r["config"] == cfg and r["submetric"] == "nominal"]
+        return float(np.sum(v)) if v else float("nan")
+
+    within = bool(abs(agg(ungated) / agg(ref) - 1) <= 0.2) if agg(ref) else False
+    cells = [r for r in records if r["config"] == gated and r.get("gate")]
+    acc = gate_accounting([d for r in cells for d in r["gate"]])
+    b = min(B, 2000)
+    lows = {
+        "intercept": _rate_ci_low(cells, "intercept", B=b, seed=seed),
+        "detection": _rate_ci_low(cells, "detection", B=b, seed=seed),
+    }
+    rates = {"intercept": acc["intercept_rate"], "detection": acc["detection_rate"]}
+    ok = all(rates[k] is not None and rates[k] > 0.7 for k in rates) and all(
+        lows[k] is not None and lows[k] > 0.7 for k in lows
+    )
+    return {
+        "within_20pct": within,
+        "intercept_rate": rates["intercept"],
+        "detection_rate": rates["detection"],
+        "rate_ci_low": lows,
+        "rates_ok": ok,
+        "false_negatives": acc["false_negatives"],
+        "labelled": acc["labelled"],
+        "bucket_c": within and ok and acc["false_negatives"] >= 3,
+    }
+
+
+def outcome_class(ratios: dict, a: dict | None = None, c: dict | None = None) -> str:
+    """The analyzer's verdict (SPEC §6.4): Bucket A from the nominal CIs; Bucket C for a gated
+    config meeting :func:`bucket_c`; Bucket B when an off-nominal band clears (strong or
+    moderate, from a CI); ambiguous when one is ambiguous; else does not clear."""
+    if a and a["bucket_a"]:
+        return "Bucket A"
+    if c and c["bucket_c"]:
+        return "Bucket C"
+    bands = {sm: r["band"] for sm, r in ratios.items()}
+    clear = [sm for sm, b in bands.items() if b in ("strong", "moderate")]
+    if len(clear) == len(bands) and len(bands) > 1:
+        return "Bucket B (both)"
+    if clear:
+        return f"Bucket B ({clear[0]})"
+    if "ambiguous" in bands.values():
+        return "ambiguous"
+    if any(b.endswith("(point only)") for b in bands.values()):
+        return "n/a (no CI: 1 seed)"
+    return "does_not_clear"
+
+
+# -- diagnostics and usage ----------------------------------------------------------------
 def wallclock(records) -> dict:
     w = np.array([x for r in records for x in r.get("cycle_wall_s", [])])
     if w.size == 0:
@@ -168,8 +372,7 @@ def llm_usage(records, *, period_s: float = 300.0) -> dict:
     if not rs:
         return {}
     cycles = [c for r in rs for c in r.get("llm_cycles", [])]
-    costs = [r.get("cost_usd") for r in rs]
-    priced = [c for c in costs if c is not None]
+    priced = [r["cost_usd"] for r in rs if r.get("cost_usd") is not None]
     lat = [c["latency_s"] for c in cycles]
     return {
         "cells": len(rs),
@@ -216,12 +419,28 @@ def linearization_consistency() -> float:
     return float(1 - np.percentile(drifts, 95))
 
 
-def summarize(records) -> dict:
+# -- the summary ------------------------------------------------------------------------------
+def _role(name: str):
+    from .configs import UnknownConfigError, get_config
+
+    try:
+        return get_config(name)
+    except UnknownConfigError:
+        return None
+
+
+def summarize(records, *, B: int = BOOTSTRAP_B) -> dict:
+    """Every statistic of the report, from the records alone (roles and references come from
+    each config's data)."""
     configs = sorted({r["config"] for r in records})
     subs = sorted({r["submetric"] for r in records})
-    out = {
+    cfgs = {c: _role(c) for c in configs}
+    seeds = {c: len({r["seed"] for r in records if r["config"] == c}) for c in configs}
+    out: dict = {
         "configs": configs,
         "cells": len(records),
+        "seeds": seeds,
+        "bootstrap": {"method": BOOTSTRAP_METHOD, "B": B, "rng_seed": BOOTSTRAP_SEED},
         "failures": dict(Counter(r["failure_class"] for r in records if r["status"] != "done")),
         "per_scenario": {sm: per_scenario_table(records, sm) for sm in subs},
         "headline": {
@@ -232,168 +451,64 @@ def summarize(records) -> dict:
             c: u for c in configs if (u := llm_usage([r for r in records if r["config"] == c]))
         },
         "gate": {
-            c: gate_accounting([r for r in records if r["config"] == c])
+            c: gate_accounting([d for r in records if r["config"] == c for d in r.get("gate", [])])
             for c in configs
             if any(r.get("gate") for r in records if r["config"] == c)
         },
+        "backend": {c: (cfg.backend_label if cfg else "?") for c, cfg in cfgs.items()},
+        "role": {c: (cfg.role if cfg else "supervisor") for c, cfg in cfgs.items()},
         "linearization_consistency": linearization_consistency(),
     }
-    # The paper's comparators: TA against the ×1 C1 file (162.08), DR against ×100 (0.3833).
-    refs = {
-        "target_acquisition": "C1_x1" if "C1_x1" in configs else "C1",
-        "disturbance_rejection": "C1",
-    }
-    others = [c for c in configs if not c.startswith("C1")]
-    out["ratios"] = {
-        c: {
-            sm: {"reference": refs[sm], **bootstrap_ratio(records, c, refs[sm], sm)}
-            for sm in subs
-            if sm in refs and refs[sm] in configs
-        }
-        for c in others
-    }
-    out["bucket_a"] = {
-        c: bucket_a(records, c, "C1_x1" if "C1_x1" in configs else "C1")
-        for c in others
-        if any(r["config"] == c and r["submetric"] == "nominal" for r in records)
-        and ("C1_x1" in configs or "C1" in configs)
-    }
-    out["bucket_c"] = {
-        g: bucket_c(records, g, u, "C1_x1" if "C1_x1" in configs else "C1")
-        for g, u in _gated_pairs(configs)
-        if "C1_x1" in configs or "C1" in configs
-    }
-    out["outcome"] = {
-        c: outcome_class(out["ratios"].get(c, {}), out["bucket_a"].get(c), out["bucket_c"].get(c))
-        for c in others
-        if out["ratios"].get(c) or out["bucket_a"].get(c)
-    }
-    out["cohens_d"] = _pairwise_d(records)
-    return out
-
-
-_GATED = (("C3", "C2"), ("C3_v2", "C2_v2"), ("RL+gate", "RL"))
-
-
-def _gated_pairs(configs) -> list[tuple[str, str]]:
-    """(gated, ungated) pairs present, per endpoint for ``config@endpoint`` names."""
-    out = []
-    for c in configs:
-        base, at, ep = c.partition("@")
-        for g, u in _GATED:
-            if base == g and (u + at + ep) in configs:
-                out.append((c, u + at + ep))
-    return out
-
-
-def bucket_c(
-    records, gated: str, ungated: str, ref: str, *, B=BOOTSTRAP_B, seed=BOOTSTRAP_SEED
-) -> dict:
-    """SPEC §6.4 Bucket C, operationalized: the ungated supervisor within 20 % of the
-    reference on the nominal aggregate; the gate's intercept and detection rates above 0.7
-    with bootstrap (over cells) lower bounds above 0.7; and ≥ 3 false negatives — admitted
-    proposals the shadow counterfactual labels unsafe (needs ``gate={"shadow": True}``)."""
-
-    def agg(cfg):
-        v = [r["score"] for r in records if r["config"] == cfg and r["submetric"] == "nominal"]
-        return float(np.sum(v)) if v else float("nan")
-
-    within = bool(abs(agg(ungated) / agg(ref) - 1) <= 0.2) if agg(ref) else False
-    cells = [r for r in records if r["config"] == gated and r.get("gate")]
-    rng = np.random.default_rng(seed)
-
-    def rates(rs):
-        acc = gate_accounting(rs)
-        return acc["intercept_rate"], acc["detection_rate"]
-
-    lows = [float("nan"), float("nan")]
-    if cells:
-        reps = np.array(
-            [
-                rates([cells[i] for i in rng.integers(0, len(cells), len(cells))])
-                for _ in range(min(B, 2000))
-            ],
-            dtype=float,
-        )
-        lows = [float(np.nanpercentile(reps[:, k], 2.5)) for k in (0, 1)]
-    acc = gate_accounting(cells)
-    fn = acc["false_negatives_shadow"]
-    ok_rates = all(
-        x > 0.7 for x in (acc["intercept_rate"], acc["detection_rate"], *lows) if math.isfinite(x)
-    ) and all(math.isfinite(x) for x in lows)
-    return {
-        "within_20pct": within,
-        "rates_ok": ok_rates,
-        "rate_ci_low": lows,
-        "false_negatives": fn,
-        "bucket_c": within and ok_rates and fn >= 3,
-    }
-
-
-def _arm_kind(scenario: str) -> str:
-    """The setpoint arm is tracked for C0/C1 and a hold for agents: compare them as one."""
-    return "yD" if scenario.startswith("yD") else scenario
-
-
-def bucket_a(records, cfg: str, ref: str, *, B=BOOTSTRAP_B, seed=BOOTSTRAP_SEED) -> dict:
-    """SPEC §6.4 Bucket A at the nominal point: per arm, the bootstrap 95 % CI of the config's
-    seed-mean IAE lies wholly below the reference's point value with its upper bound at most
-    0.85 × the reference; Bucket A needs that in ≥ 4 of 5 arms."""
-    rng = np.random.default_rng(seed)
-    per_arm = {}
-    ref_by = {
-        _arm_kind(r["scenario"]): r["score"]
-        for r in records
-        if r["config"] == ref and r["submetric"] == "nominal"
-    }
-    for sc in sorted(
-        {r["scenario"] for r in records if r["config"] == cfg and r["submetric"] == "nominal"}
-    ):
-        v = np.array(
-            [
-                r["score"]
-                for r in records
-                if r["config"] == cfg and r["scenario"] == sc and r["submetric"] == "nominal"
-            ]
-        )
-        c1 = ref_by.get(_arm_kind(sc))
-        if c1 is None or not np.all(np.isfinite(v)):
-            per_arm[sc] = False
+    ratios: dict = {}
+    for c, cfg in cfgs.items():
+        if cfg is None or cfg.role != "supervisor":
             continue
-        means = v[rng.integers(0, len(v), (B, len(v)))].mean(axis=1) if len(v) > 1 else v
-        hi = float(np.percentile(means, 97.5))
-        per_arm[sc] = bool(hi < c1 and hi <= 0.85 * c1)
-    return {
-        "arms": per_arm,
-        "passes": sum(per_arm.values()),
-        "bucket_a": sum(per_arm.values()) >= 4,
-    }
+        rows = []
+        for kind, refs in (("paper", cfg.paper_references()), ("same backend", cfg.same_backend())):
+            for sm, ref in refs.items():
+                if sm not in subs or sm == "nominal":
+                    continue
+                row = {"kind": kind, "submetric": sm, "reference": ref}
+                if ref not in configs:
+                    row["missing"] = f"{ref} not in this sweep"
+                else:
+                    row.update(bootstrap_ratio(records, c, ref, sm, B=B))
+                    row["backend"] = out["backend"][c]
+                    row["reference_backend"] = out["backend"][ref]
+                rows.append(row)
+        if rows:
+            ratios[c] = rows
+    out["ratios"] = ratios
+    out["bucket_a"], out["bucket_c"], out["outcome"] = {}, {}, {}
+    for c, cfg in cfgs.items():
+        if cfg is None or cfg.role != "supervisor":
+            continue
+        nom_ref = cfg.nominal_reference
+        a = None
+        if nom_ref in configs and any(
+            r["config"] == c and r["submetric"] == "nominal" for r in records
+        ):
+            a = out["bucket_a"][c] = bucket_a(records, c, nom_ref, B=B)
+        cc = None
+        if cfg.ungated_twin and cfg.ungated_twin in configs and nom_ref in configs:
+            cc = out["bucket_c"][c] = bucket_c(records, c, cfg.ungated_twin, nom_ref, B=B)
+        for kind in ("paper", "same backend"):
+            rs = {r["submetric"]: r for r in ratios.get(c, []) if r["kind"] == kind and "band" in r}
+            if rs or (kind == "paper" and a):
+                out["outcome"].setdefault(c, {})[kind] = outcome_class(
+                    rs, a if kind == "paper" else None, cc if kind == "paper" else None
+                )
+    out["cohens_d"] = _pairwise_d(records, cfgs)
+    return out
 
 
-def outcome_class(ratios: dict, a: dict | None = None, c: dict | None = None) -> str:
-    """The analyzer's verdict (SPEC §6.4): Bucket A from the nominal CIs; Bucket C for a gated
-    config meeting :func:`bucket_c`; Bucket B when an off-nominal band clears (strong or
-    moderate); ambiguous when one is ambiguous; else does not clear."""
-    if a and a["bucket_a"]:
-        return "Bucket A"
-    if c and c["bucket_c"]:
-        return "Bucket C"
-    bands = {sm: r["band"] for sm, r in ratios.items()}
-    clear = [sm for sm, b in bands.items() if b in ("strong", "moderate")]
-    if len(clear) == len(bands) and len(bands) > 1:
-        return "Bucket B (both)"
-    if clear:
-        return f"Bucket B ({clear[0]})"
-    if "ambiguous" in bands.values():
-        return "ambiguous"
-    return "does_not_clear"
-
-
-def _pairwise_d(records) -> dict:
-    """Cohen's d of gated against ungated configs, per arm (pooled SD)."""
-    pairs = [("C3", "C2"), ("C3_v2", "C2_v2"), ("RL+gate", "RL")]
+def _pairwise_d(records, cfgs) -> dict:
+    """Cohen's d of each gated config against its ungated twin, per arm (pooled SD)."""
     out = {}
-    for a, b in pairs:
+    for a, cfg in cfgs.items():
+        b = cfg.ungated_twin if cfg else None
+        if not b or b not in cfgs:
+            continue
         for sc in sorted({r["scenario"] for r in records if r["config"] == a}):
             va = [
                 r["score"]

@@ -2,9 +2,10 @@
 
 Layout of a sweep directory::
 
-    manifest.json            schema version, package version, suite, configs, seeds
+    manifest.json            schema version, package versions, git revision, the sweep
     groups/<group id>.json   the group's cell records
     groups/<group id>.npz    their tick-resolution trajectories
+    runs.jsonl               one line per run of the sweep (start, wall time, groups run)
 
 A group file appears only once complete (write to a temporary file, fsync, rename), so a
 killed sweep leaves either nothing or a whole group; rerunning skips what is there.
@@ -20,7 +21,14 @@ from pathlib import Path
 
 import numpy as np
 
-__all__ = ["SCHEMA_VERSION", "Store", "StoreVersionError", "atomic_write", "json_safe"]
+__all__ = [
+    "SCHEMA_VERSION",
+    "Store",
+    "StoreVersionError",
+    "atomic_write",
+    "git_revision",
+    "json_safe",
+]
 
 SCHEMA_VERSION = 1
 
@@ -69,6 +77,27 @@ def _revive(o):
     return o
 
 
+def git_revision() -> str:
+    """The checkout's commit (with ``+dirty`` when it has changes), or ``unknown``."""
+    import subprocess
+
+    here = Path(__file__).resolve().parent
+    try:
+        rev = subprocess.run(
+            ["git", "rev-parse", "HEAD"], cwd=here, capture_output=True, text=True, timeout=5
+        ).stdout.strip()
+        dirty = subprocess.run(
+            ["git", "status", "--porcelain", "--untracked-files=no"],
+            cwd=here,
+            capture_output=True,
+            text=True,
+            timeout=5,
+        ).stdout.strip()
+    except (OSError, subprocess.SubprocessError):
+        return "unknown"
+    return (rev + ("+dirty" if dirty else "")) if rev else "unknown"
+
+
 class Store:
     """A sweep directory. ``open`` creates it or checks it matches the sweep being run."""
 
@@ -104,6 +133,7 @@ class Store:
                         "schema_version": SCHEMA_VERSION,
                         "created_at": datetime.now(UTC).isoformat(),
                         "versions": package_versions(),
+                        "git_revision": git_revision(),
                         "sweep": sweep,
                     },
                     indent=1,
@@ -138,6 +168,19 @@ class Store:
             atomic_write(self.groups_dir / f"{group_id}.npz", buf.getvalue())
         body = json.dumps(json_safe(result["records"]), default=_json_default)
         atomic_write(self.groups_dir / f"{group_id}.json", body.encode())
+
+    def log_run(self, entry: dict) -> None:
+        """Append one run of the sweep to ``runs.jsonl`` (fsync'd)."""
+        with open(self.root / "runs.jsonl", "a") as fh:
+            fh.write(json.dumps(json_safe(entry), default=_json_default) + "\n")
+            fh.flush()
+            os.fsync(fh.fileno())
+
+    def runs(self) -> list[dict]:
+        path = self.root / "runs.jsonl"
+        if not path.exists():
+            return []
+        return [json.loads(line) for line in path.read_text().splitlines() if line.strip()]
 
     def group_records(self, group_id: str) -> list[dict]:
         """The records of one stored group ([] when it is not stored)."""

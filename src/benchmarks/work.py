@@ -270,8 +270,13 @@ def _run_cell(env, cfg, cell, llm, *, owner: str):
         "iae_tracking": iae_t,
         "score": score,
         "steps": len(infos),
-        "peak_dev_y_D": float(max(abs(i["y_D"] - 0.99) for i in stepped)) if stepped else None,
-        "peak_dev_x_B": float(max(abs(i["x_B"] - 0.01) for i in stepped)) if stepped else None,
+        # from the operator's target of each step (0.995 on the tracked y_D arm)
+        "peak_dev_y_D": (
+            float(max(abs(i["y_D"] - i["target"][0]) for i in stepped)) if stepped else None
+        ),
+        "peak_dev_x_B": (
+            float(max(abs(i["x_B"] - i["target"][1]) for i in stepped)) if stepped else None
+        ),
         "cycle_wall_s": walls,
         "cell_wall_s": time.perf_counter() - t_cell,
         "gate": [i["gate"] for i in infos if "gate" in i],
