@@ -290,3 +290,98 @@ def test_spec_validation_rejects_nonsense():
         EndpointSpec(
             name="a", base_url="http://a/v1", model="smollm2", max_concurrency=0
         ).validate()
+
+
+# -- the sampling design of experiments ---------------------------------------------------
+def test_doe_dry_run_lists_225_runs_and_the_calls(capsys):
+    rc = main(
+        [
+            *("run", "doe", "--configs", "C2_v2", "--dry-run"),
+            *("--llm-base-url", "https://api.deepseek.com/v1"),
+            *("--llm-model", "deepseek-ai/deepseek-v4-flash"),
+        ]
+    )
+    assert rc == 0
+    out = capsys.readouterr().out
+    assert "225 cells in 225 groups (runs)" in out
+    assert "LLM calls: 2700 " in out and "to 8100" in out  # 225 runs x 12 cycles (x3 rounds)
+    assert "C2_v2~T=0.3_p=0.95_R=on1024__F=1_zF=0.5__hold__nominal__seed4" in out
+
+
+def test_a_family_without_reasoning_rejects_the_on_cells_before_the_sweep(tmp_path, capsys):
+    out = tmp_path / "o"
+    rc = main(["run", "doe", "--configs", "C2_v2", "--out", str(out)])  # the embedded model
+    assert rc == 2 and not out.exists()
+    err = capsys.readouterr().err
+    assert "ReasoningNotSupportedError" in err and "R=off" in err
+
+
+def test_reasoning_budgets_map_onto_the_families():
+    from supervisors.llm.families import FAMILIES, Sampling
+
+    ds = ChatClient(
+        base_url="http://x/v1",
+        model="deepseek-ai/deepseek-v4-flash",
+        sampling=Sampling(temperature=0.3, top_p=0.8, reasoning_budget=1024),
+    )
+    body = ds.request_body(MSGS, reasoning=False)
+    assert body["chat_template_kwargs"] == {"thinking": True, "reasoning_effort": "medium"}
+    assert (body["temperature"], body["top_p"]) == (0.3, 0.8)
+    assert (
+        FAMILIES["deepseek-v4"].reasoning_body(4096)["chat_template_kwargs"]["reasoning_effort"]
+        == "high"
+    )
+    assert FAMILIES["nemotron-120b"].reasoning_body(1024)["reasoning_budget"] == 1024
+    off = ChatClient(
+        base_url="http://x/v1",
+        model="deepseek-ai/deepseek-v4-flash",
+        sampling=Sampling(temperature=0.0, top_p=1.0),
+    )
+    assert off.request_body(MSGS, reasoning=True)["chat_template_kwargs"] == {"thinking": False}
+    from supervisors.llm import ReasoningNotSupportedError
+
+    with pytest.raises(ReasoningNotSupportedError, match="no reasoning switch"):
+        ChatClient(
+            base_url="http://x/v1",
+            model="smollm2",
+            sampling=Sampling(temperature=0.3, top_p=0.95, reasoning_budget=1024),
+        )
+
+
+def _doe_rec(setting, seed, iae, *, wall=1.0, tokens=50, status="done"):
+    return {
+        "config": f"C2_v2~{setting}",
+        "seed": seed,
+        "iae": iae,
+        "status": status,
+        "cycle_wall_s": [wall] * 12,
+        "llm_cycles": [{"completion_tokens": tokens}] * 12,
+    }
+
+
+def test_selection_rule_fallback_and_tie_break():
+    from benchmarks.doe import select_sampling
+
+    A, B, C = "T=0.3_p=0.95_R=off", "T=0.6_p=0.95_R=off", "T=1_p=0.95_R=off"
+    recs = [_doe_rec(A, s, 0.004 + 0.001 * s) for s in range(5)]  # passes
+    recs += [_doe_rec(B, s, 0.002 + 0.0001 * s, wall=70.0) for s in range(5)]  # too slow
+    recs += [_doe_rec(C, s, 0.001, tokens=2000) for s in range(5)]  # too verbose
+    sel = select_sampling(recs)
+    assert sel.chosen.sampling == A and not sel.fallback
+    assert [s.passes for s in sel.settings] == [True, False, False]
+    # nothing passes: the lowest mean IAE, with fallback recorded
+    bad = [_doe_rec(A, s, 0.5 + 0.01 * s) for s in range(5)]
+    bad += [_doe_rec(B, s, 0.3 + 0.01 * s) for s in range(5)]
+    sel = select_sampling(bad)
+    assert sel.fallback and sel.chosen.sampling == B
+    # a tie on mean IAE: the lower wall-clock P95 wins, then the id
+    tie = [_doe_rec(A, s, 0.001, wall=2.0) for s in range(5)]
+    tie += [_doe_rec(B, s, 0.001, wall=1.0) for s in range(5)]
+    tie += [_doe_rec(C, s, 0.001, wall=1.0) for s in range(5)]
+    sel = select_sampling(tie)
+    assert sel.chosen.sampling == B  # B and C tie on wall too: "…T=0.6…" < "…T=1…"
+    # a failed seed cannot pass; one seed has no CI and cannot pass
+    one = [_doe_rec(A, 0, 0.001)]
+    fail = [_doe_rec(B, s, 0.001, status="failed" if s == 0 else "done") for s in range(5)]
+    sel = select_sampling(one + fail)
+    assert sel.fallback and all(not s.passes for s in sel.settings)

@@ -17,7 +17,7 @@ from benchmarks.cli import main
 from benchmarks.report import write_report
 from benchmarks.work import RUN_FIELDS, experiment_view
 from openai_proxy import OpenAIProxy
-from supervisors.llm.endpoints import resolve_endpoints
+from supervisors.llm.endpoints import load_endpoints, resolve_endpoints
 from supervisors.llm.local import local_server
 
 SUITE = "custom:1/0.5:nominal"
@@ -55,6 +55,14 @@ def _experiment(rec: dict) -> dict:
         {k: v for k, v in c.items() if k not in ("latency_s", "wall_s")} for c in rec["llm_cycles"]
     ]
     return out
+
+
+def load_endpoints_text(text: str):
+    import tempfile
+
+    with tempfile.NamedTemporaryFile("w", suffix=".toml", delete=False) as fh:
+        fh.write(text)
+    return load_endpoints(fh.name)
 
 
 def _by_id(path):
@@ -287,3 +295,35 @@ def test_rate_limit_past_the_bound_fails_the_cell_and_retry_failed_reruns_only_i
         assert r["status"] == "done"
         if r["config"] == "C2_v2":
             assert _experiment(r) == _experiment(base[r["cell_id"]])
+
+
+def test_reduced_doe_runs_on_the_embedded_model_then_replays_and_selects(server, tmp_path):
+    """2 temperatures × 2 top_p × reasoning off × 2 seeds, for real (llama.cpp honours T and
+    top_p), recorded; replayed with no server; the selection rule picks from it."""
+    suite = "doe:T=0,0.6:p=0.95,1:R=off"
+    kw = {"configs": ["C2_v2"], "seeds": 2, "horizon_min": 10.0}
+    res = run_sweep(
+        suite, out=tmp_path / "doe", endpoint=_spec(server.base_url), record=tmp_path / "t", **kw
+    )
+    recs = Store(tmp_path / "doe").records()
+    assert len(recs) == 8 and res.failed_cells == 0
+    assert {r["model"]["sampling"] for r in recs} == {
+        "T=0_p=0.95_R=off",
+        "T=0_p=1_R=off",
+        "T=0.6_p=0.95_R=off",
+        "T=0.6_p=1_R=off",
+    }
+    assert all("T=" in r["cell_id"] and "_p=" in r["cell_id"] for r in recs)
+    again = run_sweep(suite, out=tmp_path / "re", replay=tmp_path / "t", **kw)
+    assert again.failed_cells == 0
+    replayed = _by_id(tmp_path / "re")
+    for r in recs:
+        assert experiment_view(replayed[r["cell_id"]]) == experiment_view(r)
+    rc = main(["doe-select", str(tmp_path / "doe"), "--name", "calibrated"])
+    assert rc == 0
+    sel = json.loads((tmp_path / "doe" / "doe_selection.json").read_text())
+    assert len(sel["settings"]) == 4 and sel["chosen"]["id"].startswith("C2_v2~T=")
+    entry = (tmp_path / "doe" / "pinned_endpoint.toml").read_text()
+    table = load_endpoints_text(entry)["calibrated"]
+    assert table.sampling().label == sel["chosen"]["sampling"]
+    print("doe selection:", sel["chosen"], "fallback:", sel["fallback"])

@@ -9,10 +9,22 @@ from dataclasses import dataclass
 
 from columna_gym.operating_points import GRID_F, GRID_ZF, NOMINAL_OP, grid_points
 from columna_gym.scenarios import AGENT_ARMS, BASELINE_ARMS
+from supervisors.llm.families import Sampling
 
 from .configs import Config, get_config
 
-__all__ = ["SUITES", "Cell", "Group", "UnknownSuiteError", "arms_for", "suite_groups"]
+__all__ = [
+    "DOE_SEEDS",
+    "SUITES",
+    "Cell",
+    "Group",
+    "UnknownSuiteError",
+    "arms_for",
+    "default_seeds",
+    "doe_grid",
+    "is_doe",
+    "suite_groups",
+]
 
 
 class UnknownSuiteError(ValueError):
@@ -71,6 +83,69 @@ SUITES: dict[str, tuple[list[tuple[float, float]], tuple[str, ...]]] = {
 }
 
 
+#: the paper's sampling design of experiments (SPEC §8.7): T × top_p × reasoning on the
+#: nominal baseline (an undisturbed hold at the nominal point), seeds 0–4: 45 × 5 = 225 runs
+DOE_T = (0.0, 0.3, 0.6, 0.8, 1.0)
+DOE_P = (0.8, 0.95, 1.0)
+DOE_R = ("off", "on1024", "on4096")
+DOE_SEEDS = 5
+DOE_SCENARIO = "hold"
+
+
+def doe_grid(spec: str = "doe") -> list[Sampling]:
+    """The settings of ``doe`` or of a reduced ``doe:T=0,0.6:p=0.95,1:R=off``."""
+    T, P, R = DOE_T, DOE_P, DOE_R
+    if spec != "doe":
+        parts = spec.split(":")
+        if parts[0] != "doe" or len(parts) < 2:
+            raise UnknownSuiteError(f"doe suite {spec!r}: use doe or doe:T=..:p=..:R=..")
+        try:
+            for part in parts[1:]:
+                key, vals = part.split("=", 1)
+                values = vals.split(",")
+                if key == "T":
+                    T = tuple(float(v) for v in values)
+                elif key == "p":
+                    P = tuple(float(v) for v in values)
+                elif key == "R":
+                    R = tuple(values)
+                else:
+                    raise ValueError(f"unknown factor {key!r}")
+        except ValueError as exc:
+            raise UnknownSuiteError(
+                f"doe suite {spec!r}: factors are T=.., p=.., R=off|on<budget> ({exc})"
+            ) from None
+    try:
+        return [Sampling.parse(f"T={t:g}_p={p:g}_R={r}") for t in T for p in P for r in R]
+    except ValueError as exc:
+        raise UnknownSuiteError(f"doe suite {spec!r}: {exc}") from None
+
+
+def is_doe(suite: str) -> bool:
+    return suite == "doe" or suite.startswith("doe:")
+
+
+def default_seeds(suite: str) -> int:
+    """Seeds a suite runs when none are asked for (the DoE's five, else one)."""
+    return DOE_SEEDS if is_doe(suite) else 1
+
+
+def _doe_groups(suite, configs, seeds, first_seed, horizon_min) -> list[Group]:
+    grid = doe_grid(suite)
+    out = []
+    for name in configs:
+        cfg = get_config(name)
+        names = [name]
+        if cfg.supervisor == "llm" and cfg.sampling is None:
+            base, at, ep = name.partition("@")
+            names = [f"{base}~{s.label}{at}{ep}" for s in grid]
+        for n in names:
+            c = get_config(n)
+            for seed in range(first_seed, first_seed + (seeds if c.stochastic else 1)):
+                out.append(Group(n, NOMINAL_OP, "nominal", seed, (DOE_SCENARIO,), horizon_min))
+    return out
+
+
 def custom_suite(spec: str) -> tuple[list[tuple[float, float]], tuple[str, ...]]:
     """``custom:OPS[:SUBMETRICS]``, e.g. ``custom:1.2/0.55,0.8/0.45:target_acquisition``."""
     parts = spec.split(":")
@@ -87,18 +162,27 @@ def custom_suite(spec: str) -> tuple[list[tuple[float, float]], tuple[str, ...]]
 
 
 def suite_groups(
-    suite: str, configs: list[str], seeds: int = 1, *, horizon_min: float | None = None
+    suite: str,
+    configs: list[str],
+    seeds: int = 1,
+    *,
+    horizon_min: float | None = None,
+    first_seed: int = 0,
 ) -> list[Group]:
     """All groups of a suite: configs × OPs × sub-metrics × seeds (deterministic configs run
-    seed 0 only). At the nominal point only the 'nominal' sub-metric applies, elsewhere only
-    target acquisition and disturbance rejection."""
+    one seed). At the nominal point only the 'nominal' sub-metric applies, elsewhere only
+    target acquisition and disturbance rejection. ``doe`` runs each LLM config under every
+    sampling setting of the design on the nominal baseline."""
+    if is_doe(suite):
+        return _doe_groups(suite, configs, seeds, first_seed, horizon_min)
     if suite.startswith("custom:"):
         ops, subs = custom_suite(suite)
     elif suite in SUITES:
         ops, subs = SUITES[suite]
     else:
         raise UnknownSuiteError(
-            f"unknown suite {suite!r}; valid: {', '.join(SUITES)} or custom:F/zF,...[:submetrics]"
+            f"unknown suite {suite!r}; valid: {', '.join(SUITES)}, doe[:T=..:p=..:R=..] or "
+            "custom:F/zF,...[:submetrics]"
         )
     out = []
     for name in configs:
@@ -108,6 +192,6 @@ def suite_groups(
             for sm in subs:
                 if (sm == "nominal") != nominal:
                     continue
-                for seed in range(seeds if cfg.stochastic else 1):
+                for seed in range(first_seed, first_seed + (seeds if cfg.stochastic else 1)):
                     out.append(Group(cfg.name, op, sm, seed, arms_for(cfg), horizon_min))
     return out

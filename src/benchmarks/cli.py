@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import sys
+from pathlib import Path
 
 __all__ = ["main"]
 
@@ -32,12 +33,17 @@ def _dry_run(a, configs, specs) -> int:
     from .runner import sweep_groups
 
     groups = sweep_groups(
-        a.suite, configs=configs, seeds=a.seeds, endpoints=specs, horizon_min=a.horizon_min
+        a.suite,
+        configs=configs,
+        seeds=a.seeds,
+        first_seed=a.first_seed,
+        endpoints=specs,
+        horizon_min=a.horizon_min,
     )
     for g in groups:
         for c in g.cells():
             print(c.id)
-    print(f"{sum(len(g.scenarios) for g in groups)} cells in {len(groups)} groups")
+    print(f"{sum(len(g.scenarios) for g in groups)} cells in {len(groups)} groups (runs)")
     if needs_llm(configs):
         lo, hi = _llm_calls(groups)
         print(f"LLM calls: {lo} (one Optimizer round per cycle) to {hi} (every cycle revised)")
@@ -89,6 +95,7 @@ def _run(a) -> int:
             a.suite,
             configs=configs,
             seeds=a.seeds,
+            first_seed=a.first_seed,
             out=a.out,
             executor=a.executor,
             workers=a.workers,
@@ -179,6 +186,45 @@ def _report(a) -> int:
     return 0
 
 
+def _doe_select(a) -> int:
+    from .doe import endpoint_entry, select_sampling, write_selection
+    from .store import Store
+
+    store = Store(a.dir)
+    sel = select_sampling(store.records())
+    print(
+        f"{'setting':<44} {'seeds':>5} {'mean IAE':>10} {'CI upper':>10} {'wall P95 s':>10} "
+        f"{'tok P95':>8}  passes"
+    )
+    for st in sel.settings:
+        up = "n/a" if st.ci_upper is None else f"{st.ci_upper:.3g}"
+        print(
+            f"{st.id:<44} {st.seeds:>5} {st.mean_iae:>10.3g} {up:>10} {st.wall_p95_s:>10.3g} "
+            f"{st.completion_tokens_p95:>8.0f}  {st.passes}"
+        )
+    how = "fallback: no setting passed, lowest mean IAE" if sel.fallback else "passes the rule"
+    print(f"chosen: {sel.chosen.id} ({how})")
+    print(f"selection: {write_selection(a.dir, sel)}")
+    endpoints = [e for run in store.runs() for e in run.get("endpoints", [])]
+    if endpoints:
+        entry = endpoint_entry(a.name, endpoints[-1], sel)
+        path = Path(a.write) if a.write else Path(a.dir) / "pinned_endpoint.toml"
+        path.write_text(entry)
+        print(f"endpoints-file entry [{a.name}]: {path}")
+    seeds = sel.chosen.seeds
+    print(
+        "confirm on the next seeds: columna-bench run "
+        f"doe:{_factors(sel.chosen.sampling)} --configs {sel.chosen.config} "
+        f"--first-seed {seeds} --seeds {seeds} --out {a.dir}-confirm (same endpoint flags)"
+    )
+    return 0
+
+
+def _factors(label: str) -> str:
+    """``T=0.3_p=0.95_R=off`` as the doe suite's factors ``T=0.3:p=0.95:R=off``."""
+    return label.replace("_", ":")
+
+
 def _parser() -> argparse.ArgumentParser:
     from .cells import SUITES
     from .configs import CONFIGS
@@ -192,7 +238,13 @@ def _parser() -> argparse.ArgumentParser:
         default="C0,C1",
         help=f"comma-separated: {', '.join(CONFIGS)}, NAME@endpoint, or import:module:Class",
     )
-    r.add_argument("--seeds", type=int, default=1, help="seeds of the stochastic configs")
+    r.add_argument(
+        "--seeds",
+        type=int,
+        default=None,
+        help="seeds of the stochastic configs (default: 1; the doe suite: 5)",
+    )
+    r.add_argument("--first-seed", type=int, default=0, help="seeds run from here (default 0)")
     r.add_argument("--executor", default="local", choices=["local", "ray"])
     r.add_argument("--address", default=None, help="Ray cluster address (ray start --head)")
     r.add_argument("--workers", type=int, default=None, help="worker processes / Ray actors")
@@ -238,6 +290,10 @@ def _parser() -> argparse.ArgumentParser:
     g.add_argument("--replay", help="rerun from recorded transcripts: zero requests")
     rep = sub.add_parser("report", help="statistics, tables and figures of a sweep directory")
     rep.add_argument("dir")
+    ds = sub.add_parser("doe-select", help="the sampling selection rule over a doe sweep")
+    ds.add_argument("dir")
+    ds.add_argument("--name", default="pinned", help="name of the endpoints-file entry")
+    ds.add_argument("--write", help="where to write the entry (default DIR/pinned_endpoint.toml)")
     pf = sub.add_parser("perf", help="speed ratios against same-process baselines")
     pf.add_argument("--llm", action="store_true", help="also the embedded model's cycle latency")
     pf.add_argument("--llm-slots", type=int, default=None, help="server processes when shared")
@@ -255,6 +311,8 @@ def main(argv: list[str] | None = None) -> int:
             return _run(a)
         if a.command == "report":
             return _report(a)
+        if a.command == "doe-select":
+            return _doe_select(a)
         from .perf import main as perf_main
 
         return perf_main(

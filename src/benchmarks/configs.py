@@ -17,6 +17,8 @@ import importlib
 from dataclasses import dataclass, field, replace
 from typing import Any
 
+from supervisors.llm.families import Sampling
+
 __all__ = [
     "CONFIGS",
     "Config",
@@ -49,6 +51,7 @@ class Config:
         same_backend_reference: the fixed spec over this config's own backend (the
             like-for-like reference; default by backend).
         ungated_twin: for a gated config, the same config without the gate.
+        sampling: a sampling setting overriding the family's pin (``NAME~T=…_p=…_R=…``).
     """
 
     name: str
@@ -64,6 +67,7 @@ class Config:
     role: str = "supervisor"
     same_backend_reference: str | None = None
     ungated_twin: str | None = None
+    sampling: Sampling | None = None
 
     @property
     def backend_label(self) -> str:
@@ -108,7 +112,8 @@ class Config:
 
             if llm is None:
                 raise RuntimeError(f"config {self.name} needs an LLM endpoint")
-            return LLMSupervisor(client=llm.client(self.endpoint, owner=owner), **self.llm)
+            client = llm.client(self.endpoint, owner=owner, sampling=self.sampling)
+            return LLMSupervisor(client=client, **self.llm)
         if self.supervisor == "rl":
             from supervisors.rl import RLSupervisor
 
@@ -239,18 +244,29 @@ CONFIGS: dict[str, Config] = {
 
 
 def get_config(name: str) -> Config:
-    """A configuration by name, ``NAME@endpoint`` for an LLM configuration on one named
-    endpoint of the sweep, or ``import:module:Class`` for any Supervisor over ``paper_agent``
-    (agent protocol)."""
+    """A configuration by name; ``NAME@endpoint`` for an LLM configuration on one named
+    endpoint of the sweep; ``NAME~T=0.3_p=0.95_R=off`` for one under a sampling setting; or
+    ``import:module:Class`` for any Supervisor over ``paper_agent`` (agent protocol)."""
     if name in CONFIGS:
         return CONFIGS[name]
     if "@" in name and not name.startswith("import:"):
-        base, endpoint = name.split("@", 1)
+        base, _, endpoint = name.rpartition("@")
         cfg = get_config(base)
         if cfg.supervisor != "llm" or not endpoint:
             raise UnknownConfigError(f"{name!r}: only LLM configurations take @endpoint")
         twin = cfg.ungated_twin and f"{cfg.ungated_twin}@{endpoint}"
         return replace(cfg, name=name, endpoint=endpoint, ungated_twin=twin)
+    if "~" in name and not name.startswith("import:"):
+        base, _, label = name.partition("~")
+        cfg = get_config(base)
+        if cfg.supervisor != "llm":
+            raise UnknownConfigError(f"{name!r}: only LLM configurations take ~sampling")
+        try:
+            sampling = Sampling.parse(label)
+        except ValueError as exc:
+            raise UnknownConfigError(str(exc)) from None
+        twin = cfg.ungated_twin and f"{cfg.ungated_twin}~{label}"
+        return replace(cfg, name=name, sampling=sampling, ungated_twin=twin, stochastic=True)
     if name.startswith("import:") and name.count(":") == 2:
         return Config(name=name, backend="mpc", supervisor=name, protocol="agent", stochastic=True)
     raise UnknownConfigError(

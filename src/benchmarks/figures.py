@@ -23,7 +23,8 @@ def _save(fig, out: Path, name: str) -> Path:
     """Lay out, write ``out/name`` at 100 dpi, free the figure."""
     import matplotlib.pyplot as plt
 
-    fig.tight_layout()
+    if fig.get_layout_engine() is None:  # grids lay themselves out (constrained)
+        fig.tight_layout()
     path = out / name
     fig.savefig(path, dpi=100)
     plt.close(fig)
@@ -79,7 +80,7 @@ def per_scenario_iae(summary: dict, records: list[dict], out: Path) -> Path | No
     ax2.set_xticklabels(configs, rotation=60, fontsize=7, ha="right")
     ax2.set_yscale("log")
     ax2.set_ylabel("cycle wall clock P95 (s)")
-    ax2.set_title("Supervisory cycle cost (Observer → end of plant step)", fontsize=8)
+    ax2.set_title("Supervisory cycle cost\n(Observer → end of plant step)", fontsize=8)
     return _save(fig, out, "per_scenario_iae.png")
 
 
@@ -148,10 +149,7 @@ def regime_map(records: list[dict], out: Path) -> Path | None:
             )
     fig.colorbar(im, ax=axes, shrink=0.6, label="log10 P95 IAE (mole fraction·min)")
     fig.suptitle("Regime map: per-OP P95 over arms (∞ on white: an arm failed)", fontsize=10)
-    path = out / "regime_map.png"
-    fig.savefig(path, dpi=100)
-    plt.close(fig)
-    return path
+    return _save(fig, out, "regime_map.png")
 
 
 def peak_deviation(records: list[dict], out: Path) -> Path | None:
@@ -211,7 +209,13 @@ def gate_timeline(records: list[dict], out: Path) -> Path | None:
                 d["t_min"], i, c=colors[d["verdict"]], s=30, marker="x" if d["fast_fail"] else "o"
             )
     ax.set_yticks(
-        range(len(rows)), [r["cell_id"].split("__seed")[0][-48:] for r in rows], fontsize=6
+        range(len(rows)),
+        [
+            f"{r['config']} | F={r['F']:g} zF={r['zF']:g} | "
+            f"{ARM_LABEL.get(r['scenario'], r['scenario'])} | {r['submetric'][:12]} | s{r['seed']}"
+            for r in rows
+        ],
+        fontsize=7,
     )
     ax.set_xlabel("t (min)")
     for v, c in colors.items():
@@ -279,10 +283,18 @@ def tray_heatmap(store, records: list[dict], out: Path) -> Path | None:
         return None
     plt = _plt()
     lim = max(np.abs(p - p[0]).max() for _, p in profiles) or 1e-6
+    ncol = min(3, len(profiles))
+    nrow = math.ceil(len(profiles) / ncol)
     fig, axes = plt.subplots(
-        1, len(profiles), figsize=(2.6 * len(profiles) + 1, 3.6), squeeze=False
+        nrow,
+        ncol,
+        figsize=(3.4 * ncol + 1.2, 3.0 * nrow + 0.6),
+        squeeze=False,
+        layout="constrained",
     )
-    for ax, (cfg, prof) in zip(axes[0], profiles, strict=True):
+    for ax in axes.flat[len(profiles) :]:
+        ax.set_visible(False)
+    for ax, (cfg, prof) in zip(axes.flat, profiles, strict=False):
         im = ax.imshow(
             (prof - prof[0]).T,
             origin="lower",
@@ -294,8 +306,9 @@ def tray_heatmap(store, records: list[dict], out: Path) -> Path | None:
         )
         ax.set_title(cfg, fontsize=8)
         ax.set_xlabel("t (min)")
-    axes[0, 0].set_ylabel("stage (0 = reboiler, 40 = condenser)")
-    fig.colorbar(im, ax=axes[0, -1], label="Δ light mole fraction since t = 5 min")
+    for row in axes:
+        row[0].set_ylabel("stage (0 = reboiler,\n40 = condenser)")
+    fig.colorbar(im, ax=axes, shrink=0.7, label="Δ light mole fraction since t = 5 min")
     fig.suptitle(
         f"Tray compositions, nominal point, {ARM_LABEL[arm]}: change over the episode", fontsize=9
     )

@@ -50,7 +50,7 @@ class LLMRuntime:
             )
         return self.endpoints[name]
 
-    def client(self, endpoint_name: str | None, *, owner: str):
+    def client(self, endpoint_name: str | None, *, owner: str, sampling=None):
         """A fresh client for one cell; the group's cassette when recording or replaying."""
         from supervisors.llm import ChatClient
 
@@ -61,6 +61,7 @@ class LLMRuntime:
             retry=self.retry,
             limiter=self.limiters.get(spec.name),
             owner=owner,
+            sampling=sampling or spec.sampling(),
         )
 
     def cassette(self, owner: str):
@@ -89,6 +90,31 @@ class LLMRuntime:
 
     def manifest(self) -> list[dict]:
         return [s.manifest() for s in self.endpoints.values()]
+
+
+def check_sampling(groups, specs: list[EndpointSpec] | None) -> None:
+    """Before any cell runs: a reasoning-on sampling setting needs a family with a
+    reasoning switch on every endpoint it runs on (``specs`` ``None``: the embedded model)."""
+    from supervisors.llm.families import family_for
+    from supervisors.llm.local import LOCAL_MODEL
+
+    from .configs import get_config
+
+    by_name = {s.name: s for s in specs} if specs else {}
+    default = specs[0] if specs else EndpointSpec(name="smollm2", base_url="", model=LOCAL_MODEL)
+    for g in groups:
+        cfg = get_config(g.config)
+        if cfg.sampling is None or cfg.sampling.reasoning_budget is None:
+            continue
+        spec = by_name.get(cfg.endpoint, default)
+        fam = family_for(spec.model, spec.family)
+        if not fam.has_reasoning_switch:
+            from supervisors.llm.errors import ReasoningNotSupportedError
+
+            raise ReasoningNotSupportedError(
+                f"{g.config}: the {fam.name!r} family of endpoint {spec.name!r} has no "
+                "reasoning switch; run the DoE with R=off only (e.g. doe:R=off)"
+            )
 
 
 def needs_llm(configs: list[str]) -> bool:

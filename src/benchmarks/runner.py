@@ -13,9 +13,9 @@ from types import SimpleNamespace
 from supervisors.llm.client import RetryPolicy
 from supervisors.llm.endpoints import EndpointSpec
 
-from .cells import Group, suite_groups
+from .cells import Group, default_seeds, suite_groups
 from .configs import get_config
-from .llm import expand_configs, llm_runtime
+from .llm import check_sampling, expand_configs, llm_runtime
 from .store import Store
 from .work import RETRYABLE, failed_record, run_group
 
@@ -87,13 +87,19 @@ def sweep_groups(
     suite: str,
     *,
     configs: list[str],
-    seeds: int = 1,
+    seeds: int | None = None,
+    first_seed: int = 0,
     endpoints: list[EndpointSpec] | None = None,
     horizon_min: float | None = None,
 ) -> list[Group]:
     """The groups a sweep runs (LLM configs once per endpoint when several are given)."""
     names = [e.name for e in endpoints] if endpoints else []
-    return suite_groups(suite, expand_configs(configs, names), seeds, horizon_min=horizon_min)
+    seeds = default_seeds(suite) if seeds is None else seeds
+    groups = suite_groups(
+        suite, expand_configs(configs, names), seeds, horizon_min=horizon_min, first_seed=first_seed
+    )
+    check_sampling(groups, endpoints)
+    return groups
 
 
 def check_supervisors(configs: list[str]) -> None:
@@ -117,7 +123,8 @@ def run_sweep(
     suite: str,
     *,
     configs: list[str],
-    seeds: int = 1,
+    seeds: int | None = None,
+    first_seed: int = 0,
     out: str | Path,
     executor: str = "local",
     workers: int | None = None,
@@ -138,14 +145,21 @@ def run_sweep(
     ``endpoint``: one spec, several (then each LLM config runs once per endpoint as
     ``config@name``), or ``None`` for the embedded default. ``record`` writes every LLM
     group's transcript to that directory; ``replay`` reruns from one with no request.
-    ``timeout_s`` limits each group from when a worker starts it.
+    ``timeout_s`` limits each group from when a worker starts it. ``seeds`` (default: the
+    suite's, five for ``doe``) run from ``first_seed`` (a DoE confirmation: 5).
     """
     if executor not in ("local", "ray"):
         raise ValueError(f"unknown executor {executor!r}; valid: local, ray")
     specs = _as_specs(endpoint)
     if replay is not None:
         specs = None  # the recorded endpoints, read by llm_runtime
+    seeds = default_seeds(suite) if seeds is None else seeds
     check_supervisors(configs)
+    if replay is None:
+        check_sampling(
+            suite_groups(suite, expand_configs(configs, [s.name for s in specs or ()]), seeds),
+            specs,
+        )
     if embedded_slots is None:  # one embedded server process per concurrent worker
         cores = os.cpu_count() or 1
         embedded_slots = min(workers or cores, cores)
@@ -162,10 +176,14 @@ def run_sweep(
     ) as llm:
         names = list(llm.endpoints) if llm is not None else []
         expanded = expand_configs(configs, names)
-        groups = suite_groups(suite, expanded, seeds, horizon_min=horizon_min)
+        groups = suite_groups(
+            suite, expanded, seeds, horizon_min=horizon_min, first_seed=first_seed
+        )
         sweep = {"suite": suite, "configs": expanded, "seeds": seeds}
         if horizon_min is not None:
             sweep["horizon_min"] = horizon_min
+        if first_seed:
+            sweep["first_seed"] = first_seed
         store = Store.open(out, sweep=sweep)
         done = store.done_ids()
         if retry_failed:  # a second pass restricted to infrastructure failures

@@ -492,12 +492,21 @@ def summarize(records, *, B: int = BOOTSTRAP_B) -> dict:
         cc = None
         if cfg.ungated_twin and cfg.ungated_twin in configs and nom_ref in configs:
             cc = out["bucket_c"][c] = bucket_c(records, c, cfg.ungated_twin, nom_ref, B=B)
+        mine = [r for r in records if r["config"] == c]
+        all_failed = bool(mine) and all(r["status"] != "done" for r in mine)
         for kind in ("paper", "same backend"):
             rs = {r["submetric"]: r for r in ratios.get(c, []) if r["kind"] == kind and "band" in r}
-            if rs or (kind == "paper" and a):
-                out["outcome"].setdefault(c, {})[kind] = outcome_class(
+            if not (rs or (kind == "paper" and a)):
+                continue
+            if all_failed:
+                verdict = "n/a (every cell failed)"
+            elif not rs and a and all(n == ONE_SEED for n in a["notes"].values()):
+                verdict = "n/a (no CI: 1 seed)"  # Bucket A needs a CI, and it is all we have
+            else:
+                verdict = outcome_class(
                     rs, a if kind == "paper" else None, cc if kind == "paper" else None
                 )
+            out["outcome"].setdefault(c, {})[kind] = verdict
     out["cohens_d"] = _pairwise_d(records, cfgs)
     return out
 

@@ -19,9 +19,10 @@ from .errors import (
     MissingAPIKeyError,
     MissingBackendConfigError,
     MissingUsageError,
+    ReasoningNotSupportedError,
     UnknownReasoningProtocolError,
 )
-from .families import FAMILIES, ModelFamily, family_for
+from .families import FAMILIES, ModelFamily, Sampling, family_for
 from .prompts import PROMPTS, PromptVersion, get_prompt
 
 __all__ = [
@@ -51,6 +52,8 @@ __all__ = [
     "ModelFamily",
     "PromptVersion",
     "Proposal",
+    "ReasoningNotSupportedError",
+    "Sampling",
     "UnknownReasoningProtocolError",
     "Verdict",
     "family_for",

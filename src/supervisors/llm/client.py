@@ -28,7 +28,7 @@ from .errors import (
     MissingBackendConfigError,
     MissingUsageError,
 )
-from .families import ModelFamily, family_for
+from .families import ModelFamily, Sampling, family_for
 from .limits import EndpointLimiter, slot
 
 __all__ = [
@@ -130,6 +130,7 @@ class ChatClient:
         limiter: the endpoint's shared limiter; each attempt holds one slot.
         replicas: further base URLs of the same model; slot i uses ``urls[i % n]``.
         owner: who holds the limiter's slots (the sweep's group id).
+        sampling: a :class:`~supervisors.llm.families.Sampling` overriding the family's pin.
 
     Counters for the run's records: ``requests`` (attempts sent), ``retries``,
     ``retry_wait_s`` (backoff and Retry-After sleeps), ``queue_wait_s`` (waiting for a slot).
@@ -153,6 +154,7 @@ class ChatClient:
         limiter: EndpointLimiter | None = None,
         replicas: tuple[str, ...] = (),
         owner: str = "",
+        sampling: Sampling | None = None,
     ) -> None:
         base_url = base_url or os.environ.get(ENV_BASE_URL)
         model = model or os.environ.get(ENV_MODEL)
@@ -183,6 +185,9 @@ class ChatClient:
         self.limiter = limiter
         self.urls = (self.base_url, *(u.rstrip("/") for u in replicas))
         self.owner = owner
+        self.sampling = sampling
+        if sampling is not None and sampling.reasoning_budget is not None:
+            self.family.reasoning_body(sampling.reasoning_budget)  # no switch: fail now
         self.spec = None  # the EndpointSpec when built by from_spec
         self.requests = self.retries = 0
         self.retry_wait_s = self.queue_wait_s = 0.0
@@ -219,7 +224,9 @@ class ChatClient:
     # -- request ---------------------------------------------------------------------------
     def request_body(self, messages: list[dict], *, reasoning: bool) -> dict:
         """The JSON body for ``messages`` (pinned sampling, protocol fields, routing)."""
-        fam = self.family
+        fam, smp = self.family, self.sampling
+        if smp is not None:  # the setting decides reasoning in every round
+            reasoning = smp.reasoning_budget is not None
         msgs = [dict(m) for m in messages]
         prefix = fam.system_prefix(reasoning=reasoning)
         if prefix and msgs and msgs[0]["role"] == "system":
@@ -227,8 +234,8 @@ class ChatClient:
         body: dict[str, Any] = {
             "model": self.model,
             "messages": msgs,
-            "temperature": fam.temperature,
-            "top_p": fam.top_p,
+            "temperature": fam.temperature if smp is None else smp.temperature,
+            "top_p": fam.top_p if smp is None else smp.top_p,
             "max_tokens": fam.max_tokens[1 if reasoning else 0],
         }
         if self.seed is not None:
@@ -237,19 +244,23 @@ class ChatClient:
             body["response_format"] = {"type": "json_object", "schema": proposal_schema(fam)}
         if self.provider is not None:
             body["provider"] = {**self.provider, "allow_fallbacks": False}
-        body.update(fam.extra_body(reasoning=reasoning))
+        if smp is not None and smp.reasoning_budget is not None:
+            body.update(fam.reasoning_body(smp.reasoning_budget))
+        else:
+            body.update(fam.extra_body(reasoning=reasoning))
         return body
 
     def manifest(self) -> dict:
         """What a run records about its model (never the key)."""
-        f = self.family
+        f, smp = self.family, self.sampling
         return {
             "base_url": self.base_url,
             "model": self.model,
             "family": f.name,
             "protocol": f.protocol,
-            "temperature": f.temperature,
-            "top_p": f.top_p,
+            "temperature": f.temperature if smp is None else smp.temperature,
+            "top_p": f.top_p if smp is None else smp.top_p,
+            "sampling": None if smp is None else smp.label,
             "max_tokens": list(f.max_tokens),
             "seed": self.seed,
             "provider": self.provider,

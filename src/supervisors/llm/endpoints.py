@@ -55,6 +55,9 @@ _FILE_KEYS = (
     "requests_per_min",
     "price_prompt_per_1m",
     "price_completion_per_1m",
+    "temperature",
+    "top_p",
+    "reasoning_budget",
 )
 
 
@@ -71,6 +74,8 @@ class EndpointSpec:
         max_concurrency: requests in flight to this endpoint across the whole sweep.
         requests_per_min: optional rate, shared by the whole sweep.
         price_prompt_per_1m, price_completion_per_1m: USD per 1M tokens, for the report.
+        temperature, top_p, reasoning_budget: a pinned sampling setting (e.g. written by
+            ``columna-bench doe-select``) that overrides the family's pin; both or neither.
         replicas: further base URLs serving the same model (the embedded server's slots);
             a request holding slot i goes to ``urls[i % len(urls)]``.
         embedded: started by this package (the embedded default).
@@ -85,6 +90,9 @@ class EndpointSpec:
     requests_per_min: float | None = None
     price_prompt_per_1m: float | None = None
     price_completion_per_1m: float | None = None
+    temperature: float | None = None
+    top_p: float | None = None
+    reasoning_budget: int | None = None
     replicas: tuple[str, ...] = field(default=())
     embedded: bool = False
 
@@ -105,11 +113,17 @@ class EndpointSpec:
         if not self.model:
             raise EndpointConfigError(f"endpoint {self.name!r}: no model id")
         try:
-            family_for(self.model, self.family)
+            fam = family_for(self.model, self.family)
         except UnknownReasoningProtocolError as exc:
             raise UnknownReasoningProtocolError(
                 f"endpoint {self.name!r}: {exc}; on the command line: --llm-family generic"
             ) from None
+        try:
+            smp = self.sampling()
+        except ValueError as exc:
+            raise EndpointConfigError(f"endpoint {self.name!r}: {exc}") from None
+        if smp is not None and smp.reasoning_budget is not None:
+            fam.reasoning_body(smp.reasoning_budget)  # no reasoning switch: a named error
         if self.max_concurrency < 1:
             raise EndpointConfigError(
                 f"endpoint {self.name!r}: max_concurrency must be ≥ 1, got {self.max_concurrency}"
@@ -123,6 +137,18 @@ class EndpointSpec:
                 f"endpoint {self.name!r}: the key variable ${self.api_key_env} is named but unset"
             )
         return self
+
+    def sampling(self):
+        """The pinned :class:`~supervisors.llm.families.Sampling`, or ``None``."""
+        if self.temperature is None and self.top_p is None:
+            return None
+        from .families import Sampling
+
+        return Sampling(
+            temperature=float(self.temperature if self.temperature is not None else 1.0),
+            top_p=float(self.top_p if self.top_p is not None else 0.95),
+            reasoning_budget=self.reasoning_budget,
+        )
 
     def api_key(self) -> str:
         """The key, read from the environment where the request is made ("" for none)."""

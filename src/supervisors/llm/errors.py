@@ -21,6 +21,7 @@ __all__ = [
     "MissingAPIKeyError",
     "MissingBackendConfigError",
     "MissingUsageError",
+    "ReasoningNotSupportedError",
     "UnknownEndpointError",
     "UnknownReasoningProtocolError",
 ]
@@ -99,6 +100,10 @@ class UnknownEndpointError(EndpointConfigError):
 
 class UnknownReasoningProtocolError(LLMError):
     """The model id matches no known family; pass ``family=`` explicitly."""
+
+
+class ReasoningNotSupportedError(LLMError):
+    """A reasoning-on setting was asked of a family without a reasoning switch."""
 
 
 class CriticLoopLimitError(LLMError):

@@ -9,9 +9,53 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import Literal
 
-from .errors import UnknownReasoningProtocolError
+from .errors import ReasoningNotSupportedError, UnknownReasoningProtocolError
 
-__all__ = ["FAMILIES", "ModelFamily", "family_for"]
+__all__ = ["FAMILIES", "ModelFamily", "Sampling", "family_for"]
+
+
+@dataclass(frozen=True, kw_only=True)
+class Sampling:
+    """A sampling setting that overrides a family's pin (the DoE's factors, SPEC §8.7).
+
+    Attributes:
+        temperature, top_p: sent as given.
+        reasoning_budget: ``None`` = reasoning off in every round; N = reasoning on in every
+            round with a budget of N tokens, mapped onto the family's protocol.
+    """
+
+    temperature: float
+    top_p: float
+    reasoning_budget: int | None = None
+
+    def __post_init__(self) -> None:
+        if not 0.0 <= self.temperature <= 2.0:
+            raise ValueError(f"temperature must be in [0, 2], got {self.temperature}")
+        if not 0.0 < self.top_p <= 1.0:
+            raise ValueError(f"top_p must be in (0, 1], got {self.top_p}")
+        if self.reasoning_budget is not None and self.reasoning_budget < 1:
+            raise ValueError(f"reasoning budget must be ≥ 1, got {self.reasoning_budget}")
+
+    @property
+    def label(self) -> str:
+        """``T=0.3_p=0.95_R=off`` / ``R=on1024`` (the reference's cell-id factors)."""
+        r = "off" if self.reasoning_budget is None else f"on{self.reasoning_budget}"
+        return f"T={self.temperature:g}_p={self.top_p:g}_R={r}"
+
+    @classmethod
+    def parse(cls, label: str) -> Sampling:
+        try:
+            parts = dict(kv.split("=", 1) for kv in label.split("_"))
+            r = parts["R"]
+            budget = None if r == "off" else int(r.removeprefix("on"))
+            return cls(
+                temperature=float(parts["T"]), top_p=float(parts["p"]), reasoning_budget=budget
+            )
+        except (KeyError, ValueError) as exc:
+            raise ValueError(
+                f"sampling {label!r}: use T=<t>_p=<p>_R=off|on<budget>, e.g. T=0.3_p=0.95_R=off"
+                f" ({exc})"
+            ) from None
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -52,6 +96,25 @@ class ModelFamily:
             )
             return {"chat_template_kwargs": kw}
         return {}
+
+    @property
+    def has_reasoning_switch(self) -> bool:
+        return self.protocol != "none"
+
+    def reasoning_body(self, budget: int) -> dict:
+        """Protocol fields for reasoning on with a budget of ``budget`` tokens (DeepSeek has
+        efforts, not budgets: ≤ 1024 → "medium", more → "high")."""
+        if not self.has_reasoning_switch:
+            raise ReasoningNotSupportedError(
+                f"family {self.name!r} has no reasoning switch: a reasoning-on sampling "
+                "setting cannot run on it (keep R=off)"
+            )
+        if self.protocol == "nemotron":
+            return {"chat_template_kwargs": {"enable_thinking": True}, "reasoning_budget": budget}
+        if self.protocol == "deepseek":
+            effort = "medium" if budget <= 1024 else "high"
+            return {"chat_template_kwargs": {"thinking": True, "reasoning_effort": effort}}
+        return {}  # marker: reasoning is on when the "/no_think" prefix is absent
 
     def system_prefix(self, *, reasoning: bool) -> str:
         return "/no_think " if (self.protocol == "marker" and not reasoning) else ""
