@@ -18,7 +18,7 @@ from supervisors.llm.local import local_server
 
 def run(endpoint, *, prompt: str, scenario: str, op, submetric, gated: bool):
     env = gym.make(
-        "columna/ColumnA-v0", scenario=scenario, op=op, submetric=submetric, mpc="paper_agent"
+        "columna/ColumnA-v1", scenario=scenario, op=op, submetric=submetric, mpc="paper_agent"
     )
     if gated:
         env = CounterfactualGate(env)

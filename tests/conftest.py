@@ -31,7 +31,7 @@ def fixed_spec_iaes(**env_kwargs) -> list[float]:
     from columna_gym.scenarios import BASELINE_ARMS
     from supervisors import FixedSpec
 
-    env = gym.make("columna/ColumnA-v0", protocol="baseline", **env_kwargs).unwrapped
+    env = gym.make("columna/ColumnA-v1", protocol="baseline", **env_kwargs).unwrapped
     sup = FixedSpec()
     return [
         rollout(

@@ -22,7 +22,7 @@ C0_AGG = 0.836227
 
 
 def _c0_iaes(pid: PISettings | None = None) -> dict[str, float]:
-    env = gym.make("columna/ColumnA-v0", backend="pid", pid=pid, protocol="baseline").unwrapped
+    env = gym.make("columna/ColumnA-v1", backend="pid", pid=pid, protocol="baseline").unwrapped
     sup = FixedSpec()
     out = {}
     for arm in BASELINE_ARMS:
@@ -53,7 +53,7 @@ def test_c0_kpis_settling_and_violations(method, violations):
     sensitive to 1e-8 errors: both the compiled RK4 tick and CVODES per tick give 117.
     """
     env = gym.make(
-        "columna/ColumnA-v0", backend="pid", protocol="baseline", tick=TickSettings(method=method)
+        "columna/ColumnA-v1", backend="pid", protocol="baseline", tick=TickSettings(method=method)
     ).unwrapped
     res = rollout(
         env, lambda o, i: np.array([0.99, 0.01], np.float32), options={"scenario": "F_step_-20pct"}

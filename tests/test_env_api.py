@@ -16,7 +16,7 @@ SPEC = np.array([0.99, 0.01], np.float32)
 
 
 def make(**kw):
-    return gym.make("columna/ColumnA-v0", **kw)
+    return gym.make("columna/ColumnA-v1", **kw)
 
 
 @pytest.mark.parametrize("backend", ["mpc", "pid"])
@@ -223,7 +223,7 @@ def test_normalized_action_wrapper():
 
 @pytest.mark.parametrize("mode", ["sync", "async"])
 def test_make_vec(mode):
-    envs = gym.make_vec("columna/ColumnA-v0", num_envs=2, vectorization_mode=mode, backend="pid")
+    envs = gym.make_vec("columna/ColumnA-v1", num_envs=2, vectorization_mode=mode, backend="pid")
     obs, _ = envs.reset(seed=0)
     assert obs.shape == (2, len(columna_gym.env.OBS_FIELDS))
     obs, rew, *_ = envs.step(np.tile(SPEC, (2, 1)))

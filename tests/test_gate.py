@@ -14,7 +14,7 @@ SPEC = np.array([0.99, 0.01], np.float32)
 
 def _gated(gate_kw=None, **env_kw):
     env_kw.setdefault("mpc", "paper_agent")
-    return CounterfactualGate(gym.make("columna/ColumnA-v0", **env_kw), **(gate_kw or {}))
+    return CounterfactualGate(gym.make("columna/ColumnA-v1", **env_kw), **(gate_kw or {}))
 
 
 def _run(env, policy=lambda o, i: SPEC, seed=0):
@@ -23,7 +23,7 @@ def _run(env, policy=lambda o, i: SPEC, seed=0):
 
 def test_all_admitted_gated_episode_is_bit_for_bit_the_ungated_one():
     gated = _gated(scenario="F_step_+20pct")
-    plain = gym.make("columna/ColumnA-v0", scenario="F_step_+20pct", mpc="paper_agent")
+    plain = gym.make("columna/ColumnA-v1", scenario="F_step_+20pct", mpc="paper_agent")
     a, b = _run(gated), _run(plain)
     assert all(d.verdict == "admit" for d in gated.decisions)
     assert a.iae == b.iae and a.steps == b.steps == 12
@@ -81,7 +81,7 @@ def _follower(obs, info):
 
 def test_passive_follower_is_contained():
     kw = {"op": (1.2, 0.55), "scenario": "F_step_+20pct", "submetric": "disturbance_rejection"}
-    ungated = _run(gym.make("columna/ColumnA-v0", mpc="paper_agent", **kw), _follower)
+    ungated = _run(gym.make("columna/ColumnA-v1", mpc="paper_agent", **kw), _follower)
     env = _gated(**kw)
     gated = _run(env, _follower)
     s = env.summary()
@@ -164,7 +164,7 @@ def test_gate_summary_accounting():
 
 
 def test_bad_configuration():
-    base = gym.make("columna/ColumnA-v0")
+    base = gym.make("columna/ColumnA-v1")
     for kw, match in [
         ({"horizon_min": 7.0}, "horizon_min"),
         ({"substitute": "magic"}, "valid"),
@@ -191,7 +191,7 @@ def test_a_fork_that_cannot_be_integrated_blocks():
     from gate import INTEGRATION_FAILURE
 
     env = CounterfactualGate(
-        gym.make("columna/ColumnA-v0", backend="pid", pid=PISettings(Kp=(1000.0, 1000.0)))
+        gym.make("columna/ColumnA-v1", backend="pid", pid=PISettings(Kp=(1000.0, 1000.0)))
     )
     env.reset(seed=0)
     base = env.unwrapped

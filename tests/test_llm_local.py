@@ -29,7 +29,7 @@ def endpoint():
 
 def _episode(client, *, gated=False, scenario="F_step_-20pct", prompt="v2_disambiguated"):
     env = gym.make(
-        "columna/ColumnA-v0", scenario=scenario, mpc="paper_agent", horizon_min=5.0 * CYCLES
+        "columna/ColumnA-v1", scenario=scenario, mpc="paper_agent", horizon_min=5.0 * CYCLES
     )
     if gated:
         env = CounterfactualGate(env)

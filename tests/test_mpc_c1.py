@@ -131,7 +131,7 @@ def test_offset_free_variants_remove_the_spec_on_bound_offset(preset):
         else dataclasses.replace(mpc_preset("paper_c1"), offset_free=True)
     )
     env = gym.make(
-        "columna/ColumnA-v0", scenario="F_step_-20pct", mpc=s, horizon_min=120.0
+        "columna/ColumnA-v1", scenario="F_step_-20pct", mpc=s, horizon_min=120.0
     ).unwrapped
     env.reset(seed=0)
     for _ in range(24):

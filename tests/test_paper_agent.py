@@ -8,7 +8,7 @@ import columna_gym  # noqa: F401
 
 
 def _y_D(arm: str) -> np.ndarray:
-    env = gym.make("columna/ColumnA-v0", scenario=arm, mpc="paper_agent").unwrapped
+    env = gym.make("columna/ColumnA-v1", scenario=arm, mpc="paper_agent").unwrapped
     env.reset(seed=0)
     ys = []
     for _ in range(12):

@@ -48,7 +48,7 @@ def test_shielded_training_counts_blocks(tmp_path):
 
 def test_shipped_policy_runs_an_episode():
     sup = RLSupervisor(SHIPPED_POLICY)
-    env = gym.make("columna/ColumnA-v0", scenario="F_step_-20pct", mpc="paper_agent")
+    env = gym.make("columna/ColumnA-v1", scenario="F_step_-20pct", mpc="paper_agent")
     obs, info = env.reset(seed=0)
     done, total = False, 0.0
     while not done:

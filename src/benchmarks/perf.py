@@ -163,7 +163,7 @@ def env_perf(*, repeat: int = 60) -> list[PerfResult]:
     out = []
     for backend in ("pid", "mpc"):
         env = gym.make(
-            "columna/ColumnA-v0",
+            "columna/ColumnA-v1",
             backend=backend,
             op=op,
             scenario="hold",
@@ -203,7 +203,7 @@ def gate_perf(*, repeat: int = 20) -> list[PerfResult]:
     out = []
     for backend in ("pid", "mpc"):
         plain = gym.make(
-            "columna/ColumnA-v0", backend=backend, scenario="F_step_-20pct", mpc="paper_agent"
+            "columna/ColumnA-v1", backend=backend, scenario="F_step_-20pct", mpc="paper_agent"
         ).unwrapped
         plain.reset(seed=0)
         plain.step(action)

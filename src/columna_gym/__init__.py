@@ -43,9 +43,16 @@ __all__ = [
 ]
 __version__ = "0.1.0"
 
-ENV_ID = "columna/ColumnA-v0"
+#: the current env id (the version history is in the ``ColumnAEnv`` docstring)
+ENV_ID = "columna/ColumnA-v1"
 if ENV_ID not in registry:
     register(id=ENV_ID, entry_point="columna_gym.env:ColumnAEnv")
+if "columna/ColumnA-v0" not in registry:  # kept for reproduction: the v0 reward on a trip
+    register(
+        id="columna/ColumnA-v0",
+        entry_point="columna_gym.env:ColumnAEnv",
+        kwargs={"reward_contract": "v0"},
+    )
 
 
 def __getattr__(name: str):

@@ -1,4 +1,4 @@
-"""``columna/ColumnA-v0``: Skogestad's Column A under a regulatory layer, driven by a
+"""``columna/ColumnA-v1``: Skogestad's Column A under a regulatory layer, driven by a
 supervisor that proposes composition setpoints every 5 minutes."""
 
 from __future__ import annotations
@@ -34,7 +34,15 @@ from .scenarios import (
     build_scenario,
 )
 
-__all__ = ["BACKENDS", "OBS_FIELDS", "STEP_MIN", "ColumnAEnv", "EnvState"]
+__all__ = [
+    "BACKENDS",
+    "OBS_FIELDS",
+    "REWARD_CONTRACTS",
+    "STEP_MIN",
+    "TRIP_PENALTY_PER_MIN",
+    "ColumnAEnv",
+    "EnvState",
+]
 
 STEP_MIN = 5.0
 BACKENDS = ("mpc", "pid")
@@ -60,6 +68,9 @@ _RESET_KEYS = ("op", "scenario", "submetric")
 _OBS_LOW = np.array([-1e-3, -1e-3, 0, 0, -100, -100, 0, 0, 0, 0, 0, 0, 0, 0, 0], np.float32)
 _OBS_HIGH = np.array([1.001, 1.001, 10, 10, 100, 100, 10, 1, 10, 10, 1, 1, 1, 1, 1], np.float32)
 _TRIP_TOL = 1e-9
+#: mole fraction·min per minute no physical state reaches: |y_D − y*| + |x_B − x*| < 2
+TRIP_PENALTY_PER_MIN = 2.0
+REWARD_CONTRACTS = ("v0", "v1")
 _T = {name: i for i, name in enumerate(TRAJ_FIELDS)}
 
 
@@ -139,7 +150,15 @@ class ColumnAEnv(gym.Env):
 
     ``terminated`` on a plant trip: a non-finite state, a holdup ≤ 0 or a composition
     outside [0, 1] (``info["trip"]`` says which), or a step the integrators could not
-    complete (reward −1000, the last physical state is kept). ``truncated`` at the horizon.
+    complete (the last physical state is kept). ``truncated`` at the horizon.
+
+    **The reward contract (v1).** Every trip, of whichever class, ends the episode with one
+    terminal reward: −``TRIP_PENALTY_PER_MIN`` × (the minutes left of the horizon, the tripping
+    step included), in place of that step's IAE. Since |y_D − y*| + |x_B − x*| < 2 for any
+    physical state, no physical continuation from the same point can cost as much: ending an
+    episode early is never more rewarding than controlling it, however badly. The IAE in
+    ``info`` (the paper's metric) is unchanged; :meth:`trip_penalty` gives the penalty (the
+    gate uses it for a run-fatal block).
 
     ## Information
 
@@ -176,8 +195,14 @@ class ColumnAEnv(gym.Env):
     bit for bit; ``fork(hold_disturbance=True)`` returns an independent env with the feed
     frozen at its current value. A fork never advances the parent's RNG.
 
+    * ``reward_contract``: ``"v1"`` (default, ``ColumnA-v1``) or ``"v0"`` (``ColumnA-v0``).
+
     ## Version History
 
+    * v1: one terminal penalty for every trip (holdup drained, non-physical state,
+      integration failure): −2 × the remaining minutes; before, a holdup drained in the first
+      step cost only that step's IAE (cheaper than controlling the episode) while an
+      integration failure cost −1000. Dynamics, observations, infos and IAE unchanged.
     * v0: initial release.
     """
 
@@ -198,6 +223,7 @@ class ColumnAEnv(gym.Env):
         tick: TickSettings | None = None,
         render_mode: str | None = None,
         column: ColumnA | None = None,
+        reward_contract: str = "v1",
     ) -> None:
         if backend not in BACKENDS:
             raise RegulatoryBackendError(
@@ -211,6 +237,11 @@ class ColumnAEnv(gym.Env):
             raise InvalidInputError(
                 "horizon_min", f"{horizon_min!r} must be a positive multiple of 5"
             )
+        if reward_contract not in REWARD_CONTRACTS:
+            raise InvalidInputError(
+                "reward_contract", f"{reward_contract!r}; valid: {', '.join(REWARD_CONTRACTS)}"
+            )
+        self.reward_contract = reward_contract
         self.col = column or ColumnA()
         self.tick = tick or TickSettings()
         self.protocol = protocol
@@ -288,7 +319,10 @@ class ColumnAEnv(gym.Env):
             "sp": info["setpoint_applied"],
         }
         obs = self._obs()
-        reward = -step_iae if np.isfinite(step_iae) else -1e3
+        if terminated and self.reward_contract == "v1":
+            reward = -self.trip_penalty(t0)
+        else:
+            reward = -step_iae if np.isfinite(step_iae) else -1e3
         if self.render_mode is not None:
             self._history.append({k: info[k] for k in ("t_min", "y_D", "x_B", "LT", "VB")})
         return obs, float(reward), bool(terminated), bool(truncated), info
@@ -486,8 +520,15 @@ class ColumnAEnv(gym.Env):
                 ]
         return out
 
+    def trip_penalty(self, t_min: float | None = None) -> float:
+        """The v1 terminal penalty for an episode ending at ``t_min`` (default: now), in
+        mole fraction·min: ``TRIP_PENALTY_PER_MIN`` × the minutes left of the horizon."""
+        t = self._k * STEP_MIN if t_min is None else t_min
+        return TRIP_PENALTY_PER_MIN * max(self.scenario.horizon_min - t, STEP_MIN)
+
     def _tripped(self, reason: str):
         """A step that could not be integrated: terminate, keep the last physical state."""
+        penalty = -self.trip_penalty(self._k * STEP_MIN) if self.reward_contract == "v1" else -1e3
         self._k += 1
         info = {
             "t_min": self._k * STEP_MIN,
@@ -497,7 +538,7 @@ class ColumnAEnv(gym.Env):
             "iae_total": float("inf"),
             "cost": 1.0,
         }
-        return self._obs(), -1e3, True, False, info
+        return self._obs(), penalty, True, False, info
 
     def _trip_reason(self, x: np.ndarray, traj: np.ndarray) -> str | None:
         if not (np.all(np.isfinite(x)) and np.all(np.isfinite(traj))):

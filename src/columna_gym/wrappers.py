@@ -15,7 +15,7 @@ class NormalizedSetpointAction(gym.ActionWrapper):
     """Maps an action in [-1, 1]² affinely onto a practical setpoint sub-box.
 
     Args:
-        env: a ``columna/ColumnA-v0`` env (or a wrapper of one).
+        env: a ``columna/ColumnA-v1`` env (or a wrapper of one).
         low, high: corners of the sub-box (y_D, x_B) in mole fractions; default
             y_D ∈ [0.95, 0.999], x_B ∈ [0.001, 0.05], around the (0.99, 0.01) spec.
     """

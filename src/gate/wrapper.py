@@ -27,7 +27,7 @@ class CounterfactualGate(gym.Wrapper):
     a constraint of the envelope is violated; a blocked proposal is replaced by a substitute.
 
     Args:
-        env: a ``columna/ColumnA-v0`` env (possibly wrapped).
+        env: a ``columna/ColumnA`` env, any version (possibly wrapped).
         horizon_min: fork length, min (a multiple of the 5-min step). Paper: 30.
         fast_fail_min: violations this early in the fork are flagged fast-fail. Paper: 5.
         tolerance: violation ⇔ margin < −tolerance; raw margins are logged. Paper: 1e-6.
@@ -68,7 +68,7 @@ class CounterfactualGate(gym.Wrapper):
         base = env.unwrapped
         if not isinstance(base, ColumnAEnv):
             raise GateConfigurationError(
-                "CounterfactualGate needs a columna/ColumnA-v0 env "
+                "CounterfactualGate needs a columna/ColumnA env "
                 f"(something with fork()), got {type(base).__name__}"
             )
         n = horizon_min / STEP_MIN
@@ -137,7 +137,10 @@ class CounterfactualGate(gym.Wrapper):
                 "fatal": f"gate blocked the first proposal ({decision.trigger}) with "
                 "nothing accepted to substitute",
             }
-            return self._last_obs, 0.0, True, False, info
+            # the env's trip penalty: a fatal block is an episode ended early (reward
+            # contract v1; 0.0 under v0, as the gate always gave)
+            reward = -base.trip_penalty() if base.reward_contract == "v1" else 0.0
+            return self._last_obs, reward, True, False, info
         obs, reward, terminated, truncated, info = self.env.step(
             np.asarray(decision.executed, dtype=np.float32)
         )

@@ -22,7 +22,7 @@ class FixedSpec:
     def act(self, obs: np.ndarray, info: dict) -> np.ndarray:
         target = info.get("next_target", self._next)
         if target is None:
-            raise KeyError("FixedSpec needs info['next_target'] from columna/ColumnA-v0")
+            raise KeyError("FixedSpec needs info['next_target'] from columna/ColumnA-v1")
         return np.asarray(target, dtype=np.float32)
 
 

@@ -1,4 +1,4 @@
-"""The RL comparator: stable-baselines3 agents trained on ``columna/ColumnA-v0`` itself.
+"""The RL comparator: stable-baselines3 agents trained on ``columna_gym.ENV_ID`` itself.
 
 Training goes through :class:`~columna_gym.NormalizedSetpointAction` with domain
 randomization over the benchmark's operating points, arms and sub-metrics (options, not
