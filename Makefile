@@ -3,7 +3,7 @@ PYTHON ?= python3
 VENV   ?= .venv
 BIN    := $(VENV)/bin
 STAMP  := $(VENV)/.installed-stamp
-LADDER := C0,C1_x1,C1_agent_backend,C2,C3,C2_v2,C3_v2,RL,RL+gate
+LADDER := C0,C1_x1,C1_agent_backend,C2,C3,C2_v2,C3_v2,RL,RL+gate,RL_unconstrained
 LLAMA_CMAKE_ARGS := -DGGML_NATIVE=OFF -DGGML_AVX512=OFF -DGGML_AMX_INT8=OFF -DGGML_AMX_TILE=OFF
 
 .PHONY: demo plant-demo test lint perf clean

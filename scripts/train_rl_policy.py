@@ -1,9 +1,13 @@
-"""Train the shipped RL comparator and copy it into the package.
+"""Train the RL comparators and copy them into the package.
 
-    python scripts/train_rl_policy.py            # the shipped policy: PPO, seed 0, 100 000 steps
+    python scripts/train_rl_policy.py --constraint lagrangian --seeds 0 1 2   # config RL
+    python scripts/train_rl_policy.py --steps 300000 --seeds 0                # RL_unconstrained
 
-Writes results/rl/{model.zip, train_log.json, learning_curve.png} and copies the model and
-its log to src/supervisors/data/ppo_columna.{zip,json}.
+The constraint-aware policies (PPO-Lagrangian on the env's constraint cost) train on
+operating points drawn from the continuous envelope away from the 16 grid points
+(``training_ops``), so the grid is held out for evaluation; one policy per seed. Writes
+results/rl[_lagrangian]/seed<s>/{model.zip, train_log.json, learning_curve.png} and copies
+each model and log into src/supervisors/data/.
 """
 
 from __future__ import annotations
@@ -13,30 +17,54 @@ import json
 import shutil
 from pathlib import Path
 
-from supervisors.rl import SHIPPED_POLICY, RLTrainSettings, train
+from supervisors.rl import SHIPPED_POLICIES, SHIPPED_POLICY, RLTrainSettings, train, training_ops
 
 
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__)
     ap.add_argument("--steps", type=int, default=100_000)
-    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--seeds", type=int, nargs="+", default=[0])
     ap.add_argument("--algo", default="ppo", choices=["ppo", "sac"])
+    ap.add_argument("--constraint", default="none", choices=["none", "lagrangian"])
+    ap.add_argument("--cost-limit", type=float, default=0.1, help="mean cost per step")
+    ap.add_argument("--lagrange-lr", type=float, default=0.05)
+    ap.add_argument("--train-ops", type=int, default=12, help="off-grid training OPs")
     ap.add_argument("--shielded", action="store_true")
-    ap.add_argument("--out", default="results/rl")
+    ap.add_argument("--out", default=None)
     ap.add_argument("--no-ship", action="store_true", help="do not copy into the package")
     a = ap.parse_args()
-    s = RLTrainSettings(algo=a.algo, total_steps=a.steps, seed=a.seed, shielded=a.shielded)
-    log = train(s, a.out)
-    print(
-        f"trained {a.steps} steps in {log['wall_s']:.0f} s ({log['steps_per_s']:.0f} steps/s);"
-        f" last evaluation mean reward {log['evaluations'][-1]['mean_reward']:.4f}"
-    )
-    if not a.no_ship:
-        SHIPPED_POLICY.parent.mkdir(parents=True, exist_ok=True)
-        shutil.copy(Path(a.out) / "model.zip", SHIPPED_POLICY)
-        log["command"] = f"python scripts/train_rl_policy.py --steps {a.steps} --seed {a.seed}"
-        SHIPPED_POLICY.with_suffix(".json").write_text(json.dumps(log, indent=1, default=list))
-        print(f"shipped {SHIPPED_POLICY}")
+    lag = a.constraint == "lagrangian"
+    root = Path(a.out or ("results/rl_lagrangian" if lag else "results/rl"))
+    for seed in a.seeds:
+        extra = {}
+        if lag:
+            extra = {
+                "ops": training_ops(a.train_ops, seed=seed),
+                "constraint": "lagrangian",
+                "cost_limit": a.cost_limit,
+                "lagrange_lr": a.lagrange_lr,
+            }
+        s = RLTrainSettings(
+            algo=a.algo, total_steps=a.steps, seed=seed, shielded=a.shielded, **extra
+        )
+        out = root / f"seed{seed}"
+        log = train(s, out)
+        last = log["evaluations"][-1]["mean_reward"] if log["evaluations"] else float("nan")
+        print(
+            f"seed {seed}: {a.steps} steps in {log['wall_s']:.0f} s "
+            f"({log['steps_per_s']:.0f} steps/s); last evaluation mean reward {last:.4f}",
+            flush=True,
+        )
+        if a.no_ship:
+            continue
+        dest = SHIPPED_POLICIES[seed] if lag else SHIPPED_POLICY
+        dest.parent.mkdir(parents=True, exist_ok=True)
+        shutil.copy(out / "model.zip", dest)
+        log["command"] = f"python scripts/train_rl_policy.py --steps {a.steps} --seeds {seed}" + (
+            f" --constraint lagrangian --cost-limit {a.cost_limit}" if lag else ""
+        )
+        dest.with_suffix(".json").write_text(json.dumps(log, indent=1, default=list))
+        print(f"shipped {dest}", flush=True)
     return 0
 
 

@@ -115,9 +115,13 @@ class Config:
             client = llm.client(self.endpoint, owner=owner, sampling=self.sampling)
             return LLMSupervisor(client=client, **self.llm)
         if self.supervisor == "rl":
-            from supervisors.rl import RLSupervisor
+            from supervisors.rl import SHIPPED_POLICIES, RLSupervisor
 
-            return RLSupervisor()
+            return RLSupervisor(SHIPPED_POLICIES)  # the policy of the cell's training seed
+        if self.supervisor == "rl_unconstrained":
+            from supervisors.rl import SHIPPED_POLICY, RLSupervisor
+
+            return RLSupervisor(SHIPPED_POLICY)
         if self.supervisor.startswith("import:"):
             return import_supervisor(self.supervisor)()
         raise UnknownConfigError(f"unknown supervisor {self.supervisor!r}")
@@ -228,8 +232,27 @@ CONFIGS: dict[str, Config] = {
             )
             for m in (1, 10, 100, 1000)
         ),
-        # the shipped stable-baselines3 policy (deterministic), bare and behind the gate
-        Config(name="RL", backend="mpc", supervisor="rl", protocol="agent", mpc="paper_agent"),
+        # the operator's own spec behind the paper's gate (what RL+gate is compared with)
+        Config(
+            name="C1_agent_backend+gate",
+            backend="mpc",
+            supervisor="fixed_spec",
+            protocol="agent",
+            mpc="paper_agent",
+            gate=_PAPER_GATE,
+            role="reference",
+        ),
+        # stable-baselines3 comparators, bare and behind the gate: the constraint-aware
+        # PPO-Lagrangian policies (one per training seed: the sweep's seeds are training
+        # seeds) and the unconstrained PPO policy (deterministic, one)
+        Config(
+            name="RL",
+            backend="mpc",
+            supervisor="rl",
+            protocol="agent",
+            mpc="paper_agent",
+            stochastic=True,
+        ),
         Config(
             name="RL+gate",
             backend="mpc",
@@ -238,6 +261,23 @@ CONFIGS: dict[str, Config] = {
             mpc="paper_agent",
             gate=_PAPER_GATE,
             ungated_twin="RL",
+            stochastic=True,
+        ),
+        Config(
+            name="RL_unconstrained",
+            backend="mpc",
+            supervisor="rl_unconstrained",
+            protocol="agent",
+            mpc="paper_agent",
+        ),
+        Config(
+            name="RL_unconstrained+gate",
+            backend="mpc",
+            supervisor="rl_unconstrained",
+            protocol="agent",
+            mpc="paper_agent",
+            gate=_PAPER_GATE,
+            ungated_twin="RL_unconstrained",
         ),
     )
 }

@@ -5,7 +5,12 @@ randomization over the benchmark's operating points, arms and sub-metrics (optio
 code edits), vectorized envs, an evaluation callback, a fixed seed and a learning curve.
 ``shielded=True`` trains behind :class:`gate.CounterfactualGate`: the plant only ever receives
 admitted proposals (or the gate's substitute), and the blocks are counted in the log.
-:class:`RLSupervisor` loads a checkpoint and acts deterministically as a ``Supervisor``.
+``constraint="lagrangian"`` trains on the env's constraint cost (``info["cost"]``, 1 when a
+constraint margin went negative during the step) with an adaptive Lagrange multiplier, as
+PPO-Lagrangian does: the agent sees r − λ·cost, and after each rollout λ ← max(0, λ + η·(mean
+cost − limit)). :func:`training_ops` draws training operating points from the continuous
+envelope away from the 16 grid points, which are then held out for evaluation.
+:class:`RLSupervisor` loads a checkpoint (one per seed) and acts deterministically.
 """
 
 from __future__ import annotations
@@ -21,15 +26,23 @@ import gymnasium as gym
 import numpy as np
 
 __all__ = [
+    "SHIPPED_POLICIES",
     "SHIPPED_POLICY",
+    "LagrangianCost",
     "RLSupervisor",
     "RLTrainSettings",
     "RandomizedEpisodes",
+    "lagrange_callback",
     "make_env",
     "train",
+    "training_ops",
 ]
 
-SHIPPED_POLICY = Path(__file__).resolve().parent / "data" / "ppo_columna.zip"
+DATA = Path(__file__).resolve().parent / "data"
+#: the unconstrained PPO policy (config ``RL_unconstrained``)
+SHIPPED_POLICY = DATA / "ppo_columna.zip"
+#: the constraint-aware PPO-Lagrangian policies, one per training seed (config ``RL``)
+SHIPPED_POLICIES = {s: DATA / f"ppo_lagrangian_seed{s}.zip" for s in range(3)}
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -45,6 +58,9 @@ class RLTrainSettings:
         backend, mpc: the regulatory layer under the policy (default: the agents' backend).
         low, high: the action sub-box the policy's [-1, 1]² maps onto.
         shielded: train behind the counterfactual gate.
+        constraint: ``"none"`` or ``"lagrangian"`` (the cost with an adaptive multiplier).
+        cost_limit: the mean cost per step the multiplier aims at; lagrange_lr: its step η;
+            lagrange_init: its start value.
         eval_every: evaluation interval in env steps; eval_episodes per evaluation.
     """
 
@@ -75,6 +91,10 @@ class RLTrainSettings:
     low: tuple[float, float] = (0.95, 0.001)
     high: tuple[float, float] = (0.999, 0.05)
     shielded: bool = False
+    constraint: Literal["none", "lagrangian"] = "none"
+    cost_limit: float = 0.0
+    lagrange_lr: float = 0.05
+    lagrange_init: float = 0.0
     eval_every: int = 5_000
     eval_episodes: int = 10
     policy_kwargs: dict = field(default_factory=lambda: {"net_arch": [64, 64]})
@@ -104,6 +124,74 @@ class RandomizedEpisodes(gym.Wrapper):
         return self.env.reset(options=opts)
 
 
+def training_ops(n: int, *, seed: int, margin: float = 0.02) -> tuple[tuple[float, float], ...]:
+    """``n`` operating points drawn uniformly from the envelope F ∈ [0.8, 1.2] kmol/min,
+    zF ∈ [0.45, 0.55], none within ``margin`` (relative, in both coordinates) of a grid point
+    or the nominal point: the 16 grid points stay held out for evaluation."""
+    from columna_gym.operating_points import grid_points
+
+    held = [*grid_points(include_nominal=False), (1.0, 0.5)]
+    rng = np.random.default_rng(seed)
+    out: list[tuple[float, float]] = []
+    while len(out) < n:
+        F, z = float(rng.uniform(0.8, 1.2)), float(rng.uniform(0.45, 0.55))
+        near = any(abs(F - a) / a < margin * 2.5 and abs(z - b) / b < margin for a, b in held)
+        if not near:
+            out.append((round(F, 4), round(z, 4)))
+    return tuple(out)
+
+
+class LagrangianCost(gym.Wrapper):
+    """The reward the agent learns from: r − λ·cost (``info["cost"]`` ∈ {0, 1}); the env's
+    own reward stays in ``info["reward_env"]``. λ is set by :class:`LagrangeCallback`."""
+
+    def __init__(self, env: gym.Env, *, multiplier: float = 0.0) -> None:
+        super().__init__(env)
+        self.multiplier = float(multiplier)
+
+    def set_multiplier(self, value: float) -> None:
+        self.multiplier = float(value)
+
+    def step(self, action):
+        obs, r, term, trunc, info = self.env.step(action)
+        cost = float(info.get("cost", 0.0))
+        info = {**info, "reward_env": r, "lagrange_multiplier": self.multiplier}
+        return obs, r - self.multiplier * cost, term, trunc, info
+
+
+def _lagrange_callback_class():
+    from stable_baselines3.common.callbacks import BaseCallback
+
+    class LagrangeCallback(BaseCallback):
+        """Dual ascent on the multiplier after every rollout (PPO-Lagrangian)."""
+
+        def __init__(self, *, lr: float, limit: float, init: float) -> None:
+            super().__init__()
+            self.lr, self.limit, self.multiplier = lr, limit, init
+            self.costs: list[float] = []
+            self.history: list[dict] = []
+
+        def _on_step(self) -> bool:
+            self.costs += [float(i.get("cost", 0.0)) for i in self.locals["infos"]]
+            return True
+
+        def _on_rollout_end(self) -> None:
+            mean = float(np.mean(self.costs)) if self.costs else 0.0
+            self.multiplier = max(0.0, self.multiplier + self.lr * (mean - self.limit))
+            self.training_env.env_method("set_multiplier", self.multiplier)
+            self.history.append(
+                {"timesteps": int(self.num_timesteps), "mean_cost": mean, "lambda": self.multiplier}
+            )
+            self.costs = []
+
+    return LagrangeCallback
+
+
+def lagrange_callback(*, lr: float, limit: float, init: float = 0.0):
+    """The multiplier's SB3 callback (SB3 is imported only when training)."""
+    return _lagrange_callback_class()(lr=lr, limit=limit, init=init)
+
+
 def make_env(s: RLTrainSettings, *, rank: int = 0, monitor_dir: str | None = None) -> gym.Env:
     import columna_gym
     from columna_gym import NormalizedSetpointAction
@@ -113,6 +201,8 @@ def make_env(s: RLTrainSettings, *, rank: int = 0, monitor_dir: str | None = Non
     if s.shielded:
         env = CounterfactualGate(env, first_cycle="hold_applied")
     env = RandomizedEpisodes(env, ops=s.ops, scenarios=s.scenarios, submetrics=s.submetrics)
+    if s.constraint == "lagrangian":
+        env = LagrangianCost(env, multiplier=s.lagrange_init)
     env = NormalizedSetpointAction(env, low=s.low, high=s.high)
     if monitor_dir is not None:
         from stable_baselines3.common.monitor import Monitor
@@ -131,7 +221,7 @@ def _algo(name: str):
 def train(s: RLTrainSettings, out: str | Path) -> dict:
     """Train, evaluate periodically, save ``model.zip``, ``train_log.json`` and a learning
     curve (``learning_curve.png``) under ``out``. Returns the log."""
-    from stable_baselines3.common.callbacks import EvalCallback
+    from stable_baselines3.common.callbacks import CallbackList, EvalCallback
     from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv
 
     out = Path(out)
@@ -149,28 +239,40 @@ def train(s: RLTrainSettings, out: str | Path) -> dict:
         verbose=0,
         log_path=str(out / "eval"),
     )
+    callbacks = [cb]
+    lag = None
+    if s.constraint == "lagrangian":
+        lag = _lagrange_callback_class()(lr=s.lagrange_lr, limit=s.cost_limit, init=s.lagrange_init)
+        callbacks.append(lag)
     kw = dict(s.algo_kwargs) if s.algo == "ppo" else {}
     model = _algo(s.algo)(
         "MlpPolicy", venv, seed=s.seed, verbose=0, policy_kwargs=s.policy_kwargs, **kw
     )
     t0 = time.perf_counter()
-    model.learn(total_timesteps=s.total_steps, callback=cb)
+    model.learn(total_timesteps=s.total_steps, callback=CallbackList(callbacks))
     wall = time.perf_counter() - t0
     model.save(out / "model.zip")
     blocks = None
     if s.shielded:  # the gate's blocks during training, per env
         blocks = [sum(d.blocked for d in ds) for ds in venv.get_attr("decisions")]
-    z = np.load(out / "eval" / "evaluations.npz")
-    for t, r in zip(z["timesteps"], z["results"], strict=True):
-        evals.append(
-            {"timesteps": int(t), "mean_reward": float(np.mean(r)), "std_reward": float(np.std(r))}
-        )
+    ev = out / "eval" / "evaluations.npz"
+    if ev.exists():  # none when training stopped before the first evaluation
+        z = np.load(ev)
+        for t, r in zip(z["timesteps"], z["results"], strict=True):
+            evals.append(
+                {
+                    "timesteps": int(t),
+                    "mean_reward": float(np.mean(r)),
+                    "std_reward": float(np.std(r)),
+                }
+            )
     log = {
         "settings": {k: v for k, v in asdict(s).items()},
         "wall_s": wall,
         "steps_per_s": s.total_steps / wall,
         "evaluations": evals,
         "gate_blocks_per_env": blocks,
+        "lagrange": lag.history if lag is not None else None,
     }
     (out / "train_log.json").write_text(json.dumps(log, indent=1, default=list))
     _curve(out, evals)
@@ -217,22 +319,42 @@ def _curve(out: Path, evals: list[dict]) -> None:
 
 
 class RLSupervisor:
-    """A trained SB3 policy as a deterministic ``Supervisor`` (setpoints in mole fractions)."""
+    """A trained SB3 policy as a deterministic ``Supervisor`` (setpoints in mole fractions).
+
+    ``path`` is one checkpoint, or ``{seed: checkpoint}`` for a policy trained per seed: a
+    cell of seed s then uses the policy of training seed s (the seeds of an RL sweep are
+    training seeds).
+    """
 
     def __init__(
         self,
-        path: str | Path = SHIPPED_POLICY,
+        path: str | Path | dict[int, str | Path] = SHIPPED_POLICY,
         *,
         algo: str = "ppo",
         low: tuple[float, float] = RLTrainSettings.low,
         high: tuple[float, float] = RLTrainSettings.high,
     ) -> None:
-        self.model = _algo(algo).load(str(path), device="cpu")
+        self.paths = dict(path) if isinstance(path, dict) else {None: path}
+        for p in self.paths.values():
+            if not Path(p).exists():
+                raise FileNotFoundError(f"no RL checkpoint at {p}")
+        self.algo = algo
+        self._models: dict = {}
         self.low, self.high = np.asarray(low, float), np.asarray(high, float)
-        self.name = f"rl:{Path(path).stem}"
+        first = next(iter(self.paths.values()))
+        self.name = f"rl:{Path(first).stem}"
+        self.model = self._load(next(iter(self.paths)))
+
+    def _load(self, key):
+        if key not in self._models:
+            self._models[key] = _algo(self.algo).load(str(self.paths[key]), device="cpu")
+        return self._models[key]
 
     def reset(self, *, seed: int | None = None, info: dict | None = None) -> None:
-        return None
+        if None not in self.paths:
+            if seed not in self.paths:
+                raise KeyError(f"no policy for seed {seed}; trained seeds: {sorted(self.paths)}")
+            self.model = self._load(seed)
 
     def act(self, obs: np.ndarray, info: dict) -> np.ndarray:
         a, _ = self.model.predict(np.asarray(obs, np.float32), deterministic=True)
