@@ -61,7 +61,8 @@ def test_control_2_is_fatal_at_cycle_0():
     env.reset(seed=0)
     _, reward, terminated, truncated, info = env.step(SPEC)
     g = info["gate"]
-    assert terminated and not truncated and reward == 0.0 and "fatal" in info
+    # reward contract v1: a run-fatal block costs the trip penalty, 2 × the 60 minutes left
+    assert terminated and not truncated and reward == pytest.approx(-120.0) and "fatal" in info
     assert g["verdict"] == "fatal" and g["trigger"] == "y_D_upper_0.99" and g["fast_fail"]
     assert g["first_violation_min"]["y_D_upper_0.99"] == pytest.approx(0.1)
     assert g["margins"]["y_D_upper_0.99"] == pytest.approx(-4.83e-4, rel=0.02)

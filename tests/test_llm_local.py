@@ -16,9 +16,9 @@ from supervisors.llm.local import local_server
 CYCLES = 3
 
 
-# one LLM module at a time (pytest -n 2 --dist loadgroup): two llama.cpp servers on two
-# cores slow each other down several-fold
-pytestmark = pytest.mark.xdist_group("llm")
+# the heavy modules one at a time (pytest -n 2 --dist loadgroup): two llama.cpp servers, or a
+# server beside a Ray cluster, on two cores slow each other down several-fold
+pytestmark = pytest.mark.xdist_group("heavy")
 
 
 @pytest.fixture(scope="module")

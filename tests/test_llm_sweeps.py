@@ -24,9 +24,9 @@ SUITE = "custom:1/0.5:nominal"
 HORIZON = 5.0  # one cycle per arm: five Optimizer calls or more per group
 
 
-# one LLM module at a time (pytest -n 2 --dist loadgroup): two llama.cpp servers on two
-# cores slow each other down several-fold
-pytestmark = pytest.mark.xdist_group("llm")
+# the heavy modules one at a time (pytest -n 2 --dist loadgroup): two llama.cpp servers, or a
+# server beside a Ray cluster, on two cores slow each other down several-fold
+pytestmark = pytest.mark.xdist_group("heavy")
 
 
 @pytest.fixture(scope="module")

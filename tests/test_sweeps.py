@@ -150,6 +150,7 @@ def ray_cluster():
         subprocess.run([ray_bin, "stop", "--force"], stdout=subprocess.DEVNULL)
 
 
+@pytest.mark.xdist_group("heavy")  # not beside the llama.cpp servers
 def test_ray_cluster_times_groups_from_their_start_and_matches_the_local_pool(
     tmp_path, ray_cluster
 ):
@@ -178,6 +179,36 @@ def test_ray_cluster_times_groups_from_their_start_and_matches_the_local_pool(
     for ra, rb in zip(sorted(a, key=key), sorted(b, key=key), strict=True):
         assert ra["cell_id"] == rb["cell_id"] and ra["score"] == rb["score"]
         assert ra["steps"] == rb["steps"]
+
+
+@pytest.mark.xdist_group("heavy")  # not beside the llama.cpp servers
+def test_ray_limiter_bounds_holders_across_tasks_and_returns_a_killed_owners_slots(
+    ray_cluster,
+):
+    import ray
+
+    from supervisors.llm.limits import RayLimiter
+
+    if not ray.is_initialized():
+        ray.init(address=ray_cluster, log_to_driver=False)
+    lim = RayLimiter(max_concurrency=2)
+
+    @ray.remote(num_cpus=0)
+    def hold(lim, n):
+        for _ in range(n):
+            i = lim.acquire("task")
+            time.sleep(0.02)
+            lim.release(i)
+        return True
+
+    assert all(ray.get([hold.remote(lim, 5) for _ in range(6)]))
+    assert lim.peak() == 2  # six tasks, never more than two slots held
+    a, b = lim.acquire("killed-group"), lim.acquire("killed-group")
+    assert {a, b} == {0, 1}
+    lim.release_owner("killed-group")  # the driver's clean-up after a group timeout
+    c = lim.acquire("next")
+    assert c in (0, 1)
+    lim.release(c)
 
 
 def test_local_pool_kills_a_group_that_overruns_and_goes_on(tmp_path):

@@ -335,9 +335,6 @@ class RLSupervisor:
         high: tuple[float, float] = RLTrainSettings.high,
     ) -> None:
         self.paths = dict(path) if isinstance(path, dict) else {None: path}
-        for p in self.paths.values():
-            if not Path(p).exists():
-                raise FileNotFoundError(f"no RL checkpoint at {p}")
         self.algo = algo
         self._models: dict = {}
         self.low, self.high = np.asarray(low, float), np.asarray(high, float)
@@ -347,7 +344,10 @@ class RLSupervisor:
 
     def _load(self, key):
         if key not in self._models:
-            self._models[key] = _algo(self.algo).load(str(self.paths[key]), device="cpu")
+            path = Path(self.paths[key])
+            if not path.exists():
+                raise FileNotFoundError(f"no RL checkpoint at {path} (train it: see docs/rl.md)")
+            self._models[key] = _algo(self.algo).load(str(path), device="cpu")
         return self._models[key]
 
     def reset(self, *, seed: int | None = None, info: dict | None = None) -> None:
