@@ -263,6 +263,27 @@ CONFIGS: dict[str, Config] = {
             ungated_twin="RL",
             stochastic=True,
         ),
+        # the lever that admits recovery from an off-spec start: a first-cycle block holds
+        # the applied setpoints instead of ending the run
+        Config(
+            name="RL+gate_recover",
+            backend="mpc",
+            supervisor="rl",
+            protocol="agent",
+            mpc="paper_agent",
+            gate={"first_cycle": "hold_applied"},
+            ungated_twin="RL",
+            stochastic=True,
+        ),
+        Config(
+            name="C1_agent_backend+gate_recover",
+            backend="mpc",
+            supervisor="fixed_spec",
+            protocol="agent",
+            mpc="paper_agent",
+            gate={"first_cycle": "hold_applied"},
+            role="reference",
+        ),
         Config(
             name="RL_unconstrained",
             backend="mpc",
