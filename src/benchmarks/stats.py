@@ -167,7 +167,7 @@ def bootstrap_ratio(records, num, den, submetric, *, B=BOOTSTRAP_B, seed=BOOTSTR
     if len(mn.seeds) < 2 or not p_den or not math.isfinite(p_num):
         if len(mn.seeds) >= 2:
             out["ci_note"] = "n/a (no finite headline)"
-        out["band"] = band(ratio, None)
+        out["band"] = _partial(band(ratio, None), out)
         return out
 
     def stat(idx):
@@ -188,8 +188,15 @@ def bootstrap_ratio(records, num, den, submetric, *, B=BOOTSTRAP_B, seed=BOOTSTR
         )
     lo, hi = float(res.confidence_interval.low), float(res.confidence_interval.high)
     note = f"all {len(mn.seeds)} seeds give the same value" if lo == hi else ""
-    out.update(ratio_ci=[lo, hi], ci_note=note, B=B, band=band(ratio, hi))
+    out.update(ratio_ci=[lo, hi], ci_note=note, B=B, band=_partial(band(ratio, hi), out))
     return out
+
+
+def _partial(b: str, r: dict) -> str:
+    """A band read off fewer OPs than were run says so, and then clears nothing."""
+    if r["num_ops_finite"] < r["ops"]:
+        return f"{b} (on {r['num_ops_finite']}/{r['ops']} OPs)"
+    return b
 
 
 # -- outcome classes --------------------------------------------------------------------------

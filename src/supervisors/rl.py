@@ -275,13 +275,13 @@ def train(s: RLTrainSettings, out: str | Path) -> dict:
         "lagrange": lag.history if lag is not None else None,
     }
     (out / "train_log.json").write_text(json.dumps(log, indent=1, default=list))
-    _curve(out, evals)
+    _curve(out, evals, lagrangian=lag is not None)
     venv.close()
     eval_env.close()
     return log
 
 
-def _curve(out: Path, evals: list[dict]) -> None:
+def _curve(out: Path, evals: list[dict], *, lagrangian: bool = False) -> None:
     try:
         import matplotlib
 
@@ -298,9 +298,12 @@ def _curve(out: Path, evals: list[dict]) -> None:
     fig, ax = plt.subplots(figsize=(7, 4))
     if rows:
         steps = np.cumsum([r[1] for r in rows])
-        ax.plot(
-            steps, [r[2] for r in rows], ".", ms=2, alpha=0.3, label="training episodes (all envs)"
+        what = (
+            "training episodes: IAE + λ·(steps with a violated constraint)"
+            if lagrangian
+            else "training episodes (all envs)"
         )
+        ax.plot(steps, [r[2] for r in rows], ".", ms=2, alpha=0.3, label=what)
     if evals:
         ax.plot(
             [e["timesteps"] for e in evals],
@@ -311,7 +314,7 @@ def _curve(out: Path, evals: list[dict]) -> None:
     ax.set_yscale("log")
     ax.set_xlabel("environment steps (5 min each)")
     ax.set_ylabel("episode IAE (mole fraction·min)")
-    ax.set_title("Learning curve")
+    ax.set_title("Learning curve (PPO-Lagrangian)" if lagrangian else "Learning curve")
     ax.legend()
     fig.tight_layout()
     fig.savefig(out / "learning_curve.png", dpi=100)
