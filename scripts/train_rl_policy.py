@@ -37,9 +37,10 @@ def main() -> int:
     root = Path(a.out or ("results/rl_lagrangian" if lag else "results/rl"))
     for seed in a.seeds:
         extra = {}
+        if lag or a.shielded:  # the held-out protocol: train off the grid
+            extra["ops"] = training_ops(a.train_ops, seed=seed)
         if lag:
-            extra = {
-                "ops": training_ops(a.train_ops, seed=seed),
+            extra |= {
                 "constraint": "lagrangian",
                 "cost_limit": a.cost_limit,
                 "lagrange_lr": a.lagrange_lr,

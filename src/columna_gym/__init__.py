@@ -25,6 +25,7 @@ __all__ = [
     "ColumnA",
     "ColumnAEnv",
     "ColumnAParameters",
+    "ColumnAVectorEnv",
     "ColumnaError",
     "Constraint",
     "EnvState",
@@ -46,11 +47,16 @@ __version__ = "0.1.0"
 #: the current env id (the version history is in the ``ColumnAEnv`` docstring)
 ENV_ID = "columna/ColumnA-v1"
 if ENV_ID not in registry:
-    register(id=ENV_ID, entry_point="columna_gym.env:ColumnAEnv")
+    register(
+        id=ENV_ID,
+        entry_point="columna_gym.env:ColumnAEnv",
+        vector_entry_point="columna_gym.vector:ColumnAVectorEnv",
+    )
 if "columna/ColumnA-v0" not in registry:  # kept for reproduction: the v0 reward on a trip
     register(
         id="columna/ColumnA-v0",
         entry_point="columna_gym.env:ColumnAEnv",
+        vector_entry_point="columna_gym.vector:ColumnAVectorEnv",
         kwargs={"reward_contract": "v0"},
     )
 
@@ -61,6 +67,10 @@ def __getattr__(name: str):
         from . import env
 
         return getattr(env, name)
+    if name == "ColumnAVectorEnv":
+        from .vector import ColumnAVectorEnv
+
+        return ColumnAVectorEnv
     if name == "NormalizedSetpointAction":
         from .wrappers import NormalizedSetpointAction
 

@@ -30,11 +30,14 @@ from ..model import IDX_XB, IDX_YD, ColumnAModel
 from ..simulator import jit_available, jit_options, sundials_reason
 
 __all__ = [
+    "N_CONTROLLER",
+    "P_FIELDS",
     "TRAJ_FIELDS",
     "ControllerState",
     "LoopParams",
     "TickBlock",
     "TickSettings",
+    "build_tick",
     "loop_vector",
     "tick_block",
 ]
@@ -62,8 +65,8 @@ TRAJ_FIELDS = (
     "sp_x_B",
     "M_min",
 )
-_N_Z = 8  # v_top, v_bot, e_prev_top, e_prev_bot, limiter_y, limiter_x, filter_y, filter_x
-_P_FIELDS = (
+N_CONTROLLER = 8  # v_top, v_bot, e_prev_top, e_prev_bot, limiter_y, limiter_x, filter_y, filter_x
+P_FIELDS = (
     "req_y",
     "req_x",
     "F",
@@ -162,12 +165,14 @@ def _jac_open(model: ColumnAModel) -> ca.Function:
     return ca.Function("jac_open", [model.X, model.U], [ca.jacobian(model.ode_open, model.X)])
 
 
-def _build_tick(model: ColumnAModel, s: TickSettings, *, with_bound: bool = False) -> ca.Function:
+def build_tick(model: ColumnAModel, s: TickSettings, *, with_bound: bool = False) -> ca.Function:
+    """One regulatory tick as an SX function (x, z, p) → (xn, zn, traj, bound); ``bound``
+    is the Gershgorin certificate when ``with_bound``, else 0."""
     dt = s.dt_min
     x = ca.SX.sym("x", model.n_states)
-    z = ca.SX.sym("z", _N_Z)
-    p = ca.SX.sym("p", len(_P_FIELDS))
-    P = dict(zip(_P_FIELDS, ca.vertsplit(p), strict=True))
+    z = ca.SX.sym("z", N_CONTROLLER)
+    p = ca.SX.sym("p", len(P_FIELDS))
+    P = dict(zip(P_FIELDS, ca.vertsplit(p), strict=True))
     v_t, v_b, ep_t, ep_b, lim_y, lim_x, fil_y, fil_x = ca.vertsplit(z)
     # 3. rate limiter, 4. first-order setpoint filter
     step = P["max_rate"] * dt
@@ -221,7 +226,7 @@ class TickBlock:
         self.model, self.settings, self.n_ticks = model, settings, n_ticks
         self.fallbacks = 0
         self.last_certificate = float("nan")
-        self._tick = _build_tick(model, settings)
+        self._tick = build_tick(model, settings)
         self._cvodes = self._build_cvodes(model, settings)
         self._fun = None
         if settings.method == "rk4":
@@ -230,11 +235,11 @@ class TickBlock:
 
     def _compile(self, model: ColumnAModel, settings: TickSettings, n: int) -> ca.Function:
         g = 10 if n % 10 == 0 else 1  # certificate at the first tick of each group
-        first = _build_tick(model, settings, with_bound=True)
+        first = build_tick(model, settings, with_bound=True)
         X, Z, P = (
             ca.MX.sym("x", model.n_states),
-            ca.MX.sym("z", _N_Z),
-            ca.MX.sym("p", len(_P_FIELDS)),
+            ca.MX.sym("z", N_CONTROLLER),
+            ca.MX.sym("p", len(P_FIELDS)),
         )
         x1, z1, tr1, bd = first(X, Z, P)
         if g > 1:
@@ -254,10 +259,10 @@ class TickBlock:
         # CasADi's buffer call path costs ~2 µs instead of ~30 µs per numpy call.
         self._buf, self._trigger = self._fun.buffer()
         nx = model.n_states
-        self._in = [np.zeros(nx), np.zeros(_N_Z), np.zeros(len(_P_FIELDS))]
+        self._in = [np.zeros(nx), np.zeros(N_CONTROLLER), np.zeros(len(P_FIELDS))]
         self._out = [
             np.zeros(nx),
-            np.zeros(_N_Z),
+            np.zeros(N_CONTROLLER),
             np.zeros((n, len(TRAJ_FIELDS))),
             np.zeros(n // (10 if n % 10 == 0 else 1)),
         ]
@@ -278,7 +283,7 @@ class TickBlock:
                 # traj is column-major (fields, n): the buffer holds it as (n, fields).
                 return self._out[0].copy(), self._out[1].copy(), self._out[2].T.copy()
             self.fallbacks += 1
-        return self._call_cvodes(x, z, p)
+        return self.cvodes(x, z, p)
 
     @staticmethod
     def _build_cvodes(model: ColumnAModel, s: TickSettings) -> ca.Function:
@@ -297,7 +302,8 @@ class TickBlock:
             },
         )
 
-    def _call_cvodes(self, x, z, p):
+    def cvodes(self, x, z, p):
+        """The block with CVODES integrating the plant (the certificate's fall-back)."""
         # The tick function computes the controller; CVODES integrates the plant from that U.
         rows = []
         m = self.model
@@ -346,7 +352,7 @@ def tick_block(model: ColumnAModel, settings: TickSettings, n_ticks: int) -> Tic
 def loop_vector(
     *, req: tuple[float, float], feed: tuple[float, float, float], loops: LoopParams, dt_min: float
 ) -> np.ndarray:
-    """Pack the block's parameter vector (order of ``_P_FIELDS``)."""
+    """Pack the block's parameter vector (order of ``P_FIELDS``)."""
     tau = loops.filter_tau_min
     a = 1.0 if tau <= 0 else dt_min / (tau + dt_min)  # SIMC-2DoF filter coefficient
     return np.array(

@@ -40,6 +40,7 @@ __all__ = [
     "MPCSolveError",
     "discretize",
     "mpc_preset",
+    "solve_batch",
 ]
 
 
@@ -247,7 +248,15 @@ class LinearMPC:
         c = qp.Bdd @ dd + self.w
         ysp = np.asarray(setpoint, float) - lin.C @ lin.x_ss
         g = qp.M_x @ dx + qp.M_c @ c - qp.M_sp @ ysp - qp.M_prev @ self.u_prev
-        opts = dict(self.settings.solver_options)
+        U = self._solve_qp(g)
+        u0 = np.clip(U[:2], self._lb[:2], self._ub[:2])
+        self.u_prev = u0
+        self._last = (dx, u0, dd)
+        return lin.u_ss + u0
+
+    def _solve_qp(self, g: np.ndarray) -> np.ndarray:
+        """The box-constrained QP ½UᵀHU + gᵀU through the configured qpsolvers solver."""
+        qp, opts = self.qp, dict(self.settings.solver_options)
         try:
             H = qp.H_dense if self.settings.solver in qpsolvers.dense_solvers else qp.H
             U = qpsolvers.solve_qp(
@@ -257,10 +266,7 @@ class LinearMPC:
             raise MPCSolveError(f"QP solver {self.settings.solver!r} failed: {exc}") from exc
         if U is None or not np.all(np.isfinite(U)):
             raise MPCSolveError(f"QP solver {self.settings.solver!r} returned no solution")
-        u0 = np.clip(U[:2], self._lb[:2], self._ub[:2])
-        self.u_prev = u0
-        self._last = (dx, u0, dd)
-        return lin.u_ss + u0
+        return U
 
     def get_memory(self) -> tuple:
         last = None if self._last is None else tuple(a.copy() for a in self._last)
@@ -269,6 +275,71 @@ class LinearMPC:
     def set_memory(self, mem: tuple) -> None:
         self.u_prev, self.w = mem[0].copy(), mem[1].copy()
         self._last = None if mem[2] is None else tuple(a.copy() for a in mem[2])
+
+
+_FACTORS: dict[int, tuple[_Condensed, tuple]] = {}
+
+
+def _cholesky(qp: _Condensed) -> tuple:
+    """H's Cholesky factor, computed once per condensed QP (shared by every column)."""
+    got = _FACTORS.get(id(qp))
+    if got is None or got[0] is not qp:
+        from scipy.linalg import cho_factor
+
+        got = _FACTORS[id(qp)] = (qp, cho_factor(qp.H_dense))
+    return got[1]
+
+
+def solve_batch(
+    ctrls: list[LinearMPC], x: np.ndarray, *, feed: np.ndarray, setpoint: np.ndarray
+) -> tuple[np.ndarray, int]:
+    """Absolute MVs (N, 2) for N controllers at the plant states ``x`` (N, 82), as N calls of
+    :meth:`LinearMPC.solve` would give them (to the solver's tolerance); updates each memory.
+
+    Controllers sharing one condensed QP (one linearization, e.g. ``paper_agent``) are solved
+    together: H is factored once and the unconstrained minimizers of all of them come from
+    one triangular solve. Where a minimizer is inside the MV box it is the QP's solution
+    (the KKT conditions hold with no active bound); the others are solved one by one by the
+    configured QP solver. Returns the MVs and the number of such solver calls.
+    """
+    x = np.asarray(x, float)
+    feed = np.asarray(feed, float)
+    setpoint = np.asarray(setpoint, float)
+    out = np.empty((len(ctrls), 2))
+    groups: dict[int, list[int]] = {}
+    for i, c in enumerate(ctrls):
+        groups.setdefault(id(c.qp), []).append(i)
+    solver_calls = 0
+    from scipy.linalg import cho_solve
+
+    for idx in groups.values():
+        c0 = ctrls[idx[0]]
+        lin, qp = c0.lin, c0.qp
+        dx = x[idx] - lin.x_ss
+        dd = feed[idx] - lin.d_ss
+        for j, i in enumerate(idx):  # the disturbance estimate, per controller
+            ci = ctrls[i]
+            if ci.settings.offset_free and ci._last is not None:
+                px, pu, pd = ci._last
+                ci.w = dx[j] - (qp.Ad @ px + qp.Bu @ pu + qp.Bdd @ pd)
+        w = np.stack([ctrls[i].w for i in idx])
+        u_prev = np.stack([ctrls[i].u_prev for i in idx])
+        c = dd @ qp.Bdd.T + w
+        ysp = setpoint[idx] - lin.C @ lin.x_ss
+        g = dx @ qp.M_x.T + c @ qp.M_c.T - ysp @ qp.M_sp.T - u_prev @ qp.M_prev.T
+        U = -cho_solve(_cholesky(qp), g.T).T
+        lb, ub = c0._lb, c0._ub
+        inside = np.all((U >= lb) & (U <= ub), axis=1)
+        for j in np.flatnonzero(~inside):
+            U[j] = ctrls[idx[j]]._solve_qp(g[j])
+            solver_calls += 1
+        for j, i in enumerate(idx):
+            ci = ctrls[i]
+            u0 = np.clip(U[j, :2], lb[:2], ub[:2])
+            ci.u_prev = u0
+            ci._last = (dx[j], u0, dd[j])
+            out[i] = lin.u_ss + u0
+    return out, solver_calls
 
 
 # Linearizations and condensed QPs, built once per (settings, linearization point).
