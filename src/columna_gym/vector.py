@@ -122,7 +122,12 @@ class ColumnAVectorEnv(VectorEnv):
         self._k = np.zeros(n, int)
         self._iae_total = np.zeros(n)
         self._last = np.zeros((n, 6))  # LT, VB, D, B, sp_y, sp_x
-        self._scen = [None] * n
+        self._scen: list = [None] * n
+        # The scenarios as arrays (piecewise constant in time): feed and target per row.
+        self._onset = np.zeros(n)
+        self._horizon = np.ones(n)
+        self._feed_pre, self._feed_post = np.zeros((n, 3)), np.zeros((n, 3))
+        self._tgt_pre, self._tgt_post = np.zeros((n, 2)), np.zeros((n, 2))
         self._done = np.zeros(n, bool)
         self._options: list[dict] = [{} for _ in range(n)]
         self._ready = False
@@ -235,7 +240,8 @@ class ColumnAVectorEnv(VectorEnv):
         if self.backend_name == "mpc":
             self._mv[i] = state.backend[1]
             self._ctrl[i] = env.backend._ctrl
-        self._k[i], self._scen[i] = state.step_index, state.scenario
+        self._k[i] = state.step_index
+        self._set_scenario(i, state.scenario)
         self._iae_total[i] = state.iae_total
         L = state.last
         self._last[i] = (L["LT"], L["VB"], L["D"], L["B"], *L["sp"])
@@ -270,9 +276,9 @@ class ColumnAVectorEnv(VectorEnv):
         saved = self._snapshot(rows)
         try:
             held = [self._scen[i].held(self._k[i] * STEP_MIN) for i in rows]
-            scen, self._scen = self._scen, list(self._scen)
+            scen = list(self._scen)
             for j, i in enumerate(rows):
-                self._scen[i] = held[j]
+                self._set_scenario(i, held[j])
             ticks = self._ticks
             traj = np.full((len(rows), len(TRAJ_FIELDS), n_steps * ticks), np.nan)
             steps = np.zeros(len(rows), int)
@@ -301,7 +307,8 @@ class ColumnAVectorEnv(VectorEnv):
                         self._x[i] = out["x"][r]
                         self._z[i] = out["z"][r]
                         self._k[i] += 1
-            self._scen = scen
+            for i in rows:
+                self._set_scenario(i, scen[i])
         finally:
             self._restore(rows, saved)
         return traj, steps, trip
@@ -323,7 +330,7 @@ class ColumnAVectorEnv(VectorEnv):
     def _run_rows(self, rows: np.ndarray, requested: np.ndarray) -> dict:
         """One 5-min step of ``rows`` with ``requested`` setpoints (no bookkeeping)."""
         t0 = self._k[rows] * STEP_MIN
-        feeds = np.array([self._scen[i].feed(t) for i, t in zip(rows, t0, strict=True)])
+        feeds = self._feeds(rows, t0)
         X = self._x[rows]
         Z = self._z[rows].copy()
         P = np.tile(self._p0, (len(rows), 1))
@@ -332,15 +339,18 @@ class ColumnAVectorEnv(VectorEnv):
         solves = np.zeros(len(rows), int)
         if self.backend_name == "pid":
             XE, ZE, traj, errors = self._block(X, Z, P, self._ticks)
+            lo, hi = self._block.extremes
         else:
-            XE, ZE, traj, errors, solves = self._mpc_step(rows, X, Z, P, requested, feeds)
+            XE, ZE, traj, errors, solves, lo, hi = self._mpc_step(rows, X, Z, P, requested, feeds)
         return {
             "row": {int(i): r for r, i in enumerate(rows)},
             "x": XE,
             "z": ZE,
             "traj": traj,
             "errors": errors,
-            "trip": _trip_reasons(XE, traj, errors),
+            "trip": _trip_reasons(XE, lo, hi, errors),
+            "lo": lo,
+            "hi": hi,
             "feeds": feeds,
             "solves": solves,
         }
@@ -351,7 +361,7 @@ class ColumnAVectorEnv(VectorEnv):
         if s.memory == "cycle":
             for c in ctrls:
                 c.reset_memory()
-        parts, errors = [], [None] * len(rows)
+        parts, errors, lo, hi = [], [None] * len(rows), None, None
         alive = np.ones(len(rows), bool)
         n_samples = self._ticks // k_s
         for _ in range(n_samples):
@@ -361,13 +371,16 @@ class ColumnAVectorEnv(VectorEnv):
             Z[:, 0:2] = mv
             X, Z, traj, errs = self._block(X, Z, P, k_s)
             parts.append(traj)
+            blo, bhi = self._block.extremes
+            lo = blo if lo is None else np.fmin(lo, blo) + 0 * (lo + blo)  # NaN sticks
+            hi = bhi if hi is None else np.fmax(hi, bhi) + 0 * (hi + bhi)
             for r, e in enumerate(errs):
                 if e is not None and errors[r] is None:
                     errors[r], alive[r] = e, False
             if not alive.all():  # keep the failed rows finite for the next QP
                 X[~alive], Z[~alive] = self._x[rows][~alive], self._z[rows][~alive]
         traj = np.concatenate(parts, axis=2) if len(parts) > 1 else parts[0]
-        return X, Z, traj, errors, np.full(len(rows), n_samples)
+        return X, Z, traj, errors, np.full(len(rows), n_samples), lo, hi
 
     def _advance(self, a, stepping, rew, term, trunc) -> dict:
         rows = np.flatnonzero(stepping)
@@ -377,7 +390,7 @@ class ColumnAVectorEnv(VectorEnv):
             return info
         clipped = np.clip(a[rows], 0.0, 1.0)
         t0 = self._k[rows] * STEP_MIN
-        targets = np.array([self._scen[i].target(t) for i, t in zip(rows, t0, strict=True)])
+        targets = self._targets(rows, t0)
         out = self._run_rows(rows, clipped)
         traj, dt = out["traj"], self.tick.dt_min
         ok = np.array([e is None for e in out["errors"]])
@@ -396,7 +409,7 @@ class ColumnAVectorEnv(VectorEnv):
         iae_track[~ok] = np.inf
         self._iae_total[rows[ok]] += step_iae[ok]
         total = np.where(ok, self._iae_total[rows], np.inf)
-        horizon = np.array([self._scen[i].horizon_min for i in rows])
+        horizon = self._horizon[rows]
         term[rows] = tripped
         trunc[rows] = ~tripped & (self._k[rows] * STEP_MIN >= horizon - 1e-9)
         penalty = 2.0 * np.maximum(horizon - t0, STEP_MIN)
@@ -418,8 +431,12 @@ class ColumnAVectorEnv(VectorEnv):
             ]
         )
 
+        mask_ok = np.zeros(n, bool)
+        mask_ok[rows[ok]] = True
+        mask_all = np.zeros(n, bool)
+        mask_all[rows] = True
+
         def put(key, values, where=None):
-            where = ok if where is None else where
             arr = np.asarray(values)
             if arr.dtype == object:
                 full = np.full((n, *arr.shape[1:]), None, object)
@@ -427,11 +444,9 @@ class ColumnAVectorEnv(VectorEnv):
                 full = np.zeros((n, *arr.shape[1:]), dtype=arr.dtype)
             full[rows] = arr
             info[key] = full
-            mask = np.zeros(n, bool)
-            mask[rows[where]] = True
-            info[f"_{key}"] = mask
+            info[f"_{key}"] = mask_ok if where is None else mask_all
 
-        every = np.ones(len(rows), bool)
+        every = True
         put("t_min", self._k[rows] * STEP_MIN, every)
         for f in ("y_D", "x_B", "LT", "VB", "D", "B", "M_D", "M_B"):
             put(f, last[:, _T[f]])
@@ -445,7 +460,7 @@ class ColumnAVectorEnv(VectorEnv):
         put("target", targets)
         put(
             "next_target",
-            np.array([self._scen[i].target(self._k[i] * STEP_MIN) for i in rows]),
+            self._targets(rows, self._k[rows] * STEP_MIN),
         )
         put("iae", step_iae, every)
         put("iae_tracking", iae_track, every)
@@ -461,7 +476,7 @@ class ColumnAVectorEnv(VectorEnv):
             dtype=object,
         )
         put("trip", reasons, every)
-        worst = self._worst_margins(traj)
+        worst = self._worst_margins(out["lo"], out["hi"])
         violated = np.zeros(len(rows))
         for name, m in worst.items():
             put(f"margin_{name}", m)
@@ -472,12 +487,14 @@ class ColumnAVectorEnv(VectorEnv):
         put("trajectory", traj)
         return info
 
-    def _worst_margins(self, traj: np.ndarray) -> dict[str, np.ndarray]:
+    def _worst_margins(self, lo: np.ndarray, hi: np.ndarray) -> dict[str, np.ndarray]:
+        """The envelope's worst margin per row from the fields' extremes over the step (the
+        same numbers as the single env's minimum over ticks: rounding is monotonic)."""
         out = {}
         for c in self.envelope.constraints:
-            parts = [traj[:, _T[f]] - b for f, b in c.lower]
-            parts += [b - traj[:, _T[f]] for f, b in c.upper]
-            out[c.name] = np.minimum.reduce(parts).min(axis=1)
+            parts = [lo[:, _T[f]] - b for f, b in c.lower]
+            parts += [b - hi[:, _T[f]] for f, b in c.upper]
+            out[c.name] = np.minimum.reduce(parts)
         return out
 
     # -- resets and state ------------------------------------------------------------------
@@ -500,7 +517,8 @@ class ColumnAVectorEnv(VectorEnv):
             if self.backend_name == "mpc":
                 self._mv[i] = st.backend[1]
                 self._ctrl[i] = env.backend._ctrl
-            self._k[i], self._scen[i] = 0, st.scenario
+            self._k[i] = 0
+            self._set_scenario(i, st.scenario)
             self._iae_total[i] = 0.0
             L = st.last
             self._last[i] = (L["LT"], L["VB"], L["D"], L["B"], *L["sp"])
@@ -523,6 +541,22 @@ class ColumnAVectorEnv(VectorEnv):
             if mem is not None:
                 self._ctrl[i].set_memory(mem)
 
+    def _set_scenario(self, i: int, sc) -> None:
+        self._scen[i] = sc
+        self._onset[i], self._horizon[i] = sc.onset_min, sc.horizon_min
+        self._feed_pre[i] = (sc.op[0], sc.op[1], sc.qF)
+        self._feed_post[i] = sc.feed_post
+        self._tgt_pre[i], self._tgt_post[i] = sc.target_pre, sc.target_post
+
+    def _feeds(self, rows: np.ndarray, t: np.ndarray) -> np.ndarray:
+        """``Scenario.feed`` of each row at its time t (min), (R, 3)."""
+        pre = (np.asarray(t) < self._onset[rows])[:, None]
+        return np.where(pre, self._feed_pre[rows], self._feed_post[rows])
+
+    def _targets(self, rows: np.ndarray, t: np.ndarray) -> np.ndarray:
+        pre = (np.asarray(t) < self._onset[rows])[:, None]
+        return np.where(pre, self._tgt_pre[rows], self._tgt_post[rows])
+
     def _row(self, i) -> int:
         if not (0 <= int(i) < self.num_envs):
             raise IndexError(f"sub-env {i} out of range 0..{self.num_envs - 1}")
@@ -530,9 +564,8 @@ class ColumnAVectorEnv(VectorEnv):
 
     def _obs(self) -> np.ndarray:
         t = self._k * STEP_MIN
-        feed = np.array([s.feed(ti)[:2] for s, ti in zip(self._scen, t, strict=True)])
-        tgt = np.array([s.target(ti) for s, ti in zip(self._scen, t, strict=True)])
-        hor = np.array([s.horizon_min for s in self._scen])
+        rows = np.arange(self.num_envs)
+        feed, tgt, hor = self._feeds(rows, t), self._targets(rows, t), self._horizon
         x = self._x
         cols = [
             x[:, IDX_YD],
@@ -551,15 +584,13 @@ class ColumnAVectorEnv(VectorEnv):
         return np.column_stack(cols).astype(np.float32)
 
 
-def _trip_reasons(x: np.ndarray, traj: np.ndarray, errors) -> list[str | None]:
-    """The single env's trip classification, per row (None for a row whose integration
-    failed: the caller reports it as such)."""
-    finite = np.all(np.isfinite(x), axis=1) & np.all(np.isfinite(traj), axis=(1, 2))
+def _trip_reasons(x: np.ndarray, lo: np.ndarray, hi: np.ndarray, errors) -> list[str | None]:
+    """The single env's trip classification per row, from the fields' extremes (None for a
+    row whose integration failed: the caller reports it as such)."""
+    finite = np.all(np.isfinite(x), axis=1) & ~np.any(np.isnan(lo) | np.isnan(hi), axis=1)
     with np.errstate(invalid="ignore"):
-        drained = traj[:, _T["M_min"]].min(axis=1) <= 0.0
-        outside = (traj[:, _T["x_min"]].min(axis=1) < -_TRIP_TOL) | (
-            traj[:, _T["x_max"]].max(axis=1) > 1 + _TRIP_TOL
-        )
+        drained = lo[:, _T["M_min"]] <= 0.0
+        outside = (lo[:, _T["x_min"]] < -_TRIP_TOL) | (hi[:, _T["x_max"]] > 1 + _TRIP_TOL)
     out: list[str | None] = []
     for i in range(x.shape[0]):
         if errors[i] is not None:

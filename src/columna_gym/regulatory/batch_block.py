@@ -38,8 +38,10 @@ _NT = len(TRAJ_FIELDS)
 _DRIVER = """
 void columna_block(int n_cols, int n_ticks, int group, int c0, int c1,
                    const double* X, const double* Z, const double* P,
-                   double* XE, double* ZE, double* TRAJ, double* BOUND) {{
+                   double* XE, double* ZE, double* TRAJ, double* BOUND,
+                   double* FMIN, double* FMAX) {{
   vd x[{nx}], z[{nz}], p[{np}], xn[{nx}], zn[{nz}], tr[{nt}], bd[1];
+  vd lo[{nt}], hi[{nt}], nan[{nt}];
   const int n_groups = n_ticks / group;
   for (int c = c0; c < c1; ++c) {{
     int col[L];
@@ -52,15 +54,21 @@ void columna_block(int n_cols, int n_ticks, int group, int c0, int c1,
       for (int i = 0; i < {nz}; ++i) z[i][l] = Z[col[l] * {nz} + i];
       for (int i = 0; i < {np}; ++i) p[i][l] = P[col[l] * {np} + i];
     }}
+    for (int f = 0; f < {nt}; ++f) {{
+      lo[f] = (vd){{}} + __builtin_inf(); hi[f] = (vd){{}} - __builtin_inf(); nan[f] = (vd){{}};
+    }}
     const vd* in[3] = {{x, z, p}};
     vd* out[4] = {{xn, zn, tr, bd}};
     for (int k = 0; k < n_ticks; ++k) {{
       int first = (k % group) == 0;
       if (first) tick_bound(in, out); else tick(in, out);
+      for (int f = 0; f < {nt}; ++f) {{  /* per-field extremes; a NaN or inf marks nan */
+        lo[f] = vmin(tr[f], lo[f]); hi[f] = vmax(tr[f], hi[f]); nan[f] += tr[f] * 0.0;
+      }}
       for (int l = 0; l < L; ++l) {{
         if (c * L + l >= n_cols) break;
-        double* row = TRAJ + ((long)col[l] * n_ticks + k) * {nt};
-        for (int f = 0; f < {nt}; ++f) row[f] = tr[f][l];
+        double* row = TRAJ + (long)col[l] * {nt} * n_ticks + k;
+        for (int f = 0; f < {nt}; ++f) row[(long)f * n_ticks] = tr[f][l];
         if (first) BOUND[(long)col[l] * n_groups + k / group] = bd[0][l];
       }}
       memcpy(x, xn, sizeof x);
@@ -70,6 +78,11 @@ void columna_block(int n_cols, int n_ticks, int group, int c0, int c1,
       if (c * L + l >= n_cols) break;
       for (int i = 0; i < {nx}; ++i) XE[col[l] * {nx} + i] = x[i][l];
       for (int i = 0; i < {nz}; ++i) ZE[col[l] * {nz} + i] = z[i][l];
+      for (int f = 0; f < {nt}; ++f) {{
+        int bad = nan[f][l] != 0.0;
+        FMIN[col[l] * {nt} + f] = bad ? __builtin_nan("") : lo[f][l];
+        FMAX[col[l] * {nt} + f] = bad ? __builtin_nan("") : hi[f][l];
+      }}
     }}
   }}
 }}
@@ -90,7 +103,9 @@ class BatchTickBlock:
     Returns (X_end, Z_end, traj (N, len(TRAJ_FIELDS), n_ticks), errors): ``errors[i]`` is
     the ``IntegrationError`` / ``NonPhysicalStateError`` of a row the CVODES fall-back could
     not complete either (that row's outputs are then NaN), else None. ``fallbacks`` counts
-    rows redone with CVODES.
+    rows redone with CVODES. After a call, ``extremes`` holds each row's per-field minimum
+    and maximum over the ticks, (N, len(TRAJ_FIELDS)) each (NaN for a field that was not
+    finite): what the envelope's margins and the trip checks need.
     """
 
     def __init__(self, model: ColumnAModel, settings: TickSettings, *, threads: int | None = None):
@@ -110,7 +125,7 @@ class BatchTickBlock:
         self._lib = compile_shared(src)
         fn = self._lib.columna_block
         dp = ctypes.POINTER(ctypes.c_double)
-        fn.argtypes = [ctypes.c_int] * 5 + [dp] * 7
+        fn.argtypes = [ctypes.c_int] * 5 + [dp] * 9
         fn.restype = None
         self._fn = fn
         self._pool = ThreadPoolExecutor(self.threads) if self.threads > 1 else None
@@ -122,11 +137,12 @@ class BatchTickBlock:
         n = X.shape[0]
         group = 10 if n_ticks % 10 == 0 else 1
         XE, ZE = np.empty_like(X), np.empty_like(Z)
-        traj = np.empty((n, n_ticks, _NT))
+        traj = np.empty((n, _NT, n_ticks))
         bound = np.empty((n, n_ticks // group))
+        lo, hi = np.empty((n, _NT)), np.empty((n, _NT))
         ptrs = [
             a.ctypes.data_as(ctypes.POINTER(ctypes.c_double))
-            for a in (X, Z, P, XE, ZE, traj, bound)
+            for a in (X, Z, P, XE, ZE, traj, bound, lo, hi)
         ]
         chunks = -(-n // LANES)
         parts = min(self.threads, chunks)
@@ -141,11 +157,9 @@ class BatchTickBlock:
             ]
             for f in futs:
                 f.result()
-        traj = traj.transpose(0, 2, 1)
         bad = ~(np.all(np.isfinite(XE), axis=1) & np.all(bound <= RK4_SAFE_RADIUS, axis=1))
         errors: list[Exception | None] = [None] * n
         if bad.any():
-            traj = np.ascontiguousarray(traj)
             single = _single_block(self.model, self.settings, n_ticks)
             for i in np.flatnonzero(bad):
                 self.fallbacks += 1
@@ -154,6 +168,9 @@ class BatchTickBlock:
                 except ColumnaError as exc:
                     errors[i] = exc
                     XE[i], ZE[i], traj[i] = np.nan, np.nan, np.nan
+                with np.errstate(invalid="ignore"):
+                    lo[i], hi[i] = traj[i].min(axis=1), traj[i].max(axis=1)
+        self.extremes = (lo, hi)
         return XE, ZE, traj, errors
 
     def close(self) -> None:

@@ -29,9 +29,10 @@ from ..errors import ColumnaError
 
 __all__ = ["LANES", "KernelBuildError", "cache_dir", "compile_shared", "emit_batched_c"]
 
-#: Columns per vector operation (8 doubles = one AVX-512 register; split where narrower).
-LANES = 8
-_FLAGS = ("-O2", "-march=native", "-ffp-contract=off", "-fno-math-errno", "-shared", "-fPIC")
+#: Columns per vector operation (4 doubles = one AVX2 register). Measured on AVX-512 too:
+#: 4 lanes leave more chunks to spread over threads and beat 8 (and 16, which spills L1).
+LANES = 4
+_FLAGS = ("-O3", "-march=native", "-ffp-contract=off", "-fno-math-errno", "-shared", "-fPIC")
 
 
 class KernelBuildError(ColumnaError):
