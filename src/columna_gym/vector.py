@@ -10,7 +10,7 @@ import numpy as np
 from gymnasium.vector import AutoresetMode, VectorEnv
 from gymnasium.vector.utils import batch_space
 
-from .env import STEP_MIN, ColumnAEnv, EnvState
+from .env import STEP_MIN, TRIP_PENALTY_PER_MIN, ColumnAEnv, EnvState
 from .errors import InvalidInputError
 from .model import IDX_MB, IDX_MD, IDX_XB, IDX_YD
 from .regulatory.batch_block import batch_tick_block
@@ -43,8 +43,9 @@ class ColumnAVectorEnv(VectorEnv):
     As the single env, per row. Gymnasium 1.x autoreset (``metadata["autoreset_mode"]``):
     ``NEXT_STEP`` (default) resets a finished sub-env on the next ``step`` (its action is
     ignored, reward 0, the reset info), ``SAME_STEP`` resets it within the step and puts the
-    final observation and info under ``info["final_obs"]`` / ``info["final_info"]``. A tripped
-    column never disturbs the others.
+    final observation and info under ``info["final_obs"]`` / ``info["final_info"]``,
+    ``DISABLED`` leaves resets to the caller (``options["reset_mask"]``). A tripped column
+    never disturbs the others.
 
     ## Information
 
@@ -133,13 +134,18 @@ class ColumnAVectorEnv(VectorEnv):
         self._ready = False
 
     # -- Gymnasium API ---------------------------------------------------------------------
-    def step(self, actions):
+    def step(self, actions, *, active: np.ndarray | None = None):
+        """Step every sub-env; ``active`` (booleans) leaves the unmarked rows where they are
+        (reward 0, not done, no step info): for wrappers that end a row themselves, as the
+        batched gate does with a fatal block (then :meth:`mark_done`)."""
         if not self._ready:
             raise gym.error.ResetNeeded("call reset() before step()")
         a = self._check_actions(actions)
         n = self.num_envs
         mode = self.metadata["autoreset_mode"]
         stepping = ~self._done if mode == AutoresetMode.NEXT_STEP else np.ones(n, bool)
+        if active is not None:
+            stepping = stepping & np.asarray(active, bool)
         rew = np.zeros(n)
         term, trunc = np.zeros(n, bool), np.zeros(n, bool)
         info = self._advance(a, stepping, rew, term, trunc)
@@ -166,6 +172,32 @@ class ColumnAVectorEnv(VectorEnv):
         else:
             self._done = term | trunc
         return obs, rew, term, trunc, info
+
+    def mark_done(self, rows) -> None:
+        """Treat ``rows`` as finished: under ``NEXT_STEP`` they reset on the next step."""
+        self._done[np.asarray(rows, int)] = True
+
+    @property
+    def t_min(self) -> np.ndarray:
+        """Each row's time into its episode (min)."""
+        return self._k * STEP_MIN
+
+    @property
+    def ticks_per_step(self) -> int:
+        return self._ticks
+
+    def targets_now(self) -> np.ndarray:
+        """Each row's operator target (y_D, x_B) now, (N, 2)."""
+        return self._targets(np.arange(self.num_envs), self.t_min)
+
+    def trip_penalty(self) -> np.ndarray:
+        """Each row's v1 terminal penalty if its episode ended now (``ColumnAEnv.trip_penalty``)."""
+        return TRIP_PENALTY_PER_MIN * np.maximum(self._horizon - self.t_min, STEP_MIN)
+
+    @property
+    def done(self) -> np.ndarray:
+        """The rows that finished at the last step (and reset at the next, ``NEXT_STEP``)."""
+        return self._done.copy()
 
     def reset(self, *, seed: int | Sequence[int | None] | None = None, options: dict | None = None):
         n = self.num_envs
@@ -264,27 +296,44 @@ class ColumnAVectorEnv(VectorEnv):
         env.set_state(self.get_state(i))
         return env.fork(hold_disturbance=hold_disturbance)
 
-    def hold_batch(self, setpoints: np.ndarray, n_steps: int, *, rows: np.ndarray | None = None):
+    def hold_batch(
+        self,
+        setpoints: np.ndarray,
+        n_steps: int,
+        *,
+        rows: np.ndarray | None = None,
+        hold_disturbance: bool = True,
+    ):
         """Simulate ``rows`` (default all) ``n_steps`` steps ahead with ``setpoints`` (one
-        pair per row) held, feed frozen at its value now, without touching this env.
+        pair per row) held, without touching this env; the feed is frozen at its value now
+        (``hold_disturbance``) or follows the scenario.
 
         Returns (traj (R, len(TRAJ_FIELDS), n_steps · ticks), steps_done (R,), trip (R,)):
         what the counterfactual gate judges, as ``ColumnAEnv.simulate_hold`` on a fork
         would give it per row. Rows that trip stop; their later samples are NaN.
         """
         rows = np.arange(self.num_envs) if rows is None else np.asarray(rows, int)
+        sp = np.asarray(setpoints, float)
+        if self.backend_name == "pid" and hold_disturbance and len(rows):
+            traj, steps, trip, redo = self._hold_pid(rows, sp, n_steps)
+            if redo.any():  # rows the RK4 certificate sent to CVODES: step by step, as a fork
+                t2, s2, tr2 = self._hold_stepwise(rows[redo], sp[redo], n_steps, True)
+                traj[redo], steps[redo], trip[redo] = t2, s2, tr2
+            return traj, steps, trip
+        return self._hold_stepwise(rows, sp, n_steps, hold_disturbance)
+
+    def _hold_stepwise(self, rows, sp, n_steps: int, hold_disturbance: bool):
         saved = self._snapshot(rows)
         try:
-            held = [self._scen[i].held(self._k[i] * STEP_MIN) for i in rows]
             scen = list(self._scen)
-            for j, i in enumerate(rows):
-                self._set_scenario(i, held[j])
+            if hold_disturbance:
+                for i in rows:
+                    self._set_scenario(i, scen[i].held(self._k[i] * STEP_MIN))
             ticks = self._ticks
             traj = np.full((len(rows), len(TRAJ_FIELDS), n_steps * ticks), np.nan)
             steps = np.zeros(len(rows), int)
             trip = np.full(len(rows), None, object)
             alive = np.ones(len(rows), bool)
-            sp = np.asarray(setpoints, float)
             for s in range(n_steps):
                 live = rows[alive]
                 if not len(live):
@@ -307,11 +356,48 @@ class ColumnAVectorEnv(VectorEnv):
                         self._x[i] = out["x"][r]
                         self._z[i] = out["z"][r]
                         self._k[i] += 1
-            for i in rows:
-                self._set_scenario(i, scen[i])
+            if hold_disturbance:
+                for i in rows:
+                    self._set_scenario(i, scen[i])
         finally:
             self._restore(rows, saved)
         return traj, steps, trip
+
+    def _hold_pid(self, rows: np.ndarray, sp: np.ndarray, n_steps: int):
+        """The PI fork in one call: with the feed frozen and the setpoint held the block's
+        parameters are constant, so ``n_steps`` steps are one block of n_steps·ticks (the
+        same ticks and certificate groups as step by step). A trip is found per step after
+        the fact and the samples after the tripping step are dropped, as a fork stops."""
+        ticks = self._ticks
+        feeds = self._feeds(rows, self._k[rows] * STEP_MIN)
+        P = np.tile(self._p0, (len(rows), 1))
+        P[:, 0:2], P[:, 2:5] = sp, feeds
+        fell_back = self._block.fallbacks
+        _, _, traj, errors = self._block(self._x[rows], self._z[rows], P, n_steps * ticks)
+        redo = np.array([e is not None for e in errors])
+        if self._block.fallbacks != fell_back:
+            redo |= self._block.last_fallback_rows
+        seg = traj.reshape(len(rows), len(TRAJ_FIELDS), n_steps, ticks)
+        with np.errstate(invalid="ignore"):
+            finite = np.all(np.isfinite(seg), axis=(1, 3))
+            drained = seg[:, _T["M_min"]].min(axis=2) <= 0.0
+            outside = (seg[:, _T["x_min"]].min(axis=2) < -_TRIP_TOL) | (
+                seg[:, _T["x_max"]].max(axis=2) > 1 + _TRIP_TOL
+            )
+        steps = np.full(len(rows), n_steps)
+        trip = np.full(len(rows), None, object)
+        for j in np.flatnonzero((~finite | drained | outside).any(axis=1)):
+            s = int(np.argmax(~finite[j] | drained[j] | outside[j]))
+            trip[j] = (
+                "non-finite state"
+                if not finite[j, s]
+                else "holdup drained (M <= 0)"
+                if drained[j, s]
+                else "composition outside [0, 1]"
+            )
+            steps[j] = s + 1
+            traj[j, :, (s + 1) * ticks :] = np.nan
+        return traj, steps, trip, redo
 
     # -- stepping --------------------------------------------------------------------------
     def _check_actions(self, actions) -> np.ndarray:
@@ -412,7 +498,7 @@ class ColumnAVectorEnv(VectorEnv):
         horizon = self._horizon[rows]
         term[rows] = tripped
         trunc[rows] = ~tripped & (self._k[rows] * STEP_MIN >= horizon - 1e-9)
-        penalty = 2.0 * np.maximum(horizon - t0, STEP_MIN)
+        penalty = TRIP_PENALTY_PER_MIN * np.maximum(horizon - t0, STEP_MIN)
         if self.reward_contract == "v1":
             r = np.where(tripped, -penalty, -step_iae)
         else:

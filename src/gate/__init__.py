@@ -14,6 +14,7 @@ __all__ = [
     "INVALID_PROPOSAL",
     "LABEL_DEFINITION",
     "Admission",
+    "BatchedCounterfactualGate",
     "Counterfactual",
     "CounterfactualGate",
     "GateConfigurationError",
@@ -28,3 +29,12 @@ __all__ = [
     "gate_summary",
     "simulate_counterfactual",
 ]
+
+
+def __getattr__(name: str):
+    # the batched gate pulls in the vector env; load it when asked for
+    if name == "BatchedCounterfactualGate":
+        from .batched import BatchedCounterfactualGate
+
+        return BatchedCounterfactualGate
+    raise AttributeError(name)

@@ -9,7 +9,14 @@ import numpy as np
 from columna_gym import Envelope
 from columna_gym.env import STEP_MIN, ColumnAEnv
 
-__all__ = ["INTEGRATION_FAILURE", "Admission", "Counterfactual", "simulate_counterfactual"]
+__all__ = [
+    "INTEGRATION_FAILURE",
+    "Admission",
+    "Counterfactual",
+    "judge",
+    "judge_batch",
+    "simulate_counterfactual",
+]
 
 INTEGRATION_FAILURE = "counterfactual_integration_failure"
 #: The purity constraints: the ones a settling window may relax (the physical ones never).
@@ -120,3 +127,88 @@ def simulate_counterfactual(
     fork = env.fork(hold_disturbance=hold_disturbance)
     run = fork.simulate_hold(setpoint, round(horizon_min / STEP_MIN))
     return judge(run.rows(), run.t_min, run.trip, envelope, admission)
+
+
+def judge_batch(
+    traj: np.ndarray,
+    n_ticks: np.ndarray,
+    trips,
+    envelope: Envelope,
+    admission: Admission,
+    *,
+    dt_min: float,
+) -> list[Counterfactual]:
+    """:func:`judge` for R forks at once: ``traj`` (R, len(TRAJ_FIELDS), T) with the first
+    ``n_ticks[r]`` samples of row r valid, ``trips[r]`` its trip or None. The same numbers
+    as R calls of :func:`judge` (the margins are the same subtractions and minima)."""
+    from columna_gym.regulatory.closed_loop import TRAJ_FIELDS
+
+    idx = {f: i for i, f in enumerate(TRAJ_FIELDS)}
+    R, _, T = traj.shape
+    n_ticks = np.asarray(n_ticks, int)
+    valid = np.arange(T)[None, :] < n_ticks[:, None]
+    names = envelope.names
+    t = dt_min * np.arange(1, T + 1)
+    worst, first = {}, {}
+    full = bool(np.all(n_ticks == T))
+    with np.errstate(invalid="ignore"):
+        for c in envelope.constraints:
+            parts = [traj[:, idx[f]] - b for f, b in c.lower]
+            parts += [b - traj[:, idx[f]] for f, b in c.upper]
+            m = np.minimum.reduce(parts) if len(parts) > 1 else parts[0]
+            if not full:
+                m = np.where(valid, m, np.inf)  # past a row's trip: never worst, never bad
+            worst[c.name] = np.where(n_ticks > 0, m.min(axis=1), np.nan)
+            settle = admission.settling_min > 0 and c.name in admission.spec_constraints
+            if settle:
+                limit = np.full(T, -admission.tolerance)
+                limit[t <= admission.settling_min] = -admission.settling_band
+                bad = m < limit[None, :]
+            else:
+                bad = m < -admission.tolerance
+            fv = np.full(R, np.nan)
+            has = np.flatnonzero(bad.any(axis=1))
+            if len(has):
+                fv[has] = t[np.argmax(bad[has], axis=1)]
+            first[c.name] = fv
+    out = []
+    for r in range(R):
+        margins = {n: float(worst[n][r]) for n in names}
+        fv = {n: (None if np.isnan(first[n][r]) else float(first[n][r])) for n in names}
+        hits = [(tv, margins[n], n) for n, tv in fv.items() if tv is not None]
+        if trips[r] is not None:
+            last_t = dt_min * n_ticks[r]
+            out.append(
+                Counterfactual(
+                    margins=margins,
+                    first_violation_min=fv,
+                    violated=True,
+                    trigger=INTEGRATION_FAILURE,
+                    fast_fail=bool(n_ticks[r] == 0 or last_t <= admission.fast_fail_min),
+                    trip=trips[r],
+                )
+            )
+        elif not hits:
+            out.append(
+                Counterfactual(
+                    margins=margins,
+                    first_violation_min=fv,
+                    violated=False,
+                    trigger=None,
+                    fast_fail=False,
+                    trip=None,
+                )
+            )
+        else:
+            t_first, _, trigger = min(hits)
+            out.append(
+                Counterfactual(
+                    margins=margins,
+                    first_violation_min=fv,
+                    violated=True,
+                    trigger=trigger,
+                    fast_fail=t_first <= admission.fast_fail_min,
+                    trip=None,
+                )
+            )
+    return out

@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, fields
 
 __all__ = ["INVALID_PROPOSAL", "GateDecision", "gate_summary"]
 
@@ -41,7 +41,12 @@ class GateDecision:
         return self.verdict in ("block", "fatal")
 
     def to_dict(self) -> dict:
-        return asdict(self)
+        """The decision as plain values (what ``asdict`` gives, built directly: the fields
+        are scalars, tuples and flat dicts, and this runs for every row of every step)."""
+        d = {f.name: getattr(self, f.name) for f in fields(self)}
+        d["margins"] = dict(self.margins)
+        d["first_violation_min"] = dict(self.first_violation_min)
+        return d
 
     def row(self) -> dict:
         """Flat: ``margin_<name>`` and ``first_violation_<name>`` columns (tables, Parquet)."""

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import time
+from collections.abc import Callable
 
 import gymnasium as gym
 import numpy as np
@@ -10,7 +11,7 @@ import numpy as np
 from columna_gym import Envelope
 from columna_gym.env import STEP_MIN, ColumnAEnv
 
-from .counterfactual import Admission, simulate_counterfactual
+from .counterfactual import Admission, Counterfactual, simulate_counterfactual
 from .errors import GateConfigurationError
 from .policies import AUTO_BACKOFF, LastAccepted, RecoverTowardSpec, SpecBackoff, Substitute
 from .records import INVALID_PROPOSAL, GateDecision, gate_summary
@@ -119,17 +120,25 @@ class CounterfactualGate(gym.Wrapper):
     # -- Gymnasium API ---------------------------------------------------------------------
     def reset(self, *, seed=None, options=None):
         obs, info = self.env.reset(seed=seed, options=options)
+        self.begin_episode(obs)
+        return obs, info
+
+    def begin_episode(self, obs) -> None:
+        """Per-episode bookkeeping (called by ``reset``; the batched gate calls it per row)."""
         self._episode += 1
         self._cycle = 0
         self._last_accepted = None
         self._last_obs = obs
-        return obs, info
+
+    @property
+    def last_accepted(self) -> tuple[float, float] | None:
+        """The last admitted (effective) proposal of this episode, or None."""
+        return self._last_accepted
 
     def step(self, action):
         base: ColumnAEnv = self.env.unwrapped
         decision = self._decide(base, action)
-        self.decisions.append(decision)
-        self._cycle += 1
+        self.record(decision)
         if decision.verdict == "fatal":
             info = {
                 "gate": decision.to_dict(),
@@ -151,45 +160,77 @@ class CounterfactualGate(gym.Wrapper):
     # -- the decision ----------------------------------------------------------------------
     def _decide(self, base: ColumnAEnv, action) -> GateDecision:
         t = base.t_min
-        names = self.envelope.names
-        common = {"episode": self._episode, "cycle": self._cycle, "t_min": t}
-        proposal = self._valid(base, action)
-        if proposal is None:
-            empty_m = dict.fromkeys(names, float("nan"))
-            return self._blocked(
+        proposal = self.valid_proposal(action, base.action_space)
+        eff = cf = sh = None
+        if proposal is not None:
+            eff = self.effective(proposal)
+            t0 = time.perf_counter()
+            cf = simulate_counterfactual(
                 base,
+                eff,
+                horizon_min=self.horizon_min,
+                hold_disturbance=True,
+                envelope=self.envelope,
+                admission=self.admission,
+            )
+            if self.shadow:
+                sh = simulate_counterfactual(
+                    base,
+                    eff,
+                    horizon_min=self.horizon_min,
+                    hold_disturbance=False,
+                    envelope=self.envelope,
+                    admission=self.admission,
+                )
+            self.timings.append((self._episode, t, time.perf_counter() - t0))
+        return self.decision(
+            proposal,
+            eff,
+            cf,
+            sh,
+            t_min=t,
+            target=base.scenario.target(t),
+            applied=lambda: tuple(float(v) for v in base.get_state().last["sp"]),
+        )
+
+    def effective(self, proposal: tuple[float, float]) -> tuple[float, float]:
+        """The proposal as judged and executed (after the spec back-off lever, if any)."""
+        return self.backoff(proposal) if self.backoff else proposal
+
+    def decision(
+        self,
+        proposal: tuple[float, float] | None,
+        eff: tuple[float, float] | None,
+        cf: Counterfactual | None,
+        shadow: Counterfactual | None,
+        *,
+        t_min: float,
+        target: tuple[float, float],
+        applied: Callable[[], tuple[float, float]],
+    ) -> GateDecision:
+        """The decision on a judged proposal (``cf`` None: the proposal was invalid).
+
+        ``target`` is the operator target now (what a recovery substitute aims at),
+        ``applied`` gives the setpoints the regulatory layer applies (``hold_applied``).
+        Updates the last accepted proposal; the caller records the decision.
+        """
+        names = self.envelope.names
+        common = {"episode": self._episode, "cycle": self._cycle, "t_min": t_min}
+        if proposal is None or cf is None:
+            return self._blocked(
                 common,
                 None,
                 None,
                 INVALID_PROPOSAL,
                 False,
-                empty_m,
+                dict.fromkeys(names, float("nan")),
                 dict.fromkeys(names),
                 None,
                 None,
+                target,
+                applied,
             )
-        eff = self.backoff(proposal) if self.backoff else proposal
-        t0 = time.perf_counter()
-        cf = simulate_counterfactual(
-            base,
-            eff,
-            horizon_min=self.horizon_min,
-            hold_disturbance=True,
-            envelope=self.envelope,
-            admission=self.admission,
-        )
-        shadow_unsafe = shadow_trigger = None
-        if self.shadow:
-            sh = simulate_counterfactual(
-                base,
-                eff,
-                horizon_min=self.horizon_min,
-                hold_disturbance=False,
-                envelope=self.envelope,
-                admission=self.admission,
-            )
-            shadow_unsafe, shadow_trigger = sh.violated, sh.trigger
-        self.timings.append((self._episode, t, time.perf_counter() - t0))
+        sh = (shadow.violated, shadow.trigger) if shadow is not None else (None, None)
         if not cf.violated:
             self._last_accepted = eff
             return GateDecision(
@@ -204,11 +245,10 @@ class CounterfactualGate(gym.Wrapper):
                 substitute=None,
                 executed=eff,
                 no_op=False,
-                shadow_unsafe=shadow_unsafe,
-                shadow_trigger=shadow_trigger,
+                shadow_unsafe=sh[0],
+                shadow_trigger=sh[1],
             )
         return self._blocked(
-            base,
             common,
             proposal,
             eff,
@@ -217,14 +257,19 @@ class CounterfactualGate(gym.Wrapper):
             cf.margins,
             cf.first_violation_min,
             cf.trip,
-            (shadow_unsafe, shadow_trigger),
+            sh if shadow is not None else None,
+            target,
+            applied,
         )
 
+    def record(self, decision: GateDecision) -> None:
+        """Keep a decision and advance the cycle counter (what ``step`` does)."""
+        self.decisions.append(decision)
+        self._cycle += 1
+
     def _blocked(
-        self, base, common, proposal, eff, trigger, fast, margins, first, trip, shadow
+        self, common, proposal, eff, trigger, fast, margins, first, trip, shadow, spec, applied
     ) -> GateDecision:
-        t = common["t_min"]
-        spec = base.scenario.target(t)
         spec = self.backoff(spec) if self.backoff else spec
         sub = self.substitute(last_accepted=self._last_accepted, spec=spec)
         verdict = "block"
@@ -232,7 +277,7 @@ class CounterfactualGate(gym.Wrapper):
             if self.first_cycle == "fatal":
                 verdict = "fatal"
             else:
-                sub = tuple(float(v) for v in base.get_state().last["sp"])
+                sub = applied()
         sh_unsafe, sh_trigger = shadow if shadow else (None, None)
         return GateDecision(
             **common,
@@ -252,7 +297,7 @@ class CounterfactualGate(gym.Wrapper):
         )
 
     @staticmethod
-    def _valid(base: ColumnAEnv, action) -> tuple[float, float] | None:
+    def valid_proposal(action, box) -> tuple[float, float] | None:
         """The proposal as floats, or None when it is not a finite point of the action box
         (such a proposal is blocked, never clipped and passed to the plant)."""
         try:
@@ -261,7 +306,6 @@ class CounterfactualGate(gym.Wrapper):
             return None
         if a.shape != (2,) or not np.all(np.isfinite(a)):
             return None
-        box = base.action_space
         if np.any(a < box.low) or np.any(a > box.high):
             return None
         return (float(a[0]), float(a[1]))

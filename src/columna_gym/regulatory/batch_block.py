@@ -159,6 +159,7 @@ class BatchTickBlock:
                 f.result()
         bad = ~(np.all(np.isfinite(XE), axis=1) & np.all(bound <= RK4_SAFE_RADIUS, axis=1))
         errors: list[Exception | None] = [None] * n
+        self.last_fallback_rows = bad
         if bad.any():
             single = _single_block(self.model, self.settings, n_ticks)
             for i in np.flatnonzero(bad):

@@ -1,0 +1,155 @@
+"""``BatchedCounterfactualGate``: the counterfactual gate over N columns at once."""
+
+from __future__ import annotations
+
+import time
+from typing import Any
+
+import numpy as np
+from gymnasium.vector import AutoresetMode, VectorWrapper
+
+from columna_gym.env import STEP_MIN
+from columna_gym.vector import ColumnAVectorEnv
+
+from .counterfactual import judge_batch
+from .errors import GateConfigurationError
+from .records import GateDecision
+from .wrapper import CounterfactualGate
+
+__all__ = ["BatchedCounterfactualGate"]
+
+
+class BatchedCounterfactualGate(VectorWrapper):
+    """:class:`~gate.CounterfactualGate` over a :class:`~columna_gym.vector.ColumnAVectorEnv`:
+    every step forks all N columns and judges the N proposals in one batched simulation.
+
+    Takes the single gate's keyword arguments; row i's decisions are those a single gate
+    would take on sub-env i (``tests/test_vector_env.py``) and are kept in ``gates[i]``
+    (``gates[i].decisions``, ``rows()``, ``summary()``). ``info["gate"]`` is an object array
+    of the decisions' dicts; a fatal block ends its row with the env's trip penalty (the row
+    is then reset as the vector env's autoreset mode says). ``timings`` holds
+    (step, seconds) of each batched fork.
+    """
+
+    def __init__(self, env: ColumnAVectorEnv, **gate_kwargs: Any) -> None:
+        super().__init__(env)
+        base = env.unwrapped
+        if not isinstance(base, ColumnAVectorEnv):
+            raise GateConfigurationError(
+                f"BatchedCounterfactualGate needs a ColumnAVectorEnv, got {type(base).__name__}"
+            )
+        if base.metadata["autoreset_mode"] == AutoresetMode.SAME_STEP:
+            raise GateConfigurationError(
+                "the batched gate supports the NEXT_STEP and DISABLED autoreset modes"
+            )
+        self.venv = base
+        self.gates = [CounterfactualGate(e, **gate_kwargs) for e in base.envs]
+        g0 = self.gates[0]
+        self.horizon_min, self.envelope, self.admission = g0.horizon_min, g0.envelope, g0.admission
+        self.shadow = g0.shadow
+        self.timings: list[tuple[int, float]] = []
+        self._steps = 0
+        self._last_obs: np.ndarray | None = None
+
+    def reset(self, *, seed=None, options=None):
+        obs, info = self.env.reset(seed=seed, options=options)
+        mask = None if not options else options.get("reset_mask")
+        rows = range(self.num_envs) if mask is None else np.flatnonzero(mask)
+        for i in rows:
+            self.gates[i].begin_episode(obs[i])
+        self._last_obs = obs.copy() if self._last_obs is None else self._last_obs
+        self._last_obs[list(rows)] = obs[list(rows)]
+        return obs, info
+
+    def step(self, actions):
+        v, n = self.venv, self.num_envs
+        actions = np.asarray(actions)
+        if actions.shape[:1] != (n,):
+            from columna_gym.errors import InvalidInputError
+
+            raise InvalidInputError("actions", f"expected {n} rows, got shape {actions.shape}")
+        resetting = v.done if v.metadata["autoreset_mode"] == AutoresetMode.NEXT_STEP else None
+        deciding = np.ones(n, bool) if resetting is None else ~resetting
+        decisions = self._decide(actions, np.flatnonzero(deciding))
+        executed = np.full((n, 2), 0.5)  # rows that do not step (fatal) keep a finite action
+        fatal = np.zeros(n, bool)
+        for i, d in decisions.items():
+            if d.verdict == "fatal":
+                fatal[i] = True
+            else:  # through float32, as the single gate hands it to the env
+                executed[i] = np.asarray(d.executed, dtype=np.float32)
+        pen = {i: self._penalty(i) for i in np.flatnonzero(fatal)}
+        obs, rew, term, trunc, info = v.step(executed, active=~fatal)
+        for i in np.flatnonzero(fatal):
+            obs[i] = self._last_obs[i]
+            rew[i] = pen[i]
+            term[i] = True
+        if fatal.any():
+            v.mark_done(np.flatnonzero(fatal))
+        gate_info = np.full(n, None, object)
+        fatal_info = np.full(n, None, object)
+        for i, d in decisions.items():
+            self.gates[i].record(d)
+            gate_info[i] = d.to_dict()
+            if d.verdict == "fatal":
+                fatal_info[i] = (
+                    f"gate blocked the first proposal ({d.trigger}) with nothing accepted to "
+                    "substitute"
+                )
+        has = np.array([g is not None for g in gate_info])
+        info["gate"], info["_gate"] = gate_info, has
+        info["fatal"], info["_fatal"] = fatal_info, fatal
+        if resetting is not None:
+            for i in np.flatnonzero(resetting):
+                self.gates[i].begin_episode(obs[i])
+        self._last_obs = obs.copy()
+        self._steps += 1
+        return obs, rew, term, trunc, info
+
+    def _penalty(self, i: int) -> float:
+        """The env's trip penalty for row i now (0.0 under reward contract v0)."""
+        return -self.venv.trip_penalty()[i] if self.venv.reward_contract == "v1" else 0.0
+
+    def _decide(self, actions: np.ndarray, rows: np.ndarray) -> dict[int, GateDecision]:
+        v = self.venv
+        box = v.single_action_space
+        props, effs = {}, {}
+        for i in rows:
+            p = CounterfactualGate.valid_proposal(actions[i], box)
+            if p is not None:
+                props[i], effs[i] = p, self.gates[i].effective(p)
+        judged = np.array(sorted(effs), int)
+        cfs, shadows = {}, {}
+        if len(judged):
+            sp = np.array([effs[i] for i in judged])
+            n_steps = round(self.horizon_min / STEP_MIN)
+            t0 = time.perf_counter()
+            for held, store in ((True, cfs), (False, shadows)):
+                if not held and not self.shadow:
+                    continue
+                traj, steps, trips = v.hold_batch(sp, n_steps, rows=judged, hold_disturbance=held)
+                res = judge_batch(
+                    traj,
+                    steps * v.ticks_per_step,
+                    trips,
+                    self.envelope,
+                    self.admission,
+                    dt_min=v.tick.dt_min,
+                )
+                store.update(zip(judged.tolist(), res, strict=True))
+            self.timings.append((self._steps, time.perf_counter() - t0))
+        out = {}
+        t_now, targets = v.t_min, v.targets_now()
+        for i in rows:
+            t = float(t_now[i])
+            target = (float(targets[i, 0]), float(targets[i, 1]))
+            out[int(i)] = self.gates[i].decision(
+                props.get(i),
+                effs.get(i),
+                cfs.get(int(i)),
+                shadows.get(int(i)),
+                t_min=t,
+                target=target,
+                applied=lambda i=i: tuple(float(x) for x in v.get_state(i).last["sp"]),
+            )
+        return out
