@@ -219,6 +219,11 @@ class InfeasibleSubmetricError(ColumnaError):
     """Disturbance rejection was asked for at an operating point with no on-spec pre-stage."""
 
 
+#: Off-grid points solved in this process (a training run resets on the same few points
+#: thousands of times; a solve costs ~13 ms). The results are immutable once solved.
+_SOLVED: dict[tuple, OperatingPoint] = {}
+
+
 def start_state(
     col: ColumnA, op: tuple[float, float], submetric: str
 ) -> tuple[np.ndarray, tuple[float, float]]:
@@ -244,10 +249,13 @@ def start_state(
     try:
         opt = operating_point(F, zF)
     except UnknownOperatingPointError as miss:
-        try:
-            opt = compute_operating_point(col, F, zF)
-        except ColumnaError as exc:
-            raise UnknownOperatingPointError(f"{miss} (and solving it failed: {exc})") from exc
+        key = (col.params, col.level, col.steady_settings, F, zF)
+        opt = _SOLVED.get(key)
+        if opt is None:
+            try:
+                opt = _SOLVED[key] = compute_operating_point(col, F, zF)
+            except ColumnaError as exc:
+                raise UnknownOperatingPointError(f"{miss} (and solving it failed: {exc})") from exc
     if submetric == "target_acquisition":
         return opt.natural_state.copy(), (p.L0, p.V0)
     if submetric == "disturbance_rejection":

@@ -53,7 +53,9 @@ class RLTrainSettings:
         algo: ``"ppo"`` or ``"sac"``.
         total_steps: environment steps (5-min supervisory steps).
         seed: seeds SB3, the envs and the episode draws.
-        n_envs: vectorized envs (``"subproc"`` processes or ``"dummy"``).
+        n_envs: vectorized envs: ``"subproc"`` processes, ``"dummy"`` (in process) or
+            ``"batched"`` (one native vector env of n_envs columns stepped in one compiled
+            call, :class:`~supervisors.sb3_vec.BatchedTrainingEnv`).
         ops, scenarios, submetrics: what episodes are drawn from (uniformly).
         backend, mpc: the regulatory layer under the policy (default: the agents' backend).
         low, high: the action sub-box the policy's [-1, 1]² maps onto.
@@ -68,7 +70,7 @@ class RLTrainSettings:
     total_steps: int = 60_000
     seed: int = 0
     n_envs: int = 2
-    vec: Literal["subproc", "dummy"] = "subproc"
+    vec: Literal["subproc", "dummy", "batched"] = "subproc"
     ops: tuple[tuple[float, float], ...] = (
         (1.0, 0.5),
         (0.8, 0.45),
@@ -212,6 +214,27 @@ def make_env(s: RLTrainSettings, *, rank: int = 0, monitor_dir: str | None = Non
     return env
 
 
+def _batched_env(s: RLTrainSettings, out: Path):
+    from stable_baselines3.common.vec_env import VecMonitor
+
+    from .sb3_vec import BatchedTrainingEnv
+
+    env = BatchedTrainingEnv(
+        s.n_envs,
+        ops=s.ops,
+        scenarios=s.scenarios,
+        submetrics=s.submetrics,
+        low=s.low,
+        high=s.high,
+        shielded=s.shielded,
+        multiplier=s.lagrange_init if s.constraint == "lagrangian" else 0.0,
+        backend=s.backend,
+        mpc=s.mpc,
+    )
+    env.seed(s.seed)
+    return VecMonitor(env, str(out / "env0"))
+
+
 def _algo(name: str):
     from stable_baselines3 import PPO, SAC
 
@@ -226,8 +249,11 @@ def train(s: RLTrainSettings, out: str | Path) -> dict:
 
     out = Path(out)
     (out / "eval").mkdir(parents=True, exist_ok=True)
-    fns = [lambda r=r: make_env(s, rank=r, monitor_dir=str(out)) for r in range(s.n_envs)]
-    venv = SubprocVecEnv(fns) if s.vec == "subproc" and s.n_envs > 1 else DummyVecEnv(fns)
+    if s.vec == "batched":
+        venv = _batched_env(s, out)
+    else:
+        fns = [lambda r=r: make_env(s, rank=r, monitor_dir=str(out)) for r in range(s.n_envs)]
+        venv = SubprocVecEnv(fns) if s.vec == "subproc" and s.n_envs > 1 else DummyVecEnv(fns)
     eval_env = DummyVecEnv([lambda: make_env(s, rank=1000, monitor_dir=str(out / "eval"))])
     evals: list[dict] = []
 

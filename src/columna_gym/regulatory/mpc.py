@@ -277,16 +277,18 @@ class LinearMPC:
         self._last = None if mem[2] is None else tuple(a.copy() for a in mem[2])
 
 
-_FACTORS: dict[int, tuple[_Condensed, tuple]] = {}
+_FACTORS: dict[int, tuple[_Condensed, np.ndarray]] = {}
 
 
-def _cholesky(qp: _Condensed) -> tuple:
-    """H's Cholesky factor, computed once per condensed QP (shared by every column)."""
+def _inverse(qp: _Condensed) -> np.ndarray:
+    """H⁻¹ from its Cholesky factor, once per condensed QP (shared by every column): the N
+    unconstrained minimizers are then one matrix product."""
     got = _FACTORS.get(id(qp))
     if got is None or got[0] is not qp:
-        from scipy.linalg import cho_factor
+        from scipy.linalg import cho_factor, cho_solve
 
-        got = _FACTORS[id(qp)] = (qp, cho_factor(qp.H_dense))
+        n = qp.H_dense.shape[0]
+        got = _FACTORS[id(qp)] = (qp, cho_solve(cho_factor(qp.H_dense), np.eye(n)))
     return got[1]
 
 
@@ -310,8 +312,6 @@ def solve_batch(
     for i, c in enumerate(ctrls):
         groups.setdefault(id(c.qp), []).append(i)
     solver_calls = 0
-    from scipy.linalg import cho_solve
-
     for idx in groups.values():
         c0 = ctrls[idx[0]]
         lin, qp = c0.lin, c0.qp
@@ -327,7 +327,7 @@ def solve_batch(
         c = dd @ qp.Bdd.T + w
         ysp = setpoint[idx] - lin.C @ lin.x_ss
         g = dx @ qp.M_x.T + c @ qp.M_c.T - ysp @ qp.M_sp.T - u_prev @ qp.M_prev.T
-        U = -cho_solve(_cholesky(qp), g.T).T
+        U = -g @ _inverse(qp)  # H⁻¹ is symmetric
         lb, ub = c0._lb, c0._ub
         inside = np.all((U >= lb) & (U <= ub), axis=1)
         for j in np.flatnonzero(~inside):

@@ -1,0 +1,164 @@
+"""SB3's ``VecEnv`` over the native vector env: N columns per step for training.
+
+:class:`BatchedTrainingEnv` is what ``RLTrainSettings(vec="batched")`` trains on: one
+:class:`~columna_gym.vector.ColumnAVectorEnv` (optionally behind the batched counterfactual
+gate as a shield) with the episode draws of :class:`~supervisors.rl.RandomizedEpisodes`, the
+action map of :class:`~columna_gym.NormalizedSetpointAction` and the Lagrangian cost of
+:class:`~supervisors.rl.LagrangianCost`, each applied to all rows at once. SB3's contract:
+a finished row is reset within the step, its last observation in
+``infos[i]["terminal_observation"]``, truncation in ``infos[i]["TimeLimit.truncated"]``.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+from gymnasium import spaces
+from stable_baselines3.common.vec_env.base_vec_env import VecEnv
+
+__all__ = ["BatchedTrainingEnv"]
+
+
+class BatchedTrainingEnv(VecEnv):
+    """N training episodes stepped together (see the module docstring).
+
+    Args:
+        num_envs: columns in the batch.
+        ops, scenarios, submetrics: what each episode is drawn from (uniformly; the
+            nominal point always runs its nominal sub-metric).
+        low, high: the sub-box the policy's [-1, 1]² maps onto (mole fractions).
+        shielded: train behind :class:`~gate.BatchedCounterfactualGate`
+            (``first_cycle="hold_applied"``).
+        multiplier: the Lagrange multiplier λ on ``info["cost"]`` (reward r − λ·cost); set
+            by the training callback through ``env_method("set_multiplier", λ)``.
+        env_kwargs: the env's keyword arguments (``backend``, ``mpc``...).
+    """
+
+    def __init__(
+        self,
+        num_envs: int,
+        *,
+        ops,
+        scenarios,
+        submetrics,
+        low: tuple[float, float],
+        high: tuple[float, float],
+        shielded: bool = False,
+        multiplier: float = 0.0,
+        **env_kwargs: Any,
+    ) -> None:
+        from gymnasium.vector import AutoresetMode
+
+        from columna_gym.vector import ColumnAVectorEnv
+
+        self.venv = ColumnAVectorEnv(num_envs, autoreset_mode=AutoresetMode.DISABLED, **env_kwargs)
+        self.inner = self.venv
+        if shielded:
+            from gate import BatchedCounterfactualGate
+
+            self.inner = BatchedCounterfactualGate(self.venv, first_cycle="hold_applied")
+        self.ops, self.scenarios, self.submetrics = list(ops), list(scenarios), list(submetrics)
+        self.low, self.high = np.asarray(low, float), np.asarray(high, float)
+        self.multiplier = float(multiplier)
+        self._rng = np.random.default_rng()
+        self._actions: np.ndarray | None = None
+        self.render_mode = None
+        super().__init__(
+            num_envs,
+            self.venv.single_observation_space,
+            spaces.Box(-1.0, 1.0, shape=(2,), dtype=np.float32),
+        )
+
+    def set_multiplier(self, value: float) -> None:
+        self.multiplier = float(value)
+
+    # -- SB3 VecEnv ------------------------------------------------------------------------
+    def reset(self):
+        seeds = list(self._seeds)
+        if seeds[0] is not None:
+            self._rng = np.random.default_rng(seeds[0])
+        obs, _ = self.inner.reset(seed=seeds, options=self._draw(np.ones(self.num_envs, bool)))
+        self._seeds = [None] * self.num_envs
+        return obs
+
+    def step_async(self, actions: np.ndarray) -> None:
+        self._actions = np.asarray(actions)
+
+    def step_wait(self):
+        a = np.clip(np.asarray(self._actions, np.float64), -1.0, 1.0)
+        setpoints = (self.low + (a + 1.0) * 0.5 * (self.high - self.low)).astype(np.float32)
+        obs, r_env, term, trunc, info = self.inner.step(setpoints)
+        cost = np.where(info.get("_cost", np.zeros(self.num_envs, bool)), info.get("cost", 0), 0)
+        cost = np.asarray(cost, float)
+        rew = (r_env - self.multiplier * cost).astype(np.float32)
+        done = term | trunc
+        infos = [
+            {
+                "cost": float(cost[i]),
+                "reward_env": float(r_env[i]),
+                "lagrange_multiplier": self.multiplier,
+                "TimeLimit.truncated": bool(trunc[i] and not term[i]),
+            }
+            for i in range(self.num_envs)
+        ]
+        if done.any():
+            for i in np.flatnonzero(done):
+                infos[i]["terminal_observation"] = obs[i].copy()
+            opts = self._draw(done)
+            new_obs, _ = self.inner.reset(options={**opts, "reset_mask": done})
+            obs = np.where(done[:, None], new_obs, obs)
+        return obs, rew, done, infos
+
+    def close(self) -> None:
+        self.venv.close()
+
+    def get_attr(self, attr_name: str, indices=None) -> list:
+        rows = self._indices(indices)
+        if attr_name == "decisions":  # the shield's decisions, per row
+            gates = getattr(self.inner, "gates", None)
+            return [gates[i].decisions if gates else [] for i in rows]
+        if attr_name in ("render_mode", "multiplier"):
+            return [getattr(self, attr_name)] * len(rows)
+        return [getattr(self.venv.envs[i], attr_name) for i in rows]
+
+    def set_attr(self, attr_name: str, value: Any, indices=None) -> None:
+        if attr_name == "multiplier":
+            self.set_multiplier(value)
+            return
+        for i in self._indices(indices):
+            setattr(self.venv.envs[i], attr_name, value)
+
+    def env_method(self, method_name: str, *args, indices=None, **kwargs) -> list:
+        rows = self._indices(indices)
+        if method_name == "set_multiplier":  # one multiplier for the whole batch
+            self.set_multiplier(*args, **kwargs)
+            return [None] * len(rows)
+        return [getattr(self.venv.envs[i], method_name)(*args, **kwargs) for i in rows]
+
+    def env_is_wrapped(self, wrapper_class, indices=None) -> list[bool]:
+        return [False] * len(self._indices(indices))
+
+    # -- episodes --------------------------------------------------------------------------
+    def _draw(self, rows: np.ndarray) -> dict:
+        """Per-row reset options for the marked rows (others get placeholders, unused)."""
+        n = self.num_envs
+        op, sc, sm = [self.ops[0]] * n, [self.scenarios[0]] * n, [self.submetrics[0]] * n
+        for i in np.flatnonzero(rows):
+            o = self.ops[int(self._rng.integers(len(self.ops)))]
+            nominal = abs(o[0] - 1.0) < 1e-9 and abs(o[1] - 0.5) < 1e-9
+            op[i] = o
+            sc[i] = self.scenarios[int(self._rng.integers(len(self.scenarios)))]
+            sm[i] = (
+                "nominal"
+                if nominal
+                else self.submetrics[int(self._rng.integers(len(self.submetrics)))]
+            )
+        return {"op": op, "scenario": sc, "submetric": sm}
+
+    def _indices(self, indices) -> list[int]:
+        if indices is None:
+            return list(range(self.num_envs))
+        if isinstance(indices, int):
+            return [indices]
+        return list(indices)
