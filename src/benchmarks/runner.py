@@ -139,6 +139,7 @@ def run_sweep(
     retry_failed: bool = False,
     progress: Callable[[str, int, int, dict], None] | None = None,
     on_start: Callable[[Group], None] | None = None,
+    batched: bool = True,
 ) -> SweepResult:
     """Run every group of the suite not yet in ``out``; commit each as it finishes.
 
@@ -147,6 +148,9 @@ def run_sweep(
     group's transcript to that directory; ``replay`` reruns from one with no request.
     ``timeout_s`` limits each group from when a worker starts it. ``seeds`` (default: the
     suite's, five for ``doe``) run from ``first_seed`` (a DoE confirmation: 5).
+    ``batched`` (local executor): the deterministic configurations run in process on the
+    native vector env, up to 64 groups per env (no per-group time limit there); the rest
+    go to the worker pool.
     """
     if executor not in ("local", "ray"):
         raise ValueError(f"unknown executor {executor!r}; valid: local, ray")
@@ -194,17 +198,11 @@ def run_sweep(
             }
         todo = [g for g in groups if g.id not in done]
         res = SweepResult(out=Path(out), skipped=[g.id for g in groups if g.id in done])
-        if executor == "local":
-            from .executors import LocalPool
+        n_todo, count = len(todo), 0
 
-            ex = LocalPool(workers=workers, timeout_s=timeout_s, llm=llm)
-        else:
-            from .executors import RayExecutor
-
-            ex = RayExecutor(address=address, num_cpus=workers, timeout_s=timeout_s, llm=llm)
-        for i, (group, result, error) in enumerate(ex.run(todo, on_start=on_start), start=1):
-            if result is None:
-                result = {"records": _failure_records(group, error or "error"), "traj": {}}
+        def finish(group: Group, result: dict) -> None:
+            nonlocal count
+            count += 1
             store.commit(group.id, result)
             res.ran.append(group.id)
             recs = result["records"]
@@ -215,10 +213,35 @@ def run_sweep(
             if progress:
                 progress(
                     group.id,
-                    i,
-                    len(todo),
+                    count,
+                    n_todo,
                     {"failed": failed, "retries": sum(r.get("llm_retries") or 0 for r in recs)},
                 )
+
+        if batched and executor == "local":
+            from .batched import batchable, batches, run_batch
+
+            vec = [g for g in todo if batchable(g.config)]
+            todo = [g for g in todo if not batchable(g.config)]
+            for batch in batches(vec):
+                if on_start:
+                    for g in batch:
+                        on_start(g)
+                for group, result in run_batch(batch):
+                    finish(group, result)
+        if todo:
+            if executor == "local":
+                from .executors import LocalPool
+
+                ex = LocalPool(workers=workers, timeout_s=timeout_s, llm=llm)
+            else:
+                from .executors import RayExecutor
+
+                ex = RayExecutor(address=address, num_cpus=workers, timeout_s=timeout_s, llm=llm)
+            for group, result, error in ex.run(todo, on_start=on_start):
+                if result is None:
+                    result = {"records": _failure_records(group, error or "error"), "traj": {}}
+                finish(group, result)
         res.wall_s = time.perf_counter() - t0
         store.log_run(
             {

@@ -21,6 +21,25 @@ from pathlib import Path
 
 import numpy as np
 
+#: zlib level of the trajectory archives: 1 compresses these smooth float arrays almost as
+#: well as numpy's default (6) in a fraction of the time (the commit was a third of a sweep)
+NPZ_LEVEL = 1
+
+
+def npz_bytes(arrays: dict[str, np.ndarray], *, level: int = NPZ_LEVEL) -> bytes:
+    """An ``.npz`` archive (what ``np.savez_compressed`` writes) at the given zlib level;
+    ``np.load`` reads it as any npz."""
+    import io
+    import zipfile
+
+    buf = io.BytesIO()
+    with zipfile.ZipFile(buf, "w", zipfile.ZIP_DEFLATED, compresslevel=level) as zf:
+        for name, arr in arrays.items():
+            with zf.open(f"{name}.npy", "w", force_zip64=True) as fh:
+                np.lib.format.write_array(fh, np.asanyarray(arr), allow_pickle=False)
+    return buf.getvalue()
+
+
 __all__ = [
     "SCHEMA_VERSION",
     "Store",
@@ -159,13 +178,8 @@ class Store:
         """Trajectories first, then the records: the .json marks the group as done."""
         traj = result.get("traj") or {}
         if traj:
-            import io
-
-            buf = io.BytesIO()
-            np.savez_compressed(
-                buf, **{f"{arm}|{k}": v for arm, d in traj.items() for k, v in d.items()}
-            )
-            atomic_write(self.groups_dir / f"{group_id}.npz", buf.getvalue())
+            arrays = {f"{arm}|{k}": v for arm, d in traj.items() for k, v in d.items()}
+            atomic_write(self.groups_dir / f"{group_id}.npz", npz_bytes(arrays))
         body = json.dumps(json_safe(result["records"]), default=_json_default)
         atomic_write(self.groups_dir / f"{group_id}.json", body.encode())
 

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import functools
 import importlib.metadata as md
 import time
 import traceback
@@ -62,7 +63,8 @@ def classify_failure(exc: BaseException) -> str:
     return "error"
 
 
-def package_versions() -> dict[str, str]:
+@functools.cache
+def _versions() -> tuple[tuple[str, str], ...]:
     out = {}
     for name in (
         "columna-gym",
@@ -78,7 +80,13 @@ def package_versions() -> dict[str, str]:
             out[name] = md.version(name)
         except md.PackageNotFoundError:
             out[name] = "not installed"
-    return out
+    return tuple(out.items())
+
+
+def package_versions() -> dict[str, str]:
+    """The versions of the packages a record depends on (read once per process: a sweep
+    writes them into every record)."""
+    return dict(_versions())
 
 
 def warm_up() -> None:
@@ -243,7 +251,16 @@ def _run_cell(env, cfg, cell, llm, *, owner: str):
         if isinstance(exc, LLMServerError):
             rec["llm_attempts_last"] = exc.attempts
         return rec, None
-    start = starts[0]
+    rec, traj = cell_record(
+        cell, cfg, start=starts[0], infos=infos, profiles=profiles, walls=walls, sup=sup
+    )
+    rec["cell_wall_s"] = time.perf_counter() - t_cell
+    return rec, traj
+
+
+def cell_record(cell, cfg, *, start: dict, infos: list[dict], profiles, walls, sup):
+    """A finished cell's record and trajectory from its reset info and step infos (the
+    single env's infos, or a batched env's rows in the same form)."""
     status, fclass, why = "done", None, None
     last = infos[-1]
     if last.get("fatal"):
@@ -278,7 +295,6 @@ def _run_cell(env, cfg, cell, llm, *, owner: str):
             float(max(abs(i["x_B"] - i["target"][1]) for i in stepped)) if stepped else None
         ),
         "cycle_wall_s": walls,
-        "cell_wall_s": time.perf_counter() - t_cell,
         "gate": [i["gate"] for i in infos if "gate" in i],
         "llm_cycles": _llm_log(sup),
         **_llm_fields(sup, cfg),

@@ -183,6 +183,13 @@ class ColumnAVectorEnv(VectorEnv):
         return self._k * STEP_MIN
 
     @property
+    def state_vectors(self) -> np.ndarray:
+        """The plant states (N, 82), a read-only view (``ColumnAEnv.state_vector`` per row)."""
+        v = self._x.view()
+        v.flags.writeable = False
+        return v
+
+    @property
     def ticks_per_step(self) -> int:
         return self._ticks
 

@@ -61,7 +61,9 @@ class BatchedCounterfactualGate(VectorWrapper):
         self._last_obs[list(rows)] = obs[list(rows)]
         return obs, info
 
-    def step(self, actions):
+    def step(self, actions, *, active: np.ndarray | None = None):
+        """As ``ColumnAVectorEnv.step``; rows outside ``active`` are neither judged nor
+        stepped."""
         v, n = self.venv, self.num_envs
         actions = np.asarray(actions)
         if actions.shape[:1] != (n,):
@@ -70,6 +72,8 @@ class BatchedCounterfactualGate(VectorWrapper):
             raise InvalidInputError("actions", f"expected {n} rows, got shape {actions.shape}")
         resetting = v.done if v.metadata["autoreset_mode"] == AutoresetMode.NEXT_STEP else None
         deciding = np.ones(n, bool) if resetting is None else ~resetting
+        if active is not None:
+            deciding &= np.asarray(active, bool)
         decisions = self._decide(actions, np.flatnonzero(deciding))
         executed = np.full((n, 2), 0.5)  # rows that do not step (fatal) keep a finite action
         fatal = np.zeros(n, bool)
@@ -79,7 +83,7 @@ class BatchedCounterfactualGate(VectorWrapper):
             else:  # through float32, as the single gate hands it to the env
                 executed[i] = np.asarray(d.executed, dtype=np.float32)
         pen = {i: self._penalty(i) for i in np.flatnonzero(fatal)}
-        obs, rew, term, trunc, info = v.step(executed, active=~fatal)
+        obs, rew, term, trunc, info = v.step(executed, active=deciding & ~fatal)
         for i in np.flatnonzero(fatal):
             obs[i] = self._last_obs[i]
             rew[i] = pen[i]

@@ -347,6 +347,9 @@ def _curve(out: Path, evals: list[dict], *, lagrangian: bool = False) -> None:
     plt.close(fig)
 
 
+_LOADED: dict[tuple, object] = {}
+
+
 class RLSupervisor:
     """A trained SB3 policy as a deterministic ``Supervisor`` (setpoints in mole fractions).
 
@@ -376,7 +379,12 @@ class RLSupervisor:
             path = Path(self.paths[key])
             if not path.exists():
                 raise FileNotFoundError(f"no RL checkpoint at {path} (train it: see docs/rl.md)")
-            self._models[key] = _algo(self.algo).load(str(path), device="cpu")
+            # a checkpoint is loaded once per process: a batched sweep builds one supervisor
+            # per row, and prediction does not change the model
+            ck = (str(path.resolve()), path.stat().st_mtime_ns, self.algo)
+            if ck not in _LOADED:
+                _LOADED[ck] = _algo(self.algo).load(str(path), device="cpu")
+            self._models[key] = _LOADED[ck]
         return self._models[key]
 
     def reset(self, *, seed: int | None = None, info: dict | None = None) -> None:

@@ -33,11 +33,13 @@ from .base import RegulatoryBackendError, StepOutput
 from .closed_loop import ControllerState, LoopParams, TickSettings, loop_vector, tick_block
 
 __all__ = [
+    "EXACT_SOLVERS",
     "MPC_PRESETS",
     "LinearMPC",
     "MPCBackend",
     "MPCSettings",
     "MPCSolveError",
+    "box_qp_active_set",
     "discretize",
     "mpc_preset",
     "solve_batch",
@@ -292,6 +294,51 @@ def _inverse(qp: _Condensed) -> np.ndarray:
     return got[1]
 
 
+#: qpsolvers backends that return the exact minimizer (active-set): the batched solve may use
+#: its own active-set method for them and still match the single env to rounding
+EXACT_SOLVERS = ("daqp", "quadprog")
+
+
+def box_qp_active_set(
+    H: np.ndarray, g: np.ndarray, lb: np.ndarray, ub: np.ndarray, *, max_iter: int = 50
+) -> np.ndarray | None:
+    """min ½UᵀHU + gᵀU subject to lb ≤ U ≤ ub (H positive definite), by the primal-dual
+    active-set method: guess the bounds that bind from U − μ/diag(H) (μ = HU + g), solve the
+    free variables exactly, repeat until the guess repeats. The answer is returned only if
+    it meets the KKT conditions (then it is the unique minimizer, to rounding); otherwise
+    None. Exact where OSQP is iterative: equal to its solution to OSQP's tolerance.
+    """
+    n = len(g)
+    d = np.diag(H)
+    U = np.clip(np.linalg.solve(H, -g), lb, ub)
+    lo = hi = None
+    for _ in range(max_iter):
+        mu = H @ U + g
+        trial = U - mu / d
+        new_lo, new_hi = trial < lb, trial > ub
+        if lo is not None and np.array_equal(new_lo, lo) and np.array_equal(new_hi, hi):
+            break
+        lo, hi = new_lo, new_hi
+        free = ~(lo | hi)
+        U = np.where(lo, lb, np.where(hi, ub, 0.0))
+        if free.any():
+            rhs = -(g[free] + H[np.ix_(free, ~free)] @ U[~free])
+            U[free] = np.linalg.solve(H[np.ix_(free, free)], rhs)
+    else:
+        return None
+    mu = H @ U + g
+    tol = 1e-9 * max(1.0, float(np.abs(g).max()))
+    free = ~(lo | hi)
+    ok = (
+        np.all(U[free] >= lb[free] - 1e-12)
+        and np.all(U[free] <= ub[free] + 1e-12)
+        and np.all(mu[lo] >= -tol)
+        and np.all(mu[hi] <= tol)
+        and n > 0
+    )
+    return U if ok else None
+
+
 def solve_batch(
     ctrls: list[LinearMPC], x: np.ndarray, *, feed: np.ndarray, setpoint: np.ndarray
 ) -> tuple[np.ndarray, int]:
@@ -300,9 +347,13 @@ def solve_batch(
 
     Controllers sharing one condensed QP (one linearization, e.g. ``paper_agent``) are solved
     together: H is factored once and the unconstrained minimizers of all of them come from
-    one triangular solve. Where a minimizer is inside the MV box it is the QP's solution
-    (the KKT conditions hold with no active bound); the others are solved one by one by the
-    configured QP solver. Returns the MVs and the number of such solver calls.
+    one matrix product. Where a minimizer is inside the MV box it is the QP's solution (the
+    KKT conditions hold with no active bound). The others go to the configured solver, so
+    that every column gets the single env's numbers (OSQP, the presets' solver, is iterative:
+    on these ill-conditioned QPs its answer sits up to ~3e-7 from the exact minimizer in u);
+    with an exact solver (``EXACT_SOLVERS``: active-set) they are solved in process by
+    :func:`box_qp_active_set`, which agrees with it to rounding. Returns the MVs and the
+    number of configured-solver calls.
     """
     x = np.asarray(x, float)
     feed = np.asarray(feed, float)
@@ -330,15 +381,19 @@ def solve_batch(
         U = -g @ _inverse(qp)  # H⁻¹ is symmetric
         lb, ub = c0._lb, c0._ub
         inside = np.all((U >= lb) & (U <= ub), axis=1)
+        exact_solver = c0.settings.solver in EXACT_SOLVERS
         for j in np.flatnonzero(~inside):
-            U[j] = ctrls[idx[j]]._solve_qp(g[j])
-            solver_calls += 1
+            u = box_qp_active_set(qp.H_dense, g[j], lb, ub) if exact_solver else None
+            if u is None:  # the configured solver, as the single env solves it
+                u = ctrls[idx[j]]._solve_qp(g[j])
+                solver_calls += 1
+            U[j] = u
+        u0 = np.clip(U[:, :2], lb[:2], ub[:2])
+        out[idx] = lin.u_ss + u0
         for j, i in enumerate(idx):
             ci = ctrls[i]
-            u0 = np.clip(U[j, :2], lb[:2], ub[:2])
-            ci.u_prev = u0
-            ci._last = (dx[j], u0, dd[j])
-            out[i] = lin.u_ss + u0
+            ci.u_prev = u0[j]
+            ci._last = (dx[j], u0[j], dd[j])
     return out, solver_calls
 
 

@@ -1,0 +1,182 @@
+"""Deterministic configurations swept on the native vector env: one batched env per batch of
+groups, each group a row that runs its arms in order (as ``run_group`` does on one env).
+
+Records are the single path's (``work.cell_record`` on the same infos; equal to it to the
+env's own equality, ``tests/test_vector_env.py``), with ``batch_size`` added and each
+cycle's wall time the batched step's divided by the rows it advanced.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Iterator, Mapping
+
+import numpy as np
+
+from .cells import Group
+from .configs import Config, get_config
+from .work import cell_record, failed_record
+
+__all__ = ["BATCHABLE_SUPERVISORS", "batchable", "batches", "run_batch"]
+
+#: supervisors whose proposals depend only on (obs, info, seed): no endpoint, no wall clock
+BATCHABLE_SUPERVISORS = ("fixed_spec", "rl", "rl_unconstrained")
+
+
+def batchable(config: str) -> bool:
+    return get_config(config).supervisor in BATCHABLE_SUPERVISORS
+
+
+def batches(groups: list[Group], *, max_rows: int = 64) -> Iterator[list[Group]]:
+    """Groups that can share one vector env (same config, horizon and arms), ≤ max_rows."""
+    by: dict[tuple, list[Group]] = {}
+    for g in groups:
+        by.setdefault((g.config, g.horizon_min, g.scenarios), []).append(g)
+    for gs in by.values():
+        for k in range(0, len(gs), max_rows):
+            yield gs[k : k + max_rows]
+
+
+class _Row(Mapping):
+    """Row i of a batched info as the single env's info dict (built on access)."""
+
+    def __init__(self, info: dict, i: int, t_start: float, fields: tuple[str, ...]):
+        self._info, self._i, self._t0, self._fields = info, i, t_start, fields
+        self._cache: dict = {}
+
+    def __getitem__(self, key):
+        if key in self._cache:
+            return self._cache[key]
+        mask = self._info.get(f"_{key}") if isinstance(key, str) else None
+        if mask is None or not mask[self._i]:
+            raise KeyError(key)
+        v = self._cache[key] = self._convert(key, self._info[key][self._i])
+        return v
+
+    def _convert(self, key, v):
+        if key == "trajectory":
+            n = v.shape[1]
+            t = self._t0 + 0.05 * np.arange(1, n + 1)  # the tick times, as the single env's
+            return {"t_min": t, **{f: v[j] for j, f in enumerate(self._fields)}}
+        if isinstance(v, np.ndarray) and v.ndim == 1:
+            return tuple(float(a) for a in v)
+        if isinstance(v, np.bool_):
+            return bool(v)
+        if isinstance(v, np.integer):
+            return int(v)
+        if isinstance(v, np.floating):
+            return float(v)
+        return v
+
+    def _keys(self) -> list[str]:
+        return [k for k in self._info if not k.startswith("_") and self._info[f"_{k}"][self._i]]
+
+    def __iter__(self):
+        return iter(self._keys())
+
+    def __len__(self) -> int:
+        return len(self._keys())
+
+
+def run_batch(groups: list[Group]) -> list[tuple[Group, dict]]:
+    """Run the groups (one config) on one vector env; (group, {"records", "traj"}) each."""
+    from columna_gym import ColumnA
+    from columna_gym.operating_points import start_state
+    from columna_gym.regulatory.closed_loop import TRAJ_FIELDS
+
+    cfg = get_config(groups[0].config)
+    col = ColumnA()
+    out: list[tuple[Group, dict]] = []
+    rows: list[Group] = []
+    for g in groups:  # a group whose start cannot be built fails as the single path fails it
+        try:
+            start_state(col, g.op, g.submetric)
+            rows.append(g)
+        except Exception as exc:
+            out.append((g, {"records": [failed_record(c, exc) for c in g.cells()], "traj": {}}))
+    if not rows:
+        return out
+    results = {g.id: {"records": [], "traj": {}} for g in rows}
+    env = _make_env(cfg, rows, col)
+    dt = env.unwrapped.tick.dt_min if hasattr(env.unwrapped, "tick") else 0.05
+    assert abs(dt - 0.05) < 1e-12
+    sups = [cfg.supervisor_factory() for _ in rows]
+    for k, arm in enumerate(rows[0].scenarios):
+        cells = [g.cells()[k] for g in rows]
+        recs = _run_arm(env, cfg, cells, sups, TRAJ_FIELDS)
+        for g, (rec, traj) in zip(rows, recs, strict=True):
+            results[g.id]["records"].append(rec)
+            if traj is not None:
+                results[g.id]["traj"][arm] = traj
+    env.close()
+    out += [(g, results[g.id]) for g in rows]
+    return out
+
+
+def _make_env(cfg: Config, rows: list[Group], col):
+    from gymnasium.vector import AutoresetMode
+
+    from columna_gym.vector import ColumnAVectorEnv
+
+    kw = cfg.env_kwargs()
+    if rows[0].horizon_min is not None:
+        kw["horizon_min"] = rows[0].horizon_min
+    env = ColumnAVectorEnv(len(rows), autoreset_mode=AutoresetMode.DISABLED, column=col, **kw)
+    if cfg.gate is not None:
+        from gate import BatchedCounterfactualGate
+
+        env = BatchedCounterfactualGate(env, **cfg.gate)
+    return env
+
+
+def _run_arm(env, cfg: Config, cells, sups, fields) -> list[tuple[dict, dict | None]]:
+    n = len(cells)
+    venv = env.unwrapped
+    t_cell = time.perf_counter()
+    obs, info = env.reset(
+        seed=[c.seed for c in cells],
+        options={
+            "op": [c.op for c in cells],
+            "submetric": [c.submetric for c in cells],
+            "scenario": cells[0].scenario,
+        },
+    )
+    starts = [dict(_Row(info, i, 0.0, fields)) for i in range(n)]
+    row_info = [starts[i] for i in range(n)]
+    for sup, c, st in zip(sups, cells, starts, strict=True):
+        sup.reset(seed=c.seed, info=st)
+    infos: list[list[dict]] = [[] for _ in range(n)]
+    profiles: list[list[np.ndarray]] = [[] for _ in range(n)]
+    walls: list[list[float]] = [[] for _ in range(n)]
+    alive = np.ones(n, bool)
+    while alive.any():
+        t0 = time.perf_counter()
+        acts = np.zeros((n, 2), np.float32)
+        for i in np.flatnonzero(alive):
+            acts[i] = sups[i].act(obs[i], row_info[i])
+        t_before = venv.t_min.copy()
+        obs, _, term, trunc, info = env.step(acts, active=alive)
+        wall = (time.perf_counter() - t0) / max(1, int(alive.sum()))
+        x = venv.state_vectors
+        for i in np.flatnonzero(alive):
+            r = _Row(info, i, float(t_before[i]), fields)  # converted where read
+            infos[i].append(r)
+            row_info[i] = r
+            walls[i].append(wall)
+            profiles[i].append(np.array(x[i, :41]))
+        alive &= ~(term | trunc)
+    out = []
+    for i, c in enumerate(cells):
+        rec, traj = cell_record(
+            c,
+            cfg,
+            start=starts[i],
+            infos=infos[i],
+            profiles=profiles[i],
+            walls=walls[i],
+            sup=sups[i],
+        )
+        rec["batch_size"] = n
+        rec["cell_wall_s"] = (time.perf_counter() - t_cell) / n
+        out.append((rec, traj))
+    return out
