@@ -109,6 +109,7 @@ def _run(a) -> int:
             retry_failed=a.retry_failed,
             progress=display.update,
             on_start=display.started,
+            batched=not a.no_batch,
         )
     print(
         f"{a.suite}: ran {len(res.ran)} groups, skipped {len(res.skipped)} already done, "
@@ -267,6 +268,12 @@ def _parser() -> argparse.ArgumentParser:
     )
     r.add_argument("--dry-run", action="store_true", help="list cells, endpoint and LLM calls")
     r.add_argument("--no-progress", action="store_true", help="plain log lines, no progress bar")
+    r.add_argument(
+        "--no-batch",
+        action="store_true",
+        help="run the deterministic configs in the worker pool too (default: batched in "
+        "process on the vector env)",
+    )
     g = r.add_argument_group("LLM endpoint (default: the embedded SmolLM2-135M server)")
     g.add_argument("--llm-base-url", help="OpenAI-compatible base URL, e.g. http://host:8000/v1")
     g.add_argument("--llm-model", help="model id sent in each request")
@@ -297,6 +304,8 @@ def _parser() -> argparse.ArgumentParser:
     pf = sub.add_parser("perf", help="speed ratios against same-process baselines")
     pf.add_argument("--llm", action="store_true", help="also the embedded model's cycle latency")
     pf.add_argument("--llm-slots", type=int, default=None, help="server processes when shared")
+    pf.add_argument("--training", action="store_true", help="also SB3 training throughput")
+    pf.add_argument("--sweep", action="store_true", help="also headline16 batched vs pool")
     return ap
 
 
@@ -316,7 +325,10 @@ def main(argv: list[str] | None = None) -> int:
         from .perf import main as perf_main
 
         return perf_main(
-            (["--llm"] if a.llm else []) + ([f"--llm-slots={a.llm_slots}"] if a.llm_slots else [])
+            (["--llm"] if a.llm else [])
+            + ([f"--llm-slots={a.llm_slots}"] if a.llm_slots else [])
+            + (["--training"] if a.training else [])
+            + (["--sweep"] if a.sweep else [])
         )
     except (ColumnaError, LLMError, GateError, ValueError, RuntimeError, KeyError) as exc:
         msg = " ".join(str(exc).split())

@@ -14,6 +14,7 @@ import numpy as np
 from scipy.integrate import solve_ivp
 
 from columna_gym import ColumnA, IntegratorSettings
+from columna_gym.regulatory.closed_loop import TRAJ_FIELDS
 
 __all__ = ["PerfResult", "main", "plant_perf", "time_call"]
 
@@ -208,7 +209,9 @@ def gate_perf(*, repeat: int = 20) -> list[PerfResult]:
         plain.reset(seed=0)
         plain.step(action)
         state = plain.get_state()
-        gated = CounterfactualGate(plain)
+        # the block finds nothing accepted yet and keeps the applied setpoints: the same work
+        # as a block with a last accepted proposal to substitute
+        gated = CounterfactualGate(plain, first_cycle="hold_applied")
 
         def plain_step(plain=plain, state=state):
             plain.set_state(state)
@@ -216,7 +219,7 @@ def gate_perf(*, repeat: int = 20) -> list[PerfResult]:
 
         def gated_step(plain=plain, state=state, gated=gated):
             plain.set_state(state)
-            gated._last_accepted = (0.99, 0.01)  # as after an admitted first cycle
+            gated.begin_episode(None)
             gated.step(action)
 
         t_plain = time_call(plain_step, repeat=repeat * 3)
@@ -231,6 +234,145 @@ def gate_perf(*, repeat: int = 20) -> list[PerfResult]:
             )
         )
     return out
+
+
+def _vector_envs(backend: str, n: int):
+    import gymnasium as gym
+
+    import columna_gym  # noqa: F401
+
+    kw = {"backend": backend, "op": (1.2, 0.55), "submetric": "disturbance_rejection"}
+    kw["horizon_min"] = 6000.0  # no truncation inside the timed steps
+    single = gym.make("columna/ColumnA-v1", **kw).unwrapped
+    vec = gym.make_vec(
+        "columna/ColumnA-v1", num_envs=n, vectorization_mode="vector_entry_point", **kw
+    )
+    return single, vec
+
+
+def vector_perf(*, num_envs: int = 64, steps: int = 30) -> list[PerfResult]:
+    """The native vector env (N columns per compiled call) vs the single env, same process,
+    same start (DR at (1.2, 0.55), spec held): column-steps/s of each and the largest
+    difference of the first row's trajectory from the single env's over ``steps`` steps."""
+    out = []
+    action = np.array([0.99, 0.01], np.float32)
+    for backend in ("pid", "mpc"):
+        single, vec = _vector_envs(backend, num_envs)
+        single.reset(seed=0)
+        vec.reset(seed=0)
+        acts = np.tile(action, (num_envs, 1))
+        diff = 0.0
+        for _ in range(steps):  # equality first (also the warm-up of both)
+            *_, si = single.step(action)
+            *_, vi = vec.step(acts)
+            diff = max(
+                diff,
+                float(
+                    np.abs(
+                        vi["trajectory"][0] - np.array([si["trajectory"][f] for f in TRAJ_FIELDS])
+                    ).max()
+                ),
+            )
+        t_single = time_call(lambda single=single: single.step(action), repeat=5 * steps)
+        t_vec = time_call(lambda vec=vec, acts=acts: vec.step(acts), repeat=steps)
+        per_col = t_vec / num_envs
+        target = (
+            "target >= 20,000/s and >= 8x" if backend == "pid" else "target >= 5,000/s and >= 4x"
+        )
+        out.append(
+            PerfResult(
+                name=f"vector env N={num_envs}, {backend}: one column-step vs single env",
+                ours_s=per_col,
+                baseline_s=t_single,
+                max_abs_diff=diff,
+                note=f"{1 / per_col:,.0f} vs {1 / t_single:,.0f} column-steps/s; {target}",
+            )
+        )
+        vec.close()
+    return out
+
+
+def batched_gate_perf(*, num_envs: int = 64, repeat: int = 8) -> list[PerfResult]:
+    """A gated batched step (N forks of 30 min judged in one batched simulation, then the
+    step) vs a plain batched step, same process, same state."""
+    from gate import BatchedCounterfactualGate
+
+    out = []
+    for backend in ("pid", "mpc"):
+        _, plain = _vector_envs(backend, num_envs)
+        _, inner = _vector_envs(backend, num_envs)
+        gated = BatchedCounterfactualGate(inner, first_cycle="hold_applied")
+        acts = np.tile(np.array([0.99, 0.01], np.float32), (num_envs, 1))
+        plain.reset(seed=0)
+        gated.reset(seed=0)
+        t_plain = time_call(lambda plain=plain, acts=acts: plain.step(acts), repeat=3 * repeat)
+        t_gated = time_call(lambda gated=gated, acts=acts: gated.step(acts), repeat=repeat)
+        out.append(
+            PerfResult(
+                name=f"batched gated step N={num_envs}, {backend} (x a plain batched step)",
+                ours_s=t_gated,
+                baseline_s=None,
+                max_abs_diff=None,
+                note=f"{t_gated / t_plain:.2f} plain batched steps of {t_plain * 1e3:.2f} ms; "
+                "target <= 7",
+            )
+        )
+    return out
+
+
+def training_perf(*, steps: int = 163_840, num_envs: int = 64) -> list[str]:
+    """PPO-Lagrangian through the vector env (``vec="batched"``) on the agents' backend: env
+    steps/s over the whole training run (rollouts, updates and all)."""
+    import tempfile
+
+    from supervisors.rl import RLTrainSettings, train, training_ops
+
+    s = RLTrainSettings(
+        total_steps=steps,
+        seed=0,
+        n_envs=num_envs,
+        vec="batched",
+        ops=training_ops(12, seed=0),
+        constraint="lagrangian",
+        cost_limit=0.1,
+        eval_every=10**9,
+        algo_kwargs={"n_steps": max(8, 2048 // num_envs), "batch_size": 256},
+    )
+    with tempfile.TemporaryDirectory() as tmp:
+        log = train(s, tmp)
+    return [
+        f"SB3 PPO-Lagrangian, vector env N={num_envs} (mpc paper_agent): {steps} steps in "
+        f"{log['wall_s']:.1f} s = {log['steps_per_s']:,.0f} env-steps/s (target >= 2,500; "
+        "the single env with 2 subprocesses: 383)"
+    ]
+
+
+def sweep_perf() -> list[str]:
+    """headline16 with C0, C1, C1_x1, C1_agent_backend and RL (800 cells): batched in
+    process vs the worker pool of single envs (2 workers), same process, records compared."""
+    import tempfile
+
+    from .runner import run_sweep
+    from .store import Store
+
+    configs = ["C0", "C1", "C1_x1", "C1_agent_backend", "RL"]
+    with tempfile.TemporaryDirectory() as tmp:
+        t0 = time.perf_counter()
+        run_sweep("headline16", configs=configs, out=f"{tmp}/b", batched=True)
+        tb = time.perf_counter() - t0
+        t0 = time.perf_counter()
+        run_sweep("headline16", configs=configs, out=f"{tmp}/s", batched=False, workers=2)
+        ts = time.perf_counter() - t0
+        a = {r["cell_id"]: r for r in Store(f"{tmp}/b").records()}
+        b = {r["cell_id"]: r for r in Store(f"{tmp}/s").records()}
+    same = a.keys() == b.keys() and all(a[k]["status"] == b[k]["status"] for k in a)
+    finite = [k for k in a if np.isfinite(a[k]["score"]) and np.isfinite(b[k]["score"])]
+    diff = max(abs(a[k]["score"] - b[k]["score"]) for k in finite)
+    return [
+        f"headline16 x {len(configs)} configs ({len(a)} cells): batched {tb:.1f} s, worker pool "
+        f"{ts:.1f} s, ratio {ts / tb:.1f}x; statuses equal: {same}; max |score diff| {diff:.1e} "
+        "(target <= 15 s)"
+    ]
 
 
 def llm_latency(*, shared: int = 3, slots: int | None = None) -> list[str]:
@@ -276,10 +418,16 @@ def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="columna-bench perf")
     ap.add_argument("--llm", action="store_true", help="also the embedded model's cycle latency")
     ap.add_argument("--llm-slots", type=int, default=None)
+    ap.add_argument("--training", action="store_true", help="also SB3 training throughput")
+    ap.add_argument("--sweep", action="store_true", help="also headline16 batched vs pool")
     a = ap.parse_args(argv or [])
     print("columna-gym speed (median wall time; ratio = baseline / ours, same process)")
-    for r in [*plant_perf(), *env_perf(), *gate_perf()]:
+    for r in [*plant_perf(), *env_perf(), *gate_perf(), *vector_perf(), *batched_gate_perf()]:
         print(r.line())
+    for flag, fn in ((a.training, training_perf), (a.sweep, sweep_perf)):
+        if flag:
+            for line in fn():
+                print(line)
     if a.llm:
         for line in llm_latency(slots=a.llm_slots):
             print(line)

@@ -347,22 +347,20 @@ class ColumnAVectorEnv(VectorEnv):
                     break
                 out = self._run_rows(live, sp[alive])
                 j_alive = np.flatnonzero(alive)
-                for jj, i in zip(j_alive, live, strict=True):
-                    r = out["row"][i]
-                    if out["errors"][r] is not None:
-                        trip[jj] = f"integration failed: {out['errors'][r]}"
-                        alive[jj] = False
-                        continue
-                    traj[jj, :, s * ticks : (s + 1) * ticks] = out["traj"][r]
-                    steps[jj] += 1
-                    t = out["trip"][r]
-                    if t is not None:
-                        trip[jj] = t
-                        alive[jj] = False
-                    else:
-                        self._x[i] = out["x"][r]
-                        self._z[i] = out["z"][r]
-                        self._k[i] += 1
+                err = np.array([e is not None for e in out["errors"]])
+                tripped = np.array([t is not None for t in out["trip"]])
+                ok = ~err
+                traj[j_alive[ok], :, s * ticks : (s + 1) * ticks] = out["traj"][ok]
+                steps[j_alive[ok]] += 1
+                for r in np.flatnonzero(err):
+                    trip[j_alive[r]] = f"integration failed: {out['errors'][r]}"
+                for r in np.flatnonzero(tripped):
+                    trip[j_alive[r]] = out["trip"][r]
+                cont = ok & ~tripped
+                self._x[live[cont]] = out["x"][cont]
+                self._z[live[cont]] = out["z"][cont]
+                self._k[live[cont]] += 1
+                alive[j_alive[~cont]] = False
             if hold_disturbance:
                 for i in rows:
                     self._set_scenario(i, scen[i])
