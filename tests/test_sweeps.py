@@ -103,6 +103,7 @@ def test_sigkill_then_resume_runs_every_cell_exactly_once(tmp_path):
         str(out),
         "--workers",
         "2",
+        "--no-batch",  # the worker pool's kill and resume (a batch commits when it ends)
     ]
     proc = subprocess.Popen(
         cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True
@@ -115,7 +116,7 @@ def test_sigkill_then_resume_runs_every_cell_exactly_once(tmp_path):
     proc.wait()
     before = Store(out).done_ids()
     assert 0 < len(before) < 32
-    res = run_sweep("headline16", configs=["C0"], out=out, workers=2)
+    res = run_sweep("headline16", configs=["C0"], out=out, workers=2, batched=False)
     assert not set(res.ran) & before  # no finished group recomputed
     assert set(res.ran) | before == {g.id for g in suite_groups("headline16", ["C0"])}
     recs = Store(out).records()
