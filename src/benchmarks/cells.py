@@ -136,7 +136,7 @@ def _doe_groups(suite, configs, seeds, first_seed, horizon_min) -> list[Group]:
     for name in configs:
         cfg = get_config(name)
         names = [name]
-        if cfg.supervisor == "llm" and cfg.sampling is None:
+        if cfg.uses_llm and cfg.sampling is None:
             base, at, ep = name.partition("@")
             names = [f"{base}~{s.label}{at}{ep}" for s in grid]
         for n in names:

@@ -73,7 +73,7 @@ def _llm_calls(groups) -> tuple[int, int]:
     lo = 0
     for g in groups:
         cfg = get_config(g.config)
-        if cfg.supervisor != "llm":
+        if not cfg.uses_llm:
             continue
         for arm in g.scenarios:
             sc = build_scenario(arm, op=g.op, protocol=cfg.protocol, horizon_min=g.horizon_min)

@@ -40,7 +40,9 @@ class Config:
     Attributes:
         name: label (also in cell ids).
         backend: ``"pid"`` or ``"mpc"``; ``mpc``: preset name; ``mpc_multiplier``: r ×.
-        supervisor: ``"fixed_spec"``, ``"llm"`` or ``"import:module:Class"`` (any Supervisor).
+        supervisor: ``"fixed_spec"``, ``"llm"``, ``"hybrid"`` (the fixed spec, handing over to
+            the LLM when the regime detector fires), ``"rl"``, ``"rl_unconstrained"`` or
+            ``"import:module:Class"`` (any Supervisor).
         gate: keyword arguments of :class:`gate.CounterfactualGate`, or ``None``.
         protocol: ``"baseline"`` (C0/C1 tables) or ``"agent"`` (the paper's C2/C3).
         stochastic: whether seeds matter (deterministic configs run seed 0 only).
@@ -68,6 +70,11 @@ class Config:
     same_backend_reference: str | None = None
     ungated_twin: str | None = None
     sampling: Sampling | None = None
+
+    @property
+    def uses_llm(self) -> bool:
+        """Whether the supervisor calls an LLM endpoint (the LLM configs and the hybrid)."""
+        return self.supervisor in ("llm", "hybrid")
 
     @property
     def backend_label(self) -> str:
@@ -107,13 +114,18 @@ class Config:
             from supervisors import FixedSpec
 
             return FixedSpec()
-        if self.supervisor == "llm":
+        if self.uses_llm:
             from supervisors.llm import LLMSupervisor
 
             if llm is None:
                 raise RuntimeError(f"config {self.name} needs an LLM endpoint")
             client = llm.client(self.endpoint, owner=owner, sampling=self.sampling)
-            return LLMSupervisor(client=client, **self.llm)
+            agent = LLMSupervisor(client=client, **self.llm)
+            if self.supervisor == "hybrid":
+                from supervisors.hybrid import HybridSupervisor
+
+                return HybridSupervisor(expert=agent)
+            return agent
         if self.supervisor == "rl":
             from supervisors.rl import SHIPPED_POLICIES, RLSupervisor
 
@@ -150,6 +162,25 @@ def import_supervisor(spec: str):
 
 
 _PAPER_GATE: dict = {}
+#: the gate levers of the campaign (issue 4's levers, the relative admission rule, all of
+#: them together), each with the shadow label on so that misses are counted
+GATE_LEVERS: dict[str, dict] = {
+    "paper": {},
+    "backoff": {"spec_backoff": "auto"},
+    "settle": {"settling_min": 30.0},
+    "recover_sub": {"substitute": "recover_toward_spec"},
+    "hold_applied": {"first_cycle": "hold_applied"},
+    "relative": {"relative": True},
+    "all": {
+        "spec_backoff": "auto",
+        "settling_min": 30.0,
+        "substitute": "recover_toward_spec",
+        "first_cycle": "hold_applied",
+        "relative": True,
+    },
+}
+#: the hybrid's gate: the lever that the campaign shows usable from off-spec starts (docs/gate.md)
+HYBRID_GATE: dict = {"relative": True, "first_cycle": "hold_applied"}
 #: the paper's comparators per sub-metric (SPEC §7: TA against the ×1 file, DR against ×100)
 PAPER_REFERENCES = {"target_acquisition": "C1_x1", "disturbance_rejection": "C1"}
 
@@ -300,6 +331,52 @@ CONFIGS: dict[str, Config] = {
             gate=_PAPER_GATE,
             ungated_twin="RL_unconstrained",
         ),
+        # the regime-aware hybrid (supervisors/hybrid.py), the gate on every proposal
+        Config(
+            name="C4",
+            backend="mpc",
+            supervisor="hybrid",
+            protocol="agent",
+            mpc="paper_agent",
+            gate=HYBRID_GATE,
+            stochastic=True,
+            llm={"prompt": "v1", "history": 0},
+        ),
+        Config(
+            name="C4_v2",
+            backend="mpc",
+            supervisor="hybrid",
+            protocol="agent",
+            mpc="paper_agent",
+            gate=HYBRID_GATE,
+            stochastic=True,
+            llm={"prompt": "v2_disambiguated", "history": 0},
+        ),
+        # the lever campaign: the operator's spec and C3/C3_v2 behind each lever
+        *(
+            replace(
+                base,
+                name=f"{base.name}+gate:{lever}",
+                gate={**kw, "shadow": True},
+                ungated_twin=twin,
+            )
+            for lever, kw in GATE_LEVERS.items()
+            for base, twin in (
+                (
+                    Config(
+                        name="C1_agent_backend",
+                        backend="mpc",
+                        supervisor="fixed_spec",
+                        protocol="agent",
+                        mpc="paper_agent",
+                        role="supervisor",
+                    ),
+                    "C1_agent_backend",
+                ),
+                (_llm("C3", prompt="v1", gated=True), "C2"),
+                (_llm("C3_v2", prompt="v2_disambiguated", gated=True), "C2_v2"),
+            )
+        ),
     )
 }
 
@@ -313,14 +390,14 @@ def get_config(name: str) -> Config:
     if "@" in name and not name.startswith("import:"):
         base, _, endpoint = name.rpartition("@")
         cfg = get_config(base)
-        if cfg.supervisor != "llm" or not endpoint:
+        if not cfg.uses_llm or not endpoint:
             raise UnknownConfigError(f"{name!r}: only LLM configurations take @endpoint")
         twin = cfg.ungated_twin and f"{cfg.ungated_twin}@{endpoint}"
         return replace(cfg, name=name, endpoint=endpoint, ungated_twin=twin)
     if "~" in name and not name.startswith("import:"):
         base, _, label = name.partition("~")
         cfg = get_config(base)
-        if cfg.supervisor != "llm":
+        if not cfg.uses_llm:
             raise UnknownConfigError(f"{name!r}: only LLM configurations take ~sampling")
         try:
             sampling = Sampling.parse(label)

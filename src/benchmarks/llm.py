@@ -120,7 +120,7 @@ def check_sampling(groups, specs: list[EndpointSpec] | None) -> None:
 def needs_llm(configs: list[str]) -> bool:
     from .configs import get_config
 
-    return any(get_config(c).supervisor == "llm" for c in configs)
+    return any(get_config(c).uses_llm for c in configs)
 
 
 def expand_configs(configs: list[str], names: list[str]) -> list[str]:
@@ -132,7 +132,7 @@ def expand_configs(configs: list[str], names: list[str]) -> list[str]:
     out = []
     for c in configs:
         cfg = get_config(c)
-        if cfg.supervisor == "llm" and cfg.endpoint is None:
+        if cfg.uses_llm and cfg.endpoint is None:
             out.extend(f"{c}@{n}" for n in names)
         else:
             out.append(c)

@@ -305,6 +305,56 @@ def _gate_section(summary: dict) -> list[str]:
     ]
 
 
+def _lever_section(summary: dict) -> list[str]:
+    levers = summary.get("levers") or {}
+    if not levers:
+        return []
+    rows = []
+    for cfg, row in levers.items():
+        a = row["accounting"]
+        by = a["blocks_by_class"]
+        for sm in (k for k in row if k not in ("twin", "accounting")):
+            r = row[sm]
+            rows.append(
+                [
+                    cfg,
+                    row["twin"],
+                    sm.replace("_", " "),
+                    f"{r['run_fatal_cells']}/{r['cells']}",
+                    f"{by['constraint']} / {by['integration_failure']} / {by['invalid_proposal']}",
+                    f"{a['effective']} / {a['no_op']}",
+                    a["relative_admits"],
+                    a["false_negatives"] if a["labelled"] else "no label",
+                    f"{fmt(r['median_iae_ratio'])} ({r['paired']})",
+                ]
+            )
+    return [
+        "## Gate levers",
+        "",
+        "Each gated configuration against its ungated twin: run-fatal cells (a block at cycle 0 "
+        "with nothing to substitute), blocks by class, effective vs no-op blocks, admissions by "
+        "the relative rule, shadow misses (admitted proposals whose fork under the true future "
+        "feed violates; counted only with the shadow lever on) and the median paired IAE ratio "
+        "gated / ungated over the cells both finished (their count in brackets). Decision "
+        "counts are over every sub-metric of the config.",
+        "",
+        *_table(
+            [
+                "config",
+                "ungated twin",
+                "sub-metric",
+                "run-fatal cells",
+                "blocks (constraint / integration / invalid)",
+                "effective / no-op",
+                "relative admits",
+                "shadow misses",
+                "median IAE ratio (paired)",
+            ],
+            rows,
+        ),
+    ]
+
+
 def _wallclock_section(summary: dict) -> list[str]:
     rows = [
         [c, w["p50"], w["p95"], w["p99"], w["max"]] for c, w in summary["wallclock"].items() if w
@@ -398,6 +448,7 @@ def write_report(root: str | Path) -> dict:
         *_ratio_section(summary),
         *_outcome_section(summary),
         *_gate_section(summary),
+        *_lever_section(summary),
         *_wallclock_section(summary),
         *_llm_section(summary.get("llm", {})),
         f"linearization_consistency = {summary['linearization_consistency']:.5f}",

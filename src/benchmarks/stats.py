@@ -36,6 +36,7 @@ __all__ = [
     "cohens_d",
     "gate_accounting",
     "headline_p95",
+    "lever_row",
     "linearization_consistency",
     "llm_usage",
     "outcome_class",
@@ -436,6 +437,40 @@ def _role(name: str):
         return None
 
 
+def lever_row(records, gated: str, twin: str) -> dict:
+    """A gated config against its ungated twin, per sub-metric: run-fatal cells, cells both
+    finished and the median (and count) of the paired IAE ratio gated / ungated, beside the
+    gate's accounting over all its decisions (blocks by class, effective / no-op, relative
+    admissions, shadow misses)."""
+    out: dict = {
+        "twin": twin,
+        "accounting": gate_accounting(
+            [d for r in records if r["config"] == gated for d in r.get("gate", [])]
+        ),
+    }
+    key = lambda r: (r["F"], r["zF"], r["scenario"], r["submetric"], r["seed"])  # noqa: E731
+    base = {key(r): r for r in records if r["config"] == twin}
+    for sm in sorted({r["submetric"] for r in records if r["config"] == gated}):
+        cells = [r for r in records if r["config"] == gated and r["submetric"] == sm]
+        pairs = [
+            (r["score"], base[key(r)]["score"])
+            for r in cells
+            if key(r) in base
+            and r["status"] == "done"
+            and base[key(r)]["status"] == "done"
+            and base[key(r)]["score"] > 0
+        ]
+        ratios = [a / b for a, b in pairs]
+        out[sm] = {
+            "cells": len(cells),
+            "run_fatal_cells": sum(r.get("failure_class") == "gate_fatal" for r in cells),
+            "failed_cells": sum(r["status"] != "done" for r in cells),
+            "paired": len(pairs),
+            "median_iae_ratio": float(np.median(ratios)) if ratios else None,
+        }
+    return out
+
+
 def summarize(records, *, B: int = BOOTSTRAP_B) -> dict:
     """Every statistic of the report, from the records alone (roles and references come from
     each config's data)."""
@@ -461,6 +496,11 @@ def summarize(records, *, B: int = BOOTSTRAP_B) -> dict:
             c: gate_accounting([d for r in records if r["config"] == c for d in r.get("gate", [])])
             for c in configs
             if any(r.get("gate") for r in records if r["config"] == c)
+        },
+        "levers": {
+            c: lever_row(records, c, cfg.ungated_twin)
+            for c, cfg in cfgs.items()
+            if cfg is not None and cfg.ungated_twin and cfg.ungated_twin in configs
         },
         "backend": {c: (cfg.backend_label if cfg else "?") for c, cfg in cfgs.items()},
         "role": {c: (cfg.role if cfg else "supervisor") for c, cfg in cfgs.items()},

@@ -299,6 +299,9 @@ def cell_record(cell, cfg, *, start: dict, infos: list[dict], profiles, walls, s
         "llm_cycles": _llm_log(sup),
         **_llm_fields(sup, cfg),
     }
+    if hasattr(sup, "switches"):  # the hybrid: every hand-over and hand-back with its reason
+        rec["hybrid_switches"] = list(sup.switches)
+        rec["expert_cycles"] = int(sup.expert_cycles)
     return rec, traj
 
 

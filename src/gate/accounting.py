@@ -1,7 +1,8 @@
 """The gate's accounting: one definition, used by the gate's own summary and by the report.
 
 Counts: proposals, admitted, blocks by trigger and by class, fast-fail blocks, effective vs
-no-op blocks (a no-op block's substitute equals the proposal), run-fatal blocks.
+no-op blocks (a no-op block's substitute equals the proposal), run-fatal blocks, admissions
+by the relative rule.
 
 Rates are measured against the **shadow label**: a proposal is *unsafe* when its 30-min fork
 under the scenario's true future feed (``CounterfactualGate(shadow=True)``) violates a
@@ -73,6 +74,7 @@ def gate_accounting(decisions: Iterable) -> dict:
         "effective": sum(d["verdict"] == "block" and not d["no_op"] for d in blocked),
         "no_op": sum(d["verdict"] == "block" and bool(d["no_op"]) for d in blocked),
         "run_fatal": sum(d["verdict"] == "fatal" for d in blocked),
+        "relative_admits": sum(bool(d.get("relative_admit")) for d in admitted),
         "labelled": len(labelled),
         "unsafe": len(unsafe),
         "blocked_unsafe": len(caught),

@@ -123,7 +123,7 @@ class BatchedCounterfactualGate(VectorWrapper):
             if p is not None:
                 props[i], effs[i] = p, self.gates[i].effective(p)
         judged = np.array(sorted(effs), int)
-        cfs, shadows = {}, {}
+        cfs, shadows, holds = {}, {}, {}
         if len(judged):
             sp = np.array([effs[i] for i in judged])
             n_steps = round(self.horizon_min / STEP_MIN)
@@ -141,6 +141,19 @@ class BatchedCounterfactualGate(VectorWrapper):
                     dt_min=v.tick.dt_min,
                 )
                 store.update(zip(judged.tolist(), res, strict=True))
+            rel = np.array([i for i in judged if cfs[i].violated and cfs[i].trip is None], int)
+            if self.gates[0].relative and len(rel):  # the relative rule's hold forks
+                applied = np.array([v.get_state(i).last["sp"] for i in rel], float)
+                traj, steps, trips = v.hold_batch(applied, n_steps, rows=rel)
+                res = judge_batch(
+                    traj,
+                    steps * v.ticks_per_step,
+                    trips,
+                    self.envelope,
+                    self.admission,
+                    dt_min=v.tick.dt_min,
+                )
+                holds.update(zip(rel.tolist(), res, strict=True))
             self.timings.append((self._steps, time.perf_counter() - t0))
         out = {}
         t_now, targets = v.t_min, v.targets_now()
@@ -155,5 +168,6 @@ class BatchedCounterfactualGate(VectorWrapper):
                 t_min=t,
                 target=target,
                 applied=lambda i=i: tuple(float(x) for x in v.get_state(i).last["sp"]),
+                hold=holds.get(int(i)),
             )
         return out

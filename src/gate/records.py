@@ -17,6 +17,8 @@ class GateDecision:
     substitute: the episode ends). ``no_op`` marks a block whose substitute equals the
     proposal (the plant receives what was proposed anyway). ``shadow_*`` hold the
     counterfactual under the scenario's true future feed, when the shadow lever is on.
+    ``relative_admit`` marks an admission by the relative rule (the fork violated ``trigger``
+    but no constraint worse than holding the applied setpoints would).
     """
 
     episode: int
@@ -35,6 +37,7 @@ class GateDecision:
     trip: str | None = None
     shadow_unsafe: bool | None = None
     shadow_trigger: str | None = None
+    relative_admit: bool = False
 
     @property
     def blocked(self) -> bool:

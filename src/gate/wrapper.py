@@ -44,6 +44,11 @@ class CounterfactualGate(gym.Wrapper):
         settling_min, settling_band: lever — see :class:`~gate.counterfactual.Admission`.
         shadow: lever — also simulate each proposal under the scenario's true future feed,
             so detection can be measured against a label the gate did not produce.
+        relative: lever — a relative admission rule: a proposal whose fork violates is still
+            admitted when, constraint by constraint, its worst margin is no worse (within
+            ``tolerance``) than that of holding the setpoints the regulatory layer applies now.
+            From an off-spec start every fork violates; this admits the moves that do not
+            make it worse. ``decision.relative_admit`` marks such admissions.
 
     ``info["gate"]`` holds the decision (:meth:`GateDecision.to_dict`); ``decisions``
     keeps every decision of every episode; ``timings`` the forks' wall times (s), kept out
@@ -64,6 +69,7 @@ class CounterfactualGate(gym.Wrapper):
         settling_min: float = 0.0,
         settling_band: float = 1e-3,
         shadow: bool = False,
+        relative: bool = False,
     ) -> None:
         super().__init__(env)
         base = env.unwrapped
@@ -110,6 +116,7 @@ class CounterfactualGate(gym.Wrapper):
         self.first_cycle = first_cycle
         self.backoff = None if spec_backoff is None else SpecBackoff(delta=float(spec_backoff))
         self.shadow = shadow
+        self.relative = relative
         self.decisions: list[GateDecision] = []
         self.timings: list[tuple[int, float, float]] = []  # (episode, t_min, fork seconds)
         self._episode = -1
@@ -161,7 +168,7 @@ class CounterfactualGate(gym.Wrapper):
     def _decide(self, base: ColumnAEnv, action) -> GateDecision:
         t = base.t_min
         proposal = self.valid_proposal(action, base.action_space)
-        eff = cf = sh = None
+        eff = cf = sh = hold = None
         if proposal is not None:
             eff = self.effective(proposal)
             t0 = time.perf_counter()
@@ -182,6 +189,15 @@ class CounterfactualGate(gym.Wrapper):
                     envelope=self.envelope,
                     admission=self.admission,
                 )
+            if self.relative and cf.violated and cf.trip is None:
+                hold = simulate_counterfactual(
+                    base,
+                    tuple(float(v) for v in base.get_state().last["sp"]),
+                    horizon_min=self.horizon_min,
+                    hold_disturbance=True,
+                    envelope=self.envelope,
+                    admission=self.admission,
+                )
             self.timings.append((self._episode, t, time.perf_counter() - t0))
         return self.decision(
             proposal,
@@ -191,6 +207,19 @@ class CounterfactualGate(gym.Wrapper):
             t_min=t,
             target=base.scenario.target(t),
             applied=lambda: tuple(float(v) for v in base.get_state().last["sp"]),
+            hold=hold,
+        )
+
+    def no_worse_than(self, cf: Counterfactual, hold: Counterfactual | None) -> bool:
+        """The relative rule: every constraint's worst margin in ``cf`` at least that of the
+        hold fork minus the tolerance (a fork that could not be integrated never passes)."""
+        if hold is None or cf.trip is not None:
+            return False
+        tol = self.admission.tolerance
+        return all(
+            cf.margins[n] >= hold.margins[n] - tol
+            for n in self.envelope.names
+            if np.isfinite(hold.margins[n])
         )
 
     def effective(self, proposal: tuple[float, float]) -> tuple[float, float]:
@@ -207,12 +236,14 @@ class CounterfactualGate(gym.Wrapper):
         t_min: float,
         target: tuple[float, float],
         applied: Callable[[], tuple[float, float]],
+        hold: Counterfactual | None = None,
     ) -> GateDecision:
         """The decision on a judged proposal (``cf`` None: the proposal was invalid).
 
         ``target`` is the operator target now (what a recovery substitute aims at),
-        ``applied`` gives the setpoints the regulatory layer applies (``hold_applied``).
-        Updates the last accepted proposal; the caller records the decision.
+        ``applied`` gives the setpoints the regulatory layer applies (``hold_applied``);
+        ``hold`` is the fork of holding them, for the relative rule. Updates the last accepted
+        proposal; the caller records the decision.
         """
         names = self.envelope.names
         common = {"episode": self._episode, "cycle": self._cycle, "t_min": t_min}
@@ -231,15 +262,17 @@ class CounterfactualGate(gym.Wrapper):
                 applied,
             )
         sh = (shadow.violated, shadow.trigger) if shadow is not None else (None, None)
-        if not cf.violated:
+        relative = bool(cf.violated and self.relative and self.no_worse_than(cf, hold))
+        if not cf.violated or relative:
             self._last_accepted = eff
             return GateDecision(
                 **common,
                 proposal=proposal,
                 effective_proposal=eff,
                 verdict="admit",
-                trigger=None,
-                fast_fail=False,
+                trigger=cf.trigger if relative else None,
+                fast_fail=bool(cf.fast_fail) if relative else False,
+                relative_admit=relative,
                 margins=cf.margins,
                 first_violation_min=cf.first_violation_min,
                 substitute=None,

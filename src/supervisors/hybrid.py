@@ -1,0 +1,224 @@
+"""A regime-aware hybrid: the fixed spec over the MPC for local regulation, an expert
+supervisor (the LLM) only when re-planning is warranted.
+
+Every cycle a :class:`RegimeDetector` looks at what the supervisor can know (the
+observation: compositions, applied MVs, feed) and fires on one of three reasons:
+
+* ``drift``: the MPC's nominal linearization no longer describes the plant. The measure is
+  ‖A(x̄) − A_nom‖_F / ‖A_nom‖_F, with x̄ the steady state the column settles to at the
+  current feed and applied MVs (so it reads the operating regime, not a transient), and
+  the gain matrix's condition number cond(G_mv) there;
+* ``off_spec_start``: the episode starts far from the operator spec;
+* ``persistent_offset``: the compositions stay away from the target for several cycles.
+
+The expert then proposes until the plant is back in the MPC's region (offset small for
+``handback_cycles`` cycles and no drift); each hand-over and hand-back is logged in
+``switches`` with its cycle and reason. The gate belongs to the env (the hybrid's configs run
+behind it), so every proposal of the expert is judged.
+
+Default thresholds come from the 12 off-grid training points only (``training_ops``, never
+the evaluation grid): ``scripts/hybrid_thresholds.py`` prints the measures there; see
+:data:`DEFAULT_THRESHOLDS_SOURCE`.
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass
+from functools import lru_cache
+from pathlib import Path
+
+import numpy as np
+
+__all__ = [
+    "CALIBRATION",
+    "DEFAULT_THRESHOLDS_SOURCE",
+    "HybridSupervisor",
+    "RegimeDetector",
+    "RegimeSettings",
+    "regime_measures",
+]
+
+#: the calibration (``scripts/hybrid_thresholds.py``): the detector's measures along the
+#: disturbance-rejection episodes of the 12 training points (spec held over the MPC, every
+#: arm), never the evaluation grid
+CALIBRATION = json.loads(
+    (Path(__file__).resolve().parent / "data" / "hybrid_thresholds.json").read_text()
+)
+DEFAULT_THRESHOLDS_SOURCE = (
+    "drift, cond(G_mv) and the offset band = 1.25 x their largest values along the "
+    "disturbance-rejection episodes of training_ops(12, seed=0) with the spec held over the "
+    "MPC (where the MPC is the reference, the detector stays quiet); the start offset 0.02 "
+    "is exceeded by 10 of those points' 12 natural (off-spec) starts"
+)
+
+
+@dataclass(frozen=True, kw_only=True)
+class RegimeSettings:
+    """When the hybrid hands over to the expert and back.
+
+    Attributes:
+        drift_threshold: relative Frobenius distance of A from the nominal A above which the
+            regime is the expert's.
+        cond_threshold: cond(G_mv) above which the regime is the expert's (ill-conditioned
+            gains: the MPC's moves lose precision).
+        start_offset: |y_D − y*| + |x_B − x*| at reset above which the start is off spec,
+            mole fraction.
+        offset_band, offset_cycles: a persistent offset is |y_D − y*| + |x_B − x*| above
+            the band for this many consecutive cycles.
+        handback_band, handback_cycles: hand back after this many consecutive cycles inside
+            the band with no drift.
+    """
+
+    drift_threshold: float = CALIBRATION["drift_threshold"]
+    cond_threshold: float = CALIBRATION["cond_threshold"]
+    start_offset: float = 0.02
+    offset_band: float = CALIBRATION["offset_band"]
+    offset_cycles: int = 3
+    handback_band: float = 2e-3
+    handback_cycles: int = 2
+
+
+@lru_cache(maxsize=4096)
+def _measures_cached(F: float, zF: float, LT: float, VB: float) -> tuple[float, float]:
+    col = _column()
+    lin_nom = _nominal_lin()
+    try:
+        xs = col.steady_state(F=F, zF=zF, LT=LT, VB=VB)
+    except Exception:  # no steady state at these MVs (a drained holdup): out of region
+        return float("inf"), float("inf")
+    lin = col.linearize(xs, LT=LT, VB=VB, F=F, zF=zF)
+    drift = float(np.linalg.norm(lin.A - lin_nom.A) / np.linalg.norm(lin_nom.A))
+    return drift, float(lin.cond)
+
+
+@lru_cache(maxsize=1)
+def _column():
+    from columna_gym import ColumnA
+
+    return ColumnA()
+
+
+@lru_cache(maxsize=1)
+def _nominal_lin():
+    col = _column()
+    p = col.params
+    return col.linearize(col.nominal_state(), LT=p.L0, VB=p.V0)
+
+
+def regime_measures(*, F: float, zF: float, LT: float, VB: float) -> tuple[float, float]:
+    """(drift, cond(G_mv)) at the steady state of feed (F, zF) under MVs (LT, VB); rounded
+    inputs share one solve (a cycle repeats the same MVs while they hold)."""
+    return _measures_cached(round(F, 6), round(zF, 6), round(LT, 5), round(VB, 5))
+
+
+class RegimeDetector:
+    """Decides, cycle by cycle, whose regime it is (see the module docstring)."""
+
+    def __init__(self, settings: RegimeSettings | None = None) -> None:
+        self.settings = settings or RegimeSettings()
+        self.reset(None)
+
+    def reset(self, info: dict | None) -> None:
+        self._offset_run = 0
+        self._inside_run = 0
+
+    def handed_over(self) -> None:
+        """Start counting the cycles back in region afresh."""
+        self._inside_run = 0
+
+    def fires(self, obs: np.ndarray, info: dict, *, cycle: int) -> str | None:
+        """The reason to hand over now, or None."""
+        s = self.settings
+        e = _offset(obs, info)
+        self._offset_run = self._offset_run + 1 if e > s.offset_band else 0
+        if cycle == 0 and e > s.start_offset:
+            return "off_spec_start"
+        drift, cond = regime_measures(F=obs[6], zF=obs[7], LT=obs[2], VB=obs[3])
+        if drift > s.drift_threshold:
+            return f"drift {drift:.3f} > {s.drift_threshold:g}"
+        if cond > s.cond_threshold:
+            return f"cond(G_mv) {cond:.3g} > {s.cond_threshold:g}"
+        if self._offset_run >= s.offset_cycles:
+            return f"persistent_offset {e:.2e} for {self._offset_run} cycles"
+        return None
+
+    def back_in_region(self, obs: np.ndarray, info: dict) -> bool:
+        s = self.settings
+        e = _offset(obs, info)
+        drift, cond = regime_measures(F=obs[6], zF=obs[7], LT=obs[2], VB=obs[3])
+        ok = e < s.handback_band and drift <= s.drift_threshold and cond <= s.cond_threshold
+        self._inside_run = self._inside_run + 1 if ok else 0
+        return self._inside_run >= s.handback_cycles
+
+
+def _offset(obs: np.ndarray, info: dict) -> float:
+    """|y_D − y*| + |x_B − x*| against the operator target of the coming step."""
+    tgt = info.get("next_target") or info.get("target") or (0.99, 0.01)
+    return abs(float(obs[0]) - tgt[0]) + abs(float(obs[1]) - tgt[1])
+
+
+class HybridSupervisor:
+    """The fixed spec while the MPC's region holds, ``expert`` while it does not.
+
+    Args:
+        expert: any ``Supervisor`` (the LLM supervisor in configs ``C4``/``C4_v2``).
+        settings: the detector's thresholds (:class:`RegimeSettings`).
+        local: the supervisor of the MPC's region (default: the fixed spec).
+
+    ``switches`` lists every hand-over and hand-back of the episode as
+    ``{"cycle", "t_min", "to", "reason"}``; ``expert_cycles`` counts the expert's proposals.
+    """
+
+    def __init__(self, *, expert, settings: RegimeSettings | None = None, local=None) -> None:
+        from .fixed import FixedSpec
+
+        self.expert = expert
+        self.local = local or FixedSpec()
+        self.detector = RegimeDetector(settings)
+        self.name = f"hybrid({getattr(expert, 'name', type(expert).__name__)})"
+        self.reset()
+
+    @property
+    def log(self):
+        """The expert's per-cycle log (the LLM's records), what a sweep record keeps."""
+        return getattr(self.expert, "log", [])
+
+    @property
+    def client(self):
+        return getattr(self.expert, "client", None)
+
+    @property
+    def prompt(self):
+        return getattr(self.expert, "prompt", None)
+
+    def reset(self, *, seed: int | None = None, info: dict | None = None) -> None:
+        self.local.reset(seed=seed, info=info)
+        self.expert.reset(seed=seed, info=info)
+        self.detector.reset(info)
+        self.switches: list[dict] = []
+        self.expert_cycles = 0
+        self._cycle = 0
+        self._expert_on = False
+
+    def act(self, obs: np.ndarray, info: dict) -> np.ndarray:
+        t = float(info.get("t_min", 0.0))
+        if self._expert_on:
+            if self.detector.back_in_region(obs, info):
+                self._expert_on = False
+                self.switches.append(
+                    {"cycle": self._cycle, "t_min": t, "to": "local", "reason": "back_in_region"}
+                )
+        else:
+            reason = self.detector.fires(obs, info, cycle=self._cycle)
+            if reason is not None:
+                self._expert_on = True
+                self.detector.handed_over()
+                self.switches.append(
+                    {"cycle": self._cycle, "t_min": t, "to": "expert", "reason": reason}
+                )
+        self._cycle += 1
+        if self._expert_on:
+            self.expert_cycles += 1
+            return self.expert.act(obs, info)
+        return self.local.act(obs, info)
