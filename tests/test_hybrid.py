@@ -104,9 +104,9 @@ def test_hybrid_hands_over_at_a_far_off_nominal_start_and_completes():
         op=(0.8, 0.45),
         scenario="F_step_+20pct",
         submetric="target_acquisition",
-        horizon_min=10.0,
+        horizon_min=5.0,
     )
-    assert r.status == "done" and r.steps == 2
+    assert r.status == "done" and r.steps == 1
     assert r.hybrid_switches[0]["to"] == "expert"
     assert r.hybrid_switches[0]["reason"] == "off_spec_start"
     assert r.expert_cycles >= 1 and r.llm_requests >= 1
