@@ -101,6 +101,17 @@ class EnvState:
     rng: dict | None
 
 
+_COLUMNS: dict[tuple, ColumnA] = {}
+
+
+def _column_for(*, params, level, integrator, steady) -> ColumnA:
+    """One :class:`ColumnA` per settings in this process (unpickled envs share it)."""
+    key = (params, level, integrator, steady)
+    if key not in _COLUMNS:
+        _COLUMNS[key] = ColumnA(params=params, level=level, integrator=integrator, steady=steady)
+    return _COLUMNS[key]
+
+
 class ColumnAEnv(gym.Env):
     """Skogestad's Column A (LV configuration) with a regulatory layer, at 5-minute steps.
 
@@ -242,6 +253,21 @@ class ColumnAEnv(gym.Env):
                 "reward_contract", f"{reward_contract!r}; valid: {', '.join(REWARD_CONTRACTS)}"
             )
         self.reward_contract = reward_contract
+        # what rebuilds this env on unpickling (the compiled CasADi functions do not pickle)
+        self._init_kwargs = {
+            "op": op,
+            "scenario": scenario,
+            "submetric": submetric,
+            "backend": backend,
+            "mpc": mpc,
+            "pid": pid,
+            "protocol": protocol,
+            "horizon_min": horizon_min,
+            "envelope": envelope,
+            "tick": tick,
+            "render_mode": render_mode,
+            "reward_contract": reward_contract,
+        }
         self.col = column or ColumnA()
         self.tick = tick or TickSettings()
         self.protocol = protocol
@@ -388,6 +414,35 @@ class ColumnAEnv(gym.Env):
 
     def close(self) -> None:
         self._history = []
+
+    # -- pickling --------------------------------------------------------------------------
+    def __getstate__(self) -> dict:
+        """The constructor's arguments, the column's settings and the :class:`EnvState`: an
+        unpickled env is rebuilt (its compiled functions come from this process's caches)
+        and continues bit for bit."""
+        col = self.col
+        return {
+            "init": self._init_kwargs,
+            "column": {
+                "params": col.params,
+                "level": col.level,
+                "integrator": col.simulator.settings,
+                "steady": col.steady_settings,
+            },
+            "state": None if self._x is None else self.get_state(),
+            "np_random": None if self._np_random is None else self._np_random.bit_generator.state,
+            "history": list(self._history),
+        }
+
+    def __setstate__(self, d: dict) -> None:
+        self.__init__(column=_column_for(**d["column"]), **d["init"])
+        if d["state"] is not None:
+            self.set_state(d["state"])
+        if d["np_random"] is not None:
+            gen = np.random.Generator(np.random.PCG64())
+            gen.bit_generator.state = d["np_random"]
+            self._np_random = gen
+        self._history = d["history"]
 
     # -- forking ---------------------------------------------------------------------------
     def get_state(self) -> EnvState:

@@ -23,7 +23,6 @@ from dataclasses import dataclass, replace
 from typing import Any, Literal
 
 import numpy as np
-import qpsolvers
 from scipy import sparse
 from scipy.linalg import expm
 
@@ -258,6 +257,8 @@ class LinearMPC:
 
     def _solve_qp(self, g: np.ndarray) -> np.ndarray:
         """The box-constrained QP ½UᵀHU + gᵀU through the configured qpsolvers solver."""
+        import qpsolvers  # the QP stack loads when a controller first solves
+
         qp, opts = self.qp, dict(self.settings.solver_options)
         try:
             H = qp.H_dense if self.settings.solver in qpsolvers.dense_solvers else qp.H
