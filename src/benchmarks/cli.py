@@ -312,6 +312,7 @@ def _parser() -> argparse.ArgumentParser:
 def main(argv: list[str] | None = None) -> int:
     a = _parser().parse_args(argv)
     from columna_gym.errors import ColumnaError
+    from columna_gym.extras import MissingExtraError
     from gate.errors import GateError
     from supervisors.llm.errors import LLMError
 
@@ -330,7 +331,15 @@ def main(argv: list[str] | None = None) -> int:
             + (["--training"] if a.training else [])
             + (["--sweep"] if a.sweep else [])
         )
-    except (ColumnaError, LLMError, GateError, ValueError, RuntimeError, KeyError) as exc:
+    except (
+        ColumnaError,
+        LLMError,
+        GateError,
+        MissingExtraError,
+        ValueError,
+        RuntimeError,
+        KeyError,
+    ) as exc:
         msg = " ".join(str(exc).split())
         print(f"columna-bench: error: {type(exc).__name__}: {msg}", file=sys.stderr)
         return 2

@@ -146,8 +146,9 @@ class RayExecutor:
         timeout_s: float = 1800.0,
         llm=None,
     ) -> None:
-        import ray
+        from columna_gym.extras import require
 
+        ray = require("ray", "sweep")
         self.ray = ray
         if not ray.is_initialized():
             # the driver's directory travels with the job, so import:module:Class resolves

@@ -21,7 +21,7 @@ ARM_LABEL = {
 
 def _save(fig, out: Path, name: str) -> Path:
     """Lay out, write ``out/name`` at 100 dpi, free the figure."""
-    import matplotlib.pyplot as plt
+    plt = _plt()
 
     if fig.get_layout_engine() is None:  # grids lay themselves out (constrained)
         fig.tight_layout()
@@ -32,12 +32,10 @@ def _save(fig, out: Path, name: str) -> Path:
 
 
 def _plt():
-    import matplotlib
+    from columna_gym.extras import require
 
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    return plt
+    require("matplotlib", "plot").use("Agg")
+    return require("matplotlib.pyplot", "plot")
 
 
 _ARMS = (

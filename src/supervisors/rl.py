@@ -236,7 +236,10 @@ def _batched_env(s: RLTrainSettings, out: Path):
 
 
 def _algo(name: str):
-    from stable_baselines3 import PPO, SAC
+    from columna_gym.extras import require
+
+    sb3 = require("stable_baselines3", "rl")
+    PPO, SAC = sb3.PPO, sb3.SAC
 
     return {"ppo": PPO, "sac": SAC}[name]
 
@@ -244,6 +247,9 @@ def _algo(name: str):
 def train(s: RLTrainSettings, out: str | Path) -> dict:
     """Train, evaluate periodically, save ``model.zip``, ``train_log.json`` and a learning
     curve (``learning_curve.png``) under ``out``. Returns the log."""
+    from columna_gym.extras import require
+
+    require("stable_baselines3", "rl")
     from stable_baselines3.common.callbacks import CallbackList, EvalCallback
     from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv
 

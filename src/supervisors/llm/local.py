@@ -85,8 +85,9 @@ def local_server(
         import llama_cpp  # noqa: F401
     except ImportError:
         raise LocalServerError(
-            "the embedded server needs llama-cpp-python[server] (see the "
-            "README: built once with portable CMAKE_ARGS)"
+            "the embedded server needs llama-cpp-python[server], the 'llm' extra: build it "
+            "once with the portable CMAKE_ARGS of the Makefile, then pip install "
+            "'columna-gym[llm]' (see the README)"
         ) from None
     if slots < 1:
         raise LocalServerError(f"slots must be ≥ 1, got {slots}")

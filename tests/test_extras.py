@@ -1,0 +1,40 @@
+"""A missing optional extra ends in one line naming the extra to install."""
+
+from __future__ import annotations
+
+import sys
+
+import pytest
+
+from columna_gym.extras import MissingExtraError, require
+
+
+def _block(monkeypatch, *modules):
+    for m in modules:
+        monkeypatch.setitem(sys.modules, m, None)  # import now raises ModuleNotFoundError
+
+
+def test_report_without_the_plot_extra_names_it(tmp_path, monkeypatch, capsys):
+    from benchmarks.cli import main
+    from benchmarks.runner import run_sweep
+
+    run_sweep("nominal", configs=["C0"], out=tmp_path / "s", horizon_min=5.0)
+    _block(monkeypatch, "matplotlib", "matplotlib.pyplot")
+    assert main(["report", str(tmp_path / "s")]) == 2
+    err = capsys.readouterr().err
+    assert "MissingExtraError" in err and "pip install 'columna-gym[plot]'" in err
+    assert "Traceback" not in err
+
+
+def test_rl_and_sweep_extras_are_named(monkeypatch):
+    _block(monkeypatch, "stable_baselines3", "ray")
+    from supervisors.rl import RLSupervisor
+
+    with pytest.raises(MissingExtraError, match=r"columna-gym\[rl\]"):
+        RLSupervisor()
+    from benchmarks.executors import RayExecutor
+
+    with pytest.raises(MissingExtraError, match=r"columna-gym\[sweep\]"):
+        RayExecutor()
+    with pytest.raises(MissingExtraError, match="'qp' extra"):
+        require("daqp_not_a_module", "qp")
