@@ -451,7 +451,7 @@ class ColumnAEnv(gym.Env):
             raise gym.error.ResetNeeded("get_state() before reset()")
         x = self._x.copy()
         x.flags.writeable = False
-        rng = None if self._np_random is None else self._np_random.bit_generator.state
+        rng = self.rng_state()
         return EnvState(
             x=x,
             backend=self.backend.get_state(),
@@ -524,6 +524,15 @@ class ColumnAEnv(gym.Env):
         return HoldResult(traj=traj, t_min=t, trip=trip)
 
     # -- helpers ---------------------------------------------------------------------------
+    @property
+    def ticks_per_step(self) -> int:
+        """Regulatory ticks in one 5-min step."""
+        return self._ticks
+
+    def rng_state(self) -> dict | None:
+        """The generator's state (None before the first seeding), without creating one."""
+        return None if self._np_random is None else self._np_random.bit_generator.state
+
     @property
     def t_min(self) -> float:
         return self._k * STEP_MIN

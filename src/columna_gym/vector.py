@@ -105,15 +105,15 @@ class ColumnAVectorEnv(VectorEnv):
         self.single_observation_space = first.observation_space
         self.action_space = batch_space(self.single_action_space, self.num_envs)
         self.observation_space = batch_space(self.single_observation_space, self.num_envs)
-        self._ticks = first._ticks
+        self._ticks = first.ticks_per_step
         self._block = batch_tick_block(self.col.model, self.tick)
         if self.backend_name == "pid":
-            loops = first.backend._loops
+            loops = first.backend.loops
         else:
             s = first.backend.settings
             loops = LoopParams(mv_bounds=s.mv_bounds, max_rate=s.max_rate or 1e9)
             self._mpc = s
-            self._k_s = first.backend._ticks_per_sample
+            self._k_s = first.backend.ticks_per_sample
         self._p0 = loop_vector(req=(0, 0), feed=(0, 0, 0), loops=loops, dt_min=self.tick.dt_min)
         n = self.num_envs
         self._x = np.zeros((n, self.col.model.n_states))
@@ -244,7 +244,7 @@ class ColumnAVectorEnv(VectorEnv):
         x = self._x[i].copy()
         x.flags.writeable = False
         env = self.envs[i]
-        rng = None if env._np_random is None else env._np_random.bit_generator.state
+        rng = env.rng_state()
         if self.backend_name == "pid":
             backend = (self._z[i].copy(),)
         else:
@@ -278,7 +278,7 @@ class ColumnAVectorEnv(VectorEnv):
         self._z[i] = state.backend[0]
         if self.backend_name == "mpc":
             self._mv[i] = state.backend[1]
-            self._ctrl[i] = env.backend._ctrl
+            self._ctrl[i] = env.backend.controller
         self._k[i] = state.step_index
         self._set_scenario(i, state.scenario)
         self._iae_total[i] = state.iae_total
@@ -607,7 +607,7 @@ class ColumnAVectorEnv(VectorEnv):
             self._z[i] = st.backend[0]
             if self.backend_name == "mpc":
                 self._mv[i] = st.backend[1]
-                self._ctrl[i] = env.backend._ctrl
+                self._ctrl[i] = env.backend.controller
             self._k[i] = 0
             self._set_scenario(i, st.scenario)
             self._iae_total[i] = 0.0

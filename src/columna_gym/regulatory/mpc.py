@@ -495,6 +495,15 @@ class MPCBackend:
             trajs.append(traj)
         return StepOutput(x=x, traj=np.hstack(trajs) if len(trajs) > 1 else trajs[0], solves=solves)
 
+    @property
+    def ticks_per_sample(self) -> int:
+        return self._ticks_per_sample
+
+    @property
+    def controller(self) -> LinearMPC | None:
+        """The current controller (its linearization, condensed QP and memory)."""
+        return self._ctrl
+
     def get_state(self) -> tuple:
         mem = None if self._ctrl is None else self._ctrl.get_memory()
         return (self._z.copy(), self.mv, mem, self._ctrl)

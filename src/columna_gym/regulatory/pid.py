@@ -130,6 +130,11 @@ class PIBackend:
         return StepOutput(x=x_end, traj=traj)
 
     @property
+    def loops(self) -> LoopParams:
+        """The loop parameters of the tick (gains, limiter, decoupler, bounds)."""
+        return self._loops
+
+    @property
     def controller_state(self) -> ControllerState:
         return ControllerState.from_array(self._z)
 
