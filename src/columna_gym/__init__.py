@@ -13,6 +13,7 @@ from .errors import (
     SteadyStateError,
 )
 from .linear import Linearization
+from .measurement import Measurement
 from .params import NOMINAL_INPUTS, ColumnAParameters, LevelLoops
 from .simulator import IntegratorSettings
 from .steady_state import PreStage, SteadyStateSettings
@@ -35,6 +36,7 @@ __all__ = [
     "InvalidInputError",
     "LevelLoops",
     "Linearization",
+    "Measurement",
     "NonPhysicalStateError",
     "NormalizedSetpointAction",
     "PreStage",

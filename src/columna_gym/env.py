@@ -13,6 +13,7 @@ from gymnasium import spaces
 from .column import ColumnA
 from .constraints import PAPER_ENVELOPE, Envelope
 from .errors import IntegrationError, InvalidInputError
+from .measurement import Analyzer, Measurement
 from .model import IDX_MB, IDX_MD, IDX_XB, IDX_YD
 from .operating_points import grid_points, start_state
 from .regulatory import (
@@ -99,6 +100,7 @@ class EnvState:
     iae_total: float
     last: dict
     rng: dict | None
+    analyzer: tuple | None = None
 
 
 _COLUMNS: dict[tuple, ColumnA] = {}
@@ -207,6 +209,11 @@ class ColumnAEnv(gym.Env):
     frozen at its current value. A fork never advances the parent's RNG.
 
     * ``reward_contract``: ``"v1"`` (default, ``ColumnA-v1``) or ``"v0"`` (``ColumnA-v0``).
+    * ``measurement``: a :class:`~columna_gym.Measurement` (analyzer sampling, dead time,
+      noise from this env's seeded generator); default: the paper's exact, instant
+      measurement, bit for bit today's env. With one, observations 0 and 1 are the latest
+      analyzer samples, ``info`` keeps the true ``y_D``/``x_B`` beside ``y_D_measured``/
+      ``x_B_measured``, and IAE and the margins stay on the true plant.
 
     ## Version History
 
@@ -235,6 +242,7 @@ class ColumnAEnv(gym.Env):
         render_mode: str | None = None,
         column: ColumnA | None = None,
         reward_contract: str = "v1",
+        measurement: Measurement | None = None,
     ) -> None:
         if backend not in BACKENDS:
             raise RegulatoryBackendError(
@@ -267,6 +275,7 @@ class ColumnAEnv(gym.Env):
             "tick": tick,
             "render_mode": render_mode,
             "reward_contract": reward_contract,
+            "measurement": measurement,
         }
         self.col = column or ColumnA()
         self.tick = tick or TickSettings()
@@ -292,6 +301,16 @@ class ColumnAEnv(gym.Env):
         self._defaults = {"op": tuple(map(float, op)), "scenario": scenario, "submetric": submetric}
         self._check_choice(self._defaults)  # fail at construction, not at the first reset
         self._ticks = round(STEP_MIN / self.tick.dt_min)
+        self.measurement = measurement or Measurement()
+        if not isinstance(self.measurement, Measurement):
+            raise InvalidInputError("measurement", "expected a columna_gym.Measurement")
+        # the exact default keeps today's path (no analyzer, no draws from the generator)
+        self._analyzer = (
+            None
+            if self.measurement.exact
+            else Analyzer(self.measurement, dt_min=self.tick.dt_min, step_min=STEP_MIN)
+        )
+        self._meas: tuple[float, float] | None = None
         self.action_space = spaces.Box(0.0, 1.0, shape=(2,), dtype=np.float32)
         self.observation_space = spaces.Box(_OBS_LOW, _OBS_HIGH, dtype=np.float32)
         self._x: np.ndarray | None = None
@@ -331,12 +350,19 @@ class ColumnAEnv(gym.Env):
         trip = self._trip_reason(out.x, traj)
         if trip is None:
             self._x = out.x
+            if self._analyzer is not None:
+                t_ticks = t0 + self.tick.dt_min * np.arange(1, traj.shape[1] + 1)
+                self._meas = self._analyzer.advance(
+                    t_ticks, traj[_T["y_D"]], traj[_T["x_B"]], self.np_random
+                )
         self._iae_total += step_iae
         terminated = trip is not None
         truncated = (not terminated) and self._k * STEP_MIN >= self.scenario.horizon_min - 1e-9
         info = self._step_info(
             traj, requested, a, clipped, feed, target, step_iae, iae_track, out.solves, trip
         )
+        if self._analyzer is not None:
+            info["y_D_measured"], info["x_B_measured"] = self._meas
         self._last = {
             "LT": info["LT"],
             "VB": info["VB"],
@@ -380,6 +406,8 @@ class ColumnAEnv(gym.Env):
         D, B = (float(v) for v in self.col.model.level_flows(x0))
         self._last = {"LT": mv0[0], "VB": mv0[1], "D": D, "B": B, "sp": self.scenario.target(0.0)}
         self._history = []
+        if self._analyzer is not None:
+            self._meas = self._analyzer.reset(x0[IDX_YD], x0[IDX_XB], self.np_random)
         info = {
             "t_min": 0.0,
             "op": op,
@@ -395,6 +423,8 @@ class ColumnAEnv(gym.Env):
             "VB": mv0[1],
             "iae_total": 0.0,
         }
+        if self._analyzer is not None:
+            info["y_D_measured"], info["x_B_measured"] = self._meas
         return self._obs(), info
 
     def render(self):
@@ -462,6 +492,7 @@ class ColumnAEnv(gym.Env):
             iae_total=self._iae_total,
             last=dict(self._last),
             rng=rng,
+            analyzer=None if self._analyzer is None else self._analyzer.state(),
         )
 
     def set_state(self, state: EnvState) -> None:
@@ -471,6 +502,9 @@ class ColumnAEnv(gym.Env):
         self._k, self.scenario = state.step_index, state.scenario
         self.op, self.submetric = state.op, state.submetric
         self._iae_total, self._last = state.iae_total, dict(state.last)
+        if self._analyzer is not None and state.analyzer is not None:
+            self._analyzer.set_state(state.analyzer)
+            self._meas = self._analyzer.latest
         if state.rng is not None:
             gen = np.random.Generator(np.random.PCG64())
             gen.bit_generator.state = state.rng
@@ -493,6 +527,7 @@ class ColumnAEnv(gym.Env):
             envelope=self.envelope,
             tick=self.tick,
             column=self.col,
+            measurement=self.measurement,
         )
         twin.set_state(state)
         if hold_disturbance:
@@ -615,13 +650,14 @@ class ColumnAEnv(gym.Env):
 
     def _obs(self) -> np.ndarray:
         x, last = self._x, self._last
+        y_D, x_B = (x[IDX_YD], x[IDX_XB]) if self._analyzer is None else self._meas
         t = self._k * STEP_MIN
         F, zF, _ = self.scenario.feed(t)
         tgt = self.scenario.target(t)
         return np.array(
             [
-                x[IDX_YD],
-                x[IDX_XB],
+                y_D,
+                x_B,
                 last["LT"],
                 last["VB"],
                 last["D"],

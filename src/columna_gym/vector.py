@@ -89,6 +89,11 @@ class ColumnAVectorEnv(VectorEnv):
         if env_kwargs.get("render_mode") is not None:
             raise InvalidInputError("render_mode", "the vector env does not render")
         env_kwargs.pop("render_mode", None)
+        m = env_kwargs.get("measurement")
+        if m is not None and not m.exact:
+            raise InvalidInputError(
+                "measurement", "the vector env measures exactly; use the single env for analyzers"
+            )
         mode = AutoresetMode(autoreset_mode)
         self.metadata = {**self.metadata, "autoreset_mode": mode}
         self.num_envs = int(num_envs)

@@ -1,0 +1,85 @@
+"""Analyzers do exactly what is configured; the default is the paper's exact measurement."""
+
+from __future__ import annotations
+
+import itertools
+
+import numpy as np
+import pytest
+
+from columna_gym import Measurement
+from columna_gym.env import ColumnAEnv
+from columna_gym.errors import InvalidInputError
+
+SPEC = np.array([0.99, 0.01], np.float32)
+
+
+def _episode(m: Measurement | None, *, seed=0, steps=12, **kw):
+    env = ColumnAEnv(backend="pid", measurement=m, **kw)
+    obs, info = env.reset(seed=seed)
+    rows = [(obs, info)]
+    for _ in range(steps):
+        obs, _r, term, trunc, info = env.step(SPEC)
+        rows.append((obs, info))
+        if term or trunc:
+            break
+    return rows
+
+
+def test_the_default_is_bit_for_bit_the_exact_env():
+    a = _episode(None)
+    b = _episode(Measurement())
+    for (oa, _ia), (ob, ib) in zip(a, b, strict=True):
+        assert np.array_equal(oa, ob) and "y_D_measured" not in ib
+    assert a[-1][1]["iae_total"] == b[-1][1]["iae_total"]
+
+
+def test_noise_has_the_configured_std_and_the_plant_is_untouched():
+    m = Measurement(noise_std=(2e-3, 5e-4))
+    kw = {"scenario": "hold", "horizon_min": 50_000.0}  # 10 000 steps: one sample each
+    rows = _episode(m, steps=10_000, **kw)
+    exact = _episode(None, steps=12, **kw)
+    assert exact[-1][1]["iae_total"] == rows[12][1]["iae_total"]  # IAE on the true plant
+    dy = np.array([i["y_D_measured"] - i["y_D"] for _, i in rows[1:]])
+    dx = np.array([i["x_B_measured"] - i["x_B"] for _, i in rows[1:]])
+    assert len(dy) == 10_000
+    assert np.std(dy) == pytest.approx(2e-3, rel=0.05)
+    assert np.std(dx) == pytest.approx(5e-4, rel=0.05)
+
+
+def test_a_five_minute_dead_time_shows_the_previous_step_exactly():
+    m = Measurement(dead_time_min=5.0)
+    rows = _episode(m, op=(1.2, 0.55), submetric="target_acquisition")
+    for (_, prev), (obs, info) in itertools.pairwise(rows):
+        assert info["y_D_measured"] == prev["y_D"] and info["x_B_measured"] == prev["x_B"]
+        assert obs[0] == np.float32(prev["y_D"])
+
+
+def test_a_fork_carries_the_analyzer():
+    env = ColumnAEnv(backend="pid", measurement=Measurement(dead_time_min=5.0))
+    env.reset(seed=0)
+    env.step(SPEC)
+    fork = env.fork(hold_disturbance=False)
+    o1, *_ = env.step(SPEC)
+    o2, *_ = fork.step(SPEC)
+    assert np.array_equal(o1, o2)
+
+
+@pytest.mark.parametrize(
+    ("kw", "name"),
+    [
+        ({"noise_std": (-1e-3, 0.0)}, "noise_std"),
+        ({"noise_std": (np.nan, 0.0)}, "noise_std"),
+        ({"dead_time_min": -1.0}, "dead_time_min"),
+        ({"sample_min": 0.0}, "sample_min"),
+        ({"regulatory": "measured"}, "regulatory"),
+    ],
+)
+def test_bad_measurement_settings_are_named(kw, name):
+    with pytest.raises(InvalidInputError, match=name):
+        Measurement(**kw)
+
+
+def test_a_dead_time_off_the_tick_grid_is_named():
+    with pytest.raises(InvalidInputError, match="dead_time_min"):
+        ColumnAEnv(measurement=Measurement(dead_time_min=0.07))
