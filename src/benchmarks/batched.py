@@ -15,7 +15,7 @@ import numpy as np
 
 from .cells import Group
 from .configs import Config, get_config
-from .work import cell_record, failed_record
+from .work import Transitions, cell_record, failed_record
 
 __all__ = ["BATCHABLE_SUPERVISORS", "batchable", "batches", "run_batch"]
 
@@ -146,6 +146,7 @@ def _run_arm(env, cfg: Config, cells, sups, fields) -> list[tuple[dict, dict | N
     for sup, c, st in zip(sups, cells, starts, strict=True):
         sup.reset(seed=c.seed, info=st)
     infos: list[list[dict]] = [[] for _ in range(n)]
+    episodes = [Transitions() for _ in range(n)]
     profiles: list[list[np.ndarray]] = [[] for _ in range(n)]
     walls: list[list[float]] = [[] for _ in range(n)]
     alive = np.ones(n, bool)
@@ -155,7 +156,8 @@ def _run_arm(env, cfg: Config, cells, sups, fields) -> list[tuple[dict, dict | N
         for i in np.flatnonzero(alive):
             acts[i] = sups[i].act(obs[i], row_info[i])
         t_before = venv.t_min.copy()
-        obs, _, term, trunc, info = env.step(acts, active=alive)
+        prev = obs.copy()
+        obs, rew, term, trunc, info = env.step(acts, active=alive)
         wall = (time.perf_counter() - t0) / max(1, int(alive.sum()))
         x = venv.state_vectors
         for i in np.flatnonzero(alive):
@@ -164,6 +166,7 @@ def _run_arm(env, cfg: Config, cells, sups, fields) -> list[tuple[dict, dict | N
             row_info[i] = r
             walls[i].append(wall)
             profiles[i].append(np.array(x[i, :41]))
+            episodes[i].add(prev[i], acts[i], rew[i], obs[i], term[i], trunc[i])
         alive &= ~(term | trunc)
     out = []
     for i, c in enumerate(cells):
@@ -175,6 +178,7 @@ def _run_arm(env, cfg: Config, cells, sups, fields) -> list[tuple[dict, dict | N
             profiles=profiles[i],
             walls=walls[i],
             sup=sups[i],
+            episode=episodes[i],
         )
         rec["batch_size"] = n
         rec["cell_wall_s"] = (time.perf_counter() - t_cell) / n

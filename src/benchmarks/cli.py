@@ -301,6 +301,10 @@ def _parser() -> argparse.ArgumentParser:
     ds.add_argument("dir")
     ds.add_argument("--name", default="pinned", help="name of the endpoints-file entry")
     ds.add_argument("--write", help="where to write the entry (default DIR/pinned_endpoint.toml)")
+    mx = sub.add_parser("export-minari", help="a sweep's episodes as a Minari dataset")
+    mx.add_argument("dir")
+    mx.add_argument("--dataset-id", required=True, help="namespace/name-vN, e.g. columna/h16-v0")
+    mx.add_argument("--configs", default=None, help="comma-separated (default: all)")
     pf = sub.add_parser("perf", help="speed ratios against same-process baselines")
     pf.add_argument("--llm", action="store_true", help="also the embedded model's cycle latency")
     pf.add_argument("--llm-slots", type=int, default=None, help="server processes when shared")
@@ -323,6 +327,15 @@ def main(argv: list[str] | None = None) -> int:
             return _report(a)
         if a.command == "doe-select":
             return _doe_select(a)
+        if a.command == "export-minari":
+            from .offline import export_minari
+
+            res = export_minari(a.dir, a.dataset_id, configs=_split(a.configs) or None)
+            print(
+                f"{res['dataset_id']}: {res['episodes']} episodes "
+                f"({res['skipped']} cells without one skipped)"
+            )
+            return 0
         from .perf import main as perf_main
 
         return perf_main(

@@ -218,6 +218,7 @@ def _run_cell(env, cfg, cell, llm, *, owner: str):
     t_cell = time.perf_counter()
     walls, infos, profiles = [], [], []
     starts: list[dict] = []
+    episode = Transitions()
     sup = None
     try:
         sup = cfg.supervisor_factory(llm, owner=owner)
@@ -238,6 +239,7 @@ def _run_cell(env, cfg, cell, llm, *, owner: str):
             options={"scenario": cell.scenario},
             on_reset=on_reset,
             on_step=on_step,
+            on_transition=episode.add,
         )
     except Exception as exc:
         rec = failed_record(cell, exc)
@@ -252,15 +254,54 @@ def _run_cell(env, cfg, cell, llm, *, owner: str):
             rec["llm_attempts_last"] = exc.attempts
         return rec, None
     rec, traj = cell_record(
-        cell, cfg, start=starts[0], infos=infos, profiles=profiles, walls=walls, sup=sup
+        cell,
+        cfg,
+        start=starts[0],
+        infos=infos,
+        profiles=profiles,
+        walls=walls,
+        sup=sup,
+        episode=episode,
     )
     rec["cell_wall_s"] = time.perf_counter() - t_cell
     return rec, traj
 
 
-def cell_record(cell, cfg, *, start: dict, infos: list[dict], profiles, walls, sup):
+class Transitions:
+    """An episode's (obs, action, reward, termination) sequence, kept with the trajectory
+    so that a sweep can be exported as an offline dataset (``columna-bench export-minari``)."""
+
+    def __init__(self) -> None:
+        self.obs: list[np.ndarray] = []
+        self.actions: list[np.ndarray] = []
+        self.rewards: list[float] = []
+        self.terminations: list[bool] = []
+        self.truncations: list[bool] = []
+
+    def add(self, obs, action, reward, next_obs, terminated, truncated) -> None:
+        if not self.obs:
+            self.obs.append(np.asarray(obs, np.float32))
+        self.obs.append(np.asarray(next_obs, np.float32))
+        self.actions.append(np.asarray(action, np.float32))
+        self.rewards.append(float(reward))
+        self.terminations.append(bool(terminated))
+        self.truncations.append(bool(truncated))
+
+    def arrays(self) -> dict[str, np.ndarray]:
+        return {
+            "obs": np.stack(self.obs),
+            "actions": np.stack(self.actions),
+            "rewards": np.array(self.rewards),
+            "terminations": np.array(self.terminations),
+            "truncations": np.array(self.truncations),
+        }
+
+
+def cell_record(cell, cfg, *, start: dict, infos: list[dict], profiles, walls, sup, episode=None):
     """A finished cell's record and trajectory from its reset info and step infos (the
-    single env's infos, or a batched env's rows in the same form)."""
+    single env's infos, or a batched env's rows in the same form); ``episode`` (its
+    :class:`Transitions`) is kept in the trajectory as ``obs``, ``actions``, ``rewards``,
+    ``costs``, ``terminations``, ``truncations``."""
     status, fclass, why = "done", None, None
     last = infos[-1]
     if last.get("fatal"):
@@ -276,6 +317,9 @@ def cell_record(cell, cfg, *, start: dict, infos: list[dict], profiles, walls, s
         traj = {k: np.concatenate([i["trajectory"][k] for i in stepped]) for k in keys}
         traj["y_D0"], traj["x_B0"] = np.array(start["y_D"]), np.array(start["x_B"])
         traj["tray_profile"] = np.vstack(profiles)  # (steps, 41): reboiler → condenser
+        if episode is not None and episode.obs:
+            traj.update(episode.arrays())
+            traj["costs"] = np.array([float(i.get("cost", 1.0)) for i in infos])
     # the number a config is scored on: C0/C1 tables use IAE against the applied setpoints
     score = iae_t if cfg.protocol == "baseline" else iae
     rec = {

@@ -57,6 +57,8 @@ def rollout(
     options: dict | None = None,
     on_reset: Callable[[dict], None] | None = None,
     on_step: Callable[[dict, float], None] | None = None,
+    on_transition: Callable[[np.ndarray, np.ndarray, float, np.ndarray, bool, bool], None]
+    | None = None,
 ) -> EpisodeResult:
     """Reset ``env`` and step it with ``act`` until it terminates or truncates.
 
@@ -72,7 +74,11 @@ def rollout(
     terminated = truncated = False
     while not (terminated or truncated):
         t0 = time.perf_counter()
-        obs, _, terminated, truncated, info = env.step(act(obs, info))
+        action = act(obs, info)
+        prev = obs
+        obs, reward, terminated, truncated, info = env.step(action)
+        if on_transition is not None:
+            on_transition(prev, action, reward, obs, terminated, truncated)
         infos.append(info)
         if on_step is not None:
             on_step(info, time.perf_counter() - t0)
