@@ -16,7 +16,7 @@ $(STAMP): pyproject.toml
 	# llama.cpp's server for the embedded model, built portably (the native build dies with
 	# a general protection fault on this CPU); ~6-15 min on 2 cores, once per venv
 	CMAKE_ARGS="$(LLAMA_CMAKE_ARGS)" $(BIN)/pip install --quiet "llama-cpp-python[server]==0.3.36"
-	$(BIN)/pip install --quiet -e ".[dev,plot,rl,llm,qp,sweep]"
+	$(BIN)/pip install --quiet -e ".[dev,plot,rl,llm,qp,sweep,offline]"
 	touch $(STAMP)
 
 # The main job: the nominal ladder C0, C1, C1 over the agents' backend, C2 and C3 (the
