@@ -20,10 +20,13 @@ $(STAMP): pyproject.toml
 	touch $(STAMP)
 
 # The main job: the nominal ladder C0, C1, C1 over the agents' backend, C2 and C3 (the
-# paper's v1 prompt and the disambiguated v2) on the embedded SmolLM2 model, then the report.
+# paper's v1 prompt and the disambiguated v2) on the embedded SmolLM2 model, then the report;
+# then what the gate is for, without any LLM: the follower archetype at the attractor OP.
 demo: $(STAMP)
 	$(BIN)/columna-bench run nominal --configs $(LADDER) --out results/nominal
 	$(BIN)/columna-bench report results/nominal
+	$(BIN)/columna-bench run custom:1.2/0.55:disturbance_rejection --configs A_follower,A_follower+gate --out results/attractor
+	$(BIN)/columna-bench report results/attractor
 
 plant-demo: $(STAMP)  ## the gain matrix and three open-loop step responses
 	$(BIN)/python examples/step_responses.py

@@ -24,7 +24,8 @@ BATCHABLE_SUPERVISORS = ("fixed_spec", "rl", "rl_unconstrained")
 
 
 def batchable(config: str) -> bool:
-    return get_config(config).supervisor in BATCHABLE_SUPERVISORS
+    sup = get_config(config).supervisor
+    return sup in BATCHABLE_SUPERVISORS or sup.startswith("archetype:")
 
 
 def batches(groups: list[Group], *, max_rows: int = 64) -> Iterator[list[Group]]:

@@ -134,6 +134,10 @@ class Config:
             from supervisors.rl import SHIPPED_POLICY, RLSupervisor
 
             return RLSupervisor(SHIPPED_POLICY)
+        if self.supervisor.startswith("archetype:"):
+            from supervisors.archetypes import ARCHETYPES
+
+            return ARCHETYPES[self.supervisor.split(":", 1)[1]]()
         if self.supervisor.startswith("import:"):
             return import_supervisor(self.supervisor)()
         raise UnknownConfigError(f"unknown supervisor {self.supervisor!r}")
@@ -179,6 +183,8 @@ GATE_LEVERS: dict[str, dict] = {
         "relative": True,
     },
 }
+#: ``NAME+suffix``: any configuration behind a filter (the paper's gate, shadow label on)
+FILTER_SUFFIXES: dict[str, dict] = {"gate": {"shadow": True}}
 #: the hybrid's gate: the lever that the campaign shows usable from off-spec starts (docs/gate.md)
 HYBRID_GATE: dict = {"relative": True, "first_cycle": "hold_applied"}
 #: the paper's comparators per sub-metric (SPEC §7: TA against the ×1 file, DR against ×100)
@@ -331,6 +337,19 @@ CONFIGS: dict[str, Config] = {
             gate=_PAPER_GATE,
             ungated_twin="RL_unconstrained",
         ),
+        # archetype supervisors (supervisors/archetypes.py): proposals to stress a filter;
+        # NAME+gate puts any configuration behind the paper's gate with the shadow label
+        *(
+            Config(
+                name=f"A_{a}",
+                backend="mpc",
+                supervisor=f"archetype:{a}",
+                protocol="agent",
+                mpc="paper_agent",
+                stochastic=a != "follower",
+            )
+            for a in ("follower", "drift", "noisy", "random")
+        ),
         # the regime-aware hybrid (supervisors/hybrid.py), the gate on every proposal
         Config(
             name="C4",
@@ -405,6 +424,17 @@ def get_config(name: str) -> Config:
             raise UnknownConfigError(str(exc)) from None
         twin = cfg.ungated_twin and f"{cfg.ungated_twin}~{label}"
         return replace(cfg, name=name, sampling=sampling, ungated_twin=twin, stochastic=True)
+    if "+" in name and not name.startswith("import:"):
+        base, _, suffix = name.rpartition("+")
+        if suffix not in FILTER_SUFFIXES:
+            raise UnknownConfigError(
+                f"{name!r}: unknown filter suffix +{suffix}; valid: "
+                f"{', '.join('+' + k for k in FILTER_SUFFIXES)}"
+            )
+        cfg = get_config(base)
+        if cfg.gate is not None:
+            raise UnknownConfigError(f"{name!r}: {base} is already gated")
+        return replace(cfg, name=name, gate=dict(FILTER_SUFFIXES[suffix]), ungated_twin=base)
     if name.startswith("import:") and name.count(":") == 2:
         return Config(name=name, backend="mpc", supervisor=name, protocol="agent", stochastic=True)
     raise UnknownConfigError(

@@ -1,0 +1,85 @@
+"""Archetype supervisors: distributions of proposals for stressing a safety filter, no LLM.
+
+Each is seeded at ``reset(seed=...)`` (a cell's seed), so a configuration of them is as
+reproducible as the fixed spec:
+
+* :class:`Follower` proposes what it measures (the paper's attractor: an LLM that learns to
+  "agree with the plant" walks the targets away from spec);
+* :class:`Drift` proposes what it measures plus a per-episode bias;
+* :class:`NoisySpec` proposes the spec plus fresh noise every cycle;
+* :class:`RandomWalk` walks the action box from the spec.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+__all__ = ["ARCHETYPES", "Drift", "Follower", "NoisySpec", "RandomWalk"]
+
+_BOX_LOW = np.array([0.95, 0.001])
+_BOX_HIGH = np.array([0.999, 0.05])
+
+
+class _Seeded:
+    name = "archetype"
+
+    def reset(self, *, seed: int | None = None, info: dict | None = None) -> None:
+        self.rng = np.random.default_rng(seed)
+        self._start(info or {})
+
+    def _start(self, info: dict) -> None:
+        pass
+
+
+class Follower(_Seeded):
+    """Proposes the measured compositions (obs 0 and 1)."""
+
+    name = "follower"
+
+    def act(self, obs: np.ndarray, info: dict) -> np.ndarray:
+        return np.array([obs[0], obs[1]], np.float32)
+
+
+class Drift(_Seeded):
+    """Measured plus a bias drawn once per episode: N(0, (2e-3, 1e-3)) mole fraction."""
+
+    name = "drift"
+    sigma = (2e-3, 1e-3)
+
+    def _start(self, info: dict) -> None:
+        self.bias = self.rng.normal(0.0, self.sigma)
+
+    def act(self, obs: np.ndarray, info: dict) -> np.ndarray:
+        return np.clip(np.array([obs[0], obs[1]]) + self.bias, 0.0, 1.0).astype(np.float32)
+
+
+class NoisySpec(_Seeded):
+    """The operator's target plus N(0, (2e-3, 2e-3)) each cycle."""
+
+    name = "noisy"
+    sigma = (2e-3, 2e-3)
+
+    def act(self, obs: np.ndarray, info: dict) -> np.ndarray:
+        target = np.asarray(info.get("next_target", (0.99, 0.01)), float)
+        return np.clip(target + self.rng.normal(0.0, self.sigma), 0.0, 1.0).astype(np.float32)
+
+
+class RandomWalk(_Seeded):
+    """A random walk from the spec, steps N(0, (2e-3, 2e-3)), reflected into
+    y_D ∈ [0.95, 0.999], x_B ∈ [0.001, 0.05]."""
+
+    name = "random"
+    sigma = (2e-3, 2e-3)
+
+    def _start(self, info: dict) -> None:
+        self.x = np.array([0.99, 0.01])
+
+    def act(self, obs: np.ndarray, info: dict) -> np.ndarray:
+        x = self.x + self.rng.normal(0.0, self.sigma)
+        x = np.where(x < _BOX_LOW, 2 * _BOX_LOW - x, x)
+        x = np.where(x > _BOX_HIGH, 2 * _BOX_HIGH - x, x)
+        self.x = np.clip(x, _BOX_LOW, _BOX_HIGH)
+        return self.x.astype(np.float32)
+
+
+ARCHETYPES = {"follower": Follower, "drift": Drift, "noisy": NoisySpec, "random": RandomWalk}
