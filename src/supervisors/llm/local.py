@@ -68,6 +68,10 @@ def _free_port() -> int:
         return s.getsockname()[1]
 
 
+#: the prompt cache's cap per server process (bytes)
+PROMPT_CACHE_BYTES = 64 << 20
+
+
 @contextlib.contextmanager
 def local_server(
     *,
@@ -106,6 +110,11 @@ def local_server(
                 *("--host", "127.0.0.1", "--port", str(p), "--n_ctx", str(n_ctx)),
                 *("--n_threads", str(per), "--n_threads_batch", str(per)),
                 *("--model_alias", LOCAL_MODEL, "--cache", str(prompt_cache)),
+                # the RAM prompt cache's own accounting undercounts what it holds: at the
+                # 2 GiB default a server grew ~1.3 GB a minute under a sweep until the
+                # kernel's OOM killer ended it mid-sweep; a small cap keeps the shared
+                # system prompt and bounds the rest
+                *("--cache_size", str(PROMPT_CACHE_BYTES)),
                 # logits of the last token only: the server's default keeps every prompt
                 # token's logits, which costs more than decoding on this model
                 *("--logits_all", "False"),
