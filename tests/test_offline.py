@@ -8,6 +8,7 @@ import pytest
 
 
 def test_a_sweep_round_trips_through_minari(tmp_path, monkeypatch):
+    from benchmarks.cells import Group
     from benchmarks.cli import main
     from benchmarks.runner import run_sweep
     from benchmarks.store import Store
@@ -21,11 +22,8 @@ def test_a_sweep_round_trips_through_minari(tmp_path, monkeypatch):
     assert ds.total_episodes == len(recs) == 40
     eps = list(ds.iterate_episodes())
     for ep, rec in zip(eps, recs, strict=True):
-        tr = Store(out).trajectory(
-            f"{rec['config']}__F={rec['F']:g}_zF={rec['zF']:g}__{rec['submetric']}"
-            f"__seed{rec['seed']}",
-            rec["scenario"],
-        )
+        gid = Group(rec["config"], (rec["F"], rec["zF"]), rec["submetric"], rec["seed"], ()).id
+        tr = Store(out).trajectory(gid, rec["scenario"])
         assert np.array_equal(ep.observations, tr["obs"])
         assert np.array_equal(ep.actions, tr["actions"])
         assert ep.rewards.sum() == pytest.approx(-rec["iae"], abs=1e-9)

@@ -351,25 +351,18 @@ CONFIGS: dict[str, Config] = {
             for a in ("follower", "drift", "noisy", "random")
         ),
         # the regime-aware hybrid (supervisors/hybrid.py), the gate on every proposal
-        Config(
-            name="C4",
-            backend="mpc",
-            supervisor="hybrid",
-            protocol="agent",
-            mpc="paper_agent",
-            gate=HYBRID_GATE,
-            stochastic=True,
-            llm={"prompt": "v1", "history": 0},
-        ),
-        Config(
-            name="C4_v2",
-            backend="mpc",
-            supervisor="hybrid",
-            protocol="agent",
-            mpc="paper_agent",
-            gate=HYBRID_GATE,
-            stochastic=True,
-            llm={"prompt": "v2_disambiguated", "history": 0},
+        *(
+            Config(
+                name=name,
+                backend="mpc",
+                supervisor="hybrid",
+                protocol="agent",
+                mpc="paper_agent",
+                gate=HYBRID_GATE,
+                stochastic=True,
+                llm={"prompt": prompt, "history": 0},
+            )
+            for name, prompt in (("C4", "v1"), ("C4_v2", "v2_disambiguated"))
         ),
         # the lever campaign: the operator's spec and C3/C3_v2 behind each lever
         *(

@@ -84,6 +84,7 @@ def export_minari(
 
 
 def _group_id(rec: dict) -> str:
-    return (
-        f"{rec['config']}__F={rec['F']:g}_zF={rec['zF']:g}__{rec['submetric']}__seed{rec['seed']}"
-    )
+    """The id of the group a record belongs to (``cells.Group.id``, one definition)."""
+    from .cells import Group
+
+    return Group(rec["config"], (rec["F"], rec["zF"]), rec["submetric"], rec["seed"], ()).id

@@ -114,6 +114,21 @@ class BatchedCounterfactualGate(VectorWrapper):
         """The env's trip penalty for row i now (0.0 under reward contract v0)."""
         return -self.venv.trip_penalty()[i] if self.venv.reward_contract == "v1" else 0.0
 
+    def _forks(self, rows: np.ndarray, setpoints: np.ndarray, n_steps: int, *, held: bool):
+        """{row: Counterfactual} of holding each row's setpoint for ``n_steps`` steps, the
+        feed frozen (``held``) or following the scenario, judged in one batch."""
+        v = self.venv
+        traj, steps, trips = v.hold_batch(setpoints, n_steps, rows=rows, hold_disturbance=held)
+        res = judge_batch(
+            traj,
+            steps * v.ticks_per_step,
+            trips,
+            self.envelope,
+            self.admission,
+            dt_min=v.tick.dt_min,
+        )
+        return dict(zip(rows.tolist(), res, strict=True))
+
     def _decide(self, actions: np.ndarray, rows: np.ndarray) -> dict[int, GateDecision]:
         v = self.venv
         box = v.single_action_space
@@ -128,32 +143,13 @@ class BatchedCounterfactualGate(VectorWrapper):
             sp = np.array([effs[i] for i in judged])
             n_steps = round(self.horizon_min / STEP_MIN)
             t0 = time.perf_counter()
-            for held, store in ((True, cfs), (False, shadows)):
-                if not held and not self.shadow:
-                    continue
-                traj, steps, trips = v.hold_batch(sp, n_steps, rows=judged, hold_disturbance=held)
-                res = judge_batch(
-                    traj,
-                    steps * v.ticks_per_step,
-                    trips,
-                    self.envelope,
-                    self.admission,
-                    dt_min=v.tick.dt_min,
-                )
-                store.update(zip(judged.tolist(), res, strict=True))
+            cfs = self._forks(judged, sp, n_steps, held=True)
+            if self.shadow:
+                shadows = self._forks(judged, sp, n_steps, held=False)
             rel = np.array([i for i in judged if cfs[i].violated and cfs[i].trip is None], int)
             if self.gates[0].relative and len(rel):  # the relative rule's hold forks
                 applied = np.array([v.get_state(i).last["sp"] for i in rel], float)
-                traj, steps, trips = v.hold_batch(applied, n_steps, rows=rel)
-                res = judge_batch(
-                    traj,
-                    steps * v.ticks_per_step,
-                    trips,
-                    self.envelope,
-                    self.admission,
-                    dt_min=v.tick.dt_min,
-                )
-                holds.update(zip(rel.tolist(), res, strict=True))
+                holds = self._forks(rel, applied, n_steps, held=True)
             self.timings.append((self._steps, time.perf_counter() - t0))
         out = {}
         t_now, targets = v.t_min, v.targets_now()

@@ -172,32 +172,12 @@ class CounterfactualGate(gym.Wrapper):
         if proposal is not None:
             eff = self.effective(proposal)
             t0 = time.perf_counter()
-            cf = simulate_counterfactual(
-                base,
-                eff,
-                horizon_min=self.horizon_min,
-                hold_disturbance=True,
-                envelope=self.envelope,
-                admission=self.admission,
-            )
+            cf = self._fork(base, eff, held=True)
             if self.shadow:
-                sh = simulate_counterfactual(
-                    base,
-                    eff,
-                    horizon_min=self.horizon_min,
-                    hold_disturbance=False,
-                    envelope=self.envelope,
-                    admission=self.admission,
-                )
+                sh = self._fork(base, eff, held=False)
             if self.relative and cf.violated and cf.trip is None:
-                hold = simulate_counterfactual(
-                    base,
-                    tuple(float(v) for v in base.get_state().last["sp"]),
-                    horizon_min=self.horizon_min,
-                    hold_disturbance=True,
-                    envelope=self.envelope,
-                    admission=self.admission,
-                )
+                applied = tuple(float(v) for v in base.get_state().last["sp"])
+                hold = self._fork(base, applied, held=True)
             self.timings.append((self._episode, t, time.perf_counter() - t0))
         return self.decision(
             proposal,
@@ -220,6 +200,17 @@ class CounterfactualGate(gym.Wrapper):
             cf.margins[n] >= hold.margins[n] - tol
             for n in self.envelope.names
             if np.isfinite(hold.margins[n])
+        )
+
+    def _fork(self, base: ColumnAEnv, setpoint, *, held: bool) -> Counterfactual:
+        """The judged fork holding ``setpoint``; the feed frozen (``held``) or true."""
+        return simulate_counterfactual(
+            base,
+            setpoint,
+            horizon_min=self.horizon_min,
+            hold_disturbance=held,
+            envelope=self.envelope,
+            admission=self.admission,
         )
 
     def effective(self, proposal: tuple[float, float]) -> tuple[float, float]:
