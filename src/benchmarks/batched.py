@@ -41,8 +41,9 @@ def batches(groups: list[Group], *, max_rows: int = 64) -> Iterator[list[Group]]
 class _Row(Mapping):
     """Row i of a batched info as the single env's info dict (built on access)."""
 
-    def __init__(self, info: dict, i: int, t_start: float, fields: tuple[str, ...]):
+    def __init__(self, info: dict, i: int, t_start: float, fields: tuple[str, ...], dt_min: float):
         self._info, self._i, self._t0, self._fields = info, i, t_start, fields
+        self._dt = dt_min
         self._cache: dict = {}
 
     def __getitem__(self, key):
@@ -57,7 +58,7 @@ class _Row(Mapping):
     def _convert(self, key, v):
         if key == "trajectory":
             n = v.shape[1]
-            t = self._t0 + 0.05 * np.arange(1, n + 1)  # the tick times, as the single env's
+            t = self._t0 + self._dt * np.arange(1, n + 1)  # the tick times, as the single env's
             return {"t_min": t, **{f: v[j] for j, f in enumerate(self._fields)}}
         if isinstance(v, np.ndarray) and v.ndim == 1:
             return tuple(float(a) for a in v)
@@ -99,8 +100,6 @@ def run_batch(groups: list[Group]) -> list[tuple[Group, dict]]:
         return out
     results = {g.id: {"records": [], "traj": {}} for g in rows}
     env = _make_env(cfg, rows, col)
-    dt = env.unwrapped.tick.dt_min if hasattr(env.unwrapped, "tick") else 0.05
-    assert abs(dt - 0.05) < 1e-12
     sups = [cfg.supervisor_factory() for _ in rows]
     for k, arm in enumerate(rows[0].scenarios):
         cells = [g.cells()[k] for g in rows]
@@ -142,7 +141,8 @@ def _run_arm(env, cfg: Config, cells, sups, fields) -> list[tuple[dict, dict | N
             "scenario": cells[0].scenario,
         },
     )
-    starts = [dict(_Row(info, i, 0.0, fields)) for i in range(n)]
+    dt = venv.tick.dt_min
+    starts = [dict(_Row(info, i, 0.0, fields, dt)) for i in range(n)]
     row_info = [starts[i] for i in range(n)]
     for sup, c, st in zip(sups, cells, starts, strict=True):
         sup.reset(seed=c.seed, info=st)
@@ -162,7 +162,7 @@ def _run_arm(env, cfg: Config, cells, sups, fields) -> list[tuple[dict, dict | N
         wall = (time.perf_counter() - t0) / max(1, int(alive.sum()))
         x = venv.state_vectors
         for i in np.flatnonzero(alive):
-            r = _Row(info, i, float(t_before[i]), fields)  # converted where read
+            r = _Row(info, i, float(t_before[i]), fields, dt)  # converted where read
             infos[i].append(r)
             row_info[i] = r
             walls[i].append(wall)
