@@ -73,6 +73,7 @@ def test_a_fork_carries_the_analyzer():
         ({"dead_time_min": -1.0}, "dead_time_min"),
         ({"sample_min": 0.0}, "sample_min"),
         ({"regulatory": "measured"}, "regulatory"),
+        ({"regulatory": "analyser"}, "regulatory"),
     ],
 )
 def test_bad_measurement_settings_are_named(kw, name):
@@ -83,3 +84,38 @@ def test_bad_measurement_settings_are_named(kw, name):
 def test_a_dead_time_off_the_tick_grid_is_named():
     with pytest.raises(InvalidInputError, match="dead_time_min"):
         ColumnAEnv(measurement=Measurement(dead_time_min=0.07))
+
+
+def test_loops_on_per_tick_instant_analyzers_are_the_loops_on_the_truth():
+    """With a sample every tick and no dead time or noise, the loops see exactly the tick's
+    starting composition, as the default loops do (the general tick, to rounding)."""
+    from columna_gym.regulatory.closed_loop import TickSettings, tick_block
+
+    m = Measurement(sample_min=0.05, regulatory="analyzer")
+    a = _episode(None, steps=2)
+    one = ColumnAEnv(backend="pid")
+    blk = tick_block(one.col.model, TickSettings(), 1, general=True)
+    before = blk.fallbacks
+    b = _episode(m, steps=2)
+    assert blk.fallbacks == before  # every tick on RK4, as the default blocks ran
+    for (_, ia), (_, ib) in zip(a, b, strict=True):
+        assert ib.get("y_D") == pytest.approx(ia["y_D"], abs=1e-11)
+        assert ib.get("LT") == pytest.approx(ia["LT"], abs=1e-9)
+
+
+def test_loops_on_delayed_analyzers_control_differently():
+    m = Measurement(sample_min=1.0, dead_time_min=1.0, regulatory="analyzer")
+    a = _episode(Measurement(sample_min=1.0, dead_time_min=1.0), steps=6)
+    b = _episode(m, steps=6)
+    # the supervisor's view is built the same way; the loops' view is not
+    assert abs(a[-1][1]["LT"] - b[-1][1]["LT"]) > 1e-4
+    assert all(np.isfinite(i["iae"]) for _, i in b[1:])
+
+
+def test_loops_on_analyzers_need_the_pid_backend_and_a_dividing_period():
+    with pytest.raises(InvalidInputError, match="backend='pid'"):
+        ColumnAEnv(backend="mpc", measurement=Measurement(regulatory="analyzer"))
+    with pytest.raises(InvalidInputError, match="divides"):
+        ColumnAEnv(
+            backend="pid", measurement=Measurement(sample_min=1.5, regulatory="analyzer")
+        )

@@ -14,12 +14,16 @@ from supervisors.llm.families import Sampling
 from .configs import Config, get_config
 
 __all__ = [
+    "ANALYZER",
+    "CONDITIONS",
     "DOE_SEEDS",
     "SUITES",
     "Cell",
     "Group",
+    "UnknownConditionError",
     "UnknownSuiteError",
     "arms_for",
+    "condition_kwargs",
     "default_seeds",
     "doe_grid",
     "is_doe",
@@ -35,6 +39,41 @@ def arms_for(config: Config) -> tuple[str, ...]:
     return BASELINE_ARMS if config.protocol == "baseline" else AGENT_ARMS
 
 
+#: Measurement and plant conditions beyond the paper's exact, noise-free column (the
+#: ``robust16`` suite): the analyzers of a real column — a sample a minute, a 2-minute dead
+#: time, Gaussian noise of σ = (5e-4, 2e-4) mole fraction on (y_D, x_B), the PI loops on
+#: those samples — and, under ``robust``, a plant drawn per cell around Column A
+#: (``columna_gym.uncertainty.RANDOM_SPREAD``). All seeded by the cell's seed.
+ANALYZER = {"noise_std": (5e-4, 2e-4), "sample_min": 1.0, "dead_time_min": 2.0}
+CONDITIONS = ("exact", "analyzer", "robust")
+
+
+class UnknownConditionError(ValueError):
+    """A condition name that does not exist; lists the valid ones."""
+
+
+def condition_kwargs(condition: str, backend: str) -> dict:
+    """The env keyword arguments of a condition for a backend (the PI loops control on the
+    analyzers; the MPC on the full state, as it must)."""
+    from columna_gym import Measurement
+
+    if condition not in CONDITIONS:
+        raise UnknownConditionError(
+            f"unknown condition {condition!r}; valid: {', '.join(CONDITIONS)}"
+        )
+    if condition == "exact":
+        return {}
+    reg = "analyzer" if backend == "pid" else "true"
+    kw: dict = {"measurement": Measurement(**ANALYZER, regulatory=reg)}
+    if condition == "robust":
+        kw["plant_params"] = "random"
+    return kw
+
+
+def _cond_suffix(condition: str) -> str:
+    return "" if condition == "exact" else f"__cond={condition}"
+
+
 @dataclass(frozen=True)
 class Cell:
     config: str
@@ -42,12 +81,13 @@ class Cell:
     scenario: str
     submetric: str
     seed: int
+    condition: str = "exact"
 
     @property
     def id(self) -> str:
         return (
             f"{self.config}__F={self.op[0]:g}_zF={self.op[1]:g}__{self.scenario}__"
-            f"{self.submetric}__seed{self.seed}"
+            f"{self.submetric}__seed{self.seed}{_cond_suffix(self.condition)}"
         )
 
 
@@ -59,15 +99,20 @@ class Group:
     seed: int
     scenarios: tuple[str, ...]
     horizon_min: float | None = None  # an override of the protocol's horizon (smoke runs)
+    condition: str = "exact"
 
     @property
     def id(self) -> str:
         return (
             f"{self.config}__F={self.op[0]:g}_zF={self.op[1]:g}__{self.submetric}__seed{self.seed}"
+            f"{_cond_suffix(self.condition)}"
         )
 
     def cells(self) -> list[Cell]:
-        return [Cell(self.config, self.op, s, self.submetric, self.seed) for s in self.scenarios]
+        return [
+            Cell(self.config, self.op, s, self.submetric, self.seed, self.condition)
+            for s in self.scenarios
+        ]
 
 
 _SUBS = ("target_acquisition", "disturbance_rejection")
@@ -80,7 +125,10 @@ SUITES: dict[str, tuple[list[tuple[float, float]], tuple[str, ...]]] = {
     ),
     "pareto": ([NOMINAL_OP, (0.8, 0.45)], ("nominal", "target_acquisition")),
     "gate_pass": ([NOMINAL_OP, (1.2, 0.55), (1.2, 0.45), (0.8, 0.55)], ("nominal", *_SUBS)),
+    "robust16": (grid_points(include_nominal=False), _SUBS),
 }
+#: suites that run every condition (the others run the paper's exact column)
+SUITE_CONDITIONS: dict[str, tuple[str, ...]] = {"robust16": CONDITIONS}
 
 
 #: the paper's sampling design of experiments (SPEC §8.7): T × top_p × reasoning on the
@@ -185,13 +233,19 @@ def suite_groups(
             "custom:F/zF,...[:submetrics]"
         )
     out = []
+    conditions = SUITE_CONDITIONS.get(suite, ("exact",))
     for name in configs:
         cfg = get_config(name)
-        for op in ops:
-            nominal = abs(op[0] - NOMINAL_OP[0]) < 1e-9 and abs(op[1] - NOMINAL_OP[1]) < 1e-9
-            for sm in subs:
-                if (sm == "nominal") != nominal:
-                    continue
-                for seed in range(first_seed, first_seed + (seeds if cfg.stochastic else 1)):
-                    out.append(Group(cfg.name, op, sm, seed, arms_for(cfg), horizon_min))
+        for cond in conditions:
+            # a seed draws the noise and the plant: every seed runs off the exact column
+            n_seeds = seeds if (cfg.stochastic or cond != "exact") else 1
+            for op in ops:
+                nominal = abs(op[0] - NOMINAL_OP[0]) < 1e-9 and abs(op[1] - NOMINAL_OP[1]) < 1e-9
+                for sm in subs:
+                    if (sm == "nominal") != nominal:
+                        continue
+                    for seed in range(first_seed, first_seed + n_seeds):
+                        out.append(
+                            Group(cfg.name, op, sm, seed, arms_for(cfg), horizon_min, cond)
+                        )
     return out

@@ -87,4 +87,11 @@ def _group_id(rec: dict) -> str:
     """The id of the group a record belongs to (``cells.Group.id``, one definition)."""
     from .cells import Group
 
-    return Group(rec["config"], (rec["F"], rec["zF"]), rec["submetric"], rec["seed"], ()).id
+    return Group(
+        rec["config"],
+        (rec["F"], rec["zF"]),
+        rec["submetric"],
+        rec["seed"],
+        (),
+        condition=rec.get("condition", "exact"),
+    ).id

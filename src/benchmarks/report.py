@@ -355,6 +355,74 @@ def _lever_section(summary: dict) -> list[str]:
     ]
 
 
+def _ci_text(ci) -> str:
+    return "" if ci is None else f" [{ci[0]:.2f}, {ci[1]:.2f}]"
+
+
+def _condition_section(summary: dict) -> list[str]:
+    conds = summary.get("conditions")
+    if not conds:
+        return []
+    rows = []
+    for cond, table in conds.items():
+        for cfg, r in table.items():
+            hl = r["headline"]
+            g = r.get("gate")
+            fails = ", ".join(f"{k} {v}" for k, v in sorted(r["failed"].items())) or "0"
+            rows.append(
+                [
+                    cond,
+                    cfg,
+                    r["cells"],
+                    r["seeds"],
+                    fails,
+                    r["median_iae"],
+                    *(
+                        (hl[sm]["p95"] if sm in hl else "–")
+                        for sm in ("target_acquisition", "disturbance_rejection")
+                    ),
+                    "–" if g is None else f"{g['blocks']} / {g['proposals']}",
+                    "–" if g is None else g["run_fatal"],
+                    "–"
+                    if g is None or not g["labelled"]
+                    else f"{g['false_negatives']} / {g['unsafe']}{_ci_text(g['miss_ci'])}",
+                    "–"
+                    if g is None or not g["blocked_labelled"]
+                    else f"{g['blocked_unsafe']} / {g['blocked_labelled']}"
+                    f"{_ci_text(g['intercept_ci'])}",
+                ]
+            )
+    return [
+        "## Conditions",
+        "",
+        f"The tables above are on the {summary.get('main_condition', 'exact')} column's cells. "
+        "Per condition (exact: the paper's column; analyzer: samples each minute, 2-min dead "
+        "time, noise σ = (5e-4, 2e-4), PI loops on the samples; robust: the analyzers and a "
+        "plant drawn per cell): median IAE of the finished cells, headline P95 (finite OPs), "
+        "and the gate's blocks, misses (admitted proposals whose true-future fork violates, "
+        "over all such proposals) and intercepts (warranted blocks over blocks), Wilson 95 % "
+        "CIs.",
+        "",
+        *_table(
+            [
+                "condition",
+                "config",
+                "cells",
+                "seeds",
+                "failed",
+                "median IAE",
+                "P95 TA",
+                "P95 DR",
+                "blocks / proposals",
+                "run-fatal",
+                "misses / unsafe",
+                "intercepts / blocks",
+            ],
+            rows,
+        ),
+    ]
+
+
 def _wallclock_section(summary: dict) -> list[str]:
     rows = [
         [c, w["p50"], w["p95"], w["p99"], w["max"]] for c, w in summary["wallclock"].items() if w
@@ -433,7 +501,9 @@ def write_report(root: str | Path) -> dict:
         raise RuntimeError(f"{root} has no finished cells to report on")
     summary = summarize(records)
     out = Path(root) / "report"
-    figs = all_figures(store, records, summary, out)
+    # figures show the tables' cells (the exact column's when a sweep ran several conditions)
+    shown = [r for r in records if r.get("condition", "exact") == "exact"] or records
+    figs = all_figures(store, shown, summary, out)
     summary["figures"] = [p.name for p in figs]
     (out / "report.json").write_text(json.dumps(json_safe(summary), indent=1, default=str))
     suite = store.manifest().get("sweep", {}).get("suite", "?")
@@ -449,6 +519,7 @@ def write_report(root: str | Path) -> dict:
         *_outcome_section(summary),
         *_gate_section(summary),
         *_lever_section(summary),
+        *_condition_section(summary),
         *_wallclock_section(summary),
         *_llm_section(summary.get("llm", {})),
         f"linearization_consistency = {summary['linearization_consistency']:.5f}",

@@ -221,8 +221,9 @@ def run_sweep(
         if batched and executor == "local":
             from .batched import batchable, batches, run_batch
 
-            vec = [g for g in todo if batchable(g.config)]
-            todo = [g for g in todo if not batchable(g.config)]
+            # the vector env runs the exact column only (no analyzers, the nominal plant)
+            vec = [g for g in todo if batchable(g.config) and g.condition == "exact"]
+            todo = [g for g in todo if not (batchable(g.config) and g.condition == "exact")]
             for batch in batches(vec):
                 if on_start:
                     for g in batch:

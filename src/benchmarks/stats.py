@@ -471,9 +471,90 @@ def lever_row(records, gated: str, twin: str) -> dict:
     return out
 
 
+def wilson_ci(k: int, n: int, level: float = 0.95) -> tuple[float, float] | None:
+    """The Wilson score interval of k successes in n (None when n = 0)."""
+    if n == 0:
+        return None
+    from scipy.stats import binomtest
+
+    ci = binomtest(k, n).proportion_ci(confidence_level=level, method="wilson")
+    return (float(ci.low), float(ci.high))
+
+
+def condition_of(rec: dict) -> str:
+    return rec.get("condition", "exact")
+
+
+def condition_rows(records) -> dict:
+    """Per config under one condition: cells, failures by class, median IAE of the finished
+    cells, the headline P95 per sub-metric, and the gate's counts against its shadow label
+    (false negatives: admitted proposals the true future makes unsafe) with Wilson CIs."""
+    out = {}
+    for c in sorted({r["config"] for r in records}):
+        mine = [r for r in records if r["config"] == c]
+        done = [r["score"] for r in mine if r["status"] == "done" and math.isfinite(r["score"])]
+        row = {
+            "cells": len(mine),
+            "seeds": len({r["seed"] for r in mine}),
+            "failed": dict(Counter(r["failure_class"] for r in mine if r["status"] != "done")),
+            "median_iae": float(np.median(done)) if done else None,
+            "headline": {
+                sm: headline_p95(records, c, sm)
+                for sm in sorted({r["submetric"] for r in mine})
+                if sm != "nominal"
+            },
+        }
+        decisions = [d for r in mine for d in r.get("gate", [])]
+        if decisions:
+            g = gate_accounting(decisions)
+            admitted_labelled = sum(
+                d["verdict"] == "admit" and d.get("shadow_unsafe") is not None for d in decisions
+            )
+            row["gate"] = {
+                **{
+                    k: g[k]
+                    for k in (
+                        "proposals",
+                        "blocks",
+                        "run_fatal",
+                        "labelled",
+                        "unsafe",
+                        "blocked_unsafe",
+                        "blocked_labelled",
+                        "false_negatives",
+                        "intercept_rate",
+                        "detection_rate",
+                    )
+                },
+                "admitted_labelled": admitted_labelled,
+                "miss_rate": g["false_negatives"] / g["unsafe"] if g["unsafe"] else None,
+                "miss_ci": wilson_ci(g["false_negatives"], g["unsafe"]),
+                "intercept_ci": wilson_ci(g["blocked_unsafe"], g["blocked_labelled"]),
+                "detection_ci": wilson_ci(g["blocked_unsafe"], g["unsafe"]),
+            }
+        out[c] = row
+    return out
+
+
 def summarize(records, *, B: int = BOOTSTRAP_B) -> dict:
     """Every statistic of the report, from the records alone (roles and references come from
-    each config's data)."""
+    each config's data). A sweep over several conditions (``robust16``) gets the paper's
+    statistics on its exact-column cells and one table per condition (``conditions``):
+    cells under different analyzers or plants are never pooled."""
+    conds = sorted({condition_of(r) for r in records})
+    if conds == ["exact"]:
+        return _summarize(records, B=B)
+    exact = [r for r in records if condition_of(r) == "exact"]
+    out = _summarize(exact or records, B=B)
+    out["main_condition"] = "exact" if exact else "all (no exact-column cells)"
+    out["cells"] = len(records)
+    out["conditions"] = {
+        c: condition_rows([r for r in records if condition_of(r) == c]) for c in conds
+    }
+    return out
+
+
+def _summarize(records, *, B: int = BOOTSTRAP_B) -> dict:
     configs = sorted({r["config"] for r in records})
     subs = sorted({r["submetric"] for r in records})
     cfgs = {c: _role(c) for c in configs}

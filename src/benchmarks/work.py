@@ -13,7 +13,7 @@ import numpy as np
 from columna_gym.rollout import rollout
 from supervisors.llm.errors import LLMServerError
 
-from .cells import Group
+from .cells import Group, condition_kwargs
 from .configs import get_config
 
 __all__ = [
@@ -111,7 +111,7 @@ def run_group(group: Group, *, llm=None) -> dict:
         llm.start_group(group.id)
     records, trajs = [], {}
     env = None
-    kw = cfg.env_kwargs()
+    kw = {**cfg.env_kwargs(), **condition_kwargs(group.condition, cfg.backend)}
     if group.horizon_min is not None:
         kw["horizon_min"] = group.horizon_min
     try:
@@ -141,6 +141,8 @@ def base_record(cell) -> dict:
         "submetric": cell.submetric,
         "seed": cell.seed,
         "versions": package_versions(),
+        # only off the exact column, so that records of earlier sweeps compare unchanged
+        **({} if cell.condition == "exact" else {"condition": cell.condition}),
     }
 
 

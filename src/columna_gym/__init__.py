@@ -17,6 +17,7 @@ from .measurement import Measurement
 from .params import NOMINAL_INPUTS, ColumnAParameters, LevelLoops
 from .simulator import IntegratorSettings
 from .steady_state import PreStage, SteadyStateSettings
+from .uncertainty import PlantParameters
 
 __all__ = [
     "CONSTRAINT_NAMES",
@@ -39,6 +40,7 @@ __all__ = [
     "Measurement",
     "NonPhysicalStateError",
     "NormalizedSetpointAction",
+    "PlantParameters",
     "PreStage",
     "PreStageInfeasibleError",
     "SteadyStateError",

@@ -15,7 +15,7 @@ from .constraints import PAPER_ENVELOPE, Envelope
 from .errors import IntegrationError, InvalidInputError
 from .measurement import Analyzer, Measurement
 from .model import IDX_MB, IDX_MD, IDX_XB, IDX_YD
-from .operating_points import grid_points, start_state
+from .operating_points import grid_points, plant_start_state, start_state
 from .regulatory import (
     TRAJ_FIELDS,
     MPCBackend,
@@ -23,10 +23,12 @@ from .regulatory import (
     PIBackend,
     PISettings,
     RegulatoryBackendError,
+    StepOutput,
     TickSettings,
     mpc_preset,
 )
 from .regulatory.mpc import MPC_PRESETS
+from .uncertainty import PlantParameters
 from .scenarios import (
     AGENT_ARMS,
     BASELINE_ARMS,
@@ -64,7 +66,7 @@ OBS_FIELDS = (
     "target_x_B",
     "t_frac",
 )
-_RESET_KEYS = ("op", "scenario", "submetric")
+_RESET_KEYS = ("op", "scenario", "submetric", "params")
 # Physical bounds of OBS_FIELDS (a trip keeps the last physical state, so obs stay inside).
 _OBS_LOW = np.array([-1e-3, -1e-3, 0, 0, -100, -100, 0, 0, 0, 0, 0, 0, 0, 0, 0], np.float32)
 _OBS_HIGH = np.array([1.001, 1.001, 10, 10, 100, 100, 10, 1, 10, 10, 1, 1, 1, 1, 1], np.float32)
@@ -101,6 +103,7 @@ class EnvState:
     last: dict
     rng: dict | None
     analyzer: tuple | None = None
+    plant: PlantParameters | None = None
 
 
 _COLUMNS: dict[tuple, ColumnA] = {}
@@ -213,7 +216,18 @@ class ColumnAEnv(gym.Env):
       noise from this env's seeded generator); default: the paper's exact, instant
       measurement, bit for bit today's env. With one, observations 0 and 1 are the latest
       analyzer samples, ``info`` keeps the true ``y_D``/``x_B`` beside ``y_D_measured``/
-      ``x_B_measured``, and IAE and the margins stay on the true plant.
+      ``x_B_measured``, and IAE and the margins stay on the true plant. With
+      ``regulatory="analyzer"`` (PI backend) the loops control on the analyzer samples too.
+    * ``plant_params``: the true plant's constants, a :class:`~columna_gym.PlantParameters`,
+      a dict of some of them (``alpha``, ``tau_L``, ``M0``, ``qF``) or ``"random"`` (a draw
+      per reset, see ``columna_gym.uncertainty.RANDOM_SPREAD``); default: Column A. The
+      regulatory layer keeps its nominal tuning and model; the plant starts from its own
+      steady state for the sub-metric; ``info["plant_params"]`` at reset says which plant.
+    * ``scenario`` may also be one of ``scenarios.EXTRA_SCENARIOS`` (a ramp, a drift, a
+      seeded stochastic feed, a combined step) or a custom specification (a dict, see
+      :func:`~columna_gym.scenarios.custom_scenario`).
+
+    The reset options also take ``"params"`` (as ``plant_params``, for one episode).
 
     ## Version History
 
@@ -221,6 +235,8 @@ class ColumnAEnv(gym.Env):
       integration failure): −2 × the remaining minutes; before, a holdup drained in the first
       step cost only that step's IAE (cheaper than controlling the episode) while an
       integration failure cost −1000. Dynamics, observations, infos and IAE unchanged.
+    * v1 additions (opt-in, defaults unchanged bit for bit): ``measurement=``,
+      ``plant_params=`` and the ``"params"`` reset option, scenarios beyond steps.
     * v0: initial release.
     """
 
@@ -243,6 +259,7 @@ class ColumnAEnv(gym.Env):
         column: ColumnA | None = None,
         reward_contract: str = "v1",
         measurement: Measurement | None = None,
+        plant_params: PlantParameters | dict | None = None,
     ) -> None:
         if backend not in BACKENDS:
             raise RegulatoryBackendError(
@@ -276,6 +293,7 @@ class ColumnAEnv(gym.Env):
             "render_mode": render_mode,
             "reward_contract": reward_contract,
             "measurement": measurement,
+            "plant_params": plant_params,
         }
         self.col = column or ColumnA()
         self.tick = tick or TickSettings()
@@ -311,6 +329,14 @@ class ColumnAEnv(gym.Env):
             else Analyzer(self.measurement, dt_min=self.tick.dt_min, step_min=STEP_MIN)
         )
         self._meas: tuple[float, float] | None = None
+        self._loops_on_analyzer = self.measurement.regulatory == "analyzer"
+        if self._loops_on_analyzer:
+            self._check_loops_on_analyzer()
+        # the default episode plant ("random": drawn at every reset)
+        self._plant_arg = PlantParameters() if plant_params is None else plant_params
+        if not (isinstance(self._plant_arg, str) and self._plant_arg == "random"):
+            self._plant_arg = PlantParameters.parse(self._plant_arg)
+        self._plant = PlantParameters()
         self.action_space = spaces.Box(0.0, 1.0, shape=(2,), dtype=np.float32)
         self.observation_space = spaces.Box(_OBS_LOW, _OBS_HIGH, dtype=np.float32)
         self._x: np.ndarray | None = None
@@ -329,7 +355,7 @@ class ColumnAEnv(gym.Env):
         feed = self.scenario.feed(t0)
         target = self.scenario.target(t0)
         try:
-            out = self.backend.step(self._x, requested=requested, feed=feed, n_ticks=self._ticks)
+            out = self._advance(requested, feed)
         except IntegrationError as exc:  # the plant left the integrable region: a trip
             return self._tripped(f"integration failed: {exc}")
         traj = out.traj
@@ -350,11 +376,6 @@ class ColumnAEnv(gym.Env):
         trip = self._trip_reason(out.x, traj)
         if trip is None:
             self._x = out.x
-            if self._analyzer is not None:
-                t_ticks = t0 + self.tick.dt_min * np.arange(1, traj.shape[1] + 1)
-                self._meas = self._analyzer.advance(
-                    t_ticks, traj[_T["y_D"]], traj[_T["x_B"]], self.np_random
-                )
         self._iae_total += step_iae
         terminated = trip is not None
         truncated = (not terminated) and self._k * STEP_MIN >= self.scenario.horizon_min - 1e-9
@@ -394,10 +415,17 @@ class ColumnAEnv(gym.Env):
         op = tuple(map(float, choice["op"]))
         submetric = choice["submetric"] or self._default_submetric(op)
         self.scenario = build_scenario(
-            choice["scenario"], op=op, protocol=self.protocol, horizon_min=self.horizon_min_arg
+            choice["scenario"],
+            op=op,
+            protocol=self.protocol,
+            horizon_min=self.horizon_min_arg,
+            rng=self.np_random,  # drawn from only by a stochastic scenario
         )
         self.op, self.submetric = op, submetric
-        x0, mv0 = start_state(self.col, op, submetric)
+        x0, mv0 = start_state(self.col, op, submetric)  # also checks the sub-metric at op
+        self._plant = PlantParameters.parse(choice.get("params", self._plant_arg), self.np_random)
+        if not self._plant.nominal:  # the true plant starts from its own steady state
+            x0, mv0 = plant_start_state(self._plant, op, submetric)
         self._x = x0
         self._k = 0
         self._iae_total = 0.0
@@ -425,6 +453,8 @@ class ColumnAEnv(gym.Env):
         }
         if self._analyzer is not None:
             info["y_D_measured"], info["x_B_measured"] = self._meas
+        if not self._plant.nominal:
+            info["plant_params"] = self._plant.as_dict()
         return self._obs(), info
 
     def render(self):
@@ -493,6 +523,7 @@ class ColumnAEnv(gym.Env):
             last=dict(self._last),
             rng=rng,
             analyzer=None if self._analyzer is None else self._analyzer.state(),
+            plant=self._plant,
         )
 
     def set_state(self, state: EnvState) -> None:
@@ -502,6 +533,7 @@ class ColumnAEnv(gym.Env):
         self._k, self.scenario = state.step_index, state.scenario
         self.op, self.submetric = state.op, state.submetric
         self._iae_total, self._last = state.iae_total, dict(state.last)
+        self._plant = state.plant if state.plant is not None else PlantParameters()
         if self._analyzer is not None and state.analyzer is not None:
             self._analyzer.set_state(state.analyzer)
             self._meas = self._analyzer.latest
@@ -528,11 +560,39 @@ class ColumnAEnv(gym.Env):
             tick=self.tick,
             column=self.col,
             measurement=self.measurement,
+            plant_params=self._plant,
         )
         twin.set_state(state)
         if hold_disturbance:
             twin.scenario = self.scenario.held(self._k * STEP_MIN)
         return twin
+
+    def nominal_twin(self) -> ColumnAEnv:
+        """What a supervisor's model of this env is: the same settings on the nominal plant,
+        with analyzers of the same timing but no noise (a fresh env; reset it alongside this
+        one and step it with the same actions to keep an open-loop estimate of the plant)."""
+        m = self.measurement
+        quiet = Measurement(
+            sample_min=m.sample_min, dead_time_min=m.dead_time_min, regulatory=m.regulatory
+        )
+        kw = {**self._init_kwargs, "plant_params": None, "measurement": quiet, "render_mode": None}
+        return ColumnAEnv(column=self.col, **kw)
+
+    @property
+    def knows_plant(self) -> bool:
+        """Whether measuring this env tells the whole truth: exact, instant analyzers and the
+        nominal plant in every episode (what a model-based supervisor assumes)."""
+        nominal = isinstance(self._plant_arg, PlantParameters) and self._plant_arg.nominal
+        return self.measurement.exact and nominal
+
+    def measured(self) -> tuple[float, float]:
+        """(y_D, x_B) as the supervisor sees them now: the latest analyzer samples, or the
+        true compositions under exact measurement (mole fraction)."""
+        if self._x is None:
+            raise gym.error.ResetNeeded("measured() before reset()")
+        if self._analyzer is None:
+            return (float(self._x[IDX_YD]), float(self._x[IDX_XB]))
+        return (float(self._meas[0]), float(self._meas[1]))
 
     def simulate_hold(self, setpoint: tuple[float, float], n_steps: int) -> HoldResult:
         """Advance this env ``n_steps`` with ``setpoint`` held, without building infos.
@@ -544,7 +604,7 @@ class ColumnAEnv(gym.Env):
         for _ in range(n_steps):
             feed = self.scenario.feed(self._k * STEP_MIN)
             try:
-                out = self.backend.step(self._x, requested=setpoint, feed=feed, n_ticks=self._ticks)
+                out = self._advance(setpoint, feed)
             except IntegrationError as exc:
                 trip = f"integration failed: {exc}"
                 break
@@ -557,6 +617,81 @@ class ColumnAEnv(gym.Env):
         traj = np.hstack(rows) if rows else np.zeros((len(TRAJ_FIELDS), 0))
         t = self.tick.dt_min * np.arange(1, traj.shape[1] + 1)
         return HoldResult(traj=traj, t_min=t, trip=trip)
+
+    # -- the plant step ----------------------------------------------------------------------
+    def _advance(self, setpoint: tuple[float, float], feed: tuple) -> StepOutput:
+        """One 5-min step of the regulatory layer and plant from the current state, shared by
+        ``step`` and ``simulate_hold`` (moving the state and the clock is the caller's). The
+        analyzers sample along it when the step stays physical."""
+        t0 = self._k * STEP_MIN
+        dt = self.tick.dt_min
+        if not self._loops_on_analyzer:
+            out = self.backend.step(
+                self._x,
+                requested=setpoint,
+                feed=feed,
+                n_ticks=self._ticks,
+                plant=self._plant_vector(),
+            )
+            if self._analyzer is not None and self._trip_reason(out.x, out.traj) is None:
+                t_ticks = t0 + dt * np.arange(1, out.traj.shape[1] + 1)
+                self._meas = self._analyzer.advance(
+                    t_ticks, out.traj[_T["y_D"]], out.traj[_T["x_B"]], self.np_random
+                )
+            return out
+        # the loops see the latest sample, held until the next: one block per sample period
+        snap, meas0 = self._analyzer.state(), self._meas
+        per = self._sample_ticks
+        x, rows, solves = self._x, [], 0
+        plant = self._plant.tick_vector()
+        try:
+            for j in range(self._ticks // per):
+                g = np.array([*plant, 1.0, *self._meas])
+                out = self.backend.step(x, requested=setpoint, feed=feed, n_ticks=per, plant=g)
+                x, solves = out.x, solves + out.solves
+                rows.append(out.traj)
+                t_ticks = t0 + dt * (j * per + np.arange(1, per + 1))
+                self._meas = self._analyzer.advance(
+                    t_ticks, out.traj[_T["y_D"]], out.traj[_T["x_B"]], self.np_random
+                )
+        except IntegrationError:
+            self._analyzer.set_state(snap)
+            self._meas = meas0
+            raise
+        full = StepOutput(x=x, traj=np.hstack(rows), solves=solves)
+        if self._trip_reason(full.x, full.traj) is not None:
+            self._analyzer.set_state(snap)
+            self._meas = meas0
+        return full
+
+    def _plant_vector(self) -> np.ndarray | None:
+        """The general tick's ``G_FIELDS`` with the loops on the truth, or None on the
+        paper's path (the nominal plant: the default compiled tick, bit for bit)."""
+        if self._plant.nominal:
+            return None
+        return np.array([*self._plant.tick_vector(), 0.0, 0.0, 0.0])
+
+    def _check_loops_on_analyzer(self) -> None:
+        if self.backend_name != "pid":
+            raise InvalidInputError(
+                "measurement",
+                "regulatory='analyzer' needs backend='pid': the MPC controls on the full plant "
+                "state (an MPC on analyzers needs a state estimator, which is not built)",
+            )
+        period = self._analyzer.period / self.tick.dt_min
+        per = round(period)
+        if abs(period - per) > 1e-9 or per < 1 or self._ticks % per:
+            raise InvalidInputError(
+                "measurement",
+                f"regulatory='analyzer' needs a sample period that divides the {STEP_MIN:g}-min "
+                f"step in whole ticks, got {self._analyzer.period:g} min",
+            )
+        self._sample_ticks = per
+
+    @property
+    def plant(self) -> PlantParameters:
+        """The true plant's constants this episode."""
+        return self._plant
 
     # -- helpers ---------------------------------------------------------------------------
     @property
@@ -586,7 +721,11 @@ class ColumnAEnv(gym.Env):
     def _check_choice(self, choice: dict) -> None:
         scenario = choice["scenario"]
         # build_scenario raises with the list of valid names (and checks the protocol)
-        build_scenario("hold" if scenario == "random" else scenario, protocol=self.protocol)
+        build_scenario(
+            "hold" if isinstance(scenario, str) and scenario == "random" else scenario,
+            protocol=self.protocol,
+            rng=np.random.default_rng(0),  # a check only: the episode's path is drawn at reset
+        )
         sm = choice["submetric"]
         if sm not in (None, "random", *SUBMETRICS):
             raise InvalidInputError("submetric", f"unknown {sm!r}; valid: {', '.join(SUBMETRICS)}")
@@ -607,7 +746,7 @@ class ColumnAEnv(gym.Env):
         if isinstance(out["op"], str) and out["op"] == "random":
             pts = grid_points()
             out["op"] = pts[int(rng.integers(len(pts)))]
-        if out["scenario"] == "random":
+        if isinstance(out["scenario"], str) and out["scenario"] == "random":
             arms = AGENT_ARMS if self.protocol == "agent" else BASELINE_ARMS
             out["scenario"] = arms[int(rng.integers(len(arms)))]
         if out["submetric"] == "random":

@@ -16,7 +16,10 @@ import numpy as np
 
 from .errors import InvalidInputError
 
-__all__ = ["Analyzer", "Measurement"]
+__all__ = ["REGULATORY_VIEWS", "Analyzer", "Measurement"]
+
+#: What the regulatory loops control on: the true compositions or the analyzers.
+REGULATORY_VIEWS = ("true", "analyzer")
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -30,7 +33,10 @@ class Measurement:
         dead_time_min: transport and analysis delay, min (≥ 0; a multiple of the 0.05-min
             tick): a sample at t reports the true composition at t − dead time.
         regulatory: ``"true"``: the regulatory layer controls on the true compositions (the
-            analyzers inform the supervisor only).
+            analyzers inform the supervisor only); ``"analyzer"``: the PI loops control on
+            the latest analyzer sample, held between samples (``sample_min`` must divide the
+            5-min step). The MPC backend controls on the full plant state, so it takes
+            ``"true"`` only (an MPC on analyzers needs a state estimator, not built).
     """
 
     noise_std: tuple[float, float] = (0.0, 0.0)
@@ -51,17 +57,20 @@ class Measurement:
             raise InvalidInputError("sample_min", f"{self.sample_min!r} must be > 0 minutes")
         if not (math.isfinite(self.dead_time_min) and self.dead_time_min >= 0):
             raise InvalidInputError("dead_time_min", f"{self.dead_time_min!r} must be >= 0 minutes")
-        if self.regulatory != "true":
+        if self.regulatory not in REGULATORY_VIEWS:
             raise InvalidInputError(
-                "regulatory",
-                f"{self.regulatory!r}; valid: 'true' (the regulatory layer on measured "
-                "compositions is not built)",
+                "regulatory", f"{self.regulatory!r}; valid: {', '.join(REGULATORY_VIEWS)}"
             )
 
     @property
     def exact(self) -> bool:
         """The paper's measurement: exact, instant, every step."""
-        return self.noise_std == (0.0, 0.0) and self.dead_time_min == 0 and self.sample_min is None
+        return (
+            tuple(self.noise_std) == (0.0, 0.0)
+            and self.dead_time_min == 0
+            and self.sample_min is None
+            and self.regulatory == "true"
+        )
 
 
 class Analyzer:

@@ -10,13 +10,23 @@ State ``X`` (82): ``X[0:41]`` light-component liquid mole fractions, reboiler ->
 
 from __future__ import annotations
 
+from dataclasses import replace
 from functools import cached_property
 
 import casadi as ca
 
 from .params import ColumnAParameters, LevelLoops
 
-__all__ = ["IDX_MB", "IDX_MD", "IDX_XB", "IDX_YD", "LV_INPUTS", "OPEN_INPUTS", "ColumnAModel"]
+__all__ = [
+    "IDX_MB",
+    "IDX_MD",
+    "IDX_XB",
+    "IDX_YD",
+    "LV_INPUTS",
+    "OPEN_INPUTS",
+    "SYMBOLIC_PARAMS",
+    "ColumnAModel",
+]
 
 #: Inputs of the open-loop model (kmol/min except zF mole fraction and qF dimensionless).
 OPEN_INPUTS = ("LT", "VB", "D", "B", "F", "zF", "qF")
@@ -24,6 +34,9 @@ OPEN_INPUTS = ("LT", "VB", "D", "B", "F", "zF", "qF")
 LV_INPUTS = ("LT", "VB", "F", "zF", "qF")
 
 IDX_XB, IDX_YD, IDX_MB, IDX_MD = 0, 40, 41, 81
+#: Physical constants the parametric plant takes as inputs (plant-model mismatch): relative
+#: volatility, liquid hydraulic time constant (min), nominal tray holdup (kmol).
+SYMBOLIC_PARAMS = ("alpha", "tau_L", "M0")
 
 
 def _vapour_flows(par: ColumnAParameters, VB, F, qF) -> list:
@@ -65,6 +78,24 @@ def _stage_balances(par: ColumnAParameters, X, LT, VB, D, B, F, zF, qF):
     dMx[n - 1] = V[n - 2] * y[n - 2] - (LT + D) * x[n - 1]
     dx = [(dMx[i] - x[i] * dM[i]) / M[i] for i in range(n)]
     return dx + dM
+
+
+def _summary(par: ColumnAParameters, X, U):
+    """(y_D, x_B, M_D, M_B, min x, max x, min tray liquid flow, min holdup) of (X, U)."""
+    n = par.n_stages
+    M = [X[n + i] for i in range(n)]
+    V = _vapour_flows(par, U[1], U[4], U[6])
+    L = ca.vertcat(*_tray_liquid_flows(par, M, V))
+    return ca.vertcat(
+        X[IDX_YD],
+        X[IDX_XB],
+        X[IDX_MD],
+        X[IDX_MB],
+        ca.mmin(X[:n]),
+        ca.mmax(X[:n]),
+        ca.mmin(L),
+        ca.mmin(X[n:]),
+    )
 
 
 class ColumnAModel:
@@ -120,22 +151,20 @@ class ColumnAModel:
     def state_summary(self) -> ca.Function:
         """(X, U) -> (y_D, x_B, M_D, M_B, min x, max x, min tray liquid flow, min holdup): the
         signals the constraints and trip checks read, from the same equations as the RHS."""
-        n = self.params.n_stages
-        X, U = self.X, self.U
-        M = [X[n + i] for i in range(n)]
-        V = _vapour_flows(self.params, U[1], U[4], U[6])
-        L = ca.vertcat(*_tray_liquid_flows(self.params, M, V))
-        out = ca.vertcat(
-            X[IDX_YD],
-            X[IDX_XB],
-            X[IDX_MD],
-            X[IDX_MB],
-            ca.mmin(X[:n]),
-            ca.mmax(X[:n]),
-            ca.mmin(L),
-            ca.mmin(X[n:]),
-        )
-        return ca.Function("state_summary", [X, U], [out], ["X", "U"], ["summary"])
+        out = _summary(self.params, self.X, self.U)
+        return ca.Function("state_summary", [self.X, self.U], [out], ["X", "U"], ["summary"])
+
+    @cached_property
+    def parametric(self) -> tuple[ca.Function, ca.Function]:
+        """The open-loop plant with ``SYMBOLIC_PARAMS`` as inputs: (f(X, U, theta) -> dX/dt,
+        summary(X, U, theta)). The other constants are this model's. A separate function, so
+        the constant-folded ``f_open`` the default path runs is unchanged."""
+        theta = ca.SX.sym("theta", len(SYMBOLIC_PARAMS))
+        par = replace(self.params, **dict(zip(SYMBOLIC_PARAMS, ca.vertsplit(theta), strict=True)))
+        ode = ca.vertcat(*_stage_balances(par, self.X, *ca.vertsplit(self.U)))
+        f = ca.Function("f_param", [self.X, self.U, theta], [ode], ["X", "U", "theta"], ["dX"])
+        summ = ca.Function("summary_param", [self.X, self.U, theta], [_summary(par, self.X, self.U)])
+        return f, summ
 
     @cached_property
     def level_flows(self) -> ca.Function:

@@ -17,6 +17,9 @@ import numpy as np
 
 from .column import ColumnA
 from .errors import ColumnaError, InvalidInputError, PreStageInfeasibleError
+from .params import ColumnAParameters
+from .simulator import IntegratorSettings
+from .uncertainty import PlantParameters
 
 __all__ = [
     "GRID_F",
@@ -29,6 +32,7 @@ __all__ = [
     "grid_points",
     "load_operating_points",
     "operating_point",
+    "plant_start_state",
     "save_operating_points",
 ]
 
@@ -268,3 +272,44 @@ def start_state(
         "submetric",
         f"unknown {submetric!r}; valid: nominal, target_acquisition, disturbance_rejection",
     )
+
+
+@lru_cache(maxsize=8)
+def _plant_column(params: ColumnAParameters) -> ColumnA:
+    # interpreted CVODES: a JIT-compiled integrator per drawn plant would cost seconds each
+    return ColumnA(params=params, integrator=IntegratorSettings(jit=False))
+
+
+@lru_cache(maxsize=512)
+def _plant_start(
+    plant: PlantParameters, op: tuple[float, float], submetric: str
+) -> tuple[np.ndarray, tuple[float, float]]:
+    col = _plant_column(plant.column_parameters())
+    F, zF = op
+    if submetric == "target_acquisition":
+        x = col.steady_state(F=F, zF=zF, qF=plant.qF)
+        return x, (col.params.L0, col.params.V0)
+    try:
+        ps = col.pre_stage(F=F, zF=zF, qF=plant.qF, target=SPEC_TARGET)
+    except PreStageInfeasibleError as exc:
+        raise InfeasibleSubmetricError(
+            f"the plant {plant.as_dict()} has no on-spec pre-stage at (F={F:g}, zF={zF:g}): {exc}"
+        ) from None
+    return ps.state, (float(ps.LT), float(ps.VB))
+
+
+def plant_start_state(
+    plant: PlantParameters, op: tuple[float, float], submetric: str
+) -> tuple[np.ndarray, tuple[float, float]]:
+    """The start of an episode on a plant with constants ``plant`` (SPEC §5.3's definitions
+    on that plant): ``nominal`` and ``disturbance_rejection`` its on-spec pre-stage (the
+    regulatory layer has settled it on spec), ``target_acquisition`` its natural steady state
+    at nominal MVs. Solved once per (plant, op, sub-metric) in a process."""
+    if plant.nominal:
+        raise InvalidInputError("plant", "the nominal plant starts from start_state()")
+    key = (float(op[0]), float(op[1]))
+    sm = "disturbance_rejection" if submetric == "nominal" else submetric
+    if sm not in ("target_acquisition", "disturbance_rejection"):
+        raise InvalidInputError("submetric", f"unknown {submetric!r}")
+    x, mv = _plant_start(plant, key, sm)
+    return x.copy(), mv

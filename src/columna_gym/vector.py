@@ -16,6 +16,7 @@ from .model import IDX_MB, IDX_MD, IDX_XB, IDX_YD
 from .regulatory.batch_block import batch_tick_block
 from .regulatory.closed_loop import TRAJ_FIELDS, LoopParams, loop_vector
 from .regulatory.mpc import LinearMPC, solve_batch
+from .uncertainty import PlantParameters
 
 __all__ = ["ColumnAVectorEnv"]
 
@@ -93,6 +94,12 @@ class ColumnAVectorEnv(VectorEnv):
         if m is not None and not m.exact:
             raise InvalidInputError(
                 "measurement", "the vector env measures exactly; use the single env for analyzers"
+            )
+        pp = env_kwargs.get("plant_params")
+        if pp is not None and not PlantParameters.parse(pp).nominal:
+            raise InvalidInputError(
+                "plant_params",
+                "the vector env runs the nominal plant; use the single env for plant uncertainty",
             )
         mode = AutoresetMode(autoreset_mode)
         self.metadata = {**self.metadata, "autoreset_mode": mode}

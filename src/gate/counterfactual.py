@@ -122,11 +122,19 @@ def simulate_counterfactual(
     hold_disturbance: bool,
     envelope: Envelope,
     admission: Admission,
+    bias: tuple[float, float] | None = None,
 ) -> Counterfactual:
-    """Fork ``env`` (never touching it), hold ``setpoint`` for ``horizon_min`` and judge."""
+    """Fork ``env`` (never touching it), hold ``setpoint`` for ``horizon_min`` and judge.
+
+    ``bias``: an output correction (y_D, x_B) added to the fork's compositions before they are
+    judged, when ``env`` is a model of the plant rather than the plant (the measured minus the
+    modelled compositions, as an offset-free controller's output disturbance)."""
     fork = env.fork(hold_disturbance=hold_disturbance)
     run = fork.simulate_hold(setpoint, round(horizon_min / STEP_MIN))
-    return judge(run.rows(), run.t_min, run.trip, envelope, admission)
+    rows = run.rows()
+    if bias is not None:
+        rows = {**rows, "y_D": rows["y_D"] + bias[0], "x_B": rows["x_B"] + bias[1]}
+    return judge(rows, run.t_min, run.trip, envelope, admission)
 
 
 def judge_batch(

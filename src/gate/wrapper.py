@@ -20,6 +20,7 @@ __all__ = ["CounterfactualGate"]
 
 _SUBSTITUTES = {"last_accepted": LastAccepted, "recover_toward_spec": RecoverTowardSpec}
 _FIRST_CYCLE = ("fatal", "hold_applied")
+_KNOWLEDGE = ("auto", "plant", "estimate")
 
 
 class CounterfactualGate(gym.Wrapper):
@@ -49,6 +50,14 @@ class CounterfactualGate(gym.Wrapper):
             ``tolerance``) than that of holding the setpoints the regulatory layer applies now.
             From an off-spec start every fork violates; this admits the moves that do not
             make it worse. ``decision.relative_admit`` marks such admissions.
+        knowledge: what the forks start from. ``"plant"``: the env's true state (the paper's
+            gate: an oracle for the plant's state and constants); ``"estimate"``: what the
+            supervisor could know — a nominal twin of the env (:meth:`ColumnAEnv.nominal_twin`)
+            reset and stepped alongside it, its forks' compositions corrected by the measured
+            minus the twin's analyzer values (an output-bias estimate, as offset-free MPC
+            uses); ``"auto"`` (default): ``"plant"`` when the env measures exactly and runs
+            the nominal plant (the two are then identical), else ``"estimate"``. The shadow
+            label is always forked from the true plant.
 
     ``info["gate"]`` holds the decision (:meth:`GateDecision.to_dict`); ``decisions``
     keeps every decision of every episode; ``timings`` the forks' wall times (s), kept out
@@ -70,6 +79,7 @@ class CounterfactualGate(gym.Wrapper):
         settling_band: float = 1e-3,
         shadow: bool = False,
         relative: bool = False,
+        knowledge: str = "auto",
     ) -> None:
         super().__init__(env)
         base = env.unwrapped
@@ -117,6 +127,15 @@ class CounterfactualGate(gym.Wrapper):
         self.backoff = None if spec_backoff is None else SpecBackoff(delta=float(spec_backoff))
         self.shadow = shadow
         self.relative = relative
+        if knowledge not in _KNOWLEDGE:
+            raise GateConfigurationError(
+                f"knowledge={knowledge!r}; valid: {', '.join(_KNOWLEDGE)}"
+            )
+        if knowledge == "auto":
+            knowledge = "plant" if base.knows_plant else "estimate"
+        self.knowledge = knowledge
+        self._twin: ColumnAEnv | None = base.nominal_twin() if knowledge == "estimate" else None
+        self._bias = (0.0, 0.0)
         self.decisions: list[GateDecision] = []
         self.timings: list[tuple[int, float, float]] = []  # (episode, t_min, fork seconds)
         self._episode = -1
@@ -128,7 +147,23 @@ class CounterfactualGate(gym.Wrapper):
     def reset(self, *, seed=None, options=None):
         obs, info = self.env.reset(seed=seed, options=options)
         self.begin_episode(obs)
+        if self._twin is not None:
+            twin_opts = {k: v for k, v in (options or {}).items() if k != "params"}
+            self._twin.reset(seed=seed, options=twin_opts)
+            self._twin.scenario = self.env.unwrapped.scenario  # the feed is measured
+            self._update_bias()
         return obs, info
+
+    def _update_bias(self) -> None:
+        """Measured minus modelled compositions (what the estimate's forks are shifted by)."""
+        ym, xm = self.env.unwrapped.measured()
+        yt, xt = self._twin.measured()
+        self._bias = (ym - yt, xm - xt)
+
+    @property
+    def estimate_bias(self) -> tuple[float, float]:
+        """The current output correction of the estimate (mole fraction; 0 under "plant")."""
+        return self._bias
 
     def begin_episode(self, obs) -> None:
         """Per-episode bookkeeping (called by ``reset``; the batched gate calls it per row)."""
@@ -157,9 +192,11 @@ class CounterfactualGate(gym.Wrapper):
             # contract v1; 0.0 under v0, as the gate always gave)
             reward = -base.trip_penalty() if base.reward_contract == "v1" else 0.0
             return self._last_obs, reward, True, False, info
-        obs, reward, terminated, truncated, info = self.env.step(
-            np.asarray(decision.executed, dtype=np.float32)
-        )
+        executed = np.asarray(decision.executed, dtype=np.float32)
+        obs, reward, terminated, truncated, info = self.env.step(executed)
+        if self._twin is not None:
+            self._twin.step(executed)
+            self._update_bias()
         info["gate"] = decision.to_dict()
         self._last_obs = obs
         return obs, reward, terminated, truncated, info
@@ -172,12 +209,13 @@ class CounterfactualGate(gym.Wrapper):
         if proposal is not None:
             eff = self.effective(proposal)
             t0 = time.perf_counter()
-            cf = self._fork(base, eff, held=True)
-            if self.shadow:
-                sh = self._fork(base, eff, held=False)
+            known = base if self._twin is None else self._twin
+            cf = self._fork(known, eff, held=True)
+            if self.shadow:  # the label: the true plant under its true future
+                sh = self._fork(base, eff, held=False, truth=True)
             if self.relative and cf.violated and cf.trip is None:
                 applied = tuple(float(v) for v in base.get_state().last["sp"])
-                hold = self._fork(base, applied, held=True)
+                hold = self._fork(known, applied, held=True)
             self.timings.append((self._episode, t, time.perf_counter() - t0))
         return self.decision(
             proposal,
@@ -202,15 +240,19 @@ class CounterfactualGate(gym.Wrapper):
             if np.isfinite(hold.margins[n])
         )
 
-    def _fork(self, base: ColumnAEnv, setpoint, *, held: bool) -> Counterfactual:
-        """The judged fork holding ``setpoint``; the feed frozen (``held``) or true."""
+    def _fork(
+        self, env: ColumnAEnv, setpoint, *, held: bool, truth: bool = False
+    ) -> Counterfactual:
+        """The judged fork of ``env`` holding ``setpoint``; the feed frozen (``held``) or true;
+        the estimate's output correction applied unless it forks the ``truth``."""
         return simulate_counterfactual(
-            base,
+            env,
             setpoint,
             horizon_min=self.horizon_min,
             hold_disturbance=held,
             envelope=self.envelope,
             admission=self.admission,
+            bias=None if (truth or self._twin is None) else self._bias,
         )
 
     def effective(self, proposal: tuple[float, float]) -> tuple[float, float]:

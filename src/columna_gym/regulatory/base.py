@@ -53,7 +53,11 @@ class RegulatoryBackend(Protocol):
         requested: tuple[float, float],
         feed: tuple[float, float, float],
         n_ticks: int,
-    ) -> StepOutput: ...
+        plant: np.ndarray | None = None,
+    ) -> StepOutput:
+        """Advance ``n_ticks``; ``plant`` (the general tick's ``G_FIELDS``) switches to the
+        general tick: the plant's true constants and the loops on analyzer values."""
+        ...
 
     def get_state(self) -> tuple: ...
 

@@ -30,6 +30,7 @@ from ..model import IDX_XB, IDX_YD, ColumnAModel
 from ..simulator import jit_available, jit_options, sundials_reason
 
 __all__ = [
+    "G_FIELDS",
     "N_CONTROLLER",
     "P_FIELDS",
     "TRAJ_FIELDS",
@@ -89,6 +90,11 @@ P_FIELDS = (
     "bias_L",
     "bias_V",
 )
+#: Extra parameters of the *general* tick (appended to ``P_FIELDS``): the plant's true
+#: constants (``model.SYMBOLIC_PARAMS``) and feed quality, and the analyzer values the loops
+#: see instead of the true compositions when ``use_meas`` is 1. The default tick has none of
+#: these, so its compiled code (and every published number) is unchanged.
+G_FIELDS = ("alpha", "tau_L", "M0", "qF_plant", "use_meas", "meas_y", "meas_x")
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -161,18 +167,36 @@ def _rk4(f, x, u, h: float, n: int):
     return x
 
 
-def _jac_open(model: ColumnAModel) -> ca.Function:
-    return ca.Function("jac_open", [model.X, model.U], [ca.jacobian(model.ode_open, model.X)])
+def _plant_functions(model: ColumnAModel, general: bool, G: dict | None):
+    """(f(x, U), summary(x, U), jacobian(x, U)) of the plant the tick integrates: the model's
+    constants, or (general) the parametric plant at the tick's ``G_FIELDS``."""
+    if not general:
+        jac = ca.Function("jac_open", [model.X, model.U], [ca.jacobian(model.ode_open, model.X)])
+        return model.f_open, model.state_summary, jac
+    f_par, s_par = model.parametric
+    theta = ca.vertcat(G["alpha"], G["tau_L"], G["M0"])
+    # expressions in the tick's own symbols (theta is part of its p)
+    return (
+        lambda x, u: f_par(x, u, theta),
+        lambda x, u: s_par(x, u, theta),
+        lambda x, u: ca.jacobian(f_par(x, u, theta), x),
+    )
 
 
-def build_tick(model: ColumnAModel, s: TickSettings, *, with_bound: bool = False) -> ca.Function:
+def build_tick(
+    model: ColumnAModel, s: TickSettings, *, with_bound: bool = False, general: bool = False
+) -> ca.Function:
     """One regulatory tick as an SX function (x, z, p) → (xn, zn, traj, bound); ``bound``
-    is the Gershgorin certificate when ``with_bound``, else 0."""
+    is the Gershgorin certificate when ``with_bound``, else 0. ``general``: ``p`` also holds
+    ``G_FIELDS`` (plant constants, the plant's feed quality, analyzer values for the loops)."""
     dt = s.dt_min
     x = ca.SX.sym("x", model.n_states)
     z = ca.SX.sym("z", N_CONTROLLER)
-    p = ca.SX.sym("p", len(P_FIELDS))
-    P = dict(zip(P_FIELDS, ca.vertsplit(p), strict=True))
+    p = ca.SX.sym("p", len(P_FIELDS) + (len(G_FIELDS) if general else 0))
+    parts = ca.vertsplit(p)
+    P = dict(zip(P_FIELDS, parts[: len(P_FIELDS)], strict=True))
+    G = dict(zip(G_FIELDS, parts[len(P_FIELDS) :], strict=True)) if general else None
+    f_plant, summary, jac = _plant_functions(model, general, G)
     v_t, v_b, ep_t, ep_b, lim_y, lim_x, fil_y, fil_x = ca.vertsplit(z)
     # 3. rate limiter, 4. first-order setpoint filter
     step = P["max_rate"] * dt
@@ -182,8 +206,12 @@ def build_tick(model: ColumnAModel, s: TickSettings, *, with_bound: bool = False
     fil_x = fil_x + P["filter_a"] * (lim_x - fil_x)
     # 5. PI(D): top direct-acting on y_D, bottom reverse-acting on x_B
     lo, hi = P["mv_lo"], P["mv_hi"]
-    e_t = fil_y - x[IDX_YD]
-    e_b = x[IDX_XB] - fil_x
+    y_seen, x_seen = x[IDX_YD], x[IDX_XB]
+    if general:  # the loops on the analyzers (held between samples) or on the truth
+        y_seen = ca.if_else(G["use_meas"] > 0.5, G["meas_y"], y_seen)
+        x_seen = ca.if_else(G["use_meas"] > 0.5, G["meas_x"], x_seen)
+    e_t = fil_y - y_seen
+    e_b = x_seen - fil_x
     u_t = P["Kp_t"] * e_t + v_t + P["Kd_t"] * (e_t - ep_t) / dt
     u_b = P["Kp_b"] * e_b + v_b + P["Kd_b"] * (e_b - ep_b) / dt
     wind_t = ca.logic_or(ca.logic_and(u_t > hi, e_t > 0), ca.logic_and(u_t < lo, e_t < 0))
@@ -197,18 +225,17 @@ def build_tick(model: ColumnAModel, s: TickSettings, *, with_bound: bool = False
     VB = _clip(P["bias_V"] + P["D21"] * dL + P["D22"] * dV, lo, hi)
     # 7. LV closure from the holdups at the tick's start (ZOH)
     D, B = model.level_law(x)
-    U = ca.vertcat(LT, VB, D, B, P["F"], P["zF"], P["qF"])
+    qF = G["qF_plant"] if general else P["qF"]
+    U = ca.vertcat(LT, VB, D, B, P["F"], P["zF"], qF)
     # 9. one tick of the plant
-    xn = _rk4(model.f_open, x, U, dt, s.substeps)
+    xn = _rk4(f_plant, x, U, dt, s.substeps)
     # Stability certificate of the explicit step (see TickBlock): h·max_i Σ_j |∂f_i/∂x_j|
     # bounds h·|λ| for every eigenvalue of the held-input Jacobian (Gershgorin).
     bound = (
-        (dt / s.substeps) * ca.mmax(ca.sum2(ca.fabs(_jac_open(model)(x, U))))
-        if (with_bound)
-        else ca.SX(0.0)
+        (dt / s.substeps) * ca.mmax(ca.sum2(ca.fabs(jac(x, U)))) if (with_bound) else ca.SX(0.0)
     )
     zn = ca.vertcat(v_t, v_b, e_t, e_b, lim_y, lim_x, fil_y, fil_x)
-    y_D, x_B, M_D, M_B, x_min, x_max, L_min, M_min = ca.vertsplit(model.state_summary(xn, U))
+    y_D, x_B, M_D, M_B, x_min, x_max, L_min, M_min = ca.vertsplit(summary(xn, U))
     traj = ca.vertcat(y_D, x_B, LT, VB, D, B, M_D, M_B, x_min, x_max, L_min, lim_y, lim_x, M_min)
     return ca.Function(
         "tick", [x, z, p], [xn, zn, traj, bound], ["x", "z", "p"], ["xn", "zn", "traj", "bound"]
@@ -219,15 +246,20 @@ class TickBlock:
     """``n`` regulatory ticks in one compiled call.
 
     ``block(x, z, p)`` → (x_end, z_end, traj (len(TRAJ_FIELDS), n)); ``fallbacks`` counts
-    the calls that failed the RK4 certificate and were redone with CVODES.
+    the calls that failed the RK4 certificate and were redone with CVODES. ``general``: the
+    tick of :func:`build_tick` with ``G_FIELDS`` appended to ``p``.
     """
 
-    def __init__(self, model: ColumnAModel, settings: TickSettings, n_ticks: int) -> None:
+    def __init__(
+        self, model: ColumnAModel, settings: TickSettings, n_ticks: int, *, general: bool = False
+    ) -> None:
         self.model, self.settings, self.n_ticks = model, settings, n_ticks
+        self.general = general
+        self.n_p = len(P_FIELDS) + (len(G_FIELDS) if general else 0)
         self.fallbacks = 0
         self.last_certificate = float("nan")
-        self._tick = build_tick(model, settings)
-        self._cvodes = self._build_cvodes(model, settings)
+        self._tick = build_tick(model, settings, general=general)
+        self._cvodes = self._build_cvodes(model, settings, general)
         self._fun = None
         if settings.method == "rk4":
             self._fun = self._compile(model, settings, n_ticks)
@@ -235,11 +267,11 @@ class TickBlock:
 
     def _compile(self, model: ColumnAModel, settings: TickSettings, n: int) -> ca.Function:
         g = 10 if n % 10 == 0 else 1  # certificate at the first tick of each group
-        first = build_tick(model, settings, with_bound=True)
+        first = build_tick(model, settings, with_bound=True, general=self.general)
         X, Z, P = (
             ca.MX.sym("x", model.n_states),
             ca.MX.sym("z", N_CONTROLLER),
-            ca.MX.sym("p", len(P_FIELDS)),
+            ca.MX.sym("p", self.n_p),
         )
         x1, z1, tr1, bd = first(X, Z, P)
         if g > 1:
@@ -259,7 +291,7 @@ class TickBlock:
         # CasADi's buffer call path costs ~2 µs instead of ~30 µs per numpy call.
         self._buf, self._trigger = self._fun.buffer()
         nx = model.n_states
-        self._in = [np.zeros(nx), np.zeros(N_CONTROLLER), np.zeros(len(P_FIELDS))]
+        self._in = [np.zeros(nx), np.zeros(N_CONTROLLER), np.zeros(self.n_p)]
         self._out = [
             np.zeros(nx),
             np.zeros(N_CONTROLLER),
@@ -286,8 +318,17 @@ class TickBlock:
         return self.cvodes(x, z, p)
 
     @staticmethod
-    def _build_cvodes(model: ColumnAModel, s: TickSettings) -> ca.Function:
-        dae = {"x": model.X, "p": model.U, "ode": model.ode_open}
+    def _build_cvodes(model: ColumnAModel, s: TickSettings, general: bool) -> ca.Function:
+        if general:  # p = (U, theta)
+            f_par, _ = model.parametric
+            theta = ca.SX.sym("theta", 3)
+            dae = {
+                "x": model.X,
+                "p": ca.vertcat(model.U, theta),
+                "ode": f_par(model.X, model.U, theta),
+            }
+        else:
+            dae = {"x": model.X, "p": model.U, "ode": model.ode_open}
         return ca.integrator(
             "tick_cvodes",
             "cvodes",
@@ -311,9 +352,9 @@ class TickBlock:
             _, zn, traj, _ = self._tick(x, z, p)
             traj = np.asarray(traj).ravel()
             D, B = (float(v) for v in m.level_flows(x))
-            U = [traj[2], traj[3], D, B, p[2], p[3], p[4]]
+            U = [traj[2], traj[3], D, B, p[2], p[3], self._plant_qF(p)]
             try:
-                xn = np.asarray(self._cvodes(x0=x, p=U)["xf"]).ravel()
+                xn = np.asarray(self._cvodes(x0=x, p=[*U, *self._theta(p)])["xf"]).ravel()
             except RuntimeError as exc:
                 raise IntegrationError(
                     f"CVODES failed on tick {k} of a block: {sundials_reason(exc)}",
@@ -326,26 +367,40 @@ class TickBlock:
                     t=k * self.settings.dt_min,
                     state=x,
                 )
-            traj = self._state_rows(xn, U, traj)
+            traj = self._state_rows(xn, U, traj, p)
             rows.append(traj)
             x, z = xn, np.asarray(zn).ravel()
         return x, z, np.column_stack(rows)
 
-    def _state_rows(self, xn: np.ndarray, U: list, traj: np.ndarray) -> np.ndarray:
+    def _theta(self, p) -> list:
+        n = len(P_FIELDS)
+        return [float(v) for v in p[n : n + 3]] if self.general else []
+
+    def _plant_qF(self, p) -> float:
+        return float(p[len(P_FIELDS) + 3]) if self.general else float(p[4])
+
+    def _state_rows(self, xn: np.ndarray, U: list, traj: np.ndarray, p=None) -> np.ndarray:
         traj = traj.copy()
-        traj[[0, 1, 6, 7, 8, 9, 10, 13]] = np.asarray(self.model.state_summary(xn, U)).ravel()
+        if self.general:
+            summary = self.model.parametric[1](xn, U, self._theta(p))
+        else:
+            summary = self.model.state_summary(xn, U)
+        traj[[0, 1, 6, 7, 8, 9, 10, 13]] = np.asarray(summary).ravel()
         return traj
 
 
 _BLOCKS: dict[tuple, TickBlock] = {}
 
 
-def tick_block(model: ColumnAModel, settings: TickSettings, n_ticks: int) -> TickBlock:
-    """The cached compiled block for (model, settings, n_ticks); built once per process."""
-    key = (id(model), settings, n_ticks)
+def tick_block(
+    model: ColumnAModel, settings: TickSettings, n_ticks: int, *, general: bool = False
+) -> TickBlock:
+    """The cached compiled block for (model, settings, n_ticks, general); built once per
+    process."""
+    key = (id(model), settings, n_ticks, general)
     blk = _BLOCKS.get(key)
     if blk is None:
-        blk = _BLOCKS[key] = TickBlock(model, settings, n_ticks)
+        blk = _BLOCKS[key] = TickBlock(model, settings, n_ticks, general=general)
     return blk
 
 

@@ -472,6 +472,7 @@ class MPCBackend:
         requested: tuple[float, float],
         feed: tuple[float, float, float],
         n_ticks: int,
+        plant: np.ndarray | None = None,
     ) -> StepOutput:
         if self._ctrl is None:
             raise RegulatoryBackendError("MPCBackend.step before reset")
@@ -482,7 +483,7 @@ class MPCBackend:
             raise RegulatoryBackendError(
                 f"an env step of {n_ticks} ticks is not a whole number of {k_s}-tick MPC samples"
             )
-        block = tick_block(self.model, self.tick, k_s)
+        block = tick_block(self.model, self.tick, k_s, general=plant is not None)
         trajs, solves = [], 0
         for _ in range(n_ticks // k_s):
             # The limiter (if any) runs inside the block; the MPC sees its held value.
@@ -491,6 +492,8 @@ class MPCBackend:
             solves += 1
             self._z[0], self._z[1] = self.mv
             p = loop_vector(req=requested, feed=feed, loops=self._hold, dt_min=self.tick.dt_min)
+            if plant is not None:
+                p = np.concatenate([p, plant])
             x, self._z, traj = block(x, self._z, p)
             trajs.append(traj)
         return StepOutput(x=x, traj=np.hstack(trajs) if len(trajs) > 1 else trajs[0], solves=solves)

@@ -123,9 +123,12 @@ class PIBackend:
         requested: tuple[float, float],
         feed: tuple[float, float, float],
         n_ticks: int,
+        plant: np.ndarray | None = None,
     ) -> StepOutput:
-        block = tick_block(self.model, self.tick, n_ticks)
+        block = tick_block(self.model, self.tick, n_ticks, general=plant is not None)
         p = loop_vector(req=requested, feed=feed, loops=self._loops, dt_min=self.tick.dt_min)
+        if plant is not None:
+            p = np.concatenate([p, plant])
         x_end, self._z, traj = block(x, self._z, p)
         return StepOutput(x=x_end, traj=traj)
 

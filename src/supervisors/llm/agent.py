@@ -96,8 +96,9 @@ class LLMSupervisor:
     # -- Observer ----------------------------------------------------------------------------
     def observe(self, obs: np.ndarray, info: dict) -> dict:
         """The report the prompt is built from: the MVs actually applied, not the start MVs."""
-        y_D = float(info.get("y_D", obs[0]))
-        x_B = float(info.get("x_B", obs[1]))
+        # what the analyzers report when the env has them (the true values stay in info)
+        y_D = float(info.get("y_D_measured", info.get("y_D", obs[0])))
+        x_B = float(info.get("x_B_measured", info.get("x_B", obs[1])))
         if self._past:
             self._past[-1].update(y_D_after=y_D, x_B_after=x_B)
         return {
