@@ -116,6 +116,4 @@ def test_loops_on_analyzers_need_the_pid_backend_and_a_dividing_period():
     with pytest.raises(InvalidInputError, match="backend='pid'"):
         ColumnAEnv(backend="mpc", measurement=Measurement(regulatory="analyzer"))
     with pytest.raises(InvalidInputError, match="divides"):
-        ColumnAEnv(
-            backend="pid", measurement=Measurement(sample_min=1.5, regulatory="analyzer")
-        )
+        ColumnAEnv(backend="pid", measurement=Measurement(sample_min=1.5, regulatory="analyzer"))

@@ -26,7 +26,7 @@ def _run(env: ColumnAEnv, steps: int = 3, **reset):
     obs, info = env.reset(seed=0, **reset)
     out = [(obs, info)]
     for _ in range(steps):
-        obs, _r, term, trunc, info = env.step(SPEC)
+        obs, _r, _term, _trunc, info = env.step(SPEC)
         out.append((obs, info))
     return out
 
@@ -57,7 +57,7 @@ def test_a_nominal_plant_argument_is_bit_for_bit_the_default_env():
     a = _run(ColumnAEnv(backend="pid"))
     b = _run(ColumnAEnv(backend="pid", plant_params=PlantParameters()))
     c = _run(ColumnAEnv(backend="pid"), options={"params": {}})
-    for (oa, ia), (ob, _), (oc, ic) in zip(a, b, c, strict=True):
+    for (oa, _ia), (ob, _), (oc, ic) in zip(a, b, c, strict=True):
         assert np.array_equal(oa, ob) and np.array_equal(oa, oc)
         assert "plant_params" not in ic
     assert a[-1][1]["iae_total"] == c[-1][1]["iae_total"]
@@ -85,7 +85,8 @@ def test_the_plant_runs_its_constants_and_starts_at_its_own_steady_state(backend
         assert np.abs(env.state_vector - x0).max() > 1e-3
         nominal = ColumnAEnv(backend="mpc", scenario="hold")
         nominal.reset(seed=0)
-        np.testing.assert_array_equal(env.backend.controller.lin.A, nominal.backend.controller.lin.A)
+        a_env, a_nom = env.backend.controller.lin.A, nominal.backend.controller.lin.A
+        np.testing.assert_array_equal(a_env, a_nom)
 
 
 def test_mismatch_changes_the_closed_loop():

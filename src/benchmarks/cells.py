@@ -245,7 +245,5 @@ def suite_groups(
                     if (sm == "nominal") != nominal:
                         continue
                     for seed in range(first_seed, first_seed + n_seeds):
-                        out.append(
-                            Group(cfg.name, op, sm, seed, arms_for(cfg), horizon_min, cond)
-                        )
+                        out.append(Group(cfg.name, op, sm, seed, arms_for(cfg), horizon_min, cond))
     return out

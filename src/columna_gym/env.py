@@ -28,7 +28,6 @@ from .regulatory import (
     mpc_preset,
 )
 from .regulatory.mpc import MPC_PRESETS
-from .uncertainty import PlantParameters
 from .scenarios import (
     AGENT_ARMS,
     BASELINE_ARMS,
@@ -36,6 +35,7 @@ from .scenarios import (
     Scenario,
     build_scenario,
 )
+from .uncertainty import PlantParameters
 
 __all__ = [
     "BACKENDS",

@@ -163,7 +163,8 @@ class ColumnAModel:
         par = replace(self.params, **dict(zip(SYMBOLIC_PARAMS, ca.vertsplit(theta), strict=True)))
         ode = ca.vertcat(*_stage_balances(par, self.X, *ca.vertsplit(self.U)))
         f = ca.Function("f_param", [self.X, self.U, theta], [ode], ["X", "U", "theta"], ["dX"])
-        summ = ca.Function("summary_param", [self.X, self.U, theta], [_summary(par, self.X, self.U)])
+        summary = _summary(par, self.X, self.U)
+        summ = ca.Function("summary_param", [self.X, self.U, theta], [summary])
         return f, summ
 
     @cached_property

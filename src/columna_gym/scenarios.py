@@ -14,6 +14,7 @@ scored on: the operator target itself steps to y_D = 0.995 at 5 min.
 
 from __future__ import annotations
 
+import itertools
 import math
 from dataclasses import dataclass
 from typing import Literal
@@ -293,10 +294,10 @@ def custom_scenario(
     for key, base in (("F", F0), ("zF", z0)):
         knots = [(float(t), float(v) * (base if rel else 1.0)) for t, v in spec.get(key, [])]
         if any(not (math.isfinite(t) and t >= 0) for t, _ in knots) or any(
-            b[0] <= a[0] for a, b in zip(knots, knots[1:], strict=False)
+            b[0] <= a[0] for a, b in itertools.pairwise(knots)
         ):
             raise InvalidInputError(f"scenario.{key}", "knot times must be >= 0 and increasing")
-        chans[key] = [(0.0, base)] + knots if not knots or knots[0][0] > 0 else knots
+        chans[key] = [(0.0, base), *knots] if not knots or knots[0][0] > 0 else knots
     for t, v in chans["F"]:
         if not (math.isfinite(v) and v > 0):
             raise InvalidInputError("scenario.F", f"F = {v!r} at t = {t:g} min must be > 0")

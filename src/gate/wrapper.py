@@ -128,9 +128,7 @@ class CounterfactualGate(gym.Wrapper):
         self.shadow = shadow
         self.relative = relative
         if knowledge not in _KNOWLEDGE:
-            raise GateConfigurationError(
-                f"knowledge={knowledge!r}; valid: {', '.join(_KNOWLEDGE)}"
-            )
+            raise GateConfigurationError(f"knowledge={knowledge!r}; valid: {', '.join(_KNOWLEDGE)}")
         if knowledge == "auto":
             knowledge = "plant" if base.knows_plant else "estimate"
         self.knowledge = knowledge

@@ -231,9 +231,7 @@ def build_tick(
     xn = _rk4(f_plant, x, U, dt, s.substeps)
     # Stability certificate of the explicit step (see TickBlock): h·max_i Σ_j |∂f_i/∂x_j|
     # bounds h·|λ| for every eigenvalue of the held-input Jacobian (Gershgorin).
-    bound = (
-        (dt / s.substeps) * ca.mmax(ca.sum2(ca.fabs(jac(x, U)))) if (with_bound) else ca.SX(0.0)
-    )
+    bound = (dt / s.substeps) * ca.mmax(ca.sum2(ca.fabs(jac(x, U)))) if (with_bound) else ca.SX(0.0)
     zn = ca.vertcat(v_t, v_b, e_t, e_b, lim_y, lim_x, fil_y, fil_x)
     y_D, x_B, M_D, M_B, x_min, x_max, L_min, M_min = ca.vertsplit(summary(xn, U))
     traj = ca.vertcat(y_D, x_B, LT, VB, D, B, M_D, M_B, x_min, x_max, L_min, lim_y, lim_x, M_min)
