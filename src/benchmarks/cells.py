@@ -216,9 +216,11 @@ def suite_groups(
     *,
     horizon_min: float | None = None,
     first_seed: int = 0,
+    conditions: tuple[str, ...] | None = None,
 ) -> list[Group]:
-    """All groups of a suite: configs × OPs × sub-metrics × seeds (deterministic configs run
-    one seed). At the nominal point only the 'nominal' sub-metric applies, elsewhere only
+    """All groups of a suite: configs × conditions × OPs × sub-metrics × seeds (deterministic
+    configs run one seed on the exact column). ``conditions`` (default: the suite's, the exact
+    column except for ``robust16``) are names of ``CONDITIONS``. At the nominal point only the 'nominal' sub-metric applies, elsewhere only
     target acquisition and disturbance rejection. ``doe`` runs each LLM config under every
     sampling setting of the design on the nominal baseline."""
     if is_doe(suite):
@@ -233,7 +235,10 @@ def suite_groups(
             "custom:F/zF,...[:submetrics]"
         )
     out = []
-    conditions = SUITE_CONDITIONS.get(suite, ("exact",))
+    if conditions is None:
+        conditions = SUITE_CONDITIONS.get(suite, ("exact",))
+    for cond in conditions:
+        condition_kwargs(cond, "pid")  # an unknown name lists the valid ones
     for name in configs:
         cfg = get_config(name)
         for cond in conditions:

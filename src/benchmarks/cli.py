@@ -39,6 +39,7 @@ def _dry_run(a, configs, specs) -> int:
         first_seed=a.first_seed,
         endpoints=specs,
         horizon_min=a.horizon_min,
+        conditions=tuple(_split(a.conditions)) or None,
     )
     for g in groups:
         for c in g.cells():
@@ -110,6 +111,7 @@ def _run(a) -> int:
             progress=display.update,
             on_start=display.started,
             batched=not a.no_batch,
+            conditions=tuple(_split(a.conditions)) or None,
         )
     print(
         f"{a.suite}: ran {len(res.ran)} groups, skipped {len(res.skipped)} already done, "
@@ -260,6 +262,13 @@ def _parser() -> argparse.ArgumentParser:
     r.add_argument("--out", default="results/sweep")
     r.add_argument(
         "--horizon-min", type=float, default=None, help="override the protocol horizon (min)"
+    )
+    r.add_argument(
+        "--conditions",
+        default=None,
+        help="measurement/plant conditions, comma-separated: exact (the paper's column), "
+        "analyzer (noisy, delayed analyzers), robust (analyzers and a drawn plant); "
+        "default: the suite's (all three for robust16, exact otherwise)",
     )
     r.add_argument(
         "--retry-failed",

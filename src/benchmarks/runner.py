@@ -91,12 +91,18 @@ def sweep_groups(
     first_seed: int = 0,
     endpoints: list[EndpointSpec] | None = None,
     horizon_min: float | None = None,
+    conditions: tuple[str, ...] | None = None,
 ) -> list[Group]:
     """The groups a sweep runs (LLM configs once per endpoint when several are given)."""
     names = [e.name for e in endpoints] if endpoints else []
     seeds = default_seeds(suite) if seeds is None else seeds
     groups = suite_groups(
-        suite, expand_configs(configs, names), seeds, horizon_min=horizon_min, first_seed=first_seed
+        suite,
+        expand_configs(configs, names),
+        seeds,
+        horizon_min=horizon_min,
+        first_seed=first_seed,
+        conditions=conditions,
     )
     check_sampling(groups, endpoints)
     return groups
@@ -140,6 +146,7 @@ def run_sweep(
     progress: Callable[[str, int, int, dict], None] | None = None,
     on_start: Callable[[Group], None] | None = None,
     batched: bool = True,
+    conditions: tuple[str, ...] | None = None,
 ) -> SweepResult:
     """Run every group of the suite not yet in ``out``; commit each as it finishes.
 
@@ -150,7 +157,8 @@ def run_sweep(
     suite's, five for ``doe``) run from ``first_seed`` (a DoE confirmation: 5).
     ``batched`` (local executor): the deterministic configurations run in process on the
     native vector env, up to 64 groups per env (no per-group time limit there); the rest
-    go to the worker pool.
+    go to the worker pool. ``conditions``: the measurement/plant conditions to run
+    (``cells.CONDITIONS``; default: the suite's).
     """
     if executor not in ("local", "ray"):
         raise ValueError(f"unknown executor {executor!r}; valid: local, ray")
@@ -181,9 +189,16 @@ def run_sweep(
         names = list(llm.endpoints) if llm is not None else []
         expanded = expand_configs(configs, names)
         groups = suite_groups(
-            suite, expanded, seeds, horizon_min=horizon_min, first_seed=first_seed
+            suite,
+            expanded,
+            seeds,
+            horizon_min=horizon_min,
+            first_seed=first_seed,
+            conditions=conditions,
         )
         sweep = {"suite": suite, "configs": expanded, "seeds": seeds}
+        if conditions is not None:
+            sweep["conditions"] = list(conditions)
         if horizon_min is not None:
             sweep["horizon_min"] = horizon_min
         if first_seed:
