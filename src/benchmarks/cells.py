@@ -220,7 +220,8 @@ def suite_groups(
 ) -> list[Group]:
     """All groups of a suite: configs × conditions × OPs × sub-metrics × seeds (deterministic
     configs run one seed on the exact column). ``conditions`` (default: the suite's, the exact
-    column except for ``robust16``) are names of ``CONDITIONS``. At the nominal point only the 'nominal' sub-metric applies, elsewhere only
+    column except for ``robust16``) are names of ``CONDITIONS``. At the nominal point only the
+    'nominal' sub-metric applies, elsewhere only
     target acquisition and disturbance rejection. ``doe`` runs each LLM config under every
     sampling setting of the design on the nominal baseline."""
     if is_doe(suite):
