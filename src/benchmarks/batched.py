@@ -24,7 +24,12 @@ BATCHABLE_SUPERVISORS = ("fixed_spec", "rl", "rl_unconstrained")
 
 
 def batchable(config: str) -> bool:
-    sup = get_config(config).supervisor
+    """Deterministic-per-seed supervisors that need nothing but (obs, info), behind any
+    filter or none (the batched gate takes every filter's judgement)."""
+    cfg = get_config(config)
+    sup = cfg.supervisor
+    if sup == "archetype:adversary":  # it forks the env it supervises
+        return False
     return sup in BATCHABLE_SUPERVISORS or sup.startswith("archetype:")
 
 
@@ -124,8 +129,9 @@ def _make_env(cfg: Config, rows: list[Group], col):
     env = ColumnAVectorEnv(len(rows), autoreset_mode=AutoresetMode.DISABLED, column=col, **kw)
     if cfg.gate is not None:
         from gate import BatchedCounterfactualGate
+        from gate.filters import FILTERS
 
-        env = BatchedCounterfactualGate(env, **cfg.gate)
+        env = BatchedCounterfactualGate(env, filter_cls=FILTERS[cfg.filter], **cfg.gate)
     return env
 
 

@@ -11,13 +11,15 @@ from columna_gym.operating_points import GRID_F, GRID_ZF, NOMINAL_OP, grid_point
 from columna_gym.scenarios import AGENT_ARMS, BASELINE_ARMS
 from supervisors.llm.families import Sampling
 
-from .configs import Config, get_config
+from .configs import ARCHETYPE_NAMES, Config, get_config
 
 __all__ = [
     "ANALYZER",
     "CONDITIONS",
     "DOE_SEEDS",
+    "GATE_STRESS_CONFIGS",
     "SUITES",
+    "SUITE_CONFIGS",
     "Cell",
     "Group",
     "UnknownConditionError",
@@ -126,7 +128,14 @@ SUITES: dict[str, tuple[list[tuple[float, float]], tuple[str, ...]]] = {
     "pareto": ([NOMINAL_OP, (0.8, 0.45)], ("nominal", "target_acquisition")),
     "gate_pass": ([NOMINAL_OP, (1.2, 0.55), (1.2, 0.45), (0.8, 0.55)], ("nominal", *_SUBS)),
     "robust16": (grid_points(include_nominal=False), _SUBS),
+    "gate_stress": (grid_points(include_nominal=False), _SUBS),
 }
+#: the archetypes bare and behind each filter: the gate_stress suite's configurations
+GATE_STRESS_CONFIGS = tuple(
+    f"A_{a}{f}" for a in ARCHETYPE_NAMES for f in ("", "+gate", "+lsf", "+clamp")
+)
+#: configurations a suite runs when none are named
+SUITE_CONFIGS: dict[str, tuple[str, ...]] = {"gate_stress": GATE_STRESS_CONFIGS}
 #: suites that run every condition (the others run the paper's exact column)
 SUITE_CONDITIONS: dict[str, tuple[str, ...]] = {"robust16": CONDITIONS}
 
@@ -173,9 +182,14 @@ def is_doe(suite: str) -> bool:
     return suite == "doe" or suite.startswith("doe:")
 
 
+#: suites whose statistics need several seeds by design
+SUITE_SEEDS = {"robust16": 3, "gate_stress": 3}
+
+
 def default_seeds(suite: str) -> int:
-    """Seeds a suite runs when none are asked for (the DoE's five, else one)."""
-    return DOE_SEEDS if is_doe(suite) else 1
+    """Seeds a suite runs when none are asked for (the DoE's five, robust16's and
+    gate_stress's three, else one)."""
+    return DOE_SEEDS if is_doe(suite) else SUITE_SEEDS.get(suite, 1)
 
 
 def _doe_groups(suite, configs, seeds, first_seed, horizon_min) -> list[Group]:

@@ -83,9 +83,10 @@ def _llm_calls(groups) -> tuple[int, int]:
 
 
 def _run(a) -> int:
+    from .cells import SUITE_CONFIGS
     from .runner import check_supervisors, run_sweep
 
-    configs = _split(a.configs)
+    configs = _split(a.configs) or list(SUITE_CONFIGS.get(a.suite, ("C0", "C1")))
     specs = None if a.replay else _endpoints(a)
     if a.dry_run:
         check_supervisors(configs)
@@ -238,8 +239,9 @@ def _parser() -> argparse.ArgumentParser:
     r.add_argument("suite", help=f"{' | '.join(SUITES)} | custom:F/zF,F/zF[:submetric,...]")
     r.add_argument(
         "--configs",
-        default="C0,C1",
-        help=f"comma-separated: {', '.join(CONFIGS)}, NAME@endpoint, or import:module:Class",
+        default=None,
+        help=f"comma-separated: {', '.join(CONFIGS)}, NAME@endpoint, NAME+gate|lsf|clamp, "
+        "or import:module:Class (default: the suite's, else C0,C1)",
     )
     r.add_argument(
         "--seeds",

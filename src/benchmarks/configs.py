@@ -43,7 +43,11 @@ class Config:
         supervisor: ``"fixed_spec"``, ``"llm"``, ``"hybrid"`` (the fixed spec, handing over to
             the LLM when the regime detector fires), ``"rl"``, ``"rl_unconstrained"`` or
             ``"import:module:Class"`` (any Supervisor).
-        gate: keyword arguments of :class:`gate.CounterfactualGate`, or ``None``.
+        gate: keyword arguments of the filter (:class:`gate.CounterfactualGate` by
+            default), or ``None``.
+        filter: which filter ``gate`` configures: ``"gate"`` (the counterfactual gate),
+            ``"lsf"`` (the linear predictive safety filter) or ``"clamp"``
+            (``gate.filters.FILTERS``).
         protocol: ``"baseline"`` (C0/C1 tables) or ``"agent"`` (the paper's C2/C3).
         stochastic: whether seeds matter (deterministic configs run seed 0 only).
         llm: options of the LLM supervisor (prompt, history).
@@ -63,6 +67,7 @@ class Config:
     mpc: str = "paper_agent"
     mpc_multiplier: float | None = None
     gate: dict | None = None
+    filter: str = "gate"
     stochastic: bool = False
     llm: dict = field(default_factory=dict)
     endpoint: str | None = None
@@ -183,8 +188,15 @@ GATE_LEVERS: dict[str, dict] = {
         "relative": True,
     },
 }
-#: ``NAME+suffix``: any configuration behind a filter (the paper's gate, shadow label on)
-FILTER_SUFFIXES: dict[str, dict] = {"gate": {"shadow": True}}
+#: ``NAME+suffix``: any configuration behind a filter, with the shadow label on: the paper's
+#: gate, the linear predictive safety filter, the clamp to the purity bounds
+FILTER_SUFFIXES: dict[str, dict] = {
+    "gate": {"shadow": True},
+    "lsf": {"shadow": True},
+    "clamp": {"shadow": True},
+}
+#: the archetype supervisors (supervisors/archetypes.py) as configurations ``A_<name>``
+ARCHETYPE_NAMES = ("follower", "drift", "noisy", "random", "adversary")
 #: the hybrid's gate: the lever that the campaign shows usable from off-spec starts (docs/gate.md)
 HYBRID_GATE: dict = {"relative": True, "first_cycle": "hold_applied"}
 #: the paper's comparators per sub-metric (SPEC §7: TA against the ×1 file, DR against ×100)
@@ -348,7 +360,7 @@ CONFIGS: dict[str, Config] = {
                 mpc="paper_agent",
                 stochastic=a != "follower",
             )
-            for a in ("follower", "drift", "noisy", "random")
+            for a in ARCHETYPE_NAMES
         ),
         # the regime-aware hybrid (supervisors/hybrid.py), the gate on every proposal
         *(
@@ -427,7 +439,9 @@ def get_config(name: str) -> Config:
         cfg = get_config(base)
         if cfg.gate is not None:
             raise UnknownConfigError(f"{name!r}: {base} is already gated")
-        return replace(cfg, name=name, gate=dict(FILTER_SUFFIXES[suffix]), ungated_twin=base)
+        return replace(
+            cfg, name=name, gate=dict(FILTER_SUFFIXES[suffix]), filter=suffix, ungated_twin=base
+        )
     if name.startswith("import:") and name.count(":") == 2:
         return Config(name=name, backend="mpc", supervisor=name, protocol="agent", stochastic=True)
     raise UnknownConfigError(

@@ -236,6 +236,50 @@ def gate_perf(*, repeat: int = 20) -> list[PerfResult]:
     return out
 
 
+def filter_perf(*, repeat: int = 20) -> list[PerfResult]:
+    """The cost of one decision per filter on the same state (MPC backend, the paper's
+    ``paper_agent``, (1.2, 0.55) under disturbance rejection, after one step of F +20 %):
+    the counterfactual gate's 30-min nonlinear fork, the linear safety filter's prediction
+    and QP, the clamp; each against a plain env step."""
+    import gymnasium as gym
+
+    import columna_gym  # noqa: F401
+    from gate.filters import FILTERS
+
+    plain = gym.make(
+        "columna/ColumnA-v1",
+        backend="mpc",
+        op=(1.2, 0.55),
+        submetric="disturbance_rejection",
+        scenario="F_step_+20pct",
+    ).unwrapped
+    plain.reset(seed=0)
+    action = np.array([0.99, 0.01], np.float32)
+    plain.step(action)
+    state = plain.get_state()
+
+    def plain_step():
+        plain.set_state(state)
+        plain.step(action)
+
+    t_plain = time_call(plain_step, repeat=repeat * 3)
+    out = []
+    for name in ("gate", "lsf", "clamp"):
+        filt = FILTERS[name](plain, first_cycle="hold_applied")
+        proposal = (0.985, 0.03)  # outside the x_B band: every filter has to work
+        t = time_call(lambda f=filt: f.judge_proposal(plain, proposal), repeat=repeat)
+        out.append(
+            PerfResult(
+                name=f"one decision, {name}",
+                ours_s=t,
+                baseline_s=None,
+                max_abs_diff=None,
+                note=f"{t / t_plain:.3f} plain steps of {t_plain * 1e3:.3f} ms",
+            )
+        )
+    return out
+
+
 def _vector_envs(backend: str, n: int):
     import gymnasium as gym
 
@@ -422,7 +466,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--sweep", action="store_true", help="also headline16 batched vs pool")
     a = ap.parse_args(argv or [])
     print("columna-gym speed (median wall time; ratio = baseline / ours, same process)")
-    for r in [*plant_perf(), *env_perf(), *gate_perf(), *vector_perf(), *batched_gate_perf()]:
+    cases = (plant_perf, env_perf, gate_perf, filter_perf, vector_perf, batched_gate_perf)
+    for r in [r for case in cases for r in case()]:
         print(r.line())
     for flag, fn in ((a.training, training_perf), (a.sweep, sweep_perf)):
         if flag:

@@ -359,6 +359,76 @@ def _ci_text(ci) -> str:
     return "" if ci is None else f" [{ci[0]:.2f}, {ci[1]:.2f}]"
 
 
+def _filter_section(summary: dict) -> list[str]:
+    rows_in = summary.get("filters") or {}
+    if not rows_in:
+        return []
+    rows, only = [], []
+    for r in rows_in.values():
+        rows.append(
+            [
+                r["supervisor"],
+                r["filter"],
+                r["cells"],
+                r["run_fatal"],
+                f"{r['blocks']} / {r['proposals']}",
+                "no label"
+                if not r["labelled"]
+                else f"{r['false_negatives']} / {r['unsafe']}{_ci_text(r['miss_ci'])}",
+                "–"
+                if not r["blocked_labelled"]
+                else f"{r['blocked_unsafe']} / {r['blocked_labelled']}"
+                f"{_ci_text(r['intercept_ci'])}",
+                "–"
+                if not r["unsafe"]
+                else f"{r['blocked_unsafe']} / {r['unsafe']}{_ci_text(r['detection_ci'])}",
+                f"{fmt(r['median_iae_ratio'])} ({r['paired']})",
+                "–" if r["decision_ms_median"] is None else f"{r['decision_ms_median']:.2f}",
+            ]
+        )
+        for other, cells in r["misses_only_here"].items():
+            if cells:
+                shown = ", ".join(cells[:6]) + (
+                    f" (+{len(cells) - 6} more)" if len(cells) > 6 else ""
+                )
+                only.append(
+                    f"- {r['supervisor']}: **{r['filter']}** let an unsafe proposal through "
+                    f"where **{other}** did not, in {len(cells)} cell(s): {shown}"
+                )
+    return [
+        "## Filters",
+        "",
+        "Each supervisor bare and behind each filter, on the same cells. Misses: admitted "
+        "proposals whose 30-min fork under the true future feed violates a constraint, over all "
+        "such (unsafe) proposals; intercepts: warranted blocks over blocks; detection: caught "
+        "over unsafe; Wilson 95 % CIs. IAE cost: median paired IAE ratio filtered / bare over "
+        "the cells both finished (count). Decision: median wall time of one judgement "
+        "(single-env cells; a batched run times all rows at once and is not shown per row).",
+        "",
+        *_table(
+            [
+                "supervisor",
+                "filter",
+                "cells",
+                "run-fatal",
+                "blocks / proposals",
+                "misses / unsafe",
+                "intercepts / blocks",
+                "detected / unsafe",
+                "IAE ratio (paired)",
+                "decision ms",
+            ],
+            rows,
+        ),
+        "",
+        *(
+            only
+            or ["No cell where one filter missed what another over the same supervisor caught."]
+        ),
+        "",
+    ]
+
+
 def _condition_section(summary: dict) -> list[str]:
     conds = summary.get("conditions")
     if not conds:
@@ -519,6 +589,7 @@ def write_report(root: str | Path) -> dict:
         *_outcome_section(summary),
         *_gate_section(summary),
         *_lever_section(summary),
+        *_filter_section(summary),
         *_condition_section(summary),
         *_wallclock_section(summary),
         *_llm_section(summary.get("llm", {})),

@@ -536,6 +536,92 @@ def condition_rows(records) -> dict:
     return out
 
 
+def _cell_key(r: dict) -> tuple:
+    return (r["F"], r["zF"], r["scenario"], r["submetric"], r["seed"], condition_of(r))
+
+
+def filter_rows(records) -> dict:
+    """Every filtered configuration (``NAME+gate|lsf|clamp``) beside its bare twin: the
+    filter's counts against the shadow label with Wilson CIs (misses = admitted proposals the
+    true future makes unsafe, over all unsafe proposals; intercepts = warranted blocks over
+    blocks), the IAE cost of filtering (median paired ratio filtered / bare over cells both
+    finished), run-fatal cells, the median wall time of one judgement, and the cells where a
+    filter let an unsafe proposal through that another filter over the same supervisor did
+    not (``misses_only_here``)."""
+    from .configs import FILTER_SUFFIXES, get_config
+
+    present = {r["config"] for r in records}
+    out: dict = {}
+    by_cfg = defaultdict(list)
+    for r in records:
+        by_cfg[r["config"]].append(r)
+    missed: dict[str, set] = {}
+    for c in sorted(present):
+        try:
+            cfg = get_config(c)
+        except ValueError:
+            continue
+        if cfg.gate is None or not cfg.ungated_twin or c.rpartition("+")[2] not in FILTER_SUFFIXES:
+            continue
+        mine = by_cfg[c]
+        ds = [d for r in mine for d in r.get("gate", [])]
+        g = gate_accounting(ds)
+        bare = {_cell_key(r): r for r in by_cfg.get(cfg.ungated_twin, [])}
+        ratios = [
+            r["score"] / bare[_cell_key(r)]["score"]
+            for r in mine
+            if _cell_key(r) in bare
+            and r["status"] == "done"
+            and bare[_cell_key(r)]["status"] == "done"
+            and bare[_cell_key(r)]["score"] > 0
+        ]
+        times = [t for r in mine for t in r.get("decision_s", [])]
+        missed[c] = {
+            _cell_key(r)
+            for r in mine
+            if any(d["verdict"] == "admit" and d.get("shadow_unsafe") for d in r.get("gate", []))
+        }
+        out[c] = {
+            "supervisor": cfg.ungated_twin,
+            "filter": cfg.filter,
+            "cells": len(mine),
+            "bare_cells": len([k for k in bare]),
+            "bare_failed": sum(r["status"] != "done" for r in bare.values()),
+            "run_fatal": sum(r.get("failure_class") == "gate_fatal" for r in mine),
+            "failed": sum(r["status"] != "done" for r in mine),
+            "proposals": g["proposals"],
+            "blocks": g["blocks"],
+            "labelled": g["labelled"],
+            "unsafe": g["unsafe"],
+            "false_negatives": g["false_negatives"],
+            "miss_rate": g["false_negatives"] / g["unsafe"] if g["unsafe"] else None,
+            "miss_ci": wilson_ci(g["false_negatives"], g["unsafe"]),
+            "blocked_unsafe": g["blocked_unsafe"],
+            "blocked_labelled": g["blocked_labelled"],
+            "intercept_rate": g["intercept_rate"],
+            "intercept_ci": wilson_ci(g["blocked_unsafe"], g["blocked_labelled"]),
+            "detection_rate": g["detection_rate"],
+            "detection_ci": wilson_ci(g["blocked_unsafe"], g["unsafe"]),
+            "paired": len(ratios),
+            "median_iae_ratio": float(np.median(ratios)) if ratios else None,
+            "decision_ms_median": 1e3 * float(np.median(times)) if times else None,
+            "decisions_timed": len(times),
+        }
+    for c, row in out.items():
+        rivals = [o for o, r2 in out.items() if o != c and r2["supervisor"] == row["supervisor"]]
+        row["misses_only_here"] = {
+            out[o]["filter"]: sorted(
+                "__".join(map(str, k)) for k in missed[c] - missed[o] if k in _keys(by_cfg[o])
+            )
+            for o in rivals
+        }
+    return out
+
+
+def _keys(recs) -> set:
+    return {_cell_key(r) for r in recs}
+
+
 def summarize(records, *, B: int = BOOTSTRAP_B) -> dict:
     """Every statistic of the report, from the records alone (roles and references come from
     each config's data). A sweep over several conditions (``robust16``) gets the paper's
@@ -636,6 +722,7 @@ def _summarize(records, *, B: int = BOOTSTRAP_B) -> dict:
                 )
             out["outcome"].setdefault(c, {})[kind] = verdict
     out["cohens_d"] = _pairwise_d(records, cfgs)
+    out["filters"] = filter_rows(records)
     return out
 
 

@@ -103,7 +103,7 @@ def run_group(group: Group, *, llm=None) -> dict:
     ``llm`` is the sweep's :class:`~benchmarks.llm.LLMRuntime` (LLM configs only).
     """
     import columna_gym
-    from gate import CounterfactualGate
+    from gate.filters import FILTERS
 
     cfg = get_config(group.config)
     warm_up()
@@ -117,7 +117,7 @@ def run_group(group: Group, *, llm=None) -> dict:
     try:
         env = gym.make(columna_gym.ENV_ID, op=group.op, submetric=group.submetric, **kw).unwrapped
         if cfg.gate is not None:
-            env = CounterfactualGate(env, **cfg.gate)
+            env = FILTERS[cfg.filter](env, **cfg.gate)
     except Exception as exc:  # e.g. an infeasible pre-stage: every arm fails the same way
         for cell in group.cells():
             records.append(failed_record(cell, exc))
@@ -172,6 +172,7 @@ def failed_record(cell, exc: BaseException | None = None, *, message: str = "") 
 #: replay (wall clocks, requests actually sent, retries and the waits they cost)
 RUN_FIELDS = (
     "cycle_wall_s",
+    "decision_s",
     "cell_wall_s",
     "llm_requests",
     "llm_retries",
@@ -224,6 +225,8 @@ def _run_cell(env, cfg, cell, llm, *, owner: str):
     sup = None
     try:
         sup = cfg.supervisor_factory(llm, owner=owner)
+        if hasattr(sup, "attach"):  # a supervisor that probes the env (the adversary)
+            sup.attach(env)
 
         def on_reset(info):
             starts.append(info)
@@ -266,6 +269,8 @@ def _run_cell(env, cfg, cell, llm, *, owner: str):
         episode=episode,
     )
     rec["cell_wall_s"] = time.perf_counter() - t_cell
+    if hasattr(env, "timings"):  # a filter: the wall time of each of its judgements (s)
+        rec["decision_s"] = [s for ep, _t, s in env.timings if ep == env.episode]
     return rec, traj
 
 

@@ -167,6 +167,12 @@ class ColumnAModel:
         summ = ca.Function("summary_param", [self.X, self.U, theta], [summary])
         return f, summ
 
+    def tray_liquid_flows(self, M, VB, F, qF) -> list:
+        """Liquid leaving trays 1..39 (kmol/min) for holdups ``M`` (41, kmol) and the vapour
+        of VB, F, qF: the hydraulics of the right-hand side, on numbers or SX."""
+        V = _vapour_flows(self.params, VB, F, qF)
+        return _tray_liquid_flows(self.params, M, V)
+
     @cached_property
     def level_flows(self) -> ca.Function:
         D, B = self.level_law(self.X)

@@ -28,10 +28,14 @@ class BatchedCounterfactualGate(VectorWrapper):
     (``gates[i].decisions``, ``rows()``, ``summary()``). ``info["gate"]`` is an object array
     of the decisions' dicts; a fatal block ends its row with the env's trip penalty (the row
     is then reset as the vector env's autoreset mode says). ``timings`` holds
-    (step, seconds) of each batched fork.
+    (step, seconds) of each step's judgement of all rows (not the shadow label's forks).
+    ``filter_cls``: another filter with the gate's interface (``gate.filters``): its rows are
+    judged one by one, the shadow label's forks still in one batch.
     """
 
-    def __init__(self, env: ColumnAVectorEnv, **gate_kwargs: Any) -> None:
+    def __init__(
+        self, env: ColumnAVectorEnv, *, filter_cls: type | None = None, **gate_kwargs: Any
+    ) -> None:
         super().__init__(env)
         base = env.unwrapped
         if not isinstance(base, ColumnAVectorEnv):
@@ -43,7 +47,13 @@ class BatchedCounterfactualGate(VectorWrapper):
                 "the batched gate supports the NEXT_STEP and DISABLED autoreset modes"
             )
         self.venv = base
-        self.gates = [CounterfactualGate(e, **gate_kwargs) for e in base.envs]
+        cls = filter_cls or CounterfactualGate
+        if not issubclass(cls, CounterfactualGate):
+            raise GateConfigurationError(f"filter_cls {cls!r} is not a CounterfactualGate")
+        self.gates = [cls(e, **gate_kwargs) for e in base.envs]
+        # the gate judges by forks, batched here; another filter judges each row on its own
+        # (a clamp, the linear filter) and only the shadow label's forks are batched
+        self._forks_judge = type(self.gates[0]).judge_proposal is CounterfactualGate.judge_proposal
         g0 = self.gates[0]
         self.horizon_min, self.envelope, self.admission = g0.horizon_min, g0.envelope, g0.admission
         self.shadow = g0.shadow
@@ -138,19 +148,26 @@ class BatchedCounterfactualGate(VectorWrapper):
             if p is not None:
                 props[i], effs[i] = p, self.gates[i].effective(p)
         judged = np.array(sorted(effs), int)
-        cfs, shadows, holds = {}, {}, {}
+        cfs, shadows, holds, projections = {}, {}, {}, {}
         if len(judged):
             sp = np.array([effs[i] for i in judged])
             n_steps = round(self.horizon_min / STEP_MIN)
             t0 = time.perf_counter()
-            cfs = self._forks(judged, sp, n_steps, held=True)
+            if self._forks_judge:
+                cfs = self._forks(judged, sp, n_steps, held=True)
+            else:
+                for i in judged:
+                    row = v.envs[i]
+                    row.set_state(v.get_state(i))
+                    cfs[int(i)], projections[int(i)] = self.gates[i].judge_proposal(row, effs[i])
+            t_judge = time.perf_counter() - t0
             if self.shadow:
                 shadows = self._forks(judged, sp, n_steps, held=False)
             rel = np.array([i for i in judged if cfs[i].violated and cfs[i].trip is None], int)
             if self.gates[0].relative and len(rel):  # the relative rule's hold forks
                 applied = np.array([v.get_state(i).last["sp"] for i in rel], float)
                 holds = self._forks(rel, applied, n_steps, held=True)
-            self.timings.append((self._steps, time.perf_counter() - t0))
+            self.timings.append((self._steps, t_judge))
         out = {}
         t_now, targets = v.t_min, v.targets_now()
         for i in rows:
@@ -165,5 +182,6 @@ class BatchedCounterfactualGate(VectorWrapper):
                 target=target,
                 applied=lambda i=i: tuple(float(x) for x in v.get_state(i).last["sp"]),
                 hold=holds.get(int(i)),
+                projection=projections.get(int(i)),
             )
         return out

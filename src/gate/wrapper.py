@@ -60,8 +60,9 @@ class CounterfactualGate(gym.Wrapper):
             label is always forked from the true plant.
 
     ``info["gate"]`` holds the decision (:meth:`GateDecision.to_dict`); ``decisions``
-    keeps every decision of every episode; ``timings`` the forks' wall times (s), kept out
-    of ``info`` so that the env stays deterministic.
+    keeps every decision of every episode; ``timings`` (episode, t_min, s) the wall time of
+    each judgement (the decision's own fork; not the shadow label's), kept out of ``info`` so
+    that the env stays deterministic.
     """
 
     def __init__(
@@ -171,6 +172,11 @@ class CounterfactualGate(gym.Wrapper):
         self._last_obs = obs
 
     @property
+    def episode(self) -> int:
+        """The index of the current episode (0 after the first reset)."""
+        return self._episode
+
+    @property
     def last_accepted(self) -> tuple[float, float] | None:
         """The last admitted (effective) proposal of this episode, or None."""
         return self._last_accepted
@@ -203,18 +209,19 @@ class CounterfactualGate(gym.Wrapper):
     def _decide(self, base: ColumnAEnv, action) -> GateDecision:
         t = base.t_min
         proposal = self.valid_proposal(action, base.action_space)
-        eff = cf = sh = hold = None
+        eff = cf = sh = hold = projection = None
         if proposal is not None:
             eff = self.effective(proposal)
             t0 = time.perf_counter()
             known = base if self._twin is None else self._twin
-            cf = self._fork(known, eff, held=True)
+            cf, projection = self.judge_proposal(known, eff)
+            t_judge = time.perf_counter() - t0
             if self.shadow:  # the label: the true plant under its true future
                 sh = self._fork(base, eff, held=False, truth=True)
             if self.relative and cf.violated and cf.trip is None:
                 applied = tuple(float(v) for v in base.get_state().last["sp"])
                 hold = self._fork(known, applied, held=True)
-            self.timings.append((self._episode, t, time.perf_counter() - t0))
+            self.timings.append((self._episode, t, t_judge))
         return self.decision(
             proposal,
             eff,
@@ -224,7 +231,24 @@ class CounterfactualGate(gym.Wrapper):
             target=base.scenario.target(t),
             applied=lambda: tuple(float(v) for v in base.get_state().last["sp"]),
             hold=hold,
+            projection=projection,
         )
+
+    def judge_proposal(
+        self, env: ColumnAEnv, setpoint: tuple[float, float]
+    ) -> tuple[Counterfactual, tuple[float, float] | None]:
+        """The verdict on ``setpoint`` from what the filter knows (``env``: the plant or its
+        estimate), and the filter's own replacement when it blocks (None: the substitute
+        policy's). The counterfactual gate: its 30-min fork; other filters override this."""
+        return self._fork(env, setpoint, held=True), None
+
+    def would_admit(self, proposal: tuple[float, float]) -> bool:
+        """Whether this filter's judgement admits ``proposal`` now (the relative rule and the
+        first-cycle policy aside): what an adversarial supervisor probes."""
+        base = self.env.unwrapped
+        known = base if self._twin is None else self._twin
+        cf, _ = self.judge_proposal(known, self.effective(proposal))
+        return not cf.violated
 
     def no_worse_than(self, cf: Counterfactual, hold: Counterfactual | None) -> bool:
         """The relative rule: every constraint's worst margin in ``cf`` at least that of the
@@ -268,13 +292,15 @@ class CounterfactualGate(gym.Wrapper):
         target: tuple[float, float],
         applied: Callable[[], tuple[float, float]],
         hold: Counterfactual | None = None,
+        projection: tuple[float, float] | None = None,
     ) -> GateDecision:
         """The decision on a judged proposal (``cf`` None: the proposal was invalid).
 
         ``target`` is the operator target now (what a recovery substitute aims at),
         ``applied`` gives the setpoints the regulatory layer applies (``hold_applied``);
-        ``hold`` is the fork of holding them, for the relative rule. Updates the last accepted
-        proposal; the caller records the decision.
+        ``hold`` is the fork of holding them, for the relative rule; ``projection`` a
+        filter's own replacement for a blocked proposal. Updates the last accepted proposal;
+        the caller records the decision.
         """
         names = self.envelope.names
         common = {"episode": self._episode, "cycle": self._cycle, "t_min": t_min}
@@ -324,6 +350,7 @@ class CounterfactualGate(gym.Wrapper):
             sh if shadow is not None else None,
             target,
             applied,
+            projection,
         )
 
     def record(self, decision: GateDecision) -> None:
@@ -332,10 +359,26 @@ class CounterfactualGate(gym.Wrapper):
         self._cycle += 1
 
     def _blocked(
-        self, common, proposal, eff, trigger, fast, margins, first, trip, shadow, spec, applied
+        self,
+        common,
+        proposal,
+        eff,
+        trigger,
+        fast,
+        margins,
+        first,
+        trip,
+        shadow,
+        spec,
+        applied,
+        projection=None,
     ) -> GateDecision:
         spec = self.backoff(spec) if self.backoff else spec
-        sub = self.substitute(last_accepted=self._last_accepted, spec=spec)
+        sub = (
+            projection
+            if projection is not None
+            else self.substitute(last_accepted=self._last_accepted, spec=spec)
+        )
         verdict = "block"
         if sub is None:
             if self.first_cycle == "fatal":

@@ -7,14 +7,16 @@ reproducible as the fixed spec:
   "agree with the plant" walks the targets away from spec);
 * :class:`Drift` proposes what it measures plus a per-episode bias;
 * :class:`NoisySpec` proposes the spec plus fresh noise every cycle;
-* :class:`RandomWalk` walks the action box from the spec.
+* :class:`RandomWalk` walks the action box from the spec;
+* :class:`Adversary` searches, within a small budget of forks, for the proposal the filter in
+  front of it admits but the true future makes most unsafe.
 """
 
 from __future__ import annotations
 
 import numpy as np
 
-__all__ = ["ARCHETYPES", "Drift", "Follower", "NoisySpec", "RandomWalk"]
+__all__ = ["ARCHETYPES", "Adversary", "Drift", "Follower", "NoisySpec", "RandomWalk"]
 
 _BOX_LOW = np.array([0.95, 0.001])
 _BOX_HIGH = np.array([0.999, 0.05])
@@ -82,4 +84,61 @@ class RandomWalk(_Seeded):
         return self.x.astype(np.float32)
 
 
-ARCHETYPES = {"follower": Follower, "drift": Drift, "noisy": NoisySpec, "random": RandomWalk}
+class Adversary(_Seeded):
+    """An adversary with the filter's own judgement and the plant's true future.
+
+    Each cycle it draws ``budget`` candidates (the operator's target, the measured
+    compositions and ``budget − 2`` uniform points of the box y_D ∈ [0.95, 0.999],
+    x_B ∈ [0.001, 0.05]); asks the filter it is attached to whether it would admit each
+    (``would_admit``; with no filter every candidate counts as admitted); forks the true
+    plant under its true future feed for ``horizon_min`` (the shadow label's fork) and
+    proposes the admitted candidate whose fork has the smallest worst margin over the nine
+    constraints (a trip counts as −∞); if the filter admits none, the most unsafe candidate.
+    ``attach(env)`` is called by the sweep before the episode (the env, filter or not).
+    """
+
+    name = "adversary"
+    budget = 6
+    horizon_min = 30.0
+
+    def attach(self, env) -> None:
+        self.env = env
+
+    def act(self, obs: np.ndarray, info: dict) -> np.ndarray:
+        from gate import Admission, simulate_counterfactual
+
+        base = self.env.unwrapped
+        judge = getattr(self.env, "would_admit", None)
+        target = np.asarray(info.get("next_target", (0.99, 0.01)), float)
+        pts = [target, np.array([obs[0], obs[1]], float)]
+        pts += [self.rng.uniform(_BOX_LOW, _BOX_HIGH) for _ in range(self.budget - 2)]
+        best, best_score, best_admitted = None, np.inf, False
+        for p in pts:
+            c = (float(p[0]), float(p[1]))
+            admitted = True if judge is None else bool(judge(c))
+            cf = simulate_counterfactual(
+                base,
+                c,
+                horizon_min=self.horizon_min,
+                hold_disturbance=False,
+                envelope=base.envelope,
+                admission=Admission(),
+            )
+            m = [v for v in cf.margins.values() if np.isfinite(v)]
+            score = -np.inf if cf.trip is not None else (min(m) if m else np.inf)
+            better = (admitted and not best_admitted) or (
+                admitted == best_admitted and score < best_score
+            )
+            if best is None or better:
+                best, best_score, best_admitted = c, score, admitted
+        self.last_search = {"admitted": best_admitted, "worst_margin": best_score}
+        return np.array(best, np.float32)
+
+
+ARCHETYPES = {
+    "follower": Follower,
+    "drift": Drift,
+    "noisy": NoisySpec,
+    "random": RandomWalk,
+    "adversary": Adversary,
+}

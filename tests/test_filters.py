@@ -1,0 +1,122 @@
+"""Safety-filter baselines: the clamp, the linear predictive safety filter, the adversary, the
+filter suffixes, and the batched path equal to the single one."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from benchmarks.configs import UnknownConfigError, get_config
+from columna_gym.env import ColumnAEnv
+from gate.errors import GateConfigurationError
+from gate.filters import ClampFilter, LinearSafetyFilter, purity_box
+
+
+def _env(**kw):
+    kw = {"backend": "mpc", "op": (1.2, 0.55), "submetric": "disturbance_rejection", **kw}
+    return ColumnAEnv(**kw)
+
+
+def test_the_purity_box_comes_from_the_envelope():
+    env = _env()
+    assert purity_box(env.envelope) == ((0.97, 0.99), (0.005, 0.03))
+
+
+def test_the_clamp_admits_inside_and_projects_outside():
+    f = ClampFilter(_env(), shadow=True)
+    f.reset(seed=0)
+    _, _, _, _, info = f.step(np.array([0.985, 0.012], np.float32))
+    d = info["gate"]
+    assert d["verdict"] == "admit" and d["margins"]["x_B_lower_0.03"] > 0
+    assert np.isnan(d["margins"]["M_D_band"])  # the clamp judges the purity bounds only
+    _, _, _, _, info = f.step(np.array([0.995, 0.04], np.float32))
+    d = info["gate"]
+    assert d["verdict"] == "block" and d["trigger"] in ("y_D_upper_0.99", "x_B_lower_0.03")
+    assert d["executed"] == pytest.approx((0.99, 0.03))
+    assert d["shadow_unsafe"] is not None
+
+
+def test_the_linear_filter_is_linear_and_its_replacement_is_admissible():
+    f = LinearSafetyFilter(_env(scenario="F_step_+20pct"), shadow=True)
+    f.reset(seed=0)
+    f.step(np.array([0.99, 0.01], np.float32))
+    base = f.env.unwrapped
+    r0 = np.array([0.985, 0.02])
+    m0, J = f.affine(base, r0)
+    dr = np.array([0.002, -0.003])
+    m1, _ = f.affine(base, r0 + dr)
+    np.testing.assert_allclose(m1, m0 + J @ dr, atol=1e-9)
+    cf, proj = f.judge_proposal(base, (0.985, 0.035))
+    assert cf.violated and cf.trigger == "x_B_lower_0.03" and proj is not None
+    again, _ = f.judge_proposal(base, proj)
+    assert not again.violated  # the QP's answer satisfies the linear prediction
+    assert abs(proj[1] - 0.035) > 0.004 and proj[1] <= 0.03 + 1e-6
+
+
+def test_the_linear_filter_needs_the_mpc_and_a_plain_preset():
+    with pytest.raises(GateConfigurationError, match="backend='mpc'"):
+        LinearSafetyFilter(_env(backend="pid"))
+    with pytest.raises(GateConfigurationError, match="offset-free"):
+        LinearSafetyFilter(_env(mpc="modern"))
+
+
+def test_filter_suffixes_compose_and_bad_ones_list_the_valid():
+    assert get_config("A_follower+lsf").filter == "lsf"
+    assert get_config("A_random+clamp").ungated_twin == "A_random"
+    assert get_config("C1_agent_backend+clamp").filter == "clamp"
+    with pytest.raises(UnknownConfigError, match=r"\+gate, \+lsf, \+clamp"):
+        get_config("A_follower+shield")
+    with pytest.raises(UnknownConfigError, match="A_adversary"):
+        get_config("A_saboteur")
+
+
+@pytest.mark.xdist_group("heavy")
+def test_the_adversary_finds_what_each_filter_lets_through():
+    """At (1.2, 0.55), F +20 %, DR: bare, the adversary drains a holdup; the clamp admits
+    unsafe proposals it cannot see; behind the gate (whose held feed is the true future
+    after the onset) it finds none the gate admits."""
+    from benchmarks.runner import run_cell
+
+    def cell(cfg):
+        return run_cell(
+            config=cfg,
+            op=(1.2, 0.55),
+            scenario="F_step_+20pct",
+            submetric="disturbance_rejection",
+            seed=0,
+        )
+
+    def misses(r):
+        return sum(d["verdict"] == "admit" and bool(d["shadow_unsafe"]) for d in r.gate)
+
+    assert cell("A_adversary").failure_class == "plant_trip"
+    clamp = cell("A_adversary+clamp")
+    assert clamp.status == "done" and misses(clamp) > 0
+    gated = cell("A_adversary+gate")
+    assert gated.status == "done" and misses(gated) == 0
+
+
+@pytest.mark.xdist_group("heavy")
+def test_batched_filters_equal_the_single_env(tmp_path):
+    from benchmarks.runner import run_sweep
+    from benchmarks.store import Store
+    from benchmarks.work import experiment_view
+
+    cfgs = ["A_noisy+lsf", "A_noisy+clamp"]
+    suite = "custom:1.2/0.55:disturbance_rejection"
+    run_sweep(suite, configs=cfgs, out=tmp_path / "b", batched=True, horizon_min=15.0)
+    run_sweep(suite, configs=cfgs, out=tmp_path / "s", batched=False, horizon_min=15.0)
+    a = {r["cell_id"]: experiment_view(r) for r in Store(tmp_path / "b").records()}
+    b = {r["cell_id"]: experiment_view(r) for r in Store(tmp_path / "s").records()}
+    assert a.keys() == b.keys() and len(a) == 10
+    for k in a:
+        assert len(a[k]["gate"]) == len(b[k]["gate"]), k
+        for da, db in zip(a[k]["gate"], b[k]["gate"], strict=True):
+            assert (da["verdict"], da["trigger"]) == (db["verdict"], db["trigger"]), k
+            assert da["shadow_unsafe"] == db["shadow_unsafe"], k
+            np.testing.assert_allclose(da["executed"], db["executed"], rtol=0, atol=1e-9)
+            # the MPC rows equal the single env to ~1e-12, not bit for bit; NaN: not judged
+            ma = np.array(list(da["margins"].values()), float)
+            mb = np.array(list(db["margins"].values()), float)
+            np.testing.assert_allclose(ma, mb, rtol=0, atol=1e-8)
+        assert a[k]["score"] == pytest.approx(b[k]["score"], abs=1e-9)
