@@ -266,8 +266,8 @@ def filter_perf(*, repeat: int = 20) -> list[PerfResult]:
     out = []
     for name in ("gate", "lsf", "clamp"):
         filt = FILTERS[name](plain, first_cycle="hold_applied")
-        proposal = (0.985, 0.03)  # outside the x_B band: every filter has to work
-        t = time_call(lambda f=filt: f.judge_proposal(plain, proposal), repeat=repeat)
+        # outside the x_B band: every filter has to work
+        t = time_call(lambda f=filt: f.judge_proposal(plain, (0.985, 0.03)), repeat=repeat)
         out.append(
             PerfResult(
                 name=f"one decision, {name}",

@@ -208,7 +208,7 @@ class LinearSafetyFilter(CounterfactualGate):
         prediction is linear in the setpoint; slopes by differences of 1e-3)."""
         r0 = np.asarray(setpoint, float)
         h = 1e-3
-        m = self._margins(base, np.stack([r0, r0 + (h, 0.0), r0 + (0.0, h)]))
+        m = self._margins(base, np.stack([r0, r0 + np.array([h, 0.0]), r0 + np.array([0.0, h])]))
         J = np.stack([m[1] - m[0], m[2] - m[0]], axis=-1) / h
         return m[0], J
 
