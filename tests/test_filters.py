@@ -120,3 +120,15 @@ def test_batched_filters_equal_the_single_env(tmp_path):
             mb = np.array(list(db["margins"].values()), float)
             np.testing.assert_allclose(ma, mb, rtol=0, atol=1e-8)
         assert a[k]["score"] == pytest.approx(b[k]["score"], abs=1e-9)
+    from benchmarks.report import write_report
+
+    summary = write_report(tmp_path / "s")
+    rows = summary["filters"]
+    assert set(rows) == set(cfgs)
+    for cfg in cfgs:
+        r = rows[cfg]
+        assert r["supervisor"] == "A_noisy" and r["labelled"] == r["proposals"] == 15
+        assert r["decisions_timed"] == 15  # the single-env cells time every judgement
+        lo, hi = r["miss_ci"] if r["miss_ci"] else (0.0, 1.0)
+        assert 0.0 <= lo <= (r["miss_rate"] or 0.0) <= hi <= 1.0
+    assert "## Filters" in (tmp_path / "s" / "report" / "report.md").read_text()
