@@ -124,6 +124,13 @@ def test_sigkill_then_resume_runs_every_cell_exactly_once(tmp_path):
     assert len(ids) == len(set(ids)) == 160
 
 
+def _ray_needs_token() -> bool:
+    import ray
+
+    major, minor = (int(v) for v in ray.__version__.split(".")[:2])
+    return (major, minor) >= (2, 52)  # token auth exists from 2.52 (default on from 2.61)
+
+
 @pytest.fixture(scope="module")
 def ray_cluster():
     """A Ray cluster started as a separate process, as a user would (ray start --head)."""
@@ -133,6 +140,12 @@ def ray_cluster():
         sock.bind(("127.0.0.1", 0))
         port = sock.getsockname()[1]
     ray_bin = str(Path(sys.executable).parent / "ray")
+    # Ray >= 2.61 authenticates every cluster by default: a token in ~/.ray/auth_token (made
+    # once, if missing), which the head and this process's client both read
+    if _ray_needs_token():
+        subprocess.run(
+            [ray_bin, "get-auth-token", "--generate"], check=True, stdout=subprocess.DEVNULL
+        )
     subprocess.run(
         [
             *(ray_bin, "start", "--head", f"--port={port}", "--num-cpus=2"),
