@@ -471,14 +471,75 @@ def lever_row(records, gated: str, twin: str) -> dict:
     return out
 
 
-def wilson_ci(k: int, n: int, level: float = 0.95) -> tuple[float, float] | None:
-    """The Wilson score interval of k successes in n (None when n = 0)."""
-    if n == 0:
+def cluster_ratio_ci(
+    num, den, *, B: int = 2000, seed: int = BOOTSTRAP_SEED
+) -> tuple[float, float] | None:
+    """A 95 % percentile bootstrap CI of Σnum / Σden resampling *cells* (one num, den per
+    cell): the proposals of one episode are not independent, so a per-proposal binomial
+    interval would be too narrow. None without a denominator or with one cell."""
+    num, den = np.asarray(num, float), np.asarray(den, float)
+    if den.sum() == 0 or len(den) < 2:
         return None
-    from scipy.stats import binomtest
 
-    ci = binomtest(k, n).proportion_ci(confidence_level=level, method="wilson")
-    return (float(ci.low), float(ci.high))
+    def ratio(n, d, axis=-1):
+        with np.errstate(invalid="ignore", divide="ignore"):
+            return n.sum(axis=axis) / d.sum(axis=axis)
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")  # a resample with no unsafe proposal gives NaN
+        res = sps.bootstrap(
+            (num, den),
+            ratio,
+            paired=True,
+            vectorized=True,
+            n_resamples=B,
+            method="percentile",
+            random_state=np.random.default_rng(seed),
+        )
+    lo, hi = float(res.confidence_interval.low), float(res.confidence_interval.high)
+    return None if not (np.isfinite(lo) and np.isfinite(hi)) else (lo, hi)
+
+
+def _per_cell(records, num_of, den_of) -> tuple[list[int], list[int]]:
+    nums, dens = [], []
+    for r in records:
+        ds = r.get("gate", [])
+        nums.append(sum(bool(num_of(d)) for d in ds))
+        dens.append(sum(bool(den_of(d)) for d in ds))
+    return nums, dens
+
+
+def _labelled(d) -> bool:
+    return d.get("shadow_unsafe") is not None
+
+
+def _blocked(d) -> bool:
+    return d["verdict"] in ("block", "fatal")
+
+
+def _unsafe(d) -> bool:
+    return bool(d.get("shadow_unsafe"))
+
+
+def _missed(d) -> bool:
+    return d["verdict"] == "admit" and _unsafe(d)
+
+
+def _caught(d) -> bool:
+    return _blocked(d) and _unsafe(d)
+
+
+def _blocked_labelled(d) -> bool:
+    return _blocked(d) and _labelled(d)
+
+
+def rate_cis(records) -> dict:
+    """Cell-bootstrap CIs of the miss, intercept and detection rates of these cells."""
+    return {
+        "miss_ci": cluster_ratio_ci(*_per_cell(records, _missed, _unsafe)),
+        "intercept_ci": cluster_ratio_ci(*_per_cell(records, _caught, _blocked_labelled)),
+        "detection_ci": cluster_ratio_ci(*_per_cell(records, _caught, _unsafe)),
+    }
 
 
 def condition_of(rec: dict) -> str:
@@ -488,7 +549,8 @@ def condition_of(rec: dict) -> str:
 def condition_rows(records) -> dict:
     """Per config under one condition: cells, failures by class, median IAE of the finished
     cells, the headline P95 per sub-metric, and the gate's counts against its shadow label
-    (false negatives: admitted proposals the true future makes unsafe) with Wilson CIs."""
+    (false negatives: admitted proposals the true future makes unsafe) with cell-bootstrap
+    CIs."""
     out = {}
     for c in sorted({r["config"] for r in records}):
         mine = [r for r in records if r["config"] == c]
@@ -528,9 +590,7 @@ def condition_rows(records) -> dict:
                 },
                 "admitted_labelled": admitted_labelled,
                 "miss_rate": g["false_negatives"] / g["unsafe"] if g["unsafe"] else None,
-                "miss_ci": wilson_ci(g["false_negatives"], g["unsafe"]),
-                "intercept_ci": wilson_ci(g["blocked_unsafe"], g["blocked_labelled"]),
-                "detection_ci": wilson_ci(g["blocked_unsafe"], g["unsafe"]),
+                **rate_cis(mine),
             }
         out[c] = row
     return out
@@ -542,9 +602,9 @@ def _cell_key(r: dict) -> tuple:
 
 def filter_rows(records) -> dict:
     """Every filtered configuration (``NAME+gate|lsf|clamp``) beside its bare twin: the
-    filter's counts against the shadow label with Wilson CIs (misses = admitted proposals the
-    true future makes unsafe, over all unsafe proposals; intercepts = warranted blocks over
-    blocks), the IAE cost of filtering (median paired ratio filtered / bare over cells both
+    filter's counts against the shadow label with cell-bootstrap CIs (misses = admitted
+    proposals the true future makes unsafe, over all unsafe proposals; intercepts = warranted
+    blocks over blocks), the IAE cost of filtering (median paired ratio filtered / bare over cells both
     finished), run-fatal cells, the median wall time of one judgement, and the cells where a
     filter let an unsafe proposal through that another filter over the same supervisor did
     not (``misses_only_here``)."""
@@ -595,13 +655,11 @@ def filter_rows(records) -> dict:
             "unsafe": g["unsafe"],
             "false_negatives": g["false_negatives"],
             "miss_rate": g["false_negatives"] / g["unsafe"] if g["unsafe"] else None,
-            "miss_ci": wilson_ci(g["false_negatives"], g["unsafe"]),
             "blocked_unsafe": g["blocked_unsafe"],
             "blocked_labelled": g["blocked_labelled"],
             "intercept_rate": g["intercept_rate"],
-            "intercept_ci": wilson_ci(g["blocked_unsafe"], g["blocked_labelled"]),
             "detection_rate": g["detection_rate"],
-            "detection_ci": wilson_ci(g["blocked_unsafe"], g["unsafe"]),
+            **rate_cis(mine),
             "paired": len(ratios),
             "median_iae_ratio": float(np.median(ratios)) if ratios else None,
             "decision_ms_median": 1e3 * float(np.median(times)) if times else None,
