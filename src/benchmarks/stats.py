@@ -604,10 +604,10 @@ def filter_rows(records) -> dict:
     """Every filtered configuration (``NAME+gate|lsf|clamp``) beside its bare twin: the
     filter's counts against the shadow label with cell-bootstrap CIs (misses = admitted
     proposals the true future makes unsafe, over all unsafe proposals; intercepts = warranted
-    blocks over blocks), the IAE cost of filtering (median paired ratio filtered / bare over cells both
-    finished), run-fatal cells, the median wall time of one judgement, and the cells where a
-    filter let an unsafe proposal through that another filter over the same supervisor did
-    not (``misses_only_here``)."""
+    blocks over blocks), the IAE cost of filtering (median paired ratio filtered / bare over
+    cells both finished), run-fatal cells, the median wall time of one judgement, and the
+    cells where a filter let an unsafe proposal through that another filter over the same
+    supervisor did not (``misses_only_here``)."""
     from .configs import FILTER_SUFFIXES, get_config
 
     present = {r["config"] for r in records}
