@@ -1,4 +1,5 @@
-"""A sweep exported as a Minari dataset round-trips (episode count, observations, actions)."""
+"""A headline16 sweep exported as a Minari dataset round-trips (episode count, observations,
+actions, rewards)."""
 
 from __future__ import annotations
 
@@ -15,11 +16,11 @@ def test_a_sweep_round_trips_through_minari(tmp_path, monkeypatch):
 
     monkeypatch.setenv("MINARI_DATASETS_PATH", str(tmp_path / "minari"))
     out = tmp_path / "s"
-    run_sweep("screening", configs=["C1_agent_backend"], out=out, horizon_min=15.0)
-    assert main(["export-minari", str(out), "--dataset-id", "columna/screening-v0"]) == 0
-    ds = minari.load_dataset("columna/screening-v0")
+    run_sweep("headline16", configs=["C1_agent_backend"], out=out)
+    assert main(["export-minari", str(out), "--dataset-id", "columna/headline16-v0"]) == 0
+    ds = minari.load_dataset("columna/headline16-v0")
     recs = Store(out).records()
-    assert ds.total_episodes == len(recs) == 40
+    assert ds.total_episodes == len(recs) == 160
     eps = list(ds.iterate_episodes())
     for ep, rec in zip(eps, recs, strict=True):
         gid = Group(rec["config"], (rec["F"], rec["zF"]), rec["submetric"], rec["seed"], ()).id
@@ -27,5 +28,5 @@ def test_a_sweep_round_trips_through_minari(tmp_path, monkeypatch):
         assert np.array_equal(ep.observations, tr["obs"])
         assert np.array_equal(ep.actions, tr["actions"])
         assert ep.rewards.sum() == pytest.approx(-rec["iae"], abs=1e-9)
-        assert len(ep.actions) == rec["steps"] == 3
-        assert ep.infos["cost"].shape == (4, 1)
+        assert len(ep.actions) == rec["steps"] == 12
+        assert ep.infos["cost"].shape == (13, 1)
