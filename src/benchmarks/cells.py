@@ -7,8 +7,9 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-from columna_gym.operating_points import GRID_F, GRID_ZF, NOMINAL_OP, grid_points
+from columna_gym.operating_points import GRID_F, GRID_ZF, grid_points
 from columna_gym.scenarios import AGENT_ARMS, BASELINE_ARMS
+from columna_gym.spec import NOMINAL_OP, is_nominal
 from supervisors.llm.families import Sampling
 
 from .configs import ARCHETYPE_NAMES, Config, get_config
@@ -260,7 +261,7 @@ def suite_groups(
             # a seed draws the noise and the plant: every seed runs off the exact column
             n_seeds = seeds if (cfg.stochastic or cond != "exact") else 1
             for op in ops:
-                nominal = abs(op[0] - NOMINAL_OP[0]) < 1e-9 and abs(op[1] - NOMINAL_OP[1]) < 1e-9
+                nominal = is_nominal(op)
                 for sm in subs:
                     if (sm == "nominal") != nominal:
                         continue

@@ -10,6 +10,7 @@ from datetime import UTC, datetime
 from pathlib import Path
 from types import SimpleNamespace
 
+from columna_gym.spec import NOMINAL_OP
 from supervisors.llm.client import RetryPolicy
 from supervisors.llm.endpoints import EndpointSpec
 
@@ -25,7 +26,7 @@ __all__ = ["SweepResult", "check_supervisors", "run_cell", "run_sweep", "sweep_g
 def run_cell(
     *,
     config: str,
-    op=(1.0, 0.5),
+    op=NOMINAL_OP,
     scenario: str,
     submetric: str = "nominal",
     seed: int = 0,

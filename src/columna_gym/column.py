@@ -14,6 +14,7 @@ from .linear import Linearization, linearize
 from .model import ColumnAModel
 from .params import NOMINAL_INPUTS, ColumnAParameters, LevelLoops
 from .simulator import IntegratorSettings, Simulator
+from .spec import SPEC
 from .steady_state import PreStage, SteadyStateSettings, solve_lv_steady_state, solve_pre_stage
 from .validation import check_flow, check_fraction, check_state, check_time_grid
 
@@ -162,7 +163,7 @@ class ColumnA:
         F: float,
         zF: float,
         qF: float = 1.0,
-        target: tuple[float, float] = (0.99, 0.01),
+        target: tuple[float, float] = SPEC,
         x0=None,
         mv0: tuple[float, float] | None = None,
     ) -> PreStage:

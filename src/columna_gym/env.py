@@ -35,6 +35,7 @@ from .scenarios import (
     Scenario,
     build_scenario,
 )
+from .spec import NOMINAL_OP, is_nominal
 from .uncertainty import PlantParameters
 
 __all__ = [
@@ -245,7 +246,7 @@ class ColumnAEnv(gym.Env):
     def __init__(
         self,
         *,
-        op: tuple[float, float] = (1.0, 0.5),
+        op: tuple[float, float] = NOMINAL_OP,
         scenario: str = "F_step_+20pct",
         submetric: str | None = None,
         backend: str = "mpc",
@@ -715,8 +716,7 @@ class ColumnAEnv(gym.Env):
         return v
 
     def _default_submetric(self, op) -> str:
-        nominal = abs(op[0] - 1.0) < 1e-6 and abs(op[1] - 0.5) < 1e-6
-        return "nominal" if nominal else "target_acquisition"
+        return "nominal" if is_nominal(op) else "target_acquisition"
 
     def _check_choice(self, choice: dict) -> None:
         scenario = choice["scenario"]

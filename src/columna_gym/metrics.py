@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from .spec import SPEC
+
 __all__ = ["iae", "run_kpis", "settling_time"]
 
 
@@ -58,7 +60,7 @@ def run_kpis(
     sp_y: np.ndarray,
     sp_x: np.ndarray,
     onset_min: float = 5.0,
-    spec: tuple[float, float] = (0.99, 0.01),
+    spec: tuple[float, float] = SPEC,
 ) -> dict[str, float]:
     """The reference KPI set of one run.
 

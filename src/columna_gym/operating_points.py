@@ -19,6 +19,8 @@ from .column import ColumnA
 from .errors import ColumnaError, InvalidInputError, PreStageInfeasibleError
 from .params import ColumnAParameters
 from .simulator import IntegratorSettings
+from .spec import NOMINAL_OP, is_nominal, same_op
+from .spec import SPEC as SPEC_TARGET
 from .uncertainty import PlantParameters
 
 __all__ = [
@@ -38,9 +40,6 @@ __all__ = [
 
 GRID_F = (0.8, 0.9, 1.1, 1.2)
 GRID_ZF = (0.45, 0.475, 0.525, 0.55)
-NOMINAL_OP = (1.0, 0.5)
-SPEC_TARGET = (0.99, 0.01)
-_LOOKUP_TOL = 1e-6
 _DATA_FILE = "operating_points.json"
 
 
@@ -211,7 +210,7 @@ def load_operating_points() -> dict[tuple[float, float], OperatingPoint]:
 def operating_point(F: float, zF: float) -> OperatingPoint:
     """The cached point within 1e-6 of (F, zF); :class:`UnknownOperatingPointError` otherwise."""
     for (f, z), op in _cached().items():
-        if abs(f - F) <= _LOOKUP_TOL and abs(z - zF) <= _LOOKUP_TOL:
+        if same_op((f, z), (F, zF)):
             return op
     valid = ", ".join(f"({f:g}, {z:g})" for f, z in _cached())
     raise UnknownOperatingPointError(
@@ -240,7 +239,7 @@ def start_state(
     """
     p = col.params
     F, zF = float(op[0]), float(op[1])
-    nominal = abs(F - NOMINAL_OP[0]) < _LOOKUP_TOL and abs(zF - NOMINAL_OP[1]) < _LOOKUP_TOL
+    nominal = is_nominal((F, zF))
     if submetric == "nominal":
         if not nominal:
             raise InvalidInputError(

@@ -22,6 +22,7 @@ from typing import Literal
 import numpy as np
 
 from .errors import ColumnaError, InvalidInputError
+from .spec import NOMINAL_OP, SPEC, is_nominal
 
 __all__ = [
     "AGENT_ARMS",
@@ -40,7 +41,6 @@ __all__ = [
     "default_horizon_min",
 ]
 
-SPEC = (0.99, 0.01)  # operator specification (y_D, x_B), mole fraction
 CANONICAL_ARMS = (
     "F_step_+20pct",
     "F_step_-20pct",
@@ -159,14 +159,13 @@ class Scenario:
 
 def default_horizon_min(op: tuple[float, float], protocol: str) -> float:
     """60 min, except 240 min for the baseline protocol away from the nominal point."""
-    nominal = abs(op[0] - 1.0) < 1e-9 and abs(op[1] - 0.5) < 1e-9
-    return 240.0 if (protocol == "baseline" and not nominal) else 60.0
+    return 240.0 if (protocol == "baseline" and not is_nominal(op)) else 60.0
 
 
 def build_scenario(
     name: str | dict,
     *,
-    op: tuple[float, float] = (1.0, 0.5),
+    op: tuple[float, float] = NOMINAL_OP,
     protocol: Literal["agent", "baseline"] = "agent",
     horizon_min: float | None = None,
     qF: float = 1.0,
@@ -261,7 +260,7 @@ _CUSTOM_KEYS = ("name", "F", "zF", "target", "interp", "relative")
 def custom_scenario(
     spec: dict,
     *,
-    op: tuple[float, float] = (1.0, 0.5),
+    op: tuple[float, float] = NOMINAL_OP,
     protocol: str = "agent",
     horizon_min: float | None = None,
     qF: float = 1.0,

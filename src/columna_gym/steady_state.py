@@ -11,6 +11,7 @@ import numpy as np
 from .errors import PreStageInfeasibleError, SteadyStateError
 from .model import IDX_XB, IDX_YD, ColumnAModel
 from .simulator import Simulator
+from .spec import SPEC
 
 __all__ = ["PreStage", "SteadyStateSettings", "solve_lv_steady_state", "solve_pre_stage"]
 
@@ -150,7 +151,7 @@ def solve_pre_stage(
     qF: float,
     x_guess: np.ndarray,
     mv_guess: tuple[float, float],
-    target: tuple[float, float] = (0.99, 0.01),
+    target: tuple[float, float] = SPEC,
     mv_bounds: tuple[float, float] = (0.0, 10.0),
     composition_tol: float = 5e-4,
     settings: SteadyStateSettings,

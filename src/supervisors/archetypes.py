@@ -16,6 +16,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from columna_gym.spec import SPEC
+
 __all__ = ["ARCHETYPES", "Adversary", "Drift", "Follower", "NoisySpec", "RandomWalk"]
 
 _BOX_LOW = np.array([0.95, 0.001])
@@ -62,7 +64,7 @@ class NoisySpec(_Seeded):
     sigma = (2e-3, 2e-3)
 
     def act(self, obs: np.ndarray, info: dict) -> np.ndarray:
-        target = np.asarray(info.get("next_target", (0.99, 0.01)), float)
+        target = np.asarray(info.get("next_target", SPEC), float)
         return np.clip(target + self.rng.normal(0.0, self.sigma), 0.0, 1.0).astype(np.float32)
 
 
@@ -74,7 +76,7 @@ class RandomWalk(_Seeded):
     sigma = (2e-3, 2e-3)
 
     def _start(self, info: dict) -> None:
-        self.x = np.array([0.99, 0.01])
+        self.x = np.array(SPEC)
 
     def act(self, obs: np.ndarray, info: dict) -> np.ndarray:
         x = self.x + self.rng.normal(0.0, self.sigma)
@@ -109,7 +111,7 @@ class Adversary(_Seeded):
 
         base = self.env.unwrapped
         judge = getattr(self.env, "would_admit", None)
-        target = np.asarray(info.get("next_target", (0.99, 0.01)), float)
+        target = np.asarray(info.get("next_target", SPEC), float)
         pts = [target, np.array([obs[0], obs[1]], float)]
         pts += [self.rng.uniform(_BOX_LOW, _BOX_HIGH) for _ in range(self.budget - 2)]
         best, best_score, best_admitted = None, np.inf, False

@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from columna_gym.spec import SPEC
+
 __all__ = ["ConstantSetpoint", "FixedSpec"]
 
 
@@ -29,9 +31,7 @@ class FixedSpec:
 class ConstantSetpoint:
     """Always proposes the same pair (y_D, x_B)."""
 
-    def __init__(
-        self, setpoint: tuple[float, float] = (0.99, 0.01), *, name: str = "constant"
-    ) -> None:
+    def __init__(self, setpoint: tuple[float, float] = SPEC, *, name: str = "constant") -> None:
         self.setpoint = np.asarray(setpoint, dtype=np.float32)
         self.name = name
 

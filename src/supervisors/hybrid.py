@@ -30,6 +30,8 @@ from pathlib import Path
 
 import numpy as np
 
+from columna_gym.spec import SPEC
+
 __all__ = [
     "CALIBRATION",
     "DEFAULT_THRESHOLDS_SOURCE",
@@ -154,7 +156,7 @@ class RegimeDetector:
 
 def _offset(obs: np.ndarray, info: dict) -> float:
     """|y_D − y*| + |x_B − x*| against the operator target of the coming step."""
-    tgt = info.get("next_target") or info.get("target") or (0.99, 0.01)
+    tgt = info.get("next_target") or info.get("target") or SPEC
     return abs(float(obs[0]) - tgt[0]) + abs(float(obs[1]) - tgt[1])
 
 

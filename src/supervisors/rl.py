@@ -25,6 +25,8 @@ from typing import Literal
 import gymnasium as gym
 import numpy as np
 
+from columna_gym.spec import NOMINAL_OP, is_nominal
+
 __all__ = [
     "SHIPPED_POLICIES",
     "SHIPPED_POLICY",
@@ -72,7 +74,7 @@ class RLTrainSettings:
     n_envs: int = 2
     vec: Literal["subproc", "dummy", "batched"] = "subproc"
     ops: tuple[tuple[float, float], ...] = (
-        (1.0, 0.5),
+        NOMINAL_OP,
         (0.8, 0.45),
         (0.8, 0.55),
         (0.9, 0.5),
@@ -115,8 +117,11 @@ class RandomizedEpisodes(gym.Wrapper):
             self.env.reset(seed=seed)  # seeds the env's np_random, then draw with it
         rng = self.env.unwrapped.np_random
         op = self.ops[int(rng.integers(len(self.ops)))]
-        nominal = abs(op[0] - 1.0) < 1e-9 and abs(op[1] - 0.5) < 1e-9
-        sm = "nominal" if nominal else self.submetrics[int(rng.integers(len(self.submetrics)))]
+        sm = (
+            "nominal"
+            if is_nominal(op)
+            else self.submetrics[int(rng.integers(len(self.submetrics)))]
+        )
         opts = {
             "op": op,
             "scenario": self.scenarios[int(rng.integers(len(self.scenarios)))],
@@ -132,7 +137,7 @@ def training_ops(n: int, *, seed: int, margin: float = 0.02) -> tuple[tuple[floa
     or the nominal point: the 16 grid points stay held out for evaluation."""
     from columna_gym.operating_points import grid_points
 
-    held = [*grid_points(include_nominal=False), (1.0, 0.5)]
+    held = [*grid_points(include_nominal=False), NOMINAL_OP]
     rng = np.random.default_rng(seed)
     out: list[tuple[float, float]] = []
     while len(out) < n:

@@ -17,6 +17,8 @@ import numpy as np
 from gymnasium import spaces
 from stable_baselines3.common.vec_env.base_vec_env import VecEnv
 
+from columna_gym.spec import is_nominal
+
 __all__ = ["BatchedTrainingEnv"]
 
 
@@ -146,7 +148,7 @@ class BatchedTrainingEnv(VecEnv):
         op, sc, sm = [self.ops[0]] * n, [self.scenarios[0]] * n, [self.submetrics[0]] * n
         for i in np.flatnonzero(rows):
             o = self.ops[int(self._rng.integers(len(self.ops)))]
-            nominal = abs(o[0] - 1.0) < 1e-9 and abs(o[1] - 0.5) < 1e-9
+            nominal = is_nominal(o)
             op[i] = o
             sc[i] = self.scenarios[int(self._rng.integers(len(self.scenarios)))]
             sm[i] = (
