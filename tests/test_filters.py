@@ -34,6 +34,8 @@ def test_the_clamp_admits_inside_and_projects_outside():
     assert d["verdict"] == "block" and d["trigger"] in ("y_D_upper_0.99", "x_B_lower_0.03")
     assert d["executed"] == pytest.approx((0.99, 0.03))
     assert d["shadow_unsafe"] is not None
+    # an executed projection is the filter's admitted setpoint: what a later block keeps
+    assert f.last_accepted == pytest.approx((0.99, 0.03))
 
 
 def test_the_linear_filter_is_linear_and_its_replacement_is_admissible():

@@ -103,8 +103,9 @@ def rollout(
     traj["F"] = np.repeat([i["F"] for i in done], ticks)
     traj["zF"] = np.repeat([i["zF"] for i in done], ticks)
     return EpisodeResult(
-        iae=float(sum(i["iae"] for i in infos)),
-        iae_tracking=float(sum(i["iae_tracking"] for i in infos)),
+        # a step without an IAE (a filter ended the run) leaves the episode unfinished: inf
+        iae=float(sum(i.get("iae", float("inf")) for i in infos)),
+        iae_tracking=float(sum(i.get("iae_tracking", float("inf")) for i in infos)),
         steps=len(infos),
         terminated=bool(terminated),
         truncated=bool(truncated),

@@ -374,11 +374,11 @@ class CounterfactualGate(gym.Wrapper):
         projection=None,
     ) -> GateDecision:
         spec = self.backoff(spec) if self.backoff else spec
-        sub = (
-            projection
-            if projection is not None
-            else self.substitute(last_accepted=self._last_accepted, spec=spec)
-        )
+        if projection is not None:  # a filter's own admissible replacement: executed, kept
+            self._last_accepted = projection
+            sub = projection
+        else:
+            sub = self.substitute(last_accepted=self._last_accepted, spec=spec)
         verdict = "block"
         if sub is None:
             if self.first_cycle == "fatal":
