@@ -203,3 +203,48 @@ def test_a_fork_that_cannot_be_integrated_blocks():
     _, _, terminated, _, info = env.step(np.array([1.0, 0.0], np.float32))
     assert info["gate"]["trigger"] == INTEGRATION_FAILURE and info["gate"]["trip"]
     assert terminated and info["gate"]["verdict"] == "fatal"
+
+
+def test_the_gate_judges_and_executes_through_action_wrappers_inside_it():
+    """Behind NormalizedSetpointAction the gate judges the setpoint the wrapper makes of the
+    action, exactly as a gate on the bare env judges that setpoint, and executes a
+    substitute through the wrapper's inverse."""
+    from columna_gym import NormalizedSetpointAction
+    from columna_gym.env import ColumnAEnv
+
+    def env():
+        return ColumnAEnv(backend="mpc", op=(1.2, 0.55), submetric="disturbance_rejection")
+
+    wrapped = CounterfactualGate(NormalizedSetpointAction(env()), first_cycle="hold_applied")
+    bare = CounterfactualGate(env(), first_cycle="hold_applied")
+    wrapped.reset(seed=0)
+    bare.reset(seed=0)
+    norm = wrapped.env  # the NormalizedSetpointAction
+    for a in ([0.6, -0.64], [0.9, 0.95], [0.6, -0.64]):  # spec-ish, far off the x_B band, back
+        act = np.array(a, np.float32)
+        setpoint = norm.action(act)
+        _, _, _, _, iw = wrapped.step(act)
+        _, _, _, _, ib = bare.step(setpoint)
+        dw, db = iw["gate"], ib["gate"]
+        assert dw["proposal"] == db["proposal"] == tuple(float(v) for v in setpoint)
+        assert (dw["verdict"], dw["trigger"], dw["margins"]) == (
+            db["verdict"],
+            db["trigger"],
+            db["margins"],
+        )
+        # what the plant received is what the gate decided to execute
+        np.testing.assert_allclose(iw["setpoint_requested"], dw["executed"], atol=1e-6)
+    assert any(d.verdict == "block" for d in wrapped.decisions)
+
+
+def test_a_non_invertible_action_wrapper_inside_the_gate_is_refused():
+    import gymnasium as gym
+
+    from columna_gym.env import ColumnAEnv
+
+    class Squash(gym.ActionWrapper):
+        def action(self, action):
+            return action
+
+    with pytest.raises(GateConfigurationError, match="reverse_action"):
+        CounterfactualGate(Squash(ColumnAEnv(backend="pid")))

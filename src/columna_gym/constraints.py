@@ -61,6 +61,31 @@ class Envelope:
     def names(self) -> tuple[str, ...]:
         return tuple(c.name for c in self.constraints)
 
+    @property
+    def purity_constraints(self) -> tuple[str, ...]:
+        """The constraints on the product compositions alone (signals y_D and x_B): the ones
+        a supervisor's setpoint is bounded by, a settling window may relax and a spec
+        back-off moves inside."""
+        return tuple(
+            c.name
+            for c in self.constraints
+            if {f for f, _ in (*c.lower, *c.upper)} <= {"y_D", "x_B"}
+        )
+
+    def purity_box(self) -> tuple[tuple[float, float], tuple[float, float]]:
+        """((y_D low, high), (x_B low, high)) of the purity constraints, mole fraction
+        (±inf where none bounds a side)."""
+        lo = {"y_D": -np.inf, "x_B": -np.inf}
+        hi = {"y_D": np.inf, "x_B": np.inf}
+        names = set(self.purity_constraints)
+        for c in self.constraints:
+            if c.name in names:
+                for f, b in c.lower:
+                    lo[f] = max(lo[f], b)
+                for f, b in c.upper:
+                    hi[f] = min(hi[f], b)
+        return (float(lo["y_D"]), float(hi["y_D"])), (float(lo["x_B"]), float(hi["x_B"]))
+
     def margins(self, traj: Mapping[str, np.ndarray]) -> dict[str, np.ndarray]:
         """Per-sample signed margins of every constraint."""
         return {c.name: c.margin(traj) for c in self.constraints}

@@ -586,6 +586,13 @@ class ColumnAEnv(gym.Env):
         nominal = isinstance(self._plant_arg, PlantParameters) and self._plant_arg.nominal
         return self.measurement.exact and nominal
 
+    def applied_setpoint(self) -> tuple[float, float]:
+        """The setpoints (y_D, x_B) the regulatory layer applies now (after any rate
+        limiter), mole fraction."""
+        if self._x is None:
+            raise gym.error.ResetNeeded("applied_setpoint() before reset()")
+        return (float(self._last["sp"][0]), float(self._last["sp"][1]))
+
     def measured(self) -> tuple[float, float]:
         """(y_D, x_B) as the supervisor sees them now: the latest analyzer samples, or the
         true compositions under exact measurement (mole fraction)."""

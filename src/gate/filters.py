@@ -20,7 +20,7 @@ import numpy as np
 from columna_gym.env import STEP_MIN, ColumnAEnv
 from columna_gym.regulatory.mpc import discretize
 
-from .counterfactual import SPEC_CONSTRAINTS, Counterfactual
+from .counterfactual import Counterfactual
 from .errors import GateConfigurationError
 from .wrapper import CounterfactualGate
 
@@ -29,16 +29,7 @@ __all__ = ["FILTERS", "ClampFilter", "LinearSafetyFilter", "purity_box"]
 
 def purity_box(envelope) -> tuple[tuple[float, float], tuple[float, float]]:
     """((y_lo, y_hi), (x_lo, x_hi)) of the envelope's purity constraints (mole fraction)."""
-    lo = {"y_D": -np.inf, "x_B": -np.inf}
-    hi = {"y_D": np.inf, "x_B": np.inf}
-    for c in envelope.constraints:
-        if c.name not in SPEC_CONSTRAINTS:
-            continue
-        for f, b in c.lower:
-            lo[f] = max(lo[f], b)
-        for f, b in c.upper:
-            hi[f] = min(hi[f], b)
-    return (lo["y_D"], hi["y_D"]), (lo["x_B"], hi["x_B"])
+    return envelope.purity_box()
 
 
 def _verdict(names, worst: dict, first: dict, tol: float) -> Counterfactual:
@@ -76,13 +67,14 @@ class ClampFilter(CounterfactualGate):
     def __init__(self, env, **kw) -> None:
         super().__init__(env, **{**kw, "knowledge": "plant"})
         self.box = purity_box(self.envelope)
+        self._purity = set(self.envelope.purity_constraints)
 
     def judge_proposal(self, env: ColumnAEnv, setpoint):
         (ylo, yhi), (xlo, xhi) = self.box
         y, x = setpoint
         worst = dict.fromkeys(self.envelope.names, float("nan"))
         for c in self.envelope.constraints:
-            if c.name in SPEC_CONSTRAINTS:
+            if c.name in self._purity:
                 vals = {"y_D": y, "x_B": x}
                 parts = [vals[f] - b for f, b in c.lower] + [b - vals[f] for f, b in c.upper]
                 worst[c.name] = float(min(parts))

@@ -10,6 +10,7 @@ import numpy as np
 
 from columna_gym import Envelope
 from columna_gym.env import STEP_MIN, ColumnAEnv
+from columna_gym.protocols import ForkableEnv
 
 from .counterfactual import Admission, Counterfactual, simulate_counterfactual
 from .errors import GateConfigurationError
@@ -84,11 +85,13 @@ class CounterfactualGate(gym.Wrapper):
     ) -> None:
         super().__init__(env)
         base = env.unwrapped
-        if not isinstance(base, ColumnAEnv):
+        if not isinstance(base, ForkableEnv):
             raise GateConfigurationError(
-                "CounterfactualGate needs a columna/ColumnA env "
-                f"(something with fork()), got {type(base).__name__}"
+                "CounterfactualGate needs a columna/ColumnA env or another with the "
+                "columna_gym.protocols.ForkableEnv protocol (fork, get/set_state, "
+                f"simulate_hold, ...), got {type(base).__name__}"
             )
+        self._action_chain = _action_wrappers(env)
         n = horizon_min / STEP_MIN
         if horizon_min <= 0 or abs(n - round(n)) > 1e-9:
             raise GateConfigurationError(
@@ -122,10 +125,18 @@ class CounterfactualGate(gym.Wrapper):
             fast_fail_min=fast_fail_min,
             settling_min=settling_min,
             settling_band=settling_band,
+            spec_constraints=self.envelope.purity_constraints,
         )
         self.substitute = substitute
         self.first_cycle = first_cycle
-        self.backoff = None if spec_backoff is None else SpecBackoff(delta=float(spec_backoff))
+        (ylo, yhi), (xlo, xhi) = self.envelope.purity_box()
+        self.backoff = (
+            None
+            if spec_backoff is None
+            else SpecBackoff(
+                delta=float(spec_backoff), y_D_bounds=(ylo, yhi), x_B_bounds=(xlo, xhi)
+            )
+        )
         self.shadow = shadow
         self.relative = relative
         if knowledge not in _KNOWLEDGE:
@@ -183,7 +194,7 @@ class CounterfactualGate(gym.Wrapper):
 
     def step(self, action):
         base: ColumnAEnv = self.env.unwrapped
-        decision = self._decide(base, action)
+        decision = self._decide(base, self.to_setpoint(action))
         self.record(decision)
         if decision.verdict == "fatal":
             info = {
@@ -197,7 +208,11 @@ class CounterfactualGate(gym.Wrapper):
             reward = -base.trip_penalty() if base.reward_contract == "v1" else 0.0
             return self._last_obs, reward, True, False, info
         executed = np.asarray(decision.executed, dtype=np.float32)
-        obs, reward, terminated, truncated, info = self.env.step(executed)
+        if self._action_chain and decision.verdict == "admit" and not self.backoff:
+            outer = action  # the inner wrappers map it to exactly the judged setpoint
+        else:
+            outer = self.from_setpoint(executed)
+        obs, reward, terminated, truncated, info = self.env.step(outer)
         if self._twin is not None:
             self._twin.step(executed)
             self._update_bias()
@@ -219,8 +234,7 @@ class CounterfactualGate(gym.Wrapper):
             if self.shadow:  # the label: the true plant under its true future
                 sh = self._fork(base, eff, held=False, truth=True)
             if self.relative and cf.violated and cf.trip is None:
-                applied = tuple(float(v) for v in base.get_state().last["sp"])
-                hold = self._fork(known, applied, held=True)
+                hold = self._fork(known, base.applied_setpoint(), held=True)
             self.timings.append((self._episode, t, t_judge))
         return self.decision(
             proposal,
@@ -229,7 +243,7 @@ class CounterfactualGate(gym.Wrapper):
             sh,
             t_min=t,
             target=base.scenario.target(t),
-            applied=lambda: tuple(float(v) for v in base.get_state().last["sp"]),
+            applied=base.applied_setpoint,
             hold=hold,
             projection=projection,
         )
@@ -417,6 +431,31 @@ class CounterfactualGate(gym.Wrapper):
             return None
         return (float(a[0]), float(a[1]))
 
+    # -- action wrappers inside the gate --------------------------------------------------
+    def to_setpoint(self, action):
+        """The proposal in the plant's setpoint space (y_D, x_B): ``action`` through the
+        action wrappers between this gate and the env (none: unchanged). A proposal the
+        wrappers cannot take (non-finite, wrong shape) is passed on to be blocked."""
+        if not self._action_chain:
+            return action
+        try:
+            a = np.asarray(action, dtype=np.float64).reshape(-1)
+        except (TypeError, ValueError):
+            return action
+        if a.shape != self.env.action_space.shape or not np.all(np.isfinite(a)):
+            return action
+        for w in self._action_chain:  # outermost first, as the env's step applies them
+            a = np.asarray(w.action(a), dtype=np.float64)
+        return a
+
+    def from_setpoint(self, setpoint) -> np.ndarray:
+        """A setpoint pair as an action of the wrapped env (the inverse of
+        :meth:`to_setpoint`)."""
+        a = np.asarray(setpoint, dtype=np.float64)
+        for w in reversed(self._action_chain):
+            a = np.asarray(w.reverse_action(a), dtype=np.float64)
+        return a.astype(np.float32)
+
     # -- records -----------------------------------------------------------------------------
     def rows(self) -> list[dict]:
         """Every decision as a flat row (one per proposal)."""
@@ -425,3 +464,20 @@ class CounterfactualGate(gym.Wrapper):
     def summary(self) -> dict:
         """The paper's gate accounting over every decision so far."""
         return gate_summary(self.decisions)
+
+
+def _action_wrappers(env: gym.Env) -> list[gym.ActionWrapper]:
+    """The action wrappers between a gate and the base env, outermost first; each must be
+    invertible (``reverse_action``) so that a substitute can be executed through it."""
+    chain, e = [], env
+    while isinstance(e, gym.Wrapper):
+        if isinstance(e, gym.ActionWrapper):
+            rev = getattr(type(e), "reverse_action", None)
+            if rev is None or rev is getattr(gym.ActionWrapper, "reverse_action", None):
+                raise GateConfigurationError(
+                    f"{type(e).__name__} sits inside the gate but has no reverse_action: the "
+                    "gate judges setpoints and must execute a substitute through it"
+                )
+            chain.append(e)
+        e = e.env
+    return chain
