@@ -14,6 +14,7 @@ from .column import ColumnA
 from .constraints import PAPER_ENVELOPE, Envelope
 from .errors import IntegrationError, InvalidInputError
 from .measurement import Analyzer, Measurement
+from .metrics import iae
 from .model import IDX_MB, IDX_MD, IDX_XB, IDX_YD
 from .operating_points import grid_points, plant_start_state, start_state
 from .regulatory import (
@@ -46,6 +47,7 @@ __all__ = [
     "TRIP_PENALTY_PER_MIN",
     "ColumnAEnv",
     "EnvState",
+    "make_backend",
 ]
 
 STEP_MIN = 5.0
@@ -108,6 +110,28 @@ class EnvState:
 
 
 _COLUMNS: dict[tuple, ColumnA] = {}
+
+
+def make_backend(
+    name: str,
+    col: ColumnA,
+    *,
+    tick: TickSettings,
+    mpc: str | MPCSettings = "paper_agent",
+    pid: PISettings | None = None,
+):
+    """The regulatory backend ``name`` (``BACKENDS``) on ``col``'s model: a linear MPC from a
+    preset name or :class:`MPCSettings`, or the PI loops."""
+    if name not in BACKENDS:
+        raise RegulatoryBackendError(f"unknown backend {name!r}; valid: {', '.join(BACKENDS)}")
+    if name == "pid":
+        return PIBackend(col.model, settings=pid, tick=tick)
+    settings = mpc_preset(mpc) if isinstance(mpc, str) else mpc
+    if not isinstance(settings, MPCSettings):
+        raise RegulatoryBackendError(
+            f"mpc must be a preset name ({', '.join(MPC_PRESETS)}) or MPCSettings"
+        )
+    return MPCBackend(col.model, settings=settings, tick=tick, nominal_state=col.nominal_state())
 
 
 def _column_for(*, params, level, integrator, steady) -> ColumnA:
@@ -303,20 +327,7 @@ class ColumnAEnv(gym.Env):
         self.envelope = envelope
         self.render_mode = render_mode
         self.backend_name = backend
-        if backend == "mpc":
-            settings = mpc_preset(mpc) if isinstance(mpc, str) else mpc
-            if not isinstance(settings, MPCSettings):
-                raise RegulatoryBackendError(
-                    f"mpc must be a preset name ({', '.join(MPC_PRESETS)}) or MPCSettings"
-                )
-            self.backend = MPCBackend(
-                self.col.model,
-                settings=settings,
-                tick=self.tick,
-                nominal_state=self.col.nominal_state(),
-            )
-        else:
-            self.backend = PIBackend(self.col.model, settings=pid, tick=self.tick)
+        self.backend = make_backend(backend, self.col, tick=self.tick, mpc=mpc, pid=pid)
         self._defaults = {"op": tuple(map(float, op)), "scenario": scenario, "submetric": submetric}
         self._check_choice(self._defaults)  # fail at construction, not at the first reset
         self._ticks = round(STEP_MIN / self.tick.dt_min)
@@ -361,18 +372,9 @@ class ColumnAEnv(gym.Env):
             return self._tripped(f"integration failed: {exc}")
         traj = out.traj
         dt = self.tick.dt_min
-        step_iae = float(
-            np.sum((np.abs(traj[_T["y_D"]] - target[0]) + np.abs(traj[_T["x_B"]] - target[1])) * dt)
-        )
-        iae_track = float(
-            np.sum(
-                (
-                    np.abs(traj[_T["y_D"]] - traj[_T["sp_y_D"]])
-                    + np.abs(traj[_T["x_B"]] - traj[_T["sp_x_B"]])
-                )
-                * dt
-            )
-        )
+        y, x = traj[_T["y_D"]], traj[_T["x_B"]]
+        step_iae = iae(y, x, target[0], target[1], dt)
+        iae_track = iae(y, x, traj[_T["sp_y_D"]], traj[_T["sp_x_B"]], dt)
         self._k += 1
         trip = self._trip_reason(out.x, traj)
         if trip is None:

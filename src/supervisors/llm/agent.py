@@ -50,6 +50,24 @@ def _sha(obj) -> str:
     return hashlib.sha256(json.dumps(obj, sort_keys=True).encode()).hexdigest()
 
 
+@dataclass
+class _Loop:
+    """What one cycle's Optimizer–Critic rounds produced."""
+
+    rounds: int = 0
+    accepted: Proposal | None = None
+    escalated: bool = False
+    replies: list = field(default_factory=list)
+    verdicts: list = field(default_factory=list)
+    reasons: list = field(default_factory=list)
+    finishes: list = field(default_factory=list)
+    hashes: list = field(default_factory=list)
+    tokens_p: int = 0
+    tokens_c: int = 0
+    latency: float = 0.0
+    reasoning: str | None = None
+
+
 class LLMSupervisor:
     """Proposes the setpoint pair each cycle from an LLM behind a rule-based Critic.
 
@@ -116,8 +134,25 @@ class LLMSupervisor:
 
     # -- the cycle ---------------------------------------------------------------------------
     def act(self, obs: np.ndarray, info: dict) -> np.ndarray:
+        """One supervisory cycle: observe, optimize under the critic, decide, log."""
         t_wall = time.perf_counter()
         report = self.observe(obs, info)
+        loop = self.optimize(report)
+        target, rationale = self.decide(loop)
+        self._log_cycle(report, loop, target, rationale, wall_s=time.perf_counter() - t_wall)
+        if target is None:
+            raise CriticLoopLimitError(
+                f"cycle {self._cycle}: {loop.rounds} Optimizer rounds without an acceptable "
+                f"proposal and none accepted before (last reason: {loop.reasons[-1]})"
+            )
+        self._past.append({"cycle": self._cycle, "y_D_target": target[0], "x_B_target": target[1]})
+        self._cycle += 1
+        return np.asarray(target, dtype=np.float32)
+
+    # -- Optimizer under the Critic ------------------------------------------------------------
+    def optimize(self, report: dict) -> _Loop:
+        """Ask the Optimizer, let the Critic review, and ask again with its feedback until it
+        accepts, escalates or the round budget ends."""
         recent = (
             [h for h in self._past if "y_D_after" in h][-self.history :] if self.history else []
         )
@@ -126,40 +161,34 @@ class LLMSupervisor:
             {"role": "system", "content": self.prompt.system},
             {"role": "user", "content": user},
         ]
-        replies, verdicts, reasons, finishes, hashes = [], [], [], [], []
-        tokens_p = tokens_c = 0
-        latency = 0.0
-        accepted: Proposal | None = None
-        escalated = False
-        reasoning = None
-        rounds = 0
+        loop = _Loop()
         while True:
-            rounds += 1
-            hashes.append(_sha(messages))
+            loop.rounds += 1
+            loop.hashes.append(_sha(messages))
             done = self.client.complete(
-                messages, reasoning=self.first_round_reasoning or rounds > 1
+                messages, reasoning=self.first_round_reasoning or loop.rounds > 1
             )
-            tokens_p += done.prompt_tokens
-            tokens_c += done.completion_tokens
-            latency += done.latency_s
-            replies.append(done.content)
-            finishes.append(done.finish_reason)
-            reasoning = done.reasoning
+            loop.tokens_p += done.prompt_tokens
+            loop.tokens_c += done.completion_tokens
+            loop.latency += done.latency_s
+            loop.replies.append(done.content)
+            loop.finishes.append(done.finish_reason)
+            loop.reasoning = done.reasoning
             try:
                 proposal, err = parse_proposal(done.content), None
             except LLMResponseParseError as exc:
                 proposal, err = None, str(exc)
             verdict = self.critic.review(
-                proposal, rounds=rounds, observed_y_D=report["y_D"], parse_error=err
+                proposal, rounds=loop.rounds, observed_y_D=report["y_D"], parse_error=err
             )
-            verdicts.append(verdict.kind)
-            reasons.append(verdict.reason)
+            loop.verdicts.append(verdict.kind)
+            loop.reasons.append(verdict.reason)
             if verdict.kind == "accept":
-                accepted = proposal
-                break
+                loop.accepted = proposal
+                return loop
             if verdict.kind == "escalate":
-                escalated = True
-                break
+                loop.escalated = True
+                return loop
             messages = [
                 messages[0],
                 {
@@ -169,45 +198,42 @@ class LLMSupervisor:
                     ),
                 },
             ]
-        target: tuple[float, float] | None
-        if accepted is not None:
-            target = (accepted.y_D_target, accepted.x_B_target)
+
+    # -- decision ----------------------------------------------------------------------------
+    def decide(self, loop: _Loop) -> tuple[tuple[float, float] | None, str]:
+        """The target of this cycle and why: the accepted proposal, else the last accepted
+        one (an escalation), else None (nothing to escalate to)."""
+        if loop.accepted is not None:
+            target = (loop.accepted.y_D_target, loop.accepted.x_B_target)
             self.previous_accepted = target
-            rationale = accepted.rationale
-        elif self.previous_accepted is not None:
+            return target, loop.accepted.rationale
+        if self.previous_accepted is not None:
             self.escalations += 1
-            target = self.previous_accepted
-            rationale = "escalated: re-emitting the last accepted target"
-        else:
-            target, rationale = None, "critic loop limit: nothing accepted to escalate to"
+            return self.previous_accepted, "escalated: re-emitting the last accepted target"
+        return None, "critic loop limit: nothing accepted to escalate to"
+
+    # -- audit log ---------------------------------------------------------------------------
+    def _log_cycle(self, report, loop: _Loop, target, rationale, *, wall_s: float) -> None:
         self.log.append(
             CycleRecord(
                 cycle=self._cycle,
                 t_min=report["t_min"],
                 prompt=self.prompt.name,
                 prompt_sha256=self.prompt.sha256,
-                messages_sha256=hashes,
-                replies=replies,
-                verdicts=verdicts,
-                reasons=reasons,
-                finish_reasons=finishes,
-                rounds=rounds,
-                escalated=escalated,
+                messages_sha256=loop.hashes,
+                replies=loop.replies,
+                verdicts=loop.verdicts,
+                reasons=loop.reasons,
+                finish_reasons=loop.finishes,
+                rounds=loop.rounds,
+                escalated=loop.escalated,
                 target=target,
                 rationale=rationale,
-                reasoning=reasoning,
-                prompt_tokens=tokens_p,
-                completion_tokens=tokens_c,
-                latency_s=latency,
-                wall_s=time.perf_counter() - t_wall,
+                reasoning=loop.reasoning,
+                prompt_tokens=loop.tokens_p,
+                completion_tokens=loop.tokens_c,
+                latency_s=loop.latency,
+                wall_s=wall_s,
                 observed=report,
             )
         )
-        if target is None:
-            raise CriticLoopLimitError(
-                f"cycle {self._cycle}: {rounds} Optimizer rounds without an acceptable "
-                f"proposal and none accepted before (last reason: {reasons[-1]})"
-            )
-        self._past.append({"cycle": self._cycle, "y_D_target": target[0], "x_B_target": target[1]})
-        self._cycle += 1
-        return np.asarray(target, dtype=np.float32)
