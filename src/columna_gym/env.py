@@ -4,7 +4,7 @@ supervisor that proposes composition setpoints every 5 minutes."""
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Any, ClassVar
+from typing import Any, ClassVar, TypedDict
 
 import gymnasium as gym
 import numpy as np
@@ -47,6 +47,7 @@ __all__ = [
     "TRIP_PENALTY_PER_MIN",
     "ColumnAEnv",
     "EnvState",
+    "StepInfo",
     "make_backend",
 ]
 
@@ -107,6 +108,39 @@ class EnvState:
     rng: dict | None
     analyzer: tuple | None = None
     plant: PlantParameters | None = None
+
+
+class StepInfo(TypedDict, total=False):
+    """The ``info`` of a completed ``step`` (units: min, mole fraction, kmol, kmol/min).
+    Besides these keys: ``margin_<constraint>`` and ``cost_<constraint>`` for each
+    constraint of the envelope, and ``y_D_measured``/``x_B_measured`` under analyzers."""
+
+    t_min: float
+    y_D: float
+    x_B: float
+    LT: float
+    VB: float
+    D: float
+    B: float
+    M_D: float
+    M_B: float
+    F: float
+    zF: float
+    qF: float
+    feed: tuple[float, float, float]
+    setpoint_requested: tuple[float, float]
+    setpoint_applied: tuple[float, float]
+    target: tuple[float, float]
+    next_target: tuple[float, float]
+    iae: float
+    iae_tracking: float
+    iae_total: float
+    action_clipped: bool
+    inverted_setpoint: bool
+    mpc_solves: int
+    trip: str | None
+    cost: float
+    trajectory: dict[str, np.ndarray]
 
 
 _COLUMNS: dict[tuple, ColumnA] = {}
@@ -825,12 +859,12 @@ class ColumnAEnv(gym.Env):
 
     def _step_info(
         self, traj, requested, raw, clipped, feed, target, step_iae, iae_track, solves, trip
-    ) -> dict:
+    ) -> StepInfo:
         rows = {name: traj[i] for i, name in enumerate(TRAJ_FIELDS)}
         worst = self.envelope.worst(rows)
         t_end = self._k * STEP_MIN
         t_ticks = (self._k - 1) * STEP_MIN + self.tick.dt_min * np.arange(1, traj.shape[1] + 1)
-        info: dict[str, Any] = {
+        info: StepInfo = {
             "t_min": t_end,
             "y_D": float(traj[_T["y_D"], -1]),
             "x_B": float(traj[_T["x_B"], -1]),
