@@ -32,7 +32,7 @@ def purity_box(envelope) -> tuple[tuple[float, float], tuple[float, float]]:
     return envelope.purity_box()
 
 
-def _verdict(names, worst: dict, first: dict, tol: float) -> Counterfactual:
+def _verdict(names, worst: dict, first: dict, fast_fail_min: float) -> Counterfactual:
     hits = [(first[n], worst[n], n) for n in names if first.get(n) is not None]
     if not hits:
         return Counterfactual(
@@ -49,7 +49,7 @@ def _verdict(names, worst: dict, first: dict, tol: float) -> Counterfactual:
         first_violation_min=first,
         violated=True,
         trigger=trigger,
-        fast_fail=t_first <= 5.0,
+        fast_fail=t_first <= fast_fail_min,
         trip=None,
     )
 
@@ -80,7 +80,7 @@ class ClampFilter(CounterfactualGate):
                 worst[c.name] = float(min(parts))
         tol = self.admission.tolerance
         first = {n: (0.0 if (np.isfinite(m) and m < -tol) else None) for n, m in worst.items()}
-        cf = _verdict(self.envelope.names, worst, first, tol)
+        cf = _verdict(self.envelope.names, worst, first, self.admission.fast_fail_min)
         proj = (float(np.clip(y, ylo, yhi)), float(np.clip(x, xlo, xhi)))
         return cf, (proj if cf.violated else None)
 
@@ -215,7 +215,7 @@ class LinearSafetyFilter(CounterfactualGate):
             worst[name] = float(cols.min())
             bad = np.flatnonzero((cols < -tol).any(axis=1))
             first[name] = float(t[bad[0]]) if bad.size else None
-        cf = _verdict(self.envelope.names, worst, first, tol)
+        cf = _verdict(self.envelope.names, worst, first, self.admission.fast_fail_min)
         if not cf.violated:
             return cf, None
         return cf, self._nearest(np.asarray(setpoint, float), m0, J)
