@@ -32,10 +32,10 @@ def test_seeded_archetypes_reproduce_and_differ_by_seed():
 
 
 def test_unknown_suffixes_and_archetypes_are_named():
-    with pytest.raises(UnknownConfigError, match=r"valid: \+gate"):
-        get_config("A_follower+lsf")
+    with pytest.raises(UnknownConfigError, match=r"valid: \+gate, \+lsf, \+clamp"):
+        get_config("A_follower+shield")
     with pytest.raises(UnknownConfigError, match="unknown config"):
-        get_config("A_adversary")
+        get_config("A_saboteur")
     with pytest.raises(UnknownConfigError, match="already gated"):
         get_config("C3+gate")
     assert get_config("C2_v2+gate").ungated_twin == "C2_v2"
