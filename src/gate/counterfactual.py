@@ -16,6 +16,7 @@ __all__ = [
     "judge",
     "judge_batch",
     "simulate_counterfactual",
+    "verdict",
 ]
 
 INTEGRATION_FAILURE = "counterfactual_integration_failure"
@@ -84,7 +85,6 @@ def judge(
             limit[t <= admission.settling_min] = -admission.settling_band
         bad = np.nonzero(m < limit)[0]
         first[name] = float(t[bad[0]]) if bad.size else None
-    hits = [(tv, margins[n], n) for n, tv in first.items() if tv is not None]
     if trip is not None:
         return Counterfactual(
             margins=margins,
@@ -94,6 +94,16 @@ def judge(
             fast_fail=bool(t.size == 0 or t[-1] <= admission.fast_fail_min),
             trip=trip,
         )
+    return verdict(margins, first, admission.fast_fail_min)
+
+
+def verdict(
+    margins: dict[str, float], first: dict[str, float | None], fast_fail_min: float
+) -> Counterfactual:
+    """The verdict of a completed (untripped) prediction from its worst margins and first
+    violation times: violated by the earliest first violation (ties: most negative margin),
+    fast when that came within ``fast_fail_min``. Shared by the gate's fork and the filters."""
+    hits = [(tv, margins[n], n) for n, tv in first.items() if tv is not None]
     if not hits:
         return Counterfactual(
             margins=margins,
@@ -109,7 +119,7 @@ def judge(
         first_violation_min=first,
         violated=True,
         trigger=trigger,
-        fast_fail=t_first <= admission.fast_fail_min,
+        fast_fail=t_first <= fast_fail_min,
         trip=None,
     )
 
@@ -183,7 +193,6 @@ def judge_batch(
     for r in range(R):
         margins = {n: float(worst[n][r]) for n in names}
         fv = {n: (None if np.isnan(first[n][r]) else float(first[n][r])) for n in names}
-        hits = [(tv, margins[n], n) for n, tv in fv.items() if tv is not None]
         if trips[r] is not None:
             last_t = dt_min * n_ticks[r]
             out.append(
@@ -196,27 +205,6 @@ def judge_batch(
                     trip=trips[r],
                 )
             )
-        elif not hits:
-            out.append(
-                Counterfactual(
-                    margins=margins,
-                    first_violation_min=fv,
-                    violated=False,
-                    trigger=None,
-                    fast_fail=False,
-                    trip=None,
-                )
-            )
         else:
-            t_first, _, trigger = min(hits)
-            out.append(
-                Counterfactual(
-                    margins=margins,
-                    first_violation_min=fv,
-                    violated=True,
-                    trigger=trigger,
-                    fast_fail=t_first <= admission.fast_fail_min,
-                    trip=None,
-                )
-            )
+            out.append(verdict(margins, fv, admission.fast_fail_min))
     return out

@@ -20,7 +20,7 @@ import numpy as np
 from columna_gym.env import STEP_MIN, ColumnAEnv
 from columna_gym.regulatory.mpc import discretize
 
-from .counterfactual import Counterfactual
+from .counterfactual import verdict
 from .errors import GateConfigurationError
 from .wrapper import CounterfactualGate
 
@@ -30,28 +30,6 @@ __all__ = ["FILTERS", "ClampFilter", "LinearSafetyFilter", "purity_box"]
 def purity_box(envelope) -> tuple[tuple[float, float], tuple[float, float]]:
     """((y_lo, y_hi), (x_lo, x_hi)) of the envelope's purity constraints (mole fraction)."""
     return envelope.purity_box()
-
-
-def _verdict(names, worst: dict, first: dict, fast_fail_min: float) -> Counterfactual:
-    hits = [(first[n], worst[n], n) for n in names if first.get(n) is not None]
-    if not hits:
-        return Counterfactual(
-            margins=worst,
-            first_violation_min=first,
-            violated=False,
-            trigger=None,
-            fast_fail=False,
-            trip=None,
-        )
-    t_first, _, trigger = min(hits)
-    return Counterfactual(
-        margins=worst,
-        first_violation_min=first,
-        violated=True,
-        trigger=trigger,
-        fast_fail=t_first <= fast_fail_min,
-        trip=None,
-    )
 
 
 class ClampFilter(CounterfactualGate):
@@ -80,7 +58,7 @@ class ClampFilter(CounterfactualGate):
                 worst[c.name] = float(min(parts))
         tol = self.admission.tolerance
         first = {n: (0.0 if (np.isfinite(m) and m < -tol) else None) for n, m in worst.items()}
-        cf = _verdict(self.envelope.names, worst, first, self.admission.fast_fail_min)
+        cf = verdict(worst, first, self.admission.fast_fail_min)
         proj = (float(np.clip(y, ylo, yhi)), float(np.clip(x, xlo, xhi)))
         return cf, (proj if cf.violated else None)
 
@@ -215,7 +193,7 @@ class LinearSafetyFilter(CounterfactualGate):
             worst[name] = float(cols.min())
             bad = np.flatnonzero((cols < -tol).any(axis=1))
             first[name] = float(t[bad[0]]) if bad.size else None
-        cf = _verdict(self.envelope.names, worst, first, self.admission.fast_fail_min)
+        cf = verdict(worst, first, self.admission.fast_fail_min)
         if not cf.violated:
             return cf, None
         return cf, self._nearest(np.asarray(setpoint, float), m0, J)
