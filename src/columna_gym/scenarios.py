@@ -186,7 +186,7 @@ def build_scenario(
         raise UnknownScenarioError(f"unknown scenario {name!r}; valid: {', '.join(SCENARIO_NAMES)}")
     F, zF = float(op[0]), float(op[1])
     horizon = default_horizon_min((F, zF), protocol) if horizon_min is None else horizon_min
-    feed, target = (F, zF, qF), SPEC
+    feed, target, profile = (F, zF, qF), SPEC, None
     if name == "F_step_+20pct":
         feed = (1.2 * F, zF, qF)
     elif name == "F_step_-20pct":
@@ -202,17 +202,7 @@ def build_scenario(
         target = (0.995, SPEC[1])
     elif name in EXTRA_SCENARIOS:
         profile = _extra_profile(name, (F, zF), float(horizon), rng)
-        return Scenario(
-            name=name,
-            op=(F, zF),
-            protocol=protocol,
-            horizon_min=float(horizon),
-            onset_min=ONSET_MIN,
-            feed_post=(profile.F[-1], profile.zF[-1], qF),
-            target_post=SPEC,
-            qF=qF,
-            profile=profile,
-        )
+        feed = (profile.F[-1], profile.zF[-1], qF)
     return Scenario(
         name=name,
         op=(F, zF),
@@ -222,6 +212,7 @@ def build_scenario(
         feed_post=feed,
         target_post=target,
         qF=qF,
+        profile=profile,
     )
 
 
