@@ -65,7 +65,7 @@ class PlantParameters:
     @property
     def nominal(self) -> bool:
         """Column A exactly (the default path, bit for bit)."""
-        return self == PlantParameters()
+        return self == _COLUMN_A
 
     def column_parameters(self) -> ColumnAParameters:
         """The :class:`ColumnAParameters` of this plant (for its steady states)."""
@@ -117,3 +117,7 @@ class PlantParameters:
     def tick_vector(self) -> np.ndarray:
         """The plant part of the general tick's ``G_FIELDS`` (alpha, tau_L, M0, qF_plant)."""
         return np.array([self.alpha, self.tau_L, self.M0, self.qF], float)
+
+
+#: Column A's constants (compared against on every step: built once)
+_COLUMN_A = PlantParameters()
