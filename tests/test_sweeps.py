@@ -323,3 +323,21 @@ def test_failure_classes_come_from_types():
     ]
     for exc, klass in cases:
         assert classify_failure(exc) == klass
+
+
+def test_paired_order_runs_matched_cells_first():
+    """A sweep stopped early has run the same cells under every condition and config: seed
+    by seed, one (OP, sub-metric) block at a time; the set of groups is unchanged."""
+    from benchmarks.cells import paired_order
+
+    groups = suite_groups(
+        "screening", ["C0", "C1_agent_backend"], 2, conditions=("exact", "analyzer")
+    )
+    ordered = paired_order(groups)
+    assert sorted(g.id for g in ordered) == sorted(g.id for g in groups)
+    assert [g.seed for g in ordered] == sorted(g.seed for g in ordered)
+    first = ordered[:4]  # the first block: one OP and sub-metric, both conditions, both configs
+    assert len({(g.op, g.submetric) for g in first}) == 1
+    assert {(g.config, g.condition) for g in first} == {
+        (c, k) for c in ("C0", "C1_agent_backend") for k in ("exact", "analyzer")
+    }

@@ -30,6 +30,7 @@ __all__ = [
     "default_seeds",
     "doe_grid",
     "is_doe",
+    "paired_order",
     "suite_groups",
 ]
 
@@ -268,3 +269,25 @@ def suite_groups(
                     for seed in range(first_seed, first_seed + n_seeds):
                         out.append(Group(cfg.name, op, sm, seed, arms_for(cfg), horizon_min, cond))
     return out
+
+
+def paired_order(groups: list[Group]) -> list[Group]:
+    """The order a sweep runs its groups in: seed by seed, and within a seed one operating
+    point and sub-metric at a time under every condition and configuration. A long sweep
+    stopped early (and resumed later) has then run matched cells — the same cell under each
+    condition and configuration — rather than one condition whole and the next not at all.
+    The set of groups is unchanged; ties keep the suite's order."""
+
+    def ranks(values) -> dict:
+        out: dict = {}
+        for v in values:
+            out.setdefault(v, len(out))
+        return out
+
+    block = ranks((g.op, g.submetric) for g in groups)
+    cond = ranks(g.condition for g in groups)
+    config = ranks(g.config for g in groups)
+    return sorted(
+        groups,
+        key=lambda g: (g.seed, block[g.op, g.submetric], cond[g.condition], config[g.config]),
+    )

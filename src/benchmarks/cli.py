@@ -29,6 +29,7 @@ def _endpoints(a):
 
 
 def _dry_run(a, configs, specs) -> int:
+    from .cells import paired_order
     from .llm import needs_llm
     from .runner import sweep_groups
 
@@ -41,7 +42,7 @@ def _dry_run(a, configs, specs) -> int:
         horizon_min=a.horizon_min,
         conditions=tuple(_split(a.conditions)) or None,
     )
-    for g in groups:
+    for g in paired_order(groups):  # in the order the sweep runs them
         for c in g.cells():
             print(c.id)
     print(f"{sum(len(g.scenarios) for g in groups)} cells in {len(groups)} groups (runs)")

@@ -14,7 +14,7 @@ from columna_gym.spec import NOMINAL_OP
 from supervisors.llm.client import RetryPolicy
 from supervisors.llm.endpoints import EndpointSpec
 
-from .cells import Group, default_seeds, suite_groups
+from .cells import Group, default_seeds, paired_order, suite_groups
 from .configs import get_config
 from .llm import check_sampling, expand_configs, llm_runtime
 from .store import Store
@@ -212,7 +212,7 @@ def run_sweep(
                 for d in done
                 if not any(r.get("failure_class") in RETRYABLE for r in store.group_records(d))
             }
-        todo = [g for g in groups if g.id not in done]
+        todo = paired_order([g for g in groups if g.id not in done])
         res = SweepResult(out=Path(out), skipped=[g.id for g in groups if g.id in done])
         n_todo, count = len(todo), 0
 
