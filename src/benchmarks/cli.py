@@ -184,10 +184,10 @@ class _Progress:
 def _report(a) -> int:
     from .report import write_report
 
-    s = write_report(a.dir)
-    print(
-        f"report: {a.dir}/report/report.md ({s['cells']} cells, figures: {', '.join(s['figures'])})"
-    )
+    out = a.out
+    s = write_report(*a.dir, out=out)
+    where = Path(out) if out else Path(a.dir[0]) / "report"
+    print(f"report: {where}/report.md ({s['cells']} cells, figures: {', '.join(s['figures'])})")
     return 0
 
 
@@ -308,7 +308,12 @@ def _parser() -> argparse.ArgumentParser:
     g.add_argument("--record", help="write every LLM group's transcript to this directory")
     g.add_argument("--replay", help="rerun from recorded transcripts: zero requests")
     rep = sub.add_parser("report", help="statistics, tables and figures of a sweep directory")
-    rep.add_argument("dir")
+    rep.add_argument(
+        "dir",
+        nargs="+",
+        help="a sweep directory; several: one report over sweeps of one suite (needs --out)",
+    )
+    rep.add_argument("--out", default=None, help="the report's folder (default DIR/report)")
     ds = sub.add_parser("doe-select", help="the sampling selection rule over a doe sweep")
     ds.add_argument("dir")
     ds.add_argument("--name", default="pinned", help="name of the endpoints-file entry")

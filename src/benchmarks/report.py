@@ -9,7 +9,7 @@ from pathlib import Path
 
 from .figures import all_figures
 from .stats import summarize
-from .store import Store, json_safe
+from .store import Store, SweepSet, SweepSetError, json_safe
 
 __all__ = ["ARM_COLUMNS", "fmt", "write_report"]
 
@@ -63,7 +63,34 @@ def _table(header: list[str], rows: list[list]) -> list[str]:
     ]
 
 
-def _run_section(store: Store, records: list[dict], summary: dict) -> list[str]:
+def _directory_rows(man: dict) -> list[list[str]]:
+    """Rows naming each directory of a report over several sweeps (none for one)."""
+    dirs = man.get("directories") or []
+    if len(dirs) < 2:
+        return []
+    rows = [
+        [
+            "sweep directories",
+            "; ".join(
+                f"{d['path']} ({', '.join(d['configs'])}; git {str(d['git_revision'])[:12]})"
+                for d in dirs
+            ),
+        ]
+    ]
+    if not man.get("versions"):
+        rows.append(
+            [
+                "package versions differ",
+                "; ".join(
+                    f"{d['path']}: " + ", ".join(f"{k} {v}" for k, v in d["versions"].items())
+                    for d in dirs
+                ),
+            ]
+        )
+    return rows
+
+
+def _run_section(store: Store | SweepSet, records: list[dict], summary: dict) -> list[str]:
     man = store.manifest()
     sweep = man.get("sweep", {})
     models = sorted(
@@ -100,6 +127,7 @@ def _run_section(store: Store, records: list[dict], summary: dict) -> list[str]:
         ["prompts (SHA-256)", ", ".join(f"{p} {h}…" for p, h in prompts) or "–"],
         ["package versions", ", ".join(f"{k} {v}" for k, v in versions.items())],
         ["git revision", str(man.get("git_revision", "unknown"))],
+        *_directory_rows(man),
         ["sweep wall time", f"{wall:.1f} s over {len(runs)} run(s)" if runs else "not logged"],
         [
             "bootstrap",
@@ -564,14 +592,20 @@ def _figures_section(figs: list[Path]) -> list[str]:
     return lines
 
 
-def write_report(root: str | Path) -> dict:
-    """Write ``report/report.md``, ``report/report.json``, the figures and ``cells.parquet``."""
-    store = Store(root)
+def write_report(root: str | Path, *more: str | Path, out: str | Path | None = None) -> dict:
+    """Write ``report.md``, ``report.json``, the figures and ``cells.parquet`` into ``out``
+    (default ``ROOT/report``). With ``more`` directories, one report over all of them — the
+    same suite and conditions, configurations run apart (:class:`~benchmarks.store.SweepSet`);
+    ``out`` is then required."""
+    if more and out is None:
+        raise SweepSetError("a report over several sweep directories needs out= (--out)")
+    store = SweepSet([root, *more]) if more else Store(root)
     records = store.records()
     if not records:
         raise RuntimeError(f"{root} has no finished cells to report on")
     summary = summarize(records)
-    out = Path(root) / "report"
+    out = Path(out) if out is not None else Path(root) / "report"
+    out.mkdir(parents=True, exist_ok=True)
     # figures show the tables' cells (the exact column's when a sweep ran several conditions)
     shown = [r for r in records if r.get("condition", "exact") == "exact"] or records
     figs = all_figures(store, shown, summary, out)

@@ -44,6 +44,8 @@ __all__ = [
     "SCHEMA_VERSION",
     "Store",
     "StoreVersionError",
+    "SweepSet",
+    "SweepSetError",
     "atomic_write",
     "git_revision",
     "json_safe",
@@ -54,6 +56,10 @@ SCHEMA_VERSION = 1
 
 class StoreVersionError(RuntimeError):
     """The directory was written by an incompatible version or for another sweep."""
+
+
+class SweepSetError(ValueError):
+    """Sweep directories that cannot be read as one (another suite, a cell twice)."""
 
 
 def atomic_write(path: Path, data: bytes) -> None:
@@ -215,11 +221,87 @@ class Store:
 
     def to_parquet(self, path: str | Path) -> Path:
         """The scalar columns of every record as a Parquet table."""
-        import pandas as pd
+        return records_to_parquet(self.records(), path)
 
-        rows = [
-            {k: v for k, v in r.items() if not isinstance(v, list | dict)} for r in self.records()
-        ]
-        path = Path(path)
-        pd.DataFrame(rows).to_parquet(path)
-        return path
+
+def records_to_parquet(records: list[dict], path: str | Path) -> Path:
+    """The scalar columns of ``records`` as a Parquet table."""
+    import pandas as pd
+
+    rows = [{k: v for k, v in r.items() if not isinstance(v, list | dict)} for r in records]
+    path = Path(path)
+    pd.DataFrame(rows).to_parquet(path)
+    return path
+
+
+class SweepSet:
+    """Several sweep directories of one suite read as one store, for a report over
+    configurations run apart (a batched deterministic sweep and a long LLM one, say).
+
+    Each directory keeps its own manifest; a set refuses directories of different suites or
+    conditions (their cells would not be comparable) and a cell stored twice (it would be
+    counted twice). ``manifest()`` gives the common sweep, the union of the configurations
+    and, per directory, its git revision and package versions.
+    """
+
+    def __init__(self, roots) -> None:
+        roots = [Path(r) for r in roots]
+        if not roots:
+            raise SweepSetError("a sweep set needs at least one directory")
+        self.stores = [Store(r) for r in roots]
+        self.root = roots[0]
+        mans = [st.manifest() for st in self.stores]
+        keys = {(m["sweep"].get("suite"), tuple(m["sweep"].get("conditions") or ())) for m in mans}
+        if len(keys) > 1:
+            listed = "; ".join(
+                f"{st.root}: suite {m['sweep'].get('suite')!r}, conditions "
+                f"{m['sweep'].get('conditions') or 'the suite default'}"
+                for st, m in zip(self.stores, mans, strict=True)
+            )
+            raise SweepSetError(f"these sweeps are not of one suite and conditions: {listed}")
+        self._mans = mans
+
+    def manifest(self) -> dict:
+        first = self._mans[0]
+        configs = [c for m in self._mans for c in m["sweep"].get("configs", [])]
+        versions = {json.dumps(m.get("versions", {}), sort_keys=True) for m in self._mans}
+        revisions = sorted({str(m.get("git_revision", "unknown")) for m in self._mans})
+        return {
+            **first,
+            "sweep": {**first["sweep"], "configs": configs},
+            "versions": first.get("versions", {}) if len(versions) == 1 else {},
+            "git_revision": ", ".join(revisions),
+            "directories": [
+                {
+                    "path": str(st.root),
+                    "configs": m["sweep"].get("configs", []),
+                    "git_revision": m.get("git_revision"),
+                    "versions": m.get("versions", {}),
+                }
+                for st, m in zip(self.stores, self._mans, strict=True)
+            ],
+        }
+
+    def runs(self) -> list[dict]:
+        return [r for st in self.stores for r in st.runs()]
+
+    def records(self) -> list[dict]:
+        out: list[dict] = []
+        where: dict[str, Path] = {}
+        for st in self.stores:
+            for r in st.records():
+                cid = r["cell_id"]
+                if cid in where:
+                    raise SweepSetError(f"cell {cid} is stored in both {where[cid]} and {st.root}")
+                where[cid] = st.root
+                out.append(r)
+        return out
+
+    def trajectory(self, group_id: str, scenario: str) -> dict[str, np.ndarray]:
+        for st in self.stores:
+            if (st.groups_dir / f"{group_id}.npz").exists():
+                return st.trajectory(group_id, scenario)
+        raise FileNotFoundError(f"no trajectories of group {group_id} in {self.root} or the others")
+
+    def to_parquet(self, path: str | Path) -> Path:
+        return records_to_parquet(self.records(), path)
