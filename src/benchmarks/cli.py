@@ -184,9 +184,8 @@ class _Progress:
 def _report(a) -> int:
     from .report import write_report
 
-    out = a.out
-    s = write_report(*a.dir, out=out)
-    where = Path(out) if out else Path(a.dir[0]) / "report"
+    s = write_report(*a.dir, out=a.out)
+    where = Path(a.out) if a.out else Path(a.dir[0]) / "report"
     print(f"report: {where}/report.md ({s['cells']} cells, figures: {', '.join(s['figures'])})")
     return 0
 

@@ -9,7 +9,7 @@ from pathlib import Path
 
 from .figures import all_figures
 from .stats import summarize
-from .store import Store, SweepSet, SweepSetError, json_safe
+from .store import Store, SweepSet, SweepSetError, json_safe, records_to_parquet
 
 __all__ = ["ARM_COLUMNS", "fmt", "write_report"]
 
@@ -634,7 +634,7 @@ def write_report(root: str | Path, *more: str | Path, out: str | Path | None = N
     ]
     (out / "report.md").write_text("\n".join(lines) + "\n")
     try:
-        store.to_parquet(out / "cells.parquet")
+        records_to_parquet(records, out / "cells.parquet")  # the records read above
     except ImportError:
         pass
     return summary

@@ -49,6 +49,7 @@ __all__ = [
     "atomic_write",
     "git_revision",
     "json_safe",
+    "records_to_parquet",
 ]
 
 SCHEMA_VERSION = 1
