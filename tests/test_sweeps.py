@@ -124,6 +124,30 @@ def test_sigkill_then_resume_runs_every_cell_exactly_once(tmp_path):
     assert len(ids) == len(set(ids)) == 160
 
 
+def test_sigterm_stops_the_sweep_cleanly_and_logs_an_interrupted_run(tmp_path):
+    out = tmp_path / "t"
+    cmd = [sys.executable, "-m", "benchmarks.cli", "run", "headline16", "--configs", "C0"]
+    cmd += ["--out", str(out), "--workers", "2", "--no-batch", "--no-progress"]
+    proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    deadline = time.monotonic() + 120
+    while time.monotonic() < deadline and len(list((out / "groups").glob("*.json"))) < 2:
+        time.sleep(0.05)
+    proc.send_signal(signal.SIGTERM)  # the CLI alone: it must stop its own workers
+    assert proc.wait(timeout=30) == 128 + signal.SIGTERM
+    store = Store(out)
+    (run,) = store.runs()
+    assert run["interrupted"] == "SIGTERM"
+    assert run["ran"] == len(store.done_ids()) < 32
+    assert run["wall_s"] > 0
+    res = run_sweep("headline16", configs=["C0"], out=out, workers=2, batched=False)
+    assert len(res.ran) + run["ran"] == 32
+    runs = Store(out).runs()
+    assert len(runs) == 2 and "interrupted" not in runs[1]
+    write_report(out)
+    md = (out / "report" / "report.md").read_text()
+    assert "over 2 logged run(s), 1 interrupted (SIGTERM)" in md
+
+
 def _ray_needs_token() -> bool:
     import ray
 

@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import argparse
+import contextlib
+import signal
 import sys
 from pathlib import Path
 
@@ -93,7 +95,7 @@ def _run(a) -> int:
         check_supervisors(configs)
         return _dry_run(a, configs, specs)
     display = _Progress(enabled=not a.no_progress)
-    with display:
+    with display, _exit_on_sigterm():
         res = run_sweep(
             a.suite,
             configs=configs,
@@ -121,6 +123,21 @@ def _run(a) -> int:
         f"({res.llm_wait_s:.1f} s waited), {res.wall_s:.1f} s -> {res.out}"
     )
     return 0
+
+
+@contextlib.contextmanager
+def _exit_on_sigterm():
+    """SIGTERM (``kill``, a scheduler's stop) unwinds like Ctrl-C: the workers and embedded
+    servers are stopped and the sweep's run entry is written, marked interrupted."""
+
+    def stop(signum, frame):
+        raise SystemExit(128 + signum)
+
+    previous = signal.signal(signal.SIGTERM, stop)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGTERM, previous)
 
 
 class _Progress:

@@ -63,6 +63,19 @@ def _table(header: list[str], rows: list[list]) -> list[str]:
     ]
 
 
+def _wall_time(runs: list[dict]) -> str:
+    """The logged runs' wall time; runs stopped by a signal are counted and named. A run
+    killed outright (SIGKILL, power loss) logs nothing: say so rather than guess."""
+    if not runs:
+        return "not logged (no run ended, or each was killed outright)"
+    wall = sum(r.get("wall_s", 0.0) for r in runs)
+    stopped = [r["interrupted"] for r in runs if r.get("interrupted")]
+    text = f"{wall:.1f} s over {len(runs)} logged run(s)"
+    if stopped:
+        text += f", {len(stopped)} interrupted ({', '.join(sorted(set(stopped)))})"
+    return text + "; runs killed outright are not logged"
+
+
 def _directory_rows(man: dict) -> list[list[str]]:
     """Rows naming each directory of a report over several sweeps (none for one)."""
     dirs = man.get("directories") or []
@@ -111,7 +124,6 @@ def _run_section(store: Store | SweepSet, records: list[dict], summary: dict) ->
     )
     versions = man.get("versions", {})
     runs = store.runs()
-    wall = sum(r.get("wall_s", 0.0) for r in runs)
     fails = summary["failures"]
     rows = [
         ["suite", str(sweep.get("suite"))],
@@ -128,7 +140,7 @@ def _run_section(store: Store | SweepSet, records: list[dict], summary: dict) ->
         ["package versions", ", ".join(f"{k} {v}" for k, v in versions.items())],
         ["git revision", str(man.get("git_revision", "unknown"))],
         *_directory_rows(man),
-        ["sweep wall time", f"{wall:.1f} s over {len(runs)} run(s)" if runs else "not logged"],
+        ["sweep wall time", _wall_time(runs)],
         [
             "bootstrap",
             f"{summary['bootstrap']['method']}, B = {summary['bootstrap']['B']}, RNG seed "

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import os
+import signal
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -52,6 +53,57 @@ def run_cell(
         group = Group(cfg.name, tuple(op), submetric, seed, (scenario,), horizon_min)
         out = run_group(group, llm=llm)
     return SimpleNamespace(**out["records"][0])
+
+
+def _execute(
+    todo: list[Group],
+    finish: Callable[[Group, dict], None],
+    *,
+    batched: bool,
+    executor: str,
+    workers: int | None,
+    timeout_s: float,
+    address: str | None,
+    llm,
+    on_start: Callable[[Group], None] | None,
+) -> None:
+    """Run ``todo``, handing each group's result to ``finish`` as it ends."""
+    if batched:
+        from .batched import batchable, batches, run_batch
+
+        # the vector env runs the exact column only (no analyzers, the nominal plant)
+        vec = [g for g in todo if batchable(g.config) and g.condition == "exact"]
+        todo = [g for g in todo if not (batchable(g.config) and g.condition == "exact")]
+        for batch in batches(vec):
+            if on_start:
+                for g in batch:
+                    on_start(g)
+            for group, result in run_batch(batch):
+                finish(group, result)
+    if not todo:
+        return
+    if executor == "local":
+        from .executors import LocalPool
+
+        ex = LocalPool(workers=workers, timeout_s=timeout_s, llm=llm)
+    else:
+        from .executors import RayExecutor
+
+        ex = RayExecutor(address=address, num_cpus=workers, timeout_s=timeout_s, llm=llm)
+    for group, result, error in ex.run(todo, on_start=on_start):
+        if result is None:
+            result = {"records": _failure_records(group, error or "error"), "traj": {}}
+        finish(group, result)
+
+
+def _interruption(exc: BaseException) -> str:
+    """What stopped a sweep before its end, as its run entry names it."""
+    if isinstance(exc, SystemExit) and isinstance(exc.code, int) and exc.code > 128:
+        try:
+            return signal.Signals(exc.code - 128).name  # the CLI exits 128 + signal
+        except ValueError:
+            pass
+    return type(exc).__name__
 
 
 @dataclass
@@ -234,34 +286,25 @@ def run_sweep(
                     {"failed": failed, "retries": sum(r.get("llm_retries") or 0 for r in recs)},
                 )
 
-        if batched and executor == "local":
-            from .batched import batchable, batches, run_batch
-
-            # the vector env runs the exact column only (no analyzers, the nominal plant)
-            vec = [g for g in todo if batchable(g.config) and g.condition == "exact"]
-            todo = [g for g in todo if not (batchable(g.config) and g.condition == "exact")]
-            for batch in batches(vec):
-                if on_start:
-                    for g in batch:
-                        on_start(g)
-                for group, result in run_batch(batch):
-                    finish(group, result)
-        if todo:
-            if executor == "local":
-                from .executors import LocalPool
-
-                ex = LocalPool(workers=workers, timeout_s=timeout_s, llm=llm)
-            else:
-                from .executors import RayExecutor
-
-                ex = RayExecutor(address=address, num_cpus=workers, timeout_s=timeout_s, llm=llm)
-            for group, result, error in ex.run(todo, on_start=on_start):
-                if result is None:
-                    result = {"records": _failure_records(group, error or "error"), "traj": {}}
-                finish(group, result)
-        res.wall_s = time.perf_counter() - t0
-        store.log_run(
-            {
+        interrupted = None
+        try:
+            _execute(
+                todo,
+                finish,
+                batched=batched and executor == "local",
+                executor=executor,
+                workers=workers,
+                timeout_s=timeout_s,
+                address=address,
+                llm=llm,
+                on_start=on_start,
+            )
+        except BaseException as exc:  # Ctrl-C, SIGTERM (the CLI's SystemExit): log, re-raise
+            interrupted = _interruption(exc)
+            raise
+        finally:
+            res.wall_s = time.perf_counter() - t0
+            entry = {
                 "started": started,
                 "wall_s": res.wall_s,
                 "ran": len(res.ran),
@@ -270,5 +313,7 @@ def run_sweep(
                 "executor": executor,
                 "endpoints": llm.manifest() if llm is not None else [],
             }
-        )
+            if interrupted is not None:
+                entry["interrupted"] = interrupted
+            store.log_run(entry)
     return res
