@@ -47,6 +47,10 @@ def test_sets_refuse_what_cannot_be_read_as_one(sweeps, tmp_path):
     Store.open(tmp_path / "other", sweep={"suite": "headline16", "configs": ["C0"], "seeds": 1})
     with pytest.raises(SweepSetError, match="not of one suite"):
         SweepSet([sweeps / "a", tmp_path / "other"])
+    short = {"suite": "nominal", "configs": ["C1"], "seeds": 1, "horizon_min": 60.0}
+    Store.open(tmp_path / "short", sweep=short)
+    with pytest.raises(SweepSetError, match=r"horizon 60\.0"):  # cells of other lengths
+        SweepSet([sweeps / "a", tmp_path / "short"])
     with pytest.raises(SweepSetError, match="needs out="):
         write_report(sweeps / "a", sweeps / "b")
     assert main(["report", str(sweeps / "a"), str(sweeps / "b")]) == 2

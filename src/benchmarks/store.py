@@ -235,14 +235,24 @@ def records_to_parquet(records: list[dict], path: str | Path) -> Path:
     return path
 
 
+def _comparable(sweep: dict) -> tuple:
+    """What cells of two sweeps must share to be read as one: the suite, the conditions
+    and the horizon. Seeds may differ (more seeds pool; a seed's cells are its own)."""
+    return (
+        sweep.get("suite"),
+        tuple(sweep.get("conditions") or ()),
+        sweep.get("horizon_min"),
+    )
+
+
 class SweepSet:
     """Several sweep directories of one suite read as one store, for a report over
     configurations run apart (a batched deterministic sweep and a long LLM one, say).
 
-    Each directory keeps its own manifest; a set refuses directories of different suites or
-    conditions (their cells would not be comparable) and a cell stored twice (it would be
-    counted twice). ``manifest()`` gives the common sweep, the union of the configurations
-    and, per directory, its git revision and package versions.
+    Each directory keeps its own manifest; a set refuses directories of different suites,
+    conditions or horizons (their cells would not be comparable) and a cell stored twice
+    (it would be counted twice). ``manifest()`` gives the common sweep, the union of the
+    configurations and, per directory, its git revision and package versions.
     """
 
     def __init__(self, roots) -> None:
@@ -252,14 +262,17 @@ class SweepSet:
         self.stores = [Store(r) for r in roots]
         self.root = roots[0]
         mans = [st.manifest() for st in self.stores]
-        keys = {(m["sweep"].get("suite"), tuple(m["sweep"].get("conditions") or ())) for m in mans}
+        keys = {_comparable(m["sweep"]) for m in mans}
         if len(keys) > 1:
             listed = "; ".join(
                 f"{st.root}: suite {m['sweep'].get('suite')!r}, conditions "
-                f"{m['sweep'].get('conditions') or 'the suite default'}"
+                f"{m['sweep'].get('conditions') or 'the suite default'}, horizon "
+                f"{m['sweep'].get('horizon_min') or 'the protocol'}"
                 for st, m in zip(self.stores, mans, strict=True)
             )
-            raise SweepSetError(f"these sweeps are not of one suite and conditions: {listed}")
+            raise SweepSetError(
+                f"these sweeps are not of one suite, conditions and horizon: {listed}"
+            )
         self._mans = mans
 
     def manifest(self) -> dict:
