@@ -12,6 +12,7 @@ from benchmarks.stats import (
     headline_p95,
     outcome_class,
     p95_failure_aware,
+    rate_cis,
     summarize,
 )
 
@@ -214,3 +215,29 @@ def test_report_cis_follow_the_seeds_and_md_matches_json(tmp_path, seeds):
         assert lo < row["ratio"] < hi and row["B"] == 10_000
         assert f"[{fmt(lo)}, {fmt(hi)}]" in md
         assert "B = 10000" in md and "scipy.stats.bootstrap" in md
+
+
+def test_gate_rate_cis_resample_grid_positions_not_replicated_seeds():
+    # 12 positions, each with a different mix of missed and caught unsafe proposals
+    rng = np.random.default_rng(3)
+    ops = [(0.8 + 0.1 * i, 0.5) for i in range(12)]
+
+    def decisions(k):
+        return [{"verdict": "admit", "shadow_unsafe": True}] * k + [
+            {"verdict": "block", "shadow_unsafe": True}
+        ] * (4 - k)
+
+    misses = rng.integers(0, 5, len(ops))
+    one = [
+        rec("G", op, ARMS[0], 0, 1.0, gate=decisions(k)) for op, k in zip(ops, misses, strict=True)
+    ]
+    # seeds 1, 2 replicate seed 0 exactly (a deterministic supervisor on the exact column)
+    three = [{**r, "seed": s} for s in range(3) for r in one]
+    assert rate_cis(three) == rate_cis(one)
+    # as independent cells, the copies would have narrowed the interval: the bug this avoids
+    as_cells = [{**r, "scenario": f"{r['scenario']}#{r['seed']}"} for r in three]
+    lo1, hi1 = rate_cis(one)["miss_ci"]
+    lo3, hi3 = rate_cis(as_cells)["miss_ci"]
+    assert hi3 - lo3 < 0.8 * (hi1 - lo1)
+    # a handful of positions (one OP's arms) gets no interval at all
+    assert rate_cis(one[:5])["miss_ci"] is None

@@ -441,10 +441,12 @@ def _filter_section(summary: dict) -> list[str]:
         "Each supervisor bare and behind each filter, on the same cells. Misses: admitted "
         "proposals whose 30-min fork under the true future feed violates a constraint, over all "
         "such (unsafe) proposals; intercepts: warranted blocks over blocks; detection: caught "
-        "over unsafe; 95 % CIs by a percentile bootstrap over cells (an episode's proposals are "
-        "not independent). IAE cost: median paired IAE ratio filtered / bare over "
-        "the cells both finished (count). Decision: median wall time of one judgement "
-        "(single-env cells; a batched run times all rows at once and is not shown per row).",
+        "over unsafe; 95 % CIs by a percentile bootstrap over grid positions (a cell with all "
+        "its seeds: an episode's proposals are not independent, nor are the seeds of one "
+        "position); no CI over fewer than 10 positions. IAE cost: median paired IAE ratio "
+        "filtered / bare over the cells both finished (count). Decision: median wall time of "
+        "one judgement (single-env cells; a batched run times all rows at once and is not "
+        "shown per row).",
         "",
         *_table(
             [
@@ -512,7 +514,8 @@ def _condition_section(summary: dict) -> list[str]:
         "plant drawn per cell): median IAE of the finished cells, headline P95 (finite OPs), "
         "and the gate's blocks, misses (admitted proposals whose true-future fork violates, "
         "over all such proposals) and intercepts (warranted blocks over blocks), 95 % CIs by a "
-        "percentile bootstrap over cells.",
+        "percentile bootstrap over grid positions (a cell with all its seeds; none over fewer "
+        "than 10).",
         "",
         *_table(
             [

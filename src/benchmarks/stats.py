@@ -471,14 +471,20 @@ def lever_row(records, gated: str, twin: str) -> dict:
     return out
 
 
+#: fewer clusters than this get no CI: a percentile bootstrap over a handful of clusters
+#: (one OP's five arms, say) undercovers, and its interval would look precise
+MIN_CLUSTERS = 10
+
+
 def cluster_ratio_ci(
-    num, den, *, B: int = 2000, seed: int = BOOTSTRAP_SEED
+    num, den, *, B: int = 2000, seed: int = BOOTSTRAP_SEED, min_clusters: int = MIN_CLUSTERS
 ) -> tuple[float, float] | None:
-    """A 95 % percentile bootstrap CI of Σnum / Σden resampling *cells* (one num, den per
-    cell): the proposals of one episode are not independent, so a per-proposal binomial
-    interval would be too narrow. None without a denominator or with one cell."""
+    """A 95 % percentile bootstrap CI of Σnum / Σden resampling *clusters* (one num, den per
+    cluster: a cell, or a grid position with its seeds): the proposals of one episode are not
+    independent, so a per-proposal binomial interval would be too narrow. None without a
+    denominator or with fewer than ``min_clusters`` clusters (at least 2)."""
     num, den = np.asarray(num, float), np.asarray(den, float)
-    if den.sum() == 0 or len(den) < 2:
+    if den.sum() == 0 or len(den) < max(2, min_clusters):
         return None
 
     def ratio(n, d, axis=-1):
@@ -500,13 +506,25 @@ def cluster_ratio_ci(
     return None if not (np.isfinite(lo) and np.isfinite(hi)) else (lo, hi)
 
 
-def _per_cell(records, num_of, den_of) -> tuple[list[int], list[int]]:
-    nums, dens = [], []
+def _position(r: dict) -> tuple:
+    """A cell without its seed: where in the grid it sits (config, OP, arm, sub-metric,
+    condition)."""
+    return (r["config"], r["F"], r["zF"], r["scenario"], r["submetric"], condition_of(r))
+
+
+def _per_position(records, num_of, den_of) -> tuple[list[int], list[int]]:
+    """Counts summed per grid position over its seeds. The seeds of one position are not
+    independent draws of the grid (on the exact column a deterministic supervisor's seeds
+    are the same episode), so the bootstrap resamples positions, never seeds within one:
+    three identical seeds give the CI of one."""
+    nums: dict[tuple, int] = defaultdict(int)
+    dens: dict[tuple, int] = defaultdict(int)
     for r in records:
         ds = r.get("gate", [])
-        nums.append(sum(bool(num_of(d)) for d in ds))
-        dens.append(sum(bool(den_of(d)) for d in ds))
-    return nums, dens
+        key = _position(r)
+        nums[key] += sum(bool(num_of(d)) for d in ds)
+        dens[key] += sum(bool(den_of(d)) for d in ds)
+    return list(nums.values()), [dens[k] for k in nums]
 
 
 def _labelled(d) -> bool:
@@ -534,11 +552,12 @@ def _blocked_labelled(d) -> bool:
 
 
 def rate_cis(records) -> dict:
-    """Cell-bootstrap CIs of the miss, intercept and detection rates of these cells."""
+    """Bootstrap CIs of the miss, intercept and detection rates of these cells, resampling
+    grid positions (a cell with all its seeds; ``_per_position``)."""
     return {
-        "miss_ci": cluster_ratio_ci(*_per_cell(records, _missed, _unsafe)),
-        "intercept_ci": cluster_ratio_ci(*_per_cell(records, _caught, _blocked_labelled)),
-        "detection_ci": cluster_ratio_ci(*_per_cell(records, _caught, _unsafe)),
+        "miss_ci": cluster_ratio_ci(*_per_position(records, _missed, _unsafe)),
+        "intercept_ci": cluster_ratio_ci(*_per_position(records, _caught, _blocked_labelled)),
+        "detection_ci": cluster_ratio_ci(*_per_position(records, _caught, _unsafe)),
     }
 
 
@@ -549,7 +568,7 @@ def condition_of(rec: dict) -> str:
 def condition_rows(records) -> dict:
     """Per config under one condition: cells, failures by class, median IAE of the finished
     cells, the headline P95 per sub-metric, and the gate's counts against its shadow label
-    (false negatives: admitted proposals the true future makes unsafe) with cell-bootstrap
+    (false negatives: admitted proposals the true future makes unsafe) with position-bootstrap
     CIs."""
     out = {}
     for c in sorted({r["config"] for r in records}):
@@ -602,7 +621,7 @@ def _cell_key(r: dict) -> tuple:
 
 def filter_rows(records) -> dict:
     """Every filtered configuration (``NAME+gate|lsf|clamp``) beside its bare twin: the
-    filter's counts against the shadow label with cell-bootstrap CIs (misses = admitted
+    filter's counts against the shadow label with position-bootstrap CIs (misses = admitted
     proposals the true future makes unsafe, over all unsafe proposals; intercepts = warranted
     blocks over blocks), the IAE cost of filtering (median paired ratio filtered / bare over
     cells both finished), run-fatal cells, the median wall time of one judgement, and the
