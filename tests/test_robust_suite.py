@@ -67,3 +67,34 @@ def test_a_sweep_over_conditions_reports_each_on_its_own(tmp_path):
     assert all(len(v) for v in per.values())
     md = (out / "report" / "report.md").read_text()
     assert "## Conditions" in md and "| analyzer | C1_agent_backend |" in md
+
+
+def test_robust_cells_record_their_drawn_plant_and_the_report_names_it(tmp_path):
+    from benchmarks.report import fmt, write_report
+    from benchmarks.runner import run_sweep
+    from benchmarks.store import Store
+    from columna_gym import PlantParameters
+
+    out = tmp_path / "p"
+    run_sweep(
+        "custom:1.2/0.55:disturbance_rejection",
+        configs=["C1_agent_backend"],
+        out=out,
+        seeds=2,
+        horizon_min=10.0,
+        conditions=("robust",),
+    )
+    recs = Store(out).records()
+    assert len(recs) == 10 and all("plant_params" in r for r in recs)
+    by_seed = {
+        s: {tuple(r["plant_params"].items()) for r in recs if r["seed"] == s} for s in (0, 1)
+    }
+    # one draw per seed (the env's RNG at reset), met by every cell of it; seeds differ
+    assert len(by_seed[0]) == len(by_seed[1]) == 1 and by_seed[0] != by_seed[1]
+    nominal = PlantParameters().as_dict()
+    assert all(r["plant_params"] != nominal for r in recs)
+    summary = write_report(out)
+    assert set(summary["plants"]) == {0, 1}
+    md = (out / "report" / "report.md").read_text()
+    r0 = recs[0]
+    assert f"- seed {r0['seed']}: alpha {fmt(r0['plant_params']['alpha'])}, tau_L " in md

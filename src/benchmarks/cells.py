@@ -46,8 +46,9 @@ def arms_for(config: Config) -> tuple[str, ...]:
 #: Measurement and plant conditions beyond the paper's exact, noise-free column (the
 #: ``robust16`` suite): the analyzers of a real column — a sample a minute, a 2-minute dead
 #: time, Gaussian noise of σ = (5e-4, 2e-4) mole fraction on (y_D, x_B), the PI loops on
-#: those samples — and, under ``robust``, a plant drawn per cell around Column A
-#: (``columna_gym.uncertainty.RANDOM_SPREAD``). All seeded by the cell's seed.
+#: those samples — and, under ``robust``, a plant drawn around Column A
+#: (``columna_gym.uncertainty.RANDOM_SPREAD``). All seeded by the cell's seed: every cell of
+#: one seed meets the same drawn plant (3 seeds, 3 plants, each crossed with the grid).
 ANALYZER = {"noise_std": (5e-4, 2e-4), "sample_min": 1.0, "dead_time_min": 2.0}
 CONDITIONS = ("exact", "analyzer", "robust")
 

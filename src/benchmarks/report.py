@@ -511,11 +511,11 @@ def _condition_section(summary: dict) -> list[str]:
         f"The tables above are on the {summary.get('main_condition', 'exact')} column's cells. "
         "Per condition (exact: the paper's column; analyzer: samples each minute, 2-min dead "
         "time, noise σ = (5e-4, 2e-4), PI loops on the samples; robust: the analyzers and a "
-        "plant drawn per cell): median IAE of the finished cells, headline P95 (finite OPs), "
-        "and the gate's blocks, misses (admitted proposals whose true-future fork violates, "
-        "over all such proposals) and intercepts (warranted blocks over blocks), 95 % CIs by a "
-        "percentile bootstrap over grid positions (a cell with all its seeds; none over fewer "
-        "than 10).",
+        "plant drawn per seed, the same for every cell of that seed): median IAE of the "
+        "finished cells, headline P95 (finite OPs), and the gate's blocks, misses (admitted "
+        "proposals whose true-future fork violates, over all such proposals) and intercepts "
+        "(warranted blocks over blocks), 95 % CIs by a percentile bootstrap over grid "
+        "positions (a cell with all its seeds; none over fewer than 10).",
         "",
         *_table(
             [
@@ -534,7 +534,23 @@ def _condition_section(summary: dict) -> list[str]:
             ],
             rows,
         ),
+        *_plants_lines(summary.get("plants") or {}),
     ]
+
+
+def _plants_lines(plants: dict) -> list[str]:
+    """The drawn plants the robust cells met, one line per seed (when the records say)."""
+    if not plants:
+        return []
+    lines = [
+        "",
+        "Drawn plants (alpha, tau_L min, M0 kmol, qF), per seed; the robust CIs are over grid "
+        "positions given these plants, not over plants:",
+    ]
+    for seed, ps in plants.items():
+        shown = "; ".join(", ".join(f"{k} {fmt(v)}" for k, v in p.items()) for p in ps)
+        lines.append(f"- seed {seed}: {shown}")
+    return lines
 
 
 def _wallclock_section(summary: dict) -> list[str]:

@@ -714,7 +714,19 @@ def summarize(records, *, B: int = BOOTSTRAP_B) -> dict:
     out["conditions"] = {
         c: condition_rows([r for r in records if condition_of(r) == c]) for c in conds
     }
+    out["plants"] = drawn_plants(records)
     return out
+
+
+def drawn_plants(records) -> dict[int, list[dict]]:
+    """The drawn (non-nominal) plants per seed, as the records name them. The env draws a
+    plant from its RNG at reset, so every cell of one seed meets the same plant."""
+    out: dict[int, list[dict]] = defaultdict(list)
+    for r in records:
+        p = r.get("plant_params")
+        if p and p not in out[r["seed"]]:
+            out[r["seed"]].append(p)
+    return {s: out[s] for s in sorted(out)}
 
 
 def _summarize(records, *, B: int = BOOTSTRAP_B) -> dict:

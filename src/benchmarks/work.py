@@ -257,7 +257,7 @@ def _run_cell(env, cfg, cell, llm, *, owner: str):
         )
         if isinstance(exc, LLMServerError):
             rec["llm_attempts_last"] = exc.attempts
-        return rec, None
+        return _with_plant(rec, starts), None
     rec, traj = cell_record(
         cell,
         cfg,
@@ -271,7 +271,15 @@ def _run_cell(env, cfg, cell, llm, *, owner: str):
     rec["cell_wall_s"] = time.perf_counter() - t_cell
     if hasattr(env, "timings"):  # a filter: the wall time of each of its judgements (s)
         rec["decision_s"] = [s for ep, _t, s in env.timings if ep == env.episode]
-    return rec, traj
+    return _with_plant(rec, starts), traj
+
+
+def _with_plant(rec: dict, starts: list[dict]) -> dict:
+    """The episode's true plant constants, when it was not the nominal one (the reset info
+    says): a drawn plant is part of what a cell measured."""
+    if starts and "plant_params" in starts[0]:
+        rec["plant_params"] = dict(starts[0]["plant_params"])
+    return rec
 
 
 class Transitions:
