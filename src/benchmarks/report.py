@@ -534,23 +534,29 @@ def _condition_section(summary: dict) -> list[str]:
             ],
             rows,
         ),
-        *_plants_lines(summary.get("plants") or {}),
+        *_plants_lines(summary.get("plants") or {}, summary.get("plants_recorded")),
     ]
 
 
-def _plants_lines(plants: dict) -> list[str]:
+def _plants_lines(plants: dict, recorded: list[int] | None) -> list[str]:
     """The drawn plants the robust cells met, one line per seed (when the records say)."""
     if not plants:
         return []
+    shown, total = recorded or (None, None)
     lines = [
         "",
         "Drawn plants (alpha, tau_L min, M0 kmol, qF), per seed; the robust CIs are over grid "
-        "positions given these plants, not over plants:",
+        "positions given these plants, not over plants"
+        + (
+            f" ({shown} of {total} robust cells record their plant; older records do not):"
+            if shown != total
+            else ":"
+        ),
     ]
     for seed, ps in plants.items():
         shown = "; ".join(", ".join(f"{k} {fmt(v)}" for k, v in p.items()) for p in ps)
         lines.append(f"- seed {seed}: {shown}")
-    return lines
+    return [*lines, ""]
 
 
 def _wallclock_section(summary: dict) -> list[str]:

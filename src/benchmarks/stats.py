@@ -715,6 +715,8 @@ def summarize(records, *, B: int = BOOTSTRAP_B) -> dict:
         c: condition_rows([r for r in records if condition_of(r) == c]) for c in conds
     }
     out["plants"] = drawn_plants(records)
+    robust = [r for r in records if condition_of(r) == "robust"]
+    out["plants_recorded"] = [sum("plant_params" in r for r in robust), len(robust)]
     return out
 
 
