@@ -124,7 +124,11 @@ def test_sigkill_then_resume_runs_every_cell_exactly_once(tmp_path):
     assert len(ids) == len(set(ids)) == 160
 
 
-def test_sigterm_stops_the_sweep_cleanly_and_logs_an_interrupted_run(tmp_path):
+@pytest.mark.parametrize(
+    ("sig", "code", "named"),
+    [(signal.SIGTERM, 128 + signal.SIGTERM, "SIGTERM"), (signal.SIGINT, 130, "KeyboardInterrupt")],
+)
+def test_a_signal_stops_the_sweep_cleanly_and_logs_an_interrupted_run(tmp_path, sig, code, named):
     out = tmp_path / "t"
     cmd = [sys.executable, "-m", "benchmarks.cli", "run", "headline16", "--configs", "C0"]
     cmd += ["--out", str(out), "--workers", "2", "--no-batch", "--no-progress"]
@@ -132,13 +136,15 @@ def test_sigterm_stops_the_sweep_cleanly_and_logs_an_interrupted_run(tmp_path):
     deadline = time.monotonic() + 120
     while time.monotonic() < deadline and len(list((out / "groups").glob("*.json"))) < 2:
         time.sleep(0.05)
-    proc.send_signal(signal.SIGTERM)  # the CLI alone: it must stop its own workers
-    assert proc.wait(timeout=30) == 128 + signal.SIGTERM
+    proc.send_signal(sig)  # the CLI alone: it must stop its own workers
+    assert proc.wait(timeout=30) == code
     store = Store(out)
     (run,) = store.runs()
-    assert run["interrupted"] == "SIGTERM"
+    assert run["interrupted"] == named
     assert run["ran"] == len(store.done_ids()) < 32
     assert run["wall_s"] > 0
+    if sig == signal.SIGINT:
+        return  # the resume below is the same for either signal
     res = run_sweep("headline16", configs=["C0"], out=out, workers=2, batched=False)
     assert len(res.ran) + run["ran"] == 32
     runs = Store(out).runs()

@@ -389,6 +389,9 @@ def main(argv: list[str] | None = None) -> int:
         msg = " ".join(str(exc).split())
         print(f"columna-bench: error: {type(exc).__name__}: {msg}", file=sys.stderr)
         return 2
+    except KeyboardInterrupt:  # a sweep has logged its run; its finished groups are stored
+        print("columna-bench: interrupted; rerun the same command to resume", file=sys.stderr)
+        return 130
 
 
 if __name__ == "__main__":
