@@ -132,7 +132,14 @@ def test_a_signal_stops_the_sweep_cleanly_and_logs_an_interrupted_run(tmp_path, 
     out = tmp_path / "t"
     cmd = [sys.executable, "-m", "benchmarks.cli", "run", "headline16", "--configs", "C0"]
     cmd += ["--out", str(out), "--workers", "2", "--no-batch", "--no-progress"]
-    proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    proc = subprocess.Popen(
+        cmd,
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.DEVNULL,
+        # an xdist worker ignores SIGINT, and an ignored SIGINT is inherited (a shell's
+        # background job too): the CLI then rightly keeps it ignored; a terminal's is default
+        preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL),
+    )
     deadline = time.monotonic() + 120
     while time.monotonic() < deadline and len(list((out / "groups").glob("*.json"))) < 2:
         time.sleep(0.05)
