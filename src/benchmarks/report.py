@@ -542,20 +542,20 @@ def _plants_lines(plants: dict, recorded: list[int] | None) -> list[str]:
     """The drawn plants the robust cells met, one line per seed (when the records say)."""
     if not plants:
         return []
-    shown, total = recorded or (None, None)
+    with_plant, robust = recorded or (None, None)
     lines = [
         "",
         "Drawn plants (alpha, tau_L min, M0 kmol, qF), per seed; the robust CIs are over grid "
         "positions given these plants, not over plants"
         + (
-            f" ({shown} of {total} robust cells record their plant; older records do not):"
-            if shown != total
+            f" ({with_plant} of {robust} robust cells record their plant; older records do not):"
+            if with_plant != robust
             else ":"
         ),
     ]
     for seed, ps in plants.items():
-        shown = "; ".join(", ".join(f"{k} {fmt(v)}" for k, v in p.items()) for p in ps)
-        lines.append(f"- seed {seed}: {shown}")
+        named = "; ".join(", ".join(f"{k} {fmt(v)}" for k, v in p.items()) for p in ps)
+        lines.append(f"- seed {seed}: {named}")
     return [*lines, ""]
 
 

@@ -275,16 +275,12 @@ def run_sweep(
             res.ran.append(group.id)
             recs = result["records"]
             failed = sum(r["status"] != "done" for r in recs)
+            retries = sum(int(r.get("llm_retries") or 0) for r in recs)
             res.failed_cells += failed
-            res.llm_retries += sum(int(r.get("llm_retries") or 0) for r in recs)
+            res.llm_retries += retries
             res.llm_wait_s += sum(float(r.get("llm_wait_s") or 0.0) for r in recs)
             if progress:
-                progress(
-                    group.id,
-                    count,
-                    n_todo,
-                    {"failed": failed, "retries": sum(r.get("llm_retries") or 0 for r in recs)},
-                )
+                progress(group.id, count, n_todo, {"failed": failed, "retries": retries})
 
         interrupted = None
         try:
