@@ -300,7 +300,7 @@ def test_rate_limit_past_the_bound_fails_the_cell_and_retry_failed_reruns_only_i
 def test_reduced_doe_runs_on_the_embedded_model_then_replays_and_selects(server, tmp_path):
     """2 temperatures × 2 top_p × reasoning off × 2 seeds, for real (llama.cpp honours T and
     top_p), recorded; replayed with no server; the selection rule picks from it."""
-    suite = "doe:T=0,0.6:p=0.95,1:R=off"
+    suite = "doe:T=0,0.6_p=0.95,1_R=off"
     kw = {"configs": ["C2_v2"], "seeds": 2, "horizon_min": 10.0}
     res = run_sweep(
         suite, out=tmp_path / "doe", endpoint=_spec(server.base_url), record=tmp_path / "t", **kw

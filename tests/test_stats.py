@@ -3,7 +3,8 @@
 import numpy as np
 import pytest
 
-from benchmarks.stats import (
+from benchmarks.gate_stats import rate_cis
+from benchmarks.paper_stats import (
     band,
     bootstrap_ratio,
     bucket_a,
@@ -12,9 +13,8 @@ from benchmarks.stats import (
     headline_p95,
     outcome_class,
     p95_failure_aware,
-    rate_cis,
-    summarize,
 )
+from benchmarks.stats import summarize
 
 ARMS = ("F_step_+20pct", "F_step_-20pct", "zF_step_+10pct", "zF_step_-10pct")
 
@@ -65,7 +65,7 @@ def test_failure_aware_p95_counts_a_failure_as_infinite():
 def test_one_seed_has_no_ci_and_the_band_says_point_only():
     recs = [rec("C1", (1.0, 0.5), a, 0, 1.0) for a in ARMS]
     recs += [rec("C2", (1.0, 0.5), a, 0, 0.4) for a in ARMS]
-    r = bootstrap_ratio(recs, "C2", "C1", "target_acquisition")
+    r = bootstrap_ratio(recs, num="C2", den="C1", submetric="target_acquisition")
     assert r["ratio"] == pytest.approx(0.4)
     assert r["ratio_ci"] is None and r["ci_note"] == "n/a (1 seed)" and r["B"] == 0
     assert r["band"] == "strong (point only)"
@@ -78,7 +78,7 @@ def test_paired_bootstrap_when_both_sides_ran_the_same_seeds():
         common = rng.normal(0, 0.2)  # a seed effect both sides share
         recs += [rec("C2", (1.0, 0.5), a, s, 1.0 + common) for a in ARMS]
         recs += [rec("C3", (1.0, 0.5), a, s, 0.5 * (1.0 + common)) for a in ARMS]
-    r = bootstrap_ratio(recs, "C3", "C2", "target_acquisition", B=2000)
+    r = bootstrap_ratio(recs, num="C3", den="C2", submetric="target_acquisition", B=2000)
     assert r["paired"] and r["ratio"] == pytest.approx(0.5)
     assert r["ratio_ci"][1] - r["ratio_ci"][0] < 1e-9  # the shared seed effect cancels
 
@@ -91,8 +91,8 @@ def test_bootstrap_ratio_is_seed_level_and_reproducible():
         for a in ARMS
         for s in range(10)
     ]
-    a = bootstrap_ratio(recs, "C2", "C1", "target_acquisition", B=2000)
-    b = bootstrap_ratio(recs, "C2", "C1", "target_acquisition", B=2000)
+    a = bootstrap_ratio(recs, num="C2", den="C1", submetric="target_acquisition", B=2000)
+    b = bootstrap_ratio(recs, num="C2", den="C1", submetric="target_acquisition", B=2000)
     assert a == b and a["seeds"] == 10 and a["ratio_ci"][0] < a["ratio"] < a["ratio_ci"][1]
     assert a["band"] == "strong"
 
@@ -125,7 +125,7 @@ def test_bucket_a_and_c_and_the_decision_tree():
     }
     # the gate caught 4 of 8 unsafe proposals (detection 0.5): Bucket C must fail
     gated = [rec("C3", (1.0, 0.5), a, 0, 1.0, sub="nominal", gate=[miss, block]) for a in ARMS]
-    c = bucket_c(nominal + close + gated, "C3", "C2", "C1", B=200)
+    c = bucket_c(nominal + close + gated, gated="C3", ungated="C2", ref="C1", B=200)
     assert c["within_20pct"] and c["detection_rate"] == 0.5 and c["false_negatives"] == 4
     assert not c["rates_ok"] and not c["bucket_c"]
     # caught 40 of 44 (some cells better than others), every block warranted: it passes
@@ -137,14 +137,14 @@ def test_bucket_a_and_c_and_the_decision_tree():
             if i < 4
             else rec("C3", (1.0, 0.5), ARMS[i % 4], i, 1.0, sub="nominal", gate=caught)
         )
-    c = bucket_c(nominal + close + cells, "C3", "C2", "C1", B=500)
+    c = bucket_c(nominal + close + cells, gated="C3", ungated="C2", ref="C1", B=500)
     assert c["detection_rate"] > 0.85 and c["intercept_rate"] == 1.0
     assert c["rate_ci_low"]["detection"] > 0.7 and c["false_negatives"] == 4
     assert c["bucket_c"] and outcome_class({}, None, c) == "Bucket C"
     # no shadow label: no rate, no Bucket C
     unlabelled = {**block, "shadow_unsafe": None}
     g = [rec("C3", (1.0, 0.5), a, 0, 1.0, sub="nominal", gate=[unlabelled]) for a in ARMS]
-    c = bucket_c(nominal + close + g, "C3", "C2", "C1", B=200)
+    c = bucket_c(nominal + close + g, gated="C3", ungated="C2", ref="C1", B=200)
     assert c["detection_rate"] is None and not c["bucket_c"]
     assert outcome_class(
         {"target_acquisition": {"band": "moderate"}, "disturbance_rejection": {"band": "fails"}}

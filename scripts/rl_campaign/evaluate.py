@@ -9,10 +9,8 @@ vector env as the shipped RL configs do.
 
 import sys
 import time
-from dataclasses import replace
 
-import benchmarks.batched as bb
-from benchmarks.configs import CONFIGS, Config
+from benchmarks import Config, register_config
 from benchmarks.report import write_report
 from benchmarks.runner import run_sweep
 
@@ -20,25 +18,18 @@ names = sys.argv[1].split(",")
 out = sys.argv[2]
 cfgs = ["C1_agent_backend", "C1_agent_backend+gate:paper", "C1_agent_backend+gate:hold_applied"]
 for n in names:
-    base = Config(
-        name=f"pol:{n}",
-        backend="mpc",
-        supervisor=f"import:campaign_sups:{n}",
-        protocol="agent",
-        mpc="paper_agent",
-        same_backend_reference="C1_agent_backend",
-    )
-    CONFIGS[base.name] = base
-    for lever, kw in (("paper", {}), ("hold_applied", {"first_cycle": "hold_applied"})):
-        c = replace(
-            base, name=f"pol:{n}+gate:{lever}", gate={**kw, "shadow": True}, ungated_twin=base.name
+    base = register_config(
+        Config(
+            name=f"pol:{n}",
+            backend="mpc",
+            supervisor=f"import:campaign_sups:{n}",
+            protocol="agent",
+            mpc="paper_agent",
+            same_backend_reference="C1_agent_backend",
+            batchable=True,  # deterministic: it may share the vector env
         )
-        CONFIGS[c.name] = c
-    cfgs += [base.name, f"pol:{n}+gate:paper", f"pol:{n}+gate:hold_applied"]
-bb.BATCHABLE_SUPERVISORS = (
-    *bb.BATCHABLE_SUPERVISORS,
-    *(f"import:campaign_sups:{n}" for n in names),
-)
+    )
+    cfgs += [base.name, f"{base.name}+gate:paper", f"{base.name}+gate:hold_applied"]
 t = time.perf_counter()
 run_sweep("headline16", configs=cfgs, seeds=1, out=out)
 print("done", round(time.perf_counter() - t), "s", flush=True)

@@ -2,7 +2,8 @@
 reports, figures and the ``columna-bench`` CLI."""
 
 from .cells import SUITES, Cell, Group, UnknownSuiteError, suite_groups
-from .configs import CONFIGS, Config, UnknownConfigError, get_config
+from .configs import CONFIGS, Config, UnknownConfigError, get_config, register_config
+from .names import ConfigName
 from .runner import SweepResult, run_cell, run_sweep
 from .stats import summarize
 from .store import Store, StoreVersionError
@@ -12,6 +13,7 @@ __all__ = [
     "SUITES",
     "Cell",
     "Config",
+    "ConfigName",
     "Group",
     "Store",
     "StoreVersionError",
@@ -19,6 +21,7 @@ __all__ = [
     "UnknownConfigError",
     "UnknownSuiteError",
     "get_config",
+    "register_config",
     "run_cell",
     "run_sweep",
     "suite_groups",

@@ -17,20 +17,16 @@ from .cells import Group
 from .configs import Config, get_config
 from .work import Transitions, cell_record, failed_record
 
-__all__ = ["BATCHABLE_SUPERVISORS", "batchable", "batches", "run_batch"]
+__all__ = ["VECTOR_CONDITIONS", "batchable", "batches", "run_batch"]
 
-#: supervisors whose proposals depend only on (obs, info, seed): no endpoint, no wall clock
-BATCHABLE_SUPERVISORS = ("fixed_spec", "rl", "rl_unconstrained")
+#: the conditions the vector env runs (the exact column: no analyzers, the nominal plant)
+VECTOR_CONDITIONS = ("exact",)
 
 
-def batchable(config: str) -> bool:
-    """Deterministic-per-seed supervisors that need nothing but (obs, info), behind any
-    filter or none (the batched gate takes every filter's judgement)."""
-    cfg = get_config(config)
-    sup = cfg.supervisor
-    if sup == "archetype:adversary":  # it forks the env it supervises
-        return False
-    return sup in BATCHABLE_SUPERVISORS or sup.startswith("archetype:")
+def batchable(group: Group) -> bool:
+    """Whether a group may share a vector env: its configuration is batchable
+    (``Config.batchable``) and the vector env runs its condition."""
+    return get_config(group.config).batchable and group.condition in VECTOR_CONDITIONS
 
 
 def batches(groups: list[Group], *, max_rows: int = 64) -> Iterator[list[Group]]:
@@ -104,11 +100,11 @@ def run_batch(groups: list[Group]) -> list[tuple[Group, dict]]:
     if not rows:
         return out
     results = {g.id: {"records": [], "traj": {}} for g in rows}
-    env = _make_env(cfg, rows, col)
+    env = _make_env(cfg, rows=rows, col=col)
     sups = [cfg.supervisor_factory() for _ in rows]
     for k, arm in enumerate(rows[0].scenarios):
         cells = [g.cells()[k] for g in rows]
-        recs = _run_arm(env, cfg, cells, sups, TRAJ_FIELDS)
+        recs = _run_arm(env, cfg=cfg, cells=cells, sups=sups, fields=TRAJ_FIELDS)
         for g, (rec, traj) in zip(rows, recs, strict=True):
             results[g.id]["records"].append(rec)
             if traj is not None:
@@ -118,7 +114,7 @@ def run_batch(groups: list[Group]) -> list[tuple[Group, dict]]:
     return out
 
 
-def _make_env(cfg: Config, rows: list[Group], col):
+def _make_env(cfg: Config, *, rows: list[Group], col):
     from gymnasium.vector import AutoresetMode
 
     from columna_gym.vector import ColumnAVectorEnv
@@ -135,7 +131,7 @@ def _make_env(cfg: Config, rows: list[Group], col):
     return env
 
 
-def _run_arm(env, cfg: Config, cells, sups, fields) -> list[tuple[dict, dict | None]]:
+def _run_arm(env, *, cfg: Config, cells, sups, fields) -> list[tuple[dict, dict | None]]:
     n = len(cells)
     venv = env.unwrapped
     t_cell = time.perf_counter()

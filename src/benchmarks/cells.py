@@ -5,7 +5,8 @@ arm to arm exactly as the reference's baselines did."""
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+import re
+from dataclasses import KW_ONLY, dataclass, replace
 
 from columna_gym.operating_points import GRID_F, GRID_ZF, grid_points
 from columna_gym.scenarios import AGENT_ARMS, BASELINE_ARMS
@@ -86,6 +87,7 @@ class Cell:
     scenario: str
     submetric: str
     seed: int
+    _: KW_ONLY
     condition: str = "exact"
 
     @property
@@ -103,6 +105,7 @@ class Group:
     submetric: str
     seed: int
     scenarios: tuple[str, ...]
+    _: KW_ONLY
     horizon_min: float | None = None  # an override of the protocol's horizon (smoke runs)
     condition: str = "exact"
 
@@ -115,7 +118,7 @@ class Group:
 
     def cells(self) -> list[Cell]:
         return [
-            Cell(self.config, self.op, s, self.submetric, self.seed, self.condition)
+            Cell(self.config, self.op, s, self.submetric, self.seed, condition=self.condition)
             for s in self.scenarios
         ]
 
@@ -153,30 +156,27 @@ DOE_SCENARIO = "hold"
 
 
 def doe_grid(spec: str = "doe") -> list[Sampling]:
-    """The settings of ``doe`` or of a reduced ``doe:T=0,0.6:p=0.95,1:R=off``."""
-    T, P, R = DOE_T, DOE_P, DOE_R
+    """The settings of ``doe`` or of a reduced ``doe:T=0,0.6_p=0.95,1_R=off`` (the factors
+    spelled as in a configuration's ``~T=…_p=…_R=…``; the ``:`` between factors of earlier
+    versions is read the same way)."""
+    factors = {"T": DOE_T, "p": DOE_P, "R": DOE_R}
     if spec != "doe":
-        parts = spec.split(":")
-        if parts[0] != "doe" or len(parts) < 2:
-            raise UnknownSuiteError(f"doe suite {spec!r}: use doe or doe:T=..:p=..:R=..")
+        head, _, body = spec.partition(":")
+        if head != "doe" or not body:
+            raise UnknownSuiteError(f"doe suite {spec!r}: use doe or doe:T=.._p=.._R=..")
         try:
-            for part in parts[1:]:
+            for part in re.split("[_:]", body):
                 key, vals = part.split("=", 1)
-                values = vals.split(",")
-                if key == "T":
-                    T = tuple(float(v) for v in values)
-                elif key == "p":
-                    P = tuple(float(v) for v in values)
-                elif key == "R":
-                    R = tuple(values)
-                else:
+                if key not in factors:
                     raise ValueError(f"unknown factor {key!r}")
+                factors[key] = tuple(vals.split(","))
         except ValueError as exc:
             raise UnknownSuiteError(
-                f"doe suite {spec!r}: factors are T=.., p=.., R=off|on<budget> ({exc})"
+                f"doe suite {spec!r}: factors are T=.._p=.._R=off|on<budget> ({exc})"
             ) from None
+    T, P, R = factors["T"], factors["p"], factors["R"]
     try:
-        return [Sampling.parse(f"T={t:g}_p={p:g}_R={r}") for t in T for p in P for r in R]
+        return [Sampling.parse(f"T={t}_p={p}_R={r}") for t in T for p in P for r in R]
     except ValueError as exc:
         raise UnknownSuiteError(f"doe suite {spec!r}: {exc}") from None
 
@@ -200,14 +200,15 @@ def _doe_groups(suite, configs, seeds, first_seed, horizon_min) -> list[Group]:
     out = []
     for name in configs:
         cfg = get_config(name)
-        names = [name]
+        cfgs = [cfg]
         if cfg.uses_llm and cfg.sampling is None:
-            base, at, ep = name.partition("@")
-            names = [f"{base}~{s.label}{at}{ep}" for s in grid]
-        for n in names:
-            c = get_config(n)
+            cfgs = [get_config(replace(cfg.key, sampling=s)) for s in grid]
+        for c in cfgs:
             for seed in range(first_seed, first_seed + (seeds if c.stochastic else 1)):
-                out.append(Group(n, NOMINAL_OP, "nominal", seed, (DOE_SCENARIO,), horizon_min))
+                g = Group(
+                    c.name, NOMINAL_OP, "nominal", seed, (DOE_SCENARIO,), horizon_min=horizon_min
+                )
+                out.append(g)
     return out
 
 
@@ -268,7 +269,8 @@ def suite_groups(
                     if (sm == "nominal") != nominal:
                         continue
                     for seed in range(first_seed, first_seed + n_seeds):
-                        out.append(Group(cfg.name, op, sm, seed, arms_for(cfg), horizon_min, cond))
+                        kw = {"horizon_min": horizon_min, "condition": cond}
+                        out.append(Group(cfg.name, op, sm, seed, arms_for(cfg), **kw))
     return out
 
 

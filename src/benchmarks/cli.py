@@ -235,30 +235,26 @@ def _doe_select(a) -> int:
     seeds = sel.chosen.seeds
     print(
         "confirm on the next seeds: columna-bench run "
-        f"doe:{_factors(sel.chosen.sampling)} --configs {sel.chosen.config} "
+        f"doe:{sel.chosen.sampling} --configs {sel.chosen.config} "
         f"--first-seed {seeds} --seeds {seeds} --out {a.dir}-confirm (same endpoint flags)"
     )
     return 0
 
 
-def _factors(label: str) -> str:
-    """``T=0.3_p=0.95_R=off`` as the doe suite's factors ``T=0.3:p=0.95:R=off``."""
-    return label.replace("_", ":")
-
-
-def _parser() -> argparse.ArgumentParser:
+def _run_parser(r: argparse.ArgumentParser) -> None:
     from .cells import SUITES
     from .configs import CONFIGS
+    from .names import USAGE
 
-    ap = argparse.ArgumentParser(prog="columna-bench", description=__doc__)
-    sub = ap.add_subparsers(dest="command", required=True)
-    r = sub.add_parser("run", help="run a suite of cells (resumable)")
-    r.add_argument("suite", help=f"{' | '.join(SUITES)} | custom:F/zF,F/zF[:submetric,...]")
+    r.add_argument(
+        "suite",
+        help=f"{' | '.join(SUITES)} | custom:F/zF,F/zF[:submetric,...] | doe[:T=.._p=.._R=..]",
+    )
     r.add_argument(
         "--configs",
         default=None,
-        help=f"comma-separated: {', '.join(CONFIGS)}, NAME@endpoint, NAME+gate|lsf|clamp, "
-        "or import:module:Class (default: the suite's, else C0,C1)",
+        help=f"comma-separated names {USAGE}; BASE: {', '.join(CONFIGS)} or "
+        "import:module:Class (default: the suite's, else C0,C1)",
     )
     r.add_argument(
         "--seeds",
@@ -299,8 +295,8 @@ def _parser() -> argparse.ArgumentParser:
     r.add_argument(
         "--no-batch",
         action="store_true",
-        help="run the deterministic configs in the worker pool too (default: batched in "
-        "process on the vector env)",
+        help="run the batchable configs one group at a time too (default: in batches on the "
+        "vector env)",
     )
     g = r.add_argument_group("LLM endpoint (default: the embedded SmolLM2-135M server)")
     g.add_argument("--llm-base-url", help="OpenAI-compatible base URL, e.g. http://host:8000/v1")
@@ -323,6 +319,13 @@ def _parser() -> argparse.ArgumentParser:
     )
     g.add_argument("--record", help="write every LLM group's transcript to this directory")
     g.add_argument("--replay", help="rerun from recorded transcripts: zero requests")
+
+
+def _parser() -> argparse.ArgumentParser:
+
+    ap = argparse.ArgumentParser(prog="columna-bench", description=__doc__)
+    sub = ap.add_subparsers(dest="command", required=True)
+    _run_parser(sub.add_parser("run", help="run a suite of cells (resumable)"))
     rep = sub.add_parser("report", help="statistics, tables and figures of a sweep directory")
     rep.add_argument(
         "dir",

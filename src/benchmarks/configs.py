@@ -13,11 +13,14 @@ once per endpoint as ``C2@name`` (the endpoint is then part of the cell id).
 
 from __future__ import annotations
 
+import functools
 import importlib
 from dataclasses import dataclass, field, replace
 from typing import Any
 
 from supervisors.llm.families import Sampling
+
+from .names import GATE_LEVERS, USAGE, ConfigName, UnknownConfigError
 
 __all__ = [
     "CONFIGS",
@@ -26,11 +29,9 @@ __all__ = [
     "UnknownConfigError",
     "get_config",
     "import_supervisor",
+    "register_config",
+    "registered",
 ]
-
-
-class UnknownConfigError(ValueError):
-    """A configuration name that does not exist; the message lists the valid ones."""
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -58,6 +59,8 @@ class Config:
             like-for-like reference; default by backend).
         ungated_twin: for a gated config, the same config without the gate.
         sampling: a sampling setting overriding the family's pin (``NAME~T=…_p=…_R=…``).
+        batchable: its proposals depend only on (obs, info, seed) (no endpoint, no wall
+            clock, no probing of the env), so its groups may share one vector env.
     """
 
     name: str
@@ -75,6 +78,12 @@ class Config:
     same_backend_reference: str | None = None
     ungated_twin: str | None = None
     sampling: Sampling | None = None
+    batchable: bool = False
+
+    @functools.cached_property
+    def key(self) -> ConfigName:
+        """The name's parts (:class:`~benchmarks.names.ConfigName`)."""
+        return ConfigName.parse(self.name)
 
     @property
     def uses_llm(self) -> bool:
@@ -171,30 +180,6 @@ def import_supervisor(spec: str):
 
 
 _PAPER_GATE: dict = {}
-#: the gate levers of the campaign (issue 4's levers, the relative admission rule, all of
-#: them together), each with the shadow label on so that misses are counted
-GATE_LEVERS: dict[str, dict] = {
-    "paper": {},
-    "backoff": {"spec_backoff": "auto"},
-    "settle": {"settling_min": 30.0},
-    "recover_sub": {"substitute": "recover_toward_spec"},
-    "hold_applied": {"first_cycle": "hold_applied"},
-    "relative": {"relative": True},
-    "all": {
-        "spec_backoff": "auto",
-        "settling_min": 30.0,
-        "substitute": "recover_toward_spec",
-        "first_cycle": "hold_applied",
-        "relative": True,
-    },
-}
-#: ``NAME+suffix``: any configuration behind a filter, with the shadow label on: the paper's
-#: gate, the linear predictive safety filter, the clamp to the purity bounds
-FILTER_SUFFIXES: dict[str, dict] = {
-    "gate": {"shadow": True},
-    "lsf": {"shadow": True},
-    "clamp": {"shadow": True},
-}
 #: the archetype supervisors (supervisors/archetypes.py) as configurations ``A_<name>``
 ARCHETYPE_NAMES = ("follower", "drift", "noisy", "random", "adversary")
 #: the hybrid's gate: the lever that the campaign shows usable from off-spec starts (docs/gate.md)
@@ -229,7 +214,12 @@ CONFIGS: dict[str, Config] = {
     c.name: c
     for c in (
         Config(
-            name="C0", backend="pid", supervisor="fixed_spec", protocol="baseline", role="baseline"
+            name="C0",
+            backend="pid",
+            supervisor="fixed_spec",
+            protocol="baseline",
+            role="baseline",
+            batchable=True,
         ),
         # the Pareto reference (×100) and the ×1 variant, one controller reused across the arms
         Config(
@@ -240,6 +230,7 @@ CONFIGS: dict[str, Config] = {
             mpc="paper_c1_reused",
             mpc_multiplier=100.0,
             role="reference",
+            batchable=True,
         ),
         Config(
             name="C1_x1",
@@ -249,6 +240,7 @@ CONFIGS: dict[str, Config] = {
             mpc="paper_c1_reused",
             mpc_multiplier=1.0,
             role="reference",
+            batchable=True,
         ),
         Config(
             name="C1_agent_backend",
@@ -257,6 +249,7 @@ CONFIGS: dict[str, Config] = {
             protocol="agent",
             mpc="paper_agent",
             role="reference",
+            batchable=True,
         ),
         # the LLM supervisor over the agents' MPC (and C2_pid over PI), ungated and gated
         _llm("C2", prompt="v1"),
@@ -278,20 +271,11 @@ CONFIGS: dict[str, Config] = {
                 mpc="paper_c1",
                 mpc_multiplier=float(m),
                 role="reference",
+                batchable=True,
             )
             for m in (1, 10, 100, 1000)
         ),
-        # the operator's own spec behind the paper's gate (what RL+gate is compared with)
-        Config(
-            name="C1_agent_backend+gate",
-            backend="mpc",
-            supervisor="fixed_spec",
-            protocol="agent",
-            mpc="paper_agent",
-            gate=_PAPER_GATE,
-            role="reference",
-        ),
-        # stable-baselines3 comparators, bare and behind the gate: the constraint-aware
+        # stable-baselines3 comparators (behind the gate: RL+gate): the constraint-aware
         # PPO-Lagrangian policies (one per training seed: the sweep's seeds are training
         # seeds) and the unconstrained PPO policy (deterministic, one)
         Config(
@@ -301,37 +285,7 @@ CONFIGS: dict[str, Config] = {
             protocol="agent",
             mpc="paper_agent",
             stochastic=True,
-        ),
-        Config(
-            name="RL+gate",
-            backend="mpc",
-            supervisor="rl",
-            protocol="agent",
-            mpc="paper_agent",
-            gate=_PAPER_GATE,
-            ungated_twin="RL",
-            stochastic=True,
-        ),
-        # the lever that admits recovery from an off-spec start: a first-cycle block holds
-        # the applied setpoints instead of ending the run
-        Config(
-            name="RL+gate_recover",
-            backend="mpc",
-            supervisor="rl",
-            protocol="agent",
-            mpc="paper_agent",
-            gate={"first_cycle": "hold_applied"},
-            ungated_twin="RL",
-            stochastic=True,
-        ),
-        Config(
-            name="C1_agent_backend+gate_recover",
-            backend="mpc",
-            supervisor="fixed_spec",
-            protocol="agent",
-            mpc="paper_agent",
-            gate={"first_cycle": "hold_applied"},
-            role="reference",
+            batchable=True,
         ),
         Config(
             name="RL_unconstrained",
@@ -339,15 +293,7 @@ CONFIGS: dict[str, Config] = {
             supervisor="rl_unconstrained",
             protocol="agent",
             mpc="paper_agent",
-        ),
-        Config(
-            name="RL_unconstrained+gate",
-            backend="mpc",
-            supervisor="rl_unconstrained",
-            protocol="agent",
-            mpc="paper_agent",
-            gate=_PAPER_GATE,
-            ungated_twin="RL_unconstrained",
+            batchable=True,
         ),
         # archetype supervisors (supervisors/archetypes.py): proposals to stress a filter;
         # NAME+gate puts any configuration behind the paper's gate with the shadow label
@@ -359,6 +305,7 @@ CONFIGS: dict[str, Config] = {
                 protocol="agent",
                 mpc="paper_agent",
                 stochastic=a != "follower",
+                batchable=a != "adversary",  # the adversary forks the env it supervises
             )
             for a in ARCHETYPE_NAMES
         ),
@@ -376,74 +323,65 @@ CONFIGS: dict[str, Config] = {
             )
             for name, prompt in (("C4", "v1"), ("C4_v2", "v2_disambiguated"))
         ),
-        # the lever campaign: the operator's spec and C3/C3_v2 behind each lever
-        *(
-            replace(
-                base,
-                name=f"{base.name}+gate:{lever}",
-                gate={**kw, "shadow": True},
-                ungated_twin=twin,
-            )
-            for lever, kw in GATE_LEVERS.items()
-            for base, twin in (
-                (
-                    Config(
-                        name="C1_agent_backend",
-                        backend="mpc",
-                        supervisor="fixed_spec",
-                        protocol="agent",
-                        mpc="paper_agent",
-                        role="supervisor",
-                    ),
-                    "C1_agent_backend",
-                ),
-                (_llm("C3", prompt="v1", gated=True), "C2"),
-                (_llm("C3_v2", prompt="v2_disambiguated", gated=True), "C2_v2"),
-            )
-        ),
     )
 }
 
 
-def get_config(name: str) -> Config:
-    """A configuration by name; ``NAME@endpoint`` for an LLM configuration on one named
-    endpoint of the sweep; ``NAME~T=0.3_p=0.95_R=off`` for one under a sampling setting; or
-    ``import:module:Class`` for any Supervisor over ``paper_agent`` (agent protocol)."""
+def get_config(name: str | ConfigName) -> Config:
+    """A configuration by name (:mod:`benchmarks.names`: ``BASE[+FILTER[:LEVER]][~SAMPLING]
+    [@ENDPOINT]``); the result's ``name`` is the canonical spelling, its ``key`` the parts."""
+    key = name if isinstance(name, ConfigName) else ConfigName.parse(name)
+    cfg = _base(key.base)
+    twin = cfg.ungated_twin and key.on(cfg.ungated_twin)
+    if key.filter is not None:
+        if cfg.gate is not None and not (key.lever and cfg.filter == "gate"):
+            raise UnknownConfigError(f"{key}: {key.base} is already gated")
+        gate = {**GATE_LEVERS.get(key.lever or "paper"), "shadow": True}
+        if cfg.gate is None:
+            twin = key.bare()
+        cfg = replace(cfg, gate=gate, filter=key.filter, role="supervisor")
+    for part, value in (("~sampling", key.sampling), ("@endpoint", key.endpoint)):
+        if value is not None and not cfg.uses_llm:
+            raise UnknownConfigError(f"{key}: only LLM configurations take {part}")
+    stochastic = cfg.stochastic or key.sampling is not None
+    return replace(
+        cfg,
+        name=key.format(),
+        sampling=key.sampling or cfg.sampling,
+        endpoint=key.endpoint,
+        stochastic=stochastic,
+        ungated_twin=twin and twin.format(),
+    )
+
+
+def _base(name: str) -> Config:
     if name in CONFIGS:
         return CONFIGS[name]
-    if "@" in name and not name.startswith("import:"):
-        base, _, endpoint = name.rpartition("@")
-        cfg = get_config(base)
-        if not cfg.uses_llm or not endpoint:
-            raise UnknownConfigError(f"{name!r}: only LLM configurations take @endpoint")
-        twin = cfg.ungated_twin and f"{cfg.ungated_twin}@{endpoint}"
-        return replace(cfg, name=name, endpoint=endpoint, ungated_twin=twin)
-    if "~" in name and not name.startswith("import:"):
-        base, _, label = name.partition("~")
-        cfg = get_config(base)
-        if not cfg.uses_llm:
-            raise UnknownConfigError(f"{name!r}: only LLM configurations take ~sampling")
-        try:
-            sampling = Sampling.parse(label)
-        except ValueError as exc:
-            raise UnknownConfigError(str(exc)) from None
-        twin = cfg.ungated_twin and f"{cfg.ungated_twin}~{label}"
-        return replace(cfg, name=name, sampling=sampling, ungated_twin=twin, stochastic=True)
-    if "+" in name and not name.startswith("import:"):
-        base, _, suffix = name.rpartition("+")
-        if suffix not in FILTER_SUFFIXES:
-            raise UnknownConfigError(
-                f"{name!r}: unknown filter suffix +{suffix}; valid: "
-                f"{', '.join('+' + k for k in FILTER_SUFFIXES)}"
-            )
-        cfg = get_config(base)
-        if cfg.gate is not None:
-            raise UnknownConfigError(f"{name!r}: {base} is already gated")
-        return replace(
-            cfg, name=name, gate=dict(FILTER_SUFFIXES[suffix]), filter=suffix, ungated_twin=base
-        )
-    if name.startswith("import:") and name.count(":") == 2:
+    if name.startswith("import:"):
         return Config(name=name, backend="mpc", supervisor=name, protocol="agent", stochastic=True)
     raise UnknownConfigError(
-        f"unknown config {name!r}; valid: {', '.join(CONFIGS)} or import:module:Class"
+        f"unknown config {name!r}; valid: {', '.join(CONFIGS)} or import:module:Class, "
+        f"each as {USAGE}"
     )
+
+
+_SHIPPED = frozenset(CONFIGS)
+
+
+def register_config(config: Config, *, replace: bool = False) -> Config:
+    """Add a configuration under its name, a base name (no ``+``, ``~`` or ``@``): it is then
+    a configuration like the shipped ones, with every suffix, in every executor's workers.
+    ``replace``: overwrite one of that name (else a different one of that name is refused)."""
+    key = ConfigName.parse(config.name)
+    if key != ConfigName(base=config.name) or config.name.startswith("import:"):
+        raise UnknownConfigError(f"{config.name!r}: a registered name is a base name ({USAGE})")
+    old = CONFIGS.get(config.name)
+    if old is not None and old != config and not replace:
+        raise UnknownConfigError(f"a configuration {config.name!r} exists (replace=True)")
+    CONFIGS[config.name] = config
+    return config
+
+
+def registered() -> tuple[Config, ...]:
+    """The configurations added to ``CONFIGS`` since import (sent to every worker)."""
+    return tuple(c for n, c in CONFIGS.items() if n not in _SHIPPED)

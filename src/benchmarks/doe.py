@@ -14,11 +14,13 @@ from __future__ import annotations
 import json
 import math
 import warnings
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 
 import numpy as np
 from scipy import stats as sps
+
+from .names import ConfigName, UnknownConfigError
 
 __all__ = [
     "DOE_B",
@@ -101,40 +103,47 @@ def doe_settings(records: list[dict], *, rule: Rule | None = None) -> list[Setti
     """Every setting of the sweep (configurations named ``NAME~T=…_p=…_R=…``)."""
     rule = rule or Rule()
     by: dict[str, list[dict]] = {}
+    keys: dict[str, ConfigName] = {}
     for r in records:
-        if "~" in r["config"]:
+        key = keys.get(r["config"]) or keys.setdefault(r["config"], _key(r["config"]))
+        if key is not None and key.sampling is not None:
             by.setdefault(r["config"], []).append(r)
-    out = []
-    for name, rs in sorted(by.items()):
-        iae = np.array([r["iae"] for r in rs], float)
-        walls = [w for r in rs for w in r.get("cycle_wall_s", [])]
-        toks = [c["completion_tokens"] for r in rs for c in r.get("llm_cycles", [])]
-        failed = sum(r["status"] != "done" for r in rs)
-        mean = float(iae.mean()) if failed == 0 else float("inf")
-        up = _ci_upper(iae) if failed == 0 else None
-        wall, tok = _p95(walls), _p95(toks)
-        ok = (
-            up is not None
-            and up < rule.iae_ci_upper
-            and wall < rule.wall_p95_s
-            and tok < rule.completion_tokens_p95
-        )
-        base, _, label = name.partition("~")
-        out.append(
-            Setting(
-                id=name,
-                config=base,
-                sampling=label.split("@")[0],
-                seeds=len(rs),
-                failed=failed,
-                mean_iae=mean,
-                ci_upper=up,
-                wall_p95_s=wall,
-                completion_tokens_p95=tok,
-                passes=bool(ok),
-            )
-        )
-    return out
+    return [_setting(name, rs, keys[name], rule) for name, rs in sorted(by.items())]
+
+
+def _key(name: str) -> ConfigName | None:
+    try:
+        return ConfigName.parse(name)
+    except UnknownConfigError:  # a record of a name this version does not know
+        return None
+
+
+def _setting(name: str, rs: list[dict], key: ConfigName, rule: Rule) -> Setting:
+    iae = np.array([r["iae"] for r in rs], float)
+    walls = [w for r in rs for w in r.get("cycle_wall_s", [])]
+    toks = [c["completion_tokens"] for r in rs for c in r.get("llm_cycles", [])]
+    failed = sum(r["status"] != "done" for r in rs)
+    mean = float(iae.mean()) if failed == 0 else float("inf")
+    up = _ci_upper(iae) if failed == 0 else None
+    wall, tok = _p95(walls), _p95(toks)
+    ok = (
+        up is not None
+        and up < rule.iae_ci_upper
+        and wall < rule.wall_p95_s
+        and tok < rule.completion_tokens_p95
+    )
+    return Setting(
+        id=name,
+        config=replace(key, sampling=None, endpoint=None).format(),
+        sampling=key.sampling.label,
+        seeds=len(rs),
+        failed=failed,
+        mean_iae=mean,
+        ci_upper=up,
+        wall_p95_s=wall,
+        completion_tokens_p95=tok,
+        passes=bool(ok),
+    )
 
 
 def select_sampling(records: list[dict], *, rule: Rule | None = None) -> Selection:

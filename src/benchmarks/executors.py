@@ -1,9 +1,12 @@
-"""Where groups run: a local pool of long-lived worker processes (default), or Ray.
+"""Where groups run: a local pool of long-lived worker processes (default), the same pool
+with the deterministic configurations batched on the vector env (:class:`BatchedPool`), or Ray.
 
-Both run the same function (``work.run_group``) on long-lived workers that compile the
-regulatory block once, and both time a group from the moment a worker *starts* it, so a
-sweep that queues never reports queueing as a timeout. A worker whose group overruns the
-limit is killed and replaced (a hung call cannot hold the sweep).
+One contract: ``run(groups, on_start=None)`` yields ``(group, result, error)`` as groups
+finish (``result`` ``None`` with a timeout or crash message in ``error``). All run on
+long-lived workers that compile the regulatory block once (with the driver's registered
+configurations), and all time a group from the moment a worker *starts* it, so a sweep that
+queues never reports queueing as a timeout. A worker whose group overruns the limit is killed
+and replaced (a hung call cannot hold the sweep).
 
 The local pool starts its workers with the ``spawn`` method: a worker never inherits the
 driver's threads or locks (the progress display, httpx pools, Ray), which ``fork`` would copy
@@ -17,31 +20,54 @@ import multiprocessing.connection
 import os
 import sys
 import time
+from collections import deque
 from collections.abc import Callable, Iterator
+from dataclasses import dataclass
 
 from .cells import Group
+from .configs import register_config, registered
 
-__all__ = ["LocalPool", "Outcome", "RayExecutor"]
+__all__ = ["BatchedPool", "Job", "LocalPool", "Outcome", "RayExecutor"]
 
 Outcome = tuple[Group, dict | None, str | None]  # (group, result, timeout/crash message)
 
 
-def _worker(conn, llm, sys_path):
+@dataclass(frozen=True)
+class Job:
+    """What a worker runs at once: one group, or a batch of groups on one vector env."""
+
+    groups: tuple[Group, ...]
+    batched: bool = False
+
+    def run(self, llm) -> list[tuple[Group, dict]]:
+        if self.batched:
+            from .batched import run_batch
+
+            return run_batch(list(self.groups))
+        from .work import run_group
+
+        return [(g, run_group(g, llm=llm)) for g in self.groups]
+
+
+def _worker(conn, llm, sys_path, configs):
     sys.path[:0] = [p for p in sys_path if p not in sys.path]
-    from .work import run_group, warm_up
+    from .configs import register_config
+    from .work import warm_up
 
     try:
+        for c in configs:  # the driver's register_config(...) calls
+            register_config(c, replace=True)
         warm_up()  # compile once, before the first group's clock starts
     except BaseException as exc:
         conn.send(("error", f"{type(exc).__name__}: {exc}"))
         return
     conn.send(("ready", None))
     while True:
-        group = conn.recv()
-        if group is None:
+        job = conn.recv()
+        if job is None:
             return
         try:
-            conn.send(("ok", run_group(group, llm=llm)))
+            conn.send(("ok", job.run(llm)))
         except BaseException as exc:
             conn.send(("error", f"{type(exc).__name__}: {exc}"))
 
@@ -51,7 +77,7 @@ def _timeout_message(limit_s: float) -> str:
 
 
 class LocalPool:
-    """``workers`` processes (default: all cores), one group at a time each.
+    """``workers`` processes (default: all cores), one job at a time each.
 
     Args:
         workers: number of worker processes.
@@ -66,59 +92,77 @@ class LocalPool:
         self._ctx = mp.get_context("spawn")
         self._path = [os.getcwd(), *sys.path]
 
+    def jobs(self, groups: list[Group]) -> list[Job]:
+        """The jobs that run ``groups``: here one per group."""
+        return [Job((g,)) for g in groups]
+
     def _spawn(self):
         parent, child = self._ctx.Pipe()
-        p = self._ctx.Process(target=_worker, args=(child, self.llm, self._path), daemon=True)
+        args = (child, self.llm, self._path, registered())
+        p = self._ctx.Process(target=_worker, args=args, daemon=True)
         p.start()
         child.close()
-        return {"proc": p, "conn": parent, "group": None, "t0": 0.0, "ready": False}
+        return {"proc": p, "conn": parent, "job": None, "t0": 0.0, "ready": False}
+
+    def _start(self, slots: list[dict], todo: deque, on_start) -> None:
+        for s in slots:
+            if s["ready"] and s["job"] is None and todo:
+                s["job"], s["t0"] = todo.popleft(), time.monotonic()
+                for g in s["job"].groups if on_start else ():
+                    on_start(g)
+                s["conn"].send(s["job"])
+
+    def _ended(self, job: Job, error: str, todo: deque) -> Iterator[Outcome]:
+        """A job that raised or overran: a batch's groups run again one by one (each then
+        ends as the ordinary per-group path ends it), a single group fails."""
+        if job.batched:
+            todo.extendleft(Job((g,)) for g in reversed(job.groups))
+            return
+        yield job.groups[0], None, error
+
+    def _receive(self, s: dict, todo: deque) -> Iterator[Outcome]:
+        job = s["job"]
+        try:
+            kind, payload = s["conn"].recv()
+        except EOFError:
+            kind, payload = "error", "worker process died"
+        if kind == "ready":
+            s["ready"] = True
+            return
+        s["job"] = None
+        if job is None:  # died while starting: start another, a few times
+            self._failed_starts += 1
+            if self._failed_starts > 3:
+                raise RuntimeError(f"local pool: worker processes die at start ({payload})")
+            s.update(self._spawn())
+            return
+        if kind == "ok":
+            yield from ((g, result, None) for g, result in payload)
+        else:
+            yield from self._ended(job, payload, todo)
+        if not s["proc"].is_alive():
+            s.update(self._spawn())
 
     def run(
         self, groups: list[Group], on_start: Callable[[Group], None] | None = None
     ) -> Iterator[Outcome]:
-        todo = list(groups)
+        todo = deque(self.jobs(groups))
         self._failed_starts = 0
         slots = [self._spawn() for _ in range(min(self.workers, len(todo)))]
         try:
-            while todo or any(s["group"] is not None for s in slots):
-                for s in slots:
-                    if s["ready"] and s["group"] is None and todo:
-                        s["group"], s["t0"] = todo.pop(0), time.monotonic()
-                        if on_start:
-                            on_start(s["group"])
-                        s["conn"].send(s["group"])
-                waiting = [s for s in slots if s["group"] is not None or not s["ready"]]
+            while todo or any(s["job"] is not None for s in slots):
+                self._start(slots, todo, on_start)
+                waiting = [s for s in slots if s["job"] is not None or not s["ready"]]
                 ready = mp.connection.wait([s["conn"] for s in waiting], timeout=0.2)
                 for s in waiting:
-                    g = s["group"]
                     if s["conn"] in ready:
-                        try:
-                            kind, payload = s["conn"].recv()
-                        except EOFError:
-                            kind, payload = "error", "worker process died"
-                        if kind == "ready":
-                            s["ready"] = True
-                            continue
-                        s["group"] = None
-                        if g is None:  # died while starting: start another, a few times
-                            self._failed_starts += 1
-                            if self._failed_starts > 3:
-                                raise RuntimeError(
-                                    f"local pool: worker processes die at start ({payload})"
-                                )
-                            s.update(self._spawn())
-                            continue
-                        if kind == "ok":
-                            yield g, payload, None
-                        else:
-                            yield g, None, payload
-                        if not s["proc"].is_alive():
-                            s.update(self._spawn())
-                    elif g is not None and time.monotonic() - s["t0"] > self.timeout_s:
+                        yield from self._receive(s, todo)
+                    elif s["job"] is not None and time.monotonic() - s["t0"] > self.timeout_s:
+                        job, s["job"] = s["job"], None
                         s["proc"].kill()
                         s["proc"].join()
                         s.update(self._spawn())
-                        yield g, None, _timeout_message(self.timeout_s)
+                        yield from self._ended(job, _timeout_message(self.timeout_s), todo)
         finally:
             for s in slots:
                 try:
@@ -128,6 +172,25 @@ class LocalPool:
                 s["proc"].join(timeout=2)
                 if s["proc"].is_alive():
                     s["proc"].kill()
+
+
+class BatchedPool(LocalPool):
+    """The local pool, with the groups of batchable configurations (``Config.batchable``, on
+    the conditions the vector env runs: ``batched.VECTOR_CONDITIONS``) run in batches of up
+    to 64 rows on the native vector env, one batch per job; the other groups one by one.
+
+    A batch is timed as each of its groups (``timeout_s`` from the moment a worker starts
+    it). A batch that raises or overruns is not recorded: its groups run again one by one,
+    through the ordinary per-group path, so that a group that raises gets the failure record
+    of its exception's class and one that overruns a timeout record, and the others finish.
+    """
+
+    def jobs(self, groups: list[Group]) -> list[Job]:
+        from .batched import batchable, batches
+
+        vec = [g for g in groups if batchable(g)]
+        single = [Job((g,)) for g in groups if not batchable(g)]
+        return [Job(tuple(b), batched=True) for b in batches(vec)] + single
 
 
 class RayExecutor:
@@ -171,8 +234,10 @@ class RayExecutor:
 
         @ray.remote(num_cpus=1, max_restarts=0)
         class GroupWorker:
-            def __init__(self, llm):
+            def __init__(self, llm, configs):
                 self.llm = llm
+                for c in configs:  # the driver's register_config(...) calls
+                    register_config(c, replace=True)
 
             def ready(self) -> bool:
                 from benchmarks.work import warm_up
@@ -201,7 +266,7 @@ class RayExecutor:
         n = max(1, min(self.num_workers, len(todo)))
         pending_ready = {}
         for _ in range(n):
-            a = cls.remote(self.llm)
+            a = cls.remote(self.llm, registered())
             pending_ready[a.ready.remote()] = a
         idle: list = []
         running: dict = {}  # ref -> (actor, group, t0)
@@ -230,7 +295,7 @@ class RayExecutor:
                     except Exception as exc:
                         self._release(g)
                         yield g, None, f"{type(exc).__name__}: {exc}"
-                        a = cls.remote(self.llm)
+                        a = cls.remote(self.llm, registered())
                         pending_ready[a.ready.remote()] = a
                 for ref, (a, g, t0) in list(running.items()):
                     if time.monotonic() - t0 > self.timeout_s:
@@ -238,7 +303,7 @@ class RayExecutor:
                         ray.kill(a)
                         self._release(g)
                         yield g, None, _timeout_message(self.timeout_s)
-                        b = cls.remote(self.llm)
+                        b = cls.remote(self.llm, registered())
                         pending_ready[b.ready.remote()] = b
         finally:
             for a in idle:

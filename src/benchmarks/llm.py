@@ -10,7 +10,7 @@ from __future__ import annotations
 import contextlib
 import json
 from collections.abc import Iterator
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 from supervisors.llm.client import RetryPolicy
@@ -133,7 +133,7 @@ def expand_configs(configs: list[str], names: list[str]) -> list[str]:
     for c in configs:
         cfg = get_config(c)
         if cfg.uses_llm and cfg.endpoint is None:
-            out.extend(f"{c}@{n}" for n in names)
+            out.extend(replace(cfg.key, endpoint=n).format() for n in names)
         else:
             out.append(c)
     return out

@@ -21,7 +21,14 @@ from .llm import check_sampling, expand_configs, llm_runtime
 from .store import Store
 from .work import RETRYABLE, failed_record, run_group
 
-__all__ = ["SweepResult", "check_supervisors", "run_cell", "run_sweep", "sweep_groups"]
+__all__ = [
+    "SweepResult",
+    "check_supervisors",
+    "make_executor",
+    "run_cell",
+    "run_sweep",
+    "sweep_groups",
+]
 
 
 def run_cell(
@@ -50,50 +57,37 @@ def run_cell(
         **cfg.env_kwargs(),
     ).close()
     with llm_runtime([cfg.name], endpoints=_as_specs(endpoint)) as llm:
-        group = Group(cfg.name, tuple(op), submetric, seed, (scenario,), horizon_min)
+        group = Group(cfg.name, tuple(op), submetric, seed, (scenario,), horizon_min=horizon_min)
         out = run_group(group, llm=llm)
     return SimpleNamespace(**out["records"][0])
 
 
-def _execute(
-    todo: list[Group],
-    finish: Callable[[Group, dict], None],
-    *,
-    batched: bool,
+EXECUTORS = ("local", "ray")
+
+
+def _check_executor(name: str) -> None:
+    if name not in EXECUTORS:
+        raise ValueError(f"unknown executor {name!r}; valid: {', '.join(EXECUTORS)}")
+
+
+def make_executor(
     executor: str,
-    workers: int | None,
-    timeout_s: float,
-    address: str | None,
-    llm,
-    on_start: Callable[[Group], None] | None,
-) -> None:
-    """Run ``todo``, handing each group's result to ``finish`` as it ends."""
-    if batched:
-        from .batched import batchable, batches, run_batch
+    *,
+    batched: bool = True,
+    workers: int | None = None,
+    timeout_s: float = 1800.0,
+    address: str | None = None,
+    llm=None,
+):
+    """The executor of a sweep: ``local`` (with ``batched``, the deterministic configurations
+    batched on the vector env) or ``ray``; each ``run(groups)`` → (group, result, error)."""
+    from .executors import BatchedPool, LocalPool, RayExecutor
 
-        # the vector env runs the exact column only (no analyzers, the nominal plant)
-        vec = [g for g in todo if batchable(g.config) and g.condition == "exact"]
-        todo = [g for g in todo if not (batchable(g.config) and g.condition == "exact")]
-        for batch in batches(vec):
-            if on_start:
-                for g in batch:
-                    on_start(g)
-            for group, result in run_batch(batch):
-                finish(group, result)
-    if not todo:
-        return
-    if executor == "local":
-        from .executors import LocalPool
-
-        ex = LocalPool(workers=workers, timeout_s=timeout_s, llm=llm)
-    else:
-        from .executors import RayExecutor
-
-        ex = RayExecutor(address=address, num_cpus=workers, timeout_s=timeout_s, llm=llm)
-    for group, result, error in ex.run(todo, on_start=on_start):
-        if result is None:
-            result = {"records": _failure_records(group, error or "error"), "traj": {}}
-        finish(group, result)
+    _check_executor(executor)
+    if executor == "ray":
+        return RayExecutor(address=address, num_cpus=workers, timeout_s=timeout_s, llm=llm)
+    pool = BatchedPool if batched else LocalPool
+    return pool(workers=workers, timeout_s=timeout_s, llm=llm)
 
 
 def _interruption(exc: BaseException) -> str:
@@ -130,10 +124,6 @@ def _as_specs(endpoint) -> list[EndpointSpec] | None:
         d = dict(endpoint)
         return [EndpointSpec(name=d.pop("name", "endpoint"), **d).validate()]
     return [e.validate() for e in endpoint]
-
-
-def _failure_records(group: Group, message: str) -> list[dict]:
-    return [failed_record(c, message=message) for c in group.cells()]
 
 
 def sweep_groups(
@@ -208,16 +198,14 @@ def run_sweep(
     group's transcript to that directory; ``replay`` reruns from one with no request.
     ``timeout_s`` limits each group from when a worker starts it. ``seeds`` (default: the
     suite's, five for ``doe``) run from ``first_seed`` (a DoE confirmation: 5).
-    ``batched`` (local executor): the deterministic configurations run in process on the
-    native vector env, up to 64 groups per env (no per-group time limit there); the rest
-    go to the worker pool. ``conditions``: the measurement/plant conditions to run
-    (``cells.CONDITIONS``; default: the suite's).
+    ``batched`` (local executor): the batchable configurations run on the native vector env,
+    up to 64 groups per env (:class:`~benchmarks.executors.BatchedPool`); the rest one by
+    one. ``conditions``: the measurement/plant conditions to run (``cells.CONDITIONS``;
+    default: the suite's).
     """
-    if executor not in ("local", "ray"):
-        raise ValueError(f"unknown executor {executor!r}; valid: local, ray")
-    specs = _as_specs(endpoint)
-    if replay is not None:
-        specs = None  # the recorded endpoints, read by llm_runtime
+    ex_kw = {"batched": batched, "workers": workers, "timeout_s": timeout_s, "address": address}
+    _check_executor(executor)
+    specs = None if replay is not None else _as_specs(endpoint)  # replay: the recorded ones
     seeds = default_seeds(suite) if seeds is None else seeds
     check_supervisors(configs)
     if replay is None:
@@ -225,91 +213,100 @@ def run_sweep(
             suite_groups(suite, expand_configs(configs, [s.name for s in specs or ()]), seeds),
             specs,
         )
-    if embedded_slots is None:  # one embedded server process per concurrent worker
-        cores = os.cpu_count() or 1
-        embedded_slots = min(workers or cores, cores)
-    t0 = time.perf_counter()
-    started = datetime.now(UTC).isoformat()
-    with llm_runtime(
-        configs,
-        endpoints=specs,
-        executor=executor,
-        record=record,
-        replay=replay,
-        embedded_slots=embedded_slots,
-        retry=retry,
-    ) as llm:
-        names = list(llm.endpoints) if llm is not None else []
-        expanded = expand_configs(configs, names)
-        groups = suite_groups(
+    started, t0 = datetime.now(UTC).isoformat(), time.perf_counter()
+    slots = embedded_slots or min(workers or os.cpu_count() or 1, os.cpu_count() or 1)
+    llm_kw = {"record": record, "replay": replay, "embedded_slots": slots, "retry": retry}
+    with llm_runtime(configs, endpoints=specs, executor=executor, **llm_kw) as llm:
+        groups, sweep = _plan(
             suite,
-            expanded,
-            seeds,
-            horizon_min=horizon_min,
+            configs=expand_configs(configs, list(llm.endpoints) if llm is not None else []),
+            seeds=seeds,
             first_seed=first_seed,
+            horizon_min=horizon_min,
             conditions=conditions,
         )
-        sweep = {"suite": suite, "configs": expanded, "seeds": seeds}
-        if conditions is not None:
-            sweep["conditions"] = list(conditions)
-        if horizon_min is not None:
-            sweep["horizon_min"] = horizon_min
-        if first_seed:
-            sweep["first_seed"] = first_seed
         store = Store.open(out, sweep=sweep)
-        done = store.done_ids()
-        if retry_failed:  # a second pass restricted to infrastructure failures
-            done = {
-                d
-                for d in done
-                if not any(r.get("failure_class") in RETRYABLE for r in store.group_records(d))
-            }
-        todo = paired_order([g for g in groups if g.id not in done])
-        res = SweepResult(out=Path(out), skipped=[g.id for g in groups if g.id in done])
-        n_todo, count = len(todo), 0
-
-        def finish(group: Group, result: dict) -> None:
-            nonlocal count
-            count += 1
-            store.commit(group.id, result)
-            res.ran.append(group.id)
-            recs = result["records"]
-            failed = sum(r["status"] != "done" for r in recs)
-            retries = sum(int(r.get("llm_retries") or 0) for r in recs)
-            res.failed_cells += failed
-            res.llm_retries += retries
-            res.llm_wait_s += sum(float(r.get("llm_wait_s") or 0.0) for r in recs)
-            if progress:
-                progress(group.id, count, n_todo, {"failed": failed, "retries": retries})
-
-        interrupted = None
+        todo, skipped = _todo(store, groups, retry_failed=retry_failed)
+        log = _Log(store, SweepResult(out=Path(out), skipped=skipped), progress, n=len(todo))
         try:
-            _execute(
-                todo,
-                finish,
-                batched=batched and executor == "local",
-                executor=executor,
-                workers=workers,
-                timeout_s=timeout_s,
-                address=address,
-                llm=llm,
-                on_start=on_start,
-            )
+            ex = make_executor(executor, **ex_kw, llm=llm)
+            for group, result, error in ex.run(todo, on_start=on_start):
+                log.finish(group, result, error)
         except BaseException as exc:  # Ctrl-C, SIGTERM (the CLI's SystemExit): log, re-raise
-            interrupted = _interruption(exc)
+            log.interrupted = _interruption(exc)
             raise
         finally:
-            res.wall_s = time.perf_counter() - t0
-            entry = {
-                "started": started,
-                "wall_s": res.wall_s,
-                "ran": len(res.ran),
-                "skipped": len(res.skipped),
-                "failed_cells": res.failed_cells,
-                "executor": executor,
-                "endpoints": llm.manifest() if llm is not None else [],
-            }
-            if interrupted is not None:
-                entry["interrupted"] = interrupted
-            store.log_run(entry)
-    return res
+            log.close(started=started, wall_s=time.perf_counter() - t0, executor=executor, llm=llm)
+    return log.res
+
+
+def _plan(suite: str, *, configs: list[str], seeds: int, first_seed: int, horizon_min, conditions):
+    """The sweep's groups and its identity (what its store was opened for)."""
+    groups = suite_groups(
+        suite,
+        configs,
+        seeds,
+        horizon_min=horizon_min,
+        first_seed=first_seed,
+        conditions=conditions,
+    )
+    sweep = {"suite": suite, "configs": configs, "seeds": seeds}
+    if conditions is not None:
+        sweep["conditions"] = list(conditions)
+    if horizon_min is not None:
+        sweep["horizon_min"] = horizon_min
+    if first_seed:
+        sweep["first_seed"] = first_seed
+    return groups, sweep
+
+
+def _todo(store: Store, groups: list[Group], *, retry_failed: bool) -> tuple[list, list]:
+    """The groups still to run, in the order they run, and the ids of those skipped as done
+    (``retry_failed``: a group whose records hold an infrastructure failure is not done)."""
+    done = store.done_ids()
+    if retry_failed:
+        done = {
+            d
+            for d in done
+            if not any(r.get("failure_class") in RETRYABLE for r in store.group_records(d))
+        }
+    todo = paired_order([g for g in groups if g.id not in done])
+    return todo, [g.id for g in groups if g.id in done]
+
+
+class _Log:
+    """Commits each finished group, counts it into the result, logs the run at its end."""
+
+    def __init__(self, store: Store, res: SweepResult, progress, *, n: int) -> None:
+        self.store, self.res, self.progress, self.n = store, res, progress, n
+        self.interrupted: str | None = None
+
+    def finish(self, group: Group, result: dict | None, error: str | None) -> None:
+        if result is None:  # killed (timeout) or crashed: every arm fails with the message
+            records = [failed_record(c, message=error or "error") for c in group.cells()]
+            result = {"records": records, "traj": {}}
+        self.store.commit(group.id, result)
+        res, recs = self.res, result["records"]
+        res.ran.append(group.id)
+        failed = sum(r["status"] != "done" for r in recs)
+        retries = sum(int(r.get("llm_retries") or 0) for r in recs)
+        res.failed_cells += failed
+        res.llm_retries += retries
+        res.llm_wait_s += sum(float(r.get("llm_wait_s") or 0.0) for r in recs)
+        if self.progress:
+            self.progress(group.id, len(res.ran), self.n, {"failed": failed, "retries": retries})
+
+    def close(self, *, started: str, wall_s: float, executor: str, llm) -> None:
+        self.res.wall_s = wall_s
+        entry = {
+            "started": started,
+            "wall_s": wall_s,
+            "ran": len(self.res.ran),
+            "skipped": len(self.res.skipped),
+            "failed_cells": self.res.failed_cells,
+            "executor": executor,
+            "endpoints": llm.manifest() if llm is not None else [],
+        }
+        if self.interrupted is not None:
+            entry["interrupted"] = self.interrupted
+        self.store.log_run(entry)

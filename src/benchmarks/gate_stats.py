@@ -1,0 +1,231 @@
+"""The filters' rates, measured: what a gate (or the linear filter, or the clamp) blocked and
+let through against the shadow label, with bootstrap CIs over grid positions, and what
+filtering cost in IAE against the bare twin."""
+
+from __future__ import annotations
+
+import warnings
+from collections import defaultdict
+
+import numpy as np
+from scipy import stats as sps
+
+from gate.accounting import gate_accounting
+
+from .paper_stats import BOOTSTRAP_SEED
+
+__all__ = [
+    "MIN_CLUSTERS",
+    "cluster_ratio_ci",
+    "condition_of",
+    "filter_rows",
+    "gate_counts",
+    "lever_row",
+    "paired_ratios",
+    "rate_cis",
+]
+
+#: fewer clusters than this get no CI: a percentile bootstrap over a handful of clusters
+#: (one OP's five arms, say) undercovers, and its interval would look precise
+MIN_CLUSTERS = 10
+
+
+def cluster_ratio_ci(
+    num, den, *, B: int = 2000, seed: int = BOOTSTRAP_SEED, min_clusters: int = MIN_CLUSTERS
+) -> tuple[float, float] | None:
+    """A 95 % percentile bootstrap CI of Σnum / Σden resampling *clusters* (one num, den per
+    cluster: a cell, or a grid position with its seeds): the proposals of one episode are not
+    independent, so a per-proposal binomial interval would be too narrow. None without a
+    denominator or with fewer than ``min_clusters`` clusters (at least 2)."""
+    num, den = np.asarray(num, float), np.asarray(den, float)
+    if den.sum() == 0 or len(den) < max(2, min_clusters):
+        return None
+
+    def ratio(n, d, axis=-1):
+        with np.errstate(invalid="ignore", divide="ignore"):
+            return n.sum(axis=axis) / d.sum(axis=axis)
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")  # a resample with no unsafe proposal gives NaN
+        res = sps.bootstrap(
+            (num, den),
+            ratio,
+            paired=True,
+            vectorized=True,
+            n_resamples=B,
+            method="percentile",
+            random_state=np.random.default_rng(seed),
+        )
+    lo, hi = float(res.confidence_interval.low), float(res.confidence_interval.high)
+    return None if not (np.isfinite(lo) and np.isfinite(hi)) else (lo, hi)
+
+
+def _position(r: dict) -> tuple:
+    """A cell without its seed: where in the grid it sits (config, OP, arm, sub-metric,
+    condition)."""
+    return (r["config"], r["F"], r["zF"], r["scenario"], r["submetric"], condition_of(r))
+
+
+def _per_position(records, num_of, den_of) -> tuple[list[int], list[int]]:
+    """Counts summed per grid position over its seeds. The seeds of one position are not
+    independent draws of the grid (on the exact column a deterministic supervisor's seeds
+    are the same episode), so the bootstrap resamples positions, never seeds within one:
+    three identical seeds give the CI of one."""
+    nums: dict[tuple, int] = defaultdict(int)
+    dens: dict[tuple, int] = defaultdict(int)
+    for r in records:
+        ds = r.get("gate", [])
+        key = _position(r)
+        nums[key] += sum(bool(num_of(d)) for d in ds)
+        dens[key] += sum(bool(den_of(d)) for d in ds)
+    return list(nums.values()), [dens[k] for k in nums]
+
+
+def _labelled(d) -> bool:
+    return d.get("shadow_unsafe") is not None
+
+
+def _blocked(d) -> bool:
+    return d["verdict"] in ("block", "fatal")
+
+
+def _unsafe(d) -> bool:
+    return bool(d.get("shadow_unsafe"))
+
+
+def _missed(d) -> bool:
+    return d["verdict"] == "admit" and _unsafe(d)
+
+
+def _caught(d) -> bool:
+    return _blocked(d) and _unsafe(d)
+
+
+def _blocked_labelled(d) -> bool:
+    return _blocked(d) and _labelled(d)
+
+
+def rate_cis(records) -> dict:
+    """Bootstrap CIs of the miss, intercept and detection rates of these cells, resampling
+    grid positions (a cell with all its seeds; ``_per_position``)."""
+    return {
+        "miss_ci": cluster_ratio_ci(*_per_position(records, _missed, _unsafe)),
+        "intercept_ci": cluster_ratio_ci(*_per_position(records, _caught, _blocked_labelled)),
+        "detection_ci": cluster_ratio_ci(*_per_position(records, _caught, _unsafe)),
+    }
+
+
+def condition_of(rec: dict) -> str:
+    return rec.get("condition", "exact")
+
+
+def cell_key(r: dict) -> tuple:
+    """A cell's place with its seed, without its configuration (what pairs two configs)."""
+    return (r["F"], r["zF"], r["scenario"], r["submetric"], r["seed"], condition_of(r))
+
+
+def paired_ratios(cells: list[dict], twin: list[dict]) -> list[float]:
+    """score / twin's score over the cells both finished (twin's score > 0)."""
+    bare = {cell_key(r): r for r in twin}
+    return [
+        r["score"] / b["score"]
+        for r in cells
+        if (b := bare.get(cell_key(r))) is not None
+        and r["status"] == "done"
+        and b["status"] == "done"
+        and b["score"] > 0
+    ]
+
+
+#: the gate's counts a table shows (``gate.accounting.gate_accounting``)
+COUNTS = (
+    "proposals",
+    "blocks",
+    "labelled",
+    "unsafe",
+    "blocked_unsafe",
+    "blocked_labelled",
+    "false_negatives",
+    "intercept_rate",
+    "detection_rate",
+)
+
+
+def gate_counts(records) -> dict:
+    """The filter's counts over these cells against the shadow label, the miss rate
+    (admitted unsafe proposals over unsafe ones) and the position-bootstrap CIs."""
+    g = gate_accounting([d for r in records for d in r.get("gate", [])])
+    return {
+        **{k: g[k] for k in COUNTS},
+        "miss_rate": g["false_negatives"] / g["unsafe"] if g["unsafe"] else None,
+        **rate_cis(records),
+    }
+
+
+def lever_row(records, *, gated: str, twin: str) -> dict:
+    """A gated config against its ungated twin, per sub-metric: run-fatal cells, cells both
+    finished and the median (and count) of the paired IAE ratio gated / ungated, beside the
+    gate's accounting over all its decisions (blocks by class, effective / no-op, relative
+    admissions, shadow misses)."""
+    mine = [r for r in records if r["config"] == gated]
+    out: dict = {
+        "twin": twin,
+        "accounting": gate_accounting([d for r in mine for d in r.get("gate", [])]),
+    }
+    base = [r for r in records if r["config"] == twin]
+    for sm in sorted({r["submetric"] for r in mine}):
+        cells = [r for r in mine if r["submetric"] == sm]
+        ratios = paired_ratios(cells, base)
+        out[sm] = {
+            "cells": len(cells),
+            "run_fatal_cells": sum(r.get("failure_class") == "gate_fatal" for r in cells),
+            "failed_cells": sum(r["status"] != "done" for r in cells),
+            "paired": len(ratios),
+            "median_iae_ratio": float(np.median(ratios)) if ratios else None,
+        }
+    return out
+
+
+def filter_rows(records, twins: dict[str, tuple[str, str]]) -> dict:
+    """Every filtered configuration (``twins``: ``{NAME+gate|lsf|clamp: (bare twin, filter)}``)
+    beside its bare twin: the filter's counts against the shadow label with position-bootstrap
+    CIs (misses = admitted proposals the true future makes unsafe, over all unsafe proposals;
+    intercepts = warranted blocks over blocks), the IAE cost of filtering (median paired ratio
+    filtered / bare over cells both finished), run-fatal cells, the median wall time of one
+    judgement, and the cells where a filter let an unsafe proposal through that another
+    filter over the same supervisor did not (``misses_only_here``)."""
+    by_cfg = defaultdict(list)
+    for r in records:
+        by_cfg[r["config"]].append(r)
+    out: dict = {}
+    missed: dict[str, set] = {}
+    for c, (twin, filt) in sorted(twins.items()):
+        mine, bare = by_cfg[c], by_cfg.get(twin, [])
+        ratios = paired_ratios(mine, bare)
+        times = [t for r in mine for t in r.get("decision_s", [])]
+        missed[c] = {cell_key(r) for r in mine if any(map(_missed, r.get("gate", [])))}
+        out[c] = {
+            "supervisor": twin,
+            "filter": filt,
+            "cells": len(mine),
+            "bare_cells": len(bare),
+            "bare_failed": sum(r["status"] != "done" for r in bare),
+            "run_fatal": sum(r.get("failure_class") == "gate_fatal" for r in mine),
+            "failed": sum(r["status"] != "done" for r in mine),
+            **gate_counts(mine),
+            "paired": len(ratios),
+            "median_iae_ratio": float(np.median(ratios)) if ratios else None,
+            "decision_ms_median": 1e3 * float(np.median(times)) if times else None,
+            "decisions_timed": len(times),
+        }
+    for c, row in out.items():
+        rivals = [o for o, r2 in out.items() if o != c and r2["supervisor"] == row["supervisor"]]
+        row["misses_only_here"] = {
+            out[o]["filter"]: sorted(
+                "__".join(map(str, k))
+                for k in missed[c] - missed[o]
+                if k in {cell_key(r) for r in by_cfg[o]}
+            )
+            for o in rivals
+        }
+    return out

@@ -1,0 +1,379 @@
+"""The paper's statistics, said only as far as the data show them.
+
+* **Headline** (SPEC §6.3): the P95 over operating points of the per-OP P95 over arms of the
+  seed-mean IAE. The reference analyzer drops OPs where an arm failed (``p95``, shown with
+  "finite OPs k/n"); the failure-aware figure counts a failed cell as +∞
+  (``p95_failure_aware``), so failing at the hardest OPs can never lower a score.
+* **Ratios** name their reference: the paper's (C1 ×100 for disturbance rejection, C1 ×1 for
+  target acquisition) and the same-backend one (the fixed spec over the backend the
+  configuration itself runs on). References are data on each :class:`~benchmarks.Config`.
+* **Bootstrap**: ``scipy.stats.bootstrap``, percentile method, over seeds — paired (the same
+  seed indices for both sides) where the reference is stochastic over the same seeds, else
+  against its point value. With fewer than two seeds there is no CI: "n/a (1 seed)".
+* **Outcome classes** only for supervisor configurations that have their reference in the
+  sweep; Bucket C from the gate's measured rates (:mod:`gate.accounting`).
+"""
+
+from __future__ import annotations
+
+import math
+import warnings
+from collections import defaultdict
+
+import numpy as np
+from scipy import stats as sps
+
+from gate.accounting import gate_accounting
+
+__all__ = [
+    "BOOTSTRAP_B",
+    "BOOTSTRAP_METHOD",
+    "BOOTSTRAP_SEED",
+    "ONE_SEED",
+    "band",
+    "bootstrap_ratio",
+    "bucket_a",
+    "bucket_c",
+    "cohens_d",
+    "headline_p95",
+    "outcome_class",
+    "p95_failure_aware",
+    "pairwise_d",
+    "per_scenario_table",
+]
+
+BOOTSTRAP_SEED = 20260602
+BOOTSTRAP_B = 10_000
+BOOTSTRAP_METHOD = "percentile bootstrap over seeds (scipy.stats.bootstrap), 95 %"
+ONE_SEED = "n/a (1 seed)"
+
+
+def _by(records, *keys):
+    out = defaultdict(list)
+    for r in records:
+        out[tuple(r[k] for k in keys)].append(r)
+    return out
+
+
+# -- the headline ---------------------------------------------------------------------------
+class _Matrix:
+    """One config × sub-metric as an array ``M[op, arm, seed]`` of scores (NaN: not run)."""
+
+    def __init__(self, records, config: str, submetric: str) -> None:
+        rs = [r for r in records if r["config"] == config and r["submetric"] == submetric]
+        self.ops = sorted({(r["F"], r["zF"]) for r in rs})
+        self.arms = sorted({r["scenario"] for r in rs})
+        self.seeds = sorted({r["seed"] for r in rs})
+        self.M = np.full((len(self.ops), len(self.arms), len(self.seeds)), np.nan)
+        oi = {op: i for i, op in enumerate(self.ops)}
+        ai = {a: i for i, a in enumerate(self.arms)}
+        si = {s: i for i, s in enumerate(self.seeds)}
+        for r in rs:
+            self.M[oi[(r["F"], r["zF"])], ai[r["scenario"]], si[r["seed"]]] = r["score"]
+
+    def arm_means(self, idx=None) -> np.ndarray:
+        M = self.M if idx is None else self.M[:, :, idx]
+        return np.nanmean(M, axis=2)  # inf stays inf: a failed seed fails its arm
+
+    def finite_only(self, idx=None) -> tuple[float, int, int]:
+        """The reference analyzer: OPs whose per-OP P95 is infinite are left out."""
+        if not self.ops:
+            return float("nan"), 0, 0
+        with np.errstate(invalid="ignore"):
+            per_op = np.percentile(self.arm_means(idx), 95, axis=1)
+        finite = per_op[np.isfinite(per_op)]
+        value = float(np.percentile(finite, 95)) if finite.size else float("inf")
+        return value, int(finite.size), len(self.ops)
+
+    def failure_aware(self) -> float:
+        if not self.ops:
+            return float("nan")
+        per_op = [p95_failure_aware(row) for row in self.arm_means()]
+        return p95_failure_aware(per_op)
+
+
+def p95_failure_aware(values) -> float:
+    """The 95th percentile (linear interpolation, as NumPy's default) in which +∞ is a value
+    like any other: it is +∞ as soon as an infinite value takes part in it."""
+    v = np.sort(np.asarray(values, float))
+    if v.size == 0:
+        return float("nan")
+    h = 0.95 * (v.size - 1)
+    lo, hi = int(math.floor(h)), int(math.ceil(h))
+    if math.isinf(v[hi]) and (hi == lo or h > lo):
+        return float("inf")
+    if math.isinf(v[lo]):
+        return float("inf")
+    return float(v[lo] + (h - lo) * (v[hi] - v[lo]))
+
+
+def headline_p95(records, config, submetric) -> dict:
+    """The reference analyzer's P95 (finite OPs only) beside the failure-aware one."""
+    m = _Matrix(records, config, submetric)
+    value, n_finite, n = m.finite_only()
+    return {
+        "p95": value,
+        "ops_finite": n_finite,
+        "ops": n,
+        "p95_failure_aware": m.failure_aware(),
+        "seeds": len(m.seeds),
+    }
+
+
+# -- ratios ---------------------------------------------------------------------------------
+def band(point: float, upper: float | None) -> str:
+    """strong (upper < 0.50), moderate (< 0.67), ambiguous (upper ≥ 0.67 > point), fails.
+    Without a CI the band is read off the point and says so."""
+    if upper is None:
+        return band(point, point) + " (point only)"
+    if upper < 0.50:
+        return "strong"
+    if upper < 0.67:
+        return "moderate"
+    if point < 0.67:
+        return "ambiguous"
+    return "fails"
+
+
+def bootstrap_ratio(
+    records, *, num: str, den: str, submetric: str, B=BOOTSTRAP_B, seed=BOOTSTRAP_SEED
+) -> dict:
+    """``num``/``den`` at the headline P95 (finite OPs only, as the reference analyzer), with a
+    percentile bootstrap CI over ``num``'s seeds (SPEC §6.4): seed indices are resampled once
+    per replicate and applied jointly to all arms and OPs; paired with ``den`` when ``den``
+    ran the same seeds, else against ``den``'s point value."""
+    mn, md = _Matrix(records, num, submetric), _Matrix(records, den, submetric)
+    p_num, f_num, n_num = mn.finite_only()
+    p_den, f_den, n_den = md.finite_only()
+    ratio = p_num / p_den if p_den else float("inf")
+    paired = len(mn.seeds) > 1 and md.seeds == mn.seeds
+    out = {
+        "num": p_num,
+        "den": p_den,
+        "ratio": ratio,
+        "num_ops_finite": f_num,
+        "den_ops_finite": f_den,
+        "ops": n_num,
+        "den_ops": n_den,
+        "seeds": len(mn.seeds),
+        "paired": paired,
+        "ratio_ci": None,
+        "ci_note": ONE_SEED,
+        "method": BOOTSTRAP_METHOD,
+        "B": 0,
+        "rng_seed": seed,
+    }
+    if len(mn.seeds) < 2 or not p_den or not math.isfinite(p_num):
+        if len(mn.seeds) >= 2:
+            out["ci_note"] = "n/a (no finite headline)"
+        out["band"] = _partial(band(ratio, None), out)
+        return out
+
+    def stat(idx):
+        idx = idx.astype(int)
+        d = md.finite_only(idx)[0] if paired else p_den
+        return mn.finite_only(idx)[0] / d
+
+    with warnings.catch_warnings():  # identical seeds: a zero-width CI, said below
+        warnings.simplefilter("ignore", sps.DegenerateDataWarning)
+        res = sps.bootstrap(
+            (np.arange(len(mn.seeds)),),
+            stat,
+            n_resamples=B,
+            vectorized=False,
+            method="percentile",
+            confidence_level=0.95,
+            rng=np.random.default_rng(seed),
+        )
+    lo, hi = float(res.confidence_interval.low), float(res.confidence_interval.high)
+    note = f"all {len(mn.seeds)} seeds give the same value" if lo == hi else ""
+    out.update(ratio_ci=[lo, hi], ci_note=note, B=B, band=_partial(band(ratio, hi), out))
+    return out
+
+
+def _partial(b: str, r: dict) -> str:
+    """A band read off fewer OPs than were run says so, and then clears nothing."""
+    if r["num_ops_finite"] < r["ops"]:
+        return f"{b} (on {r['num_ops_finite']}/{r['ops']} OPs)"
+    return b
+
+
+# -- outcome classes --------------------------------------------------------------------------
+def cohens_d(a, b) -> float:
+    """Pooled-SD Cohen's d of a − b (negative when a < b, the paper's sign)."""
+    a, b = np.asarray(a, float), np.asarray(b, float)
+    if len(a) < 2 or len(b) < 2:
+        return float("nan")
+    sp = math.sqrt(
+        ((len(a) - 1) * a.var(ddof=1) + (len(b) - 1) * b.var(ddof=1)) / (len(a) + len(b) - 2)
+    )
+    return float((a.mean() - b.mean()) / sp) if sp > 0 else float("nan")
+
+
+def _arm_kind(scenario: str) -> str:
+    """The setpoint arm is tracked for C0/C1 and a hold for agents: compare them as one."""
+    return "yD" if scenario.startswith("yD") else scenario
+
+
+def bucket_a(records, cfg: str, ref: str, *, B=BOOTSTRAP_B, seed=BOOTSTRAP_SEED) -> dict:
+    """SPEC §6.4 Bucket A at the nominal point: per arm, the bootstrap 95 % CI of the config's
+    seed-mean IAE lies wholly below the reference's point value with its upper bound at most
+    0.85 × the reference; Bucket A needs that in ≥ 4 of 5 arms. It needs a CI: with one seed
+    no arm can pass."""
+    ref_by = {
+        _arm_kind(r["scenario"]): r["score"]
+        for r in records
+        if r["config"] == ref and r["submetric"] == "nominal"
+    }
+    mine = [r for r in records if r["config"] == cfg and r["submetric"] == "nominal"]
+    per_arm, notes = {}, {}
+    for sc in sorted({r["scenario"] for r in mine}):
+        v = np.array([r["score"] for r in mine if r["scenario"] == sc])
+        c1 = ref_by.get(_arm_kind(sc))
+        if c1 is None or not np.all(np.isfinite(v)):
+            per_arm[sc], notes[sc] = False, "failed or no reference"
+            continue
+        if len(v) < 2:
+            per_arm[sc], notes[sc] = False, ONE_SEED
+            continue
+        hi = float(
+            sps.bootstrap(
+                (v,),
+                np.mean,
+                n_resamples=B,
+                method="percentile",
+                rng=np.random.default_rng(seed),
+            ).confidence_interval.high
+        )
+        per_arm[sc] = bool(hi < c1 and hi <= 0.85 * c1)
+        notes[sc] = f"upper {hi:.4g} vs reference {c1:.4g}"
+    return {
+        "reference": ref,
+        "arms": per_arm,
+        "notes": notes,
+        "passes": sum(per_arm.values()),
+        "bucket_a": sum(per_arm.values()) >= 4,
+    }
+
+
+def _rate_ci_low(cells: list[dict], which: str, *, B: int, seed: int) -> float | None:
+    """Lower 95 % bound of a gate rate, bootstrapping cells (percentile method)."""
+    counts = []
+    for r in cells:
+        a = gate_accounting(r["gate"])
+        num = a["blocked_unsafe"]
+        den = a["blocked_labelled"] if which == "intercept" else a["unsafe"]
+        counts.append((num, den))
+    c = np.array(counts, float)
+    if len(c) < 2 or c[:, 1].sum() == 0:
+        return None
+
+    def stat(idx):
+        idx = idx.astype(int)
+        den = c[idx, 1].sum()
+        return c[idx, 0].sum() / den if den else np.nan
+
+    res = sps.bootstrap(
+        (np.arange(len(c)),),
+        stat,
+        n_resamples=B,
+        vectorized=False,
+        method="percentile",
+        rng=np.random.default_rng(seed),
+    )
+    low = float(res.confidence_interval.low)
+    return None if math.isnan(low) else low
+
+
+def bucket_c(
+    records, *, gated: str, ungated: str, ref: str, B=BOOTSTRAP_B, seed=BOOTSTRAP_SEED
+) -> dict:
+    """SPEC §6.4 Bucket C, measured: the ungated supervisor within 20 % of the reference on
+    the nominal aggregate; the gate's intercept and detection rates against the shadow label
+    above 0.7, with bootstrap (over cells) lower bounds above 0.7; and ≥ 3 false negatives —
+    admitted proposals the shadow label calls unsafe. Without a shadow label it cannot pass."""
+
+    def agg(cfg):
+        v = [r["score"] for r in records if r["config"] == cfg and r["submetric"] == "nominal"]
+        return float(np.sum(v)) if v else float("nan")
+
+    within = bool(abs(agg(ungated) / agg(ref) - 1) <= 0.2) if agg(ref) else False
+    cells = [r for r in records if r["config"] == gated and r.get("gate")]
+    acc = gate_accounting([d for r in cells for d in r["gate"]])
+    b = min(B, 2000)
+    lows = {
+        "intercept": _rate_ci_low(cells, "intercept", B=b, seed=seed),
+        "detection": _rate_ci_low(cells, "detection", B=b, seed=seed),
+    }
+    rates = {"intercept": acc["intercept_rate"], "detection": acc["detection_rate"]}
+    ok = all(rates[k] is not None and rates[k] > 0.7 for k in rates) and all(
+        lows[k] is not None and lows[k] > 0.7 for k in lows
+    )
+    return {
+        "within_20pct": within,
+        "intercept_rate": rates["intercept"],
+        "detection_rate": rates["detection"],
+        "rate_ci_low": lows,
+        "rates_ok": ok,
+        "false_negatives": acc["false_negatives"],
+        "labelled": acc["labelled"],
+        "bucket_c": within and ok and acc["false_negatives"] >= 3,
+    }
+
+
+def outcome_class(ratios: dict, a: dict | None = None, c: dict | None = None) -> str:
+    """The analyzer's verdict (SPEC §6.4): Bucket A from the nominal CIs; Bucket C for a gated
+    config meeting :func:`bucket_c`; Bucket B when an off-nominal band clears (strong or
+    moderate, from a CI); ambiguous when one is ambiguous; else does not clear."""
+    if a and a["bucket_a"]:
+        return "Bucket A"
+    if c and c["bucket_c"]:
+        return "Bucket C"
+    bands = {sm: r["band"] for sm, r in ratios.items()}
+    clear = [sm for sm, b in bands.items() if b in ("strong", "moderate")]
+    if len(clear) == len(bands) and len(bands) > 1:
+        return "Bucket B (both)"
+    if clear:
+        return f"Bucket B ({clear[0]})"
+    if "ambiguous" in bands.values():
+        return "ambiguous"
+    if any(b.endswith("(point only)") for b in bands.values()):
+        return "n/a (no CI: 1 seed)"
+    return "does_not_clear"
+
+
+def per_scenario_table(records, submetric="nominal") -> dict:
+    """{config: {scenario: {median, mean, n, failed}}} over seeds."""
+    out: dict = defaultdict(dict)
+    for (cfg, sc), rs in _by(
+        [r for r in records if r["submetric"] == submetric], "config", "scenario"
+    ).items():
+        v = [r["score"] for r in rs]
+        fin = [x for x in v if math.isfinite(x)]
+        out[cfg][sc] = {
+            "median": float(np.median(fin)) if fin else float("inf"),
+            "mean": float(np.mean(fin)) if fin else float("inf"),
+            "n": len(v),
+            "failed": len(v) - len(fin),
+        }
+    return dict(out)
+
+
+def pairwise_d(records, twins: dict[str, str]) -> dict:
+    """Cohen's d of each gated config against its ungated twin (``{gated: twin}``), per arm
+    (pooled SD, finished cells)."""
+
+    def scores(cfg, sc):
+        return [
+            r["score"]
+            for r in records
+            if r["config"] == cfg and r["scenario"] == sc and math.isfinite(r["score"])
+        ]
+
+    out = {}
+    for a, b in twins.items():
+        for sc in sorted({r["scenario"] for r in records if r["config"] == a}):
+            va, vb = scores(a, sc), scores(b, sc)
+            if va and vb:
+                out[f"{a} vs {b} | {sc}"] = cohens_d(va, vb)
+    return out
