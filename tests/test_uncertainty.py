@@ -140,10 +140,3 @@ def test_bad_constants_are_named(value, name):
 
 def test_every_constant_has_a_range_and_a_spread():
     assert set(PARAM_RANGES) == set(RANDOM_SPREAD) == set(PlantParameters().as_dict())
-
-
-def test_the_vector_env_refuses_an_uncertain_plant():
-    from columna_gym.vector import ColumnAVectorEnv
-
-    with pytest.raises(InvalidInputError, match="plant_params"):
-        ColumnAVectorEnv(2, backend="pid", plant_params={"alpha": 1.6})

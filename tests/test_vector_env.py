@@ -174,14 +174,14 @@ def test_reset_options_per_row_random_and_mask():
     _, info = vec.reset(
         seed=0, options={"op": ["random", (1.0, 0.5), (1.2, 0.45)], "scenario": "random"}
     )
-    assert info["op"][1] == (1.0, 0.5) and info["op"][2] == (1.2, 0.45)
+    assert info["op"][1].tolist() == [1.0, 0.5] and info["op"][2].tolist() == [1.2, 0.45]
     from columna_gym.operating_points import grid_points
 
     assert tuple(info["op"][0]) in {tuple(p) for p in grid_points()}
     vec.step(np.tile([0.99, 0.01], (3, 1)))
     _, info = vec.reset(options={"reset_mask": np.array([False, True, False])})
     assert vec.t_min.tolist() == [5.0, 0.0, 5.0]
-    assert info["_op"].tolist() == [False, True, False] and info["op"][1] == (1.0, 0.5)
+    assert info["_op"].tolist() == [False, True, False] and info["op"][1].tolist() == [1.0, 0.5]
 
 
 def test_batched_gate_decides_as_n_single_gates():

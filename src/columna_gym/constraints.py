@@ -94,6 +94,19 @@ class Envelope:
         """The worst (smallest) margin of every constraint over the samples."""
         return {k: float(v.min()) for k, v in self.margins(traj).items()}
 
+    def worst_from_extremes(
+        self, lo: np.ndarray, hi: np.ndarray, index: Mapping[str, int]
+    ) -> dict[str, np.ndarray]:
+        """:meth:`worst` of rows from their fields' minima and maxima over the samples,
+        ``lo``/``hi`` (R, fields) with ``index`` naming the columns: the same numbers, since
+        subtracting a bound is monotonic in floating point."""
+        out = {}
+        for c in self.constraints:
+            parts = [lo[:, index[f]] - b for f, b in c.lower]
+            parts += [b - hi[:, index[f]] for f, b in c.upper]
+            out[c.name] = np.minimum.reduce(parts)
+        return out
+
 
 def _paper_envelope(M_nom: float = 0.5) -> Envelope:
     lo, hi = 0.2 * M_nom, 1.8 * M_nom

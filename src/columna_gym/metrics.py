@@ -15,13 +15,15 @@ def iae(
     target_y: np.ndarray | float,
     target_x: np.ndarray | float,
     dt_min: float,
-) -> float:
+) -> float | np.ndarray:
     """Σ_k (|y_D(t_{k+1}) − y*_k| + |x_B(t_{k+1}) − x*_k|)·Δt (mole fraction·min).
 
     ``y_D``/``x_B`` are the samples at the ends of the ticks, the targets those applied
-    during each tick (right-endpoint rectangle rule, SPEC §6.1).
+    during each tick (right-endpoint rectangle rule, SPEC §6.1). Over the last axis: a float
+    for one trajectory, an array for rows of them (targets broadcast, e.g. (R, 1)).
     """
-    return float(np.sum((np.abs(y_D - target_y) + np.abs(x_B - target_x)) * dt_min))
+    out = np.sum((np.abs(y_D - target_y) + np.abs(x_B - target_x)) * dt_min, axis=-1)
+    return float(out) if np.ndim(out) == 0 else out
 
 
 def settling_time(

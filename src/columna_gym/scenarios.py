@@ -140,6 +140,13 @@ class Scenario:
             return self.profile.target_at(t_min, self.target_pre)
         return self.target_pre if t_min < self.onset_min else self.target_post
 
+    @property
+    def constant_feed(self) -> bool:
+        """Whether the feed never changes (a held scenario, or one with no disturbance)."""
+        return self.profile is None and (
+            not np.isfinite(self.onset_min) or self.feed_post == (*self.op, self.qF)
+        )
+
     def held(self, t_min: float) -> Scenario:
         """This scenario frozen at time t: feed and target held at their values then."""
         F, zF, qF = self.feed(t_min)

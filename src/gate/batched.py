@@ -50,7 +50,7 @@ class BatchedCounterfactualGate(VectorWrapper):
         cls = filter_cls or CounterfactualGate
         if not issubclass(cls, CounterfactualGate):
             raise GateConfigurationError(f"filter_cls {cls!r} is not a CounterfactualGate")
-        self.gates = [cls(e, **gate_kwargs) for e in base.envs]
+        self.gates = [cls(e, **gate_kwargs) for e in base.row_envs]
         # the gate judges by forks, batched here; another filter judges each row on its own
         # (a clamp, the linear filter) and only the shadow label's forks are batched
         self._forks_judge = type(self.gates[0]).judge_proposal is CounterfactualGate.judge_proposal
@@ -157,8 +157,7 @@ class BatchedCounterfactualGate(VectorWrapper):
                 cfs = self._forks(judged, sp, n_steps, held=True)
             else:
                 for i in judged:
-                    row = v.envs[i]
-                    row.set_state(v.get_state(i))
+                    row = v.row_envs[i]  # row i itself, seen as a single env
                     cfs[int(i)], projections[int(i)] = self.gates[i].judge_proposal(row, effs[i])
             t_judge = time.perf_counter() - t0
             if self.shadow:

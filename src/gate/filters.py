@@ -115,7 +115,7 @@ class LinearSafetyFilter(CounterfactualGate):
     def _margins(self, base: ColumnAEnv, setpoints: np.ndarray) -> np.ndarray:
         """Margin rows (setpoints × sub-steps × rows, the row order of :meth:`_owners`) of
         every constraint on the prediction for each setpoint (``setpoints`` (k, 2))."""
-        ctrl = base.backend.controller
+        ctrl = base.controller
         lin, qp, s = ctrl.lin, ctrl.qp, ctrl.settings
         Hinv, (Ad, Bu, Bd) = self._matrices(ctrl)
         model = base.col.model

@@ -122,21 +122,21 @@ class BatchedTrainingEnv(VecEnv):
             return [gates[i].decisions if gates else [] for i in rows]
         if attr_name in ("render_mode", "multiplier"):
             return [getattr(self, attr_name)] * len(rows)
-        return [getattr(self.venv.envs[i], attr_name) for i in rows]
+        return [getattr(self.venv.row_envs[i], attr_name) for i in rows]
 
     def set_attr(self, attr_name: str, value: Any, indices=None) -> None:
         if attr_name == "multiplier":
             self.set_multiplier(value)
             return
         for i in self._indices(indices):
-            setattr(self.venv.envs[i], attr_name, value)
+            setattr(self.venv.row_envs[i], attr_name, value)
 
     def env_method(self, method_name: str, *args, indices=None, **kwargs) -> list:
         rows = self._indices(indices)
         if method_name == "set_multiplier":  # one multiplier for the whole batch
             self.set_multiplier(*args, **kwargs)
             return [None] * len(rows)
-        return [getattr(self.venv.envs[i], method_name)(*args, **kwargs) for i in rows]
+        return [getattr(self.venv.row_envs[i], method_name)(*args, **kwargs) for i in rows]
 
     def env_is_wrapped(self, wrapper_class, indices=None) -> list[bool]:
         return [False] * len(self._indices(indices))

@@ -1,6 +1,6 @@
 """Regulatory backends: PI with relay autotuning, and linear MPC, over one compiled tick."""
 
-from .base import RegulatoryBackend, RegulatoryBackendError, StepOutput
+from .base import RegulatoryBackend, RegulatoryBackendError
 from .closed_loop import TRAJ_FIELDS, TickSettings
 from .mpc import MPC_PRESETS, MPCBackend, MPCSettings, MPCSolveError, mpc_preset
 from .pid import C0_GAINS, PIBackend, PISettings
@@ -27,7 +27,6 @@ __all__ = [
     "RegulatoryBackendError",
     "RelayResult",
     "RelaySettings",
-    "StepOutput",
     "TickSettings",
     "c0_gains_from_relay",
     "mpc_preset",

@@ -1,12 +1,17 @@
-"""N columns' regulatory ticks in one compiled call (the batched twin of ``TickBlock``).
+"""The regulatory ticks of N ≥ 1 columns in one compiled call: what every env steps on.
 
 The tick is the one of :mod:`.closed_loop` (the same SX function, built once from the plant
 model); :mod:`.simd` turns it into C that advances ``LANES`` columns per vector operation, and
 a small driver loops the ticks of a block, writes every column's trajectory rows and the RK4
-stability certificate at the first tick of each group of ten, exactly as the single block
-does. The batch is split over threads (ctypes releases the GIL for the call). A column whose
-certificate fails, or whose state turns non-finite, is redone alone with CVODES through the
-single ``TickBlock``, so every column's numbers are those the single env would produce.
+stability certificate at the first tick of each group of ten. The batch is split over threads
+(ctypes releases the GIL for the call). A column whose certificate fails, or whose state turns
+non-finite, is redone alone with CVODES (``TickBlock.cvodes``). The single env is a batch of
+one through the same kernel, so a row of the vector env is the single env by construction; the
+kernel is compiled once per machine (cached on disk by its source hash).
+
+:func:`run_ticks` is the entry point: it sends the rows with the nominal plant and the loops on
+the truth through the default tick and the others (a drawn plant, loops on the analyzers)
+through the general tick (``G_FIELDS`` appended to the parameters).
 """
 
 from __future__ import annotations
@@ -15,23 +20,25 @@ import ctypes
 import itertools
 import os
 from concurrent.futures import ThreadPoolExecutor
+from dataclasses import dataclass, replace
 
 import numpy as np
 
 from ..errors import ColumnaError
 from ..model import ColumnAModel
 from .closed_loop import (
+    G_FIELDS,
     N_CONTROLLER,
     P_FIELDS,
     RK4_SAFE_RADIUS,
     TRAJ_FIELDS,
     TickSettings,
     build_tick,
+    tick_block,
 )
-from .closed_loop import tick_block as _single_block
 from .simd import LANES, compile_shared, emit_batched_c
 
-__all__ = ["BatchTickBlock", "batch_tick_block"]
+__all__ = ["BatchTickBlock", "BlockResult", "batch_tick_block", "extremes", "run_ticks"]
 
 _NT = len(TRAJ_FIELDS)
 
@@ -96,50 +103,112 @@ def _threads() -> int:
         return max(1, os.cpu_count() or 1)
 
 
+@dataclass(frozen=True, kw_only=True, eq=False)
+class BlockResult:
+    """N columns after a block of ticks.
+
+    Attributes:
+        x: plant states at the end (N, 82); z: controller states (N, 8).
+        traj: tick rows (N, len(TRAJ_FIELDS), n_ticks).
+        errors: per row, the ``IntegrationError`` / ``NonPhysicalStateError`` of a row the
+            CVODES fall-back could not complete either (its outputs are NaN), else None.
+        lo, hi: each row's per-field minimum and maximum over the ticks (N, len(TRAJ_FIELDS));
+            NaN for a field that was not finite: what the margins and trip checks read.
+        redone: rows redone with CVODES (N,) bool.
+    """
+
+    x: np.ndarray
+    z: np.ndarray
+    traj: np.ndarray
+    errors: list
+    lo: np.ndarray
+    hi: np.ndarray
+    redone: np.ndarray
+
+
+def extremes(traj: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Per-field minimum and maximum over the last axis, NaN where a sample is not finite
+    (the kernel's convention): (…, fields) each."""
+    with np.errstate(invalid="ignore"):
+        finite = np.all(np.isfinite(traj), axis=-1)
+        return (
+            np.where(finite, traj.min(axis=-1), np.nan),
+            np.where(finite, traj.max(axis=-1), np.nan),
+        )
+
+
 class BatchTickBlock:
     """``block(X, Z, P, n_ticks)`` advances N columns ``n_ticks`` ticks each.
 
-    X (N, 82), Z (N, 8), P (N, 21) are the single block's ``x``, ``z``, ``p`` per row.
-    Returns (X_end, Z_end, traj (N, len(TRAJ_FIELDS), n_ticks), errors): ``errors[i]`` is
-    the ``IntegrationError`` / ``NonPhysicalStateError`` of a row the CVODES fall-back could
-    not complete either (that row's outputs are then NaN), else None. ``fallbacks`` counts
-    rows redone with CVODES. After a call, ``extremes`` holds each row's per-field minimum
-    and maximum over the ticks, (N, len(TRAJ_FIELDS)) each (NaN for a field that was not
-    finite): what the envelope's margins and the trip checks need.
+    X (N, 82), Z (N, 8), P (N, len(P_FIELDS) [+ len(G_FIELDS) for the general tick]) are the
+    tick's ``x``, ``z``, ``p`` per row; returns a :class:`BlockResult`. ``fallbacks`` counts
+    rows redone with CVODES. ``method="cvodes"`` settings redo every row with CVODES.
     """
 
-    def __init__(self, model: ColumnAModel, settings: TickSettings, *, threads: int | None = None):
-        if settings.method != "rk4":
-            raise ColumnaError("the batched block runs the compiled RK4 tick (method='rk4')")
-        self.model, self.settings = model, settings
+    def __init__(
+        self,
+        model: ColumnAModel,
+        settings: TickSettings,
+        *,
+        general: bool = False,
+        threads: int | None = None,
+    ):
+        self.model, self.settings, self.general = model, settings, general
         self.threads = threads or _threads()
         self.fallbacks = 0
-        nx = model.n_states
+        self._fn = self._pool = None
+        if settings.method == "rk4":
+            self._fn = self._compile(model, settings, general)
+            self._pool = ThreadPoolExecutor(self.threads) if self.threads > 1 else None
+
+    @staticmethod
+    def _compile(model: ColumnAModel, settings: TickSettings, general: bool):
         src = emit_batched_c(
             {
-                "tick": build_tick(model, settings),
-                "tick_bound": build_tick(model, settings, with_bound=True),
+                "tick": build_tick(model, settings, general=general),
+                "tick_bound": build_tick(model, settings, with_bound=True, general=general),
             }
         )
-        src += _DRIVER.format(nx=nx, nz=N_CONTROLLER, np=len(P_FIELDS), nt=_NT)
-        self._lib = compile_shared(src)
-        fn = self._lib.columna_block
+        n_p = len(P_FIELDS) + (len(G_FIELDS) if general else 0)
+        src += _DRIVER.format(nx=model.n_states, nz=N_CONTROLLER, np=n_p, nt=_NT)
+        fn = compile_shared(src).columna_block
         dp = ctypes.POINTER(ctypes.c_double)
         fn.argtypes = [ctypes.c_int] * 5 + [dp] * 9
         fn.restype = None
-        self._fn = fn
-        self._pool = ThreadPoolExecutor(self.threads) if self.threads > 1 else None
+        return fn
 
-    def __call__(self, X: np.ndarray, Z: np.ndarray, P: np.ndarray, n_ticks: int):
+    def __call__(self, X: np.ndarray, Z: np.ndarray, P: np.ndarray, n_ticks: int) -> BlockResult:
         X = np.ascontiguousarray(X, dtype=np.float64)
         Z = np.ascontiguousarray(Z, dtype=np.float64)
         P = np.ascontiguousarray(P, dtype=np.float64)
         n = X.shape[0]
-        group = 10 if n_ticks % 10 == 0 else 1
         XE, ZE = np.empty_like(X), np.empty_like(Z)
         traj = np.empty((n, _NT, n_ticks))
-        bound = np.empty((n, n_ticks // group))
         lo, hi = np.empty((n, _NT)), np.empty((n, _NT))
+        if self._fn is None:
+            bad = np.ones(n, bool)
+        else:
+            bad = self._run_kernel(X, Z, P, n_ticks, XE, ZE, traj, lo, hi)
+        errors: list[Exception | None] = [None] * n
+        if bad.any():
+            single = tick_block(
+                self.model, replace(self.settings, method="cvodes"), n_ticks, general=self.general
+            )
+            for i in np.flatnonzero(bad):
+                self.fallbacks += 1
+                try:
+                    XE[i], ZE[i], traj[i] = single.cvodes(X[i], Z[i], P[i])
+                except ColumnaError as exc:
+                    errors[i] = exc
+                    XE[i], ZE[i], traj[i] = np.nan, np.nan, np.nan
+                lo[i], hi[i] = extremes(traj[i])
+        return BlockResult(x=XE, z=ZE, traj=traj, errors=errors, lo=lo, hi=hi, redone=bad)
+
+    def _run_kernel(self, X, Z, P, n_ticks, XE, ZE, traj, lo, hi) -> np.ndarray:
+        """The compiled ticks over every row; returns the rows that need CVODES."""
+        n = X.shape[0]
+        group = 10 if n_ticks % 10 == 0 else 1
+        bound = np.empty((n, n_ticks // group))
         ptrs = [
             a.ctypes.data_as(ctypes.POINTER(ctypes.c_double))
             for a in (X, Z, P, XE, ZE, traj, bound, lo, hi)
@@ -157,22 +226,7 @@ class BatchTickBlock:
             ]
             for f in futs:
                 f.result()
-        bad = ~(np.all(np.isfinite(XE), axis=1) & np.all(bound <= RK4_SAFE_RADIUS, axis=1))
-        errors: list[Exception | None] = [None] * n
-        self.last_fallback_rows = bad
-        if bad.any():
-            single = _single_block(self.model, self.settings, n_ticks)
-            for i in np.flatnonzero(bad):
-                self.fallbacks += 1
-                try:
-                    XE[i], ZE[i], traj[i] = single.cvodes(X[i], Z[i], P[i])
-                except ColumnaError as exc:
-                    errors[i] = exc
-                    XE[i], ZE[i], traj[i] = np.nan, np.nan, np.nan
-                with np.errstate(invalid="ignore"):
-                    lo[i], hi[i] = traj[i].min(axis=1), traj[i].max(axis=1)
-        self.extremes = (lo, hi)
-        return XE, ZE, traj, errors
+        return ~(np.all(np.isfinite(XE), axis=1) & np.all(bound <= RK4_SAFE_RADIUS, axis=1))
 
     def close(self) -> None:
         if self._pool is not None:
@@ -182,11 +236,49 @@ class BatchTickBlock:
 _BLOCKS: dict[tuple, BatchTickBlock] = {}
 
 
-def batch_tick_block(model: ColumnAModel, settings: TickSettings) -> BatchTickBlock:
-    """The cached batched block for (model, settings); built (or read from the kernel
-    cache) once per process."""
-    key = (id(model), settings)
+def batch_tick_block(
+    model: ColumnAModel, settings: TickSettings, *, general: bool = False
+) -> BatchTickBlock:
+    """The cached block for (model, settings, general); built (or read from the kernel
+    cache on disk) once per process."""
+    key = (id(model), settings, general)
     blk = _BLOCKS.get(key)
     if blk is None:
-        blk = _BLOCKS[key] = BatchTickBlock(model, settings)
+        blk = _BLOCKS[key] = BatchTickBlock(model, settings, general=general)
     return blk
+
+
+def run_ticks(
+    model: ColumnAModel,
+    settings: TickSettings,
+    X: np.ndarray,
+    Z: np.ndarray,
+    P: np.ndarray,
+    n_ticks: int,
+    *,
+    plant: list[np.ndarray | None] | None = None,
+) -> BlockResult:
+    """``n_ticks`` ticks of N rows: P (N, len(P_FIELDS)); ``plant[i]`` is row i's
+    ``G_FIELDS`` (the general tick) or None (the default tick, the paper's path)."""
+    n = X.shape[0]
+    general = np.zeros(n, bool) if plant is None else np.array([g is not None for g in plant])
+    if not general.any():
+        return batch_tick_block(model, settings)(X, Z, P, n_ticks)
+    G = np.array([plant[i] for i in np.flatnonzero(general)], float)
+    gen = batch_tick_block(model, settings, general=True)(
+        X[general], Z[general], np.hstack([P[general], G]), n_ticks
+    )
+    if general.all():
+        return gen
+    dft = batch_tick_block(model, settings)(X[~general], Z[~general], P[~general], n_ticks)
+    parts = {"x": None, "z": None, "traj": None, "lo": None, "hi": None, "redone": None}
+    for key in parts:
+        a, b = getattr(gen, key), getattr(dft, key)
+        out = np.empty((n, *a.shape[1:]), dtype=a.dtype)
+        out[general], out[~general] = a, b
+        parts[key] = out
+    errors = [None] * n
+    for src, rows in ((gen, np.flatnonzero(general)), (dft, np.flatnonzero(~general))):
+        for e, i in zip(src.errors, rows, strict=True):
+            errors[i] = e
+    return BlockResult(errors=errors, **parts)

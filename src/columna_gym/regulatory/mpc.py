@@ -28,8 +28,17 @@ from scipy.linalg import expm
 
 from ..linear import Linearization, linearize
 from ..model import ColumnAModel
-from .base import RegulatoryBackendError, StepOutput
-from .closed_loop import ControllerState, LoopParams, TickSettings, loop_vector, tick_block
+from ..tolerances import TIME_TOL_MIN
+from .base import RegulatoryBackendError
+from .batch_block import BlockResult, extremes, run_ticks
+from .closed_loop import (
+    N_CONTROLLER,
+    TRAJ_FIELDS,
+    ControllerState,
+    LoopParams,
+    TickSettings,
+    loop_vector,
+)
 
 __all__ = [
     "EXACT_SOLVERS",
@@ -41,7 +50,6 @@ __all__ = [
     "box_qp_active_set",
     "discretize",
     "mpc_preset",
-    "solve_batch",
 ]
 
 
@@ -239,21 +247,84 @@ class LinearMPC:
     def solve(
         self, x: np.ndarray, *, feed: tuple[float, float], setpoint: tuple[float, float]
     ) -> np.ndarray:
-        """Absolute MVs (LT, VB) for the plant state ``x``; updates the memory."""
-        lin, qp = self.lin, self.qp
+        """Absolute MVs (LT, VB) for the plant state ``x``; updates the memory (a batch of
+        one through :meth:`solve_rows`)."""
+        mv, _ = LinearMPC.solve_rows(
+            [self],
+            np.asarray(x, float)[None],
+            feed=np.asarray([feed]),
+            setpoint=np.asarray([setpoint]),
+        )
+        return mv[0]
+
+    @staticmethod
+    def solve_rows(
+        ctrls: list[LinearMPC], x: np.ndarray, *, feed: np.ndarray, setpoint: np.ndarray
+    ) -> tuple[np.ndarray, int]:
+        """Absolute MVs (N, 2) for N controllers at the plant states ``x`` (N, 82), feeds
+        (N, 2) and setpoints (N, 2); updates each memory. The one solve of every env.
+
+        Controllers sharing one condensed QP (one linearization, e.g. ``paper_agent``) share
+        its factorization: H⁻¹ is formed once, each row's unconstrained minimizer is one
+        product with it (row by row, so that a row's numbers never depend on the batch).
+        Where a minimizer is inside the MV box it is the QP's
+        solution (the KKT conditions hold with no active bound). The others go to the
+        configured solver (OSQP, the presets' solver, is iterative: on these ill-conditioned
+        QPs its answer sits up to ~3e-7 from the exact minimizer in u); with an exact solver
+        (``EXACT_SOLVERS``: active-set) they are solved in process by
+        :func:`box_qp_active_set`, which agrees with it to rounding. Returns the MVs and the
+        number of configured-solver calls.
+        """
+        x = np.asarray(x, float)
+        feed = np.asarray(feed, float)
+        setpoint = np.asarray(setpoint, float)
+        out = np.empty((len(ctrls), 2))
+        groups: dict[int, list[int]] = {}
+        for i, c in enumerate(ctrls):
+            groups.setdefault(id(c.qp), []).append(i)
+        solver_calls = 0
+        for idx in groups.values():
+            sub = [ctrls[i] for i in idx]
+            out[idx], calls = LinearMPC._solve_group(sub, x[idx], feed[idx], setpoint[idx])
+            solver_calls += calls
+        return out, solver_calls
+
+    @staticmethod
+    def _solve_group(ctrls: list[LinearMPC], x, feed, setpoint) -> tuple[np.ndarray, int]:
+        """:meth:`solve_rows` for controllers sharing one condensed QP."""
+        c0 = ctrls[0]
+        lin, qp = c0.lin, c0.qp
         dx = x - lin.x_ss
-        dd = np.asarray(feed, float) - lin.d_ss
-        if self.settings.offset_free and self._last is not None:
-            px, pu, pd = self._last
-            self.w = dx - (qp.Ad @ px + qp.Bu @ pu + qp.Bdd @ pd)
-        c = qp.Bdd @ dd + self.w
-        ysp = np.asarray(setpoint, float) - lin.C @ lin.x_ss
-        g = qp.M_x @ dx + qp.M_c @ c - qp.M_sp @ ysp - qp.M_prev @ self.u_prev
-        U = self._solve_qp(g)
-        u0 = np.clip(U[:2], self._lb[:2], self._ub[:2])
-        self.u_prev = u0
-        self._last = (dx, u0, dd)
-        return lin.u_ss + u0
+        dd = feed - lin.d_ss
+        for j, ci in enumerate(ctrls):  # the disturbance estimate, per controller
+            if ci.settings.offset_free and ci._last is not None:
+                px, pu, pd = ci._last
+                ci.w = dx[j] - (qp.Ad @ px + qp.Bu @ pu + qp.Bdd @ pd)
+        w = np.stack([c.w for c in ctrls])
+        u_prev = np.stack([c.u_prev for c in ctrls])
+        ysp = setpoint - lin.C @ lin.x_ss
+        Hinv = _inverse(qp)
+        g, U = np.empty((len(ctrls), Hinv.shape[0])), np.empty((len(ctrls), Hinv.shape[0]))
+        for j in range(len(ctrls)):  # row by row: a row's numbers never depend on the batch
+            r = slice(j, j + 1)
+            c = dd[r] @ qp.Bdd.T + w[r]
+            g[r] = dx[r] @ qp.M_x.T + c @ qp.M_c.T - ysp[r] @ qp.M_sp.T - u_prev[r] @ qp.M_prev.T
+            U[r] = -g[r] @ Hinv  # H⁻¹ is symmetric
+        lb, ub = c0._lb, c0._ub
+        inside = np.all((U >= lb) & (U <= ub), axis=1)
+        exact_solver = c0.settings.solver in EXACT_SOLVERS
+        calls = 0
+        for j in np.flatnonzero(~inside):
+            u = box_qp_active_set(qp.H_dense, g[j], lb, ub) if exact_solver else None
+            if u is None:  # the configured solver
+                u = ctrls[j]._solve_qp(g[j])
+                calls += 1
+            U[j] = u
+        u0 = np.clip(U[:, :2], lb[:2], ub[:2])
+        for j, ci in enumerate(ctrls):
+            ci.u_prev = u0[j]
+            ci._last = (dx[j], u0[j], dd[j])
+        return lin.u_ss + u0, calls
 
     def _solve_qp(self, g: np.ndarray) -> np.ndarray:
         """The box-constrained QP ½UᵀHU + gᵀU through the configured qpsolvers solver."""
@@ -340,64 +411,6 @@ def box_qp_active_set(
     return U if ok else None
 
 
-def solve_batch(
-    ctrls: list[LinearMPC], x: np.ndarray, *, feed: np.ndarray, setpoint: np.ndarray
-) -> tuple[np.ndarray, int]:
-    """Absolute MVs (N, 2) for N controllers at the plant states ``x`` (N, 82), as N calls of
-    :meth:`LinearMPC.solve` would give them (to the solver's tolerance); updates each memory.
-
-    Controllers sharing one condensed QP (one linearization, e.g. ``paper_agent``) are solved
-    together: H is factored once and the unconstrained minimizers of all of them come from
-    one matrix product. Where a minimizer is inside the MV box it is the QP's solution (the
-    KKT conditions hold with no active bound). The others go to the configured solver, so
-    that every column gets the single env's numbers (OSQP, the presets' solver, is iterative:
-    on these ill-conditioned QPs its answer sits up to ~3e-7 from the exact minimizer in u);
-    with an exact solver (``EXACT_SOLVERS``: active-set) they are solved in process by
-    :func:`box_qp_active_set`, which agrees with it to rounding. Returns the MVs and the
-    number of configured-solver calls.
-    """
-    x = np.asarray(x, float)
-    feed = np.asarray(feed, float)
-    setpoint = np.asarray(setpoint, float)
-    out = np.empty((len(ctrls), 2))
-    groups: dict[int, list[int]] = {}
-    for i, c in enumerate(ctrls):
-        groups.setdefault(id(c.qp), []).append(i)
-    solver_calls = 0
-    for idx in groups.values():
-        c0 = ctrls[idx[0]]
-        lin, qp = c0.lin, c0.qp
-        dx = x[idx] - lin.x_ss
-        dd = feed[idx] - lin.d_ss
-        for j, i in enumerate(idx):  # the disturbance estimate, per controller
-            ci = ctrls[i]
-            if ci.settings.offset_free and ci._last is not None:
-                px, pu, pd = ci._last
-                ci.w = dx[j] - (qp.Ad @ px + qp.Bu @ pu + qp.Bdd @ pd)
-        w = np.stack([ctrls[i].w for i in idx])
-        u_prev = np.stack([ctrls[i].u_prev for i in idx])
-        c = dd @ qp.Bdd.T + w
-        ysp = setpoint[idx] - lin.C @ lin.x_ss
-        g = dx @ qp.M_x.T + c @ qp.M_c.T - ysp @ qp.M_sp.T - u_prev @ qp.M_prev.T
-        U = -g @ _inverse(qp)  # H⁻¹ is symmetric
-        lb, ub = c0._lb, c0._ub
-        inside = np.all((U >= lb) & (U <= ub), axis=1)
-        exact_solver = c0.settings.solver in EXACT_SOLVERS
-        for j in np.flatnonzero(~inside):
-            u = box_qp_active_set(qp.H_dense, g[j], lb, ub) if exact_solver else None
-            if u is None:  # the configured solver, as the single env solves it
-                u = ctrls[idx[j]]._solve_qp(g[j])
-                solver_calls += 1
-            U[j] = u
-        u0 = np.clip(U[:, :2], lb[:2], ub[:2])
-        out[idx] = lin.u_ss + u0
-        for j, i in enumerate(idx):
-            ci = ctrls[i]
-            ci.u_prev = u0[j]
-            ci._last = (dx[j], u0[j], dd[j])
-    return out, solver_calls
-
-
 # Linearizations and condensed QPs, built once per (settings, linearization point).
 _CONTROLLERS: dict[tuple, tuple[Linearization, _Condensed]] = {}
 
@@ -407,7 +420,9 @@ def _point_key(x: np.ndarray, mv, feed) -> tuple:
 
 
 class MPCBackend:
-    """Linear MPC over the compiled regulatory tick; MVs held between solves (ZOH)."""
+    """Linear MPC over the compiled regulatory tick for N ≥ 1 columns (rows); MVs held
+    between solves (ZOH). Row i has its own controller ``controllers[i]`` (sharing the
+    condensed QP of its linearization), controller state ``z[i]`` and MVs ``mv[i]``."""
 
     name = "mpc"
 
@@ -418,21 +433,21 @@ class MPCBackend:
         settings: MPCSettings | None = None,
         tick: TickSettings | None = None,
         nominal_state: np.ndarray,
+        n_rows: int = 1,
     ) -> None:
         self.model = model
         self.settings = settings or MPC_PRESETS["paper_c1"]
         self.tick = tick or TickSettings()
         self._nominal = np.asarray(nominal_state, float)
         ratio = self.settings.sample_min / self.tick.dt_min
-        if abs(ratio - round(ratio)) > 1e-9:
+        if abs(ratio - round(ratio)) > TIME_TOL_MIN:
             raise RegulatoryBackendError("MPC sample_min must be a whole number of ticks")
         self._ticks_per_sample = int(round(ratio))
-        self._ctrl: LinearMPC | None = None
-        self._z = np.zeros(8)
-        self.mv = (0.0, 0.0)
-        self._hold = LoopParams(
-            mv_bounds=self.settings.mv_bounds, max_rate=self.settings.max_rate or 1e9
-        )
+        self.controllers: list[LinearMPC | None] = [None] * n_rows
+        self.z = np.zeros((n_rows, N_CONTROLLER))
+        self.mv = np.zeros((n_rows, 2))
+        hold = LoopParams(mv_bounds=self.settings.mv_bounds, max_rate=self.settings.max_rate or 1e9)
+        self._p0 = loop_vector(req=(0, 0), feed=(0, 0, 0), loops=hold, dt_min=self.tick.dt_min)
 
     def _controller_for(self, x0, mv0, feed) -> LinearMPC:
         p = self.model.params
@@ -447,56 +462,85 @@ class MPCBackend:
             cached = _CONTROLLERS[key] = (lin, _condense(lin, self.settings))
         return LinearMPC(cached[0], self.settings, qp=cached[1])
 
-    def reset(
+    def reset_row(
         self,
+        i: int,
         *,
         x0: np.ndarray,
         mv0: tuple[float, float],
         setpoint: tuple[float, float],
         feed: tuple[float, float, float],
-        new_episode: bool = True,
     ) -> None:
-        old = self._ctrl
-        self._ctrl = self._controller_for(x0, mv0, feed)
+        old = self.controllers[i]
+        ctrl = self.controllers[i] = self._controller_for(x0, mv0, feed)
         if self.settings.memory == "persistent" and old is not None:
-            self._ctrl.set_memory(old.get_memory())
-        self.mv = tuple(float(v) for v in mv0)
-        self._z = ControllerState(
-            v=self.mv, e_prev=(0.0, 0.0), limiter=tuple(setpoint), filtered=tuple(setpoint)
+            ctrl.set_memory(old.get_memory())
+        self.mv[i] = mv0
+        self.z[i] = ControllerState(
+            v=tuple(float(v) for v in mv0),
+            e_prev=(0.0, 0.0),
+            limiter=tuple(setpoint),
+            filtered=tuple(setpoint),
         ).as_array()
 
     def step(
         self,
-        x: np.ndarray,
+        rows: np.ndarray,
+        X: np.ndarray,
         *,
-        requested: tuple[float, float],
-        feed: tuple[float, float, float],
+        requested: np.ndarray,
+        feeds: np.ndarray,
         n_ticks: int,
-        plant: np.ndarray | None = None,
-    ) -> StepOutput:
-        if self._ctrl is None:
+        plant: list[np.ndarray | None] | None = None,
+    ) -> BlockResult:
+        """``n_ticks`` ticks of ``rows`` (see ``PIBackend.step``): a solve of every row's
+        QP at each sample, the MVs held over the sample's ticks. A row whose ticks fail
+        stops there (its later samples are NaN)."""
+        ctrls = [self.controllers[i] for i in rows]
+        if any(c is None for c in ctrls):
             raise RegulatoryBackendError("MPCBackend.step before reset")
-        if self.settings.memory == "cycle":
-            self._ctrl.reset_memory()
         k_s = self._ticks_per_sample
         if n_ticks % k_s:
             raise RegulatoryBackendError(
                 f"an env step of {n_ticks} ticks is not a whole number of {k_s}-tick MPC samples"
             )
-        block = tick_block(self.model, self.tick, k_s, general=plant is not None)
-        trajs, solves = [], 0
-        for _ in range(n_ticks // k_s):
-            # The limiter (if any) runs inside the block; the MPC sees its held value.
-            sp = requested if self.settings.max_rate is None else (self._z[4], self._z[5])
-            self.mv = tuple(self._ctrl.solve(x, feed=feed[:2], setpoint=sp))
-            solves += 1
-            self._z[0], self._z[1] = self.mv
-            p = loop_vector(req=requested, feed=feed, loops=self._hold, dt_min=self.tick.dt_min)
-            if plant is not None:
-                p = np.concatenate([p, plant])
-            x, self._z, traj = block(x, self._z, p)
-            trajs.append(traj)
-        return StepOutput(x=x, traj=np.hstack(trajs) if len(trajs) > 1 else trajs[0], solves=solves)
+        if self.settings.memory == "cycle":
+            for c in ctrls:
+                c.reset_memory()
+        P = np.tile(self._p0, (len(rows), 1))
+        P[:, 0:2], P[:, 2:5] = requested, feeds
+        return self._samples(np.asarray(rows), ctrls, np.array(X, float), P, n_ticks // k_s, plant)
+
+    def _samples(self, rows, ctrls, X, P, n_samples, plant) -> BlockResult:
+        k_s, n = self._ticks_per_sample, len(rows)
+        Z = self.z[rows].copy()
+        traj = np.full((n, len(TRAJ_FIELDS), n_samples * k_s), np.nan)
+        errors: list = [None] * n
+        redone = np.zeros(n, bool)
+        alive = np.arange(n)
+        for s in range(n_samples):
+            if not len(alive):
+                break
+            # the limiter (if any) runs inside the block; the MPC sees its held value
+            sp = P[alive, 0:2] if self.settings.max_rate is None else Z[alive, 4:6]
+            mv, _ = LinearMPC.solve_rows(
+                [ctrls[j] for j in alive], X[alive], feed=P[alive, 2:4], setpoint=sp
+            )
+            self.mv[rows[alive]] = mv
+            Z[alive, 0:2] = mv
+            g = None if plant is None else [plant[j] for j in alive]
+            out = run_ticks(self.model, self.tick, X[alive], Z[alive], P[alive], k_s, plant=g)
+            traj[alive, :, s * k_s : (s + 1) * k_s] = out.traj
+            redone[alive] |= out.redone
+            ok = np.array([e is None for e in out.errors])
+            for j, e in zip(alive, out.errors, strict=True):
+                errors[j] = e
+            X[alive[ok]], Z[alive[ok]] = out.x[ok], out.z[ok]
+            alive = alive[ok]
+        self.z[rows[alive]] = Z[alive]
+        lo, hi = extremes(traj)
+        X[[j for j in range(n) if errors[j] is not None]] = np.nan
+        return BlockResult(x=X, z=Z, traj=traj, errors=errors, lo=lo, hi=hi, redone=redone)
 
     @property
     def ticks_per_sample(self) -> int:
@@ -504,17 +548,20 @@ class MPCBackend:
 
     @property
     def controller(self) -> LinearMPC | None:
-        """The current controller (its linearization, condensed QP and memory)."""
-        return self._ctrl
+        """Row 0's controller (the single env's): its linearization, condensed QP, memory."""
+        return self.controllers[0]
 
-    def get_state(self) -> tuple:
-        mem = None if self._ctrl is None else self._ctrl.get_memory()
-        return (self._z.copy(), self.mv, mem, self._ctrl)
+    def get_row(self, i: int) -> tuple:
+        ctrl = self.controllers[i]
+        mem = None if ctrl is None else ctrl.get_memory()
+        return (self.z[i].copy(), tuple(float(v) for v in self.mv[i]), mem, ctrl)
 
-    def set_state(self, state: tuple) -> None:
+    def set_row(self, i: int, state: tuple) -> None:
         z, mv, mem, ctrl = state
-        self._z, self.mv = np.array(z, float), tuple(mv)
-        # A private controller sharing the immutable matrices: forks never touch the parent.
-        self._ctrl = None if ctrl is None else LinearMPC(ctrl.lin, ctrl.settings, qp=ctrl.qp)
-        if self._ctrl is not None and mem is not None:
-            self._ctrl.set_memory(mem)
+        self.z[i], self.mv[i] = np.asarray(z, float), mv
+        # a private controller sharing the immutable matrices: forks never touch the parent
+        self.controllers[i] = (
+            None if ctrl is None else LinearMPC(ctrl.lin, ctrl.settings, qp=ctrl.qp)
+        )
+        if ctrl is not None and mem is not None:
+            self.controllers[i].set_memory(mem)

@@ -6,10 +6,10 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
-from ..model import ColumnAModel
+from ..model import IDX_XB, IDX_YD, ColumnAModel
 from ..params import ColumnAParameters
-from .base import StepOutput
-from .closed_loop import ControllerState, LoopParams, TickSettings, loop_vector, tick_block
+from .batch_block import BlockResult, run_ticks
+from .closed_loop import N_CONTROLLER, ControllerState, LoopParams, TickSettings, loop_vector
 
 __all__ = ["C0_GAINS", "PIBackend", "PISettings"]
 
@@ -83,7 +83,8 @@ class PISettings:
 
 
 class PIBackend:
-    """Decentralized PI on the LV plant, advanced in compiled blocks of ticks."""
+    """Decentralized PI on the LV plant for N ≥ 1 columns (rows), advanced in compiled
+    blocks of ticks; row i's controller state is ``z[i]``."""
 
     name = "pid"
 
@@ -93,56 +94,63 @@ class PIBackend:
         *,
         settings: PISettings | None = None,
         tick: TickSettings | None = None,
+        n_rows: int = 1,
     ) -> None:
         self.model = model
         self.settings = settings or PISettings()
         self.tick = tick or TickSettings()
         self._loops = self.settings.loop_params(model.params)
-        self._z = np.zeros(8)
+        self._p0 = loop_vector(
+            req=(0, 0), feed=(0, 0, 0), loops=self._loops, dt_min=self.tick.dt_min
+        )
+        self.z = np.zeros((n_rows, N_CONTROLLER))
 
-    def reset(
+    def reset_row(
         self,
+        i: int,
         *,
         x0: np.ndarray,
         mv0: tuple[float, float],
         setpoint: tuple[float, float],
         feed: tuple[float, float, float],
-        new_episode: bool = True,
     ) -> None:
         p = self.model.params
         bias = mv0 if self.settings.bias == "start" else (p.L0, p.V0)
-        e0 = (setpoint[0] - x0[40], x0[0] - setpoint[1])
-        self._z = ControllerState(
+        e0 = (setpoint[0] - x0[IDX_YD], x0[IDX_XB] - setpoint[1])
+        self.z[i] = ControllerState(
             v=tuple(bias), e_prev=e0, limiter=tuple(setpoint), filtered=tuple(setpoint)
         ).as_array()
 
     def step(
         self,
-        x: np.ndarray,
+        rows: np.ndarray,
+        X: np.ndarray,
         *,
-        requested: tuple[float, float],
-        feed: tuple[float, float, float],
+        requested: np.ndarray,
+        feeds: np.ndarray,
         n_ticks: int,
-        plant: np.ndarray | None = None,
-    ) -> StepOutput:
-        block = tick_block(self.model, self.tick, n_ticks, general=plant is not None)
-        p = loop_vector(req=requested, feed=feed, loops=self._loops, dt_min=self.tick.dt_min)
-        if plant is not None:
-            p = np.concatenate([p, plant])
-        x_end, self._z, traj = block(x, self._z, p)
-        return StepOutput(x=x_end, traj=traj)
+        plant: list[np.ndarray | None] | None = None,
+    ) -> BlockResult:
+        """``n_ticks`` ticks of ``rows`` from the plant states ``X`` (R, 82) with the
+        ``requested`` setpoints (R, 2) and ``feeds`` (R, 3); ``plant[r]`` switches row r to
+        the general tick (``G_FIELDS``). Rows that complete keep their new controller state."""
+        P = np.tile(self._p0, (len(rows), 1))
+        P[:, 0:2], P[:, 2:5] = requested, feeds
+        out = run_ticks(self.model, self.tick, X, self.z[rows], P, n_ticks, plant=plant)
+        ok = np.array([e is None for e in out.errors])
+        self.z[rows[ok]] = out.z[ok]
+        return out
 
     @property
     def loops(self) -> LoopParams:
         """The loop parameters of the tick (gains, limiter, decoupler, bounds)."""
         return self._loops
 
-    @property
-    def controller_state(self) -> ControllerState:
-        return ControllerState.from_array(self._z)
+    def controller_state(self, i: int = 0) -> ControllerState:
+        return ControllerState.from_array(self.z[i])
 
-    def get_state(self) -> tuple:
-        return (self._z.copy(),)
+    def get_row(self, i: int) -> tuple:
+        return (self.z[i].copy(),)
 
-    def set_state(self, state: tuple) -> None:
-        self._z = np.array(state[0], dtype=float)
+    def set_row(self, i: int, state: tuple) -> None:
+        self.z[i] = np.asarray(state[0], dtype=float)

@@ -52,6 +52,7 @@ _OPS = {
     ca.OP_MUL: _binary("*"),
     ca.OP_DIV: _binary("/"),
     ca.OP_NEG: lambda a: f"-{a}",
+    ca.OP_INV: lambda a: f"1.0 / {a}",
     ca.OP_TWICE: lambda a: f"{a} + {a}",
     ca.OP_SQ: lambda a: f"{a} * {a}",
     ca.OP_FABS: lambda a: f"(vd)((vi){a} & ABSMASK)",
@@ -112,7 +113,7 @@ def _kernel(f: ca.Function, name: str) -> str:
     return "\n".join(lines)
 
 
-_UNARY = {ca.OP_NEG, ca.OP_TWICE, ca.OP_SQ, ca.OP_FABS, ca.OP_NOT}
+_UNARY = {ca.OP_NEG, ca.OP_INV, ca.OP_TWICE, ca.OP_SQ, ca.OP_FABS, ca.OP_NOT}
 
 
 def emit_batched_c(functions: dict[str, ca.Function]) -> str:

@@ -1,0 +1,759 @@
+"""The step of N ≥ 1 Column A envs, written once over rows.
+
+:class:`Columns` holds everything that evolves in N envs as row arrays (plant states, clocks,
+IAE, the last applied MVs and setpoints) beside one object per row for what is a value per
+episode (scenario, drawn plant, analyzers, generator), and a regulatory backend over rows.
+Its functions are the env: :meth:`Columns.reset_row`, :meth:`Columns.step_rows` (transition,
+trip checks, reward, info), :meth:`Columns.observe` and :meth:`Columns.hold` (the gate's
+fork-and-hold). :class:`~columna_gym.env.ColumnAEnv` is its one-row shell and
+:class:`~columna_gym.vector.ColumnAVectorEnv` its N-row shell, so a row of the vector env is
+the single env by construction: the same kernel, the same solves, the same checks.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any, TypedDict
+
+import numpy as np
+from gymnasium.utils import seeding
+
+from .column import ColumnA
+from .constraints import PAPER_ENVELOPE, Envelope
+from .errors import InvalidInputError
+from .measurement import Analyzer, Measurement
+from .metrics import iae
+from .model import IDX_MB, IDX_MD, IDX_XB, IDX_YD
+from .operating_points import grid_points, plant_start_state, start_state
+from .regulatory import (
+    TRAJ_FIELDS,
+    MPCBackend,
+    MPCSettings,
+    PIBackend,
+    PISettings,
+    RegulatoryBackendError,
+    TickSettings,
+    mpc_preset,
+)
+from .regulatory.batch_block import extremes
+from .regulatory.mpc import MPC_PRESETS
+from .scenarios import AGENT_ARMS, BASELINE_ARMS, SUBMETRICS, Scenario, build_scenario
+from .spec import is_nominal
+from .tolerances import COMPOSITION_TOL, TIME_TOL_MIN
+from .uncertainty import PlantParameters
+
+__all__ = [
+    "BACKENDS",
+    "RESET_KEYS",
+    "REWARD_CONTRACTS",
+    "STEP_MIN",
+    "TRIP_PENALTY_PER_MIN",
+    "Columns",
+    "EnvState",
+    "StepInfo",
+    "make_backend",
+    "trip_reasons",
+]
+
+STEP_MIN = 5.0
+BACKENDS = ("mpc", "pid")
+REWARD_CONTRACTS = ("v0", "v1")
+RESET_KEYS = ("op", "scenario", "submetric", "params")
+#: mole fraction·min per minute no physical state reaches: |y_D − y*| + |x_B − x*| < 2
+TRIP_PENALTY_PER_MIN = 2.0
+#: the v0 contract's reward of an integration failure or a non-finite IAE
+V0_FAILURE_REWARD = -1e3
+_T = {name: i for i, name in enumerate(TRAJ_FIELDS)}
+
+
+@dataclass(frozen=True, kw_only=True, eq=False)
+class EnvState:
+    """Everything that evolves in one env (a row): see ``ColumnAEnv.get_state``."""
+
+    x: np.ndarray
+    backend: tuple
+    step_index: int
+    scenario: Scenario
+    op: tuple[float, float]
+    submetric: str
+    iae_total: float
+    last: dict
+    rng: dict | None
+    analyzer: tuple | None = None
+    plant: PlantParameters | None = None
+
+
+class StepInfo(TypedDict, total=False):
+    """The ``info`` of a completed ``step`` (units: min, mole fraction, kmol, kmol/min).
+    Besides these keys: ``margin_<constraint>`` and ``cost_<constraint>`` for each
+    constraint of the envelope, and ``y_D_measured``/``x_B_measured`` under analyzers."""
+
+    t_min: float
+    y_D: float
+    x_B: float
+    LT: float
+    VB: float
+    D: float
+    B: float
+    M_D: float
+    M_B: float
+    F: float
+    zF: float
+    qF: float
+    feed: tuple[float, float, float]
+    setpoint_requested: tuple[float, float]
+    setpoint_applied: tuple[float, float]
+    target: tuple[float, float]
+    next_target: tuple[float, float]
+    iae: float
+    iae_tracking: float
+    iae_total: float
+    action_clipped: bool
+    inverted_setpoint: bool
+    mpc_solves: int
+    trip: str | None
+    cost: float
+    trajectory: dict[str, np.ndarray]
+
+
+@dataclass(frozen=True, kw_only=True, eq=False)
+class Advance:
+    """Rows after one 5-min step of the regulatory layer and plant (nothing committed)."""
+
+    x: np.ndarray
+    traj: np.ndarray
+    lo: np.ndarray
+    hi: np.ndarray
+    errors: list
+    trips: list
+
+
+def make_backend(
+    name: str,
+    col: ColumnA,
+    *,
+    tick: TickSettings,
+    mpc: str | MPCSettings = "paper_agent",
+    pid: PISettings | None = None,
+    n_rows: int = 1,
+):
+    """The regulatory backend ``name`` (``BACKENDS``) over ``n_rows`` columns on ``col``'s
+    model: a linear MPC from a preset name or :class:`MPCSettings`, or the PI loops."""
+    if name not in BACKENDS:
+        raise RegulatoryBackendError(f"unknown backend {name!r}; valid: {', '.join(BACKENDS)}")
+    if name == "pid":
+        return PIBackend(col.model, settings=pid, tick=tick, n_rows=n_rows)
+    settings = mpc_preset(mpc) if isinstance(mpc, str) else mpc
+    if not isinstance(settings, MPCSettings):
+        raise RegulatoryBackendError(
+            f"mpc must be a preset name ({', '.join(MPC_PRESETS)}) or MPCSettings"
+        )
+    return MPCBackend(
+        col.model, settings=settings, tick=tick, nominal_state=col.nominal_state(), n_rows=n_rows
+    )
+
+
+def trip_reasons(x: np.ndarray, lo: np.ndarray, hi: np.ndarray, errors) -> list[str | None]:
+    """Each row's trip from its end state (R, 82), its fields' extremes over the ticks
+    (R, len(TRAJ_FIELDS), NaN where not finite) and its integration error (or None)."""
+    finite = np.all(np.isfinite(x), axis=1) & ~np.any(np.isnan(lo) | np.isnan(hi), axis=1)
+    with np.errstate(invalid="ignore"):
+        drained = lo[:, _T["M_min"]] <= 0.0
+        outside = (lo[:, _T["x_min"]] < -COMPOSITION_TOL) | (
+            hi[:, _T["x_max"]] > 1 + COMPOSITION_TOL
+        )
+    out: list[str | None] = []
+    for i in range(x.shape[0]):
+        if errors[i] is not None:
+            out.append(f"integration failed: {errors[i]}")
+        elif not finite[i]:
+            out.append("non-finite state")
+        elif drained[i]:
+            out.append("holdup drained (M <= 0)")
+        elif outside[i]:
+            out.append("composition outside [0, 1]")
+        else:
+            out.append(None)
+    return out
+
+
+def per_row(value: Any, n: int, name: str) -> list:
+    """One value per row: a list or tuple of ``n`` values, or one value for every row."""
+    if isinstance(value, list | tuple) and not isinstance(value, str):
+        if len(value) != n:
+            raise InvalidInputError(name, f"a per-row list needs {n} entries, got {len(value)}")
+        return list(value)
+    return [value] * n
+
+
+class Columns:
+    """N Column A envs as rows (see the module docstring); the constructor takes the env's
+    keyword arguments, ``measurement`` and ``plant_params`` also as one value per row."""
+
+    def __init__(
+        self,
+        n_rows: int,
+        *,
+        op: tuple[float, float],
+        scenario: str | dict,
+        submetric: str | None,
+        backend: str,
+        mpc: str | MPCSettings,
+        pid: PISettings | None,
+        protocol: str,
+        horizon_min: float | None,
+        envelope: Envelope = PAPER_ENVELOPE,
+        tick: TickSettings | None = None,
+        column: ColumnA | None = None,
+        reward_contract: str = "v1",
+        measurement: Measurement | list | None = None,
+        plant_params: PlantParameters | dict | str | list | None = None,
+    ) -> None:
+        _check_settings(backend, horizon_min, reward_contract)
+        n = self.n = int(n_rows)
+        self.col = column or ColumnA()
+        self.tick = tick or TickSettings()
+        self.protocol, self.horizon_min_arg = protocol, horizon_min
+        self.envelope, self.reward_contract = envelope, reward_contract
+        self.backend_name = backend
+        self.backend = make_backend(backend, self.col, tick=self.tick, mpc=mpc, pid=pid, n_rows=n)
+        self.defaults = {"op": tuple(map(float, op)), "scenario": scenario, "submetric": submetric}
+        self.check_choice(self.defaults)  # fail at construction, not at the first reset
+        self.ticks = round(STEP_MIN / self.tick.dt_min)
+        self.measurements = [_measurement(m) for m in per_row(measurement, n, "measurement")]
+        self.analyzers = [
+            None if m.exact else Analyzer(m, dt_min=self.tick.dt_min, step_min=STEP_MIN)
+            for m in self.measurements
+        ]
+        self.sample_ticks = [self._loop_sample_ticks(i) for i in range(n)]
+        self.plant_args = [_plant_arg(p) for p in per_row(plant_params, n, "plant_params")]
+        self.plants = [PlantParameters()] * n
+        self.x = np.zeros((n, self.col.model.n_states))
+        self.k = np.zeros(n, int)
+        self.iae_total = np.zeros(n)
+        self.last = np.zeros((n, 6))  # LT, VB, D, B, sp_y_D, sp_x_B applied last
+        self.scenarios: list[Scenario | None] = [None] * n
+        self.ops: list = [None] * n
+        self.submetrics: list = [None] * n
+        self.meas: list[tuple[float, float] | None] = [None] * n
+        self.rngs: list[np.random.Generator | None] = [None] * n
+
+    # -- generators ------------------------------------------------------------------------
+    def rng(self, i: int) -> np.random.Generator:
+        """Row i's generator (created unseeded on first use, as Gymnasium's ``np_random``)."""
+        if self.rngs[i] is None:
+            self.rngs[i], _ = seeding.np_random()
+        return self.rngs[i]
+
+    # -- choices and resets ----------------------------------------------------------------
+    def check_choice(self, choice: dict) -> None:
+        """Raise a named error for an unknown scenario, sub-metric or an invalid op."""
+        scenario = choice["scenario"]
+        # build_scenario raises with the list of valid names (and checks the protocol)
+        build_scenario(
+            "hold" if isinstance(scenario, str) and scenario == "random" else scenario,
+            protocol=self.protocol,
+            rng=np.random.default_rng(0),  # a check only: the episode's path is drawn at reset
+        )
+        sm = choice["submetric"]
+        if sm not in (None, "random", *SUBMETRICS):
+            raise InvalidInputError("submetric", f"unknown {sm!r}; valid: {', '.join(SUBMETRICS)}")
+        op = choice["op"]
+        if not (isinstance(op, str) and op == "random"):
+            arr = np.asarray(op, dtype=float)
+            if arr.shape != (2,) or not np.all(np.isfinite(arr)) or arr[0] <= 0:
+                raise InvalidInputError("op", f"expected (F > 0, 0 < zF < 1), got {op!r}")
+            if not (0 < arr[1] < 1):
+                raise InvalidInputError("op", f"expected (F > 0, 0 < zF < 1), got {op!r}")
+
+    @staticmethod
+    def check_options(options: dict | None, valid: tuple[str, ...] = RESET_KEYS) -> dict:
+        options = dict(options or {})
+        unknown = set(options) - set(valid)
+        if unknown:
+            raise InvalidInputError(
+                "options", f"unknown keys {sorted(unknown)}; valid: {', '.join(valid)}"
+            )
+        return options
+
+    def _draw_random(self, choice: dict, rng: np.random.Generator) -> dict:
+        out = dict(choice)
+        if isinstance(out["op"], str) and out["op"] == "random":
+            pts = grid_points()
+            out["op"] = pts[int(rng.integers(len(pts)))]
+        if isinstance(out["scenario"], str) and out["scenario"] == "random":
+            arms = AGENT_ARMS if self.protocol == "agent" else BASELINE_ARMS
+            out["scenario"] = arms[int(rng.integers(len(arms)))]
+        if out["submetric"] == "random":
+            if _default_submetric(out["op"]) == "nominal":
+                out["submetric"] = "nominal"
+            else:
+                out["submetric"] = ("target_acquisition", "disturbance_rejection")[
+                    int(rng.integers(2))
+                ]
+        return out
+
+    def reset_row(self, i: int, options: dict) -> dict:
+        """Start row i's episode with the defaults updated by ``options`` (``RESET_KEYS``),
+        drawing what is random from the row's generator; returns the reset info."""
+        rng = self.rng(i)
+        choice = self._draw_random({**self.defaults, **options}, rng)
+        self.check_choice(choice)
+        op = tuple(map(float, choice["op"]))
+        submetric = choice["submetric"] or _default_submetric(op)
+        scen = build_scenario(
+            choice["scenario"],
+            op=op,
+            protocol=self.protocol,
+            horizon_min=self.horizon_min_arg,
+            rng=rng,  # drawn from only by a stochastic scenario
+        )
+        x0, mv0 = start_state(self.col, op, submetric)  # also checks the sub-metric at op
+        plant = PlantParameters.parse(choice.get("params", self.plant_args[i]), rng)
+        if not plant.nominal:  # the true plant starts from its own steady state
+            x0, mv0 = plant_start_state(plant, op, submetric)
+        self.scenarios[i], self.ops[i], self.submetrics[i], self.plants[i] = (
+            scen,
+            op,
+            submetric,
+            plant,
+        )
+        self.x[i], self.k[i], self.iae_total[i] = x0, 0, 0.0
+        feed, sp0 = scen.feed(0.0), scen.target(0.0)
+        self.backend.reset_row(i, x0=x0, mv0=mv0, setpoint=sp0, feed=feed)
+        D, B = (float(v) for v in self.col.model.level_flows(x0))
+        self.last[i] = (mv0[0], mv0[1], D, B, *sp0)
+        info = {
+            "t_min": 0.0,
+            "op": op,
+            "scenario": scen.name,
+            "submetric": submetric,
+            "backend": self.backend_name,
+            "target": sp0,
+            "next_target": sp0,
+            "feed": feed,
+            "y_D": float(x0[IDX_YD]),
+            "x_B": float(x0[IDX_XB]),
+            "LT": mv0[0],
+            "VB": mv0[1],
+            "iae_total": 0.0,
+        }
+        if self.analyzers[i] is not None:
+            self.meas[i] = self.analyzers[i].reset(x0[IDX_YD], x0[IDX_XB], rng)
+            info["y_D_measured"], info["x_B_measured"] = self.meas[i]
+        if not plant.nominal:
+            info["plant_params"] = plant.as_dict()
+        return info
+
+    # -- the step --------------------------------------------------------------------------
+    def feeds(self, rows: np.ndarray, t: np.ndarray) -> np.ndarray:
+        """Each row's (F, zF, qF) at its time t (min), from its scenario (R, 3)."""
+        return np.array([self.scenarios[i].feed(float(s)) for i, s in zip(rows, t, strict=True)])
+
+    def targets(self, rows: np.ndarray, t: np.ndarray) -> np.ndarray:
+        """Each row's operator target (y_D, x_B) at its time t (min), (R, 2)."""
+        return np.array([self.scenarios[i].target(float(s)) for i, s in zip(rows, t, strict=True)])
+
+    def horizons(self, rows: np.ndarray) -> np.ndarray:
+        return np.array([self.scenarios[i].horizon_min for i in rows])
+
+    def trip_penalty(self, rows: np.ndarray, t_min: np.ndarray | None = None) -> np.ndarray:
+        """The v1 terminal penalty of each row's episode ending at ``t_min`` (default: now),
+        mole fraction·min: ``TRIP_PENALTY_PER_MIN`` × the minutes left of the horizon."""
+        t = self.k[rows] * STEP_MIN if t_min is None else np.asarray(t_min, float)
+        return TRIP_PENALTY_PER_MIN * np.maximum(self.horizons(rows) - t, STEP_MIN)
+
+    def step_rows(self, rows: np.ndarray, actions: np.ndarray):
+        """One step of ``rows`` with ``actions`` (R, 2 finite mole fractions; clipped to
+        [0, 1] here): (obs (R, 15), reward (R,), terminated, truncated, infos (R dicts))."""
+        rows = np.asarray(rows, int)
+        raw = np.asarray(actions, float)
+        clipped = np.clip(raw, 0.0, 1.0)
+        t0 = self.k[rows] * STEP_MIN
+        feeds, targets = self.feeds(rows, t0), self.targets(rows, t0)
+        adv = self.advance(rows, clipped, feeds)
+        dt, traj = self.tick.dt_min, adv.traj
+        y, xb = traj[:, _T["y_D"]], traj[:, _T["x_B"]]
+        step_iae = iae(y, xb, targets[:, :1], targets[:, 1:], dt)
+        track = iae(y, xb, traj[:, _T["sp_y_D"]], traj[:, _T["sp_x_B"]], dt)
+        ok = np.array([e is None for e in adv.errors])
+        tripped = np.array([t is not None for t in adv.trips])
+        self.x[rows[~tripped]] = adv.x[~tripped]
+        self.k[rows] += 1
+        step_iae[~ok], track[~ok] = np.inf, np.inf
+        self.iae_total[rows[ok]] += step_iae[ok]
+        self.last[rows[ok]] = traj[ok][:, [_T[f] for f in _LAST], -1]
+        reward = self._reward(step_iae, tripped, self.trip_penalty(rows, t0))
+        t_end = self.k[rows] * STEP_MIN
+        truncated = ~tripped & (t_end >= self.horizons(rows) - TIME_TOL_MIN)
+        margins = self.envelope.worst_from_extremes(adv.lo, adv.hi, _T)
+        infos = []
+        for j, i in enumerate(rows):
+            if not ok[j]:
+                infos.append(_failed_info(t_end[j], adv.trips[j]))
+                continue
+            info = self._step_info(i, j, traj[j], raw[j], clipped[j], feeds[j], targets[j])
+            info |= {"iae": float(step_iae[j]), "iae_tracking": float(track[j])}
+            info["trip"] = adv.trips[j]
+            _put_margins(info, {name: float(m[j]) for name, m in margins.items()})
+            info["trajectory"] = {
+                "t_min": t0[j] + dt * np.arange(1, traj.shape[2] + 1),
+                **{name: traj[j, f] for f, name in enumerate(TRAJ_FIELDS)},
+            }
+            infos.append(info)
+        return self.observe(rows), reward, tripped, truncated, infos
+
+    def _reward(self, step_iae, tripped, penalty) -> np.ndarray:
+        if self.reward_contract == "v1":  # one terminal penalty for every trip
+            return np.where(tripped, -penalty, -step_iae)
+        return np.where(np.isfinite(step_iae), -step_iae, V0_FAILURE_REWARD)
+
+    def _step_info(self, i, j, traj, raw, clipped, feed, target) -> StepInfo:
+        last = traj[:, -1]
+        requested = (float(clipped[0]), float(clipped[1]))
+        t_end = float(self.k[i] * STEP_MIN)
+        info: StepInfo = {"t_min": t_end}
+        for f in ("y_D", "x_B", "LT", "VB", "D", "B", "M_D", "M_B"):
+            info[f] = float(last[_T[f]])
+        feed = tuple(float(v) for v in feed)
+        info |= {
+            "F": feed[0],
+            "zF": feed[1],
+            "qF": feed[2],
+            "feed": feed,
+            "setpoint_requested": requested,
+            "setpoint_applied": (float(last[_T["sp_y_D"]]), float(last[_T["sp_x_B"]])),
+            "target": (float(target[0]), float(target[1])),
+            "next_target": self.scenarios[i].target(t_end),
+            "iae_total": float(self.iae_total[i]),
+            "action_clipped": bool(np.any(raw != clipped)),
+            "inverted_setpoint": bool(requested[0] <= requested[1]),
+            "mpc_solves": self.solves_per_step(),
+        }
+        if self.analyzers[i] is not None:
+            info["y_D_measured"], info["x_B_measured"] = self.meas[i]
+        return info
+
+    def solves_per_step(self) -> int:
+        """QP solves in one step (0 for PI)."""
+        return 0 if self.backend_name == "pid" else self.ticks // self.backend.ticks_per_sample
+
+    def advance(self, rows: np.ndarray, setpoints: np.ndarray, feeds: np.ndarray) -> Advance:
+        """One 5-min step of the regulatory layer and plant for ``rows`` from their states
+        (committing only the regulator's state and the analyzers, which sample along it
+        where it stays physical); the caller moves the plant state and the clock."""
+        n_r, T = len(rows), self.ticks
+        x = np.full((n_r, self.x.shape[1]), np.nan)
+        traj = np.full((n_r, len(TRAJ_FIELDS), T), np.nan)
+        lo, hi = np.full((n_r, len(TRAJ_FIELDS)), np.nan), np.full((n_r, len(TRAJ_FIELDS)), np.nan)
+        errors: list = [None] * n_r
+        on_truth = np.array([self.sample_ticks[i] is None for i in rows], bool)
+        groups = [(None, np.flatnonzero(on_truth))]
+        per_row_ticks = np.array([self.sample_ticks[i] or 0 for i in rows])
+        for per in sorted(set(per_row_ticks[~on_truth].tolist())):
+            groups.append((per, np.flatnonzero(per_row_ticks == per)))
+        for per, idx in groups:
+            if not len(idx):
+                continue
+            r = rows[idx]
+            if per is None:
+                g = [None if self.plants[i].nominal else _general(self.plants[i]) for i in r]
+                out = self.backend.step(
+                    r, self.x[r], requested=setpoints[idx], feeds=feeds[idx], n_ticks=T, plant=g
+                )
+                part = (out.x, out.traj, out.lo, out.hi, out.errors)
+            else:
+                part = self._advance_on_analyzers(r, setpoints[idx], feeds[idx], per)
+            x[idx], traj[idx], lo[idx], hi[idx] = part[:4]
+            for j, e in zip(idx, part[4], strict=True):
+                errors[j] = e
+        trips = trip_reasons(x, lo, hi, errors)
+        for j in np.flatnonzero(on_truth):
+            i = rows[j]
+            if self.analyzers[i] is not None and trips[j] is None:
+                self._sample(i, traj[j], 0)
+        return Advance(x=x, traj=traj, lo=lo, hi=hi, errors=errors, trips=trips)
+
+    def _sample(self, i: int, traj: np.ndarray, first_tick: int) -> None:
+        """Row i's analyzers take in tick rows ``traj`` starting at ``first_tick`` of the
+        step now (times from the episode start)."""
+        n = traj.shape[1]
+        t = self.k[i] * STEP_MIN + self.tick.dt_min * (first_tick + np.arange(1, n + 1))
+        self.meas[i] = self.analyzers[i].advance(t, traj[_T["y_D"]], traj[_T["x_B"]], self.rng(i))
+
+    def _advance_on_analyzers(self, rows, setpoints, feeds, per: int):
+        """The step of rows whose loops see the latest analyzer sample, held until the next:
+        one block per sample period. A row that trips keeps its analyzers as they were."""
+        snaps = [(self.analyzers[i].state(), self.meas[i]) for i in rows]
+        n_r, T = len(rows), self.ticks
+        X = self.x[rows].copy()
+        traj = np.full((n_r, len(TRAJ_FIELDS), T), np.nan)
+        errors: list = [None] * n_r
+        alive = np.arange(n_r)
+        for b in range(T // per):
+            r = rows[alive]
+            g = [np.array([*self.plants[i].tick_vector(), 1.0, *self.meas[i]]) for i in r]
+            out = self.backend.step(
+                r, X[alive], requested=setpoints[alive], feeds=feeds[alive], n_ticks=per, plant=g
+            )
+            traj[alive, :, b * per : (b + 1) * per] = out.traj
+            ok = np.array([e is None for e in out.errors])
+            for pos, j in enumerate(alive):
+                errors[j] = out.errors[pos]
+                if ok[pos]:
+                    self._sample(rows[j], out.traj[pos], b * per)
+            X[alive[ok]] = out.x[ok]
+            X[alive[~ok]] = np.nan
+            alive = alive[ok]
+            if not len(alive):
+                break
+        lo, hi = extremes(traj)
+        for j, trip in enumerate(trip_reasons(X, lo, hi, errors)):
+            if trip is not None:
+                i = rows[j]
+                self.analyzers[i].set_state(snaps[j][0])
+                self.meas[i] = snaps[j][1]
+        return X, traj, lo, hi, errors
+
+    # -- the gate's hold ---------------------------------------------------------------------
+    def hold(
+        self, rows: np.ndarray, setpoints: np.ndarray, n_steps: int, *, held: bool
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Simulate ``rows`` ``n_steps`` steps ahead with ``setpoints`` (one pair per row)
+        held, the feed frozen at its value now (``held``) or following the scenario, and
+        restore them: (traj (R, len(TRAJ_FIELDS), n_steps · ticks), steps done (R,), trip
+        (R,)). A row stops at its trip (the tripping step counts); later samples are NaN."""
+        rows = np.asarray(rows, int)
+        sp = np.asarray(setpoints, float).reshape(len(rows), 2)
+        saved = [self.get_state(i) for i in rows]
+        try:
+            if held:
+                for i in rows:
+                    self.scenarios[i] = self.scenarios[i].held(self.k[i] * STEP_MIN)
+            traj = np.full((len(rows), len(TRAJ_FIELDS), n_steps * self.ticks), np.nan)
+            steps = np.zeros(len(rows), int)
+            trip = np.full(len(rows), None, object)
+            todo = np.arange(len(rows))
+            constant = held or all(self.scenarios[i].constant_feed for i in rows)
+            if constant and self.backend_name == "pid" and len(rows):
+                todo = self._hold_one_block(rows, sp, n_steps, traj, steps, trip)
+                for j in todo:  # back to the start for the step-by-step run
+                    self.set_state(rows[j], saved[j])
+                    if held:
+                        t = saved[j].step_index * STEP_MIN
+                        self.scenarios[rows[j]] = saved[j].scenario.held(t)
+            if len(todo):
+                self._hold_stepwise(rows[todo], sp[todo], n_steps, traj, steps, trip, todo)
+        finally:
+            for i, s in zip(rows, saved, strict=True):
+                self.set_state(i, s)
+        return traj, steps, trip
+
+    def _hold_stepwise(self, rows, sp, n_steps, traj, steps, trip, slots) -> None:
+        T = self.ticks
+        alive = np.arange(len(rows))
+        for s in range(n_steps):
+            if not len(alive):
+                break
+            r = rows[alive]
+            adv = self.advance(r, sp[alive], self.feeds(r, self.k[r] * STEP_MIN))
+            ok = np.array([e is None for e in adv.errors])
+            cont = np.array([t is None for t in adv.trips])
+            for j, a in enumerate(alive):
+                if ok[j]:
+                    traj[slots[a], :, s * T : (s + 1) * T] = adv.traj[j]
+                    steps[slots[a]] += 1
+                if not cont[j]:
+                    trip[slots[a]] = adv.trips[j]
+            self.x[r[cont]] = adv.x[cont]
+            self.k[r[cont]] += 1
+            alive = alive[cont]
+
+    def _hold_one_block(self, rows, sp, n_steps, traj, steps, trip) -> np.ndarray:
+        """The PI hold in one call: with the feed frozen and the setpoint held the block's
+        parameters are constant, so ``n_steps`` steps are one block of n_steps · ticks (the
+        same ticks and certificate groups as step by step). Rows on analyzers, rows that
+        needed CVODES and rows whose run failed are returned to be run step by step."""
+        T = self.ticks
+        quick = np.array([self.sample_ticks[i] is None for i in rows], bool)
+        idx = np.flatnonzero(quick)
+        if not len(idx):
+            return np.arange(len(rows))
+        r = rows[idx]
+        g = [None if self.plants[i].nominal else _general(self.plants[i]) for i in r]
+        out = self.backend.step(
+            r,
+            self.x[r],
+            requested=sp[idx],
+            feeds=self.feeds(r, self.k[r] * STEP_MIN),
+            n_ticks=n_steps * T,
+            plant=g,
+        )
+        redo = out.redone | np.array([e is not None for e in out.errors])
+        seg = out.traj.reshape(len(r), len(TRAJ_FIELDS), n_steps, T).transpose(0, 2, 1, 3)
+        lo, hi = extremes(seg)  # (R, n_steps, fields)
+        for j in np.flatnonzero(~redo):
+            reasons = trip_reasons(np.zeros((n_steps, 1)), lo[j], hi[j], [None] * n_steps)
+            s = next((k for k, t in enumerate(reasons) if t is not None), None)
+            done = n_steps if s is None else s + 1
+            traj[idx[j], :, : done * T] = out.traj[j, :, : done * T]
+            steps[idx[j]] = done
+            trip[idx[j]] = None if s is None else reasons[s]
+        return np.concatenate([np.flatnonzero(~quick), idx[redo]]).astype(int)
+
+    # -- observation -------------------------------------------------------------------------
+    def observe(self, rows: np.ndarray) -> np.ndarray:
+        """The observation (``OBS_FIELDS``) of each row now, (R, 15) float32."""
+        rows = np.asarray(rows, int)
+        t = self.k[rows] * STEP_MIN
+        feed, tgt = self.feeds(rows, t), self.targets(rows, t)
+        x, last = self.x[rows], self.last[rows]
+        y = np.column_stack([x[:, IDX_YD], x[:, IDX_XB]])
+        for j, i in enumerate(rows):
+            if self.analyzers[i] is not None:
+                y[j] = self.meas[i]
+        cols = [
+            y[:, 0],
+            y[:, 1],
+            *last[:, :4].T,
+            feed[:, 0],
+            feed[:, 1],
+            x[:, IDX_MD],
+            x[:, IDX_MB],
+            last[:, 4],
+            last[:, 5],
+            tgt[:, 0],
+            tgt[:, 1],
+            t / self.horizons(rows),
+        ]
+        return np.column_stack(cols).astype(np.float32)
+
+    # -- state -------------------------------------------------------------------------------
+    def get_state(self, i: int) -> EnvState:
+        x = self.x[i].copy()
+        x.flags.writeable = False
+        rng = self.rngs[i]
+        last = self.last[i]
+        analyzer = self.analyzers[i]
+        return EnvState(
+            x=x,
+            backend=self.backend.get_row(i),
+            step_index=int(self.k[i]),
+            scenario=self.scenarios[i],
+            op=self.ops[i],
+            submetric=self.submetrics[i],
+            iae_total=float(self.iae_total[i]),
+            last={
+                "LT": float(last[0]),
+                "VB": float(last[1]),
+                "D": float(last[2]),
+                "B": float(last[3]),
+                "sp": (float(last[4]), float(last[5])),
+            },
+            rng=None if rng is None else rng.bit_generator.state,
+            analyzer=None if analyzer is None else analyzer.state(),
+            plant=self.plants[i],
+        )
+
+    def set_state(self, i: int, state: EnvState) -> None:
+        self.x[i] = state.x
+        self.backend.set_row(i, state.backend)
+        self.k[i], self.scenarios[i] = state.step_index, state.scenario
+        self.ops[i], self.submetrics[i] = state.op, state.submetric
+        self.iae_total[i] = state.iae_total
+        L = state.last
+        self.last[i] = (L["LT"], L["VB"], L["D"], L["B"], *L["sp"])
+        self.plants[i] = state.plant if state.plant is not None else PlantParameters()
+        if self.analyzers[i] is not None and state.analyzer is not None:
+            self.analyzers[i].set_state(state.analyzer)
+            self.meas[i] = self.analyzers[i].latest
+        if state.rng is not None:
+            gen = np.random.Generator(np.random.PCG64())
+            gen.bit_generator.state = state.rng
+            self.rngs[i] = gen
+
+    def _loop_sample_ticks(self, i: int) -> int | None:
+        """Ticks per analyzer sample for a row whose loops see the analyzers, else None."""
+        m = self.measurements[i]
+        if m.regulatory != "analyzer":
+            return None
+        if self.backend_name != "pid":
+            raise InvalidInputError(
+                "measurement",
+                "regulatory='analyzer' needs backend='pid': the MPC controls on the full plant "
+                "state (an MPC on analyzers needs a state estimator, which is not built)",
+            )
+        period = self.analyzers[i].period / self.tick.dt_min
+        per = round(period)
+        if abs(period - per) > TIME_TOL_MIN or per < 1 or self.ticks % per:
+            raise InvalidInputError(
+                "measurement",
+                f"regulatory='analyzer' needs a sample period that divides the {STEP_MIN:g}-min "
+                f"step in whole ticks, got {self.analyzers[i].period:g} min",
+            )
+        return per
+
+
+_LAST = ("LT", "VB", "D", "B", "sp_y_D", "sp_x_B")
+
+
+def _general(plant: PlantParameters) -> np.ndarray:
+    """The general tick's ``G_FIELDS`` for a drawn plant with the loops on the truth."""
+    return np.array([*plant.tick_vector(), 0.0, 0.0, 0.0])
+
+
+def _default_submetric(op) -> str:
+    return "nominal" if is_nominal(op) else "target_acquisition"
+
+
+def _failed_info(t_min: float, trip: str) -> dict:
+    """The info of a step the integrators could not complete (the last state is kept)."""
+    inf = float("inf")
+    return {
+        "t_min": float(t_min),
+        "trip": trip,
+        "iae": inf,
+        "iae_tracking": inf,
+        "iae_total": inf,
+        "cost": 1.0,
+    }
+
+
+def _put_margins(info: dict, worst: dict[str, float]) -> None:
+    violated = 0.0
+    for name, m in worst.items():
+        info[f"margin_{name}"] = m
+        info[f"cost_{name}"] = float(m < 0.0)
+        violated = max(violated, float(m < 0.0))
+    info["cost"] = violated
+
+
+def _measurement(m) -> Measurement:
+    m = m or Measurement()
+    if not isinstance(m, Measurement):
+        raise InvalidInputError("measurement", "expected a columna_gym.Measurement")
+    return m
+
+
+def _plant_arg(p):
+    """A row's default episode plant: a :class:`PlantParameters` or ``"random"``."""
+    if p is None:
+        return PlantParameters()
+    if isinstance(p, str) and p == "random":
+        return p
+    return PlantParameters.parse(p)
+
+
+def _check_settings(backend: str, horizon_min: float | None, reward_contract: str) -> None:
+    if backend not in BACKENDS:
+        raise RegulatoryBackendError(f"unknown backend {backend!r}; valid: {', '.join(BACKENDS)}")
+    if horizon_min is not None:
+        n = horizon_min / STEP_MIN
+        if horizon_min <= 0 or abs(n - round(n)) > TIME_TOL_MIN:
+            raise InvalidInputError(
+                "horizon_min", f"{horizon_min!r} must be a positive multiple of 5"
+            )
+    if reward_contract not in REWARD_CONTRACTS:
+        raise InvalidInputError(
+            "reward_contract", f"{reward_contract!r}; valid: {', '.join(REWARD_CONTRACTS)}"
+        )
