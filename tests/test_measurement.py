@@ -89,12 +89,13 @@ def test_a_dead_time_off_the_tick_grid_is_named():
 def test_loops_on_per_tick_instant_analyzers_are_the_loops_on_the_truth():
     """With a sample every tick and no dead time or noise, the loops see exactly the tick's
     starting composition, as the default loops do (the general tick, to rounding)."""
-    from columna_gym.regulatory.closed_loop import TickSettings, tick_block
+    from columna_gym.regulatory.batch_block import batch_tick_block
+    from columna_gym.regulatory.closed_loop import TickSettings
 
     m = Measurement(sample_min=0.05, regulatory="analyzer")
     a = _episode(None, steps=2)
     one = ColumnAEnv(backend="pid")
-    blk = tick_block(one.col.model, TickSettings(), 1, general=True)
+    blk = batch_tick_block(one.col.model, TickSettings(), general=True)  # the analyzers' tick
     before = blk.fallbacks
     b = _episode(m, steps=2)
     assert blk.fallbacks == before  # every tick on RK4, as the default blocks ran

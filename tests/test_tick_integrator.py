@@ -4,6 +4,7 @@ import numpy as np
 import pytest
 
 from columna_gym.operating_points import load_operating_points, operating_point
+from columna_gym.regulatory.batch_block import batch_tick_block, run_ticks
 from columna_gym.regulatory.closed_loop import (
     RK4_SAFE_RADIUS,
     TRAJ_FIELDS,
@@ -11,18 +12,21 @@ from columna_gym.regulatory.closed_loop import (
     LoopParams,
     TickSettings,
     loop_vector,
-    tick_block,
 )
 
 HOLD = LoopParams()
 BOX = [(0.0, 0.0), (0.0, 10.0), (10.0, 0.0), (2.0, 6.0), (4.0, 3.0), (2.7, 3.2)]
 
 
-def _hold(col, x, mv, *, method="rk4", feed=(1.0, 0.5, 1.0)):
-    blk = tick_block(col.model, TickSettings(method=method), 100)
+def _hold(col, x, mv, *, method="rk4", feed=(1.0, 0.5, 1.0), n_ticks=100):
+    """``n_ticks`` ticks of one column with the MVs held: (x, z, traj, block result); an
+    integration error is raised."""
     z = ControllerState(v=mv, e_prev=(0, 0), limiter=(0.99, 0.01), filtered=(0.99, 0.01)).as_array()
-    out = blk(x, z, loop_vector(req=(0.99, 0.01), feed=feed, loops=HOLD, dt_min=0.05))
-    return (*out, blk)
+    p = loop_vector(req=(0.99, 0.01), feed=feed, loops=HOLD, dt_min=0.05)
+    out = run_ticks(col.model, TickSettings(method=method), x[None], z[None], p[None], n_ticks)
+    if out.errors[0] is not None:
+        raise out.errors[0]
+    return out.x[0], out.z[0], out.traj[0], out
 
 
 def test_rk4_region_contains_the_left_half_disc():
@@ -50,16 +54,8 @@ def test_certificate_holds_over_the_mv_box_at_every_operating_point(col):
     for op in load_operating_points().values():
         for x0 in filter(lambda s: s is not None, (op.natural_state, op.pre_stage_state)):
             for mv in BOX:
-                blk = tick_block(col.model, TickSettings(), 1)
-                z = ControllerState(
-                    v=mv, e_prev=(0, 0), limiter=(0.99, 0.01), filtered=(0.99, 0.01)
-                ).as_array()
-                blk(
-                    x0,
-                    z,
-                    loop_vector(req=(0.99, 0.01), feed=(op.F, op.zF, 1.0), loops=HOLD, dt_min=0.05),
-                )
-                worst = max(worst, blk.last_certificate)
+                *_, out = _hold(col, x0, mv, feed=(op.F, op.zF, 1.0), n_ticks=1)
+                worst = max(worst, float(out.certificate[0]))
     assert worst < 2.0
 
 
@@ -69,10 +65,11 @@ def test_uncertified_block_falls_back_to_cvodes(col):
     implicitly, matching pure CVODES."""
     x0 = col.nominal_state().copy()
     x0[41] = 0.03
-    x_r, _, _, blk = _hold(col, x0, (2.7, 3.2))
+    blk = batch_tick_block(col.model, TickSettings())
     before = blk.fallbacks
-    x_r, _, _, blk = _hold(col, x0, (2.7, 3.2))
-    assert blk.fallbacks == before + 1 and blk.last_certificate > RK4_SAFE_RADIUS
+    x_r, _, _, out = _hold(col, x0, (2.7, 3.2))
+    assert blk.fallbacks == before + 1 and out.certificate[0] > RK4_SAFE_RADIUS
+    assert out.redone[0]
     x_c, _, _, _ = _hold(col, x0, (2.7, 3.2), method="cvodes")
     np.testing.assert_array_equal(x_r, x_c)
 

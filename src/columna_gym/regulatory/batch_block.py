@@ -115,6 +115,8 @@ class BlockResult:
         lo, hi: each row's per-field minimum and maximum over the ticks (N, len(TRAJ_FIELDS));
             NaN for a field that was not finite: what the margins and trip checks read.
         redone: rows redone with CVODES (N,) bool.
+        certificate: each row's largest RK4 stability bound over the block (NaN where the
+            kernel did not run); above ``RK4_SAFE_RADIUS`` the row was redone.
     """
 
     x: np.ndarray
@@ -124,6 +126,7 @@ class BlockResult:
     lo: np.ndarray
     hi: np.ndarray
     redone: np.ndarray
+    certificate: np.ndarray
 
 
 def extremes(traj: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -185,10 +188,11 @@ class BatchTickBlock:
         XE, ZE = np.empty_like(X), np.empty_like(Z)
         traj = np.empty((n, _NT, n_ticks))
         lo, hi = np.empty((n, _NT)), np.empty((n, _NT))
+        cert = np.full(n, np.nan)
         if self._fn is None:
             bad = np.ones(n, bool)
         else:
-            bad = self._run_kernel(X, Z, P, n_ticks, XE, ZE, traj, lo, hi)
+            bad = self._run_kernel(X, Z, P, n_ticks, XE, ZE, traj, lo, hi, cert)
         errors: list[Exception | None] = [None] * n
         if bad.any():
             single = tick_block(
@@ -202,9 +206,11 @@ class BatchTickBlock:
                     errors[i] = exc
                     XE[i], ZE[i], traj[i] = np.nan, np.nan, np.nan
                 lo[i], hi[i] = extremes(traj[i])
-        return BlockResult(x=XE, z=ZE, traj=traj, errors=errors, lo=lo, hi=hi, redone=bad)
+        return BlockResult(
+            x=XE, z=ZE, traj=traj, errors=errors, lo=lo, hi=hi, redone=bad, certificate=cert
+        )
 
-    def _run_kernel(self, X, Z, P, n_ticks, XE, ZE, traj, lo, hi) -> np.ndarray:
+    def _run_kernel(self, X, Z, P, n_ticks, XE, ZE, traj, lo, hi, cert) -> np.ndarray:
         """The compiled ticks over every row; returns the rows that need CVODES."""
         n = X.shape[0]
         group = 10 if n_ticks % 10 == 0 else 1
@@ -226,6 +232,7 @@ class BatchTickBlock:
             ]
             for f in futs:
                 f.result()
+        cert[:] = bound.max(axis=1)
         return ~(np.all(np.isfinite(XE), axis=1) & np.all(bound <= RK4_SAFE_RADIUS, axis=1))
 
     def close(self) -> None:
@@ -271,7 +278,7 @@ def run_ticks(
     if general.all():
         return gen
     dft = batch_tick_block(model, settings)(X[~general], Z[~general], P[~general], n_ticks)
-    parts = {"x": None, "z": None, "traj": None, "lo": None, "hi": None, "redone": None}
+    parts = dict.fromkeys(("x", "z", "traj", "lo", "hi", "redone", "certificate"))
     for key in parts:
         a, b = getattr(gen, key), getattr(dft, key)
         out = np.empty((n, *a.shape[1:]), dtype=a.dtype)

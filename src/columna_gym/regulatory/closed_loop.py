@@ -1,8 +1,9 @@
 """The regulatory tick, compiled: rate limiter → setpoint filter → two PI loops → static
 decoupler → MV clamp → LV level loops (ZOH) → one tick of the plant (SPEC §3.1).
 
-One CasADi function advances ``n`` ticks in a single call (``mapaccum``), JIT-compiled where a
-C compiler exists; both backends run through it. The PI backend uses the loops; the MPC
+:func:`build_tick` is one tick as a CasADi SX function; :mod:`.batch_block` compiles it into
+the kernel every env steps on (N columns a call); both backends run through it. The PI
+backend uses the loops; the MPC
 backend holds its computed MVs by setting the PI gains to zero with the MVs as the bias, so a
 "hold" is the same compiled code with ``Kp = Ki = Kd = 0``.
 
@@ -27,7 +28,7 @@ import numpy as np
 
 from ..errors import IntegrationError, NonPhysicalStateError
 from ..model import IDX_XB, IDX_YD, ColumnAModel
-from ..simulator import jit_available, jit_options, sundials_reason
+from ..simulator import sundials_reason
 
 __all__ = [
     "G_FIELDS",
@@ -105,15 +106,13 @@ class TickSettings:
         dt_min: tick length (min); 0.05 min = 3 s as in the reference.
         substeps: sub-intervals per tick (2 → h = 0.025 min).
         method: ``"rk4"`` (compiled explicit RK4 with a per-block stability certificate and a
-            CVODES fall-back, the default) or ``"cvodes"`` (CVODES BDF per tick at rtol 1e-8:
-            reference grade, ≈ 60× slower).
-        jit: compile the block with the system C compiler (``"auto"``: when one exists).
+            CVODES fall-back, the default; needs a C compiler) or ``"cvodes"`` (CVODES BDF
+            per tick at rtol 1e-8: reference grade, ≈ 60× slower).
     """
 
     dt_min: float = 0.05
     substeps: int = 2
     method: Literal["rk4", "cvodes"] = "rk4"
-    jit: bool | Literal["auto"] = "auto"
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -241,11 +240,10 @@ def build_tick(
 
 
 class TickBlock:
-    """``n`` regulatory ticks in one compiled call.
-
-    ``block(x, z, p)`` → (x_end, z_end, traj (len(TRAJ_FIELDS), n)); ``fallbacks`` counts
-    the calls that failed the RK4 certificate and were redone with CVODES. ``general``: the
-    tick of :func:`build_tick` with ``G_FIELDS`` appended to ``p``.
+    """``n`` regulatory ticks of one column with CVODES integrating the plant: the RK4
+    certificate's fall-back and ``method="cvodes"`` (the compiled RK4 ticks of every env run
+    in :mod:`.batch_block`). ``block(x, z, p)`` → (x_end, z_end, traj (len(TRAJ_FIELDS), n));
+    ``general``: the tick of :func:`build_tick` with ``G_FIELDS`` appended to ``p``.
     """
 
     def __init__(
@@ -253,66 +251,10 @@ class TickBlock:
     ) -> None:
         self.model, self.settings, self.n_ticks = model, settings, n_ticks
         self.general = general
-        self.n_p = len(P_FIELDS) + (len(G_FIELDS) if general else 0)
-        self.fallbacks = 0
-        self.last_certificate = float("nan")
         self._tick = build_tick(model, settings, general=general)
         self._cvodes = self._build_cvodes(model, settings, general)
-        self._fun = None
-        if settings.method == "rk4":
-            self._fun = self._compile(model, settings, n_ticks)
-            self._bind_buffers(model, n_ticks)
-
-    def _compile(self, model: ColumnAModel, settings: TickSettings, n: int) -> ca.Function:
-        g = 10 if n % 10 == 0 else 1  # certificate at the first tick of each group
-        first = build_tick(model, settings, with_bound=True, general=self.general)
-        X, Z, P = (
-            ca.MX.sym("x", model.n_states),
-            ca.MX.sym("z", N_CONTROLLER),
-            ca.MX.sym("p", self.n_p),
-        )
-        x1, z1, tr1, bd = first(X, Z, P)
-        if g > 1:
-            rest = self._tick.mapaccum("rest", g - 1, 2)
-            xs, zs, trs, _ = rest(x1, z1, ca.repmat(P, 1, g - 1))
-            x1, z1, tr1 = xs[:, -1], zs[:, -1], ca.horzcat(tr1, trs)
-        group = ca.Function("group", [X, Z, P], [x1, z1, tr1, bd])
-        acc = group.mapaccum("acc", n // g, 2)
-        xs, zs, traj, bounds = acc(X, Z, ca.repmat(P, 1, n // g))
-        use_jit = settings.jit is True or (settings.jit == "auto" and jit_available())
-        opts = {"jit": True, "compiler": "shell", "jit_options": jit_options()} if use_jit else {}
-        # Only the end state leaves: the (82, n) history would cost more to convert than
-        # the ticks cost to compute.
-        return ca.Function("block", [X, Z, P], [xs[:, -1], zs[:, -1], traj, bounds], opts)
-
-    def _bind_buffers(self, model: ColumnAModel, n: int) -> None:
-        # CasADi's buffer call path costs ~2 µs instead of ~30 µs per numpy call.
-        self._buf, self._trigger = self._fun.buffer()
-        nx = model.n_states
-        self._in = [np.zeros(nx), np.zeros(N_CONTROLLER), np.zeros(self.n_p)]
-        self._out = [
-            np.zeros(nx),
-            np.zeros(N_CONTROLLER),
-            np.zeros((n, len(TRAJ_FIELDS))),
-            np.zeros(n // (10 if n % 10 == 0 else 1)),
-        ]
-        for i, a in enumerate(self._in):
-            self._buf.set_arg(i, memoryview(a))
-        for i, a in enumerate(self._out):
-            self._buf.set_res(i, memoryview(a))
 
     def __call__(self, x: np.ndarray, z: np.ndarray, p: np.ndarray):
-        if self._fun is not None:
-            self._in[0][:] = x
-            self._in[1][:] = z
-            self._in[2][:] = p
-            self._trigger()
-            bound = self._out[3]
-            self.last_certificate = float(bound.max())
-            if np.all(np.isfinite(self._out[0])) and np.all(bound <= RK4_SAFE_RADIUS):
-                # traj is column-major (fields, n): the buffer holds it as (n, fields).
-                return self._out[0].copy(), self._out[1].copy(), self._out[2].T.copy()
-            self.fallbacks += 1
         return self.cvodes(x, z, p)
 
     @staticmethod
@@ -393,7 +335,7 @@ _BLOCKS: dict[tuple, TickBlock] = {}
 def tick_block(
     model: ColumnAModel, settings: TickSettings, n_ticks: int, *, general: bool = False
 ) -> TickBlock:
-    """The cached compiled block for (model, settings, n_ticks, general); built once per
+    """The cached CVODES block for (model, settings, n_ticks, general); built once per
     process."""
     key = (id(model), settings, n_ticks, general)
     blk = _BLOCKS.get(key)

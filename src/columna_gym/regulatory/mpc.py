@@ -517,6 +517,7 @@ class MPCBackend:
         traj = np.full((n, len(TRAJ_FIELDS), n_samples * k_s), np.nan)
         errors: list = [None] * n
         redone = np.zeros(n, bool)
+        cert = np.full(n, np.nan)
         alive = np.arange(n)
         for s in range(n_samples):
             if not len(alive):
@@ -532,6 +533,7 @@ class MPCBackend:
             out = run_ticks(self.model, self.tick, X[alive], Z[alive], P[alive], k_s, plant=g)
             traj[alive, :, s * k_s : (s + 1) * k_s] = out.traj
             redone[alive] |= out.redone
+            cert[alive] = np.fmax(cert[alive], out.certificate)
             ok = np.array([e is None for e in out.errors])
             for j, e in zip(alive, out.errors, strict=True):
                 errors[j] = e
@@ -540,7 +542,9 @@ class MPCBackend:
         self.z[rows[alive]] = Z[alive]
         lo, hi = extremes(traj)
         X[[j for j in range(n) if errors[j] is not None]] = np.nan
-        return BlockResult(x=X, z=Z, traj=traj, errors=errors, lo=lo, hi=hi, redone=redone)
+        return BlockResult(
+            x=X, z=Z, traj=traj, errors=errors, lo=lo, hi=hi, redone=redone, certificate=cert
+        )
 
     @property
     def ticks_per_sample(self) -> int:

@@ -14,7 +14,8 @@ import numpy as np
 
 from ..model import IDX_XB, IDX_YD, ColumnAModel
 from ..params import ColumnAParameters
-from .closed_loop import ControllerState, LoopParams, TickSettings, loop_vector, tick_block
+from .batch_block import run_ticks
+from .closed_loop import ControllerState, LoopParams, TickSettings, loop_vector
 
 __all__ = [
     "RelayResult",
@@ -61,7 +62,6 @@ def _run_relay(model: ColumnAModel, x0: np.ndarray, loop: str, s: RelaySettings)
     p: ColumnAParameters = model.params
     idx, sign = (IDX_YD, 1.0) if loop == "top" else (IDX_XB, -1.0)
     sp = float(x0[idx])
-    block = tick_block(model, s.tick, 1)
     hold = LoopParams()  # zero gains: the block holds the MVs we put in its integral state
     n = int(round(s.duration_min / s.tick.dt_min))
     x, r = np.array(x0, float), 1.0
@@ -81,7 +81,10 @@ def _run_relay(model: ColumnAModel, x0: np.ndarray, loop: str, s: RelaySettings)
             v=mv, e_prev=(0.0, 0.0), limiter=(0.0, 0.0), filtered=(0.0, 0.0)
         ).as_array()
         pv = loop_vector(req=(0.0, 0.0), feed=(p.F0, 0.5, p.qF0), loops=hold, dt_min=s.tick.dt_min)
-        x, _, _ = block(x, z, pv)
+        out = run_ticks(model, s.tick, x[None], z[None], pv[None], 1)
+        if out.errors[0] is not None:
+            raise out.errors[0]
+        x = out.x[0]
         t[k], y[k] = (k + 1) * s.tick.dt_min, x[idx]
     return t, y - sp
 
