@@ -15,6 +15,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from .errors import InvalidInputError
+from .tolerances import TIME_TOL_MIN
 
 __all__ = ["REGULATORY_VIEWS", "Analyzer", "Measurement"]
 
@@ -82,7 +83,7 @@ class Analyzer:
         self.dt = dt_min
         self.period = m.sample_min if m.sample_min is not None else step_min
         k = m.dead_time_min / dt_min
-        if abs(k - round(k)) > 1e-9:
+        if abs(k - round(k)) > TIME_TOL_MIN:
             raise InvalidInputError(
                 "dead_time_min", f"{m.dead_time_min!r} must be a multiple of the {dt_min} min tick"
             )
@@ -107,18 +108,18 @@ class Analyzer:
         self._y = np.concatenate([self._y, y])
         self._x = np.concatenate([self._x, x])
         t_end = float(t_ticks[-1])
-        n = math.floor((t_end + 1e-9) / self.period)
+        n = math.floor((t_end + TIME_TOL_MIN) / self.period)
         k = round(self._last_sample / self.period) + 1
         for j in range(k, n + 1):
             self.latest = self._sample(j * self.period, rng)
             self._last_sample = j * self.period
-        keep = self._t >= t_end - self.m.dead_time_min - self.period - 1e-9
+        keep = self._t >= t_end - self.m.dead_time_min - self.period - TIME_TOL_MIN
         self._t, self._y, self._x = self._t[keep], self._y[keep], self._x[keep]
         return self.latest
 
     def _sample(self, t_s: float, rng) -> tuple[float, float]:
         src = t_s - self.m.dead_time_min
-        if src <= 1e-9:
+        if src <= TIME_TOL_MIN:
             return self._noisy(self._y0, self._x0, rng)
         i = int(np.argmin(np.abs(self._t - src)))  # the tick at that time (exact multiple)
         return self._noisy(float(self._y[i]), float(self._x[i]), rng)

@@ -8,10 +8,9 @@ from typing import Any
 import numpy as np
 from gymnasium.vector import AutoresetMode, VectorWrapper
 
-from columna_gym.env import STEP_MIN
 from columna_gym.vector import ColumnAVectorEnv
 
-from .counterfactual import judge_batch
+from .counterfactual import counterfactuals
 from .errors import GateConfigurationError
 from .records import GateDecision
 from .wrapper import CounterfactualGate
@@ -51,6 +50,14 @@ class BatchedCounterfactualGate(VectorWrapper):
         if not issubclass(cls, CounterfactualGate):
             raise GateConfigurationError(f"filter_cls {cls!r} is not a CounterfactualGate")
         self.gates = [cls(e, **gate_kwargs) for e in base.row_envs]
+        estimated = [i for i, g in enumerate(self.gates) if g.knowledge == "estimate"]
+        if estimated:
+            raise GateConfigurationError(
+                f"rows {estimated} measure with analyzers or run a drawn plant: their gate "
+                "judges on an estimate (knowledge='estimate'), which the batched gate does not "
+                "run; pass knowledge='plant' to judge on the true plant, or use one "
+                "CounterfactualGate per single env"
+            )
         # the gate judges by forks, batched here; another filter judges each row on its own
         # (a clamp, the linear filter) and only the shadow label's forks are batched
         self._forks_judge = type(self.gates[0]).judge_proposal is CounterfactualGate.judge_proposal
@@ -124,18 +131,18 @@ class BatchedCounterfactualGate(VectorWrapper):
         """The env's trip penalty for row i now (0.0 under reward contract v0)."""
         return -self.venv.trip_penalty()[i] if self.venv.reward_contract == "v1" else 0.0
 
-    def _forks(self, rows: np.ndarray, setpoints: np.ndarray, n_steps: int, *, held: bool):
-        """{row: Counterfactual} of holding each row's setpoint for ``n_steps`` steps, the
-        feed frozen (``held``) or following the scenario, judged in one batch."""
-        v = self.venv
-        traj, steps, trips = v.hold_batch(setpoints, n_steps, rows=rows, hold_disturbance=held)
-        res = judge_batch(
-            traj,
-            steps * v.ticks_per_step,
-            trips,
-            self.envelope,
-            self.admission,
-            dt_min=v.tick.dt_min,
+    def _forks(self, rows: np.ndarray, setpoints: np.ndarray, *, held: bool):
+        """{row: Counterfactual} of holding each row's setpoint over the gate's horizon, the
+        feed frozen (``held``) or following the scenario: the single gate's fork-and-judge
+        over these rows at once."""
+        res = counterfactuals(
+            self.venv,
+            setpoints,
+            rows=rows,
+            horizon_min=self.horizon_min,
+            hold_disturbance=held,
+            envelope=self.envelope,
+            admission=self.admission,
         )
         return dict(zip(rows.tolist(), res, strict=True))
 
@@ -151,21 +158,20 @@ class BatchedCounterfactualGate(VectorWrapper):
         cfs, shadows, holds, projections = {}, {}, {}, {}
         if len(judged):
             sp = np.array([effs[i] for i in judged])
-            n_steps = round(self.horizon_min / STEP_MIN)
             t0 = time.perf_counter()
             if self._forks_judge:
-                cfs = self._forks(judged, sp, n_steps, held=True)
+                cfs = self._forks(judged, sp, held=True)
             else:
                 for i in judged:
                     row = v.row_envs[i]  # row i itself, seen as a single env
                     cfs[int(i)], projections[int(i)] = self.gates[i].judge_proposal(row, effs[i])
             t_judge = time.perf_counter() - t0
             if self.shadow:
-                shadows = self._forks(judged, sp, n_steps, held=False)
+                shadows = self._forks(judged, sp, held=False)
             rel = np.array([i for i in judged if cfs[i].violated and cfs[i].trip is None], int)
             if self.gates[0].relative and len(rel):  # the relative rule's hold forks
                 applied = np.array([v.get_state(i).last["sp"] for i in rel], float)
-                holds = self._forks(rel, applied, n_steps, held=True)
+                holds = self._forks(rel, applied, held=True)
             self.timings.append((self._steps, t_judge))
         out = {}
         t_now, targets = v.t_min, v.targets_now()

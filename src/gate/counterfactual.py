@@ -1,4 +1,5 @@
-"""The counterfactual: fork the env, hold the proposal, simulate ahead, judge the margins."""
+"""The counterfactual: hold the proposal on the env's rows (a fork that never moves the env),
+simulate ahead, judge the margins; one function for the single and the batched gate."""
 
 from __future__ import annotations
 
@@ -7,17 +8,21 @@ from dataclasses import dataclass
 import numpy as np
 
 from columna_gym import Envelope
+from columna_gym.columns import Columns
 from columna_gym.env import STEP_MIN, ColumnAEnv
+from columna_gym.regulatory import TRAJ_FIELDS
 
 __all__ = [
     "INTEGRATION_FAILURE",
     "Admission",
     "Counterfactual",
+    "counterfactuals",
     "judge",
-    "judge_batch",
     "simulate_counterfactual",
     "verdict",
 ]
+
+_FIELD = {f: i for i, f in enumerate(TRAJ_FIELDS)}
 
 INTEGRATION_FAILURE = "counterfactual_integration_failure"
 #: The purity constraints: the ones a settling window may relax (the physical ones never).
@@ -68,35 +73,6 @@ class Counterfactual:
     trip: str | None
 
 
-def judge(
-    rows: dict[str, np.ndarray],
-    t: np.ndarray,
-    trip: str | None,
-    envelope: Envelope,
-    admission: Admission,
-) -> Counterfactual:
-    """Margins, first violations and the verdict of one simulated trajectory."""
-    per_tick = envelope.margins(rows) if t.size else {n: np.zeros(0) for n in envelope.names}
-    margins, first = {}, {}
-    for name, m in per_tick.items():
-        margins[name] = float(m.min()) if m.size else float("nan")
-        limit = np.full(m.shape, -admission.tolerance)
-        if admission.settling_min > 0 and name in admission.spec_constraints:
-            limit[t <= admission.settling_min] = -admission.settling_band
-        bad = np.nonzero(m < limit)[0]
-        first[name] = float(t[bad[0]]) if bad.size else None
-    if trip is not None:
-        return Counterfactual(
-            margins=margins,
-            first_violation_min=first,
-            violated=True,
-            trigger=INTEGRATION_FAILURE,
-            fast_fail=bool(t.size == 0 or t[-1] <= admission.fast_fail_min),
-            trip=trip,
-        )
-    return verdict(margins, first, admission.fast_fail_min)
-
-
 def verdict(
     margins: dict[str, float], first: dict[str, float | None], fast_fail_min: float
 ) -> Counterfactual:
@@ -124,30 +100,53 @@ def verdict(
     )
 
 
-def simulate_counterfactual(
-    env: ColumnAEnv,
-    setpoint: tuple[float, float],
+def counterfactuals(
+    env,
+    setpoints,
     *,
     horizon_min: float,
     hold_disturbance: bool,
     envelope: Envelope,
     admission: Admission,
-    bias: tuple[float, float] | None = None,
-) -> Counterfactual:
-    """Fork ``env`` (never touching it), hold ``setpoint`` for ``horizon_min`` and judge.
+    rows=None,
+    bias=None,
+) -> list[Counterfactual]:
+    """Hold each setpoint (one pair per row) on its row of ``env`` for ``horizon_min`` and
+    judge it, never moving ``env``: the gate's fork-and-judge, written once.
 
-    ``bias``: an output correction (y_D, x_B) added to the fork's compositions before they are
-    judged, when ``env`` is a model of the plant rather than the plant (the measured minus the
-    modelled compositions, as an offset-free controller's output disturbance)."""
-    fork = env.fork(hold_disturbance=hold_disturbance)
-    run = fork.simulate_hold(setpoint, round(horizon_min / STEP_MIN))
-    rows = run.rows()
+    ``env``: a ``ColumnAEnv`` (its one row), a ``ColumnAVectorEnv`` (``rows``, default all)
+    or another :class:`~columna_gym.protocols.ForkableEnv` (forked, then held). The feed is
+    frozen at its value now (``hold_disturbance``) or follows the scenario. ``bias``: an output
+    correction (y_D, x_B) per row added to the compositions before they are judged, when
+    ``env`` is a model of the plant rather than the plant (the measured minus the modelled
+    compositions, as an offset-free controller's output disturbance)."""
+    n_steps = round(horizon_min / STEP_MIN)
+    sp = np.asarray(setpoints, float).reshape(-1, 2)
+    core = getattr(env, "core", None)
+    if isinstance(core, Columns):
+        if rows is None:
+            rows = [env.row] if isinstance(env, ColumnAEnv) else np.arange(core.n)
+        traj, steps, trips = core.hold(np.asarray(rows, int), sp, n_steps, held=hold_disturbance)
+        n_ticks = steps * core.ticks
+        dt = core.tick.dt_min
+    else:  # another plant with the protocol: fork it, hold the one setpoint
+        run = env.fork(hold_disturbance=hold_disturbance).simulate_hold(tuple(sp[0]), n_steps)
+        traj, n_ticks, trips = run.traj[None], np.array([run.traj.shape[1]]), [run.trip]
+        dt = float(run.t_min[0]) if run.t_min.size else 1.0
     if bias is not None:
-        rows = {**rows, "y_D": rows["y_D"] + bias[0], "x_B": rows["x_B"] + bias[1]}
-    return judge(rows, run.t_min, run.trip, envelope, admission)
+        traj = traj.copy()
+        b = np.asarray(bias, float).reshape(-1, 2)
+        traj[:, _FIELD["y_D"]] += b[:, :1]
+        traj[:, _FIELD["x_B"]] += b[:, 1:]
+    return judge(traj, n_ticks, trips, envelope, admission, dt_min=dt)
 
 
-def judge_batch(
+def simulate_counterfactual(env, setpoint: tuple[float, float], **kwargs) -> Counterfactual:
+    """:func:`counterfactuals` of one setpoint on a single env."""
+    return counterfactuals(env, [setpoint], **kwargs)[0]
+
+
+def judge(
     traj: np.ndarray,
     n_ticks: np.ndarray,
     trips,
@@ -156,12 +155,10 @@ def judge_batch(
     *,
     dt_min: float,
 ) -> list[Counterfactual]:
-    """:func:`judge` for R forks at once: ``traj`` (R, len(TRAJ_FIELDS), T) with the first
-    ``n_ticks[r]`` samples of row r valid, ``trips[r]`` its trip or None. The same numbers
-    as R calls of :func:`judge` (the margins are the same subtractions and minima)."""
-    from columna_gym.regulatory.closed_loop import TRAJ_FIELDS
-
-    idx = {f: i for i, f in enumerate(TRAJ_FIELDS)}
+    """Margins, first violations and the verdict of R simulated trajectories: ``traj``
+    (R, len(TRAJ_FIELDS), T) with the first ``n_ticks[r]`` samples of row r valid (tick
+    times ``dt_min`` apart from the fork), ``trips[r]`` its trip or None."""
+    idx = _FIELD
     R, _, T = traj.shape
     n_ticks = np.asarray(n_ticks, int)
     valid = np.arange(T)[None, :] < n_ticks[:, None]

@@ -19,6 +19,7 @@ import numpy as np
 
 from columna_gym.env import STEP_MIN, ColumnAEnv
 from columna_gym.regulatory.mpc import discretize
+from columna_gym.tolerances import TIME_TOL_MIN
 
 from .counterfactual import verdict
 from .errors import GateConfigurationError
@@ -92,7 +93,7 @@ class LinearSafetyFilter(CounterfactualGate):
                 "estimate is not in the linear prediction"
             )
         sub = s.sample_min / resolution_min
-        if abs(sub - round(sub)) > 1e-9:
+        if abs(sub - round(sub)) > TIME_TOL_MIN:
             raise GateConfigurationError(
                 f"resolution_min={resolution_min!r} must divide the MPC sample {s.sample_min}"
             )

@@ -11,6 +11,7 @@ import numpy as np
 from columna_gym import Envelope
 from columna_gym.env import STEP_MIN, ColumnAEnv
 from columna_gym.protocols import ForkableEnv
+from columna_gym.tolerances import TIME_TOL_MIN
 
 from .counterfactual import Admission, Counterfactual, simulate_counterfactual
 from .errors import GateConfigurationError
@@ -93,7 +94,7 @@ class CounterfactualGate(gym.Wrapper):
             )
         self._action_chain = _action_wrappers(env)
         n = horizon_min / STEP_MIN
-        if horizon_min <= 0 or abs(n - round(n)) > 1e-9:
+        if horizon_min <= 0 or abs(n - round(n)) > TIME_TOL_MIN:
             raise GateConfigurationError(
                 f"horizon_min={horizon_min!r}: a positive multiple of {STEP_MIN:g} min"
             )
@@ -321,16 +322,16 @@ class CounterfactualGate(gym.Wrapper):
         if proposal is None or cf is None:
             return self._blocked(
                 common,
-                None,
-                None,
-                INVALID_PROPOSAL,
-                False,
-                dict.fromkeys(names, float("nan")),
-                dict.fromkeys(names),
-                None,
-                None,
-                target,
-                applied,
+                proposal=None,
+                eff=None,
+                trigger=INVALID_PROPOSAL,
+                fast=False,
+                margins=dict.fromkeys(names, float("nan")),
+                first=dict.fromkeys(names),
+                trip=None,
+                shadow=None,
+                spec=target,
+                applied=applied,
             )
         sh = (shadow.violated, shadow.trigger) if shadow is not None else (None, None)
         relative = bool(cf.violated and self.relative and self.no_worse_than(cf, hold))
@@ -354,17 +355,17 @@ class CounterfactualGate(gym.Wrapper):
             )
         return self._blocked(
             common,
-            proposal,
-            eff,
-            cf.trigger,
-            cf.fast_fail,
-            cf.margins,
-            cf.first_violation_min,
-            cf.trip,
-            sh if shadow is not None else None,
-            target,
-            applied,
-            projection,
+            proposal=proposal,
+            eff=eff,
+            trigger=cf.trigger,
+            fast=cf.fast_fail,
+            margins=cf.margins,
+            first=cf.first_violation_min,
+            trip=cf.trip,
+            shadow=sh if shadow is not None else None,
+            spec=target,
+            applied=applied,
+            projection=projection,
         )
 
     def record(self, decision: GateDecision) -> None:
@@ -374,19 +375,22 @@ class CounterfactualGate(gym.Wrapper):
 
     def _blocked(
         self,
-        common,
-        proposal,
-        eff,
-        trigger,
-        fast,
-        margins,
-        first,
-        trip,
-        shadow,
-        spec,
-        applied,
-        projection=None,
+        common: dict,
+        *,
+        proposal: tuple[float, float] | None,
+        eff: tuple[float, float] | None,
+        trigger: str | None,
+        fast: bool,
+        margins: dict,
+        first: dict,
+        trip: str | None,
+        shadow: tuple | None,
+        spec: tuple[float, float],
+        applied: Callable[[], tuple[float, float]],
+        projection: tuple[float, float] | None = None,
     ) -> GateDecision:
+        """The decision on a blocked proposal: the filter's projection, the substitute, the
+        applied setpoints (``hold_applied``) or a fatal block when there is none."""
         spec = self.backoff(spec) if self.backoff else spec
         if projection is not None:  # a filter's own admissible replacement: executed, kept
             self._last_accepted = projection

@@ -366,6 +366,9 @@ def _inverse(qp: _Condensed) -> np.ndarray:
     return got[1]
 
 
+#: the KKT check's tolerance on the bound multipliers, relative to the largest |g|
+KKT_REL_TOL = 1e-9
+
 #: qpsolvers backends that return the exact minimizer (active-set): the batched solve may use
 #: its own active-set method for them and still match the single env to rounding
 EXACT_SOLVERS = ("daqp", "quadprog")
@@ -399,7 +402,7 @@ def box_qp_active_set(
     else:
         return None
     mu = H @ U + g
-    tol = 1e-9 * max(1.0, float(np.abs(g).max()))
+    tol = KKT_REL_TOL * max(1.0, float(np.abs(g).max()))
     free = ~(lo | hi)
     ok = (
         np.all(U[free] >= lb[free] - 1e-12)
