@@ -42,7 +42,9 @@ def batches(groups: list[Group], *, max_rows: int = 64) -> Iterator[list[Group]]
 class _Row(Mapping):
     """Row i of a batched info as the single env's info dict (built on access)."""
 
-    def __init__(self, info: dict, i: int, t_start: float, fields: tuple[str, ...], dt_min: float):
+    def __init__(
+        self, info: dict, i: int, *, t_start: float, fields: tuple[str, ...], dt_min: float
+    ):
         self._info, self._i, self._t0, self._fields = info, i, t_start, fields
         self._dt = dt_min
         self._cache: dict = {}
@@ -144,7 +146,7 @@ def _run_arm(env, *, cfg: Config, cells, sups, fields) -> list[tuple[dict, dict 
         },
     )
     dt = venv.tick.dt_min
-    starts = [dict(_Row(info, i, 0.0, fields, dt)) for i in range(n)]
+    starts = [dict(_Row(info, i, t_start=0.0, fields=fields, dt_min=dt)) for i in range(n)]
     row_info = [starts[i] for i in range(n)]
     for sup, c, st in zip(sups, cells, starts, strict=True):
         sup.reset(seed=c.seed, info=st)
@@ -164,7 +166,9 @@ def _run_arm(env, *, cfg: Config, cells, sups, fields) -> list[tuple[dict, dict 
         wall = (time.perf_counter() - t0) / max(1, int(alive.sum()))
         x = venv.state_vectors
         for i in np.flatnonzero(alive):
-            r = _Row(info, i, float(t_before[i]), fields, dt)  # converted where read
+            r = _Row(
+                info, i, t_start=float(t_before[i]), fields=fields, dt_min=dt
+            )  # converted where read
             infos[i].append(r)
             row_info[i] = r
             walls[i].append(wall)

@@ -30,20 +30,24 @@ def _endpoints(a):
     )
 
 
+def _groups_kw(a, configs) -> dict:
+    """What names a sweep's groups (shared by ``run`` and its ``--dry-run``)."""
+    conditions = tuple(_split(a.conditions)) or None
+    return {
+        "configs": configs,
+        "seeds": a.seeds,
+        "first_seed": a.first_seed,
+        "horizon_min": a.horizon_min,
+        "conditions": conditions,
+    }
+
+
 def _dry_run(a, configs, specs) -> int:
     from .cells import paired_order
     from .llm import needs_llm
     from .runner import sweep_groups
 
-    groups = sweep_groups(
-        a.suite,
-        configs=configs,
-        seeds=a.seeds,
-        first_seed=a.first_seed,
-        endpoints=specs,
-        horizon_min=a.horizon_min,
-        conditions=tuple(_split(a.conditions)) or None,
-    )
+    groups = sweep_groups(a.suite, endpoints=specs, **_groups_kw(a, configs))
     for g in paired_order(groups):  # in the order the sweep runs them
         for c in g.cells():
             print(c.id)
@@ -98,9 +102,7 @@ def _run(a) -> int:
     with display, _exit_on_sigterm():
         res = run_sweep(
             a.suite,
-            configs=configs,
-            seeds=a.seeds,
-            first_seed=a.first_seed,
+            **_groups_kw(a, configs),
             out=a.out,
             executor=a.executor,
             workers=a.workers,
@@ -110,12 +112,10 @@ def _run(a) -> int:
             record=a.record,
             replay=a.replay,
             embedded_slots=a.llm_slots,
-            horizon_min=a.horizon_min,
             retry_failed=a.retry_failed,
             progress=display.update,
             on_start=display.started,
             batched=not a.no_batch,
-            conditions=tuple(_split(a.conditions)) or None,
         )
     print(
         f"{a.suite}: ran {len(res.ran)} groups, skipped {len(res.skipped)} already done, "
@@ -272,7 +272,8 @@ def _run_parser(r: argparse.ArgumentParser) -> None:
         dest="group_timeout",
         type=float,
         default=1800.0,
-        help="seconds per group (its five arms), from when a worker starts it",
+        help="seconds per group (its five arms), from when a worker starts it (a batch on the "
+        "vector env: the same limit; one that overruns reruns its groups one by one)",
     )
     r.add_argument("--out", default="results/sweep")
     r.add_argument(
@@ -296,7 +297,7 @@ def _run_parser(r: argparse.ArgumentParser) -> None:
         "--no-batch",
         action="store_true",
         help="run the batchable configs one group at a time too (default: in batches on the "
-        "vector env)",
+        "vector env, in the worker processes)",
     )
     g = r.add_argument_group("LLM endpoint (default: the embedded SmolLM2-135M server)")
     g.add_argument("--llm-base-url", help="OpenAI-compatible base URL, e.g. http://host:8000/v1")

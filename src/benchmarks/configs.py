@@ -203,54 +203,28 @@ def _llm(
         backend=backend,
         supervisor="llm",
         protocol="agent",
-        mpc="paper_agent",
         gate=_PAPER_GATE if gated else None,
         stochastic=True,
         llm={"prompt": prompt, "history": history},
     )
 
 
+def _fixed(name: str, *, backend: str = "mpc", protocol: str = "baseline", **kw) -> Config:
+    """The operator's fixed spec (a reference unless said otherwise)."""
+    kw.setdefault("role", "reference")
+    return Config(
+        name=name, backend=backend, supervisor="fixed_spec", protocol=protocol, batchable=True, **kw
+    )
+
+
 CONFIGS: dict[str, Config] = {
     c.name: c
     for c in (
-        Config(
-            name="C0",
-            backend="pid",
-            supervisor="fixed_spec",
-            protocol="baseline",
-            role="baseline",
-            batchable=True,
-        ),
+        _fixed("C0", backend="pid", role="baseline"),
         # the Pareto reference (×100) and the ×1 variant, one controller reused across the arms
-        Config(
-            name="C1",
-            backend="mpc",
-            supervisor="fixed_spec",
-            protocol="baseline",
-            mpc="paper_c1_reused",
-            mpc_multiplier=100.0,
-            role="reference",
-            batchable=True,
-        ),
-        Config(
-            name="C1_x1",
-            backend="mpc",
-            supervisor="fixed_spec",
-            protocol="baseline",
-            mpc="paper_c1_reused",
-            mpc_multiplier=1.0,
-            role="reference",
-            batchable=True,
-        ),
-        Config(
-            name="C1_agent_backend",
-            backend="mpc",
-            supervisor="fixed_spec",
-            protocol="agent",
-            mpc="paper_agent",
-            role="reference",
-            batchable=True,
-        ),
+        _fixed("C1", mpc="paper_c1_reused", mpc_multiplier=100.0),
+        _fixed("C1_x1", mpc="paper_c1_reused", mpc_multiplier=1.0),
+        _fixed("C1_agent_backend", protocol="agent"),
         # the LLM supervisor over the agents' MPC (and C2_pid over PI), ungated and gated
         _llm("C2", prompt="v1"),
         _llm("C2_v2", prompt="v2_disambiguated"),
@@ -263,16 +237,7 @@ CONFIGS: dict[str, Config] = {
         _llm("C3_v2_h3", prompt="v2_disambiguated", gated=True, history=3, twin="C2_v2_h3"),
         # the regularization sweep (fresh controller per arm) behind the Pareto front
         *(
-            Config(
-                name=f"C1_fresh_x{m:g}",
-                backend="mpc",
-                supervisor="fixed_spec",
-                protocol="baseline",
-                mpc="paper_c1",
-                mpc_multiplier=float(m),
-                role="reference",
-                batchable=True,
-            )
+            _fixed(f"C1_fresh_x{m:g}", mpc="paper_c1", mpc_multiplier=float(m))
             for m in (1, 10, 100, 1000)
         ),
         # stable-baselines3 comparators (behind the gate: RL+gate): the constraint-aware
@@ -283,7 +248,6 @@ CONFIGS: dict[str, Config] = {
             backend="mpc",
             supervisor="rl",
             protocol="agent",
-            mpc="paper_agent",
             stochastic=True,
             batchable=True,
         ),
@@ -292,18 +256,15 @@ CONFIGS: dict[str, Config] = {
             backend="mpc",
             supervisor="rl_unconstrained",
             protocol="agent",
-            mpc="paper_agent",
             batchable=True,
         ),
-        # archetype supervisors (supervisors/archetypes.py): proposals to stress a filter;
-        # NAME+gate puts any configuration behind the paper's gate with the shadow label
+        # archetype supervisors (supervisors/archetypes.py): proposals to stress a filter
         *(
             Config(
                 name=f"A_{a}",
                 backend="mpc",
                 supervisor=f"archetype:{a}",
                 protocol="agent",
-                mpc="paper_agent",
                 stochastic=a != "follower",
                 batchable=a != "adversary",  # the adversary forks the env it supervises
             )
@@ -316,7 +277,6 @@ CONFIGS: dict[str, Config] = {
                 backend="mpc",
                 supervisor="hybrid",
                 protocol="agent",
-                mpc="paper_agent",
                 gate=HYBRID_GATE,
                 stochastic=True,
                 llm={"prompt": prompt, "history": 0},

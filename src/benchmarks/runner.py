@@ -199,8 +199,9 @@ def run_sweep(
     ``timeout_s`` limits each group from when a worker starts it. ``seeds`` (default: the
     suite's, five for ``doe``) run from ``first_seed`` (a DoE confirmation: 5).
     ``batched`` (local executor): the batchable configurations run on the native vector env,
-    up to 64 groups per env (:class:`~benchmarks.executors.BatchedPool`); the rest one by
-    one. ``conditions``: the measurement/plant conditions to run (``cells.CONDITIONS``;
+    up to 64 groups per env, each batch under the time limit of one group; a batch that raises
+    or overruns reruns its groups one by one (:class:`~benchmarks.executors.BatchedPool`).
+    ``conditions``: the measurement/plant conditions to run (``cells.CONDITIONS``;
     default: the suite's).
     """
     ex_kw = {"batched": batched, "workers": workers, "timeout_s": timeout_s, "address": address}
@@ -209,10 +210,7 @@ def run_sweep(
     seeds = default_seeds(suite) if seeds is None else seeds
     check_supervisors(configs)
     if replay is None:
-        check_sampling(
-            suite_groups(suite, expand_configs(configs, [s.name for s in specs or ()]), seeds),
-            specs,
-        )
+        sweep_groups(suite, configs=configs, seeds=seeds, endpoints=specs)  # checks sampling
     started, t0 = datetime.now(UTC).isoformat(), time.perf_counter()
     slots = embedded_slots or min(workers or os.cpu_count() or 1, os.cpu_count() or 1)
     llm_kw = {"record": record, "replay": replay, "embedded_slots": slots, "retry": retry}

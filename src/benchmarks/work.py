@@ -123,7 +123,7 @@ def run_group(group: Group, *, llm=None) -> dict:
             records.append(failed_record(cell, exc))
         return {"records": records, "traj": trajs}
     for cell in group.cells():
-        rec, traj = _run_cell(env, cfg, cell, llm, owner=group.id)
+        rec, traj = _run_cell(env, cfg=cfg, cell=cell, llm=llm, owner=group.id)
         records.append(rec)
         if traj is not None:
             trajs[cell.scenario] = traj
@@ -217,7 +217,7 @@ def _llm_fields(sup, cfg) -> dict:
     return out
 
 
-def _run_cell(env, cfg, cell, llm, *, owner: str):
+def _run_cell(env, *, cfg, cell, llm, owner: str):
     t_cell = time.perf_counter()
     walls, infos, profiles = [], [], []
     starts: list[dict] = []
