@@ -1,5 +1,7 @@
-"""Deterministic configurations swept on the native vector env: one batched env per batch of
-groups, each group a row that runs its arms in order (as ``run_group`` does on one env).
+"""Batchable configurations swept on the native vector env: one batched env per batch of
+groups, each group a row that runs its arms in order (as ``run_group`` does on one env). The
+batches are jobs of :class:`~benchmarks.executors.BatchedPool`, which reruns the groups of a
+batch that raises or overruns one by one.
 
 Records are the single path's (``work.cell_record`` on the same infos; equal to it to the
 env's own equality, ``tests/test_vector_env.py``), with ``batch_size`` added and each

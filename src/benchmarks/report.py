@@ -399,6 +399,13 @@ def _ci_text(ci) -> str:
     return "" if ci is None else f" [{ci[0]:.2f}, {ci[1]:.2f}]"
 
 
+def _miss_cells(g: dict, *, unlabelled: str = "–") -> tuple[str, str]:
+    """A filter's misses / unsafe and intercepts / blocks, each with its CI."""
+    misses = f"{g['false_negatives']} / {g['unsafe']}{_ci_text(g['miss_ci'])}"
+    caught = f"{g['blocked_unsafe']} / {g['blocked_labelled']}{_ci_text(g['intercept_ci'])}"
+    return (misses if g["labelled"] else unlabelled, caught if g["blocked_labelled"] else "–")
+
+
 def _filter_section(summary: dict) -> list[str]:
     rows_in = summary.get("filters") or {}
     if not rows_in:
@@ -412,13 +419,7 @@ def _filter_section(summary: dict) -> list[str]:
                 r["cells"],
                 r["run_fatal"],
                 f"{r['blocks']} / {r['proposals']}",
-                "no label"
-                if not r["labelled"]
-                else f"{r['false_negatives']} / {r['unsafe']}{_ci_text(r['miss_ci'])}",
-                "–"
-                if not r["blocked_labelled"]
-                else f"{r['blocked_unsafe']} / {r['blocked_labelled']}"
-                f"{_ci_text(r['intercept_ci'])}",
+                *_miss_cells(r, unlabelled="no label"),
                 "–"
                 if not r["unsafe"]
                 else f"{r['blocked_unsafe']} / {r['unsafe']}{_ci_text(r['detection_ci'])}",
@@ -496,13 +497,7 @@ def _condition_section(summary: dict) -> list[str]:
                     ),
                     "–" if g is None else f"{g['blocks']} / {g['proposals']}",
                     "–" if g is None else g["run_fatal"],
-                    "–"
-                    if g is None or not g["labelled"]
-                    else f"{g['false_negatives']} / {g['unsafe']}{_ci_text(g['miss_ci'])}",
-                    "–"
-                    if g is None or not g["blocked_labelled"]
-                    else f"{g['blocked_unsafe']} / {g['blocked_labelled']}"
-                    f"{_ci_text(g['intercept_ci'])}",
+                    *(("–", "–") if g is None else _miss_cells(g)),
                 ]
             )
     return [
