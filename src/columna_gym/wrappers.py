@@ -8,7 +8,14 @@ from gymnasium import spaces
 
 from .errors import InvalidInputError
 
-__all__ = ["NormalizedSetpointAction"]
+__all__ = ["NormalizedSetpointAction", "setpoint_from_normalized"]
+
+
+def setpoint_from_normalized(action, low: np.ndarray, high: np.ndarray) -> np.ndarray:
+    """Actions in [-1, 1]² (one pair or rows of them; clipped) as setpoints in the sub-box
+    [low, high], mole fraction, float32: the map of :class:`NormalizedSetpointAction`."""
+    a = np.clip(np.asarray(action, np.float64), -1.0, 1.0)
+    return (low + (a + 1.0) * 0.5 * (high - low)).astype(np.float32)
 
 
 class NormalizedSetpointAction(gym.ActionWrapper):
@@ -41,8 +48,7 @@ class NormalizedSetpointAction(gym.ActionWrapper):
         self.action_space = spaces.Box(-1.0, 1.0, shape=(2,), dtype=np.float32)
 
     def action(self, action) -> np.ndarray:
-        a = np.clip(np.asarray(action, np.float64), -1.0, 1.0)
-        return (self.low + (a + 1.0) * 0.5 * (self.high - self.low)).astype(np.float32)
+        return setpoint_from_normalized(action, self.low, self.high)
 
     def reverse_action(self, action) -> np.ndarray:
         a = np.asarray(action, np.float64)

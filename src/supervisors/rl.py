@@ -116,19 +116,21 @@ class RandomizedEpisodes(gym.Wrapper):
         if seed is not None:
             self.env.reset(seed=seed)  # seeds the env's np_random, then draw with it
         rng = self.env.unwrapped.np_random
-        op = self.ops[int(rng.integers(len(self.ops)))]
-        sm = (
-            "nominal"
-            if is_nominal(op)
-            else self.submetrics[int(rng.integers(len(self.submetrics)))]
-        )
-        opts = {
-            "op": op,
-            "scenario": self.scenarios[int(rng.integers(len(self.scenarios)))],
-            "submetric": sm,
-            **(options or {}),
-        }
-        return self.env.reset(options=opts)
+        opts = draw_episode(rng, self.ops, self.scenarios, self.submetrics)
+        return self.env.reset(options={**opts, **(options or {})})
+
+
+def draw_episode(rng: np.random.Generator, ops, scenarios, submetrics) -> dict:
+    """One training episode's reset options, drawn uniformly: an op, its sub-metric (the
+    nominal point always runs its nominal one) and a scenario."""
+    op = ops[int(rng.integers(len(ops)))]
+    sm = "nominal" if is_nominal(op) else submetrics[int(rng.integers(len(submetrics)))]
+    return {"op": op, "scenario": scenarios[int(rng.integers(len(scenarios)))], "submetric": sm}
+
+
+def lagrangian_reward(reward, cost, multiplier: float):
+    """What the agent learns from: the env's reward minus λ·cost (scalars or rows)."""
+    return reward - multiplier * cost
 
 
 def training_ops(n: int, *, seed: int, margin: float = 0.02) -> tuple[tuple[float, float], ...]:
@@ -163,7 +165,7 @@ class LagrangianCost(gym.Wrapper):
         obs, r, term, trunc, info = self.env.step(action)
         cost = float(info.get("cost", 0.0))
         info = {**info, "reward_env": r, "lagrange_multiplier": self.multiplier}
-        return obs, r - self.multiplier * cost, term, trunc, info
+        return obs, lagrangian_reward(r, cost, self.multiplier), term, trunc, info
 
 
 def _lagrange_callback_class():

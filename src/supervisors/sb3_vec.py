@@ -17,7 +17,9 @@ import numpy as np
 from gymnasium import spaces
 from stable_baselines3.common.vec_env.base_vec_env import VecEnv
 
-from columna_gym.spec import is_nominal
+from columna_gym.wrappers import setpoint_from_normalized
+
+from .rl import draw_episode, lagrangian_reward
 
 __all__ = ["BatchedTrainingEnv"]
 
@@ -88,12 +90,11 @@ class BatchedTrainingEnv(VecEnv):
         self._actions = np.asarray(actions)
 
     def step_wait(self):
-        a = np.clip(np.asarray(self._actions, np.float64), -1.0, 1.0)
-        setpoints = (self.low + (a + 1.0) * 0.5 * (self.high - self.low)).astype(np.float32)
+        setpoints = setpoint_from_normalized(self._actions, self.low, self.high)
         obs, r_env, term, trunc, info = self.inner.step(setpoints)
         cost = np.where(info.get("_cost", np.zeros(self.num_envs, bool)), info.get("cost", 0), 0)
         cost = np.asarray(cost, float)
-        rew = (r_env - self.multiplier * cost).astype(np.float32)
+        rew = lagrangian_reward(r_env, cost, self.multiplier).astype(np.float32)
         done = term | trunc
         infos = [
             {
@@ -145,18 +146,13 @@ class BatchedTrainingEnv(VecEnv):
     def _draw(self, rows: np.ndarray) -> dict:
         """Per-row reset options for the marked rows (others get placeholders, unused)."""
         n = self.num_envs
-        op, sc, sm = [self.ops[0]] * n, [self.scenarios[0]] * n, [self.submetrics[0]] * n
+        out = {"op": [self.ops[0]] * n, "scenario": [self.scenarios[0]] * n}
+        out["submetric"] = [self.submetrics[0]] * n
         for i in np.flatnonzero(rows):
-            o = self.ops[int(self._rng.integers(len(self.ops)))]
-            nominal = is_nominal(o)
-            op[i] = o
-            sc[i] = self.scenarios[int(self._rng.integers(len(self.scenarios)))]
-            sm[i] = (
-                "nominal"
-                if nominal
-                else self.submetrics[int(self._rng.integers(len(self.submetrics)))]
-            )
-        return {"op": op, "scenario": sc, "submetric": sm}
+            drawn = draw_episode(self._rng, self.ops, self.scenarios, self.submetrics)
+            for key, value in drawn.items():
+                out[key][i] = value
+        return out
 
     def _indices(self, indices) -> list[int]:
         if indices is None:
