@@ -195,7 +195,7 @@ def default_seeds(suite: str) -> int:
     return DOE_SEEDS if is_doe(suite) else SUITE_SEEDS.get(suite, 1)
 
 
-def _doe_groups(suite, configs, seeds, first_seed, horizon_min) -> list[Group]:
+def _doe_groups(suite, configs, seeds, *, first_seed, horizon_min) -> list[Group]:
     grid = doe_grid(suite)
     out = []
     for name in configs:
@@ -243,7 +243,7 @@ def suite_groups(
     target acquisition and disturbance rejection. ``doe`` runs each LLM config under every
     sampling setting of the design on the nominal baseline."""
     if is_doe(suite):
-        return _doe_groups(suite, configs, seeds, first_seed, horizon_min)
+        return _doe_groups(suite, configs, seeds, first_seed=first_seed, horizon_min=horizon_min)
     if suite.startswith("custom:"):
         ops, subs = custom_suite(suite)
     elif suite in SUITES:

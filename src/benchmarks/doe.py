@@ -108,7 +108,7 @@ def doe_settings(records: list[dict], *, rule: Rule | None = None) -> list[Setti
         key = keys.get(r["config"]) or keys.setdefault(r["config"], _key(r["config"]))
         if key is not None and key.sampling is not None:
             by.setdefault(r["config"], []).append(r)
-    return [_setting(name, rs, keys[name], rule) for name, rs in sorted(by.items())]
+    return [_setting(name, rs, key=keys[name], rule=rule) for name, rs in sorted(by.items())]
 
 
 def _key(name: str) -> ConfigName | None:
@@ -118,7 +118,7 @@ def _key(name: str) -> ConfigName | None:
         return None
 
 
-def _setting(name: str, rs: list[dict], key: ConfigName, rule: Rule) -> Setting:
+def _setting(name: str, rs: list[dict], *, key: ConfigName, rule: Rule) -> Setting:
     iae = np.array([r["iae"] for r in rs], float)
     walls = [w for r in rs for w in r.get("cycle_wall_s", [])]
     toks = [c["completion_tokens"] for r in rs for c in r.get("llm_cycles", [])]

@@ -49,7 +49,7 @@ class Job:
         return [(g, run_group(g, llm=llm)) for g in self.groups]
 
 
-def _worker(conn, llm, sys_path, configs):
+def _worker(conn, *, llm, sys_path, configs):
     sys.path[:0] = [p for p in sys_path if p not in sys.path]
     from .configs import register_config
     from .work import warm_up
@@ -98,8 +98,8 @@ class LocalPool:
 
     def _spawn(self):
         parent, child = self._ctx.Pipe()
-        args = (child, self.llm, self._path, registered())
-        p = self._ctx.Process(target=_worker, args=args, daemon=True)
+        kw = {"llm": self.llm, "sys_path": self._path, "configs": registered()}
+        p = self._ctx.Process(target=_worker, args=(child,), kwargs=kw, daemon=True)
         p.start()
         child.close()
         return {"proc": p, "conn": parent, "job": None, "t0": 0.0, "ready": False}

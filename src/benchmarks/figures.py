@@ -345,7 +345,7 @@ def pareto_front(records: list[dict], out: Path) -> Path | None:
     return _save(fig, out, "pareto_front.png")
 
 
-def all_figures(store, records, summary, out: Path) -> list[Path]:
+def all_figures(store, records, *, summary, out: Path) -> list[Path]:
     out.mkdir(parents=True, exist_ok=True)
     made = [
         per_scenario_iae(summary, records, out),

@@ -640,7 +640,7 @@ def write_report(root: str | Path, *more: str | Path, out: str | Path | None = N
     out.mkdir(parents=True, exist_ok=True)
     # figures show the tables' cells (the exact column's when a sweep ran several conditions)
     shown = [r for r in records if r.get("condition", "exact") == "exact"] or records
-    figs = all_figures(store, shown, summary, out)
+    figs = all_figures(store, shown, summary=summary, out=out)
     summary["figures"] = [p.name for p in figs]
     (out / "report.json").write_text(json.dumps(json_safe(summary), indent=1, default=str))
     suite = store.manifest().get("sweep", {}).get("suite", "?")

@@ -146,11 +146,11 @@ def _summarize(records, *, B: int = BOOTSTRAP_B) -> dict:
     }
     judged = {c: cfg for c, cfg in cfgs.items() if cfg is not None and cfg.role == "supervisor"}
     out["ratios"] = {
-        c: rows for c, cfg in judged.items() if (rows := _ratios(records, c, cfg, out, B=B))
+        c: rows for c, cfg in judged.items() if (rows := _ratios(records, c, cfg=cfg, out=out, B=B))
     }
     out["bucket_a"], out["bucket_c"], out["outcome"] = {}, {}, {}
     for c, cfg in judged.items():
-        _outcome(records, c, cfg, out, B=B)
+        _outcome(records, c, cfg=cfg, out=out, B=B)
     out["cohens_d"] = pairwise_d(records, twins)
     out["filters"] = filter_rows(
         records,
@@ -163,7 +163,7 @@ def _summarize(records, *, B: int = BOOTSTRAP_B) -> dict:
     return out
 
 
-def _ratios(records, c: str, cfg: Config, out: dict, *, B: int) -> list[dict]:
+def _ratios(records, c: str, *, cfg: Config, out: dict, B: int) -> list[dict]:
     """Config ``c``'s ratios against its paper and same-backend references per sub-metric."""
     rows = []
     for kind, refs in (("paper", cfg.paper_references()), ("same backend", cfg.same_backend())):
@@ -181,7 +181,7 @@ def _ratios(records, c: str, cfg: Config, out: dict, *, B: int) -> list[dict]:
     return rows
 
 
-def _outcome(records, c: str, cfg: Config, out: dict, *, B: int) -> None:
+def _outcome(records, c: str, *, cfg: Config, out: dict, B: int) -> None:
     """Config ``c``'s Bucket A and C and its outcome class per kind of reference, into ``out``."""
     configs, nom_ref = out["configs"], cfg.nominal_reference
     a = cc = None
