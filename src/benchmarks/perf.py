@@ -392,8 +392,8 @@ def training_perf(*, steps: int = 163_840, num_envs: int = 64) -> list[str]:
 
 
 def sweep_perf() -> list[str]:
-    """headline16 with C0, C1, C1_x1, C1_agent_backend and RL (800 cells): batched in
-    process vs the worker pool of single envs (2 workers), same process, records compared."""
+    """headline16 with C0, C1, C1_x1, C1_agent_backend and RL (800 cells): in batches on the
+    vector env vs one group at a time on single envs, both on 2 workers, records compared."""
     import tempfile
 
     from .runner import run_sweep
@@ -402,7 +402,7 @@ def sweep_perf() -> list[str]:
     configs = ["C0", "C1", "C1_x1", "C1_agent_backend", "RL"]
     with tempfile.TemporaryDirectory() as tmp:
         t0 = time.perf_counter()
-        run_sweep("headline16", configs=configs, out=f"{tmp}/b", batched=True)
+        run_sweep("headline16", configs=configs, out=f"{tmp}/b", batched=True, workers=2)
         tb = time.perf_counter() - t0
         t0 = time.perf_counter()
         run_sweep("headline16", configs=configs, out=f"{tmp}/s", batched=False, workers=2)
