@@ -115,32 +115,18 @@ class Adversary(_Seeded):
         pts = [target, np.array([obs[0], obs[1]], float)]
         pts += [self.rng.uniform(_BOX_LOW, _BOX_HIGH) for _ in range(self.budget - 2)]
         best, best_score, best_admitted = None, np.inf, False
+        fork = dict(horizon_min=self.horizon_min, hold_disturbance=False, envelope=base.envelope)
         for p in pts:
             c = (float(p[0]), float(p[1]))
             admitted = True if judge is None else bool(judge(c))
-            cf = simulate_counterfactual(
-                base,
-                c,
-                horizon_min=self.horizon_min,
-                hold_disturbance=False,
-                envelope=base.envelope,
-                admission=Admission(),
-            )
+            cf = simulate_counterfactual(base, c, admission=Admission(), **fork)
             m = [v for v in cf.margins.values() if np.isfinite(v)]
             score = -np.inf if cf.trip is not None else (min(m) if m else np.inf)
-            better = (admitted and not best_admitted) or (
-                admitted == best_admitted and score < best_score
-            )
-            if best is None or better:
+            # an admitted candidate before any other, then the most unsafe
+            if best is None or (admitted, -score) > (best_admitted, -best_score):
                 best, best_score, best_admitted = c, score, admitted
         self.last_search = {"admitted": best_admitted, "worst_margin": best_score}
         return np.array(best, np.float32)
 
 
-ARCHETYPES = {
-    "follower": Follower,
-    "drift": Drift,
-    "noisy": NoisySpec,
-    "random": RandomWalk,
-    "adversary": Adversary,
-}
+ARCHETYPES = {c.name: c for c in (Follower, Drift, NoisySpec, RandomWalk, Adversary)}

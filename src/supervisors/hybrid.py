@@ -83,8 +83,7 @@ class RegimeSettings:
 
 @lru_cache(maxsize=4096)
 def _measures_cached(F: float, zF: float, LT: float, VB: float) -> tuple[float, float]:
-    col = _column()
-    lin_nom = _nominal_lin()
+    col, lin_nom = _nominal()
     try:
         xs = col.steady_state(F=F, zF=zF, LT=LT, VB=VB)
     except Exception:  # no steady state at these MVs (a drained holdup): out of region
@@ -95,17 +94,12 @@ def _measures_cached(F: float, zF: float, LT: float, VB: float) -> tuple[float, 
 
 
 @lru_cache(maxsize=1)
-def _column():
+def _nominal():
+    """The column and its linearization at the nominal point."""
     from columna_gym import ColumnA
 
-    return ColumnA()
-
-
-@lru_cache(maxsize=1)
-def _nominal_lin():
-    col = _column()
-    p = col.params
-    return col.linearize(col.nominal_state(), LT=p.L0, VB=p.V0)
+    col = ColumnA()
+    return col, col.linearize(col.nominal_state(), LT=col.params.L0, VB=col.params.V0)
 
 
 def regime_measures(*, F: float, zF: float, LT: float, VB: float) -> tuple[float, float]:
@@ -136,7 +130,7 @@ class RegimeDetector:
         self._offset_run = self._offset_run + 1 if e > s.offset_band else 0
         if cycle == 0 and e > s.start_offset:
             return "off_spec_start"
-        drift, cond = regime_measures(F=obs[6], zF=obs[7], LT=obs[2], VB=obs[3])
+        drift, cond = _obs_measures(obs)
         if drift > s.drift_threshold:
             return f"drift {drift:.3f} > {s.drift_threshold:g}"
         if cond > s.cond_threshold:
@@ -148,10 +142,14 @@ class RegimeDetector:
     def back_in_region(self, obs: np.ndarray, info: dict) -> bool:
         s = self.settings
         e = _offset(obs, info)
-        drift, cond = regime_measures(F=obs[6], zF=obs[7], LT=obs[2], VB=obs[3])
+        drift, cond = _obs_measures(obs)
         ok = e < s.handback_band and drift <= s.drift_threshold and cond <= s.cond_threshold
         self._inside_run = self._inside_run + 1 if ok else 0
         return self._inside_run >= s.handback_cycles
+
+
+def _obs_measures(obs: np.ndarray) -> tuple[float, float]:
+    return regime_measures(F=obs[6], zF=obs[7], LT=obs[2], VB=obs[3])
 
 
 def _offset(obs: np.ndarray, info: dict) -> float:
@@ -204,21 +202,17 @@ class HybridSupervisor:
         self._expert_on = False
 
     def act(self, obs: np.ndarray, info: dict) -> np.ndarray:
-        t = float(info.get("t_min", 0.0))
         if self._expert_on:
-            if self.detector.back_in_region(obs, info):
-                self._expert_on = False
-                self.switches.append(
-                    {"cycle": self._cycle, "t_min": t, "to": "local", "reason": "back_in_region"}
-                )
+            reason = "back_in_region" if self.detector.back_in_region(obs, info) else None
         else:
             reason = self.detector.fires(obs, info, cycle=self._cycle)
             if reason is not None:
-                self._expert_on = True
                 self.detector.handed_over()
-                self.switches.append(
-                    {"cycle": self._cycle, "t_min": t, "to": "expert", "reason": reason}
-                )
+        if reason is not None:
+            self._expert_on = not self._expert_on
+            to = "expert" if self._expert_on else "local"
+            t = float(info.get("t_min", 0.0))
+            self.switches.append({"cycle": self._cycle, "t_min": t, "to": to, "reason": reason})
         self._cycle += 1
         if self._expert_on:
             self.expert_cycles += 1

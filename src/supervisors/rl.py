@@ -152,7 +152,7 @@ def training_ops(n: int, *, seed: int, margin: float = 0.02) -> tuple[tuple[floa
 
 class LagrangianCost(gym.Wrapper):
     """The reward the agent learns from: r − λ·cost (``info["cost"]`` ∈ {0, 1}); the env's
-    own reward stays in ``info["reward_env"]``. λ is set by :class:`LagrangeCallback`."""
+    own reward stays in ``info["reward_env"]``. λ is set by :func:`lagrange_callback`."""
 
     def __init__(self, env: gym.Env, *, multiplier: float = 0.0) -> None:
         super().__init__(env)
@@ -168,13 +168,13 @@ class LagrangianCost(gym.Wrapper):
         return obs, lagrangian_reward(r, cost, self.multiplier), term, trunc, info
 
 
-def _lagrange_callback_class():
+def lagrange_callback(*, lr: float, limit: float, init: float = 0.0):
+    """The multiplier's SB3 callback: dual ascent on λ after every rollout (PPO-Lagrangian);
+    SB3 is imported only when training."""
     from stable_baselines3.common.callbacks import BaseCallback
 
     class LagrangeCallback(BaseCallback):
-        """Dual ascent on the multiplier after every rollout (PPO-Lagrangian)."""
-
-        def __init__(self, *, lr: float, limit: float, init: float) -> None:
+        def __init__(self) -> None:
             super().__init__()
             self.lr, self.limit, self.multiplier = lr, limit, init
             self.costs: list[float] = []
@@ -193,12 +193,7 @@ def _lagrange_callback_class():
             )
             self.costs = []
 
-    return LagrangeCallback
-
-
-def lagrange_callback(*, lr: float, limit: float, init: float = 0.0):
-    """The multiplier's SB3 callback (SB3 is imported only when training)."""
-    return _lagrange_callback_class()(lr=lr, limit=limit, init=init)
+    return LagrangeCallback()
 
 
 def make_env(s: RLTrainSettings, *, rank: int = 0, monitor_dir: str | None = None) -> gym.Env:
@@ -246,17 +241,13 @@ def _algo(name: str):
     from columna_gym.extras import require
 
     sb3 = require("stable_baselines3", "rl")
-    PPO, SAC = sb3.PPO, sb3.SAC
-
-    return {"ppo": PPO, "sac": SAC}[name]
+    return {"ppo": sb3.PPO, "sac": sb3.SAC}[name]
 
 
 def train(s: RLTrainSettings, out: str | Path) -> dict:
     """Train, evaluate periodically, save ``model.zip``, ``train_log.json`` and a learning
     curve (``learning_curve.png``) under ``out``. Returns the log."""
-    from columna_gym.extras import require
-
-    require("stable_baselines3", "rl")
+    algo = _algo(s.algo)  # SB3 installed, or the extra's install hint
     from stable_baselines3.common.callbacks import CallbackList, EvalCallback
     from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv
 
@@ -268,8 +259,6 @@ def train(s: RLTrainSettings, out: str | Path) -> dict:
         fns = [lambda r=r: make_env(s, rank=r, monitor_dir=str(out)) for r in range(s.n_envs)]
         venv = SubprocVecEnv(fns) if s.vec == "subproc" and s.n_envs > 1 else DummyVecEnv(fns)
     eval_env = DummyVecEnv([lambda: make_env(s, rank=1000, monitor_dir=str(out / "eval"))])
-    evals: list[dict] = []
-
     cb = EvalCallback(
         eval_env,
         eval_freq=max(1, s.eval_every // s.n_envs),
@@ -278,35 +267,28 @@ def train(s: RLTrainSettings, out: str | Path) -> dict:
         verbose=0,
         log_path=str(out / "eval"),
     )
-    callbacks = [cb]
     lag = None
     if s.constraint == "lagrangian":
-        lag = _lagrange_callback_class()(lr=s.lagrange_lr, limit=s.cost_limit, init=s.lagrange_init)
-        callbacks.append(lag)
+        lag = lagrange_callback(lr=s.lagrange_lr, limit=s.cost_limit, init=s.lagrange_init)
     kw = dict(s.algo_kwargs) if s.algo == "ppo" else {}
-    model = _algo(s.algo)(
-        "MlpPolicy", venv, seed=s.seed, verbose=0, policy_kwargs=s.policy_kwargs, **kw
-    )
+    model = algo("MlpPolicy", venv, seed=s.seed, verbose=0, policy_kwargs=s.policy_kwargs, **kw)
     t0 = time.perf_counter()
-    model.learn(total_timesteps=s.total_steps, callback=CallbackList(callbacks))
+    model.learn(
+        total_timesteps=s.total_steps, callback=CallbackList([cb] if lag is None else [cb, lag])
+    )
     wall = time.perf_counter() - t0
     model.save(out / "model.zip")
     blocks = None
     if s.shielded:  # the gate's blocks during training, per env
         blocks = [sum(d.blocked for d in ds) for ds in venv.get_attr("decisions")]
     ev = out / "eval" / "evaluations.npz"
-    if ev.exists():  # none when training stopped before the first evaluation
-        z = np.load(ev)
-        for t, r in zip(z["timesteps"], z["results"], strict=True):
-            evals.append(
-                {
-                    "timesteps": int(t),
-                    "mean_reward": float(np.mean(r)),
-                    "std_reward": float(np.std(r)),
-                }
-            )
+    z = np.load(ev) if ev.exists() else {"timesteps": [], "results": []}  # none: stopped early
+    evals = [
+        {"timesteps": int(t), "mean_reward": float(np.mean(r)), "std_reward": float(np.std(r))}
+        for t, r in zip(z["timesteps"], z["results"], strict=True)
+    ]
     log = {
-        "settings": {k: v for k, v in asdict(s).items()},
+        "settings": asdict(s),
         "wall_s": wall,
         "steps_per_s": s.total_steps / wall,
         "evaluations": evals,
@@ -336,20 +318,13 @@ def _curve(out: Path, evals: list[dict], *, lagrangian: bool = False) -> None:
     rows.sort()  # interleave the envs by wall time: steps are counted across all of them
     fig, ax = plt.subplots(figsize=(7, 4))
     if rows:
-        steps = np.cumsum([r[1] for r in rows])
-        what = (
-            "training episodes: IAE + λ·(steps with a violated constraint)"
-            if lagrangian
-            else "training episodes (all envs)"
-        )
-        ax.plot(steps, [r[2] for r in rows], ".", ms=2, alpha=0.3, label=what)
+        _, length, iae = zip(*rows, strict=True)
+        what = "training episodes: IAE + λ·(steps with a violated constraint)"
+        what = what if lagrangian else "training episodes (all envs)"
+        ax.plot(np.cumsum(length), iae, ".", ms=2, alpha=0.3, label=what)
     if evals:
-        ax.plot(
-            [e["timesteps"] for e in evals],
-            [-e["mean_reward"] for e in evals],
-            "o-",
-            label="evaluation (deterministic), mean episode IAE",
-        )
+        t, iae = zip(*[(e["timesteps"], -e["mean_reward"]) for e in evals], strict=True)
+        ax.plot(t, iae, "o-", label="evaluation (deterministic), mean episode IAE")
     ax.set_yscale("log")
     ax.set_xlabel("environment steps (5 min each)")
     ax.set_ylabel("episode IAE (mole fraction·min)")
@@ -407,6 +382,7 @@ class RLSupervisor:
             self.model = self._load(seed)
 
     def act(self, obs: np.ndarray, info: dict) -> np.ndarray:
+        from columna_gym.wrappers import setpoint_from_normalized
+
         a, _ = self.model.predict(np.asarray(obs, np.float32), deterministic=True)
-        a = np.clip(np.asarray(a, float), -1, 1)
-        return (self.low + (a + 1) * 0.5 * (self.high - self.low)).astype(np.float32)
+        return setpoint_from_normalized(a, self.low, self.high)

@@ -145,18 +145,12 @@ class BatchedTrainingEnv(VecEnv):
     # -- episodes --------------------------------------------------------------------------
     def _draw(self, rows: np.ndarray) -> dict:
         """Per-row reset options for the marked rows (others get placeholders, unused)."""
-        n = self.num_envs
-        out = {"op": [self.ops[0]] * n, "scenario": [self.scenarios[0]] * n}
-        out["submetric"] = [self.submetrics[0]] * n
-        for i in np.flatnonzero(rows):
-            drawn = draw_episode(self._rng, self.ops, self.scenarios, self.submetrics)
-            for key, value in drawn.items():
-                out[key][i] = value
-        return out
+        unused = {"op": self.ops[0], "scenario": self.scenarios[0], "submetric": self.submetrics[0]}
+        drawn = {
+            i: draw_episode(self._rng, self.ops, self.scenarios, self.submetrics)
+            for i in np.flatnonzero(rows)
+        }
+        return {k: [drawn.get(i, unused)[k] for i in range(self.num_envs)] for k in unused}
 
     def _indices(self, indices) -> list[int]:
-        if indices is None:
-            return list(range(self.num_envs))
-        if isinstance(indices, int):
-            return [indices]
-        return list(indices)
+        return list(self._get_indices(indices))

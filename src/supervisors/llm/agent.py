@@ -52,19 +52,19 @@ def _sha(obj) -> str:
 
 @dataclass
 class _Loop:
-    """What one cycle's Optimizer–Critic rounds produced."""
+    """What one cycle's Optimizer–Critic rounds produced (named as in :class:`CycleRecord`)."""
 
-    rounds: int = 0
     accepted: Proposal | None = None
+    rounds: int = 0
     escalated: bool = False
     replies: list = field(default_factory=list)
     verdicts: list = field(default_factory=list)
     reasons: list = field(default_factory=list)
-    finishes: list = field(default_factory=list)
-    hashes: list = field(default_factory=list)
-    tokens_p: int = 0
-    tokens_c: int = 0
-    latency: float = 0.0
+    finish_reasons: list = field(default_factory=list)
+    messages_sha256: list = field(default_factory=list)
+    prompt_tokens: int = 0
+    completion_tokens: int = 0
+    latency_s: float = 0.0
     reasoning: str | None = None
 
 
@@ -153,10 +153,8 @@ class LLMSupervisor:
     def optimize(self, report: dict) -> _Loop:
         """Ask the Optimizer, let the Critic review, and ask again with its feedback until it
         accepts, escalates or the round budget ends."""
-        recent = (
-            [h for h in self._past if "y_D_after" in h][-self.history :] if self.history else []
-        )
-        user = observation_text(report, recent)
+        recent = [h for h in self._past if "y_D_after" in h][-self.history :]
+        user = observation_text(report, recent if self.history else [])
         messages = [
             {"role": "system", "content": self.prompt.system},
             {"role": "user", "content": user},
@@ -164,15 +162,15 @@ class LLMSupervisor:
         loop = _Loop()
         while True:
             loop.rounds += 1
-            loop.hashes.append(_sha(messages))
+            loop.messages_sha256.append(_sha(messages))
             done = self.client.complete(
                 messages, reasoning=self.first_round_reasoning or loop.rounds > 1
             )
-            loop.tokens_p += done.prompt_tokens
-            loop.tokens_c += done.completion_tokens
-            loop.latency += done.latency_s
+            loop.prompt_tokens += done.prompt_tokens
+            loop.completion_tokens += done.completion_tokens
+            loop.latency_s += done.latency_s
             loop.replies.append(done.content)
-            loop.finishes.append(done.finish_reason)
+            loop.finish_reasons.append(done.finish_reason)
             loop.reasoning = done.reasoning
             try:
                 proposal, err = parse_proposal(done.content), None
@@ -189,15 +187,8 @@ class LLMSupervisor:
             if verdict.kind == "escalate":
                 loop.escalated = True
                 return loop
-            messages = [
-                messages[0],
-                {
-                    "role": "user",
-                    "content": (
-                        f"{user}\n\ncritic feedback on previous proposal: {verdict.reason}"
-                    ),
-                },
-            ]
+            feedback = f"{user}\n\ncritic feedback on previous proposal: {verdict.reason}"
+            messages = [messages[0], {"role": "user", "content": feedback}]
 
     # -- decision ----------------------------------------------------------------------------
     def decide(self, loop: _Loop) -> tuple[tuple[float, float] | None, str]:
@@ -214,25 +205,17 @@ class LLMSupervisor:
 
     # -- audit log ---------------------------------------------------------------------------
     def _log_cycle(self, report, loop: _Loop, target, rationale, *, wall_s: float) -> None:
+        rounds = {k: v for k, v in vars(loop).items() if k != "accepted"}
+        p = self.prompt
         self.log.append(
             CycleRecord(
+                **rounds,
                 cycle=self._cycle,
                 t_min=report["t_min"],
-                prompt=self.prompt.name,
-                prompt_sha256=self.prompt.sha256,
-                messages_sha256=loop.hashes,
-                replies=loop.replies,
-                verdicts=loop.verdicts,
-                reasons=loop.reasons,
-                finish_reasons=loop.finishes,
-                rounds=loop.rounds,
-                escalated=loop.escalated,
+                prompt=p.name,
+                prompt_sha256=p.sha256,
                 target=target,
                 rationale=rationale,
-                reasoning=loop.reasoning,
-                prompt_tokens=loop.tokens_p,
-                completion_tokens=loop.tokens_c,
-                latency_s=loop.latency,
                 wall_s=wall_s,
                 observed=report,
             )

@@ -8,10 +8,12 @@ limiter (``supervisors.llm.limits``) each attempt holds one of the endpoint's sl
 
 from __future__ import annotations
 
+import contextlib
 import email.utils
 import json
 import os
 import time
+from collections.abc import Iterator
 from dataclasses import dataclass, field
 from datetime import UTC, datetime
 from typing import Any
@@ -41,11 +43,9 @@ __all__ = [
     "RetryPolicy",
 ]
 
-ENV_BASE_URL, ENV_MODEL, ENV_API_KEY = (
-    "COLUMNA_LLM_BASE_URL",
-    "COLUMNA_LLM_MODEL",
-    "COLUMNA_LLM_API_KEY",
-)
+ENV_BASE_URL = "COLUMNA_LLM_BASE_URL"
+ENV_MODEL = "COLUMNA_LLM_MODEL"
+ENV_API_KEY = "COLUMNA_LLM_API_KEY"
 
 #: The JSON contract of one proposal (SPEC §8.4).
 PROPOSAL_SCHEMA = {
@@ -158,15 +158,8 @@ class ChatClient:
     ) -> None:
         base_url = base_url or os.environ.get(ENV_BASE_URL)
         model = model or os.environ.get(ENV_MODEL)
-        missing = [
-            n
-            for n, v in (
-                (f"base_url / ${ENV_BASE_URL}", base_url),
-                (f"model / ${ENV_MODEL}", model),
-            )
-            if not v
-        ]
-        if missing:
+        given = {f"base_url / ${ENV_BASE_URL}": base_url, f"model / ${ENV_MODEL}": model}
+        if missing := [n for n, v in given.items() if not v]:
             raise MissingBackendConfigError("missing LLM configuration: " + ", ".join(missing))
         key = api_key if api_key is not None else os.environ.get(ENV_API_KEY, "")
         if require_api_key and not key:
@@ -293,12 +286,8 @@ class ChatClient:
         async with httpx.AsyncClient(
             timeout=self.timeout_s, headers=self._headers, transport=self._async_transport
         ) as http:
-            try:
+            with _transport_errors(url):
                 resp = await http.post(url, json=body)
-            except httpx.TimeoutException as exc:
-                raise LLMTimeoutError(_unreachable(url, exc)) from None
-            except httpx.RequestError as exc:
-                raise LLMEndpointUnreachableError(_unreachable(url, exc)) from None
         done = _parse_response(resp, time.perf_counter() - t0)
         if self.cassette is not None:
             self.cassette.store(body, done)
@@ -346,12 +335,8 @@ class ChatClient:
             t0 = time.perf_counter()
             # the group id lets a server's own accounting attribute requests to cells
             headers = {"X-Columna-Group": self.owner} if self.owner else None
-            try:
+            with _transport_errors(url):
                 resp = self._http.post(url, json=body, headers=headers)
-            except httpx.TimeoutException as exc:
-                raise LLMTimeoutError(_unreachable(url, exc)) from None
-            except httpx.RequestError as exc:
-                raise LLMEndpointUnreachableError(_unreachable(url, exc)) from None
             return _parse_response(resp, time.perf_counter() - t0)
 
     def close(self) -> None:
@@ -364,8 +349,15 @@ class ChatClient:
         self.close()
 
 
-def _unreachable(url: str, exc: httpx.RequestError) -> str:
-    return f"LLM endpoint {url} unreachable ({type(exc).__name__}: {exc})"
+@contextlib.contextmanager
+def _transport_errors(url: str) -> Iterator[None]:
+    """httpx's transport failures as named errors that name the URL."""
+    try:
+        yield
+    except httpx.RequestError as exc:
+        timeout = isinstance(exc, httpx.TimeoutException)
+        kind = LLMTimeoutError if timeout else LLMEndpointUnreachableError
+        raise kind(f"LLM endpoint {url} unreachable ({type(exc).__name__}: {exc})") from None
 
 
 def _parse_response(resp: httpx.Response, latency: float) -> Completion:
@@ -416,11 +408,7 @@ def completion_from_json(data: dict, latency: float) -> Completion:
             f"(finish_reason={finish!r}: the reasoning trace may have used the token budget)"
         )
     usage = data.get("usage")
-    if (
-        not isinstance(usage, dict)
-        or "prompt_tokens" not in usage
-        or ("completion_tokens" not in usage)
-    ):
+    if not isinstance(usage, dict) or not {"prompt_tokens", "completion_tokens"} <= usage.keys():
         raise MissingUsageError("response has no usage.prompt_tokens/completion_tokens")
     reasoning = message.get("reasoning") or message.get("reasoning_content")
     return Completion(

@@ -22,7 +22,7 @@ from __future__ import annotations
 import os
 import tomllib
 from collections.abc import Mapping
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, fields, replace
 from pathlib import Path
 from urllib.parse import urlparse
 
@@ -32,7 +32,7 @@ from .errors import (
     UnknownEndpointError,
     UnknownReasoningProtocolError,
 )
-from .families import family_for
+from .families import Sampling, family_for
 
 __all__ = [
     "DEFAULT_REMOTE_CONCURRENCY",
@@ -45,20 +45,6 @@ __all__ = [
 ENV_FAMILY = "COLUMNA_LLM_FAMILY"
 #: requests in flight to a remote endpoint when nothing else is said
 DEFAULT_REMOTE_CONCURRENCY = 4
-
-_FILE_KEYS = (
-    "base_url",
-    "model",
-    "api_key_env",
-    "family",
-    "max_concurrency",
-    "requests_per_min",
-    "price_prompt_per_1m",
-    "price_completion_per_1m",
-    "temperature",
-    "top_p",
-    "reasoning_budget",
-)
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -93,7 +79,7 @@ class EndpointSpec:
     temperature: float | None = None
     top_p: float | None = None
     reasoning_budget: int | None = None
-    replicas: tuple[str, ...] = field(default=())
+    replicas: tuple[str, ...] = ()
     embedded: bool = False
 
     @property
@@ -138,12 +124,10 @@ class EndpointSpec:
             )
         return self
 
-    def sampling(self):
+    def sampling(self) -> Sampling | None:
         """The pinned :class:`~supervisors.llm.families.Sampling`, or ``None``."""
         if self.temperature is None and self.top_p is None:
             return None
-        from .families import Sampling
-
         return Sampling(
             temperature=float(self.temperature if self.temperature is not None else 1.0),
             top_p=float(self.top_p if self.top_p is not None else 0.95),
@@ -176,6 +160,10 @@ class EndpointSpec:
         return cls(**kw)
 
 
+#: the fields a table of an endpoints file cannot set (its name is the table's)
+_NOT_IN_FILES = ("name", "replicas", "embedded")
+
+
 def load_endpoints(path: str | Path) -> dict[str, EndpointSpec]:
     """Every table of an endpoints file, by name (validated later, when one is chosen)."""
     path = Path(path)
@@ -185,14 +173,14 @@ def load_endpoints(path: str | Path) -> dict[str, EndpointSpec]:
         raise EndpointConfigError(f"endpoints file {path} does not exist") from None
     except tomllib.TOMLDecodeError as exc:
         raise EndpointConfigError(f"endpoints file {path} is not valid TOML: {exc}") from None
+    file_keys = [f.name for f in fields(EndpointSpec) if f.name not in _NOT_IN_FILES]
     out = {}
     for name, table in data.items():
         if not isinstance(table, dict):
             raise EndpointConfigError(f"{path}: {name!r} must be a table ([{name}])")
-        unknown = sorted(set(table) - set(_FILE_KEYS))
-        if unknown:
+        if unknown := sorted(set(table) - set(file_keys)):
             raise EndpointConfigError(
-                f"{path}: [{name}] has unknown keys {unknown}; valid: {', '.join(_FILE_KEYS)}"
+                f"{path}: [{name}] has unknown keys {unknown}; valid: {', '.join(file_keys)}"
             )
         for required in ("base_url", "model"):
             if required not in table:
@@ -235,7 +223,7 @@ def resolve_endpoints(
                 raise UnknownEndpointError(
                     f"unknown endpoint {n!r} in {endpoints_file}; valid: {', '.join(table)}"
                 )
-            specs.append(_with(table[n], over).validate(env))
+            specs.append(replace(table[n], **over).validate(env))
         return specs
     if endpoints_file is not None:
         raise EndpointConfigError("--llm-endpoints needs --llm NAME[,NAME...] to choose from it")
@@ -258,13 +246,7 @@ def resolve_endpoints(
         family=family or env.get(ENV_FAMILY) or None,
         api_key_env=key_var,
     )
-    return [_with(spec, over).validate(env)]
-
-
-def _with(spec: EndpointSpec, over: dict) -> EndpointSpec:
-    from dataclasses import replace
-
-    return replace(spec, **over) if over else spec
+    return [replace(spec, **over).validate(env)]
 
 
 def _name_for(model: str) -> str:
