@@ -221,18 +221,10 @@ def _batched_env(s: RLTrainSettings, out: Path):
 
     from .sb3_vec import BatchedTrainingEnv
 
-    env = BatchedTrainingEnv(
-        s.n_envs,
-        ops=s.ops,
-        scenarios=s.scenarios,
-        submetrics=s.submetrics,
-        low=s.low,
-        high=s.high,
-        shielded=s.shielded,
-        multiplier=s.lagrange_init if s.constraint == "lagrangian" else 0.0,
-        backend=s.backend,
-        mpc=s.mpc,
-    )
+    keys = ("ops", "scenarios", "submetrics", "low", "high", "shielded", "backend", "mpc")
+    multiplier = s.lagrange_init if s.constraint == "lagrangian" else 0.0
+    kw = {k: getattr(s, k) for k in keys}
+    env = BatchedTrainingEnv(s.n_envs, multiplier=multiplier, **kw)
     env.seed(s.seed)
     return VecMonitor(env, str(out / "env0"))
 

@@ -1,27 +1,14 @@
-"""The LLM supervisor (C2): client, prompts, critic, agent, record/replay, local model."""
+"""The LLM supervisor (C2): client, prompts, critic, agent, record/replay, local model.
 
+Every error of :mod:`.errors` is exported here too (``LLMError`` is the base of the tree).
+"""
+
+from . import errors
 from .agent import CycleRecord, LLMSupervisor
 from .cassette import Cassette, request_key
 from .client import PROPOSAL_SCHEMA, ChatClient, Completion
 from .critic import Critic, Proposal, Verdict, parse_proposal
-from .errors import (
-    AgentError,
-    CassetteMissError,
-    CriticLoopLimitError,
-    LLMEndpointUnreachableError,
-    LLMError,
-    LLMRateLimitError,
-    LLMResponseFormatError,
-    LLMResponseParseError,
-    LLMServerError,
-    LLMTimeoutError,
-    LocalServerError,
-    MissingAPIKeyError,
-    MissingBackendConfigError,
-    MissingUsageError,
-    ReasoningNotSupportedError,
-    UnknownReasoningProtocolError,
-)
+from .errors import *  # noqa: F403
 from .families import FAMILIES, ModelFamily, Sampling, family_for
 from .prompts import PROMPTS, PromptVersion, get_prompt
 
@@ -29,35 +16,20 @@ __all__ = [
     "FAMILIES",
     "PROMPTS",
     "PROPOSAL_SCHEMA",
-    "AgentError",
     "Cassette",
-    "CassetteMissError",
     "ChatClient",
     "Completion",
     "Critic",
-    "CriticLoopLimitError",
     "CycleRecord",
-    "LLMEndpointUnreachableError",
-    "LLMError",
-    "LLMRateLimitError",
-    "LLMResponseFormatError",
-    "LLMResponseParseError",
-    "LLMServerError",
     "LLMSupervisor",
-    "LLMTimeoutError",
-    "LocalServerError",
-    "MissingAPIKeyError",
-    "MissingBackendConfigError",
-    "MissingUsageError",
     "ModelFamily",
     "PromptVersion",
     "Proposal",
-    "ReasoningNotSupportedError",
     "Sampling",
-    "UnknownReasoningProtocolError",
     "Verdict",
     "family_for",
     "get_prompt",
     "parse_proposal",
     "request_key",
 ]
+__all__ += errors.__all__

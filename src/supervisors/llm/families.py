@@ -84,17 +84,14 @@ class ModelFamily:
     rationale_max_chars: int | None = None
 
     def extra_body(self, *, reasoning: bool) -> dict:
-        """Protocol fields merged at the top level of the request body."""
+        """Protocol fields merged at the top level of the request body (reasoning on: a
+        budget of 4096 tokens)."""
+        if reasoning and self.has_reasoning_switch:
+            return self.reasoning_body(4096)
         if self.protocol == "nemotron":
-            return {
-                "chat_template_kwargs": {"enable_thinking": reasoning},
-                "reasoning_budget": 4096 if reasoning else 0,
-            }
+            return {"chat_template_kwargs": {"enable_thinking": False}, "reasoning_budget": 0}
         if self.protocol == "deepseek":
-            kw = (
-                {"thinking": True, "reasoning_effort": "high"} if reasoning else {"thinking": False}
-            )
-            return {"chat_template_kwargs": kw}
+            return {"chat_template_kwargs": {"thinking": False}}
         return {}
 
     @property
@@ -128,7 +125,6 @@ FAMILIES: dict[str, ModelFamily] = {
             prefixes=("nvidia/llama-3.3-nemotron-super-",),
             protocol="marker",
             temperature=0.6,
-            max_tokens=(512, 4096),
         ),
         # the Nemotron-120B DoE pin (ADR-011): T = 0.3, reasoning budget 4096 on revise rounds
         ModelFamily(
@@ -136,7 +132,6 @@ FAMILIES: dict[str, ModelFamily] = {
             prefixes=("nvidia/nemotron-3-super-",),
             protocol="nemotron",
             temperature=0.3,
-            max_tokens=(512, 4096),
         ),
         # the paper's headline stack, direct and through OpenRouter
         ModelFamily(

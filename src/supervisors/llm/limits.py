@@ -75,23 +75,16 @@ class FileLimiter:
             raise ValueError(f"max_concurrency must be ≥ 1, got {max_concurrency}")
         self.max_concurrency = int(max_concurrency)
         self.requests_per_min = requests_per_min
-        self.root = (
-            Path(root) if root is not None else Path(tempfile.mkdtemp(prefix="columna-lim-"))
-        )
+        self.root = Path(tempfile.mkdtemp(prefix="columna-lim-") if root is None else root)
         self.root.mkdir(parents=True, exist_ok=True)
         self._fds: dict[int, int] = {}
         self._rate = None
 
-    def __getstate__(self) -> dict:
-        return {
-            "max_concurrency": self.max_concurrency,
-            "requests_per_min": self.requests_per_min,
-            "root": self.root,
-        }
+    def __getstate__(self) -> dict:  # the handle, not this process's locks
+        return {k: self.__dict__[k] for k in ("max_concurrency", "requests_per_min", "root")}
 
     def __setstate__(self, state: dict) -> None:
-        self.__dict__.update(state)
-        self._fds, self._rate = {}, None
+        self.__dict__.update(state, _fds={}, _rate=None)
 
     def acquire(self, owner: str = "") -> int:
         self._wait_rate()
@@ -150,23 +143,23 @@ class RayLimiter:
         self._actor = _limiter_actor(ray).remote(self.max_concurrency, requests_per_min)
 
     def acquire(self, owner: str = "") -> int:
-        import ray
-
-        return ray.get(self._actor.acquire.remote(owner))
+        return _ray_get(self._actor.acquire.remote(owner))
 
     def release(self, slot: int) -> None:
         self._actor.release.remote(slot)
 
     def release_owner(self, owner: str) -> None:
-        import ray
-
-        ray.get(self._actor.release_owner.remote(owner))
+        _ray_get(self._actor.release_owner.remote(owner))
 
     def peak(self) -> int:
         """The most slots ever held at once (a test's view of the limiter)."""
-        import ray
+        return _ray_get(self._actor.peak.remote())
 
-        return ray.get(self._actor.peak.remote())
+
+def _ray_get(ref):
+    import ray
+
+    return ray.get(ref)
 
 
 def _rate(requests_per_min: float):
