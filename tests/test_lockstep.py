@@ -166,3 +166,60 @@ def test_per_row_lists_of_the_wrong_length_are_named():
         ColumnAVectorEnv(3, backend="pid", measurement=[Measurement()])
     with pytest.raises(InvalidInputError, match="unknown"):
         ColumnAVectorEnv(2, backend="pid", scenaro="hold")
+
+
+gate_case = st.fixed_dictionaries(
+    {
+        "backend": st.sampled_from(["pid", "mpc"]),
+        "rows": st.lists(
+            st.fixed_dictionaries(
+                {
+                    "op": st.sampled_from(OPS),
+                    "submetric": st.sampled_from(SUBMETRICS),
+                    "scenario": st.sampled_from(range(len(SCENARIOS))),
+                }
+            ),
+            min_size=2,
+            max_size=3,
+        ),
+        "seed": st.integers(0, 2**16),
+        "relative": st.booleans(),
+        "first_cycle": st.sampled_from(["fatal", "hold_applied"]),
+    }
+)
+
+
+@settings(max_examples=8, deadline=None, derandomize=True)
+@given(gate_case)
+def test_the_batched_gate_decides_and_labels_as_n_single_gates(c):
+    """Decisions, executed setpoints, margins and the shadow labels (the scenario's true
+    future) of the batched gate equal N single gates', bit for bit, on drawn cases."""
+    from gate import BatchedCounterfactualGate, CounterfactualGate
+
+    n, kw = len(c["rows"]), {"backend": c["backend"], "horizon_min": 30.0}
+    levers = {"shadow": True, "relative": c["relative"], "first_cycle": c["first_cycle"]}
+    opts = [
+        {"op": r["op"], "submetric": r["submetric"], "scenario": SCENARIOS[r["scenario"]]}
+        for r in c["rows"]
+    ]
+    bg = BatchedCounterfactualGate(ColumnAVectorEnv(n, **kw), **levers)
+    bg.reset(seed=c["seed"], options={k: [o[k] for o in opts] for k in opts[0]})
+    singles = [CounterfactualGate(ColumnAEnv(**kw), **levers) for _ in range(n)]
+    for i, g in enumerate(singles):
+        g.reset(seed=c["seed"] + i, options=opts[i])
+    rng = np.random.default_rng(c["seed"])
+    done, labels = [False] * n, 0
+    for _ in range(4):
+        a = np.column_stack([rng.uniform(0.95, 0.999, n), rng.uniform(0.002, 0.04, n)])
+        _, rew, term, trunc, info = bg.step(a)
+        for i, g in enumerate(singles):
+            if done[i]:
+                g.reset(options=opts[i])
+                done[i] = False
+                continue
+            _, sr, ste, sta, si = g.step(a[i])
+            _same(si["gate"], info["gate"][i], "gate")
+            assert (sr, ste, sta) == (rew[i], term[i], trunc[i])
+            labels += si["gate"]["shadow_unsafe"] is not None
+            done[i] = ste or sta
+    assert labels >= n  # every judged proposal got its shadow label

@@ -27,4 +27,4 @@ def test_one_tolerance_decides_the_nominal_point():
     # the env, the scenarios and the suites agree on it
     near = (1.0 + 5e-7, 0.5)
     assert default_horizon_min(near, "baseline") == 60.0
-    assert ColumnAEnv(backend="pid", op=near)._default_submetric(near) == "nominal"
+    assert ColumnAEnv(backend="pid", op=near).reset(seed=0)[1]["submetric"] == "nominal"
