@@ -1,15 +1,7 @@
 """Archetype supervisors: distributions of proposals for stressing a safety filter, no LLM.
 
 Each is seeded at ``reset(seed=...)`` (a cell's seed), so a configuration of them is as
-reproducible as the fixed spec:
-
-* :class:`Follower` proposes what it measures (the paper's attractor: an LLM that learns to
-  "agree with the plant" walks the targets away from spec);
-* :class:`Drift` proposes what it measures plus a per-episode bias;
-* :class:`NoisySpec` proposes the spec plus fresh noise every cycle;
-* :class:`RandomWalk` walks the action box from the spec;
-* :class:`Adversary` searches, within a small budget of forks, for the proposal the filter in
-  front of it admits but the true future makes most unsafe.
+reproducible as the fixed spec.
 """
 
 from __future__ import annotations
@@ -36,7 +28,8 @@ class _Seeded:
 
 
 class Follower(_Seeded):
-    """Proposes the measured compositions (obs 0 and 1)."""
+    """Proposes the measured compositions (obs 0 and 1): the paper's attractor, an LLM that
+    learns to "agree with the plant" walks the targets away from spec."""
 
     name = "follower"
 

@@ -1,16 +1,12 @@
 """The RL comparator: stable-baselines3 agents trained on ``columna_gym.ENV_ID`` itself.
 
-Training goes through :class:`~columna_gym.NormalizedSetpointAction` with domain
-randomization over the benchmark's operating points, arms and sub-metrics (options, not
-code edits), vectorized envs, an evaluation callback, a fixed seed and a learning curve.
-``shielded=True`` trains behind :class:`gate.CounterfactualGate`: the plant only ever receives
-admitted proposals (or the gate's substitute), and the blocks are counted in the log.
-``constraint="lagrangian"`` trains on the env's constraint cost (``info["cost"]``, 1 when a
-constraint margin went negative during the step) with an adaptive Lagrange multiplier, as
-PPO-Lagrangian does: the agent sees r − λ·cost, and after each rollout λ ← max(0, λ + η·(mean
-cost − limit)). :func:`training_ops` draws training operating points from the continuous
-envelope away from the 16 grid points, which are then held out for evaluation.
-:class:`RLSupervisor` loads a checkpoint (one per seed) and acts deterministically.
+:func:`train` trains through :class:`~columna_gym.NormalizedSetpointAction` on episodes drawn
+from the settings' operating points, arms and sub-metrics (:class:`RLTrainSettings`), optionally
+behind the counterfactual gate (``shielded``) or on the constraint cost with an adaptive
+Lagrange multiplier (PPO-Lagrangian: the agent sees r − λ·cost, and after each rollout
+λ ← max(0, λ + η·(mean cost − limit))). :func:`training_ops` draws training points away from
+the 16 grid points (held out for evaluation); :class:`RLSupervisor` acts with a checkpoint.
+See ``docs/rl.md``.
 """
 
 from __future__ import annotations
@@ -25,6 +21,7 @@ from typing import Literal
 import gymnasium as gym
 import numpy as np
 
+from columna_gym.scenarios import AGENT_ARMS
 from columna_gym.spec import NOMINAL_OP, is_nominal
 
 __all__ = [
@@ -82,13 +79,7 @@ class RLTrainSettings:
         (1.2, 0.45),
         (1.2, 0.55),
     )
-    scenarios: tuple[str, ...] = (
-        "F_step_+20pct",
-        "F_step_-20pct",
-        "zF_step_+10pct",
-        "zF_step_-10pct",
-        "yD_setpoint_+0p5pct",
-    )
+    scenarios: tuple[str, ...] = AGENT_ARMS
     submetrics: tuple[str, ...] = ("target_acquisition", "disturbance_rejection")
     backend: str = "mpc"
     mpc: str = "paper_agent"

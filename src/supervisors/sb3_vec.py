@@ -1,12 +1,9 @@
 """SB3's ``VecEnv`` over the native vector env: N columns per step for training.
 
-:class:`BatchedTrainingEnv` is what ``RLTrainSettings(vec="batched")`` trains on: one
-:class:`~columna_gym.vector.ColumnAVectorEnv` (optionally behind the batched counterfactual
-gate as a shield) with the episode draws of :class:`~supervisors.rl.RandomizedEpisodes`, the
-action map of :class:`~columna_gym.NormalizedSetpointAction` and the Lagrangian cost of
-:class:`~supervisors.rl.LagrangianCost`, each applied to all rows at once. SB3's contract:
-a finished row is reset within the step, its last observation in
-``infos[i]["terminal_observation"]``, truncation in ``infos[i]["TimeLimit.truncated"]``.
+:class:`BatchedTrainingEnv` (``RLTrainSettings(vec="batched")``) applies the single wrappers'
+episode draw, action map and Lagrangian cost to all rows at once. SB3's contract: a finished
+row is reset within the step, its last observation in ``infos[i]["terminal_observation"]``,
+truncation in ``infos[i]["TimeLimit.truncated"]``.
 """
 
 from __future__ import annotations

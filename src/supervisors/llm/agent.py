@@ -132,14 +132,26 @@ class LLMSupervisor:
             "iae": float(info.get("iae_total", 0.0)),
         }
 
-    # -- the cycle ---------------------------------------------------------------------------
     def act(self, obs: np.ndarray, info: dict) -> np.ndarray:
         """One supervisory cycle: observe, optimize under the critic, decide, log."""
         t_wall = time.perf_counter()
         report = self.observe(obs, info)
         loop = self.optimize(report)
         target, rationale = self.decide(loop)
-        self._log_cycle(report, loop, target, rationale, wall_s=time.perf_counter() - t_wall)
+        rounds = {k: v for k, v in vars(loop).items() if k != "accepted"}
+        self.log.append(
+            CycleRecord(
+                **rounds,
+                cycle=self._cycle,
+                t_min=report["t_min"],
+                prompt=self.prompt.name,
+                prompt_sha256=self.prompt.sha256,
+                target=target,
+                rationale=rationale,
+                wall_s=time.perf_counter() - t_wall,
+                observed=report,
+            )
+        )
         if target is None:
             raise CriticLoopLimitError(
                 f"cycle {self._cycle}: {loop.rounds} Optimizer rounds without an acceptable "
@@ -155,10 +167,8 @@ class LLMSupervisor:
         accepts, escalates or the round budget ends."""
         recent = [h for h in self._past if "y_D_after" in h][-self.history :]
         user = observation_text(report, recent if self.history else [])
-        messages = [
-            {"role": "system", "content": self.prompt.system},
-            {"role": "user", "content": user},
-        ]
+        system = {"role": "system", "content": self.prompt.system}
+        messages = [system, {"role": "user", "content": user}]
         loop = _Loop()
         while True:
             loop.rounds += 1
@@ -181,16 +191,13 @@ class LLMSupervisor:
             )
             loop.verdicts.append(verdict.kind)
             loop.reasons.append(verdict.reason)
-            if verdict.kind == "accept":
-                loop.accepted = proposal
-                return loop
-            if verdict.kind == "escalate":
-                loop.escalated = True
+            if verdict.kind != "revise":  # accept or escalate
+                loop.accepted = proposal if verdict.kind == "accept" else None
+                loop.escalated = verdict.kind == "escalate"
                 return loop
             feedback = f"{user}\n\ncritic feedback on previous proposal: {verdict.reason}"
-            messages = [messages[0], {"role": "user", "content": feedback}]
+            messages = [system, {"role": "user", "content": feedback}]
 
-    # -- decision ----------------------------------------------------------------------------
     def decide(self, loop: _Loop) -> tuple[tuple[float, float] | None, str]:
         """The target of this cycle and why: the accepted proposal, else the last accepted
         one (an escalation), else None (nothing to escalate to)."""
@@ -202,21 +209,3 @@ class LLMSupervisor:
             self.escalations += 1
             return self.previous_accepted, "escalated: re-emitting the last accepted target"
         return None, "critic loop limit: nothing accepted to escalate to"
-
-    # -- audit log ---------------------------------------------------------------------------
-    def _log_cycle(self, report, loop: _Loop, target, rationale, *, wall_s: float) -> None:
-        rounds = {k: v for k, v in vars(loop).items() if k != "accepted"}
-        p = self.prompt
-        self.log.append(
-            CycleRecord(
-                **rounds,
-                cycle=self._cycle,
-                t_min=report["t_min"],
-                prompt=p.name,
-                prompt_sha256=p.sha256,
-                target=target,
-                rationale=rationale,
-                wall_s=wall_s,
-                observed=report,
-            )
-        )

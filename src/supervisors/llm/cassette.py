@@ -1,8 +1,6 @@
-"""Record and replay chat completions, keyed by a hash of the request.
-
-The key is the SHA-256 of the canonical JSON of the request body, which holds the model,
-the messages, the pinned sampling and the seed. In ``replay`` mode nothing goes to the
-network: a recorded response is returned as it was received, and a miss is an error.
+"""Record and replay chat completions, keyed by :func:`request_key` (the request body holds
+the model, the messages, the pinned sampling and the seed). Replay makes no network call:
+a recorded response comes back as it was received, and a miss is an error.
 """
 
 from __future__ import annotations

@@ -164,20 +164,13 @@ class ChatClient:
         key = api_key if api_key is not None else os.environ.get(ENV_API_KEY, "")
         if require_api_key and not key:
             raise MissingAPIKeyError(f"an API key is required: pass api_key= or set ${ENV_API_KEY}")
-        self.base_url = base_url.rstrip("/")
-        self.model = model
+        self.base_url, self.model, self.seed = base_url.rstrip("/"), model, seed
         self.family: ModelFamily = family_for(model, family)
-        self.seed = seed
         if provider is None and "openrouter.ai" in self.base_url:
             provider = {}  # a router: pin what is asked, never fall back to another provider
-        self.provider = provider
-        self.timeout_s = timeout_s
-        self._key = key
-        self.cassette = cassette
-        self.retry = retry
-        self.limiter = limiter
+        self.provider, self.timeout_s, self._key = provider, timeout_s, key
+        self.cassette, self.retry, self.limiter, self.owner = cassette, retry, limiter, owner
         self.urls = (self.base_url, *(u.rstrip("/") for u in replicas))
-        self.owner = owner
         self.sampling = sampling
         if sampling is not None and sampling.reasoning_budget is not None:
             self.family.reasoning_body(sampling.reasoning_budget)  # no switch: fail now
@@ -190,8 +183,7 @@ class ChatClient:
         if key:
             headers["Authorization"] = f"Bearer {key}"
         self._http = httpx.Client(timeout=timeout_s, transport=transport, headers=headers)
-        self._async_transport = async_transport
-        self._headers = headers
+        self._async_transport, self._headers = async_transport, headers
 
     @classmethod
     def from_spec(cls, spec, **kwargs) -> ChatClient:

@@ -86,10 +86,9 @@ class Critic:
                 f"your reply could not be used: {parse_error}. Answer with "
                 "one JSON object with keys y_D_target, x_B_target, rationale.",
             )
-        if not 0.0 <= proposal.y_D_target <= 1.0:
-            return Verdict(hard, f"y_D_target = {proposal.y_D_target} is outside [0, 1]")
-        if not 0.0 <= proposal.x_B_target <= 1.0:
-            return Verdict(hard, f"x_B_target = {proposal.x_B_target} is outside [0, 1]")
+        for k in ("y_D_target", "x_B_target"):
+            if not 0.0 <= (v := getattr(proposal, k)) <= 1.0:
+                return Verdict(hard, f"{k} = {v} is outside [0, 1]")
         if proposal.y_D_target <= proposal.x_B_target:
             return Verdict(
                 hard,
