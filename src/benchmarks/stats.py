@@ -12,21 +12,9 @@ import numpy as np
 
 from gate.accounting import gate_accounting
 
+from . import paper_stats as ps
 from .configs import Config, UnknownConfigError, get_config
 from .gate_stats import condition_of, filter_rows, gate_counts, lever_row
-from .paper_stats import (
-    BOOTSTRAP_B,
-    BOOTSTRAP_METHOD,
-    BOOTSTRAP_SEED,
-    ONE_SEED,
-    bootstrap_ratio,
-    bucket_a,
-    bucket_c,
-    headline_p95,
-    outcome_class,
-    pairwise_d,
-    per_scenario_table,
-)
 from .usage import llm_usage, wallclock
 
 __all__ = ["condition_rows", "drawn_plants", "linearization_consistency", "summarize"]
@@ -54,7 +42,7 @@ def condition_rows(records) -> dict:
             "failed": dict(Counter(r["failure_class"] for r in mine if r["status"] != "done")),
             "median_iae": float(np.median(done)) if done else None,
             "headline": {
-                sm: headline_p95(records, c, sm)
+                sm: ps.headline_p95(records, c, sm)
                 for sm in sorted({r["submetric"] for r in mine})
                 if sm != "nominal"
             },
@@ -73,7 +61,7 @@ def condition_rows(records) -> dict:
     return out
 
 
-def summarize(records, *, B: int = BOOTSTRAP_B) -> dict:
+def summarize(records, *, B: int = ps.BOOTSTRAP_B) -> dict:
     """Every statistic of the report, from the records alone (roles and references come from
     each config's data). A sweep over several conditions (``robust16``) gets the paper's
     statistics on its exact-column cells and one table per condition (``conditions``):
@@ -116,7 +104,7 @@ def _configs(names) -> dict[str, Config | None]:
     return out
 
 
-def _summarize(records, *, B: int = BOOTSTRAP_B) -> dict:
+def _summarize(records, *, B: int = ps.BOOTSTRAP_B) -> dict:
     configs = sorted({r["config"] for r in records})
     subs = sorted({r["submetric"] for r in records})
     cfgs = _configs(configs)
@@ -126,11 +114,12 @@ def _summarize(records, *, B: int = BOOTSTRAP_B) -> dict:
         "configs": configs,
         "cells": len(records),
         "seeds": {c: len({r["seed"] for r in mine[c]}) for c in configs},
-        "bootstrap": {"method": BOOTSTRAP_METHOD, "B": B, "rng_seed": BOOTSTRAP_SEED},
+        "bootstrap": {"method": ps.BOOTSTRAP_METHOD, "B": B, "rng_seed": ps.BOOTSTRAP_SEED},
         "failures": dict(Counter(r["failure_class"] for r in records if r["status"] != "done")),
-        "per_scenario": {sm: per_scenario_table(records, sm) for sm in subs},
+        "per_scenario": {sm: ps.per_scenario_table(records, sm) for sm in subs},
         "headline": {
-            c: {sm: headline_p95(records, c, sm) for sm in subs if sm != "nominal"} for c in configs
+            c: {sm: ps.headline_p95(records, c, sm) for sm in subs if sm != "nominal"}
+            for c in configs
         },
         "wallclock": {c: wallclock(mine[c]) for c in configs},
         "llm": {c: u for c in configs if (u := llm_usage(mine[c]))},
@@ -148,10 +137,10 @@ def _summarize(records, *, B: int = BOOTSTRAP_B) -> dict:
     out["ratios"] = {
         c: rows for c, cfg in judged.items() if (rows := _ratios(records, c, cfg=cfg, out=out, B=B))
     }
-    out["bucket_a"], out["bucket_c"], out["outcome"] = {}, {}, {}
+    out["ps.bucket_a"], out["ps.bucket_c"], out["outcome"] = {}, {}, {}
     for c, cfg in judged.items():
         _outcome(records, c, cfg=cfg, out=out, B=B)
-    out["cohens_d"] = pairwise_d(records, twins)
+    out["cohens_d"] = ps.pairwise_d(records, twins)
     out["filters"] = filter_rows(
         records,
         {
@@ -174,7 +163,7 @@ def _ratios(records, c: str, *, cfg: Config, out: dict, B: int) -> list[dict]:
             if ref not in out["configs"]:
                 row["missing"] = f"{ref} not in this sweep"
             else:
-                row.update(bootstrap_ratio(records, num=c, den=ref, submetric=sm, B=B))
+                row.update(ps.bootstrap_ratio(records, num=c, den=ref, submetric=sm, B=B))
                 row["backend"] = out["backend"][c]
                 row["reference_backend"] = out["backend"][ref]
             rows.append(row)
@@ -188,9 +177,9 @@ def _outcome(records, c: str, *, cfg: Config, out: dict, B: int) -> None:
     if nom_ref in configs and any(
         r["config"] == c and r["submetric"] == "nominal" for r in records
     ):
-        a = out["bucket_a"][c] = bucket_a(records, c, nom_ref, B=B)
+        a = out["ps.bucket_a"][c] = ps.bucket_a(records, c, nom_ref, B=B)
     if cfg.ungated_twin in configs and nom_ref in configs:
-        cc = out["bucket_c"][c] = bucket_c(
+        cc = out["ps.bucket_c"][c] = ps.bucket_c(
             records, gated=c, ungated=cfg.ungated_twin, ref=nom_ref, B=B
         )
     mine = [r for r in records if r["config"] == c]
@@ -203,9 +192,9 @@ def _outcome(records, c: str, *, cfg: Config, out: dict, B: int) -> None:
             continue
         if all_failed:
             verdict = "n/a (every cell failed)"
-        elif not rs and a and all(n == ONE_SEED for n in a["notes"].values()):
+        elif not rs and a and all(n == ps.ONE_SEED for n in a["notes"].values()):
             verdict = "n/a (no CI: 1 seed)"  # Bucket A needs a CI, and it is all we have
         else:
             paper = kind == "paper"
-            verdict = outcome_class(rs, a if paper else None, cc if paper else None)
+            verdict = ps.outcome_class(rs, a if paper else None, cc if paper else None)
         out["outcome"].setdefault(c, {})[kind] = verdict
