@@ -12,13 +12,9 @@ observation: compositions, applied MVs, feed) and fires on one of three reasons:
 * ``persistent_offset``: the compositions stay away from the target for several cycles.
 
 The expert then proposes until the plant is back in the MPC's region (offset small for
-``handback_cycles`` cycles and no drift); each hand-over and hand-back is logged in
-``switches`` with its cycle and reason. The gate belongs to the env (the hybrid's configs run
-behind it), so every proposal of the expert is judged.
-
-Default thresholds come from the 12 off-grid training points only (``training_ops``, never
-the evaluation grid): ``scripts/hybrid_thresholds.py`` prints the measures there; see
-:data:`DEFAULT_THRESHOLDS_SOURCE`.
+``handback_cycles`` cycles and no drift). The gate belongs to the env (the hybrid's configs run
+behind it), so every proposal of the expert is judged. Default thresholds come from the 12
+off-grid training points only: :data:`DEFAULT_THRESHOLDS_SOURCE`, ``docs/hybrid.md``.
 """
 
 from __future__ import annotations
@@ -41,9 +37,7 @@ __all__ = [
     "regime_measures",
 ]
 
-#: the calibration (``scripts/hybrid_thresholds.py``): the detector's measures along the
-#: disturbance-rejection episodes of the 12 training points (spec held over the MPC, every
-#: arm), never the evaluation grid
+#: the calibration written by ``scripts/hybrid_thresholds.py`` (see DEFAULT_THRESHOLDS_SOURCE)
 CALIBRATION = json.loads(
     (Path(__file__).resolve().parent / "data" / "hybrid_thresholds.json").read_text()
 )

@@ -124,8 +124,7 @@ class BatchedTrainingEnv(VecEnv):
 
     def set_attr(self, attr_name: str, value: Any, indices=None) -> None:
         if attr_name == "multiplier":
-            self.set_multiplier(value)
-            return
+            return self.set_multiplier(value)
         for i in self._indices(indices):
             setattr(self.venv.row_envs[i], attr_name, value)
 

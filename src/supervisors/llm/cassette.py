@@ -52,10 +52,8 @@ class Cassette:
         if mode == "record" and fresh and self.path.exists():
             self.path.unlink()
         if self.path.exists():
-            for line in self.path.read_text().splitlines():
-                if line.strip():
-                    e = json.loads(line)
-                    self._entries.setdefault(e["key"], []).append(e)
+            for e in (json.loads(ln) for ln in self.path.read_text().splitlines() if ln.strip()):
+                self._entries.setdefault(e["key"], []).append(e)
         elif mode == "replay":
             raise CassetteMissError(f"no cassette at {self.path} to replay")
         self.hits = self.misses = self.recorded = 0

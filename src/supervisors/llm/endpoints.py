@@ -89,38 +89,39 @@ class EndpointSpec:
     def validate(self, environ: Mapping[str, str] | None = None) -> EndpointSpec:
         """Check everything that can be checked without a request; returns ``self``."""
         env = os.environ if environ is None else environ
+        where = f"endpoint {self.name!r}"
         for url in self.urls:
             u = urlparse(url)
             if u.scheme not in ("http", "https") or not u.netloc:
                 raise EndpointConfigError(
-                    f"endpoint {self.name!r}: base URL {url!r} needs a scheme and a host, "
+                    f"{where}: base URL {url!r} needs a scheme and a host, "
                     "e.g. http://127.0.0.1:8000/v1"
                 )
         if not self.model:
-            raise EndpointConfigError(f"endpoint {self.name!r}: no model id")
+            raise EndpointConfigError(f"{where}: no model id")
         try:
             fam = family_for(self.model, self.family)
         except UnknownReasoningProtocolError as exc:
             raise UnknownReasoningProtocolError(
-                f"endpoint {self.name!r}: {exc}; on the command line: --llm-family generic"
+                f"{where}: {exc}; on the command line: --llm-family generic"
             ) from None
         try:
             smp = self.sampling()
         except ValueError as exc:
-            raise EndpointConfigError(f"endpoint {self.name!r}: {exc}") from None
+            raise EndpointConfigError(f"{where}: {exc}") from None
         if smp is not None and smp.reasoning_budget is not None:
             fam.reasoning_body(smp.reasoning_budget)  # no reasoning switch: a named error
         if self.max_concurrency < 1:
             raise EndpointConfigError(
-                f"endpoint {self.name!r}: max_concurrency must be ≥ 1, got {self.max_concurrency}"
+                f"{where}: max_concurrency must be ≥ 1, got {self.max_concurrency}"
             )
         if self.requests_per_min is not None and self.requests_per_min <= 0:
             raise EndpointConfigError(
-                f"endpoint {self.name!r}: requests_per_min must be > 0, got {self.requests_per_min}"
+                f"{where}: requests_per_min must be > 0, got {self.requests_per_min}"
             )
         if self.api_key_env and not env.get(self.api_key_env):
             raise MissingAPIKeyError(
-                f"endpoint {self.name!r}: the key variable ${self.api_key_env} is named but unset"
+                f"{where}: the key variable ${self.api_key_env} is named but unset"
             )
         return self
 
