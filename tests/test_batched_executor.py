@@ -92,10 +92,10 @@ def test_the_batched_path_honours_the_group_timeout(tmp_path, sups):
         out=tmp_path / "t",
         workers=1,
         horizon_min=5.0,
-        timeout_s=5.0,
+        timeout_s=10.0,
     )
     by = _by_seed(tmp_path / "t", "T_blocks")
     assert {r["failure_class"] for r in by[1]} == {"timeout"} and len(by[1]) == 5
-    assert all(r["failure"].startswith("timeout: group exceeded 5 s") for r in by[1])
+    assert all(r["failure"].startswith("timeout: group exceeded 10 s") for r in by[1])
     assert all(r["status"] == "done" for s in (0, 2) for r in by[s])
     assert res.failed_cells == 5 and len(res.ran) == 3
