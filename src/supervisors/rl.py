@@ -23,6 +23,7 @@ import numpy as np
 
 from columna_gym.scenarios import AGENT_ARMS
 from columna_gym.spec import NOMINAL_OP, is_nominal
+from columna_gym.wrappers import setpoint_from_normalized
 
 __all__ = [
     "SHIPPED_POLICIES",
@@ -365,7 +366,5 @@ class RLSupervisor:
             self.model = self._load(seed)
 
     def act(self, obs: np.ndarray, info: dict) -> np.ndarray:
-        from columna_gym.wrappers import setpoint_from_normalized
-
         a, _ = self.model.predict(np.asarray(obs, np.float32), deterministic=True)
         return setpoint_from_normalized(a, self.low, self.high)
