@@ -51,6 +51,7 @@ __all__ = [
     "Columns",
     "EnvState",
     "StepInfo",
+    "info_row",
     "make_backend",
     "trip_reasons",
 ]
@@ -365,7 +366,8 @@ class Columns:
 
     def step_rows(self, rows: np.ndarray, actions: np.ndarray):
         """One step of ``rows`` with ``actions`` (R, 2 finite mole fractions; clipped to
-        [0, 1] here): (obs (R, 15), reward (R,), terminated, truncated, infos (R dicts))."""
+        [0, 1] here): (obs (R, 15), reward (R,), terminated, truncated, info columns: see
+        :meth:`_info_columns`)."""
         rows = np.asarray(rows, int)
         raw = np.asarray(actions, float)
         clipped = np.clip(raw, 0.0, 1.0)
@@ -384,55 +386,56 @@ class Columns:
         self.iae_total[rows[ok]] += step_iae[ok]
         self.last[rows[ok]] = traj[ok][:, [_T[f] for f in _LAST], -1]
         reward = self._reward(step_iae, tripped, self.trip_penalty(rows, t0))
-        t_end = self.k[rows] * STEP_MIN
-        truncated = ~tripped & (t_end >= self.horizons(rows) - TIME_TOL_MIN)
-        margins = self.envelope.worst_from_extremes(adv.lo, adv.hi, _T)
-        infos = []
-        for j, i in enumerate(rows):
-            if not ok[j]:
-                infos.append(_failed_info(t_end[j], adv.trips[j]))
-                continue
-            info = self._step_info(i, j, traj[j], raw[j], clipped[j], feeds[j], targets[j])
-            info |= {"iae": float(step_iae[j]), "iae_tracking": float(track[j])}
-            info["trip"] = adv.trips[j]
-            _put_margins(info, {name: float(m[j]) for name, m in margins.items()})
-            info["trajectory"] = {
-                "t_min": t0[j] + dt * np.arange(1, traj.shape[2] + 1),
-                **{name: traj[j, f] for f, name in enumerate(TRAJ_FIELDS)},
-            }
-            infos.append(info)
-        return self.observe(rows), reward, tripped, truncated, infos
+        truncated = ~tripped & (self.k[rows] * STEP_MIN >= self.horizons(rows) - TIME_TOL_MIN)
+        cols = self._info_columns(rows, adv, ok, raw, clipped, feeds, targets)
+        every = np.ones(len(rows), bool)
+        cols["iae"], cols["iae_tracking"] = (step_iae, every), (track, every)
+        return self.observe(rows), reward, tripped, truncated, cols
 
     def _reward(self, step_iae, tripped, penalty) -> np.ndarray:
         if self.reward_contract == "v1":  # one terminal penalty for every trip
             return np.where(tripped, -penalty, -step_iae)
         return np.where(np.isfinite(step_iae), -step_iae, V0_FAILURE_REWARD)
 
-    def _step_info(self, i, j, traj, raw, clipped, feed, target) -> StepInfo:
-        last = traj[:, -1]
-        requested = (float(clipped[0]), float(clipped[1]))
-        t_end = float(self.k[i] * STEP_MIN)
-        info: StepInfo = {"t_min": t_end}
+    def _info_columns(self, rows, adv: Advance, ok, raw, clipped, feeds, targets) -> dict:
+        """The step's info as columns: {key: (values (R, ...), rows that have the key)}.
+        A row whose step could not be integrated has only ``t_min``, ``trip``, the IAEs and
+        ``cost`` (its last physical state is kept). :func:`info_row` reads one row."""
+        every = np.ones(len(rows), bool)
+        last = adv.traj[:, :, -1]
+        t_end = self.k[rows] * STEP_MIN
+        cols = {"t_min": (t_end.astype(float), every)}
         for f in ("y_D", "x_B", "LT", "VB", "D", "B", "M_D", "M_B"):
-            info[f] = float(last[_T[f]])
-        feed = tuple(float(v) for v in feed)
-        info |= {
-            "F": feed[0],
-            "zF": feed[1],
-            "qF": feed[2],
-            "feed": feed,
-            "setpoint_requested": requested,
-            "setpoint_applied": (float(last[_T["sp_y_D"]]), float(last[_T["sp_x_B"]])),
-            "target": (float(target[0]), float(target[1])),
-            "next_target": self.scenarios[i].target(t_end),
-            "iae_total": float(self.iae_total[i]),
-            "action_clipped": bool(np.any(raw != clipped)),
-            "inverted_setpoint": bool(requested[0] <= requested[1]),
-            "mpc_solves": self.solves_per_step(),
+            cols[f] = (last[:, _T[f]], ok)
+        named = {
+            "F": feeds[:, 0],
+            "zF": feeds[:, 1],
+            "qF": feeds[:, 2],
+            "feed": feeds,
+            "setpoint_requested": clipped,
+            "setpoint_applied": last[:, [_T["sp_y_D"], _T["sp_x_B"]]],
+            "target": targets,
+            "next_target": self.targets(rows, t_end),
+            "action_clipped": np.any(raw != clipped, axis=1),
+            "inverted_setpoint": clipped[:, 0] <= clipped[:, 1],
+            "mpc_solves": np.full(len(rows), self.solves_per_step()),
         }
-        if self.analyzers[i] is not None:
-            info["y_D_measured"], info["x_B_measured"] = self.meas[i]
-        return info
+        cols |= {k: (v, ok) for k, v in named.items()}
+        cols["iae_total"] = (np.where(ok, self.iae_total[rows], np.inf), every)
+        cols["trip"] = (np.array(adv.trips, object), every)
+        violated = ~ok
+        for name, m in self.envelope.worst_from_extremes(adv.lo, adv.hi, _T).items():
+            cols[f"margin_{name}"] = (m, ok)
+            cols[f"cost_{name}"] = ((m < 0.0).astype(float), ok)
+            violated = violated | (m < 0.0)
+        cols["cost"] = (violated.astype(float), every)
+        seen = ok & np.array([self.analyzers[i] is not None for i in rows])
+        meas = np.array(
+            [self.meas[i] if s else (np.nan, np.nan) for i, s in zip(rows, seen, strict=True)]
+        )
+        cols["y_D_measured"], cols["x_B_measured"] = (meas[:, 0], seen), (meas[:, 1], seen)
+        cols["trajectory"] = (adv.traj, ok)
+        return cols
 
     def solves_per_step(self) -> int:
         """QP solves in one step (0 for PI)."""
@@ -706,26 +709,25 @@ def _default_submetric(op) -> str:
     return "nominal" if is_nominal(op) else "target_acquisition"
 
 
-def _failed_info(t_min: float, trip: str) -> dict:
-    """The info of a step the integrators could not complete (the last state is kept)."""
-    inf = float("inf")
-    return {
-        "t_min": float(t_min),
-        "trip": trip,
-        "iae": inf,
-        "iae_tracking": inf,
-        "iae_total": inf,
-        "cost": 1.0,
-    }
-
-
-def _put_margins(info: dict, worst: dict[str, float]) -> None:
-    violated = 0.0
-    for name, m in worst.items():
-        info[f"margin_{name}"] = m
-        info[f"cost_{name}"] = float(m < 0.0)
-        violated = max(violated, float(m < 0.0))
-    info["cost"] = violated
+def info_row(cols: dict, j: int, dt_min: float) -> StepInfo:
+    """Row j of :meth:`Columns._info_columns` as the single env's info: Python floats,
+    tuples for pairs, the trajectory as {"t_min": tick times, field: values}."""
+    info: dict = {}
+    for key, (values, has) in cols.items():
+        if not has[j]:
+            continue
+        v = values[j]
+        if key == "trajectory":
+            t0 = info["t_min"] - STEP_MIN
+            t = t0 + dt_min * np.arange(1, v.shape[1] + 1)
+            info[key] = {"t_min": t, **{name: v[f] for f, name in enumerate(TRAJ_FIELDS)}}
+        elif values.dtype == object:
+            info[key] = v
+        elif values.ndim == 2:
+            info[key] = tuple(float(c) for c in v)
+        else:
+            info[key] = v.item()
+    return info
 
 
 def _measurement(m) -> Measurement:

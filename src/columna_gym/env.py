@@ -20,6 +20,7 @@ from .columns import (
     Columns,
     EnvState,
     StepInfo,
+    info_row,
     make_backend,
 )
 from .constraints import PAPER_ENVELOPE, Envelope
@@ -358,8 +359,8 @@ class ColumnAEnv(gym.Env):
         if not self._ready:
             raise gym.error.ResetNeeded("call reset() before step()")
         a = check_action(action, (2,))
-        obs, reward, term, trunc, infos = self.core.step_rows(self._rows, a[None])
-        info = infos[0]
+        obs, reward, term, trunc, cols = self.core.step_rows(self._rows, a[None])
+        info = info_row(cols, 0, self.tick.dt_min)
         if self.render_mode is not None and "y_D" in info:
             self._history.append({k: info[k] for k in ("t_min", "y_D", "x_B", "LT", "VB")})
         return obs[0], float(reward[0]), bool(term[0]), bool(trunc[0]), info

@@ -16,7 +16,6 @@ from gymnasium.vector.utils import batch_space
 from .columns import RESET_KEYS, STEP_MIN, Columns, EnvState
 from .env import ColumnAEnv, check_action
 from .errors import InvalidInputError
-from .regulatory.closed_loop import TRAJ_FIELDS
 
 __all__ = ["ColumnAVectorEnv"]
 
@@ -139,38 +138,40 @@ class ColumnAVectorEnv(VectorEnv):
             stepping = stepping & np.asarray(active, bool)
         rew = np.zeros(n)
         term, trunc = np.zeros(n, bool), np.zeros(n, bool)
-        infos: list[dict | None] = [None] * n
         rows = np.flatnonzero(stepping)
+        info: dict = {}
         if len(rows):
-            _, r, te, tr, step_infos = self.core.step_rows(rows, a[rows])
+            _, r, te, tr, cols = self.core.step_rows(rows, a[rows])
             rew[rows], term[rows], trunc[rows] = r, te, tr
-            for i, inf in zip(rows, step_infos, strict=True):
-                infos[i] = inf
-        extra = {}
+            info = _spread(cols, rows, n)
         if mode == AutoresetMode.NEXT_STEP:
-            for i in np.flatnonzero(self._done):  # a reset row carries its reset info only
-                infos[i] = self.core.reset_row(i, self._options[i])
+            resets = np.flatnonzero(self._done)  # a reset row carries its reset info only
+            if len(resets):
+                reset = [self.core.reset_row(i, self._options[i]) for i in resets]
+                info = _merge(info, stack_infos(reset, resets, n))
             self._done = term | trunc
         elif mode == AutoresetMode.SAME_STEP:
-            extra = self._reset_ended(np.flatnonzero(term | trunc), infos)
+            info = self._reset_ended(np.flatnonzero(term | trunc), info)
         else:
             self._done = term | trunc
-        info = stack_infos(infos)
-        info.update(extra)
         return self.core.observe(np.arange(n)), rew, term, trunc, info
 
-    def _reset_ended(self, ended: np.ndarray, infos: list) -> dict:
+    def _reset_ended(self, ended: np.ndarray, info: dict) -> dict:
         """SAME_STEP: reset the ended rows now; their final observation and info aside."""
         if not len(ended):
-            return {}
+            return info
         n = self.num_envs
         final_obs, final_info = np.empty(n, object), np.empty(n, object)
         mask = np.zeros(n, bool)
         obs = self.core.observe(ended)
         for j, i in enumerate(ended):
-            final_obs[i], final_info[i], mask[i] = obs[j].copy(), infos[i], True
-            infos[i] = self.core.reset_row(i, self._options[i])
-        return {
+            row = {k: v[i] for k, v in info.items() if not k.startswith("_") and info[f"_{k}"][i]}
+            final_obs[i], final_info[i], mask[i] = obs[j].copy(), row, True
+        reset = [self.core.reset_row(i, self._options[i]) for i in ended]
+        for key in [k for k in info if k.startswith("_")]:
+            info[key] = info[key] & ~mask  # an ended row carries its reset info only
+        info = _merge(info, stack_infos(reset, ended, n))
+        return info | {
             "final_obs": final_obs,
             "_final_obs": mask,
             "final_info": final_info,
@@ -220,16 +221,16 @@ class ColumnAVectorEnv(VectorEnv):
             raise InvalidInputError("reset_mask", f"expected {n} booleans")
         rows = np.arange(n) if mask is None else np.flatnonzero(np.asarray(mask, bool))
         seeds = _seeds(seed, n)
-        infos: list[dict | None] = [None] * n
+        infos = []
         for i in rows:
             if seeds[i] is not None:
                 self.core.rngs[i], _ = seeding.np_random(seeds[i])
             # an autoreset repeats the row's last explicit options
             self._options[i] = {k: _pick(v, i, n, k) for k, v in options.items()}
-            infos[i] = self.core.reset_row(i, self._options[i])
+            infos.append(self.core.reset_row(i, self._options[i]))
         self._done[rows] = False
         self._ready = True
-        return self.core.observe(np.arange(n)), stack_infos(infos)
+        return self.core.observe(np.arange(n)), stack_infos(infos, rows, n)
 
     # -- forking ---------------------------------------------------------------------------
     def get_state(self, i: int) -> EnvState:
@@ -313,41 +314,63 @@ def _pick(value, i: int, n: int, key: str):
     return value
 
 
-def stack_infos(infos: list[dict | None]) -> dict:
-    """Per-row info dicts (None: no info for that row) in Gymnasium's batched form: each key
-    an array over the rows with a boolean ``_key`` mask of the rows that have it. Scalars
-    become numeric arrays, pairs (N, 2) arrays, a trajectory (N, len(TRAJ_FIELDS), ticks),
-    anything else an object array."""
-    n = len(infos)
+def _spread(cols: dict, rows: np.ndarray, n: int) -> dict:
+    """The step's info columns (``Columns._info_columns``) in Gymnasium's batched form: each
+    key an array over the N sub-envs with a boolean ``_key`` mask of the rows that have it;
+    ``trajectory`` is (N, len(TRAJ_FIELDS), ticks)."""
     out: dict[str, Any] = {}
-    keys = dict.fromkeys(k for inf in infos if inf for k in inf)
-    for key in keys:
-        mask = np.array([inf is not None and key in inf for inf in infos], bool)
-        vals = [inf[key] for inf in infos if inf is not None and key in inf]
-        out[key], out[f"_{key}"] = _stack(key, vals, mask, n), mask
+    for key, (values, has) in cols.items():
+        if values.dtype == object:
+            full = np.full(n, None, object)
+        else:
+            full = np.zeros((n, *values.shape[1:]), dtype=values.dtype)
+        full[rows] = values
+        mask = np.zeros(n, bool)
+        mask[rows] = has
+        out[key], out[f"_{key}"] = full, mask
     return out
 
 
-def _stack(key: str, vals: list, mask: np.ndarray, n: int) -> np.ndarray:
-    first = vals[0]
-    if key == "trajectory":
-        arr = np.stack([np.array([v[f] for f in TRAJ_FIELDS]) for v in vals])
-    elif all(isinstance(v, bool | np.bool_) for v in vals):
-        arr = np.array(vals, bool)
-    elif all(isinstance(v, int | float | np.number) and not isinstance(v, bool) for v in vals):
-        arr = np.array(vals, dtype=np.int64 if all(isinstance(v, int) for v in vals) else float)
-    elif isinstance(first, tuple) and all(
-        isinstance(v, tuple) and len(v) == len(first) and all(isinstance(c, float) for c in v)
-        for v in vals
-    ):
-        arr = np.array(vals, float)
-    else:
-        arr = np.empty(len(vals), object)
-        for j, v in enumerate(vals):
-            arr[j] = v
-    if arr.dtype == object:
-        full = np.full(n, None, object)
-    else:
-        full = np.zeros((n, *arr.shape[1:]), dtype=arr.dtype)
-    full[mask] = arr
-    return full
+def stack_infos(infos: list[dict], rows, n: int) -> dict:
+    """Reset infos of ``rows`` (dicts) in Gymnasium's batched form (see :func:`_spread`):
+    numbers become numeric arrays, pairs (N, 2) arrays, anything else an object array."""
+    cols = {}
+    for key in dict.fromkeys(k for inf in infos for k in inf):
+        has = np.array([key in inf for inf in infos], bool)
+        vals = [inf.get(key) for inf in infos]
+        cols[key] = (_column(vals, has), has)
+    return _spread(cols, np.asarray(rows, int), n)
+
+
+def _column(vals: list, has: np.ndarray) -> np.ndarray:
+    present = [v for v, h in zip(vals, has, strict=True) if h]
+    numbers = all(isinstance(v, int | float) and not isinstance(v, bool) for v in present)
+    pairs = all(isinstance(v, tuple) and all(isinstance(c, float) for c in v) for v in present)
+    if numbers or (pairs and len({len(v) for v in present}) == 1):
+        fill = 0.0 if numbers else (0.0,) * len(present[0])
+        return np.array([v if h else fill for v, h in zip(vals, has, strict=True)], float)
+    out = np.empty(len(vals), object)
+    for j, v in enumerate(vals):
+        out[j] = v
+    return out
+
+
+def _merge(info: dict, other: dict) -> dict:
+    """Two batched infos of disjoint rows as one (an object array where the types differ)."""
+    out = dict(info)
+    for key in (k for k in other if not k.startswith("_")):
+        new, m = other[key], other[f"_{key}"]
+        if key not in out:
+            out[key], out[f"_{key}"] = new, m
+            continue
+        base, bm = out[key], out[f"_{key}"]
+        if base.dtype != object and new.dtype != object and base.shape == new.shape:
+            merged = np.where(m.reshape(-1, *[1] * (new.ndim - 1)), new, base)
+        else:
+            merged = np.full(len(m), None, object)
+            for i in np.flatnonzero(bm):
+                merged[i] = base[i]
+            for i in np.flatnonzero(m):
+                merged[i] = new[i]
+        out[key], out[f"_{key}"] = merged, bm | m
+    return out
