@@ -18,8 +18,9 @@ class ForkableEnv(Protocol):
     * ``fork(hold_disturbance=True)``: an independent copy at the current state, the
       disturbance frozen at its current value when asked;
     * ``get_state()`` / ``set_state(s)``: an immutable snapshot and its exact restore;
-    * ``simulate_hold(setpoint, n_steps)``: advance this env ``n_steps`` supervisory steps
-      with ``setpoint`` held; returns the tick rows (``.rows()``, ``.t_min``, ``.trip``);
+    * ``simulate_hold(setpoint, n_steps)``: simulate ``n_steps`` supervisory steps ahead
+      with ``setpoint`` held (the gate calls it on a fork); returns the tick rows
+      (``.rows()``, ``.t_min``, ``.trip``);
     * ``applied_setpoint()``: the setpoints the regulatory layer applies now;
     * ``measured()``: what the supervisor measures now (its analyzers);
     * ``nominal_twin()``: the supervisor's model of this env; ``knows_plant``: whether
