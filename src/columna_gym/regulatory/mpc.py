@@ -37,6 +37,7 @@ from .closed_loop import (
     ControllerState,
     LoopParams,
     TickSettings,
+    loop_rows,
     loop_vector,
 )
 
@@ -510,8 +511,7 @@ class MPCBackend:
         if self.settings.memory == "cycle":
             for c in ctrls:
                 c.reset_memory()
-        P = np.tile(self._p0, (len(rows), 1))
-        P[:, 0:2], P[:, 2:5] = requested, feeds
+        P = loop_rows(self._p0, requested, feeds)
         return self._samples(np.asarray(rows), ctrls, np.array(X, float), P, n_ticks // k_s, plant)
 
     def _samples(self, rows, ctrls, X, P, n_samples, plant) -> BlockResult:

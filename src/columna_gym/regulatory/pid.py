@@ -2,14 +2,21 @@
 
 from __future__ import annotations
 
-from dataclasses import dataclass, replace
+from dataclasses import dataclass
 
 import numpy as np
 
 from ..model import IDX_XB, IDX_YD, ColumnAModel
 from ..params import ColumnAParameters
 from .batch_block import BlockResult, run_ticks
-from .closed_loop import N_CONTROLLER, ControllerState, LoopParams, TickSettings, loop_vector
+from .closed_loop import (
+    N_CONTROLLER,
+    ControllerState,
+    LoopParams,
+    TickSettings,
+    loop_rows,
+    loop_vector,
+)
 
 __all__ = ["C0_GAINS", "PIBackend", "PISettings"]
 
@@ -51,9 +58,6 @@ class PISettings:
             raise ValueError(f"PISettings.bias must be 'start' or 'nominal', got {self.bias!r}")
         if self.max_rate <= 0 or self.detune <= 0:
             raise ValueError("PISettings.max_rate and detune must be positive")
-
-    def with_gains(self, *, Kp: tuple[float, float], Ti: tuple[float, float]) -> PISettings:
-        return replace(self, Kp=Kp, Ti=Ti)
 
     def loop_params(self, params: ColumnAParameters) -> LoopParams:
         Kp = tuple(self.detune * k for k in self.Kp)
@@ -134,8 +138,7 @@ class PIBackend:
         """``n_ticks`` ticks of ``rows`` from the plant states ``X`` (R, 82) with the
         ``requested`` setpoints (R, 2) and ``feeds`` (R, 3); ``plant[r]`` switches row r to
         the general tick (``G_FIELDS``). Rows that complete keep their new controller state."""
-        P = np.tile(self._p0, (len(rows), 1))
-        P[:, 0:2], P[:, 2:5] = requested, feeds
+        P = loop_rows(self._p0, requested, feeds)
         out = run_ticks(self.model, self.tick, X, self.z[rows], P, n_ticks, plant=plant)
         ok = np.array([e is None for e in out.errors])
         self.z[rows[ok]] = out.z[ok]
@@ -145,9 +148,6 @@ class PIBackend:
     def loops(self) -> LoopParams:
         """The loop parameters of the tick (gains, limiter, decoupler, bounds)."""
         return self._loops
-
-    def controller_state(self, i: int = 0) -> ControllerState:
-        return ControllerState.from_array(self.z[i])
 
     def get_row(self, i: int) -> tuple:
         return (self.z[i].copy(),)
