@@ -215,16 +215,13 @@ class RayExecutor:
         self.ray = ray
         if not ray.is_initialized():
             # the driver's directory travels with the job, so import:module:Class resolves
-            env = {"env_vars": {"PYTHONPATH": os.pathsep.join([os.getcwd(), *_src_path()])}}
+            src = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))  # an editable src/
+            path = os.pathsep.join([os.getcwd(), src])
+            kw = {"log_to_driver": False, "runtime_env": {"env_vars": {"PYTHONPATH": path}}}
             if address:
-                ray.init(address=address, log_to_driver=False, runtime_env=env)
+                ray.init(address=address, **kw)
             else:
-                ray.init(
-                    num_cpus=num_cpus,
-                    include_dashboard=False,
-                    log_to_driver=False,
-                    runtime_env=env,
-                )
+                ray.init(num_cpus=num_cpus, include_dashboard=False, **kw)
         self.num_workers = num_cpus or int(ray.cluster_resources().get("CPU", 1))
         self.timeout_s = timeout_s
         self.llm = llm
@@ -265,9 +262,13 @@ class RayExecutor:
         todo = list(groups)
         n = max(1, min(self.num_workers, len(todo)))
         pending_ready = {}
-        for _ in range(n):
+
+        def start() -> None:  # an actor, ready once it has compiled
             a = cls.remote(self.llm, registered())
             pending_ready[a.ready.remote()] = a
+
+        for _ in range(n):
+            start()
         idle: list = []
         running: dict = {}  # ref -> (actor, group, t0)
         try:
@@ -295,26 +296,14 @@ class RayExecutor:
                     except Exception as exc:
                         self._release(g)
                         yield g, None, f"{type(exc).__name__}: {exc}"
-                        a = cls.remote(self.llm, registered())
-                        pending_ready[a.ready.remote()] = a
+                        start()
                 for ref, (a, g, t0) in list(running.items()):
                     if time.monotonic() - t0 > self.timeout_s:
                         running.pop(ref)
                         ray.kill(a)
                         self._release(g)
                         yield g, None, _timeout_message(self.timeout_s)
-                        b = cls.remote(self.llm, registered())
-                        pending_ready[b.ready.remote()] = b
+                        start()
         finally:
-            for a in idle:
+            for a in [*idle, *(r[0] for r in running.values()), *pending_ready.values()]:
                 ray.kill(a)
-            for a, _, _ in running.values():
-                ray.kill(a)
-            for a in pending_ready.values():
-                ray.kill(a)
-
-
-def _src_path() -> list[str]:
-    """Where this package is imported from (an editable install's src/)."""
-    here = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
-    return [here]
