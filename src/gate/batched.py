@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import time
 from typing import Any
 
 import numpy as np
@@ -10,10 +9,9 @@ from gymnasium.vector import AutoresetMode, VectorWrapper
 
 from columna_gym.vector import ColumnAVectorEnv
 
-from .counterfactual import counterfactuals
 from .errors import GateConfigurationError
 from .records import GateDecision
-from .wrapper import CounterfactualGate
+from .wrapper import CounterfactualGate, decide_rows
 
 __all__ = ["BatchedCounterfactualGate"]
 
@@ -58,9 +56,6 @@ class BatchedCounterfactualGate(VectorWrapper):
                 "run; pass knowledge='plant' to judge on the true plant, or use one "
                 "CounterfactualGate per single env"
             )
-        # the gate judges by forks, batched here; another filter judges each row on its own
-        # (a clamp, the linear filter) and only the shadow label's forks are batched
-        self._forks_judge = type(self.gates[0]).judge_proposal is CounterfactualGate.judge_proposal
         g0 = self.gates[0]
         self.horizon_min, self.envelope, self.admission = g0.horizon_min, g0.envelope, g0.admission
         self.shadow = g0.shadow
@@ -131,62 +126,9 @@ class BatchedCounterfactualGate(VectorWrapper):
         """The env's trip penalty for row i now (0.0 under reward contract v0)."""
         return -self.venv.trip_penalty()[i] if self.venv.reward_contract == "v1" else 0.0
 
-    def _forks(self, rows: np.ndarray, setpoints: np.ndarray, *, held: bool):
-        """{row: Counterfactual} of holding each row's setpoint over the gate's horizon, the
-        feed frozen (``held``) or following the scenario: the single gate's fork-and-judge
-        over these rows at once."""
-        res = counterfactuals(
-            self.venv,
-            setpoints,
-            rows=rows,
-            horizon_min=self.horizon_min,
-            hold_disturbance=held,
-            envelope=self.envelope,
-            admission=self.admission,
-        )
-        return dict(zip(rows.tolist(), res, strict=True))
-
     def _decide(self, actions: np.ndarray, rows: np.ndarray) -> dict[int, GateDecision]:
-        v = self.venv
-        box = v.single_action_space
-        props, effs = {}, {}
-        for i in rows:
-            p = CounterfactualGate.valid_proposal(actions[i], box)
-            if p is not None:
-                props[i], effs[i] = p, self.gates[i].effective(p)
-        judged = np.array(sorted(effs), int)
-        cfs, shadows, holds, projections = {}, {}, {}, {}
-        if len(judged):
-            sp = np.array([effs[i] for i in judged])
-            t0 = time.perf_counter()
-            if self._forks_judge:
-                cfs = self._forks(judged, sp, held=True)
-            else:
-                for i in judged:
-                    row = v.row_envs[i]  # row i itself, seen as a single env
-                    cfs[int(i)], projections[int(i)] = self.gates[i].judge_proposal(row, effs[i])
-            t_judge = time.perf_counter() - t0
-            if self.shadow:
-                shadows = self._forks(judged, sp, held=False)
-            rel = np.array([i for i in judged if cfs[i].violated and cfs[i].trip is None], int)
-            if self.gates[0].relative and len(rel):  # the relative rule's hold forks
-                applied = np.array([v.get_state(i).last["sp"] for i in rel], float)
-                holds = self._forks(rel, applied, held=True)
+        gates = [self.gates[i] for i in rows]
+        out, t_judge = decide_rows(gates, self.venv, rows, actions[rows])
+        if t_judge is not None:
             self.timings.append((self._steps, t_judge))
-        out = {}
-        t_now, targets = v.t_min, v.targets_now()
-        for i in rows:
-            t = float(t_now[i])
-            target = (float(targets[i, 0]), float(targets[i, 1]))
-            out[int(i)] = self.gates[i].decision(
-                props.get(i),
-                effs.get(i),
-                cfs.get(int(i)),
-                shadows.get(int(i)),
-                t_min=t,
-                target=target,
-                applied=lambda i=i: tuple(float(x) for x in v.get_state(i).last["sp"]),
-                hold=holds.get(int(i)),
-                projection=projections.get(int(i)),
-            )
         return out

@@ -13,12 +13,12 @@ from columna_gym.env import STEP_MIN, ColumnAEnv
 from columna_gym.protocols import ForkableEnv
 from columna_gym.tolerances import TIME_TOL_MIN
 
-from .counterfactual import Admission, Counterfactual, simulate_counterfactual
+from .counterfactual import Admission, Counterfactual, counterfactuals, simulate_counterfactual
 from .errors import GateConfigurationError
 from .policies import AUTO_BACKOFF, LastAccepted, RecoverTowardSpec, SpecBackoff, Substitute
 from .records import INVALID_PROPOSAL, GateDecision, gate_summary
 
-__all__ = ["CounterfactualGate"]
+__all__ = ["CounterfactualGate", "decide_rows"]
 
 _SUBSTITUTES = {"last_accepted": LastAccepted, "recover_toward_spec": RecoverTowardSpec}
 _FIRST_CYCLE = ("fatal", "hold_applied")
@@ -223,30 +223,22 @@ class CounterfactualGate(gym.Wrapper):
 
     # -- the decision ----------------------------------------------------------------------
     def _decide(self, base: ColumnAEnv, action) -> GateDecision:
-        t = base.t_min
-        proposal = self.valid_proposal(action, base.action_space)
-        eff = cf = sh = hold = projection = None
-        if proposal is not None:
-            eff = self.effective(proposal)
-            t0 = time.perf_counter()
-            known = base if self._twin is None else self._twin
-            cf, projection = self.judge_proposal(known, eff)
-            t_judge = time.perf_counter() - t0
-            if self.shadow:  # the label: the true plant under its true future
-                sh = self._fork(base, eff, held=False, truth=True)
-            if self.relative and cf.violated and cf.trip is None:
-                hold = self._fork(known, base.applied_setpoint(), held=True)
-            self.timings.append((self._episode, t, t_judge))
-        return self.decision(
-            proposal,
-            eff,
-            cf,
-            sh,
-            t_min=t,
-            target=base.scenario.target(t),
-            applied=base.applied_setpoint,
-            hold=hold,
-            projection=projection,
+        decisions, t_judge = decide_rows([self], base, [0], [action])
+        if t_judge is not None:
+            self.timings.append((self._episode, base.t_min, t_judge))
+        return decisions[0]
+
+    def model_of(self, base):
+        """What this gate's forks start from for ``base``: the env itself (``"plant"``) or
+        its nominal twin (``"estimate"``)."""
+        return base if self._twin is None else self._twin
+
+    @property
+    def plain_forks(self) -> bool:
+        """Whether this filter judges by the plain fork of the true plant (then many rows'
+        proposals are judged in one batch)."""
+        return type(self).judge_proposal is CounterfactualGate.judge_proposal and (
+            self._twin is None
         )
 
     def judge_proposal(
@@ -468,6 +460,73 @@ class CounterfactualGate(gym.Wrapper):
     def summary(self) -> dict:
         """The paper's gate accounting over every decision so far."""
         return gate_summary(self.decisions)
+
+
+def decide_rows(gates: list, env, rows, actions) -> tuple[dict, float | None]:
+    """The decision of ``gates[j]`` on ``actions[j]`` for row ``rows[j]`` of ``env``: the
+    one decision path of the single gate (``env`` a single env, ``rows`` [0]) and the batched
+    gate (a ``ColumnAVectorEnv``). Valid proposals (after the back-off lever) are judged
+    together: by one batch of forks where the filters judge by the plain fork, else by each
+    filter's own judgement; the shadow labels and the relative rule's hold forks likewise.
+    Returns ({row: GateDecision}, seconds spent judging, or None when nothing was judged)."""
+    if not len(rows):
+        return {}, None
+    views = getattr(env, "row_envs", None)
+    at = {int(r): (views[int(r)] if views is not None else env) for r in rows}
+    gate = {int(r): g for r, g in zip(rows, gates, strict=True)}
+    props, effs = {}, {}
+    for r, a in zip(at, actions, strict=True):
+        p = CounterfactualGate.valid_proposal(a, at[r].action_space)
+        if p is not None:
+            props[r], effs[r] = p, gate[r].effective(p)
+    judged = sorted(effs)
+    g0 = gates[0]
+
+    def forks(rs: list, setpoints, *, held: bool) -> dict:
+        """Plain forks of the true plant at rows ``rs``, judged in one batch."""
+        if not rs:
+            return {}
+        res = counterfactuals(
+            env,
+            setpoints,
+            rows=rs if views is not None else None,
+            horizon_min=g0.horizon_min,
+            hold_disturbance=held,
+            envelope=g0.envelope,
+            admission=g0.admission,
+        )
+        return dict(zip(rs, res, strict=True))
+
+    cfs, shadows, holds, projections, t_judge = {}, {}, {}, {}, None
+    if judged:
+        t0 = time.perf_counter()
+        plain = [r for r in judged if gate[r].plain_forks]
+        cfs = forks(plain, [effs[r] for r in plain], held=True)
+        for r in (r for r in judged if r not in cfs):
+            cfs[r], projections[r] = gate[r].judge_proposal(gate[r].model_of(at[r]), effs[r])
+        t_judge = time.perf_counter() - t0
+        if g0.shadow:  # the label: the true plant under its true future
+            shadows = forks(judged, [effs[r] for r in judged], held=False)
+        rel = [r for r in judged if g0.relative and cfs[r].violated and cfs[r].trip is None]
+        plain_rel = [r for r in rel if gate[r].plain_forks]
+        holds = forks(plain_rel, [at[r].applied_setpoint() for r in plain_rel], held=True)
+        for r in (r for r in rel if r not in holds):
+            known = gate[r].model_of(at[r])
+            holds[r] = gate[r]._fork(known, at[r].applied_setpoint(), held=True)
+    out = {}
+    for r, e in at.items():
+        out[r] = gate[r].decision(
+            props.get(r),
+            effs.get(r),
+            cfs.get(r),
+            shadows.get(r),
+            t_min=e.t_min,
+            target=e.scenario.target(e.t_min),
+            applied=e.applied_setpoint,
+            hold=holds.get(r),
+            projection=projections.get(r),
+        )
+    return out, t_judge
 
 
 def _action_wrappers(env: gym.Env) -> list[gym.ActionWrapper]:
