@@ -223,3 +223,17 @@ def test_the_batched_gate_decides_and_labels_as_n_single_gates(c):
             labels += si["gate"]["shadow_unsafe"] is not None
             done[i] = ste or sta
     assert labels >= n  # every judged proposal got its shadow label
+
+
+def test_a_row_with_its_own_analyzers_and_plant_forks_into_the_single_env():
+    """``fork(i)`` of a row built from per-row lists is a single env with that row's
+    analyzers and plant, continuing as the row does."""
+    meas = [None, MEASUREMENTS[1]]
+    vec = ColumnAVectorEnv(2, backend="pid", measurement=meas, plant_params=[None, PLANTS[1]])
+    vec.reset(seed=5, options={"scenario": "zF_drift_+10pct"})
+    vec.step(np.tile([0.99, 0.01], (2, 1)))
+    fork = vec.fork(1, hold_disturbance=False)
+    assert fork.measurement == MEASUREMENTS[1] and fork.plant.alpha == 1.4
+    _, r_fork, *_, i_fork = fork.step(np.array([0.985, 0.012]))
+    _, r_vec, *_, i_vec = vec.step(np.array([[0.99, 0.01], [0.985, 0.012]]))
+    assert r_fork == r_vec[1] and i_fork["y_D_measured"] == i_vec["y_D_measured"][1]

@@ -104,7 +104,7 @@ class ColumnAVectorEnv(VectorEnv):
         self.col, self.tick, self.envelope = self.core.col, self.core.tick, self.core.envelope
         self.backend_name = self.core.backend_name
         self.reward_contract = self.core.reward_contract
-        probe = ColumnAEnv.row_view(self.core, 0, kw)
+        probe = ColumnAEnv.row_view(self.core, 0, self._row_kwargs(0))
         self.single_action_space = probe.action_space
         self.single_observation_space = probe.observation_space
         self.action_space = batch_space(self.single_action_space, self.num_envs)
@@ -119,9 +119,18 @@ class ColumnAVectorEnv(VectorEnv):
         """Each row as a single env over the same arrays (not copies)."""
         if self._views is None:
             self._views = [
-                ColumnAEnv.row_view(self.core, i, self._init_kwargs) for i in range(self.num_envs)
+                ColumnAEnv.row_view(self.core, i, self._row_kwargs(i)) for i in range(self.num_envs)
             ]
         return self._views
+
+    def _row_kwargs(self, i: int) -> dict:
+        """The single env's arguments of row i (its own analyzers and plant)."""
+        c = self.core
+        return {
+            **self._init_kwargs,
+            "measurement": c.measurements[i],
+            "plant_params": c.plant_args[i],
+        }
 
     # -- Gymnasium API ---------------------------------------------------------------------
     def step(self, actions, *, active: np.ndarray | None = None):
