@@ -15,13 +15,14 @@ from collections.abc import Iterator, Mapping
 
 import numpy as np
 
-from .cells import Group
+from .cells import Group, condition_kwargs
 from .configs import Config, get_config
 from .work import Transitions, cell_record, failed_record
 
 __all__ = ["VECTOR_CONDITIONS", "batchable", "batches", "run_batch"]
 
-#: the conditions the vector env runs (the exact column: no analyzers, the nominal plant)
+#: the conditions the batches run on (the exact column: no analyzers, the nominal plant); the
+#: batches pass each condition's env arguments, so adding one here is all it takes
 VECTOR_CONDITIONS = ("exact",)
 
 
@@ -32,10 +33,11 @@ def batchable(group: Group) -> bool:
 
 
 def batches(groups: list[Group], *, max_rows: int = 64) -> Iterator[list[Group]]:
-    """Groups that can share one vector env (same config, horizon and arms), ≤ max_rows."""
+    """Groups that can share one vector env (same config, horizon, arms and condition),
+    ≤ max_rows."""
     by: dict[tuple, list[Group]] = {}
     for g in groups:
-        by.setdefault((g.config, g.horizon_min, g.scenarios), []).append(g)
+        by.setdefault((g.config, g.horizon_min, g.scenarios, g.condition), []).append(g)
     for gs in by.values():
         for k in range(0, len(gs), max_rows):
             yield gs[k : k + max_rows]
@@ -123,7 +125,7 @@ def _make_env(cfg: Config, *, rows: list[Group], col):
 
     from columna_gym.vector import ColumnAVectorEnv
 
-    kw = cfg.env_kwargs()
+    kw = {**cfg.env_kwargs(), **condition_kwargs(rows[0].condition, cfg.backend)}
     if rows[0].horizon_min is not None:
         kw["horizon_min"] = rows[0].horizon_min
     env = ColumnAVectorEnv(len(rows), autoreset_mode=AutoresetMode.DISABLED, column=col, **kw)

@@ -257,7 +257,7 @@ def _run_cell(env, *, cfg, cell, llm, owner: str):
         )
         if isinstance(exc, LLMServerError):
             rec["llm_attempts_last"] = exc.attempts
-        return _with_plant(rec, starts), None
+        return _with_plant(rec, starts[0] if starts else {}), None
     rec, traj = cell_record(
         cell,
         cfg,
@@ -271,14 +271,14 @@ def _run_cell(env, *, cfg, cell, llm, owner: str):
     rec["cell_wall_s"] = time.perf_counter() - t_cell
     if hasattr(env, "timings"):  # a filter: the wall time of each of its judgements (s)
         rec["decision_s"] = [s for ep, _t, s in env.timings if ep == env.episode]
-    return _with_plant(rec, starts), traj
+    return rec, traj
 
 
-def _with_plant(rec: dict, starts: list[dict]) -> dict:
+def _with_plant(rec: dict, start: dict) -> dict:
     """The episode's true plant constants, when it was not the nominal one (the reset info
     says): a drawn plant is part of what a cell measured."""
-    if starts and "plant_params" in starts[0]:
-        rec["plant_params"] = dict(starts[0]["plant_params"])
+    if "plant_params" in start:
+        rec["plant_params"] = dict(start["plant_params"])
     return rec
 
 
@@ -361,7 +361,7 @@ def cell_record(cell, cfg, *, start: dict, infos: list[dict], profiles, walls, s
     if hasattr(sup, "switches"):  # the hybrid: every hand-over and hand-back with its reason
         rec["hybrid_switches"] = list(sup.switches)
         rec["expert_cycles"] = int(sup.expert_cycles)
-    return rec, traj
+    return _with_plant(rec, start), traj
 
 
 def _llm_log(sup) -> list[dict]:
