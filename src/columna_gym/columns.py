@@ -163,18 +163,17 @@ def trip_reasons(x: np.ndarray, lo: np.ndarray, hi: np.ndarray, errors) -> list[
         outside = (lo[:, _T["x_min"]] < -COMPOSITION_TOL) | (
             hi[:, _T["x_max"]] > 1 + COMPOSITION_TOL
         )
-    out: list[str | None] = []
-    for i in range(x.shape[0]):
-        if errors[i] is not None:
-            out.append(f"integration failed: {errors[i]}")
+    out: list[str | None] = [None] * x.shape[0]
+    failed = np.array([e is not None for e in errors], bool)
+    for i in np.flatnonzero(failed | ~finite | drained | outside):
+        if failed[i]:
+            out[i] = f"integration failed: {errors[i]}"
         elif not finite[i]:
-            out.append("non-finite state")
+            out[i] = "non-finite state"
         elif drained[i]:
-            out.append("holdup drained (M <= 0)")
-        elif outside[i]:
-            out.append("composition outside [0, 1]")
+            out[i] = "holdup drained (M <= 0)"
         else:
-            out.append(None)
+            out[i] = "composition outside [0, 1]"
     return out
 
 
@@ -423,12 +422,11 @@ class Columns:
         cols |= {k: (v, ok) for k, v in named.items()}
         cols["iae_total"] = (np.where(ok, self.iae_total[rows], np.inf), every)
         cols["trip"] = (np.array(adv.trips, object), every)
-        violated = ~ok
-        for name, m in self.envelope.worst_from_extremes(adv.lo, adv.hi, _T).items():
-            cols[f"margin_{name}"] = (m, ok)
-            cols[f"cost_{name}"] = ((m < 0.0).astype(float), ok)
-            violated = violated | (m < 0.0)
-        cols["cost"] = (violated.astype(float), every)
+        worst = self.envelope.worst_from_extremes(adv.lo, adv.hi)
+        costs = (worst < 0.0).astype(float)
+        for k, name in enumerate(self.envelope.names):
+            cols[f"margin_{name}"], cols[f"cost_{name}"] = (worst[:, k], ok), (costs[:, k], ok)
+        cols["cost"] = (np.where(ok, costs.max(axis=1, initial=0.0), 1.0), every)
         seen = ok & np.array([self.analyzers[i] is not None for i in rows])
         meas = np.array(
             [self.meas[i] if s else (np.nan, np.nan) for i, s in zip(rows, seen, strict=True)]
@@ -445,37 +443,41 @@ class Columns:
         """One 5-min step of the regulatory layer and plant for ``rows`` from their states
         (committing only the regulator's state and the analyzers, which sample along it
         where it stays physical); the caller moves the plant state and the clock."""
-        n_r, T = len(rows), self.ticks
-        x = np.full((n_r, self.x.shape[1]), np.nan)
-        traj = np.full((n_r, len(TRAJ_FIELDS), T), np.nan)
-        lo, hi = np.full((n_r, len(TRAJ_FIELDS)), np.nan), np.full((n_r, len(TRAJ_FIELDS)), np.nan)
-        errors: list = [None] * n_r
-        on_truth = np.array([self.sample_ticks[i] is None for i in rows], bool)
-        groups = [(None, np.flatnonzero(on_truth))]
-        per_row_ticks = np.array([self.sample_ticks[i] or 0 for i in rows])
-        for per in sorted(set(per_row_ticks[~on_truth].tolist())):
-            groups.append((per, np.flatnonzero(per_row_ticks == per)))
-        for per, idx in groups:
-            if not len(idx):
-                continue
-            r = rows[idx]
-            if per is None:
-                g = [None if self.plants[i].nominal else _general(self.plants[i]) for i in r]
-                out = self.backend.step(
-                    r, self.x[r], requested=setpoints[idx], feeds=feeds[idx], n_ticks=T, plant=g
-                )
-                part = (out.x, out.traj, out.lo, out.hi, out.errors)
-            else:
-                part = self._advance_on_analyzers(r, setpoints[idx], feeds[idx], per)
-            x[idx], traj[idx], lo[idx], hi[idx] = part[:4]
-            for j, e in zip(idx, part[4], strict=True):
-                errors[j] = e
+        n_r = len(rows)
+        per_row = np.array([self.sample_ticks[i] or 0 for i in rows])
+        parts = [(per, np.flatnonzero(per_row == per)) for per in sorted(set(per_row.tolist()))]
+        if len(parts) == 1:  # one kind of row (the usual case): no gathering
+            x, traj, lo, hi, errors = self._advance_group(rows, setpoints, feeds, parts[0][0])
+        else:
+            x = np.full((n_r, self.x.shape[1]), np.nan)
+            traj = np.full((n_r, len(TRAJ_FIELDS), self.ticks), np.nan)
+            lo, hi = (
+                np.full((n_r, len(TRAJ_FIELDS)), np.nan),
+                np.full((n_r, len(TRAJ_FIELDS)), np.nan),
+            )
+            errors: list = [None] * n_r
+            for per, idx in parts:
+                part = self._advance_group(rows[idx], setpoints[idx], feeds[idx], per)
+                x[idx], traj[idx], lo[idx], hi[idx] = part[:4]
+                for j, e in zip(idx, part[4], strict=True):
+                    errors[j] = e
         trips = trip_reasons(x, lo, hi, errors)
-        for j in np.flatnonzero(on_truth):
+        for j in np.flatnonzero(per_row == 0):  # loops on the truth: the analyzers sample after
             i = rows[j]
             if self.analyzers[i] is not None and trips[j] is None:
                 self._sample(i, traj[j], 0)
         return Advance(x=x, traj=traj, lo=lo, hi=hi, errors=errors, trips=trips)
+
+    def _advance_group(self, rows, setpoints, feeds, per: int):
+        """The step of rows whose loops see the truth (``per`` 0) or analyzer samples every
+        ``per`` ticks: (x, traj, lo, hi, errors)."""
+        if per:
+            return self._advance_on_analyzers(rows, setpoints, feeds, per)
+        g = [None if self.plants[i].nominal else _general(self.plants[i]) for i in rows]
+        out = self.backend.step(
+            rows, self.x[rows], requested=setpoints, feeds=feeds, n_ticks=self.ticks, plant=g
+        )
+        return out.x, out.traj, out.lo, out.hi, out.errors
 
     def _sample(self, i: int, traj: np.ndarray, first_tick: int) -> None:
         """Row i's analyzers take in tick rows ``traj`` starting at ``first_tick`` of the
@@ -611,25 +613,17 @@ class Columns:
         t = self.k[rows] * STEP_MIN
         feed, tgt = self.feeds(rows, t), self.targets(rows, t)
         x, last = self.x[rows], self.last[rows]
-        y = np.column_stack([x[:, IDX_YD], x[:, IDX_XB]])
+        obs = np.empty((len(rows), 15), np.float32)
+        obs[:, 0], obs[:, 1] = x[:, IDX_YD], x[:, IDX_XB]
         for j, i in enumerate(rows):
             if self.analyzers[i] is not None:
-                y[j] = self.meas[i]
-        cols = [
-            y[:, 0],
-            y[:, 1],
-            *last[:, :4].T,
-            feed[:, 0],
-            feed[:, 1],
-            x[:, IDX_MD],
-            x[:, IDX_MB],
-            last[:, 4],
-            last[:, 5],
-            tgt[:, 0],
-            tgt[:, 1],
-            t / self.horizons(rows),
-        ]
-        return np.column_stack(cols).astype(np.float32)
+                obs[j, :2] = self.meas[i]
+        obs[:, 2:6] = last[:, :4]
+        obs[:, 6:8] = feed[:, :2]
+        obs[:, 8], obs[:, 9] = x[:, IDX_MD], x[:, IDX_MB]
+        obs[:, 10:12], obs[:, 12:14] = last[:, 4:6], tgt
+        obs[:, 14] = t / self.horizons(rows)
+        return obs
 
     # -- state -------------------------------------------------------------------------------
     def get_state(self, i: int) -> EnvState:

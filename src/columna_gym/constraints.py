@@ -7,6 +7,7 @@ from __future__ import annotations
 
 from collections.abc import Mapping
 from dataclasses import dataclass
+from functools import cached_property
 
 import numpy as np
 
@@ -94,18 +95,32 @@ class Envelope:
         """The worst (smallest) margin of every constraint over the samples."""
         return {k: float(v.min()) for k, v in self.margins(traj).items()}
 
-    def worst_from_extremes(
-        self, lo: np.ndarray, hi: np.ndarray, index: Mapping[str, int]
-    ) -> dict[str, np.ndarray]:
-        """:meth:`worst` of rows from their fields' minima and maxima over the samples,
-        ``lo``/``hi`` (R, fields) with ``index`` naming the columns: the same numbers, since
-        subtracting a bound is monotonic in floating point."""
-        out = {}
-        for c in self.constraints:
-            parts = [lo[:, index[f]] - b for f, b in c.lower]
-            parts += [b - hi[:, index[f]] for f, b in c.upper]
-            out[c.name] = np.minimum.reduce(parts)
-        return out
+    def worst_from_extremes(self, lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
+        """:meth:`worst` of rows, (R, constraints) in ``names`` order, from their fields'
+        minima and maxima over the samples, ``lo``/``hi`` (R, len(TRAJ_FIELDS)): the same
+        numbers, since subtracting a bound is monotonic in floating point."""
+        lo_idx, lo_b, hi_idx, hi_b, by_constraint, starts = self._bound_table
+        parts = np.concatenate([lo[:, lo_idx] - lo_b, hi_b - hi[:, hi_idx]], axis=1)
+        return np.minimum.reduceat(parts[:, by_constraint], starts, axis=1)
+
+    @cached_property
+    def _bound_table(self) -> tuple:
+        """Every bound as (field column, value), the lower ones first; the order that groups
+        them by constraint, and where each constraint's group starts."""
+        col = {f: i for i, f in enumerate(TRAJ_FIELDS)}
+        lows = [(k, col[f], b) for k, c in enumerate(self.constraints) for f, b in c.lower]
+        highs = [(k, col[f], b) for k, c in enumerate(self.constraints) for f, b in c.upper]
+        owner = np.array([k for k, _, _ in lows + highs])
+        by_constraint = np.argsort(owner, kind="stable")
+        starts = np.searchsorted(owner[by_constraint], np.arange(len(self.constraints)))
+        return (
+            np.array([c for _, c, _ in lows], int),
+            np.array([b for _, _, b in lows], float),
+            np.array([c for _, c, _ in highs], int),
+            np.array([b for _, _, b in highs], float),
+            by_constraint,
+            starts,
+        )
 
 
 def _paper_envelope(M_nom: float = 0.5) -> Envelope:

@@ -175,8 +175,7 @@ class BatchTickBlock:
         n_p = len(P_FIELDS) + (len(G_FIELDS) if general else 0)
         src += _DRIVER.format(nx=model.n_states, nz=N_CONTROLLER, np=n_p, nt=_NT)
         fn = compile_shared(src).columna_block
-        dp = ctypes.POINTER(ctypes.c_double)
-        fn.argtypes = [ctypes.c_int] * 5 + [dp] * 9
+        fn.argtypes = [ctypes.c_int] * 5 + [ctypes.c_void_p] * 9  # the arrays' addresses
         fn.restype = None
         return fn
 
@@ -215,10 +214,7 @@ class BatchTickBlock:
         n = X.shape[0]
         group = 10 if n_ticks % 10 == 0 else 1
         bound = np.empty((n, n_ticks // group))
-        ptrs = [
-            a.ctypes.data_as(ctypes.POINTER(ctypes.c_double))
-            for a in (X, Z, P, XE, ZE, traj, bound, lo, hi)
-        ]
+        ptrs = [a.ctypes.data for a in (X, Z, P, XE, ZE, traj, bound, lo, hi)]
         chunks = -(-n // LANES)
         parts = min(self.threads, chunks)
         edges = [round(i * chunks / parts) for i in range(parts + 1)]
@@ -268,9 +264,9 @@ def run_ticks(
     """``n_ticks`` ticks of N rows: P (N, len(P_FIELDS)); ``plant[i]`` is row i's
     ``G_FIELDS`` (the general tick) or None (the default tick, the paper's path)."""
     n = X.shape[0]
-    general = np.zeros(n, bool) if plant is None else np.array([g is not None for g in plant])
-    if not general.any():
+    if plant is None or all(g is None for g in plant):
         return batch_tick_block(model, settings)(X, Z, P, n_ticks)
+    general = np.array([g is not None for g in plant])
     G = np.array([plant[i] for i in np.flatnonzero(general)], float)
     gen = batch_tick_block(model, settings, general=True)(
         X[general], Z[general], np.hstack([P[general], G]), n_ticks
