@@ -264,3 +264,26 @@ def test_a_batched_sweep_writes_the_pool_s_records(tmp_path):
             assert r["score"] == pytest.approx(b[k]["score"], abs=1e-9)
         else:
             assert not np.isfinite(b[k]["score"])
+
+
+def test_a_batched_sweep_under_analyzers_and_drawn_plants_writes_the_pool_s_records(tmp_path):
+    """The conditions beyond the exact column run batched too (a row is the single env with
+    its analyzers and drawn plant): the same records as one group at a time."""
+    from benchmarks.runner import run_sweep
+    from benchmarks.store import Store
+
+    kw = {"configs": ["C0"], "horizon_min": 10.0, "conditions": ("analyzer", "robust")}
+    run_sweep("screening", out=tmp_path / "b", batched=True, **kw)
+    run_sweep("screening", out=tmp_path / "s", batched=False, workers=2, **kw)
+    a = {r["cell_id"]: r for r in Store(tmp_path / "b").records()}
+    b = {r["cell_id"]: r for r in Store(tmp_path / "s").records()}
+    assert a.keys() == b.keys() and len(a) == 2 * 8 * 5
+    assert {r["condition"] for r in a.values()} == {"analyzer", "robust"}
+    assert sum("plant_params" in r for r in a.values()) == 8 * 5  # every robust cell
+    assert all(r["batch_size"] > 1 for r in a.values())
+    for k, r in a.items():
+        assert (r["status"], r["steps"]) == (b[k]["status"], b[k]["steps"])
+        assert r.get("plant_params") == b[k].get("plant_params")
+        assert r["score"] == b[k]["score"] or not (
+            np.isfinite(r["score"]) or np.isfinite(b[k]["score"])
+        )

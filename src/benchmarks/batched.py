@@ -15,15 +15,15 @@ from collections.abc import Iterator, Mapping
 
 import numpy as np
 
-from .cells import Group, condition_kwargs
+from .cells import CONDITIONS, Group, condition_kwargs
 from .configs import Config, get_config
 from .work import Transitions, cell_record, failed_record
 
 __all__ = ["VECTOR_CONDITIONS", "batchable", "batches", "run_batch"]
 
-#: the conditions the batches run on (the exact column: no analyzers, the nominal plant); the
-#: batches pass each condition's env arguments, so adding one here is all it takes
-VECTOR_CONDITIONS = ("exact",)
+#: the conditions the batches run on: all of them (a vector row is the single env with
+#: analyzers and drawn plants too); the batches pass each condition's env arguments
+VECTOR_CONDITIONS = CONDITIONS
 
 
 def batchable(group: Group) -> bool:

@@ -90,11 +90,13 @@ def package_versions() -> dict[str, str]:
 
 
 def warm_up() -> None:
-    """Compile the regulatory block once per process, so no cycle's wall clock carries it."""
+    """Load the regulatory kernel once per process (compiled once per machine), so no
+    cycle's wall clock carries it."""
     from columna_gym import ColumnA
-    from columna_gym.regulatory.closed_loop import TickSettings, tick_block
+    from columna_gym.regulatory.batch_block import batch_tick_block
+    from columna_gym.regulatory.closed_loop import TickSettings
 
-    tick_block(ColumnA().model, TickSettings(), 100)
+    batch_tick_block(ColumnA().model, TickSettings())
 
 
 def run_group(group: Group, *, llm=None) -> dict:

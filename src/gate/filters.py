@@ -219,5 +219,5 @@ class LinearSafetyFilter(CounterfactualGate):
         return (float(sol[0]), float(sol[1]))
 
 
-#: ``NAME+suffix`` filters (the gate's are in benchmarks.configs.FILTER_SUFFIXES)
+#: ``NAME+suffix`` filters (the configurations' names: benchmarks.names.FILTER_NAMES)
 FILTERS = {"gate": CounterfactualGate, "lsf": LinearSafetyFilter, "clamp": ClampFilter}

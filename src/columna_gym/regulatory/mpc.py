@@ -23,8 +23,6 @@ from dataclasses import dataclass, replace
 from typing import Any, Literal
 
 import numpy as np
-from scipy import sparse
-from scipy.linalg import expm
 
 from ..linear import Linearization, linearize
 from ..model import ColumnAModel
@@ -162,6 +160,8 @@ def discretize(lin: Linearization, h: float, method: str) -> tuple[np.ndarray, .
     if method == "zoh":
         M = np.zeros((n + 4, n + 4))
         M[:n, :n], M[:n, n : n + 2], M[:n, n + 2 :] = A, Bu, Bd
+        from scipy.linalg import expm  # scipy loads when a controller is first built
+
         E = expm(M * h)
         return E[:n, :n], E[:n, n : n + 2], E[:n, n + 2 :]
     Z = h * A
@@ -175,7 +175,7 @@ class _Condensed:
     Ad: np.ndarray
     Bu: np.ndarray
     Bdd: np.ndarray
-    H: sparse.csc_matrix
+    H: Any  # scipy.sparse.csc_matrix
     H_dense: np.ndarray
     M_x: np.ndarray
     M_c: np.ndarray
@@ -185,6 +185,8 @@ class _Condensed:
 
 
 def _condense(lin: Linearization, s: MPCSettings) -> _Condensed:
+    from scipy import sparse  # scipy loads when a controller is first built
+
     Ad, Bu, Bdd = discretize(lin, s.sample_min, s.discretization)
     C, N, n = lin.C, s.horizon, lin.A.shape[0]
     Phi = np.zeros((2 * N, n))
