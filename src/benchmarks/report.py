@@ -51,10 +51,11 @@ def fmt(v) -> str:
     return str(v)
 
 
-def _table(header: list[str], rows: list[list]) -> list[str]:
+def _table(header: str, rows: list[list]) -> list[str]:
+    """A Markdown table; ``header`` names the columns, `` | ``-separated."""
     return [
-        "| " + " | ".join(header) + " |",
-        "|" + "---|" * len(header),
+        f"| {header} |",
+        "|" + "---|" * len(header.split(" | ")),
         *(
             "| " + " | ".join(fmt(c) if not isinstance(c, str) else c for c in r) + " |"
             for r in rows
@@ -147,7 +148,7 @@ def _run_section(store: Store | SweepSet, records: list[dict], summary: dict) ->
             f"{summary['bootstrap']['rng_seed']}; no CI with fewer than 2 seeds",
         ],
     ]
-    return ["## Run", "", *_table(["", ""], rows)]
+    return ["## Run", "", *_table(" | ", rows)]
 
 
 def _per_arm_section(summary: dict) -> list[str]:
@@ -168,7 +169,7 @@ def _per_arm_section(summary: dict) -> list[str]:
             ]
             failed = sum(t[a]["failed"] for a in t)
             rows.append([cfg, *vals, sum(vals), f"{failed}/{sum(t[a]['n'] for a in t)}"])
-        lines += _table(["config", *ARM_COLUMNS.values(), "sum", "failed cells"], rows)
+        lines += _table(" | ".join(["config", *ARM_COLUMNS.values(), "sum", "failed cells"]), rows)
     return lines
 
 
@@ -176,15 +177,10 @@ def _headline_section(summary: dict) -> list[str]:
     rows = []
     for cfg, d in summary["headline"].items():
         for sm, h in d.items():
+            finite = f"{h['ops_finite']}/{h['ops']}"
+            sub = sm.replace("_", " ")
             rows.append(
-                [
-                    cfg,
-                    summary["backend"][cfg],
-                    sm.replace("_", " "),
-                    h["p95"],
-                    f"{h['ops_finite']}/{h['ops']}",
-                    h["p95_failure_aware"],
-                ]
+                [cfg, summary["backend"][cfg], sub, h["p95"], finite, h["p95_failure_aware"]]
             )
     if not rows:
         return []
@@ -196,14 +192,7 @@ def _headline_section(summary: dict) -> list[str]:
         "can never lower a score.",
         "",
         *_table(
-            [
-                "config",
-                "backend",
-                "sub-metric",
-                "P95 (finite OPs)",
-                "finite OPs",
-                "P95, failed = ∞",
-            ],
+            "config | backend | sub-metric | P95 (finite OPs) | finite OPs | P95, failed = ∞",
             rows,
         ),
     ]
@@ -220,25 +209,14 @@ def _ratio_section(summary: dict) -> list[str]:
     rows = []
     for cfg, rs in summary["ratios"].items():
         for r in rs:
+            sm = r["submetric"].replace("_", " ")
             if "missing" in r:
-                rows.append(
-                    [
-                        cfg,
-                        r["submetric"].replace("_", " "),
-                        r["kind"],
-                        r["reference"],
-                        "–",
-                        r["missing"],
-                        "–",
-                        "–",
-                        "–",
-                    ]
-                )
+                rows.append([cfg, sm, r["kind"], r["reference"], "–", r["missing"], *["–"] * 3])
                 continue
             rows.append(
                 [
                     f"{cfg} ({r['backend']})",
-                    r["submetric"].replace("_", " "),
+                    sm,
                     r["kind"],
                     f"{r['reference']} ({r['reference_backend']})",
                     r["ratio"],
@@ -261,17 +239,8 @@ def _ratio_section(summary: dict) -> list[str]:
         "read off the point.",
         "",
         *_table(
-            [
-                "config (backend)",
-                "sub-metric",
-                "reference",
-                "reference config (backend)",
-                "ratio",
-                "95 % CI",
-                "band",
-                "finite OPs (config vs reference)",
-                "seeds",
-            ],
+            "config (backend) | sub-metric | reference | reference config (backend) | "
+            "ratio | 95 % CI | band | finite OPs (config vs reference) | seeds",
             rows,
         ),
     ]
@@ -286,8 +255,12 @@ def _outcome_section(summary: dict) -> list[str]:
     return [
         "## Outcome class (supervisor configurations with a reference)",
         "",
-        *_table(["config", "against the paper's C1", "against the same backend"], rows),
+        *_table("config | against the paper's C1 | against the same backend", rows),
     ]
+
+
+def _by_class(by: dict) -> str:
+    return f"{by['constraint']} / {by['integration_failure']} / {by['invalid_proposal']}"
 
 
 def _rate(n: int, d: int, r) -> str:
@@ -299,13 +272,12 @@ def _gate_section(summary: dict) -> list[str]:
         return []
     rows = []
     for cfg, g in summary["gate"].items():
-        by = g["blocks_by_class"]
         rows.append(
             [
                 cfg,
                 g["proposals"],
                 g["blocks"],
-                f"{by['constraint']} / {by['integration_failure']} / {by['invalid_proposal']}",
+                _by_class(g["blocks_by_class"]),
                 g["fast_fail"],
                 g["effective"],
                 g["no_op"],
@@ -325,21 +297,9 @@ def _gate_section(summary: dict) -> list[str]:
         "the label (its detection rate is 1 by construction) and decides nothing here.",
         "",
         *_table(
-            [
-                "config",
-                "proposals",
-                "blocks",
-                "by class (constraint / integration / invalid)",
-                "fast-fail",
-                "effective",
-                "no-op",
-                "run-fatal",
-                "labelled",
-                "intercept",
-                "detection",
-                "false negatives",
-                "paper's intercept (by construction)",
-            ],
+            "config | proposals | blocks | by class (constraint / integration / invalid) | "
+            "fast-fail | effective | no-op | run-fatal | labelled | intercept | detection | "
+            "false negatives | paper's intercept (by construction)",
             rows,
         ),
     ]
@@ -352,7 +312,6 @@ def _lever_section(summary: dict) -> list[str]:
     rows = []
     for cfg, row in levers.items():
         a = row["accounting"]
-        by = a["blocks_by_class"]
         for sm in (k for k in row if k not in ("twin", "accounting")):
             r = row[sm]
             rows.append(
@@ -361,7 +320,7 @@ def _lever_section(summary: dict) -> list[str]:
                     row["twin"],
                     sm.replace("_", " "),
                     f"{r['run_fatal_cells']}/{r['cells']}",
-                    f"{by['constraint']} / {by['integration_failure']} / {by['invalid_proposal']}",
+                    _by_class(a["blocks_by_class"]),
                     f"{a['effective']} / {a['no_op']}",
                     a["relative_admits"],
                     a["false_negatives"] if a["labelled"] else "no label",
@@ -379,17 +338,9 @@ def _lever_section(summary: dict) -> list[str]:
         "counts are over every sub-metric of the config.",
         "",
         *_table(
-            [
-                "config",
-                "ungated twin",
-                "sub-metric",
-                "run-fatal cells",
-                "blocks (constraint / integration / invalid)",
-                "effective / no-op",
-                "relative admits",
-                "shadow misses",
-                "median IAE ratio (paired)",
-            ],
+            "config | ungated twin | sub-metric | run-fatal cells | "
+            "blocks (constraint / integration / invalid) | effective / no-op | "
+            "relative admits | shadow misses | median IAE ratio (paired)",
             rows,
         ),
     ]
@@ -450,18 +401,9 @@ def _filter_section(summary: dict) -> list[str]:
         "shown per row).",
         "",
         *_table(
-            [
-                "supervisor",
-                "filter",
-                "cells",
-                "run-fatal",
-                "blocks / proposals",
-                "misses / unsafe",
-                "intercepts / blocks",
-                "detected / unsafe",
-                "IAE ratio (paired)",
-                "decision ms",
-            ],
+            "supervisor | filter | cells | run-fatal | blocks / proposals | "
+            "misses / unsafe | intercepts / blocks | detected / unsafe | "
+            "IAE ratio (paired) | decision ms",
             rows,
         ),
         "",
@@ -513,20 +455,8 @@ def _condition_section(summary: dict) -> list[str]:
         "positions (a cell with all its seeds; none over fewer than 10).",
         "",
         *_table(
-            [
-                "condition",
-                "config",
-                "cells",
-                "seeds",
-                "failed",
-                "median IAE",
-                "P95 TA",
-                "P95 DR",
-                "blocks / proposals",
-                "run-fatal",
-                "misses / unsafe",
-                "intercepts / blocks",
-            ],
+            "condition | config | cells | seeds | failed | median IAE | P95 TA | P95 DR | "
+            "blocks / proposals | run-fatal | misses / unsafe | intercepts / blocks",
             rows,
         ),
         *_plants_lines(summary.get("plants") or {}, summary.get("plants_recorded")),
@@ -561,7 +491,7 @@ def _wallclock_section(summary: dict) -> list[str]:
     return [
         "## Supervisory-cycle wall clock (s)",
         "",
-        *_table(["config", "P50", "P95", "P99", "max"], rows),
+        *_table("config | P50 | P95 | P99 | max", rows),
     ]
 
 
@@ -599,17 +529,9 @@ def _llm_section(usage: dict) -> list[str]:
         "endpoint file gives prices.",
         "",
         *_table(
-            [
-                "config",
-                "endpoint / model",
-                "cycles",
-                "tokens/cycle P50 / P95",
-                "LLM s/cycle P50 / P95 / max",
-                "requests",
-                "retries (s waited)",
-                "cost per cell",
-                "cost total",
-            ],
+            "config | endpoint / model | cycles | tokens/cycle P50 / P95 | "
+            "LLM s/cycle P50 / P95 / max | requests | retries (s waited) | cost per cell | "
+            "cost total",
             rows,
         ),
         f"Sweep cost: {f'${total:.4f}' if priced else 'no prices given'}.",
