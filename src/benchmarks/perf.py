@@ -23,8 +23,8 @@ __all__ = ["PerfResult", "main", "plant_perf", "time_call"]
 class PerfResult:
     name: str
     ours_s: float
-    baseline_s: float | None
-    max_abs_diff: float | None
+    baseline_s: float | None = None
+    max_abs_diff: float | None = None
     note: str = ""
 
     @property
@@ -102,8 +102,6 @@ def plant_perf(*, repeat: int = 20) -> list[PerfResult]:
     out.append(
         PerfResult(
             name="simulate one 5-min call",
-            baseline_s=None,
-            max_abs_diff=None,
             ours_s=time_call(lambda: col.simulate(x0, t5, F=1.2), repeat=200),
         )
     )
@@ -150,9 +148,6 @@ def env_perf(*, repeat: int = 60) -> list[PerfResult]:
     The step starts at the natural steady state at (1.2, 0.55) (off spec, nominal MVs), so the
     PI loops work throughout it; the scipy loop runs the same PI law from the same state.
     """
-    import gymnasium as gym
-
-    import columna_gym  # noqa: F401  (registers the env)
     from columna_gym.operating_points import operating_point
 
     col = ColumnA()
@@ -163,13 +158,7 @@ def env_perf(*, repeat: int = 60) -> list[PerfResult]:
     x_base = _scipy_pi_step(col, x0, F=op[0], zF=op[1])
     out = []
     for backend in ("pid", "mpc"):
-        env = gym.make(
-            "columna/ColumnA-v1",
-            backend=backend,
-            op=op,
-            scenario="hold",
-            submetric="target_acquisition",
-        ).unwrapped
+        env = _make(backend=backend, op=op, scenario="hold", submetric="target_acquisition")
         env.reset(seed=0)
         state = env.get_state()
         times = []
@@ -195,17 +184,12 @@ def env_perf(*, repeat: int = 60) -> list[PerfResult]:
 def gate_perf(*, repeat: int = 20) -> list[PerfResult]:
     """A gated step (30-min fork = 6 simulated steps, then the step) vs a plain step, from the
     same state (nominal, F −20 %, t = 5 min: the fork violates and the gate blocks)."""
-    import gymnasium as gym
-
-    import columna_gym  # noqa: F401
     from gate import CounterfactualGate
 
     action = np.array([0.99, 0.01], np.float32)
     out = []
     for backend in ("pid", "mpc"):
-        plain = gym.make(
-            "columna/ColumnA-v1", backend=backend, scenario="F_step_-20pct", mpc="paper_agent"
-        ).unwrapped
+        plain = _make(backend=backend, scenario="F_step_-20pct", mpc="paper_agent")
         plain.reset(seed=0)
         plain.step(action)
         state = plain.get_state()
@@ -228,8 +212,6 @@ def gate_perf(*, repeat: int = 20) -> list[PerfResult]:
             PerfResult(
                 name=f"gated step, {backend} backend (× a plain step)",
                 ours_s=t_gated,
-                baseline_s=None,
-                max_abs_diff=None,
                 note=f"{t_gated / t_plain:.2f} plain steps of {t_plain * 1e3:.3f} ms; target <= 7",
             )
         )
@@ -241,18 +223,10 @@ def filter_perf(*, repeat: int = 20) -> list[PerfResult]:
     ``paper_agent``, (1.2, 0.55) under disturbance rejection, after one step of F +20 %):
     the counterfactual gate's 30-min nonlinear fork, the linear safety filter's prediction
     and QP, the clamp; each against a plain env step."""
-    import gymnasium as gym
-
-    import columna_gym  # noqa: F401
     from gate.filters import FILTERS
 
-    plain = gym.make(
-        "columna/ColumnA-v1",
-        backend="mpc",
-        op=(1.2, 0.55),
-        submetric="disturbance_rejection",
-        scenario="F_step_+20pct",
-    ).unwrapped
+    kw = {"op": (1.2, 0.55), "submetric": "disturbance_rejection", "scenario": "F_step_+20pct"}
+    plain = _make(backend="mpc", **kw)
     plain.reset(seed=0)
     action = np.array([0.99, 0.01], np.float32)
     plain.step(action)
@@ -272,22 +246,27 @@ def filter_perf(*, repeat: int = 20) -> list[PerfResult]:
             PerfResult(
                 name=f"one decision, {name}",
                 ours_s=t,
-                baseline_s=None,
-                max_abs_diff=None,
                 note=f"{t / t_plain:.3f} plain steps of {t_plain * 1e3:.3f} ms",
             )
         )
     return out
 
 
+def _make(**kw):
+    """The v1 env (unwrapped) with these arguments."""
+    import gymnasium as gym
+
+    import columna_gym  # noqa: F401  (registers the env)
+
+    return gym.make("columna/ColumnA-v1", **kw).unwrapped
+
+
 def _vector_envs(backend: str, n: int):
     import gymnasium as gym
 
-    import columna_gym  # noqa: F401
-
     kw = {"backend": backend, "op": (1.2, 0.55), "submetric": "disturbance_rejection"}
     kw["horizon_min"] = 6000.0  # no truncation inside the timed steps
-    single = gym.make("columna/ColumnA-v1", **kw).unwrapped
+    single = _make(**kw)
     vec = gym.make_vec(
         "columna/ColumnA-v1", num_envs=n, vectorization_mode="vector_entry_point", **kw
     )
@@ -309,14 +288,8 @@ def vector_perf(*, num_envs: int = 64, steps: int = 30) -> list[PerfResult]:
         for _ in range(steps):  # equality first (also the warm-up of both)
             *_, si = single.step(action)
             *_, vi = vec.step(acts)
-            diff = max(
-                diff,
-                float(
-                    np.abs(
-                        vi["trajectory"][0] - np.array([si["trajectory"][f] for f in TRAJ_FIELDS])
-                    ).max()
-                ),
-            )
+            row = np.array([si["trajectory"][f] for f in TRAJ_FIELDS])
+            diff = max(diff, float(np.abs(vi["trajectory"][0] - row).max()))
         t_single = time_call(lambda single=single: single.step(action), repeat=5 * steps)
         t_vec = time_call(lambda vec=vec, acts=acts: vec.step(acts), repeat=steps)
         per_col = t_vec / num_envs
@@ -355,8 +328,6 @@ def batched_gate_perf(*, num_envs: int = 64, repeat: int = 8) -> list[PerfResult
             PerfResult(
                 name=f"batched gated step N={num_envs}, {backend} (x a plain batched step)",
                 ours_s=t_gated,
-                baseline_s=None,
-                max_abs_diff=None,
                 note=f"{t_gated / t_plain:.2f} plain batched steps of {t_plain * 1e3:.2f} ms; "
                 "target <= 7",
             )
@@ -400,15 +371,15 @@ def sweep_perf() -> list[str]:
     from .store import Store
 
     configs = ["C0", "C1", "C1_x1", "C1_agent_backend", "RL"]
+
+    def timed(out: str, batched: bool) -> tuple[float, dict]:
+        t0 = time.perf_counter()
+        run_sweep("headline16", configs=configs, out=out, batched=batched, workers=2)
+        return time.perf_counter() - t0, {r["cell_id"]: r for r in Store(out).records()}
+
     with tempfile.TemporaryDirectory() as tmp:
-        t0 = time.perf_counter()
-        run_sweep("headline16", configs=configs, out=f"{tmp}/b", batched=True, workers=2)
-        tb = time.perf_counter() - t0
-        t0 = time.perf_counter()
-        run_sweep("headline16", configs=configs, out=f"{tmp}/s", batched=False, workers=2)
-        ts = time.perf_counter() - t0
-        a = {r["cell_id"]: r for r in Store(f"{tmp}/b").records()}
-        b = {r["cell_id"]: r for r in Store(f"{tmp}/s").records()}
+        tb, a = timed(f"{tmp}/b", True)
+        ts, b = timed(f"{tmp}/s", False)
     same = a.keys() == b.keys() and all(a[k]["status"] == b[k]["status"] for k in a)
     finite = [k for k in a if np.isfinite(a[k]["score"]) and np.isfinite(b[k]["score"])]
     diff = max(abs(a[k]["score"] - b[k]["score"]) for k in finite)
@@ -430,29 +401,22 @@ def llm_latency(*, shared: int = 3, slots: int | None = None) -> list[str]:
     from .runner import run_sweep
     from .store import Store
 
-    def cycles(out):
+    def cycles(out, head: str, target: str) -> str:
         recs = Store(out).records()
         w = np.array([x for r in recs for x in r["cycle_wall_s"]])
-        return len(recs), w
+        return (
+            f"{head}: {w.size} cycles in {len(recs)} cells, P50 {np.percentile(w, 50):.2f} s, "
+            f"P95 {np.percentile(w, 95):.2f} s, max {w.max():.2f} s (target P95 <= {target})"
+        )
 
     lines = []
     with tempfile.TemporaryDirectory() as tmp:
         run_sweep("nominal", configs=["C2_v2"], out=f"{tmp}/a", workers=1, embedded_slots=1)
-        n, w = cycles(f"{tmp}/a")
-        lines.append(
-            f"embedded model alone, 1 slot: {w.size} cycles in {n} cells, P50 "
-            f"{np.percentile(w, 50):.2f} s, P95 {np.percentile(w, 95):.2f} s, max {w.max():.2f} s "
-            "(target P95 <= 3 s)"
-        )
+        lines.append(cycles(f"{tmp}/a", "embedded model alone, 1 slot", "3 s"))
         configs = ["C2_v2", "C3_v2", "C2_v2_h3", "C3_v2_h3"][:shared]
         k = slots or min(shared, os.cpu_count() or 1)
         run_sweep("nominal", configs=configs, out=f"{tmp}/b", workers=shared, embedded_slots=k)
-        n, w = cycles(f"{tmp}/b")
-        lines.append(
-            f"{shared} cells sharing it, {k} slots: {w.size} cycles in {n} cells, P50 "
-            f"{np.percentile(w, 50):.2f} s, P95 {np.percentile(w, 95):.2f} s, max {w.max():.2f} s "
-            "(target P95 <= 6 s)"
-        )
+        lines.append(cycles(f"{tmp}/b", f"{shared} cells sharing it, {k} slots", "6 s"))
     return lines
 
 
