@@ -151,25 +151,18 @@ class _Progress:
 
     def __enter__(self):
         if self.enabled:
-            from rich.progress import (
-                BarColumn,
-                MofNCompleteColumn,
-                Progress,
-                TextColumn,
-                TimeElapsedColumn,
-                TimeRemainingColumn,
-            )
+            from rich import progress as rp
 
-            self.bar = Progress(
-                TextColumn("[bold]groups"),
-                BarColumn(),
-                MofNCompleteColumn(),
-                TextColumn(
+            self.bar = rp.Progress(
+                rp.TextColumn("[bold]groups"),
+                rp.BarColumn(),
+                rp.MofNCompleteColumn(),
+                rp.TextColumn(
                     "failed cells {task.fields[failed]} · LLM retries {task.fields[retries]}"
                 ),
-                TimeElapsedColumn(),
-                TextColumn("ETA"),
-                TimeRemainingColumn(),
+                rp.TimeElapsedColumn(),
+                rp.TextColumn("ETA"),
+                rp.TimeRemainingColumn(),
                 transient=False,
             )
             self.bar.__enter__()
@@ -323,6 +316,7 @@ def _run_parser(r: argparse.ArgumentParser) -> None:
 
 
 def _parser() -> argparse.ArgumentParser:
+    from . import perf
 
     ap = argparse.ArgumentParser(prog="columna-bench", description=__doc__)
     sub = ap.add_subparsers(dest="command", required=True)
@@ -343,10 +337,7 @@ def _parser() -> argparse.ArgumentParser:
     mx.add_argument("--dataset-id", required=True, help="namespace/name-vN, e.g. columna/h16-v0")
     mx.add_argument("--configs", default=None, help="comma-separated (default: all)")
     pf = sub.add_parser("perf", help="speed ratios against same-process baselines")
-    pf.add_argument("--llm", action="store_true", help="also the embedded model's cycle latency")
-    pf.add_argument("--llm-slots", type=int, default=None, help="server processes when shared")
-    pf.add_argument("--training", action="store_true", help="also SB3 training throughput")
-    pf.add_argument("--sweep", action="store_true", help="also headline16 batched vs pool")
+    perf.add_arguments(pf, slots_help="server processes when shared")
     return ap
 
 
@@ -357,6 +348,7 @@ def main(argv: list[str] | None = None) -> int:
     from gate.errors import GateError
     from supervisors.llm.errors import LLMError
 
+    known = (ColumnaError, LLMError, GateError, MissingExtraError)
     try:
         if a.command == "run":
             return _run(a)
@@ -373,23 +365,10 @@ def main(argv: list[str] | None = None) -> int:
                 f"({res['skipped']} cells without one skipped)"
             )
             return 0
-        from .perf import main as perf_main
+        from .perf import run as perf_run
 
-        return perf_main(
-            (["--llm"] if a.llm else [])
-            + ([f"--llm-slots={a.llm_slots}"] if a.llm_slots else [])
-            + (["--training"] if a.training else [])
-            + (["--sweep"] if a.sweep else [])
-        )
-    except (
-        ColumnaError,
-        LLMError,
-        GateError,
-        MissingExtraError,
-        ValueError,
-        RuntimeError,
-        KeyError,
-    ) as exc:
+        return perf_run(a)
+    except (*known, ValueError, RuntimeError, KeyError) as exc:
         msg = " ".join(str(exc).split())
         print(f"columna-bench: error: {type(exc).__name__}: {msg}", file=sys.stderr)
         return 2

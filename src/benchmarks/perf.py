@@ -420,15 +420,24 @@ def llm_latency(*, shared: int = 3, slots: int | None = None) -> list[str]:
     return lines
 
 
+def add_arguments(ap, *, slots_help: str | None = None) -> None:
+    """The flags of ``columna-bench perf`` (this module's ``main`` and the CLI's subcommand)."""
+    ap.add_argument("--llm", action="store_true", help="also the embedded model's cycle latency")
+    ap.add_argument("--llm-slots", type=int, default=None, help=slots_help)
+    ap.add_argument("--training", action="store_true", help="also SB3 training throughput")
+    ap.add_argument("--sweep", action="store_true", help="also headline16 batched vs pool")
+
+
 def main(argv: list[str] | None = None) -> int:
     import argparse
 
     ap = argparse.ArgumentParser(prog="columna-bench perf")
-    ap.add_argument("--llm", action="store_true", help="also the embedded model's cycle latency")
-    ap.add_argument("--llm-slots", type=int, default=None)
-    ap.add_argument("--training", action="store_true", help="also SB3 training throughput")
-    ap.add_argument("--sweep", action="store_true", help="also headline16 batched vs pool")
-    a = ap.parse_args(argv or [])
+    add_arguments(ap)
+    return run(ap.parse_args(argv or []))
+
+
+def run(a) -> int:
+    """Print every case's line, and those of the flags ``a`` sets (:func:`add_arguments`)."""
     print("columna-gym speed (median wall time; ratio = baseline / ours, same process)")
     cases = (plant_perf, env_perf, gate_perf, filter_perf, vector_perf, batched_gate_perf)
     for r in [r for case in cases for r in case()]:
