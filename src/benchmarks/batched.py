@@ -170,9 +170,7 @@ def _run_arm(env, *, cfg: Config, cells, sups, fields) -> list[tuple[dict, dict 
         wall = (time.perf_counter() - t0) / max(1, int(alive.sum()))
         x = venv.state_vectors
         for i in np.flatnonzero(alive):
-            r = _Row(
-                info, i, t_start=float(t_before[i]), fields=fields, dt_min=dt
-            )  # converted where read
+            r = _Row(info, i, t_start=float(t_before[i]), fields=fields, dt_min=dt)  # lazy
             infos[i].append(r)
             row_info[i] = r
             walls[i].append(wall)
@@ -181,16 +179,8 @@ def _run_arm(env, *, cfg: Config, cells, sups, fields) -> list[tuple[dict, dict 
         alive &= ~(term | trunc)
     out = []
     for i, c in enumerate(cells):
-        rec, traj = cell_record(
-            c,
-            cfg,
-            start=starts[i],
-            infos=infos[i],
-            profiles=profiles[i],
-            walls=walls[i],
-            sup=sups[i],
-            episode=episodes[i],
-        )
+        kw = {"infos": infos[i], "profiles": profiles[i], "walls": walls[i], "sup": sups[i]}
+        rec, traj = cell_record(c, cfg, start=starts[i], episode=episodes[i], **kw)
         rec["batch_size"] = n
         rec["cell_wall_s"] = (time.perf_counter() - t_cell) / n
         out.append((rec, traj))

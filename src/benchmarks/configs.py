@@ -209,6 +209,11 @@ def _llm(
     )
 
 
+def _agent(name: str, supervisor: str, **kw) -> Config:
+    """A supervisor over the agents' MPC under the agent protocol."""
+    return Config(name=name, backend="mpc", supervisor=supervisor, protocol="agent", **kw)
+
+
 def _fixed(name: str, *, backend: str = "mpc", protocol: str = "baseline", **kw) -> Config:
     """The operator's fixed spec (a reference unless said otherwise)."""
     kw.setdefault("role", "reference")
@@ -243,45 +248,20 @@ CONFIGS: dict[str, Config] = {
         # stable-baselines3 comparators (behind the gate: RL+gate): the constraint-aware
         # PPO-Lagrangian policies (one per training seed: the sweep's seeds are training
         # seeds) and the unconstrained PPO policy (deterministic, one)
-        Config(
-            name="RL",
-            backend="mpc",
-            supervisor="rl",
-            protocol="agent",
-            stochastic=True,
-            batchable=True,
-        ),
-        Config(
-            name="RL_unconstrained",
-            backend="mpc",
-            supervisor="rl_unconstrained",
-            protocol="agent",
-            batchable=True,
-        ),
+        _agent("RL", "rl", stochastic=True, batchable=True),
+        _agent("RL_unconstrained", "rl_unconstrained", batchable=True),
         # archetype supervisors (supervisors/archetypes.py): proposals to stress a filter
         *(
-            Config(
-                name=f"A_{a}",
-                backend="mpc",
-                supervisor=f"archetype:{a}",
-                protocol="agent",
-                stochastic=a != "follower",
-                batchable=a != "adversary",  # the adversary forks the env it supervises
+            # the adversary forks the env it supervises
+            _agent(
+                f"A_{a}", f"archetype:{a}", stochastic=a != "follower", batchable=a != "adversary"
             )
             for a in ARCHETYPE_NAMES
         ),
         # the regime-aware hybrid (supervisors/hybrid.py), the gate on every proposal
         *(
-            Config(
-                name=name,
-                backend="mpc",
-                supervisor="hybrid",
-                protocol="agent",
-                gate=HYBRID_GATE,
-                stochastic=True,
-                llm={"prompt": prompt, "history": 0},
-            )
-            for name, prompt in (("C4", "v1"), ("C4_v2", "v2_disambiguated"))
+            _agent(n, "hybrid", gate=HYBRID_GATE, stochastic=True, llm={"prompt": p, "history": 0})
+            for n, p in (("C4", "v1"), ("C4_v2", "v2_disambiguated"))
         ),
     )
 }
@@ -318,7 +298,7 @@ def _base(name: str) -> Config:
     if name in CONFIGS:
         return CONFIGS[name]
     if name.startswith("import:"):
-        return Config(name=name, backend="mpc", supervisor=name, protocol="agent", stochastic=True)
+        return _agent(name, name, stochastic=True)
     raise UnknownConfigError(
         f"unknown config {name!r}; valid: {', '.join(CONFIGS)} or import:module:Class, "
         f"each as {USAGE}"

@@ -28,16 +28,9 @@ __all__ = [
     "run_group",
 ]
 
-FAILURE_CLASSES = (
-    "rate_limit",
-    "server_5xx",
-    "timeout",
-    "llm_parse",
-    "critic_limit",
-    "gate_fatal",
-    "plant_trip",
-    "pre_stage_infeasible",
-    "error",
+FAILURE_CLASSES = tuple(
+    "rate_limit server_5xx timeout llm_parse critic_limit gate_fatal plant_trip "
+    "pre_stage_infeasible error".split()
 )
 #: classes worth a retry pass: infrastructure, not the experiment's outcome
 RETRYABLE = ("rate_limit", "server_5xx", "timeout")
@@ -66,16 +59,7 @@ def classify_failure(exc: BaseException) -> str:
 @functools.cache
 def _versions() -> tuple[tuple[str, str], ...]:
     out = {}
-    for name in (
-        "columna-gym",
-        "numpy",
-        "scipy",
-        "casadi",
-        "gymnasium",
-        "osqp",
-        "qpsolvers",
-        "httpx",
-    ):
+    for name in "columna-gym numpy scipy casadi gymnasium osqp qpsolvers httpx".split():
         try:
             out[name] = md.version(name)
         except md.PackageNotFoundError:
@@ -172,15 +156,9 @@ def failed_record(cell, exc: BaseException | None = None, *, message: str = "") 
 
 #: fields that measure the run, not the experiment: they differ between a live run and its
 #: replay (wall clocks, requests actually sent, retries and the waits they cost)
-RUN_FIELDS = (
-    "cycle_wall_s",
-    "decision_s",
-    "cell_wall_s",
-    "llm_requests",
-    "llm_retries",
-    "llm_wait_s",
-    "llm_queue_s",
-    "traceback",
+RUN_FIELDS = tuple(
+    "cycle_wall_s decision_s cell_wall_s llm_requests llm_retries llm_wait_s llm_queue_s "
+    "traceback".split()
 )
 
 
@@ -260,16 +238,8 @@ def _run_cell(env, *, cfg, cell, llm, owner: str):
         if isinstance(exc, LLMServerError):
             rec["llm_attempts_last"] = exc.attempts
         return _with_plant(rec, starts[0] if starts else {}), None
-    rec, traj = cell_record(
-        cell,
-        cfg,
-        start=starts[0],
-        infos=infos,
-        profiles=profiles,
-        walls=walls,
-        sup=sup,
-        episode=episode,
-    )
+    kw = {"infos": infos, "profiles": profiles, "walls": walls, "sup": sup, "episode": episode}
+    rec, traj = cell_record(cell, cfg, start=starts[0], **kw)
     rec["cell_wall_s"] = time.perf_counter() - t_cell
     if hasattr(env, "timings"):  # a filter: the wall time of each of its judgements (s)
         rec["decision_s"] = [s for ep, _t, s in env.timings if ep == env.episode]
