@@ -46,6 +46,18 @@ _ARMS = (
     ("yD_track_+0p5pct", "yD_setpoint_+0p5pct"),
 )
 _ARM_NAMES = ("F +20%", "F −20%", "zF +10%", "zF −10%", "yD arm\n(tracked / hold)")
+#: a grid of panels that lays itself out; a value written in the middle of its pixel
+_GRID = {"squeeze": False, "layout": "constrained"}
+_CENTER = {"ha": "center", "va": "center", "fontsize": 7}
+
+
+def _seed0_runs(records: list[dict], arm: str) -> list[dict]:
+    """The finished seed-0 cells of ``arm`` at the nominal point."""
+    return [
+        r
+        for r in records
+        if (r["scenario"], r["submetric"], r["seed"], r["status"]) == (arm, "nominal", 0, "done")
+    ]
 
 
 def per_scenario_iae(summary: dict, records: list[dict], out: Path) -> Path | None:
@@ -93,33 +105,23 @@ def regime_map(records: list[dict], out: Path) -> Path | None:
     plt = _plt()
     Fs = sorted({r["F"] for r in rows})
     Zs = sorted({r["zF"] for r in rows})
+    scores: dict[tuple, list] = {}
+    for r in rows:
+        scores.setdefault((r["config"], r["submetric"], r["F"], r["zF"]), []).append(r["score"])
     grids = {}
     for cfg in configs:
         for sm in subs:
             g = np.full((len(Fs), len(Zs)), np.nan)
             for i, F in enumerate(Fs):
                 for j, z in enumerate(Zs):
-                    v = [
-                        r["score"]
-                        for r in rows
-                        if r["config"] == cfg
-                        and r["submetric"] == sm
-                        and r["F"] == F
-                        and r["zF"] == z
-                    ]
-                    if v:
+                    if v := scores.get((cfg, sm, F, z)):
                         g[i, j] = np.percentile(v, 95) if all(map(math.isfinite, v)) else np.inf
             grids[cfg, sm] = g
     finite = np.concatenate([g[np.isfinite(g)] for g in grids.values()] or [np.array([1.0])])
     finite = finite[finite > 0]
     vmin, vmax = (np.log10(finite.min()), np.log10(finite.max())) if finite.size else (0, 1)
-    fig, axes = plt.subplots(
-        len(configs),
-        len(subs),
-        figsize=(3.2 * len(subs) + 1.4, 3.0 * len(configs) + 0.5),
-        squeeze=False,
-        layout="constrained",
-    )
+    nr, nc = len(configs), len(subs)
+    fig, axes = plt.subplots(nr, nc, figsize=(3.2 * nc + 1.4, 3.0 * nr + 0.5), **_GRID)
     im = None
     for (i, cfg), (j, sm) in ((a, b) for a in enumerate(configs) for b in enumerate(subs)):
         ax, g = axes[i, j], grids[cfg, sm]
@@ -136,15 +138,8 @@ def regime_map(records: list[dict], out: Path) -> Path | None:
         for (a, b), v in np.ndenumerate(g):
             if np.isnan(v):
                 continue
-            ax.text(
-                b,
-                a,
-                "∞" if np.isinf(v) else f"{v:.2g}",
-                ha="center",
-                va="center",
-                fontsize=7,
-                color="k" if np.isinf(v) else "w",
-            )
+            inf = np.isinf(v)
+            ax.text(b, a, "∞" if inf else f"{v:.2g}", color="k" if inf else "w", **_CENTER)
     fig.colorbar(im, ax=axes, shrink=0.6, label="log10 P95 IAE (mole fraction·min)")
     fig.suptitle("Regime map: per-OP P95 over arms (∞ on white: an arm failed)", fontsize=10)
     return _save(fig, out, "regime_map.png")
@@ -175,15 +170,8 @@ def peak_deviation(records: list[dict], out: Path) -> Path | None:
     ax.set_yticks(range(len(configs)), configs)
     mid = np.nanmean(L) if np.isfinite(L).any() else 0.0
     for (i, j), v in np.ndenumerate(M):
-        ax.text(
-            j,
-            i,
-            "—" if np.isnan(v) else f"{v:.1e}",
-            ha="center",
-            va="center",
-            fontsize=7,
-            color="w" if np.isfinite(L[i, j]) and L[i, j] > mid else "k",
-        )
+        dark = np.isfinite(L[i, j]) and L[i, j] > mid
+        ax.text(j, i, "—" if np.isnan(v) else f"{v:.1e}", color="w" if dark else "k", **_CENTER)
     fig.colorbar(im, ax=ax, label="log10 max(|y_D − y*|, |x_B − x*|)")
     ax.set_title(
         "Peak deviation from the operator's target (y*, x*) at step ends (worst over OPs, "
@@ -226,14 +214,7 @@ def gate_timeline(records: list[dict], out: Path) -> Path | None:
 def dashboard(store, records: list[dict], out: Path) -> Path | None:
     """Process (y_D, x_B) against control (LT, VB) for one arm, every config."""
     arm = "F_step_-20pct"
-    rows = [
-        r
-        for r in records
-        if r["scenario"] == arm
-        and r["submetric"] == "nominal"
-        and r["seed"] == 0
-        and r["status"] == "done"
-    ]
+    rows = _seed0_runs(records, arm)
     if not rows:
         return None
     plt = _plt()
@@ -245,10 +226,8 @@ def dashboard(store, records: list[dict], out: Path) -> Path | None:
         except (FileNotFoundError, KeyError):
             continue
         t = tr["t_min"]
-        axes[0, 0].plot(t, tr["y_D"], label=r["config"])
-        axes[0, 1].plot(t, tr["x_B"], label=r["config"])
-        axes[1, 0].plot(t, tr["LT"], label=r["config"])
-        axes[1, 1].plot(t, tr["VB"], label=r["config"])
+        for ax, k in zip(axes.flat, ("y_D", "x_B", "LT", "VB"), strict=True):
+            ax.plot(t, tr[k], label=r["config"])
     axes[0, 0].axhline(0.99, color="k", lw=0.6, ls="--")
     axes[0, 1].axhline(0.01, color="k", lw=0.6, ls="--")
     for ax, lab in zip(axes.flat, ["y_D", "x_B", "LT (kmol/min)", "VB (kmol/min)"], strict=True):
@@ -264,16 +243,8 @@ def tray_heatmap(store, records: list[dict], out: Path) -> Path | None:
     """Change of every tray's composition from its start value (stage × time, end of each
     5-min step), per configuration."""
     arm = "F_step_-20pct"
-    rows = [
-        r
-        for r in records
-        if r["scenario"] == arm
-        and r["seed"] == 0
-        and r["status"] == "done"
-        and r["submetric"] == "nominal"
-    ]
     profiles = []
-    for r in rows:
+    for r in _seed0_runs(records, arm):
         prof = store.trajectory(r["cell_id"].replace(f"__{arm}", ""), arm).get("tray_profile")
         if prof is not None:
             profiles.append((r["config"], prof))
@@ -283,25 +254,13 @@ def tray_heatmap(store, records: list[dict], out: Path) -> Path | None:
     lim = max(np.abs(p - p[0]).max() for _, p in profiles) or 1e-6
     ncol = min(3, len(profiles))
     nrow = math.ceil(len(profiles) / ncol)
-    fig, axes = plt.subplots(
-        nrow,
-        ncol,
-        figsize=(3.4 * ncol + 1.2, 3.0 * nrow + 0.6),
-        squeeze=False,
-        layout="constrained",
-    )
+    fig, axes = plt.subplots(nrow, ncol, figsize=(3.4 * ncol + 1.2, 3.0 * nrow + 0.6), **_GRID)
     for ax in axes.flat[len(profiles) :]:
         ax.set_visible(False)
     for ax, (cfg, prof) in zip(axes.flat, profiles, strict=False):
-        im = ax.imshow(
-            (prof - prof[0]).T,
-            origin="lower",
-            aspect="auto",
-            cmap="RdBu_r",
-            vmin=-lim,
-            vmax=lim,
-            extent=(5, 5 * prof.shape[0], 0, 40),
-        )
+        extent = (5, 5 * prof.shape[0], 0, 40)
+        kw = {"origin": "lower", "aspect": "auto", "cmap": "RdBu_r", "extent": extent}
+        im = ax.imshow((prof - prof[0]).T, vmin=-lim, vmax=lim, **kw)
         ax.set_title(cfg, fontsize=8)
         ax.set_xlabel("t (min)")
     for row in axes:
