@@ -50,12 +50,8 @@ def run_cell(
 
     cfg = get_config(config)
     build_scenario(scenario, op=tuple(op), protocol=cfg.protocol)  # names the valid arms
-    gym.make(
-        columna_gym.ENV_ID,
-        op=tuple(op),
-        submetric=submetric,  # validates op, submetric
-        **cfg.env_kwargs(),
-    ).close()
+    # validates op, submetric
+    gym.make(columna_gym.ENV_ID, op=tuple(op), submetric=submetric, **cfg.env_kwargs()).close()
     with llm_runtime([cfg.name], endpoints=_as_specs(endpoint)) as llm:
         group = Group(cfg.name, tuple(op), submetric, seed, (scenario,), horizon_min=horizon_min)
         out = run_group(group, llm=llm)
@@ -139,14 +135,8 @@ def sweep_groups(
     """The groups a sweep runs (LLM configs once per endpoint when several are given)."""
     names = [e.name for e in endpoints] if endpoints else []
     seeds = default_seeds(suite) if seeds is None else seeds
-    groups = suite_groups(
-        suite,
-        expand_configs(configs, names),
-        seeds,
-        horizon_min=horizon_min,
-        first_seed=first_seed,
-        conditions=conditions,
-    )
+    kw = {"horizon_min": horizon_min, "first_seed": first_seed, "conditions": conditions}
+    groups = suite_groups(suite, expand_configs(configs, names), seeds, **kw)
     check_sampling(groups, endpoints)
     return groups
 
@@ -240,14 +230,8 @@ def run_sweep(
 
 def _plan(suite: str, *, configs: list[str], seeds: int, first_seed: int, horizon_min, conditions):
     """The sweep's groups and its identity (what its store was opened for)."""
-    groups = suite_groups(
-        suite,
-        configs,
-        seeds,
-        horizon_min=horizon_min,
-        first_seed=first_seed,
-        conditions=conditions,
-    )
+    kw = {"horizon_min": horizon_min, "first_seed": first_seed, "conditions": conditions}
+    groups = suite_groups(suite, configs, seeds, **kw)
     sweep = {"suite": suite, "configs": configs, "seeds": seeds}
     if conditions is not None:
         sweep["conditions"] = list(conditions)
