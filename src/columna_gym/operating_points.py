@@ -8,7 +8,7 @@ few points and compares them with the cache.
 from __future__ import annotations
 
 import json
-from dataclasses import dataclass
+from dataclasses import dataclass, fields
 from functools import lru_cache
 from importlib import resources
 from pathlib import Path
@@ -83,46 +83,25 @@ class OperatingPoint:
         return self.pre_stage_state is not None
 
     def to_json(self) -> dict:
-        d = {
-            k: getattr(self, k)
-            for k in (
-                "F",
-                "zF",
-                "qF",
-                "cond_natural",
-                "drift_rel",
-                "LT_star",
-                "VB_star",
-                "cond_pre_stage",
-                "pre_stage_error",
-            )
-        }
+        d = {f.name: getattr(self, f.name) for f in fields(self) if f.name not in _STATES}
         d["natural_y_D"], d["natural_x_B"] = (
             float(self.natural_state[40]),
             float(self.natural_state[0]),
         )
-        d["natural_state"] = self.natural_state.tolist()
-        d["pre_stage_state"] = (
-            None if self.pre_stage_state is None else (self.pre_stage_state.tolist())
-        )
+        for name in _STATES:
+            v = getattr(self, name)
+            d[name] = None if v is None else v.tolist()
         return d
 
     @classmethod
     def from_json(cls, d: dict) -> OperatingPoint:
-        ps = d["pre_stage_state"]
-        return cls(
-            F=d["F"],
-            zF=d["zF"],
-            qF=d["qF"],
-            natural_state=np.array(d["natural_state"]),
-            cond_natural=d["cond_natural"],
-            drift_rel=d["drift_rel"],
-            LT_star=d["LT_star"],
-            VB_star=d["VB_star"],
-            pre_stage_state=None if ps is None else np.array(ps),
-            cond_pre_stage=d["cond_pre_stage"],
-            pre_stage_error=d["pre_stage_error"],
-        )
+        kw = {f.name: d[f.name] for f in fields(cls)}
+        for name in _STATES:
+            kw[name] = None if kw[name] is None else np.array(kw[name])
+        return cls(**kw)
+
+
+_STATES = ("natural_state", "pre_stage_state")
 
 
 def grid_points(*, include_nominal: bool = True) -> list[tuple[float, float]]:
@@ -142,16 +121,13 @@ def compute_operating_point(
         x_nom = col.nominal_state()
         A_nom = col.linearize(x_nom, LT=p.L0, VB=p.V0).A
     drift = float(np.linalg.norm(lin.A - A_nom, 2) / np.linalg.norm(A_nom, 2))
+    common = {"F": F, "zF": zF, "qF": qF, "natural_state": natural, "cond_natural": lin.cond}
+    common["drift_rel"] = drift
     try:
         ps = col.pre_stage(F=F, zF=zF, qF=qF, target=SPEC_TARGET)
     except PreStageInfeasibleError as exc:
         return OperatingPoint(
-            F=F,
-            zF=zF,
-            qF=qF,
-            natural_state=natural,
-            cond_natural=lin.cond,
-            drift_rel=drift,
+            **common,
             LT_star=None,
             VB_star=None,
             pre_stage_state=None,
@@ -160,16 +136,7 @@ def compute_operating_point(
         )
     cond_ps = col.linearize(ps.state, LT=ps.LT, VB=ps.VB, F=F, zF=zF, qF=qF).cond
     return OperatingPoint(
-        F=F,
-        zF=zF,
-        qF=qF,
-        natural_state=natural,
-        cond_natural=lin.cond,
-        drift_rel=drift,
-        LT_star=ps.LT,
-        VB_star=ps.VB,
-        pre_stage_state=ps.state,
-        cond_pre_stage=cond_ps,
+        **common, LT_star=ps.LT, VB_star=ps.VB, pre_stage_state=ps.state, cond_pre_stage=cond_ps
     )
 
 
