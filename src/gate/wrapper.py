@@ -93,32 +93,16 @@ class CounterfactualGate(gym.Wrapper):
                 f"simulate_hold, ...), got {type(base).__name__}"
             )
         self._action_chain = _action_wrappers(env)
-        n = horizon_min / STEP_MIN
-        if horizon_min <= 0 or abs(n - round(n)) > TIME_TOL_MIN:
-            raise GateConfigurationError(
-                f"horizon_min={horizon_min!r}: a positive multiple of {STEP_MIN:g} min"
-            )
-        if tolerance < 0 or fast_fail_min < 0 or settling_min < 0 or settling_band < 0:
-            raise GateConfigurationError(
-                "tolerance, fast_fail_min, settling_min and settling_band must be >= 0"
-            )
-        if isinstance(substitute, str):
-            if substitute not in _SUBSTITUTES:
-                raise GateConfigurationError(
-                    f"substitute={substitute!r}; valid: {', '.join(_SUBSTITUTES)} or a Substitute"
-                )
-            substitute = _SUBSTITUTES[substitute]()
-        if first_cycle not in _FIRST_CYCLE:
-            raise GateConfigurationError(
-                f"first_cycle={first_cycle!r}; valid: {', '.join(_FIRST_CYCLE)}"
-            )
-        if spec_backoff == "auto":
-            spec_backoff = AUTO_BACKOFF
-        if spec_backoff is not None and (isinstance(spec_backoff, str) or spec_backoff < 0):
-            raise GateConfigurationError(
-                f"spec_backoff={spec_backoff!r}; valid: None, 'auto' "
-                "or a non-negative δ in mole fraction"
-            )
+        substitute, spec_backoff = _checked_levers(
+            horizon_min=horizon_min,
+            tolerance=tolerance,
+            fast_fail_min=fast_fail_min,
+            settling_min=settling_min,
+            settling_band=settling_band,
+            substitute=substitute,
+            first_cycle=first_cycle,
+            spec_backoff=spec_backoff,
+        )
         self.horizon_min = float(horizon_min)
         self.envelope = envelope if envelope is not None else base.envelope
         self.admission = Admission(
@@ -527,6 +511,48 @@ def decide_rows(gates: list, env, rows, actions) -> tuple[dict, float | None]:
             projection=projections.get(r),
         )
     return out, t_judge
+
+
+def _checked_levers(
+    *,
+    horizon_min: float,
+    tolerance: float,
+    fast_fail_min: float,
+    settling_min: float,
+    settling_band: float,
+    substitute,
+    first_cycle: str,
+    spec_backoff,
+) -> tuple[Substitute, float | None]:
+    """The gate's settings checked (a named error for each bad one): the substitute policy
+    and the back-off δ they resolve to."""
+    n = horizon_min / STEP_MIN
+    if horizon_min <= 0 or abs(n - round(n)) > TIME_TOL_MIN:
+        raise GateConfigurationError(
+            f"horizon_min={horizon_min!r}: a positive multiple of {STEP_MIN:g} min"
+        )
+    if tolerance < 0 or fast_fail_min < 0 or settling_min < 0 or settling_band < 0:
+        raise GateConfigurationError(
+            "tolerance, fast_fail_min, settling_min and settling_band must be >= 0"
+        )
+    if isinstance(substitute, str):
+        if substitute not in _SUBSTITUTES:
+            raise GateConfigurationError(
+                f"substitute={substitute!r}; valid: {', '.join(_SUBSTITUTES)} or a Substitute"
+            )
+        substitute = _SUBSTITUTES[substitute]()
+    if first_cycle not in _FIRST_CYCLE:
+        raise GateConfigurationError(
+            f"first_cycle={first_cycle!r}; valid: {', '.join(_FIRST_CYCLE)}"
+        )
+    if spec_backoff == "auto":
+        spec_backoff = AUTO_BACKOFF
+    if spec_backoff is not None and (isinstance(spec_backoff, str) or spec_backoff < 0):
+        raise GateConfigurationError(
+            f"spec_backoff={spec_backoff!r}; valid: None, 'auto' "
+            "or a non-negative δ in mole fraction"
+        )
+    return substitute, spec_backoff
 
 
 def _action_wrappers(env: gym.Env) -> list[gym.ActionWrapper]:
