@@ -158,6 +158,7 @@ def test_outcome_only_for_supervisors_with_a_reference_and_both_references_named
     recs += [rec("RL", (0.8, 0.45), a, 0, 0.4) for a in ARMS]
     s = summarize(recs, B=200)
     assert set(s["outcome"]) == {"RL"}  # not C0, not the references
+    assert {"bucket_a", "bucket_c", "outcome"} <= set(s)  # report.json's keys
     rows = {r["kind"]: r for r in s["ratios"]["RL"] if r["submetric"] == "target_acquisition"}
     assert rows["paper"]["reference"] == "C1_x1" and rows["paper"]["ratio"] == pytest.approx(0.4)
     assert rows["same backend"]["reference"] == "C1_agent_backend"

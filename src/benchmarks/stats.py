@@ -137,7 +137,7 @@ def _summarize(records, *, B: int = ps.BOOTSTRAP_B) -> dict:
     out["ratios"] = {
         c: rows for c, cfg in judged.items() if (rows := _ratios(records, c, cfg=cfg, out=out, B=B))
     }
-    out["ps.bucket_a"], out["ps.bucket_c"], out["outcome"] = {}, {}, {}
+    out["bucket_a"], out["bucket_c"], out["outcome"] = {}, {}, {}
     for c, cfg in judged.items():
         _outcome(records, c, cfg=cfg, out=out, B=B)
     out["cohens_d"] = ps.pairwise_d(records, twins)
@@ -177,9 +177,9 @@ def _outcome(records, c: str, *, cfg: Config, out: dict, B: int) -> None:
     if nom_ref in configs and any(
         r["config"] == c and r["submetric"] == "nominal" for r in records
     ):
-        a = out["ps.bucket_a"][c] = ps.bucket_a(records, c, nom_ref, B=B)
+        a = out["bucket_a"][c] = ps.bucket_a(records, c, nom_ref, B=B)
     if cfg.ungated_twin in configs and nom_ref in configs:
-        cc = out["ps.bucket_c"][c] = ps.bucket_c(
+        cc = out["bucket_c"][c] = ps.bucket_c(
             records, gated=c, ungated=cfg.ungated_twin, ref=nom_ref, B=B
         )
     mine = [r for r in records if r["config"] == c]
