@@ -15,6 +15,8 @@ from collections.abc import Iterator, Mapping
 
 import numpy as np
 
+from columna_gym.columns import info_value
+
 from .cells import CONDITIONS, Group, condition_kwargs
 from .configs import Config, get_config
 from .work import Transitions, cell_record, failed_record
@@ -46,10 +48,8 @@ def batches(groups: list[Group], *, max_rows: int = 64) -> Iterator[list[Group]]
 class _Row(Mapping):
     """Row i of a batched info as the single env's info dict (built on access)."""
 
-    def __init__(
-        self, info: dict, i: int, *, t_start: float, fields: tuple[str, ...], dt_min: float
-    ):
-        self._info, self._i, self._t0, self._fields = info, i, t_start, fields
+    def __init__(self, info: dict, i: int, *, t_start: float, dt_min: float):
+        self._info, self._i, self._t0 = info, i, t_start
         self._dt = dt_min
         self._cache: dict = {}
 
@@ -63,19 +63,7 @@ class _Row(Mapping):
         return v
 
     def _convert(self, key, v):
-        if key == "trajectory":
-            n = v.shape[1]
-            t = self._t0 + self._dt * np.arange(1, n + 1)  # the tick times, as the single env's
-            return {"t_min": t, **{f: v[j] for j, f in enumerate(self._fields)}}
-        if isinstance(v, np.ndarray) and v.ndim == 1:
-            return tuple(float(a) for a in v)
-        if isinstance(v, np.bool_):
-            return bool(v)
-        if isinstance(v, np.integer):
-            return int(v)
-        if isinstance(v, np.floating):
-            return float(v)
-        return v
+        return info_value(key, v, t0=self._t0, dt_min=self._dt)
 
     def _keys(self) -> list[str]:
         return [k for k in self._info if not k.startswith("_") and self._info[f"_{k}"][self._i]]
@@ -91,7 +79,6 @@ def run_batch(groups: list[Group]) -> list[tuple[Group, dict]]:
     """Run the groups (one config) on one vector env; (group, {"records", "traj"}) each."""
     from columna_gym import ColumnA
     from columna_gym.operating_points import start_state
-    from columna_gym.regulatory.closed_loop import TRAJ_FIELDS
 
     cfg = get_config(groups[0].config)
     col = ColumnA()
@@ -110,7 +97,7 @@ def run_batch(groups: list[Group]) -> list[tuple[Group, dict]]:
     sups = [cfg.supervisor_factory() for _ in rows]
     for k, arm in enumerate(rows[0].scenarios):
         cells = [g.cells()[k] for g in rows]
-        recs = _run_arm(env, cfg=cfg, cells=cells, sups=sups, fields=TRAJ_FIELDS)
+        recs = _run_arm(env, cfg=cfg, cells=cells, sups=sups)
         for g, (rec, traj) in zip(rows, recs, strict=True):
             results[g.id]["records"].append(rec)
             if traj is not None:
@@ -137,7 +124,7 @@ def _make_env(cfg: Config, *, rows: list[Group], col):
     return env
 
 
-def _run_arm(env, *, cfg: Config, cells, sups, fields) -> list[tuple[dict, dict | None]]:
+def _run_arm(env, *, cfg: Config, cells, sups) -> list[tuple[dict, dict | None]]:
     n = len(cells)
     venv = env.unwrapped
     t_cell = time.perf_counter()
@@ -150,7 +137,7 @@ def _run_arm(env, *, cfg: Config, cells, sups, fields) -> list[tuple[dict, dict 
         },
     )
     dt = venv.tick.dt_min
-    starts = [dict(_Row(info, i, t_start=0.0, fields=fields, dt_min=dt)) for i in range(n)]
+    starts = [dict(_Row(info, i, t_start=0.0, dt_min=dt)) for i in range(n)]
     row_info = [starts[i] for i in range(n)]
     for sup, c, st in zip(sups, cells, starts, strict=True):
         sup.reset(seed=c.seed, info=st)
@@ -170,7 +157,7 @@ def _run_arm(env, *, cfg: Config, cells, sups, fields) -> list[tuple[dict, dict 
         wall = (time.perf_counter() - t0) / max(1, int(alive.sum()))
         x = venv.state_vectors
         for i in np.flatnonzero(alive):
-            r = _Row(info, i, t_start=float(t_before[i]), fields=fields, dt_min=dt)  # lazy
+            r = _Row(info, i, t_start=float(t_before[i]), dt_min=dt)  # lazy
             infos[i].append(r)
             row_info[i] = r
             walls[i].append(wall)

@@ -250,7 +250,7 @@ def suite_groups(
         ops, subs = SUITES[suite]
     else:
         raise UnknownSuiteError(
-            f"unknown suite {suite!r}; valid: {', '.join(SUITES)}, doe[:T=..:p=..:R=..] or "
+            f"unknown suite {suite!r}; valid: {', '.join(SUITES)}, doe[:T=.._p=.._R=..] or "
             "custom:F/zF,...[:submetrics]"
         )
     out = []

@@ -52,6 +52,7 @@ __all__ = [
     "EnvState",
     "StepInfo",
     "info_row",
+    "info_value",
     "make_backend",
     "trip_reasons",
 ]
@@ -178,8 +179,8 @@ def trip_reasons(x: np.ndarray, lo: np.ndarray, hi: np.ndarray, errors) -> list[
 
 
 def per_row(value: Any, n: int, name: str) -> list:
-    """One value per row: a list or tuple of ``n`` values, or one value for every row."""
-    if isinstance(value, list | tuple) and not isinstance(value, str):
+    """One value per row: a list of ``n`` values, or one value for every row."""
+    if isinstance(value, list):
         if len(value) != n:
             raise InvalidInputError(name, f"a per-row list needs {n} entries, got {len(value)}")
         return list(value)
@@ -209,7 +210,7 @@ class Columns:
         measurement: Measurement | list | None = None,
         plant_params: PlantParameters | dict | str | list | None = None,
     ) -> None:
-        _check_settings(backend, horizon_min, reward_contract)
+        _check_settings(horizon_min, reward_contract)
         n = self.n = int(n_rows)
         self.col = column or ColumnA()
         self.tick = tick or TickSettings()
@@ -261,9 +262,8 @@ class Columns:
         op = choice["op"]
         if not (isinstance(op, str) and op == "random"):
             arr = np.asarray(op, dtype=float)
-            if arr.shape != (2,) or not np.all(np.isfinite(arr)) or arr[0] <= 0:
-                raise InvalidInputError("op", f"expected (F > 0, 0 < zF < 1), got {op!r}")
-            if not (0 < arr[1] < 1):
+            bad = arr.shape != (2,) or not np.all(np.isfinite(arr))
+            if bad or arr[0] <= 0 or not (0 < arr[1] < 1):
                 raise InvalidInputError("op", f"expected (F > 0, 0 < zF < 1), got {op!r}")
 
     @staticmethod
@@ -428,10 +428,11 @@ class Columns:
             cols[f"margin_{name}"], cols[f"cost_{name}"] = (worst[:, k], ok), (costs[:, k], ok)
         cols["cost"] = (np.where(ok, costs.max(axis=1, initial=0.0), 1.0), every)
         seen = ok & np.array([self.analyzers[i] is not None for i in rows])
-        meas = np.array(
-            [self.meas[i] if s else (np.nan, np.nan) for i, s in zip(rows, seen, strict=True)]
-        )
-        cols["y_D_measured"], cols["x_B_measured"] = (meas[:, 0], seen), (meas[:, 1], seen)
+        if seen.any():  # the analyzers' latest samples, where there are analyzers
+            meas = np.array(
+                [self.meas[i] if s else (np.nan, np.nan) for i, s in zip(rows, seen, strict=True)]
+            )
+            cols["y_D_measured"], cols["x_B_measured"] = (meas[:, 0], seen), (meas[:, 1], seen)
         cols["trajectory"] = (adv.traj, ok)
         return cols
 
@@ -664,10 +665,10 @@ class Columns:
         if self.analyzers[i] is not None and state.analyzer is not None:
             self.analyzers[i].set_state(state.analyzer)
             self.meas[i] = self.analyzers[i].latest
-        if state.rng is not None:
-            gen = np.random.Generator(np.random.PCG64())
-            gen.bit_generator.state = state.rng
-            self.rngs[i] = gen
+        if state.rng is not None:  # in place: a reference to the row's generator stays live
+            if self.rngs[i] is None:
+                self.rngs[i] = np.random.Generator(np.random.PCG64())
+            self.rngs[i].bit_generator.state = state.rng
 
     def _loop_sample_ticks(self, i: int) -> int | None:
         """Ticks per analyzer sample for a row whose loops see the analyzers, else None."""
@@ -704,24 +705,27 @@ def _default_submetric(op) -> str:
 
 
 def info_row(cols: dict, j: int, dt_min: float) -> StepInfo:
-    """Row j of :meth:`Columns._info_columns` as the single env's info: Python floats,
-    tuples for pairs, the trajectory as {"t_min": tick times, field: values}."""
-    info: dict = {}
-    for key, (values, has) in cols.items():
-        if not has[j]:
-            continue
-        v = values[j]
-        if key == "trajectory":
-            t0 = info["t_min"] - STEP_MIN
-            t = t0 + dt_min * np.arange(1, v.shape[1] + 1)
-            info[key] = {"t_min": t, **{name: v[f] for f, name in enumerate(TRAJ_FIELDS)}}
-        elif values.dtype == object:
-            info[key] = v
-        elif values.ndim == 2:
-            info[key] = tuple(float(c) for c in v)
-        else:
-            info[key] = v.item()
-    return info
+    """Row j of :meth:`Columns._info_columns` as the single env's info (see
+    :func:`info_value`)."""
+    t0 = float(cols["t_min"][0][j]) - STEP_MIN
+    return {
+        key: info_value(key, values[j], t0=t0, dt_min=dt_min)
+        for key, (values, has) in cols.items()
+        if has[j]
+    }
+
+
+def info_value(key: str, v, *, t0: float, dt_min: float):
+    """One row's info value as the single env gives it: Python scalars, tuples for pairs,
+    the trajectory as {"t_min": tick times from ``t0`` (min), field: values}."""
+    if key == "trajectory":
+        t = t0 + dt_min * np.arange(1, v.shape[1] + 1)
+        return {"t_min": t, **{name: v[f] for f, name in enumerate(TRAJ_FIELDS)}}
+    if isinstance(v, np.ndarray):
+        return tuple(float(c) for c in v)
+    if isinstance(v, np.generic):
+        return v.item()
+    return v
 
 
 def _measurement(m) -> Measurement:
@@ -740,9 +744,7 @@ def _plant_arg(p):
     return PlantParameters.parse(p)
 
 
-def _check_settings(backend: str, horizon_min: float | None, reward_contract: str) -> None:
-    if backend not in BACKENDS:
-        raise RegulatoryBackendError(f"unknown backend {backend!r}; valid: {', '.join(BACKENDS)}")
+def _check_settings(horizon_min: float | None, reward_contract: str) -> None:
     if horizon_min is not None:
         n = horizon_min / STEP_MIN
         if horizon_min <= 0 or abs(n - round(n)) > TIME_TOL_MIN:

@@ -194,22 +194,6 @@ class ColumnAEnv(gym.Env):
     * ``envelope``: the constraint set for the margins (default: the paper's nine).
     * ``tick``: :class:`TickSettings` of the regulatory integration.
     * ``render_mode``: ``"ansi"`` or ``"rgb_array"``.
-
-    ``reset(seed=..., options={"op": ..., "scenario": ..., "submetric": ...})`` overrides
-    these for one episode; each also accepts ``"random"`` (drawn with ``self.np_random``).
-
-    ## The core
-
-    The step is written once, over rows, in :class:`~columna_gym.columns.Columns`
-    (transition, trip checks, observation, info, reward, the gate's hold); this class is its
-    one-row shell and :class:`~columna_gym.vector.ColumnAVectorEnv` its N-row shell.
-
-    ## Forking
-
-    ``get_state()`` returns an immutable :class:`EnvState`; ``set_state(s)`` restores it
-    bit for bit; ``fork(hold_disturbance=True)`` returns an independent env with the feed
-    frozen at its current value. A fork never advances the parent's RNG.
-
     * ``reward_contract``: ``"v1"`` (default, ``ColumnA-v1``) or ``"v0"`` (``ColumnA-v0``).
     * ``measurement``: a :class:`~columna_gym.Measurement` (analyzer sampling, dead time,
       noise from this env's seeded generator); default: the paper's exact, instant
@@ -225,8 +209,23 @@ class ColumnAEnv(gym.Env):
     * ``scenario`` may also be one of ``scenarios.EXTRA_SCENARIOS`` (a ramp, a drift, a
       seeded stochastic feed, a combined step) or a custom specification (a dict, see
       :func:`~columna_gym.scenarios.custom_scenario`).
+    * ``column``: a :class:`~columna_gym.ColumnA` to share (its model and compiled parts).
 
-    The reset options also take ``"params"`` (as ``plant_params``, for one episode).
+    ``reset(seed=..., options={"op": ..., "scenario": ..., "submetric": ..., "params": ...})``
+    overrides these for one episode (``"params"`` as ``plant_params``); each also accepts
+    ``"random"`` (drawn with ``self.np_random``).
+
+    ## The core
+
+    The step is written once, over rows, in :class:`~columna_gym.columns.Columns`
+    (transition, trip checks, observation, info, reward, the gate's hold); this class is its
+    one-row shell and :class:`~columna_gym.vector.ColumnAVectorEnv` its N-row shell.
+
+    ## Forking
+
+    ``get_state()`` returns an immutable :class:`EnvState`; ``set_state(s)`` restores it
+    bit for bit; ``fork(hold_disturbance=True)`` returns an independent env with the feed
+    frozen at its current value. A fork never advances the parent's RNG.
 
     ## Version History
 
@@ -267,6 +266,9 @@ class ColumnAEnv(gym.Env):
     ) -> None:
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
             raise InvalidInputError("render_mode", f"{render_mode!r}; valid: ansi, rgb_array")
+        for name, value in (("measurement", measurement), ("plant_params", plant_params)):
+            if isinstance(value, list):
+                raise InvalidInputError(name, "one per row is the vector env's; pass one value")
         # what rebuilds this env on unpickling and forking (compiled functions do not pickle)
         self._init_kwargs = {
             "op": op,

@@ -1,5 +1,5 @@
-"""``gym.make_vec("columna/ColumnA-v1", num_envs=N)``: N columns stepped in one compiled call
-(the N-row shell of :mod:`.columns`)."""
+"""``gym.make_vec("columna/ColumnA-v1", num_envs=N)``: N columns stepped together (the N-row
+shell of :mod:`.columns`)."""
 
 from __future__ import annotations
 
@@ -13,7 +13,7 @@ from gymnasium.utils import seeding
 from gymnasium.vector import AutoresetMode, VectorEnv
 from gymnasium.vector.utils import batch_space
 
-from .columns import RESET_KEYS, STEP_MIN, Columns, EnvState
+from .columns import RESET_KEYS, STEP_MIN, Columns, EnvState, info_value
 from .env import ColumnAEnv, check_action
 from .errors import InvalidInputError
 
@@ -27,7 +27,9 @@ class ColumnAVectorEnv(VectorEnv):
     :class:`~columna_gym.columns.Columns`, whose one-row shell is the single env.
 
     Every step runs the regulatory ticks of all N columns in one compiled call (generated C
-    with the batch as the inner loop, split over the CPU's threads); with the MPC backend the
+    with the batch as the inner loop, split over the CPU's threads; one call per kind of tick
+    when rows differ: a drawn plant or loops on analyzers take the general tick, the latter one
+    call per analyzer sample); with the MPC backend the
     N QPs of a step are solved together (one factorization per linearization). A row is the
     single env by construction, on every scenario kind, with analyzers and drawn plants
     (``tests/test_lockstep.py``).
@@ -51,8 +53,10 @@ class ColumnAVectorEnv(VectorEnv):
     Batched as Gymnasium does: each key holds an array over the sub-envs with a boolean
     ``_key`` mask of the rows it is defined for. The keys are the single env's scalars
     (compositions, MVs, feed, holdups, ``iae``, ``iae_tracking``, ``iae_total``, the nine
-    ``margin_<name>``, ``cost`` and ``cost_<name>``, ``trip``...), pairs as (N, 2) arrays, and
-    ``trajectory`` as an (N, len(TRAJ_FIELDS), ticks) array in ``TRAJ_FIELDS`` order.
+    ``margin_<name>``, ``cost`` and ``cost_<name>``, ``trip``...), pairs as (N, 2) float
+    arrays (in the reset info too: ``op``, ``feed``, ``target``), and ``trajectory`` as an
+    (N, len(TRAJ_FIELDS), ticks) array in ``TRAJ_FIELDS`` order. ``final_info`` (SAME_STEP)
+    holds the single env's info dicts.
 
     ## Arguments
 
@@ -161,6 +165,7 @@ class ColumnAVectorEnv(VectorEnv):
             self._done = term | trunc
         elif mode == AutoresetMode.SAME_STEP:
             info = self._reset_ended(np.flatnonzero(term | trunc), info)
+            self._done[:] = False
         else:
             self._done = term | trunc
         return self.core.observe(np.arange(n)), rew, term, trunc, info
@@ -173,8 +178,14 @@ class ColumnAVectorEnv(VectorEnv):
         final_obs, final_info = np.empty(n, object), np.empty(n, object)
         mask = np.zeros(n, bool)
         obs = self.core.observe(ended)
-        for j, i in enumerate(ended):
-            row = {k: v[i] for k, v in info.items() if not k.startswith("_") and info[f"_{k}"][i]}
+        dt = self.tick.dt_min
+        for j, i in enumerate(ended):  # the final info as the single env gives it
+            t0 = float(info["t_min"][i]) - STEP_MIN
+            row = {
+                k: info_value(k, v[i], t0=t0, dt_min=dt)
+                for k, v in info.items()
+                if not k.startswith("_") and info[f"_{k}"][i]
+            }
             final_obs[i], final_info[i], mask[i] = obs[j].copy(), row, True
         reset = [self.core.reset_row(i, self._options[i]) for i in ended]
         for key in [k for k in info if k.startswith("_")]:
@@ -230,12 +241,14 @@ class ColumnAVectorEnv(VectorEnv):
             raise InvalidInputError("reset_mask", f"expected {n} booleans")
         rows = np.arange(n) if mask is None else np.flatnonzero(np.asarray(mask, bool))
         seeds = _seeds(seed, n)
+        picked = {i: {k: _pick(v, i, n, k) for k, v in options.items()} for i in rows}
+        for opts in picked.values():  # every row's choice checked before any row resets
+            self.core.check_choice({**self.core.defaults, **opts})
         infos = []
         for i in rows:
             if seeds[i] is not None:
                 self.core.rngs[i], _ = seeding.np_random(seeds[i])
-            # an autoreset repeats the row's last explicit options
-            self._options[i] = {k: _pick(v, i, n, k) for k, v in options.items()}
+            self._options[i] = picked[i]  # an autoreset repeats the row's last explicit options
             infos.append(self.core.reset_row(i, self._options[i]))
         self._done[rows] = False
         self._ready = True
@@ -251,7 +264,7 @@ class ColumnAVectorEnv(VectorEnv):
         i = self._row(i)
         self.core.set_state(i, state)
         self._done[i] = False
-        self._ready = True
+        self._ready = all(sc is not None for sc in self.core.scenarios)  # every row has a state
 
     def get_states(self) -> list[EnvState]:
         return [self.get_state(i) for i in range(self.num_envs)]

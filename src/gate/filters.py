@@ -18,7 +18,7 @@ from __future__ import annotations
 import numpy as np
 
 from columna_gym.env import STEP_MIN, ColumnAEnv
-from columna_gym.regulatory.mpc import discretize
+from columna_gym.regulatory.mpc import discretize, hessian_inverse
 from columna_gym.tolerances import TIME_TOL_MIN
 
 from .counterfactual import verdict
@@ -106,11 +106,8 @@ class LinearSafetyFilter(CounterfactualGate):
         key = id(ctrl.qp)
         got = self._disc.get(key)
         if got is None or got[0] is not ctrl.qp:
-            from scipy.linalg import cho_factor, cho_solve
-
-            Hinv = cho_solve(cho_factor(ctrl.qp.H_dense), np.eye(ctrl.qp.H_dense.shape[0]))
             fine = discretize(ctrl.lin, self.resolution_min, "zoh")
-            got = self._disc[key] = (ctrl.qp, Hinv, fine)
+            got = self._disc[key] = (ctrl.qp, hessian_inverse(ctrl.qp), fine)
         return got[1], got[2]
 
     def _margins(self, base: ColumnAEnv, setpoints: np.ndarray) -> np.ndarray:

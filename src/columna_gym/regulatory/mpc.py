@@ -48,6 +48,7 @@ __all__ = [
     "MPCSolveError",
     "box_qp_active_set",
     "discretize",
+    "hessian_inverse",
     "mpc_preset",
 ]
 
@@ -306,7 +307,7 @@ class LinearMPC:
         w = np.stack([c.w for c in ctrls])
         u_prev = np.stack([c.u_prev for c in ctrls])
         ysp = setpoint - lin.C @ lin.x_ss
-        Hinv = _inverse(qp)
+        Hinv = hessian_inverse(qp)
         g, U = np.empty((len(ctrls), Hinv.shape[0])), np.empty((len(ctrls), Hinv.shape[0]))
         for j in range(len(ctrls)):  # row by row: a row's numbers never depend on the batch
             r = slice(j, j + 1)
@@ -357,7 +358,7 @@ class LinearMPC:
 _FACTORS: dict[int, tuple[_Condensed, np.ndarray]] = {}
 
 
-def _inverse(qp: _Condensed) -> np.ndarray:
+def hessian_inverse(qp: _Condensed) -> np.ndarray:
     """H⁻¹ from its Cholesky factor, once per condensed QP (shared by every column): the N
     unconstrained minimizers are then one matrix product."""
     got = _FACTORS.get(id(qp))
@@ -510,11 +511,20 @@ class MPCBackend:
             raise RegulatoryBackendError(
                 f"an env step of {n_ticks} ticks is not a whole number of {k_s}-tick MPC samples"
             )
+        memory, mv = [c.get_memory() for c in ctrls], self.mv[rows].copy()
         if self.settings.memory == "cycle":
             for c in ctrls:
                 c.reset_memory()
         P = loop_rows(self._p0, requested, feeds)
-        return self._samples(np.asarray(rows), ctrls, np.array(X, float), P, n_ticks // k_s, plant)
+        try:
+            return self._samples(
+                np.asarray(rows), ctrls, np.array(X, float), P, n_ticks // k_s, plant
+            )
+        except MPCSolveError:  # no row moved: every controller as it was before the step
+            for c, mem in zip(ctrls, memory, strict=True):
+                c.set_memory(mem)
+            self.mv[rows] = mv
+            raise
 
     def _samples(self, rows, ctrls, X, P, n_samples, plant) -> BlockResult:
         k_s, n = self._ticks_per_sample, len(rows)
@@ -568,9 +578,11 @@ class MPCBackend:
     def set_row(self, i: int, state: tuple) -> None:
         z, mv, mem, ctrl = state
         self.z[i], self.mv[i] = np.asarray(z, float), mv
-        # a private controller sharing the immutable matrices: forks never touch the parent
-        self.controllers[i] = (
-            None if ctrl is None else LinearMPC(ctrl.lin, ctrl.settings, qp=ctrl.qp)
-        )
-        if ctrl is not None and mem is not None:
+        own = self.controllers[i]
+        if ctrl is None:
+            self.controllers[i] = None
+        elif own is None or own.qp is not ctrl.qp or own.settings != ctrl.settings:
+            # a private controller sharing the immutable matrices: forks never touch the parent
+            self.controllers[i] = LinearMPC(ctrl.lin, ctrl.settings, qp=ctrl.qp)
+        if ctrl is not None and mem is not None:  # the row's own controller: restored in place
             self.controllers[i].set_memory(mem)
