@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from gymnasium.vector import AutoresetMode
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
@@ -30,14 +31,14 @@ MEASUREMENTS = [
     Measurement(noise_std=(2e-4, 1e-4), sample_min=2.5, dead_time_min=1.0),
     Measurement(noise_std=(1e-4, 1e-4), sample_min=1.0, regulatory="analyzer"),
 ]
-PLANTS = [None, {"alpha": 1.4}, {"alpha": 1.6, "tau_L": 0.07}]
+PLANTS = [None, {"alpha": 1.4}, {"alpha": 1.6, "tau_L": 0.07}, "random"]
 OPS = [(1.0, 0.5), (1.2, 0.55), (0.8, 0.45)]
 SUBMETRICS = ["disturbance_rejection", "target_acquisition"]
 TRIP = (0.3, 0.0)  # drains a holdup within a step at (0.8, 0.45) under the PI loops
 
 row = st.fixed_dictionaries(
     {
-        "op": st.sampled_from(OPS),
+        "op": st.sampled_from([*OPS, "random"]),
         "submetric": st.sampled_from(SUBMETRICS),
         "scenario": st.sampled_from(range(len(SCENARIOS))),
         "measurement": st.sampled_from(range(len(MEASUREMENTS))),
@@ -50,6 +51,7 @@ case = st.fixed_dictionaries(
         "rows": st.lists(row, min_size=2, max_size=3),
         "seed": st.integers(0, 2**16),
         "trip_at": st.one_of(st.none(), st.integers(0, 5)),
+        "mode": st.sampled_from(list(AutoresetMode)),
     }
 )
 
@@ -70,7 +72,7 @@ def _same(a, b, path: str) -> None:
 def _row_info(info: dict, i: int) -> dict:
     out = {}
     for k, v in info.items():
-        if k.startswith("_") or not info[f"_{k}"][i]:
+        if k.startswith("_") or k.startswith("final_") or not info[f"_{k}"][i]:
             continue
         out[k] = v[i]
     return out
@@ -80,7 +82,7 @@ def _check_info(single: dict, vec: dict, where: str) -> None:
     assert set(single) == set(vec), (where, set(single) ^ set(vec))
     for k, sv in single.items():
         vv = vec[k]
-        if k == "trajectory":
+        if k == "trajectory" and not isinstance(vv, dict):  # the batched form: an array
             from columna_gym.regulatory import TRAJ_FIELDS
 
             sv = np.array([sv[f] for f in TRAJ_FIELDS])
@@ -88,7 +90,7 @@ def _check_info(single: dict, vec: dict, where: str) -> None:
 
 
 def _lockstep(c: dict, steps: int = 12) -> None:
-    backend, rows = c["backend"], c["rows"]
+    backend, rows, mode = c["backend"], c["rows"], c["mode"]
     n = len(rows)
     # analyzer loops are the PI backend's (the MPC controls on the full state)
     meas = [
@@ -101,7 +103,7 @@ def _lockstep(c: dict, steps: int = 12) -> None:
         {"op": r["op"], "submetric": r["submetric"], "scenario": SCENARIOS[r["scenario"]]}
         for r in rows
     ]
-    vec = ColumnAVectorEnv(n, measurement=meas, plant_params=plants, **kw)
+    vec = ColumnAVectorEnv(n, measurement=meas, plant_params=plants, autoreset_mode=mode, **kw)
     obs, info = vec.reset(
         seed=c["seed"], options={k: [o[k] for o in opts] for k in ("op", "submetric", "scenario")}
     )
@@ -118,16 +120,28 @@ def _lockstep(c: dict, steps: int = 12) -> None:
             a[0] = TRIP
         obs, rew, term, trunc, info = vec.step(a)
         for i, e in enumerate(singles):
+            where = f"step {k} row {i} ({mode.name})"
             if done[i]:  # NEXT_STEP: this step reset the row with its last options
                 so, si = e.reset(options=opts[i])
                 sr, ste, sta = 0.0, False, False
             else:
                 so, sr, ste, sta, si = e.step(a[i])
-            where = f"step {k} row {i}"
+            if mode == AutoresetMode.SAME_STEP and (ste or sta):
+                np.testing.assert_array_equal(so, info["final_obs"][i], err_msg=where)
+                _check_info(si, info["final_info"][i], where)
+                so, si = e.reset(options=opts[i])  # reset within the step
             np.testing.assert_array_equal(so, obs[i], err_msg=where)
             assert (sr, ste, sta) == (rew[i], term[i], trunc[i]), where
             _check_info(si, _row_info(info, i), where)
-            done[i] = ste or sta
+            done[i] = (ste or sta) and mode == AutoresetMode.NEXT_STEP
+        ended = term | trunc
+        if mode == AutoresetMode.DISABLED and ended.any():  # the caller resets the ended rows
+            again = {k: [o[k] for o in opts] for k in ("op", "submetric", "scenario")}
+            obs, info = vec.reset(options={"reset_mask": ended, **again})
+            for i in np.flatnonzero(ended):
+                so, si = singles[i].reset(options=opts[i])
+                np.testing.assert_array_equal(so, obs[i])
+                _check_info(si, _row_info(info, i), f"reset {i} at step {k}")
 
 
 @settings(
@@ -144,19 +158,23 @@ def test_every_row_is_the_single_env_bit_for_bit(c):
 def test_the_stochastic_feed_and_a_drift_differ_across_rows_and_match_the_single_env():
     """Rows of one vector env on a drift and the stochastic feed (the scenario kinds the
     vector env once stepped as a single jump): the feed moves step by step as in the single
-    env."""
+    env, and the rows' feeds differ."""
     kw = {"backend": "pid", "horizon_min": 60.0}
+    arms = ["zF_drift_+10pct", "feed_stochastic"]
     vec = ColumnAVectorEnv(2, **kw)
-    vec.reset(seed=3, options={"scenario": ["zF_drift_+10pct", "feed_stochastic"]})
-    single = ColumnAEnv(scenario="zF_drift_+10pct", **kw)
-    single.reset(seed=3)
-    zf_vec, zf_single = [], []
+    vec.reset(seed=3, options={"scenario": arms})
+    singles = [ColumnAEnv(scenario=arm, **kw) for arm in arms]
+    for i, e in enumerate(singles):
+        e.reset(seed=3 + i)
+    feeds_vec, feeds_single = [], []
     for _ in range(12):
         _, _, _, _, info = vec.step(np.tile([0.99, 0.01], (2, 1)))
-        zf_vec.append(info["zF"][0])
-        zf_single.append(single.step(np.array([0.99, 0.01]))[4]["zF"])
-    assert zf_vec == zf_single
-    assert len(set(np.round(zf_vec, 6))) >= 10  # a drift: a new value every step
+        feeds_vec.append(info["feed"].tolist())
+        feeds_single.append([list(e.step(np.array([0.99, 0.01]))[4]["feed"]) for e in singles])
+    assert feeds_vec == feeds_single
+    zf = np.array(feeds_vec)[:, :, 1]  # (steps, rows)
+    assert len(set(np.round(zf[:, 0], 6))) >= 10  # a drift: a new value every step
+    assert len(set(np.round(zf[:, 1], 6))) >= 10 and not np.allclose(zf[:, 0], zf[:, 1])
 
 
 def test_per_row_lists_of_the_wrong_length_are_named():
@@ -237,3 +255,30 @@ def test_a_row_with_its_own_analyzers_and_plant_forks_into_the_single_env():
     _, r_fork, *_, i_fork = fork.step(np.array([0.985, 0.012]))
     _, r_vec, *_, i_vec = vec.step(np.array([[0.99, 0.01], [0.985, 0.012]]))
     assert r_fork == r_vec[1] and i_fork["y_D_measured"] == i_vec["y_D_measured"][1]
+
+
+@pytest.mark.parametrize("backend", ["pid", "mpc"])
+def test_the_relative_rule_admits_as_n_single_gates(backend):
+    """From an off-spec start every fork violates; the relative rule admits the proposals no
+    worse than holding the applied setpoints: the batched gate's admissions are the single
+    gates', and some are relative admissions (the path the drawn cases may miss)."""
+    from gate import BatchedCounterfactualGate, CounterfactualGate
+
+    kw = {"backend": backend, "horizon_min": 20.0}
+    opts = {"op": [(0.9, 0.475), (1.2, 0.55)], "submetric": "target_acquisition"}
+    levers = {"relative": True, "first_cycle": "hold_applied"}
+    bg = BatchedCounterfactualGate(ColumnAVectorEnv(2, **kw), **levers)
+    bg.reset(seed=1, options=opts)
+    singles = [CounterfactualGate(ColumnAEnv(**kw), **levers) for _ in range(2)]
+    for i, g in enumerate(singles):
+        g.reset(seed=1 + i, options={"op": opts["op"][i], "submetric": "target_acquisition"})
+    relative = 0
+    for k in range(3):
+        a = np.array([[0.99, 0.01], [0.985 + 0.002 * k, 0.012]])
+        _, rew, *_, info = bg.step(a)
+        for i, g in enumerate(singles):
+            _, sr, term, trunc, si = g.step(a[i])
+            _same(si["gate"], info["gate"][i], f"step {k} row {i}")
+            assert sr == rew[i] and not (term or trunc)
+            relative += bool(si["gate"]["relative_admit"])
+    assert relative >= 1
