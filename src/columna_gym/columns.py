@@ -357,11 +357,12 @@ class Columns:
     def horizons(self, rows: np.ndarray) -> np.ndarray:
         return np.array([self.scenarios[i].horizon_min for i in rows])
 
-    def trip_penalty(self, rows: np.ndarray, t_min: np.ndarray | None = None) -> np.ndarray:
+    def trip_penalty(self, rows: np.ndarray, t_min=None, *, horizons=None) -> np.ndarray:
         """The v1 terminal penalty of each row's episode ending at ``t_min`` (default: now),
         mole fraction·min: ``TRIP_PENALTY_PER_MIN`` × the minutes left of the horizon."""
         t = self.k[rows] * STEP_MIN if t_min is None else np.asarray(t_min, float)
-        return TRIP_PENALTY_PER_MIN * np.maximum(self.horizons(rows) - t, STEP_MIN)
+        h = self.horizons(rows) if horizons is None else horizons
+        return TRIP_PENALTY_PER_MIN * np.maximum(h - t, STEP_MIN)
 
     def step_rows(self, rows: np.ndarray, actions: np.ndarray):
         """One step of ``rows`` with ``actions`` (R, 2 finite mole fractions; clipped to
@@ -384,19 +385,21 @@ class Columns:
         step_iae[~ok], track[~ok] = np.inf, np.inf
         self.iae_total[rows[ok]] += step_iae[ok]
         self.last[rows[ok]] = traj[ok][:, [_T[f] for f in _LAST], -1]
-        reward = self._reward(step_iae, tripped, self.trip_penalty(rows, t0))
-        truncated = ~tripped & (self.k[rows] * STEP_MIN >= self.horizons(rows) - TIME_TOL_MIN)
-        cols = self._info_columns(rows, adv, ok, raw, clipped, feeds, targets)
+        horizons, t_end = self.horizons(rows), self.k[rows] * STEP_MIN
+        reward = self._reward(step_iae, tripped, self.trip_penalty(rows, t0, horizons=horizons))
+        truncated = ~tripped & (t_end >= horizons - TIME_TOL_MIN)
+        now = {"feeds": self.feeds(rows, t_end), "targets": self.targets(rows, t_end)}
+        cols = self._info_columns(rows, adv, ok, raw, clipped, feeds, targets, now["targets"])
         every = np.ones(len(rows), bool)
         cols["iae"], cols["iae_tracking"] = (step_iae, every), (track, every)
-        return self.observe(rows), reward, tripped, truncated, cols
+        return self.observe(rows, **now, horizons=horizons), reward, tripped, truncated, cols
 
     def _reward(self, step_iae, tripped, penalty) -> np.ndarray:
         if self.reward_contract == "v1":  # one terminal penalty for every trip
             return np.where(tripped, -penalty, -step_iae)
         return np.where(np.isfinite(step_iae), -step_iae, V0_FAILURE_REWARD)
 
-    def _info_columns(self, rows, adv: Advance, ok, raw, clipped, feeds, targets) -> dict:
+    def _info_columns(self, rows, adv: Advance, ok, raw, clipped, feeds, targets, next_t) -> dict:
         """The step's info as columns: {key: (values (R, ...), rows that have the key)}.
         A row whose step could not be integrated has only ``t_min``, ``trip``, the IAEs and
         ``cost`` (its last physical state is kept). :func:`info_row` reads one row."""
@@ -414,7 +417,7 @@ class Columns:
             "setpoint_requested": clipped,
             "setpoint_applied": last[:, [_T["sp_y_D"], _T["sp_x_B"]]],
             "target": targets,
-            "next_target": self.targets(rows, t_end),
+            "next_target": next_t,
             "action_clipped": np.any(raw != clipped, axis=1),
             "inverted_setpoint": clipped[:, 0] <= clipped[:, 1],
             "mpc_solves": np.full(len(rows), self.solves_per_step()),
@@ -608,11 +611,13 @@ class Columns:
         return np.concatenate([np.flatnonzero(~quick), idx[redo]]).astype(int)
 
     # -- observation -------------------------------------------------------------------------
-    def observe(self, rows: np.ndarray) -> np.ndarray:
-        """The observation (``OBS_FIELDS``) of each row now, (R, 15) float32."""
+    def observe(self, rows: np.ndarray, *, feeds=None, targets=None, horizons=None) -> np.ndarray:
+        """The observation (``OBS_FIELDS``) of each row now, (R, 15) float32 (``feeds``,
+        ``targets`` and ``horizons`` now, when the caller has them)."""
         rows = np.asarray(rows, int)
         t = self.k[rows] * STEP_MIN
-        feed, tgt = self.feeds(rows, t), self.targets(rows, t)
+        feed = self.feeds(rows, t) if feeds is None else feeds
+        tgt = self.targets(rows, t) if targets is None else targets
         x, last = self.x[rows], self.last[rows]
         obs = np.empty((len(rows), 15), np.float32)
         obs[:, 0], obs[:, 1] = x[:, IDX_YD], x[:, IDX_XB]
@@ -623,7 +628,7 @@ class Columns:
         obs[:, 6:8] = feed[:, :2]
         obs[:, 8], obs[:, 9] = x[:, IDX_MD], x[:, IDX_MB]
         obs[:, 10:12], obs[:, 12:14] = last[:, 4:6], tgt
-        obs[:, 14] = t / self.horizons(rows)
+        obs[:, 14] = t / (self.horizons(rows) if horizons is None else horizons)
         return obs
 
     # -- state -------------------------------------------------------------------------------

@@ -341,7 +341,11 @@ def _spread(cols: dict, rows: np.ndarray, n: int) -> dict:
     key an array over the N sub-envs with a boolean ``_key`` mask of the rows that have it;
     ``trajectory`` is (N, len(TRAJ_FIELDS), ticks)."""
     out: dict[str, Any] = {}
+    every = len(rows) == n  # every row stepped (rows ascending): the columns are the arrays
     for key, (values, has) in cols.items():
+        if every:
+            out[key], out[f"_{key}"] = values, has.copy()
+            continue
         if values.dtype == object:
             full = np.full(n, None, object)
         else:

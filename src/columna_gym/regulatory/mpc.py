@@ -308,12 +308,14 @@ class LinearMPC:
         u_prev = np.stack([c.u_prev for c in ctrls])
         ysp = setpoint - lin.C @ lin.x_ss
         Hinv = hessian_inverse(qp)
-        g, U = np.empty((len(ctrls), Hinv.shape[0])), np.empty((len(ctrls), Hinv.shape[0]))
-        for j in range(len(ctrls)):  # row by row: a row's numbers never depend on the batch
-            r = slice(j, j + 1)
-            c = dd[r] @ qp.Bdd.T + w[r]
-            g[r] = dx[r] @ qp.M_x.T + c @ qp.M_c.T - ysp[r] @ qp.M_sp.T - u_prev[r] @ qp.M_prev.T
-            U[r] = -g[r] @ Hinv  # H⁻¹ is symmetric
+
+        def rows(a, M):  # a stack of (1, k) @ (k, m) products: a row's numbers never depend
+            return (a[:, None, :] @ M)[:, 0]  # on the batch (one matmul kernel per row)
+
+        c = rows(dd, qp.Bdd.T) + w
+        g = rows(dx, qp.M_x.T) + rows(c, qp.M_c.T) - rows(ysp, qp.M_sp.T)
+        g = g - rows(u_prev, qp.M_prev.T)
+        U = -rows(g, Hinv)  # H⁻¹ is symmetric
         lb, ub = c0._lb, c0._ub
         inside = np.all((U >= lb) & (U <= ub), axis=1)
         exact_solver = c0.settings.solver in EXACT_SOLVERS
