@@ -79,3 +79,17 @@ def test_rhs_conserves_exactly_at_random_states(u, seed):
     B = 0.5 + 10 * (x[41] - 0.5)
     assert abs(dM.sum() - (u["F"] - D - B)) < 1e-12
     assert abs(dMx.sum() - (u["F"] * u["zF"] - D * x[40] - B * x[0])) < 1e-12
+
+
+def test_the_simulator_leaves_no_generated_source_in_the_working_directory(tmp_path, monkeypatch):
+    """CasADi's JIT integrators also write their generated C into the working directory;
+    the simulator removes it (once, 51 stray ``jit_tmp*.c`` piled up in the repository)."""
+    from columna_gym import ColumnA
+
+    monkeypatch.chdir(tmp_path)
+    col = ColumnA()
+    t = np.linspace(0.0, 7.3, 4)  # a grid no other test uses: a new integrator is built here
+    X = col.simulate(col.nominal_state(), t, LT=2.70629, VB=3.20629)
+    assert X.shape == (4, 82) and np.all(np.isfinite(X))
+    assert col.simulator._use_jit  # the JIT path ran (gcc is on the machine)
+    assert list(tmp_path.iterdir()) == []

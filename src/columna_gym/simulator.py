@@ -19,6 +19,7 @@ import shutil
 import tempfile
 import warnings
 from dataclasses import dataclass
+from pathlib import Path
 from typing import Literal
 
 import casadi as ca
@@ -58,11 +59,16 @@ _JIT_DIR: list[str] = []
 
 
 def jit_options() -> dict:
-    """CasADi shell-compiler options: -O2, and a private temporary directory per process so
-    generated sources never land in the working directory."""
+    """CasADi shell-compiler options: -O2, and a private temporary directory per process for
+    the generated sources and libraries (CasADi removes its files at exit)."""
     if not _JIT_DIR:
         _JIT_DIR.append(tempfile.mkdtemp(prefix="columna_jit_"))
     return {"flags": ["-O2"], "verbose": False, "directory": _JIT_DIR[0] + os.sep}
+
+
+#: the JIT's source-file prefix: CasADi's integrators also write a copy of the generated source
+#: into the working directory, which :func:`_jit_integrator` removes (this process's only)
+_JIT_NAME = f"columna_jit_{os.getpid()}_"
 
 
 def sundials_reason(exc: RuntimeError) -> str:
@@ -102,7 +108,7 @@ class Simulator:
             "disable_internal_warnings": True,
         }
         if jit:
-            opts.update(jit=True, compiler="shell", jit_options=jit_options())
+            opts.update(jit=True, compiler="shell", jit_options=jit_options(), jit_name=_JIT_NAME)
         return opts
 
     def _integrator(self, grid: tuple[float, ...]) -> ca.Function:
@@ -121,6 +127,8 @@ class Simulator:
                 fun = ca.integrator(
                     "column_a", "cvodes", self._dae, 0.0, list(grid), self._options(False)
                 )
+            for stray in Path.cwd().glob(f"{_JIT_NAME}*.c"):  # the integrator's copy
+                stray.unlink(missing_ok=True)
             _CACHE[key] = fun
         return fun
 
