@@ -73,21 +73,20 @@ class OpenAIProxy:
                     proxy.max_in_flight = max(proxy.max_in_flight, proxy.in_flight)
                 try:
                     if fault:
-                        self._reply(
-                            proxy.status,
-                            b'{"error": {"message": "injected"}}',
-                            {"Retry-After": proxy.retry_after},
+                        status, content = proxy.status, b'{"error": {"message": "injected"}}'
+                    else:
+                        r = httpx.post(
+                            proxy.upstream + self.path.removeprefix("/v1"),
+                            content=body,
+                            headers={"Content-Type": "application/json"},
+                            timeout=120,
                         )
-                        return
-                    r = httpx.post(
-                        proxy.upstream + self.path.removeprefix("/v1"),
-                        content=body,
-                        headers={"Content-Type": "application/json"},
-                        timeout=120,
-                    )
-                    self._reply(r.status_code, r.content)
+                        status, content = r.status_code, r.content
                 finally:
+                    # out of flight before the reply is written: once the client has the
+                    # answer it may send the next request, which must not count this one
                     with proxy.lock:
                         proxy.in_flight -= 1
+                self._reply(status, content, {"Retry-After": proxy.retry_after} if fault else None)
 
         return Handler
