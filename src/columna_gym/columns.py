@@ -725,9 +725,9 @@ def info_value(key: str, v, *, t0: float, dt_min: float):
     the trajectory as {"t_min": tick times from ``t0`` (min), field: values}."""
     if key == "trajectory":
         t = t0 + dt_min * np.arange(1, v.shape[1] + 1)
-        return {"t_min": t, **{name: v[f] for f, name in enumerate(TRAJ_FIELDS)}}
+        return {"t_min": t, **dict(zip(TRAJ_FIELDS, v, strict=True))}
     if isinstance(v, np.ndarray):
-        return tuple(float(c) for c in v)
+        return tuple(v.astype(float).tolist())
     if isinstance(v, np.generic):
         return v.item()
     return v
