@@ -32,9 +32,7 @@ class Constraint:
 
     def margin(self, traj: Mapping[str, np.ndarray]) -> np.ndarray:
         """Signed margin per sample (positive when satisfied)."""
-        parts = [np.asarray(traj[f], float) - b for f, b in self.lower]
-        parts += [b - np.asarray(traj[f], float) for f, b in self.upper]
-        return np.min(np.vstack(parts), axis=0)
+        return Envelope(constraints=(self,)).margins(traj)[self.name]
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -88,20 +86,48 @@ class Envelope:
         return (float(lo["y_D"]), float(hi["y_D"])), (float(lo["x_B"]), float(hi["x_B"]))
 
     def margins(self, traj: Mapping[str, np.ndarray]) -> dict[str, np.ndarray]:
-        """Per-sample signed margins of every constraint."""
-        return {c.name: c.margin(traj) for c in self.constraints}
+        """Per-sample signed margins of every constraint, from a mapping of the fields' samples
+        (e.g. a step's ``info["trajectory"]``)."""
+        rows = self._fields_of(traj)
+        return dict(zip(self.names, self.margin_rows(rows)[0], strict=True))
 
     def worst(self, traj: Mapping[str, np.ndarray]) -> dict[str, float]:
         """The worst (smallest) margin of every constraint over the samples."""
         return {k: float(v.min()) for k, v in self.margins(traj).items()}
 
+    def margin_rows(self, traj: np.ndarray) -> np.ndarray:
+        """Per-sample margins of rows of trajectories: ``traj`` (R, len(TRAJ_FIELDS), T) →
+        (R, constraints, T), constraints in ``names`` order."""
+        return self._bounded(traj, traj)
+
     def worst_from_extremes(self, lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
         """:meth:`worst` of rows, (R, constraints) in ``names`` order, from their fields'
         minima and maxima over the samples, ``lo``/``hi`` (R, len(TRAJ_FIELDS)): the same
         numbers, since subtracting a bound is monotonic in floating point."""
+        return self._bounded(lo, hi)
+
+    def _bounded(self, low: np.ndarray, high: np.ndarray) -> np.ndarray:
+        """Every constraint's margin (axis 1) from the fields (axis 1 of ``low``/``high``,
+        any trailing axes): lower bounds read ``low``, upper bounds ``high``; the smallest
+        slack of each constraint's bounds. The one place a margin is computed."""
         lo_idx, lo_b, hi_idx, hi_b, by_constraint, starts = self._bound_table
-        parts = np.concatenate([lo[:, lo_idx] - lo_b, hi_b - hi[:, hi_idx]], axis=1)
+        tail = (1,) * (low.ndim - 2)
+        parts = np.concatenate(
+            [low[:, lo_idx] - lo_b.reshape(-1, *tail), hi_b.reshape(-1, *tail) - high[:, hi_idx]],
+            axis=1,
+        )
         return np.minimum.reduceat(parts[:, by_constraint], starts, axis=1)
+
+    def _fields_of(self, traj: Mapping[str, np.ndarray]) -> np.ndarray:
+        """(1, len(TRAJ_FIELDS), T) from a mapping holding the fields the constraints read
+        (the others are NaN: never read)."""
+        used = {f for c in self.constraints for f, _ in (*c.lower, *c.upper)}
+        n = len(np.atleast_1d(np.asarray(traj[next(iter(used))], float)))
+        out = np.full((1, len(TRAJ_FIELDS), n), np.nan)
+        for i, f in enumerate(TRAJ_FIELDS):
+            if f in used:
+                out[0, i] = np.asarray(traj[f], float)
+        return out
 
     @cached_property
     def _bound_table(self) -> tuple:

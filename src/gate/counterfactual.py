@@ -158,34 +158,24 @@ def judge(
     """Margins, first violations and the verdict of R simulated trajectories: ``traj``
     (R, len(TRAJ_FIELDS), T) with the first ``n_ticks[r]`` samples of row r valid (tick
     times ``dt_min`` apart from the fork), ``trips[r]`` its trip or None."""
-    idx = _FIELD
     R, _, T = traj.shape
     n_ticks = np.asarray(n_ticks, int)
-    valid = np.arange(T)[None, :] < n_ticks[:, None]
     names = envelope.names
     t = dt_min * np.arange(1, T + 1)
-    worst, first = {}, {}
-    full = bool(np.all(n_ticks == T))
     with np.errstate(invalid="ignore"):
-        for c in envelope.constraints:
-            parts = [traj[:, idx[f]] - b for f, b in c.lower]
-            parts += [b - traj[:, idx[f]] for f, b in c.upper]
-            m = np.minimum.reduce(parts) if len(parts) > 1 else parts[0]
-            if not full:
-                m = np.where(valid, m, np.inf)  # past a row's trip: never worst, never bad
-            worst[c.name] = np.where(n_ticks > 0, m.min(axis=1), np.nan)
-            settle = admission.settling_min > 0 and c.name in admission.spec_constraints
-            if settle:
-                limit = np.full(T, -admission.tolerance)
-                limit[t <= admission.settling_min] = -admission.settling_band
-                bad = m < limit[None, :]
-            else:
-                bad = m < -admission.tolerance
-            fv = np.full(R, np.nan)
-            has = np.flatnonzero(bad.any(axis=1))
-            if len(has):
-                fv[has] = t[np.argmax(bad[has], axis=1)]
-            first[c.name] = fv
+        m = envelope.margin_rows(traj)  # (R, constraints, T)
+        if not bool(np.all(n_ticks == T)):  # past a row's trip: never worst, never bad
+            m = np.where((np.arange(T)[None, :] < n_ticks[:, None])[:, None, :], m, np.inf)
+        worst_m = np.where(n_ticks[:, None] > 0, m.min(axis=2, initial=np.inf), np.nan)
+        limit = np.full((len(names), T), -admission.tolerance)
+        if admission.settling_min > 0:  # the settling window relaxes the purity bounds
+            settle = np.array([n in admission.spec_constraints for n in names])
+            limit[np.ix_(settle, t <= admission.settling_min)] = -admission.settling_band
+        bad = m < limit[None]
+    hit = bad.any(axis=2)  # a fork that never ran (T = 0) has no first violation
+    first_m = np.where(hit, t[np.argmax(bad, axis=2)], np.nan) if T else np.where(hit, 0.0, np.nan)
+    worst = {n: worst_m[:, k] for k, n in enumerate(names)}
+    first = {n: first_m[:, k] for k, n in enumerate(names)}
     out = []
     for r in range(R):
         margins = {n: float(worst[n][r]) for n in names}
