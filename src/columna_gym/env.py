@@ -4,6 +4,7 @@ supervisor that proposes composition setpoints every 5 minutes (the one-row shel
 
 from __future__ import annotations
 
+import inspect
 from dataclasses import dataclass
 from typing import Any, ClassVar
 
@@ -34,6 +35,7 @@ from .uncertainty import PlantParameters
 
 __all__ = [
     "BACKENDS",
+    "ENV_DEFAULTS",
     "OBS_FIELDS",
     "REWARD_CONTRACTS",
     "STEP_MIN",
@@ -270,22 +272,8 @@ class ColumnAEnv(gym.Env):
             if isinstance(value, list):
                 raise InvalidInputError(name, "one per row is the vector env's; pass one value")
         # what rebuilds this env on unpickling and forking (compiled functions do not pickle)
-        self._init_kwargs = {
-            "op": op,
-            "scenario": scenario,
-            "submetric": submetric,
-            "backend": backend,
-            "mpc": mpc,
-            "pid": pid,
-            "protocol": protocol,
-            "horizon_min": horizon_min,
-            "envelope": envelope,
-            "tick": tick,
-            "render_mode": render_mode,
-            "reward_contract": reward_contract,
-            "measurement": measurement,
-            "plant_params": plant_params,
-        }
+        args = locals()
+        self._init_kwargs = {k: args[k] for k in (*ENV_DEFAULTS, "render_mode")}
         core_kw = {k: v for k, v in self._init_kwargs.items() if k != "render_mode"}
         self._bind(Columns(1, column=column, **core_kw), 0, ready=False)
         self.render_mode = render_mode
@@ -543,3 +531,12 @@ class ColumnAEnv(gym.Env):
             f"IAE so far {self.core.iae_total[self.row]:.5f} mole fraction·min",
         ]
         return "\n".join(lines)
+
+
+#: the single env's keyword arguments and their defaults (``render_mode`` and ``column``
+#: aside): what rebuilds an env, and what a vector env's row is built from
+ENV_DEFAULTS = {
+    name: p.default
+    for name, p in inspect.signature(ColumnAEnv.__init__).parameters.items()
+    if p.kind is p.KEYWORD_ONLY and name not in ("column", "render_mode")
+}

@@ -3,7 +3,6 @@ shell of :mod:`.columns`)."""
 
 from __future__ import annotations
 
-import inspect
 from collections.abc import Sequence
 from typing import Any, ClassVar
 
@@ -14,7 +13,7 @@ from gymnasium.vector import AutoresetMode, VectorEnv
 from gymnasium.vector.utils import batch_space
 
 from .columns import RESET_KEYS, STEP_MIN, Columns, EnvState, info_value
-from .env import ColumnAEnv, check_action
+from .env import ENV_DEFAULTS, ColumnAEnv, check_action
 from .errors import InvalidInputError
 
 __all__ = ["ColumnAVectorEnv"]
@@ -97,13 +96,13 @@ class ColumnAVectorEnv(VectorEnv):
         self.metadata = {**self.metadata, "autoreset_mode": mode}
         self.num_envs = int(num_envs)
         column = env_kwargs.pop("column", None)
-        unknown = set(env_kwargs) - set(_ENV_DEFAULTS)
+        unknown = set(env_kwargs) - set(ENV_DEFAULTS)
         if unknown:
             raise InvalidInputError(
-                "env_kwargs", f"unknown {sorted(unknown)}; valid: {', '.join(_ENV_DEFAULTS)}"
+                "env_kwargs", f"unknown {sorted(unknown)}; valid: {', '.join(ENV_DEFAULTS)}"
             )
         # the single env's defaults, then its core over N rows
-        self._init_kwargs = kw = {**_ENV_DEFAULTS, **env_kwargs}
+        self._init_kwargs = kw = {**ENV_DEFAULTS, **env_kwargs}
         self.core = Columns(self.num_envs, column=column, **kw)
         self.col, self.tick, self.envelope = self.core.col, self.core.tick, self.core.envelope
         self.backend_name = self.core.backend_name
@@ -302,14 +301,6 @@ class ColumnAVectorEnv(VectorEnv):
         if not (0 <= int(i) < self.num_envs):
             raise IndexError(f"sub-env {i} out of range 0..{self.num_envs - 1}")
         return int(i)
-
-
-#: the single env's keyword arguments and defaults (what a row is built from)
-_ENV_DEFAULTS = {
-    name: p.default
-    for name, p in inspect.signature(ColumnAEnv.__init__).parameters.items()
-    if p.kind is p.KEYWORD_ONLY and name not in ("column", "render_mode")
-}
 
 
 def _seeds(seed, n: int) -> list[int | None]:
