@@ -116,13 +116,26 @@ def _run(a) -> int:
             progress=display.update,
             on_start=display.started,
             batched=not a.no_batch,
+            llm_groups=a.llm_groups,
+            outage=_outage(a),
+            on_health=display.health,
         )
+    for path in res.corrupt:
+        print(f"columna-bench: {path} was corrupt: moved aside, its group was run again")
     print(
         f"{a.suite}: ran {len(res.ran)} groups, skipped {len(res.skipped)} already done, "
         f"{res.failed_cells} failed cells, {res.llm_retries} LLM retries "
         f"({res.llm_wait_s:.1f} s waited), {res.wall_s:.1f} s -> {res.out}"
     )
     return 0
+
+
+def _outage(a):
+    from supervisors.llm.limits import OutagePolicy
+
+    if a.llm_max_outage is None:
+        return None
+    return OutagePolicy(max_outage_s=a.llm_max_outage)
 
 
 @contextlib.contextmanager
@@ -141,13 +154,16 @@ def _exit_on_sigterm():
 
 
 class _Progress:
-    """rich's progress bar with done / failed / retrying counts and an ETA."""
+    """rich's progress bar with done / failed / retrying counts, each endpoint's requests
+    in flight, requests per minute, an outage, and an ETA from the measured rate."""
 
     def __init__(self, *, enabled: bool) -> None:
         self.enabled = enabled and sys.stderr.isatty()
         self.failed = self.retries = 0
         self.task = None
         self.bar = None
+        self.llm = ""  # the endpoints' line
+        self._down: dict[str, float] = {}
 
     def __enter__(self):
         if self.enabled:
@@ -159,6 +175,7 @@ class _Progress:
                 rp.MofNCompleteColumn(),
                 rp.TextColumn(
                     "failed cells {task.fields[failed]} · LLM retries {task.fields[retries]}"
+                    "{task.fields[llm]}"
                 ),
                 rp.TimeElapsedColumn(),
                 rp.TextColumn("ETA"),
@@ -172,23 +189,61 @@ class _Progress:
         if self.bar is not None:
             self.bar.__exit__(*exc)
 
+    def _task(self, total):
+        if self.task is None:
+            self.task = self.bar.add_task("sweep", total=total, failed=0, retries=0, llm="")
+        return self.task
+
     def started(self, group) -> None:
-        if self.bar is not None and self.task is None:
-            self.task = self.bar.add_task("sweep", total=None, failed=0, retries=0)
+        if self.bar is not None:
+            self._task(None)
+
+    def health(self, status: dict) -> None:
+        """Each endpoint's requests in flight and state, the sweep's requests per minute;
+        an outage's start and end as a line of their own."""
+        import time
+
+        parts = []
+        for name, h in status["endpoints"].items():
+            if h["open_since"] is None:
+                parts.append(f"{name} {h['in_flight']} in flight")
+                if name in self._down:
+                    self._say(f"LLM endpoint {name} answers again; resuming")
+                    del self._down[name]
+                continue
+            since = time.strftime("%H:%M:%S", time.localtime(h["open_since"]))
+            every = max(1.0, h["probe_s"])
+            parts.append(f"{name} unreachable since {since}, probing every {every:g} s")
+            if name not in self._down:
+                self._down[name] = h["open_since"]
+                self._say(
+                    f"LLM endpoint {name} unreachable since {since}, probing every {every:g} s "
+                    f"(the sweep waits up to {h['max_outage_s']:g} s)"
+                )
+        self.llm = f" · {' · '.join(parts)} · {status['requests_per_min']:.0f} req/min"
+        if self.bar is not None:
+            self.bar.update(self._task(None), llm=self.llm)
+
+    def _say(self, text: str) -> None:
+        if self.bar is not None:
+            self.bar.console.print(text)
+        else:
+            print(text, file=sys.stderr, flush=True)
 
     def update(self, gid: str, i: int, n: int, counts: dict) -> None:
         self.failed += counts.get("failed", 0)
         self.retries += counts.get("retries", 0)
         if self.bar is None:
             print(
-                f"[{i}/{n}] {gid[:60]:<60} failed cells {self.failed} retries {self.retries}",
+                f"[{i}/{n}] {gid[:60]:<60} failed cells {self.failed} retries {self.retries}"
+                f"{self.llm}",
                 file=sys.stderr,
                 flush=True,
             )
             return
-        if self.task is None:
-            self.task = self.bar.add_task("sweep", total=n, failed=0, retries=0)
-        self.bar.update(self.task, total=n, completed=i, failed=self.failed, retries=self.retries)
+        self.bar.update(
+            self._task(n), total=n, completed=i, failed=self.failed, retries=self.retries
+        )
 
 
 def _report(a) -> int:
@@ -305,6 +360,20 @@ def _run_parser(r: argparse.ArgumentParser) -> None:
         "--llm-max-concurrency", type=int, help="requests in flight per endpoint, whole sweep"
     )
     g.add_argument("--llm-requests-per-min", type=float, help="request rate per endpoint")
+    g.add_argument(
+        "--llm-groups",
+        type=int,
+        default=None,
+        help="LLM groups run at once per endpoint, on threads of the workers (default: the "
+        "endpoint's --llm-max-concurrency, so that many requests stay in flight)",
+    )
+    g.add_argument(
+        "--llm-max-outage",
+        type=float,
+        default=None,
+        help="seconds a sweep waits for an endpoint that went down (default 900); then it "
+        "stops, everything done stored, and the same command resumes",
+    )
     g.add_argument(
         "--llm-slots",
         type=int,

@@ -6,7 +6,15 @@ finish (``result`` ``None`` with a timeout or crash message in ``error``). All r
 long-lived workers that compile the regulatory block once (with the driver's registered
 configurations), and all time a group from the moment a worker *starts* it, so a sweep that
 queues never reports queueing as a timeout. A worker whose group overruns the limit is killed
-and replaced (a hung call cannot hold the sweep).
+and replaced (a hung call cannot hold the sweep); the other groups it was running are run
+again, not failed.
+
+CPU work and waiting are scheduled apart (:class:`Scheduler`, one policy under every
+executor): a deterministic group (or batch) holds a worker's core, one per worker; an LLM
+group runs on a thread of any worker, as many at once as its endpoint takes requests in
+flight (``llm_groups``, default the endpoint's ``max_concurrency``), so that a sweep keeps the
+endpoint busy on any number of cores. The endpoint's limiter stays the one authority on what
+is in flight. While an endpoint's breaker is open (an outage) the clocks of its groups stop.
 
 The local pool starts its workers with the ``spawn`` method: a worker never inherits the
 driver's threads or locks (the progress display, httpx pools, Ray), which ``fork`` would copy
@@ -15,29 +23,47 @@ in whatever state they were in.
 
 from __future__ import annotations
 
+import itertools
 import multiprocessing as mp
 import multiprocessing.connection
 import os
 import sys
+import threading
 import time
-from collections import deque
+from collections import Counter, deque
 from collections.abc import Callable, Iterator
-from dataclasses import dataclass
+from dataclasses import dataclass, field
+
+from supervisors.llm.errors import EndpointOutageError
 
 from .cells import Group
-from .configs import register_config, registered
+from .configs import get_config, register_config, registered
 
-__all__ = ["BatchedPool", "Job", "LocalPool", "Outcome", "RayExecutor"]
+__all__ = [
+    "BatchedPool",
+    "EndpointWatch",
+    "Job",
+    "LocalPool",
+    "Outcome",
+    "RayExecutor",
+    "Scheduler",
+]
 
 Outcome = tuple[Group, dict | None, str | None]  # (group, result, timeout/crash message)
+
+#: how often the driver reads the endpoints' health (s)
+WATCH_EVERY_S = 1.0
 
 
 @dataclass(frozen=True)
 class Job:
-    """What a worker runs at once: one group, or a batch of groups on one vector env."""
+    """What a worker runs at once: one group, or a batch of groups on one vector env.
+    ``endpoint``: the LLM endpoint an LLM group waits on (it runs on a thread), else ``None``
+    (the job holds a core)."""
 
     groups: tuple[Group, ...]
     batched: bool = False
+    endpoint: str | None = None
 
     def run(self, llm) -> list[tuple[Group, dict]]:
         if self.batched:
@@ -47,6 +73,154 @@ class Job:
         from .work import run_group
 
         return [(g, run_group(g, llm=llm)) for g in self.groups]
+
+
+def endpoint_of(group: Group, llm) -> str | None:
+    """The endpoint whose requests a group waits on (``None``: no request, CPU work — a
+    deterministic config, or any config replayed from transcripts)."""
+    cfg = get_config(group.config)
+    if llm is None or not cfg.uses_llm or llm.replay_dir is not None:
+        return None
+    return llm.spec_for(cfg.endpoint).name
+
+
+@dataclass
+class Running:
+    """A job on a worker: since when (``time.monotonic()``) and the outage seconds of its
+    endpoint by then (its clock stops while the endpoint is down)."""
+
+    job: Job
+    t0: float
+    paused0: float = 0.0
+
+
+class Scheduler:
+    """The jobs still to run and which may start where (one policy under every executor).
+
+    Args:
+        jobs: in the order they should run.
+        caps: LLM groups in flight per endpoint.
+    """
+
+    def __init__(self, jobs: list[Job], caps: dict[str, int]) -> None:
+        self.todo: deque[Job] = deque(jobs)
+        self.caps = caps
+        self.llm = Counter()  # LLM groups running, per endpoint
+        self.deaths: Counter = Counter()  # per group id: workers that died running it
+
+    def take(self, *, core_free: bool) -> Job | None:
+        """The first job that may start on a worker (with its core free or not)."""
+        for i, job in enumerate(self.todo):
+            ep = job.endpoint
+            if (ep is None and core_free) or (ep is not None and self.llm[ep] < self.caps[ep]):
+                del self.todo[i]
+                if ep is not None:
+                    self.llm[ep] += 1
+                return job
+        return None
+
+    def done(self, job: Job) -> None:
+        if job.endpoint is not None:
+            self.llm[job.endpoint] -= 1
+
+    def again(self, jobs) -> None:
+        """Jobs that must run again (their worker was killed or died), first in line."""
+        for job in reversed(list(jobs)):
+            self.done(job)
+            self.todo.appendleft(job)
+
+    def split(self, job: Job) -> None:
+        """A batch that raised or overran: its groups run again one by one (each then ends
+        as the ordinary per-group path ends it)."""
+        self.todo.extendleft(Job((g,)) for g in reversed(job.groups))
+
+
+def llm_caps(llm, llm_groups: int | None) -> dict[str, int]:
+    """LLM groups in flight per endpoint: ``llm_groups``, or the endpoint's own limit (an
+    LLM group has one request in flight at a time)."""
+    if llm is None:
+        return {}
+    if llm_groups is not None and llm_groups < 1:
+        raise ValueError(f"llm_groups must be ≥ 1, got {llm_groups}")
+    return {n: llm_groups or s.max_concurrency for n, s in llm.endpoints.items()}
+
+
+@dataclass
+class EndpointWatch:
+    """The driver's view of each endpoint's health, read every ``WATCH_EVERY_S``: requests in
+    flight, requests per minute, its outages (start, end), and the outage seconds that stop
+    its groups' clocks. Raises ``EndpointOutageError`` past the maximum outage."""
+
+    llm: object = None
+    on_health: Callable[[dict], None] | None = None
+    paused_s: Counter = field(default_factory=Counter)
+    outages: list[dict] = field(default_factory=list)
+    _last: float = 0.0
+    _open: dict = field(default_factory=dict)
+    _seen: deque = field(default_factory=lambda: deque(maxlen=120))
+
+    def poll(self, *, force: bool = False) -> None:
+        now = time.monotonic()
+        lims = getattr(self.llm, "limiters", None) or {}
+        if not lims or (not force and now - self._last < WATCH_EVERY_S):
+            return
+        dt, self._last = (now - self._last if self._last else 0.0), now
+        health = {n: lim.health() for n, lim in lims.items() if hasattr(lim, "health")}
+        for name, h in health.items():
+            self._track(name, h, now, dt)
+        if self.on_health is not None:
+            self.on_health(self._status(health, now))
+
+    def _track(self, name: str, h: dict, now: float, dt: float) -> None:
+        if h["open_since"] is not None:
+            self.paused_s[name] += dt if name in self._open else 0.0
+            self._open.setdefault(name, h["open_since"])
+        elif name in self._open:
+            start = self._open.pop(name)
+            end = next((e for s, e in reversed(h["outages"]) if s == start), time.time())
+            self.outages.append(
+                {
+                    "endpoint": name,
+                    "start": _iso(start),
+                    "end": _iso(end),
+                    "seconds": round(end - start, 3),
+                }
+            )
+
+    def _status(self, health: dict, now: float) -> dict:
+        self._seen.append((now, sum(h["answered"] + h["failed"] for h in health.values())))
+        t_old, n_old = self._seen[0]
+        rpm = 60.0 * (self._seen[-1][1] - n_old) / (now - t_old) if now > t_old else 0.0
+        return {"endpoints": health, "requests_per_min": rpm}
+
+    def close(self) -> None:
+        """Read once more, so an outage that ended at the last moment is kept."""
+        try:
+            self.poll(force=True)
+        except EndpointOutageError:
+            pass
+        for name, start in self._open.items():  # still down at the end
+            self.outages.append(
+                {
+                    "endpoint": name,
+                    "start": _iso(start),
+                    "end": None,
+                    "seconds": round(time.time() - start, 3),
+                }
+            )
+        self._open.clear()
+
+
+def _iso(t: float) -> str:
+    from datetime import UTC, datetime
+
+    return datetime.fromtimestamp(t, UTC).isoformat()
+
+
+def _elapsed(r: Running, watch: EndpointWatch, now: float) -> float:
+    """A job's seconds since it started, less its endpoint's outage since then."""
+    paused = watch.paused_s[r.job.endpoint] - r.paused0 if r.job.endpoint else 0.0
+    return now - r.t0 - paused
 
 
 def _worker(conn, *, llm, sys_path, configs):
@@ -59,17 +233,26 @@ def _worker(conn, *, llm, sys_path, configs):
             register_config(c, replace=True)
         warm_up()  # compile once, before the first group's clock starts
     except BaseException as exc:
-        conn.send(("error", f"{type(exc).__name__}: {exc}"))
+        conn.send(("error", None, f"{type(exc).__name__}: {exc}"))
         return
-    conn.send(("ready", None))
-    while True:
-        job = conn.recv()
-        if job is None:
-            return
+    conn.send(("ready", None, None))
+    lock = threading.Lock()
+
+    def run(jid: int, job: Job) -> None:
         try:
-            conn.send(("ok", job.run(llm)))
+            msg = ("ok", jid, job.run(llm))
+        except EndpointOutageError as exc:
+            msg = ("outage", jid, str(exc))
         except BaseException as exc:
-            conn.send(("error", f"{type(exc).__name__}: {exc}"))
+            msg = ("error", jid, f"{type(exc).__name__}: {exc}")
+        with lock:
+            conn.send(msg)
+
+    while True:
+        item = conn.recv()
+        if item is None:
+            return
+        threading.Thread(target=run, args=item, daemon=True).start()
 
 
 def _timeout_message(limit_s: float) -> str:
@@ -77,101 +260,163 @@ def _timeout_message(limit_s: float) -> str:
 
 
 class LocalPool:
-    """``workers`` processes (default: all cores), one job at a time each.
+    """``workers`` processes (default: all cores): one CPU job at a time each, and LLM groups
+    on threads of any of them, up to ``llm_groups`` per endpoint.
 
     Args:
         workers: number of worker processes.
-        timeout_s: per group, from the moment a worker starts it.
+        timeout_s: per group, from the moment a worker starts it (an LLM group's clock stops
+            while its endpoint is down).
         llm: the sweep's :class:`~benchmarks.llm.LLMRuntime` (or ``None``).
+        llm_groups: LLM groups in flight per endpoint (default: its ``max_concurrency``).
+        on_health: called with the endpoints' health about once a second (progress).
     """
 
-    def __init__(self, *, workers: int | None = None, timeout_s: float = 1800.0, llm=None):
+    def __init__(
+        self,
+        *,
+        workers: int | None = None,
+        timeout_s: float = 1800.0,
+        llm=None,
+        llm_groups: int | None = None,
+        on_health: Callable[[dict], None] | None = None,
+    ):
         self.workers = workers or os.cpu_count() or 1
         self.timeout_s = timeout_s
         self.llm = llm
+        self.caps = llm_caps(llm, llm_groups)
+        self.watch = EndpointWatch(llm, on_health)
         self._ctx = mp.get_context("spawn")
         self._path = [os.getcwd(), *sys.path]
+        self._ids = itertools.count()
 
     def jobs(self, groups: list[Group]) -> list[Job]:
         """The jobs that run ``groups``: here one per group."""
-        return [Job((g,)) for g in groups]
+        return [Job((g,), endpoint=endpoint_of(g, self.llm)) for g in groups]
 
-    def _spawn(self):
+    def _spawn(self) -> dict:
         parent, child = self._ctx.Pipe()
         kw = {"llm": self.llm, "sys_path": self._path, "configs": registered()}
         p = self._ctx.Process(target=_worker, args=(child,), kwargs=kw, daemon=True)
         p.start()
         child.close()
-        return {"proc": p, "conn": parent, "job": None, "t0": 0.0, "ready": False}
+        return {"proc": p, "conn": parent, "running": {}, "ready": False}
 
-    def _start(self, slots: list[dict], todo: deque, on_start) -> None:
-        for s in slots:
-            if s["ready"] and s["job"] is None and todo:
-                s["job"], s["t0"] = todo.popleft(), time.monotonic()
-                for g in s["job"].groups if on_start else ():
-                    on_start(g)
-                s["conn"].send(s["job"])
+    def _start(self, slots: list[dict], sched: Scheduler, on_start) -> None:
+        """Start what may start: a CPU job on a worker whose core is free, an LLM group on
+        the least loaded worker."""
+        while True:
+            ready = [s for s in slots if s["ready"]]
+            free = [s for s in ready if not _holds_core(s["running"].values())]
+            job = sched.take(core_free=bool(free)) if ready else None
+            if job is None:
+                return
+            s = min(free if job.endpoint is None else ready, key=lambda s: len(s["running"]))
+            jid = next(self._ids)
+            s["running"][jid] = Running(job, time.monotonic(), self.watch.paused_s[job.endpoint])
+            for g in job.groups if on_start else ():
+                on_start(g)
+            s["conn"].send((jid, job))
 
-    def _ended(self, job: Job, error: str, todo: deque) -> Iterator[Outcome]:
-        """A job that raised or overran: a batch's groups run again one by one (each then
-        ends as the ordinary per-group path ends it), a single group fails."""
-        if job.batched:
-            todo.extendleft(Job((g,)) for g in reversed(job.groups))
-            return
-        yield job.groups[0], None, error
-
-    def _receive(self, s: dict, todo: deque) -> Iterator[Outcome]:
-        job = s["job"]
+    def _receive(self, s: dict, sched: Scheduler) -> Iterator[Outcome]:
         try:
-            kind, payload = s["conn"].recv()
+            kind, jid, payload = s["conn"].recv()
         except EOFError:
-            kind, payload = "error", "worker process died"
+            yield from self._died(s, sched)
+            return
         if kind == "ready":
             s["ready"] = True
             return
-        s["job"] = None
-        if job is None:  # died while starting: start another, a few times
+        if jid is None:  # died while starting: start another, a few times
             self._failed_starts += 1
             if self._failed_starts > 3:
                 raise RuntimeError(f"local pool: worker processes die at start ({payload})")
             s.update(self._spawn())
             return
+        job = s["running"].pop(jid).job
+        if kind == "outage":
+            raise EndpointOutageError(payload)
+        sched.done(job)
         if kind == "ok":
             yield from ((g, result, None) for g, result in payload)
         else:
-            yield from self._ended(job, payload, todo)
-        if not s["proc"].is_alive():
-            s.update(self._spawn())
+            yield from _ended(job, payload, sched)
+
+    def _died(self, s: dict, sched: Scheduler) -> Iterator[Outcome]:
+        """A worker died (killed, out of memory): its jobs run again, once; a group that was
+        on a dying worker twice fails."""
+        jobs = [r.job for r in s["running"].values()]
+        s.update(self._spawn())
+        again = []
+        for job in jobs:
+            sched.deaths.update(g.id for g in job.groups)
+            if any(sched.deaths[g.id] > 1 for g in job.groups):
+                sched.done(job)
+                yield from _ended(job, "worker process died", sched)
+            else:
+                again.append(job)
+        sched.again(again)
+
+    def _overran(self, s: dict, sched: Scheduler, now: float) -> Iterator[Outcome]:
+        """A job past the limit: kill its worker; the worker's other jobs run again."""
+        over = [j for j, r in s["running"].items() if _elapsed(r, self.watch, now) > self.timeout_s]
+        if not over:
+            return
+        running = s["running"]
+        s["proc"].kill()
+        s["proc"].join()
+        s.update(self._spawn())
+        for jid in over:
+            job = running.pop(jid).job
+            sched.done(job)
+            yield from _ended(job, _timeout_message(self.timeout_s), sched)
+        sched.again(r.job for r in running.values())
 
     def run(
         self, groups: list[Group], on_start: Callable[[Group], None] | None = None
     ) -> Iterator[Outcome]:
-        todo = deque(self.jobs(groups))
+        sched = Scheduler(self.jobs(groups), self.caps)
         self._failed_starts = 0
-        slots = [self._spawn() for _ in range(min(self.workers, len(todo)))]
+        slots = [self._spawn() for _ in range(min(self.workers, len(sched.todo)))]
         try:
-            while todo or any(s["job"] is not None for s in slots):
-                self._start(slots, todo, on_start)
-                waiting = [s for s in slots if s["job"] is not None or not s["ready"]]
+            while sched.todo or any(s["running"] for s in slots):
+                self.watch.poll()
+                self._start(slots, sched, on_start)
+                waiting = [s for s in slots if s["running"] or not s["ready"]]
                 ready = mp.connection.wait([s["conn"] for s in waiting], timeout=0.2)
+                now = time.monotonic()
                 for s in waiting:
                     if s["conn"] in ready:
-                        yield from self._receive(s, todo)
-                    elif s["job"] is not None and time.monotonic() - s["t0"] > self.timeout_s:
-                        job, s["job"] = s["job"], None
-                        s["proc"].kill()
-                        s["proc"].join()
-                        s.update(self._spawn())
-                        yield from self._ended(job, _timeout_message(self.timeout_s), todo)
+                        yield from self._receive(s, sched)
+                    else:
+                        yield from self._overran(s, sched, now)
         finally:
+            self.watch.close()
             for s in slots:
-                try:
-                    s["conn"].send(None)
-                except (BrokenPipeError, OSError):
-                    pass
-                s["proc"].join(timeout=2)
-                if s["proc"].is_alive():
-                    s["proc"].kill()
+                _stop(s)
+
+
+def _holds_core(running) -> bool:
+    return any(r.job.endpoint is None for r in running)
+
+
+def _ended(job: Job, error: str, sched: Scheduler) -> Iterator[Outcome]:
+    """A job that raised or overran: a batch's groups run again one by one, a single group
+    fails with ``error``."""
+    if job.batched:
+        sched.split(job)
+        return
+    yield job.groups[0], None, error
+
+
+def _stop(s: dict) -> None:
+    try:
+        s["conn"].send(None)
+    except (BrokenPipeError, OSError):
+        pass
+    s["proc"].join(timeout=0 if s["running"] else 2)
+    if s["proc"].is_alive():
+        s["proc"].kill()
 
 
 class BatchedPool(LocalPool):
@@ -189,16 +434,18 @@ class BatchedPool(LocalPool):
         from .batched import batchable, batches
 
         vec = [g for g in groups if batchable(g)]
-        single = [Job((g,)) for g in groups if not batchable(g)]
+        single = super().jobs([g for g in groups if not batchable(g)])
         return [Job(tuple(b), batched=True) for b in batches(vec)] + single
 
 
 class RayExecutor:
     """A pool of Ray actors, on a local cluster (started here) or at ``address``.
 
-    One actor per CPU of the cluster (or ``num_cpus``); a group is timed from when an idle
-    actor takes it. An actor that overruns is killed (``ray.kill``) and replaced, and the
-    group's limiter slots are returned.
+    One actor per CPU of the cluster (or ``num_cpus``), scheduled as the local pool's
+    workers (:class:`Scheduler`): a CPU job per actor, LLM groups on an actor's threads. A
+    group is timed from when an actor takes it. An actor that overruns is killed
+    (``ray.kill``) and replaced, the group's limiter slots are returned, and the actor's other
+    groups run again.
     """
 
     def __init__(
@@ -208,6 +455,8 @@ class RayExecutor:
         num_cpus: int | None = None,
         timeout_s: float = 1800.0,
         llm=None,
+        llm_groups: int | None = None,
+        on_health: Callable[[dict], None] | None = None,
     ) -> None:
         from columna_gym.extras import require
 
@@ -225,11 +474,15 @@ class RayExecutor:
         self.num_workers = num_cpus or int(ray.cluster_resources().get("CPU", 1))
         self.timeout_s = timeout_s
         self.llm = llm
+        self.caps = llm_caps(llm, llm_groups)
+        self.watch = EndpointWatch(llm, on_health)
 
     def _actor_class(self):
         ray = self.ray
+        # threads per actor: its CPU job and its share of every endpoint's LLM groups
+        threads = 1 + -(-sum(self.caps.values()) // max(1, self.num_workers))
 
-        @ray.remote(num_cpus=1, max_restarts=0)
+        @ray.remote(num_cpus=1, max_restarts=0, max_concurrency=threads)
         class GroupWorker:
             def __init__(self, llm, configs):
                 self.llm = llm
@@ -257,53 +510,109 @@ class RayExecutor:
     def run(
         self, groups: list[Group], on_start: Callable[[Group], None] | None = None
     ) -> Iterator[Outcome]:
-        ray = self.ray
-        cls = self._actor_class()
-        todo = list(groups)
-        n = max(1, min(self.num_workers, len(todo)))
-        pending_ready = {}
-
-        def start() -> None:  # an actor, ready once it has compiled
-            a = cls.remote(self.llm, registered())
-            pending_ready[a.ready.remote()] = a
-
-        for _ in range(n):
-            start()
-        idle: list = []
-        running: dict = {}  # ref -> (actor, group, t0)
+        sched = Scheduler([Job((g,), endpoint=endpoint_of(g, self.llm)) for g in groups], self.caps)
+        self._cls = self._actor_class()
+        self._pending: dict = {}  # ready ref -> actor
+        self._idle: list = []  # actors ready, with what each runs: actor -> {ref: Running}
+        self._load: dict = {}
+        for _ in range(max(1, min(self.num_workers, len(sched.todo)))):
+            self._new_actor()
+        running: dict = {}  # ref -> (actor, Running)
         try:
-            while todo or running:
-                if pending_ready:
-                    done, _ = ray.wait(
-                        list(pending_ready), num_returns=len(pending_ready), timeout=0
-                    )
-                    for ref in done:
-                        idle.append(pending_ready.pop(ref))
-                while idle and todo:
-                    a, g = idle.pop(), todo.pop(0)
-                    if on_start:
-                        on_start(g)
-                    running[a.run.remote(g)] = (a, g, time.monotonic())
+            while sched.todo or running:
+                self.watch.poll()
+                self._admit_ready()
+                self._start(sched, running, on_start)
                 if not running:
                     time.sleep(0.05)
                     continue
-                ready, _ = ray.wait(list(running), num_returns=1, timeout=0.2)
-                for ref in ready:
-                    a, g, _ = running.pop(ref)
-                    try:
-                        yield g, ray.get(ref), None
-                        idle.append(a)
-                    except Exception as exc:
-                        self._release(g)
-                        yield g, None, f"{type(exc).__name__}: {exc}"
-                        start()
-                for ref, (a, g, t0) in list(running.items()):
-                    if time.monotonic() - t0 > self.timeout_s:
-                        running.pop(ref)
-                        ray.kill(a)
-                        self._release(g)
-                        yield g, None, _timeout_message(self.timeout_s)
-                        start()
+                done, _ = self.ray.wait(list(running), num_returns=1, timeout=0.2)
+                for ref in done:
+                    yield from self._finished(ref, running, sched)
+                yield from self._overran(running, sched, time.monotonic())
         finally:
-            for a in [*idle, *(r[0] for r in running.values()), *pending_ready.values()]:
-                ray.kill(a)
+            self.watch.close()
+            for a in [*self._load, *self._pending.values()]:
+                self.ray.kill(a)
+
+    def _new_actor(self) -> None:
+        a = self._cls.remote(self.llm, registered())
+        self._pending[a.ready.remote()] = a
+
+    def _admit_ready(self) -> None:
+        if self._pending:
+            done, _ = self.ray.wait(list(self._pending), num_returns=len(self._pending), timeout=0)
+            for ref in done:
+                self._load[self._pending.pop(ref)] = set()
+
+    def _start(self, sched: Scheduler, running: dict, on_start) -> None:
+        while self._load:
+            free = [
+                a for a, refs in self._load.items() if not _holds_core(running[r][1] for r in refs)
+            ]
+            job = sched.take(core_free=bool(free))
+            if job is None:
+                return
+            pool = free if job.endpoint is None else list(self._load)
+            a = min(pool, key=lambda a: len(self._load[a]))
+            if on_start:
+                on_start(job.groups[0])
+            ref = a.run.remote(job.groups[0])
+            running[ref] = (a, Running(job, time.monotonic(), self.watch.paused_s[job.endpoint]))
+            self._load[a].add(ref)
+
+    def _finished(self, ref, running: dict, sched: Scheduler) -> Iterator[Outcome]:
+        a, r = running.pop(ref)
+        self._load.get(a, set()).discard(ref)
+        g = r.job.groups[0]
+        try:
+            result = self.ray.get(ref)
+        except EndpointOutageError:
+            raise
+        except self.ray.exceptions.RayActorError:  # the actor died: its groups run again
+            yield from self._lost(a, running, sched, extra=[r.job])
+            return
+        except Exception as exc:
+            sched.done(r.job)
+            self._release(g)
+            yield g, None, f"{type(exc).__name__}: {exc}"
+            return
+        sched.done(r.job)
+        yield g, result, None
+
+    def _lost(self, a, running: dict, sched: Scheduler, *, extra=()) -> Iterator[Outcome]:
+        """An actor gone (killed or died): the groups it ran run again, once."""
+        jobs = [*extra, *(running.pop(ref)[1].job for ref in self._load.pop(a, set()))]
+        self.ray.kill(a)
+        self._new_actor()
+        again = []
+        for job in jobs:
+            self._release(job.groups[0])
+            sched.deaths[job.groups[0].id] += 1
+            if sched.deaths[job.groups[0].id] > 1:
+                sched.done(job)
+                yield job.groups[0], None, "worker process died"
+            else:
+                again.append(job)
+        sched.again(again)
+
+    def _overran(self, running: dict, sched: Scheduler, now: float) -> Iterator[Outcome]:
+        for a in list(self._load):
+            refs = self._load[a]
+            over = [
+                ref for ref in refs if _elapsed(running[ref][1], self.watch, now) > self.timeout_s
+            ]
+            if not over:
+                continue
+            for ref in over:
+                job = running.pop(ref)[1].job
+                refs.discard(ref)
+                sched.done(job)
+                self._release(job.groups[0])
+                yield job.groups[0], None, _timeout_message(self.timeout_s)
+            others = [running.pop(ref)[1].job for ref in self._load.pop(a)]
+            self.ray.kill(a)
+            self._new_actor()
+            for job in others:
+                self._release(job.groups[0])
+            sched.again(others)

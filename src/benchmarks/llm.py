@@ -16,6 +16,7 @@ from pathlib import Path
 from supervisors.llm.client import RetryPolicy
 from supervisors.llm.endpoints import EndpointSpec
 from supervisors.llm.errors import CassetteMissError, EndpointConfigError
+from supervisors.llm.limits import OutagePolicy
 
 __all__ = ["ENDPOINTS_FILE", "LLMRuntime", "llm_runtime"]
 
@@ -33,6 +34,8 @@ class LLMRuntime:
         limiters: one per endpoint name (``None`` in replay: no request is made).
         retry: the retry policy for 429 / 5xx.
         record_dir: write ``<group id>.jsonl`` per group; ``replay_dir``: read them, no calls.
+        restarts: the embedded server's slot restarts, as the driver's supervisor logs them
+            (slot, exit code, time); the driver's copy is the one that fills.
     """
 
     endpoints: dict[str, EndpointSpec]
@@ -41,6 +44,7 @@ class LLMRuntime:
     retry: RetryPolicy = field(default_factory=RetryPolicy)
     record_dir: str | None = None
     replay_dir: str | None = None
+    restarts: list = field(default_factory=list, compare=False)
 
     def spec_for(self, endpoint_name: str | None) -> EndpointSpec:
         name = endpoint_name or self.default
@@ -149,6 +153,7 @@ def llm_runtime(
     replay: str | Path | None = None,
     embedded_slots: int | None = None,
     retry: RetryPolicy | None = None,
+    outage: OutagePolicy | None = None,
 ) -> Iterator[LLMRuntime | None]:
     """The sweep's runtime, with the embedded server running when no endpoint is given
     (``None`` when no config needs an LLM)."""
@@ -168,8 +173,9 @@ def llm_runtime(
         )
         return
     with contextlib.ExitStack() as stack:
+        restarts: list = []
         if endpoints is None:
-            endpoints = [stack.enter_context(_embedded(embedded_slots))]
+            endpoints = [stack.enter_context(_embedded(embedded_slots, restarts))]
         names = [s.name for s in endpoints]
         if len(set(names)) != len(names):
             raise EndpointConfigError(f"endpoint names must differ, got {names}")
@@ -179,17 +185,20 @@ def llm_runtime(
         yield LLMRuntime(
             endpoints={s.name: s for s in endpoints},
             default=endpoints[0].name,
-            limiters={s.name: _limiter(s, executor) for s in endpoints},
+            limiters={s.name: _limiter(s, executor, outage) for s in endpoints},
             retry=retry,
             record_dir=None if record is None else str(record),
+            restarts=restarts,
         )
 
 
 @contextlib.contextmanager
-def _embedded(slots: int | None) -> Iterator[EndpointSpec]:
+def _embedded(slots: int | None, restarts: list) -> Iterator[EndpointSpec]:
+    """The embedded server, supervised: a slot whose process dies is restarted (its
+    restarts appended to ``restarts``), and the requests it was serving are retried."""
     from supervisors.llm.local import local_server
 
-    with local_server(slots=slots or 1) as ep:
+    with local_server(slots=slots or 1, supervise=True, restarts=restarts) as ep:
         yield EndpointSpec(
             name="smollm2",
             base_url=ep.base_url,
@@ -200,16 +209,16 @@ def _embedded(slots: int | None) -> Iterator[EndpointSpec]:
         )
 
 
-def _limiter(spec: EndpointSpec, executor: str):
-    if executor == "ray":
-        from supervisors.llm.limits import RayLimiter
+def _limiter(spec: EndpointSpec, executor: str, outage: OutagePolicy | None):
+    from supervisors.llm.limits import FileLimiter, RayLimiter
 
-        return RayLimiter(
-            max_concurrency=spec.max_concurrency, requests_per_min=spec.requests_per_min
-        )
-    from supervisors.llm.limits import FileLimiter
-
-    return FileLimiter(max_concurrency=spec.max_concurrency, requests_per_min=spec.requests_per_min)
+    kind = RayLimiter if executor == "ray" else FileLimiter
+    return kind(
+        max_concurrency=spec.max_concurrency,
+        requests_per_min=spec.requests_per_min,
+        name=spec.name,
+        outage=outage,
+    )
 
 
 def _write_endpoints(root: Path, specs: list[EndpointSpec]) -> None:

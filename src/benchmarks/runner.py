@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import contextlib
+import logging
 import os
 import signal
 import time
@@ -14,11 +16,12 @@ from types import SimpleNamespace
 from columna_gym.spec import NOMINAL_OP
 from supervisors.llm.client import RetryPolicy
 from supervisors.llm.endpoints import EndpointSpec
+from supervisors.llm.limits import OutagePolicy
 
 from .cells import Group, default_seeds, paired_order, suite_groups
 from .configs import get_config
 from .llm import check_sampling, expand_configs, llm_runtime
-from .store import Store
+from .store import Store, StoreWriteError
 from .work import RETRYABLE, failed_record, run_group
 
 __all__ = [
@@ -74,16 +77,21 @@ def make_executor(
     timeout_s: float = 1800.0,
     address: str | None = None,
     llm=None,
+    llm_groups: int | None = None,
+    on_health: Callable[[dict], None] | None = None,
 ):
     """The executor of a sweep: ``local`` (with ``batched``, the deterministic configurations
-    batched on the vector env) or ``ray``; each ``run(groups)`` → (group, result, error)."""
+    batched on the vector env) or ``ray``; each ``run(groups)`` → (group, result, error).
+    ``workers`` counts CPU work (processes / actors); ``llm_groups`` the LLM groups in
+    flight per endpoint (default: the endpoint's ``max_concurrency``)."""
     from .executors import BatchedPool, LocalPool, RayExecutor
 
     _check_executor(executor)
+    kw = {"timeout_s": timeout_s, "llm": llm, "llm_groups": llm_groups, "on_health": on_health}
     if executor == "ray":
-        return RayExecutor(address=address, num_cpus=workers, timeout_s=timeout_s, llm=llm)
+        return RayExecutor(address=address, num_cpus=workers, **kw)
     pool = BatchedPool if batched else LocalPool
-    return pool(workers=workers, timeout_s=timeout_s, llm=llm)
+    return pool(workers=workers, **kw)
 
 
 def _interruption(exc: BaseException) -> str:
@@ -98,12 +106,14 @@ def _interruption(exc: BaseException) -> str:
 
 @dataclass
 class SweepResult:
-    """What a sweep did: groups run now, groups skipped as already stored, failed cells,
-    and the LLM retries and seconds waited on them."""
+    """What a sweep did: groups run now, groups skipped as already stored, group files found
+    corrupt (moved aside, their groups run again), failed cells, and the LLM retries and
+    seconds waited on them."""
 
     out: Path
     ran: list[str] = field(default_factory=list)
     skipped: list[str] = field(default_factory=list)
+    corrupt: list[str] = field(default_factory=list)
     failed_cells: int = 0
     llm_retries: int = 0
     llm_wait_s: float = 0.0
@@ -180,6 +190,9 @@ def run_sweep(
     on_start: Callable[[Group], None] | None = None,
     batched: bool = True,
     conditions: tuple[str, ...] | None = None,
+    llm_groups: int | None = None,
+    outage: OutagePolicy | None = None,
+    on_health: Callable[[dict], None] | None = None,
 ) -> SweepResult:
     """Run every group of the suite not yet in ``out``; commit each as it finishes.
 
@@ -192,9 +205,21 @@ def run_sweep(
     up to 64 groups per env, each batch under the time limit of one group; a batch that raises
     or overruns reruns its groups one by one (:class:`~benchmarks.executors.BatchedPool`).
     ``conditions``: the measurement/plant conditions to run (``cells.CONDITIONS``;
-    default: the suite's).
+    default: the suite's). ``llm_groups``: LLM groups in flight per endpoint (default: its
+    ``max_concurrency``: the sweep keeps that many requests in flight on any machine).
+    ``outage``: when an endpoint counts as down and how long the sweep waits for it
+    (:class:`~supervisors.llm.limits.OutagePolicy`); past it the sweep stops with
+    ``EndpointOutageError``, its finished groups stored. ``on_health``: called about once a
+    second with each endpoint's health (in flight, requests per minute, an outage).
     """
-    ex_kw = {"batched": batched, "workers": workers, "timeout_s": timeout_s, "address": address}
+    ex_kw = {
+        "batched": batched,
+        "workers": workers,
+        "timeout_s": timeout_s,
+        "address": address,
+        "llm_groups": llm_groups,
+        "on_health": on_health,
+    }
     _check_executor(executor)
     specs = None if replay is not None else _as_specs(endpoint)  # replay: the recorded ones
     seeds = default_seeds(suite) if seeds is None else seeds
@@ -204,6 +229,7 @@ def run_sweep(
     started, t0 = datetime.now(UTC).isoformat(), time.perf_counter()
     slots = embedded_slots or min(workers or os.cpu_count() or 1, os.cpu_count() or 1)
     llm_kw = {"record": record, "replay": replay, "embedded_slots": slots, "retry": retry}
+    llm_kw["outage"] = outage
     with llm_runtime(configs, endpoints=specs, executor=executor, **llm_kw) as llm:
         groups, sweep = _plan(
             suite,
@@ -214,16 +240,21 @@ def run_sweep(
             conditions=conditions,
         )
         store = Store.open(out, sweep=sweep)
-        todo, skipped = _todo(store, groups, retry_failed=retry_failed)
-        log = _Log(store, SweepResult(out=Path(out), skipped=skipped), progress, n=len(todo))
+        todo, skipped, corrupt = _todo(store, groups, retry_failed=retry_failed)
+        res = SweepResult(out=Path(out), skipped=skipped, corrupt=corrupt)
+        log = _Log(store, res, progress, n=len(todo))
+        ex = None
         try:
             ex = make_executor(executor, **ex_kw, llm=llm)
-            for group, result, error in ex.run(todo, on_start=on_start):
-                log.finish(group, result, error)
-        except BaseException as exc:  # Ctrl-C, SIGTERM (the CLI's SystemExit): log, re-raise
+            # closed on any exit, so the workers stop even when a commit raises
+            with contextlib.closing(ex.run(todo, on_start=on_start)) as outcomes:
+                for group, result, error in outcomes:
+                    log.finish(group, result, error)
+        except BaseException as exc:  # Ctrl-C, SIGTERM (the CLI's SystemExit), an outage
             log.interrupted = _interruption(exc)
             raise
         finally:
+            log.outages = list(getattr(getattr(ex, "watch", None), "outages", []))
             log.close(started=started, wall_s=time.perf_counter() - t0, executor=executor, llm=llm)
     return log.res
 
@@ -242,10 +273,17 @@ def _plan(suite: str, *, configs: list[str], seeds: int, first_seed: int, horizo
     return groups, sweep
 
 
-def _todo(store: Store, groups: list[Group], *, retry_failed: bool) -> tuple[list, list]:
-    """The groups still to run, in the order they run, and the ids of those skipped as done
-    (``retry_failed``: a group whose records hold an infrastructure failure is not done)."""
-    done = store.done_ids()
+def _todo(store: Store, groups: list[Group], *, retry_failed: bool):
+    """The groups still to run, in the order they run, the ids of those skipped as done
+    (``retry_failed``: a group whose records hold an infrastructure failure is not done), and
+    the group files found corrupt (moved aside: their groups are among those to run)."""
+    done, corrupt = store.scan()
+    for path in corrupt:
+        logging.getLogger("columna.sweep").warning(
+            "%s is corrupt (truncated?): moved aside to %s.corrupt; its group runs again",
+            path,
+            path.name,
+        )
     if retry_failed:
         done = {
             d
@@ -253,7 +291,7 @@ def _todo(store: Store, groups: list[Group], *, retry_failed: bool) -> tuple[lis
             if not any(r.get("failure_class") in RETRYABLE for r in store.group_records(d))
         }
     todo = paired_order([g for g in groups if g.id not in done])
-    return todo, [g.id for g in groups if g.id in done]
+    return todo, [g.id for g in groups if g.id in done], [str(p) for p in corrupt]
 
 
 class _Log:
@@ -262,6 +300,7 @@ class _Log:
     def __init__(self, store: Store, res: SweepResult, progress, *, n: int) -> None:
         self.store, self.res, self.progress, self.n = store, res, progress, n
         self.interrupted: str | None = None
+        self.outages: list[dict] = []
 
     def finish(self, group: Group, result: dict | None, error: str | None) -> None:
         if result is None:  # killed (timeout) or crashed: every arm fails with the message
@@ -288,7 +327,15 @@ class _Log:
             "failed_cells": self.res.failed_cells,
             "executor": executor,
             "endpoints": llm.manifest() if llm is not None else [],
+            "outages": self.outages,
+            "server_restarts": list(llm.restarts) if llm is not None else [],
         }
+        if self.res.corrupt:
+            entry["corrupt"] = self.res.corrupt
         if self.interrupted is not None:
             entry["interrupted"] = self.interrupted
-        self.store.log_run(entry)
+        try:
+            self.store.log_run(entry)
+        except StoreWriteError:
+            if self.interrupted != "StoreWriteError":  # else the first error is the one told
+                raise

@@ -8,14 +8,20 @@ Layout of a sweep directory::
     runs.jsonl               one line per run of the sweep (start, wall time, groups run)
 
 A group file appears only once complete (write to a temporary file, fsync, rename), so a
-killed sweep leaves either nothing or a whole group; rerunning skips what is there.
+killed sweep leaves either nothing or a whole group; rerunning skips what is there. A group
+file that is nevertheless unreadable (truncated by a full disk, or a kill on a filesystem
+without atomic rename) is named on resume, moved aside (``<id>.json.corrupt``) and its group
+run again. A store that cannot be written (disk full, read-only) stops the sweep at once with
+:class:`StoreWriteError`, naming the path; nothing half-written counts as done.
 """
 
 from __future__ import annotations
 
+import contextlib
 import json
 import math
 import os
+import zipfile
 from datetime import UTC, datetime
 from pathlib import Path
 
@@ -44,6 +50,7 @@ __all__ = [
     "SCHEMA_VERSION",
     "Store",
     "StoreVersionError",
+    "StoreWriteError",
     "SweepSet",
     "SweepSetError",
     "atomic_write",
@@ -59,17 +66,28 @@ class StoreVersionError(RuntimeError):
     """The directory was written by an incompatible version or for another sweep."""
 
 
+class StoreWriteError(RuntimeError):
+    """The store cannot be written (disk full, read-only directory, no permission)."""
+
+
 class SweepSetError(ValueError):
     """Sweep directories that cannot be read as one (another suite, a cell twice)."""
 
 
 def atomic_write(path: Path, data: bytes) -> None:
+    """Write ``data`` to ``path`` whole or not at all (temporary file, fsync, rename);
+    :class:`StoreWriteError` naming the path when it cannot be written."""
     tmp = path.with_name(path.name + ".tmp")
-    with open(tmp, "wb") as fh:
-        fh.write(data)
-        fh.flush()
-        os.fsync(fh.fileno())
-    os.replace(tmp, path)
+    try:
+        with open(tmp, "wb") as fh:
+            fh.write(data)
+            fh.flush()
+            os.fsync(fh.fileno())
+        os.replace(tmp, path)
+    except OSError as exc:
+        with contextlib.suppress(OSError):
+            tmp.unlink()
+        raise StoreWriteError(f"cannot write {path}: {exc.strerror or exc}") from None
 
 
 def _json_default(o):
@@ -177,9 +195,25 @@ class Store:
             raise StoreVersionError(f"{path} is corrupt: {exc}") from None
 
     def done_ids(self) -> set[str]:
+        """The groups stored whole (a corrupt group file is not done: see :meth:`scan`)."""
+        return self.scan()[0]
+
+    def scan(self) -> tuple[set[str], list[Path]]:
+        """The groups stored whole, and the group files found unreadable, each moved aside
+        to ``<name>.corrupt`` so that its group runs again."""
         if not self.groups_dir.exists():
-            return set()
-        return {p.stem for p in self.groups_dir.glob("*.json")}
+            return set(), []
+        done, corrupt = set(), []
+        for p in sorted(self.groups_dir.glob("*.json")):
+            bad = [f for f in (p, p.with_suffix(".npz")) if f.exists() and not _readable(f)]
+            if not bad:
+                done.add(p.stem)
+                continue
+            for f in bad if p in bad else [*bad, p]:  # the .json last: it marks done
+                with contextlib.suppress(OSError):
+                    os.replace(f, f.with_name(f.name + ".corrupt"))
+            corrupt.extend(bad)
+        return done, corrupt
 
     def commit(self, group_id: str, result: dict) -> None:
         """Trajectories first, then the records: the .json marks the group as done."""
@@ -192,10 +226,14 @@ class Store:
 
     def log_run(self, entry: dict) -> None:
         """Append one run of the sweep to ``runs.jsonl`` (fsync'd)."""
-        with open(self.root / "runs.jsonl", "a") as fh:
-            fh.write(json.dumps(json_safe(entry), default=_json_default) + "\n")
-            fh.flush()
-            os.fsync(fh.fileno())
+        path = self.root / "runs.jsonl"
+        try:
+            with open(path, "a") as fh:
+                fh.write(json.dumps(json_safe(entry), default=_json_default) + "\n")
+                fh.flush()
+                os.fsync(fh.fileno())
+        except OSError as exc:
+            raise StoreWriteError(f"cannot write {path}: {exc.strerror or exc}") from None
 
     def runs(self) -> list[dict]:
         path = self.root / "runs.jsonl"
@@ -223,6 +261,18 @@ class Store:
     def to_parquet(self, path: str | Path) -> Path:
         """The scalar columns of every record as a Parquet table."""
         return records_to_parquet(self.records(), path)
+
+
+def _readable(path: Path) -> bool:
+    """A group file that parses whole: the records' JSON, or the archive's directory."""
+    try:
+        if path.suffix == ".npz":
+            with zipfile.ZipFile(path):  # a truncated archive has no central directory
+                return True
+        json.loads(path.read_bytes())
+        return True
+    except (OSError, ValueError, zipfile.BadZipFile):
+        return False
 
 
 def records_to_parquet(records: list[dict], path: str | Path) -> Path:

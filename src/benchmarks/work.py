@@ -11,7 +11,7 @@ import gymnasium as gym
 import numpy as np
 
 from columna_gym.rollout import rollout
-from supervisors.llm.errors import LLMServerError
+from supervisors.llm.errors import EndpointOutageError, LLMServerError
 
 from .cells import Group, condition_kwargs
 from .configs import get_config
@@ -29,11 +29,11 @@ __all__ = [
 ]
 
 FAILURE_CLASSES = tuple(
-    "rate_limit server_5xx timeout llm_parse critic_limit gate_fatal plant_trip "
+    "rate_limit server_5xx timeout unreachable llm_parse critic_limit gate_fatal plant_trip "
     "pre_stage_infeasible error".split()
 )
 #: classes worth a retry pass: infrastructure, not the experiment's outcome
-RETRYABLE = ("rate_limit", "server_5xx", "timeout")
+RETRYABLE = ("rate_limit", "server_5xx", "timeout", "unreachable")
 
 
 def classify_failure(exc: BaseException) -> str:
@@ -47,6 +47,8 @@ def classify_failure(exc: BaseException) -> str:
         return "server_5xx"
     if isinstance(exc, le.LLMTimeoutError | TimeoutError):
         return "timeout"
+    if isinstance(exc, le.LLMEndpointUnreachableError):
+        return "unreachable"
     if isinstance(exc, le.LLMResponseParseError | le.LLMResponseFormatError | le.MissingUsageError):
         return "llm_parse"
     if isinstance(exc, le.CriticLoopLimitError):
@@ -226,6 +228,8 @@ def _run_cell(env, *, cfg, cell, llm, owner: str):
             on_step=on_step,
             on_transition=episode.add,
         )
+    except EndpointOutageError:  # the sweep stops; the group is not a result
+        raise
     except Exception as exc:
         rec = failed_record(cell, exc)
         rec.update(

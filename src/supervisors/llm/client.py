@@ -1,9 +1,12 @@
 """OpenAI Chat Completions over httpx: sync and async, fail-fast, no fallback provider.
 
-By default one attempt. With a :class:`RetryPolicy` (as sweeps use) a 429 or 5xx is retried,
-honouring the server's ``Retry-After`` up to a cap, otherwise with bounded jittered
-exponential backoff (tenacity); every retry and every second waited is counted. With a
-limiter (``supervisors.llm.limits``) each attempt holds one of the endpoint's slots.
+By default one attempt. With a :class:`RetryPolicy` (as sweeps use) a 429, a 5xx or a
+transport failure (connection refused or reset, a timeout) is retried, honouring the
+server's ``Retry-After`` up to a cap, otherwise with bounded jittered exponential backoff
+(tenacity); every retry and every second waited is counted. With a limiter
+(``supervisors.llm.limits``) each attempt holds one of the endpoint's slots and reports its
+outcome to the endpoint's breaker: while the endpoint is down for the sweep, a failed request
+waits for it instead of failing its cell.
 """
 
 from __future__ import annotations
@@ -74,8 +77,10 @@ class RetryPolicy:
     """How a client retries infrastructure failures (never a malformed reply).
 
     Attributes:
-        max_attempts: attempts in all (the first included); then the error propagates.
+        max_attempts: attempts in all (the first included); then the error propagates
+            (attempts while the endpoint's breaker is open do not count).
         statuses: HTTP statuses worth another attempt.
+        transport: retry transport failures (connection refused or reset, timeouts) too.
         retry_after_cap_s: the longest ``Retry-After`` honoured; longer ones wait this long.
         backoff_initial_s, backoff_max_s, jitter_s: exponential backoff without
             ``Retry-After``: initial·2^k capped at max, plus uniform jitter in [0, jitter_s].
@@ -83,6 +88,7 @@ class RetryPolicy:
 
     max_attempts: int = 6
     statuses: tuple[int, ...] = (429, 500, 502, 503, 504)
+    transport: bool = True
     retry_after_cap_s: float = 60.0
     backoff_initial_s: float = 1.0
     backoff_max_s: float = 30.0
@@ -93,6 +99,8 @@ class RetryPolicy:
             raise ValueError(f"max_attempts must be ≥ 1, got {self.max_attempts}")
 
     def retryable(self, exc: BaseException) -> bool:
+        if isinstance(exc, LLMEndpointUnreachableError):
+            return self.transport
         return isinstance(exc, LLMServerError) and exc.status in self.statuses
 
 
@@ -133,7 +141,9 @@ class ChatClient:
         sampling: a :class:`~supervisors.llm.families.Sampling` overriding the family's pin.
 
     Counters for the run's records: ``requests`` (attempts sent), ``retries``,
-    ``retry_wait_s`` (backoff and Retry-After sleeps), ``queue_wait_s`` (waiting for a slot).
+    ``retry_wait_s`` (backoff and Retry-After sleeps), ``queue_wait_s`` (waiting for a slot,
+    an open breaker's wait included), ``outage_retries`` (attempts that failed while the
+    endpoint was down for the sweep).
     """
 
     def __init__(
@@ -175,7 +185,7 @@ class ChatClient:
         if sampling is not None and sampling.reasoning_budget is not None:
             self.family.reasoning_body(sampling.reasoning_budget)  # no switch: fail now
         self.spec = None  # the EndpointSpec when built by from_spec
-        self.requests = self.retries = 0
+        self.requests = self.retries = self.outage_retries = 0
         self.retry_wait_s = self.queue_wait_s = 0.0
         self.prompt_tokens = self.completion_tokens = 0
         self.latency_s = 0.0
@@ -286,7 +296,23 @@ class ChatClient:
         return done
 
     def _post(self, body: dict) -> Completion:
-        """The live call: one attempt, or the retry policy's attempts."""
+        """The live call: one attempt, or the retry policy's attempts; while the endpoint's
+        breaker is open (an outage of the sweep), the attempts start anew once it is back."""
+        while True:
+            try:
+                return self._attempts(body)
+            except (LLMEndpointUnreachableError, LLMServerError) as exc:
+                if not self._in_outage(exc):
+                    raise
+                self.outage_retries += 1
+
+    def _in_outage(self, exc: BaseException) -> bool:
+        lim = self.limiter
+        if self.retry is None or not self.retry.retryable(exc) or lim is None:
+            return False
+        return hasattr(lim, "outage_since") and lim.outage_since() is not None
+
+    def _attempts(self, body: dict) -> Completion:
         pol = self.retry
         if pol is None:
             return self._attempt(body)
@@ -327,9 +353,18 @@ class ChatClient:
             t0 = time.perf_counter()
             # the group id lets a server's own accounting attribute requests to cells
             headers = {"X-Columna-Group": self.owner} if self.owner else None
-            with _transport_errors(url):
-                resp = self._http.post(url, json=body, headers=headers)
+            try:
+                with _transport_errors(url):
+                    resp = self._http.post(url, json=body, headers=headers)
+            except LLMEndpointUnreachableError:
+                self._report(False)
+                raise
+            self._report(resp.status_code < 500)
             return _parse_response(resp, time.perf_counter() - t0)
+
+    def _report(self, answered: bool) -> None:
+        if self.limiter is not None and hasattr(self.limiter, "report"):
+            self.limiter.report(answered)
 
     def close(self) -> None:
         self._http.close()

@@ -10,6 +10,7 @@ __all__ = [
     "CassetteMissError",
     "CriticLoopLimitError",
     "EndpointConfigError",
+    "EndpointOutageError",
     "LLMEndpointUnreachableError",
     "LLMError",
     "LLMRateLimitError",
@@ -36,6 +37,11 @@ AgentError = LLMError  # the reference implementation's name for the base
 
 class LLMEndpointUnreachableError(LLMError):
     """A transport failure (connect, read, timeout) on the single attempt; names the URL."""
+
+
+class EndpointOutageError(LLMError):
+    """An endpoint down for longer than the sweep's maximum outage, or down and never
+    answered: the sweep stops (its finished groups stored) instead of failing cells."""
 
 
 class LLMTimeoutError(LLMEndpointUnreachableError):

@@ -12,22 +12,41 @@ request goes to (the embedded server runs one process per slot).
   an owner (the group), and a group killed on timeout has its leases returned by the driver.
 
 Both are picklable handles; each process builds what it needs on first use.
+
+Both also carry the endpoint's **circuit breaker** (:class:`Breaker`, one definition under
+both): every attempt reports whether the endpoint answered; after a run of consecutive
+transport failures or 5xx answers across the sweep the breaker opens, no request is sent but
+one probe at a time (with backoff), and ``acquire`` waits until a probe has an answer. An
+outage longer than :attr:`OutagePolicy.max_outage_s`, or an endpoint that never answered,
+raises :class:`~supervisors.llm.errors.EndpointOutageError` to whoever waits.
 """
 
 from __future__ import annotations
 
 import contextlib
 import fcntl
+import json
 import os
 import tempfile
 import time
 from collections.abc import Iterator
+from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Protocol, runtime_checkable
 
-__all__ = ["EndpointLimiter", "FileLimiter", "RayLimiter", "slot"]
+from .errors import EndpointOutageError
+
+__all__ = [
+    "Breaker",
+    "EndpointLimiter",
+    "FileLimiter",
+    "OutagePolicy",
+    "RayLimiter",
+    "slot",
+]
 
 _POLL_S = 0.005
+_BREAKER_POLL_S = 0.25  # how often a request waiting on an open breaker looks again
 
 
 @runtime_checkable
@@ -39,6 +58,10 @@ class EndpointLimiter(Protocol):
     def acquire(self, owner: str = "") -> int: ...
 
     def release(self, slot: int) -> None: ...
+
+    def report(self, answered: bool) -> None: ...
+
+    def outage_since(self) -> float | None: ...
 
 
 @contextlib.contextmanager
@@ -55,13 +78,113 @@ def slot(limiter: EndpointLimiter | None, owner: str = "") -> Iterator[tuple[int
         limiter.release(i)
 
 
+@dataclass(frozen=True, kw_only=True)
+class OutagePolicy:
+    """When an endpoint counts as down, how it is probed, and how long a sweep waits for it.
+
+    Attributes:
+        failures_to_open: consecutive transport failures or 5xx answers, across every worker
+            of the sweep, that open the breaker.
+        probe_initial_s, probe_max_s: the wait before the first probe, doubled after each
+            failed probe up to the max.
+        probe_timeout_s: a probe that reports nothing by then (its worker was killed) lets
+            another go.
+        max_outage_s: the longest outage a sweep waits through; then ``EndpointOutageError``.
+    """
+
+    failures_to_open: int = 5
+    probe_initial_s: float = 1.0
+    probe_max_s: float = 30.0
+    probe_timeout_s: float = 300.0
+    max_outage_s: float = 900.0
+
+    def __post_init__(self) -> None:
+        if self.failures_to_open < 1 or self.max_outage_s <= 0 or self.probe_initial_s <= 0:
+            raise ValueError(
+                "OutagePolicy needs failures_to_open ≥ 1, probe_initial_s > 0 and "
+                f"max_outage_s > 0, got {self}"
+            )
+
+
+@dataclass(kw_only=True)
+class Breaker:
+    """An endpoint's health as the sweep has seen it (times are ``time.time()`` seconds, so
+    that every process of one machine reads them alike).
+
+    Closed, every request goes; open (``open_since`` set), only a probe at a time, at
+    ``next_probe``; the first answer closes it and the outage is kept in ``outages``.
+    """
+
+    consecutive: int = 0
+    open_since: float | None = None
+    next_probe: float = 0.0
+    probe_s: float = 0.0
+    probing_until: float = 0.0
+    answered: int = 0  # attempts the endpoint answered (any status below 500)
+    failed: int = 0  # transport failures and 5xx answers
+    outages: list = field(default_factory=list)  # [start, end] of each outage
+
+    def report(self, answered: bool, now: float, policy: OutagePolicy) -> None:
+        self.probing_until = 0.0
+        if answered:
+            self.answered += 1
+            self.consecutive = 0
+            if self.open_since is not None:
+                self.outages.append([self.open_since, now])
+                self.open_since = None
+            return
+        self.failed += 1
+        self.consecutive += 1
+        if self.open_since is None and self.consecutive >= policy.failures_to_open:
+            self.open_since, self.probe_s = now, policy.probe_initial_s
+        elif self.open_since is not None:  # a failed probe: back off
+            self.probe_s = min(2 * self.probe_s, policy.probe_max_s)
+        else:
+            return
+        self.next_probe = now + self.probe_s
+
+    def admit(self, now: float, policy: OutagePolicy, name: str) -> bool:
+        """May a request go now? Open past the next probe time, it goes as the probe."""
+        if self.open_since is None:
+            return True
+        self.check(now, policy, name)
+        if now >= self.next_probe and now >= self.probing_until:
+            self.probing_until = now + policy.probe_timeout_s
+            return True
+        return False
+
+    def check(self, now: float, policy: OutagePolicy, name: str) -> None:
+        """Raise ``EndpointOutageError`` for an outage past the maximum, or an endpoint that
+        is down and never answered in this sweep (a wrong URL is not an outage to wait out)."""
+        if self.open_since is None:
+            return
+        where = f"LLM endpoint {name or '(unnamed)'}"
+        if self.answered == 0:
+            raise EndpointOutageError(
+                f"{where} never answered: {self.failed} attempts in a row failed (connection "
+                "refused, timeout or 5xx); check its URL and that it is up"
+            )
+        if now - self.open_since > policy.max_outage_s:
+            since = time.strftime("%H:%M:%S", time.localtime(self.open_since))
+            raise EndpointOutageError(
+                f"{where} unreachable since {since}, longer than the maximum outage of "
+                f"{policy.max_outage_s:g} s; rerun the same command to resume once it is back"
+            )
+
+    def view(self) -> dict:
+        return asdict(self)
+
+
 class FileLimiter:
-    """Slots as ``flock``-ed files under ``root``, a rate as a pyrate-limiter SQLite bucket.
+    """Slots as ``flock``-ed files under ``root``, a rate as a pyrate-limiter SQLite bucket,
+    the breaker as a JSON file changed under a lock.
 
     Args:
         max_concurrency: requests in flight, across every process using this handle.
         requests_per_min: optional request rate.
         root: a directory for the lock files (default: a new temporary directory).
+        name: the endpoint's name, in messages.
+        outage: the breaker's :class:`OutagePolicy`.
     """
 
     def __init__(
@@ -70,23 +193,29 @@ class FileLimiter:
         max_concurrency: int,
         requests_per_min: float | None = None,
         root: str | Path | None = None,
+        name: str = "",
+        outage: OutagePolicy | None = None,
     ) -> None:
         if max_concurrency < 1:
             raise ValueError(f"max_concurrency must be ≥ 1, got {max_concurrency}")
         self.max_concurrency = int(max_concurrency)
         self.requests_per_min = requests_per_min
+        self.name, self.outage = name, outage or OutagePolicy()
         self.root = Path(tempfile.mkdtemp(prefix="columna-lim-") if root is None else root)
         self.root.mkdir(parents=True, exist_ok=True)
         self._fds: dict[int, int] = {}
         self._rate = None
 
+    _HANDLE = ("max_concurrency", "requests_per_min", "root", "name", "outage")
+
     def __getstate__(self) -> dict:  # the handle, not this process's locks
-        return {k: self.__dict__[k] for k in ("max_concurrency", "requests_per_min", "root")}
+        return {k: self.__dict__[k] for k in self._HANDLE}
 
     def __setstate__(self, state: dict) -> None:
         self.__dict__.update(state, _fds={}, _rate=None)
 
     def acquire(self, owner: str = "") -> int:
+        self._wait_admitted()
         self._wait_rate()
         while True:
             for i in range(self.max_concurrency):
@@ -108,6 +237,63 @@ class FileLimiter:
     def release(self, slot: int) -> None:
         fd = self._fds.pop(slot, None)
         if fd is not None:
+            fcntl.flock(fd, fcntl.LOCK_UN)
+            os.close(fd)
+
+    def report(self, answered: bool) -> None:
+        """One attempt's outcome: ``answered`` unless a transport failure or a 5xx."""
+        with self._breaker() as b:
+            b.report(answered, time.time(), self.outage)
+
+    def outage_since(self) -> float | None:
+        with self._breaker() as b:
+            return b.open_since
+
+    def health(self) -> dict:
+        """The breaker's state and the requests in flight now (for a progress line)."""
+        with self._breaker() as b:
+            b.check(time.time(), self.outage, self.name)
+            return {**b.view(), "in_flight": self._held(), "max_outage_s": self.outage.max_outage_s}
+
+    def _held(self) -> int:
+        n = 0
+        for i in range(self.max_concurrency):
+            path = self.root / f"slot{i}.lock"
+            if not path.exists():
+                continue
+            fd = os.open(path, os.O_RDONLY)
+            try:
+                fcntl.flock(fd, fcntl.LOCK_SH | fcntl.LOCK_NB)
+                fcntl.flock(fd, fcntl.LOCK_UN)
+            except BlockingIOError:
+                n += 1
+            finally:
+                os.close(fd)
+        return n
+
+    def _wait_admitted(self) -> None:
+        while True:
+            with self._breaker() as b:
+                if b.admit(time.time(), self.outage, self.name):
+                    return
+            time.sleep(_BREAKER_POLL_S)
+
+    @contextlib.contextmanager
+    def _breaker(self) -> Iterator[Breaker]:
+        """The breaker, read and (when changed) written back under the root's lock."""
+        fd = os.open(self.root / "breaker.lock", os.O_RDWR | os.O_CREAT, 0o600)
+        path = self.root / "breaker.json"
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX)
+            before = path.read_text() if path.exists() else ""
+            b = Breaker(**json.loads(before)) if before else Breaker()
+            yield b
+            after = json.dumps(b.view())
+            if after != before:
+                tmp = path.with_name(f"breaker.{os.getpid()}.tmp")
+                tmp.write_text(after)
+                os.replace(tmp, path)
+        finally:
             fcntl.flock(fd, fcntl.LOCK_UN)
             os.close(fd)
 
@@ -135,12 +321,21 @@ class RayLimiter:
     ``release_owner(owner)`` returns the slots of a task that was killed while holding them.
     """
 
-    def __init__(self, *, max_concurrency: int, requests_per_min: float | None = None) -> None:
+    def __init__(
+        self,
+        *,
+        max_concurrency: int,
+        requests_per_min: float | None = None,
+        name: str = "",
+        outage: OutagePolicy | None = None,
+    ) -> None:
         import ray
 
         self.max_concurrency = int(max_concurrency)
         self.requests_per_min = requests_per_min
-        self._actor = _limiter_actor(ray).remote(self.max_concurrency, requests_per_min)
+        self.name, self.outage = name, outage or OutagePolicy()
+        actor = _limiter_actor(ray)
+        self._actor = actor.remote(self.max_concurrency, requests_per_min, name, self.outage)
 
     def acquire(self, owner: str = "") -> int:
         return _ray_get(self._actor.acquire.remote(owner))
@@ -150,6 +345,17 @@ class RayLimiter:
 
     def release_owner(self, owner: str) -> None:
         _ray_get(self._actor.release_owner.remote(owner))
+
+    def report(self, answered: bool) -> None:
+        _ray_get(self._actor.report.remote(answered))
+
+    def outage_since(self) -> float | None:
+        return _ray_get(self._actor.health.remote())["open_since"]
+
+    def health(self) -> dict:
+        h = _ray_get(self._actor.health.remote())
+        Breaker(**{k: h[k] for k in Breaker().view()}).check(time.time(), self.outage, self.name)
+        return {**h, "max_outage_s": self.outage.max_outage_s}
 
     def peak(self) -> int:
         """The most slots ever held at once (a test's view of the limiter)."""
@@ -172,7 +378,7 @@ def _rate(requests_per_min: float):
 def _limiter_actor(ray):
     @ray.remote(num_cpus=0, max_concurrency=1000)
     class _Actor:
-        def __init__(self, n: int, rpm: float | None) -> None:
+        def __init__(self, n: int, rpm: float | None, name: str, outage: OutagePolicy) -> None:
             import asyncio
 
             self.free = asyncio.Queue()
@@ -181,12 +387,17 @@ def _limiter_actor(ray):
             self.held: dict[int, str] = {}
             self.most = 0
             self.rate = None
+            self.name, self.outage, self.breaker = name, outage, Breaker()
             if rpm:
                 from pyrate_limiter import Limiter
 
                 self.rate = Limiter(_rate(rpm))
 
         async def acquire(self, owner: str) -> int:
+            import asyncio
+
+            while not self.breaker.admit(time.time(), self.outage, self.name):
+                await asyncio.sleep(_BREAKER_POLL_S)
             i = await self.free.get()
             if self.rate is not None:
                 await self.rate.try_acquire_async("requests", blocking=True)
@@ -202,6 +413,12 @@ def _limiter_actor(ray):
             for i, o in list(self.held.items()):
                 if o == owner:
                     await self.release(i)
+
+        async def report(self, answered: bool) -> None:
+            self.breaker.report(answered, time.time(), self.outage)
+
+        async def health(self) -> dict:
+            return {**self.breaker.view(), "in_flight": len(self.held)}
 
         async def peak(self) -> int:
             return self.most

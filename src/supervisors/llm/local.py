@@ -72,6 +72,82 @@ def _free_port() -> int:
 PROMPT_CACHE_BYTES = 64 << 20
 
 
+def _server_cmd(model: Path, port: int, *, n_ctx: int, threads: int, prompt_cache: bool):
+    return [
+        *(sys.executable, "-m", "llama_cpp.server", "--model", str(model)),
+        *("--host", "127.0.0.1", "--port", str(port), "--n_ctx", str(n_ctx)),
+        *("--n_threads", str(threads), "--n_threads_batch", str(threads)),
+        *("--model_alias", LOCAL_MODEL, "--cache", str(prompt_cache)),
+        # the RAM prompt cache's own accounting undercounts what it holds: at the 2 GiB
+        # default a server grew ~1.3 GB a minute under a sweep until the kernel's OOM
+        # killer ended it mid-sweep; a small cap keeps the shared system prompt and bounds
+        # the rest
+        *("--cache_size", str(PROMPT_CACHE_BYTES)),
+        # logits of the last token only: the server's default keeps every prompt token's
+        # logits, which costs more than decoding on this model
+        *("--logits_all", "False"),
+    ]
+
+
+#: restarts of one slot's process before the supervisor gives that slot up
+MAX_RESTARTS = 5
+
+
+class _Supervisor:
+    """Restarts a slot's server process when it dies (at most ``MAX_RESTARTS`` per slot),
+    each restart logged and appended to ``restarts``; requests to the slot meanwhile fail as
+    transport errors, which a sweep's client retries."""
+
+    def __init__(
+        self, procs, cmds, bases, start, restarts: list, *, ready_timeout_s: float
+    ) -> None:
+        import threading
+
+        self.procs, self.cmds, self.bases = procs, cmds, bases
+        self.start, self.restarts = start, restarts
+        self.ready_timeout_s = ready_timeout_s
+        self.count = [0] * len(procs)
+        self.stop = threading.Event()
+        self.thread = threading.Thread(target=self._watch, name="llm-slot-supervisor", daemon=True)
+        self.thread.start()
+
+    def _watch(self) -> None:
+        while not self.stop.wait(0.5):
+            for i, proc in enumerate(self.procs):
+                if proc.poll() is not None and self.count[i] < MAX_RESTARTS:
+                    self._restart(i, proc.returncode)
+
+    def _restart(self, i: int, code: int) -> None:
+        import logging
+        from datetime import UTC, datetime
+
+        self.count[i] += 1
+        self.procs[i] = self.start(self.cmds[i])
+        entry = {
+            "slot": i,
+            "exit_code": code,
+            "at": datetime.now(UTC).isoformat(),
+            "restart": self.count[i],
+            "pid": self.procs[i].pid,
+        }
+        self.restarts.append(entry)
+        logging.getLogger("columna.llm").warning(
+            "embedded LLM slot %d exited with code %s: restarted (%d/%d)",
+            i,
+            code,
+            self.count[i],
+            MAX_RESTARTS,
+        )
+        try:
+            _wait_ready(self.procs[i], self.bases[i], self.ready_timeout_s)
+        except LocalServerError:
+            pass  # dead again: the next look restarts it, within the bound
+
+    def close(self) -> None:
+        self.stop.set()
+        self.thread.join(timeout=5)
+
+
 @contextlib.contextmanager
 def local_server(
     *,
@@ -82,9 +158,13 @@ def local_server(
     prompt_cache: bool = True,
     ready_timeout_s: float = 120.0,
     log_path: str | Path | None = None,
+    supervise: bool = False,
+    restarts: list | None = None,
 ) -> Iterator[Endpoint]:
     """Start ``slots`` llama.cpp servers on 127.0.0.1, wait until each answers, always stop
-    them. ``threads`` is the total (default: all cores), split evenly between the slots."""
+    them. ``threads`` is the total (default: all cores), split evenly between the slots.
+    ``supervise``: restart a slot whose process dies (bounded, logged, appended to
+    ``restarts``); the endpoint's pids are those it started with."""
     try:
         import llama_cpp  # noqa: F401
     except ImportError:
@@ -102,27 +182,22 @@ def local_server(
     while len(ports) < slots:
         ports.append(_free_port())
     log = open(log_path, "ab") if log_path else subprocess.DEVNULL
+    kw = {"n_ctx": n_ctx, "threads": per, "prompt_cache": prompt_cache}
+    cmds = [_server_cmd(model, p, **kw) for p in ports]
+    bases = [f"http://127.0.0.1:{p}/v1" for p in ports]
+
+    def start(cmd):
+        return subprocess.Popen(cmd, stdout=log, stderr=subprocess.STDOUT)
+
     procs: list[subprocess.Popen] = []
+    sup = None
     try:
-        for p in ports:
-            cmd = [
-                *(sys.executable, "-m", "llama_cpp.server", "--model", str(model)),
-                *("--host", "127.0.0.1", "--port", str(p), "--n_ctx", str(n_ctx)),
-                *("--n_threads", str(per), "--n_threads_batch", str(per)),
-                *("--model_alias", LOCAL_MODEL, "--cache", str(prompt_cache)),
-                # the RAM prompt cache's own accounting undercounts what it holds: at the
-                # 2 GiB default a server grew ~1.3 GB a minute under a sweep until the
-                # kernel's OOM killer ended it mid-sweep; a small cap keeps the shared
-                # system prompt and bounds the rest
-                *("--cache_size", str(PROMPT_CACHE_BYTES)),
-                # logits of the last token only: the server's default keeps every prompt
-                # token's logits, which costs more than decoding on this model
-                *("--logits_all", "False"),
-            ]
-            procs.append(subprocess.Popen(cmd, stdout=log, stderr=subprocess.STDOUT))
-        bases = [f"http://127.0.0.1:{p}/v1" for p in ports]
+        procs.extend(start(c) for c in cmds)
         for proc, base in zip(procs, bases, strict=True):
             _wait_ready(proc, base, ready_timeout_s)
+        if supervise:
+            args = (procs, cmds, bases, start, restarts if restarts is not None else [])
+            sup = _Supervisor(*args, ready_timeout_s=ready_timeout_s)
         yield Endpoint(
             base_url=bases[0],
             model=LOCAL_MODEL,
@@ -131,6 +206,8 @@ def local_server(
             pids=tuple(p.pid for p in procs),
         )
     finally:
+        if sup is not None:
+            sup.close()
         for proc in procs:
             proc.terminate()
         for proc in procs:
