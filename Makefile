@@ -6,7 +6,7 @@ STAMP  := $(VENV)/.installed-stamp
 LADDER := C0,C1_x1,C1_agent_backend,C2,C3,C2_v2,C3_v2,RL,RL+gate,RL_unconstrained
 LLAMA_CMAKE_ARGS := -DGGML_NATIVE=OFF -DGGML_AVX512=OFF -DGGML_AMX_INT8=OFF -DGGML_AMX_TILE=OFF
 
-.PHONY: demo plant-demo test lint perf clean
+.PHONY: demo plant-demo test test-integration test-slow test-all lint perf clean
 
 $(STAMP): pyproject.toml
 	$(PYTHON) -m venv $(VENV)
@@ -31,8 +31,22 @@ demo: $(STAMP)
 plant-demo: $(STAMP)  ## the gain matrix and three open-loop step responses
 	$(BIN)/python examples/step_responses.py
 
-test: $(STAMP)  ## the default test suite (slow validation is opt-in: -m slow)
-	$(BIN)/python -m pytest -n 2 --dist loadgroup
+# the test tiers (tests/README.md): default (the library, small sweeps on the local pool);
+# integration (the real external processes: llama.cpp servers, a Ray cluster, CLI
+# subprocesses, killed or timed-out pools, RL training); slow (published numbers at length)
+PYTEST := $(BIN)/python -m pytest -n 2 --dist loadgroup
+
+test: $(STAMP)  ## the default tier (<= 3 min on 2 cores)
+	$(PYTEST) -m "not integration and not slow"
+
+test-integration: $(STAMP)  ## real processes: llama.cpp servers, Ray, CLI subprocesses, pools
+	$(PYTEST) -m "integration"
+
+test-slow: $(STAMP)  ## long checks against published numbers
+	$(PYTEST) -m "slow and not integration"
+
+test-all: $(STAMP)  ## every tier in one run (<= 10 min on 2 cores)
+	$(PYTEST) -m ""
 
 lint: $(STAMP)
 	$(BIN)/ruff check . && $(BIN)/ruff format --check .

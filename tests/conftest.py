@@ -39,3 +39,41 @@ def fixed_spec_iaes(**env_kwargs) -> list[float]:
         ).iae_tracking
         for arm in BASELINE_ARMS
     ]
+
+
+@pytest.fixture(scope="session")
+def closed_url():
+    """An OpenAI-style base URL that refuses every connection: a port bound by this process
+    and never listened on (nothing else can take it while the session runs), for tests that
+    need an endpoint to be unreachable — no server is started for them."""
+    import socket
+
+    sock = socket.socket()
+    sock.bind(("127.0.0.1", 0))
+    try:
+        yield f"http://127.0.0.1:{sock.getsockname()[1]}/v1"
+    finally:
+        sock.close()
+
+
+@pytest.fixture(scope="session")
+def llm_server():
+    """The embedded llama.cpp server (SmolLM2-135M), started once per test worker and
+    shared by every LLM test on it (mark them ``integration`` and ``xdist_group("llm")``,
+    so that one worker runs them all beside one server). One slot, one thread: no OpenMP
+    spinning beside the other test worker."""
+    from supervisors.llm.local import local_server
+
+    with local_server(slots=1, threads=1) as ep:
+        yield ep
+
+
+def llm_spec(url: str, model: str = "smollm2-135m-instruct", **kw):
+    """The endpoint spec a sweep gets from ``--llm-base-url URL --llm-model MODEL``."""
+    from supervisors.llm.endpoints import resolve_endpoints
+
+    return resolve_endpoints(base_url=url, model=model, environ={}, **kw)[0]
+
+
+#: the marks of a test that talks to :func:`llm_server`
+LLM = (pytest.mark.integration, pytest.mark.xdist_group("llm"))

@@ -83,24 +83,28 @@ def test_detector_defaults_are_the_training_points_calibration():
     assert regime_measures(F=1.0, zF=0.5, LT=2.70629, VB=3.20629)[0] < 1e-3  # nominal: none
 
 
-@pytest.mark.xdist_group("heavy")  # starts the embedded llama.cpp server
-def test_hybrid_at_nominal_never_calls_the_llm_and_equals_the_spec():
+def test_hybrid_at_nominal_never_calls_the_llm_and_equals_the_spec(closed_url):
+    """Its endpoint refuses every connection: one call would fail the cell."""
     from benchmarks import run_cell
+    from conftest import llm_spec
 
     kw = {"op": (1.0, 0.5), "scenario": "F_step_+20pct", "submetric": "nominal"}
-    hyb = run_cell(config="C4_v2", **kw)
+    hyb = run_cell(config="C4_v2", endpoint=llm_spec(closed_url), **kw)
     spec = run_cell(config="C1_agent_backend", **kw)
     assert hyb.status == "done" and hyb.llm_requests == 0 and hyb.expert_cycles == 0
     assert hyb.hybrid_switches == []
     assert hyb.iae == pytest.approx(spec.iae, abs=1e-12)
 
 
-@pytest.mark.xdist_group("heavy")
-def test_hybrid_hands_over_at_a_far_off_nominal_start_and_completes():
+@pytest.mark.integration
+@pytest.mark.xdist_group("llm")
+def test_hybrid_hands_over_at_a_far_off_nominal_start_and_completes(llm_server):
     from benchmarks import run_cell
+    from conftest import llm_spec
 
     r = run_cell(
         config="C4_v2",
+        endpoint=llm_spec(llm_server.base_url),
         op=(0.8, 0.45),
         scenario="F_step_+20pct",
         submetric="target_acquisition",

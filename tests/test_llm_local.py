@@ -9,22 +9,33 @@ import pytest
 
 import columna_gym  # noqa: F401
 from columna_gym.rollout import rollout
+from conftest import LLM
 from gate import CounterfactualGate
 from supervisors.llm import Cassette, ChatClient, LLMSupervisor
-from supervisors.llm.local import local_server
 
 CYCLES = 3
 
-
-# the heavy modules one at a time (pytest -n 2 --dist loadgroup): two llama.cpp servers, or a
-# server beside a Ray cluster, on two cores slow each other down several-fold
-pytestmark = pytest.mark.xdist_group("heavy")
+# every test here talks to the one embedded server of its test worker (conftest.llm_server)
+pytestmark = list(LLM)
 
 
 @pytest.fixture(scope="module")
-def endpoint():
-    with local_server(threads=1) as ep:  # one thread: no OpenMP spinning beside the
-        yield ep  # other test worker
+def endpoint(llm_server):
+    return llm_server
+
+
+def _check_rounds(log):
+    """Each cycle's Critic rounds as the loop runs them: revisions, then one accept or
+    escalate that ends the cycle; an accepted cycle's target is its last reply's proposal."""
+    from supervisors.llm import parse_proposal
+
+    for rec in log:
+        assert len(rec.verdicts) == len(rec.replies) == rec.rounds >= 1
+        assert rec.verdicts[:-1] == ["revise"] * (rec.rounds - 1)
+        assert rec.verdicts[-1] == ("escalate" if rec.escalated else "accept")
+        if not rec.escalated:
+            p = parse_proposal(rec.replies[-1])
+            assert rec.target == pytest.approx((p.y_D_target, p.x_B_target))
 
 
 def _episode(client, *, gated=False, scenario="F_step_-20pct", prompt="v2_disambiguated"):
@@ -38,7 +49,7 @@ def _episode(client, *, gated=False, scenario="F_step_-20pct", prompt="v2_disamb
     return res, agent, env
 
 
-def test_c2_episode_against_the_local_server_then_replayed(endpoint, tmp_path):
+def test_c2_episode_against_the_local_server_then_replayed(endpoint, tmp_path, closed_url):
     path = tmp_path / "cassette.jsonl"
     live = ChatClient(
         base_url=endpoint.base_url, model=endpoint.model, cassette=Cassette(path, mode="record")
@@ -47,11 +58,11 @@ def test_c2_episode_against_the_local_server_then_replayed(endpoint, tmp_path):
     assert res.steps == CYCLES and len(agent.log) == CYCLES
     rec = agent.log[0]
     assert rec.prompt_tokens > 50 and rec.completion_tokens > 5 and rec.latency_s > 0
-    assert all(v in ("accept", "revise", "escalate") for r in agent.log for v in r.verdicts)
+    _check_rounds(agent.log)
 
     # replay: no server (a closed port), byte-identical replies, the same trajectory
     dead = ChatClient(
-        base_url="http://127.0.0.1:9/v1",
+        base_url=closed_url,
         model=endpoint.model,
         cassette=Cassette(path, mode="replay"),
     )
@@ -66,7 +77,16 @@ def test_c3_episode_behind_the_gate(endpoint):
     res, agent, env = _episode(client, gated=True)
     assert res.steps == len(agent.log)
     assert len(env.decisions) == len(agent.log) >= 1
-    assert all(d.verdict in ("admit", "block", "fatal") for d in env.decisions)
+    _check_rounds(agent.log)
+    # each verdict is the one its margins call for (the paper's gate: every margin ≥ −1e-6)
+    for d, rec in zip(env.decisions, agent.log, strict=True):
+        assert d.proposal == pytest.approx(rec.target)  # the gate judged what was proposed
+        worst = min(d.margins.values())
+        if d.verdict == "admit":
+            assert worst >= -1e-6 and d.executed == pytest.approx(d.proposal)
+        else:
+            assert d.margins[d.trigger] < -1e-6
+            assert d.substitute is None if d.verdict == "fatal" else d.executed == d.substitute
 
 
 def test_concurrent_cells_against_one_server_do_not_mix(endpoint):
