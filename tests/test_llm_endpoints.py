@@ -62,6 +62,23 @@ def test_precedence_flags_then_env_then_embedded():
     assert s.family == "generic"
 
 
+def test_the_family_comes_from_the_flag_then_columna_llm_family():
+    env = {"COLUMNA_LLM_BASE_URL": "http://e:1/v1", "COLUMNA_LLM_MODEL": "my-model"}
+    with pytest.raises(UnknownReasoningProtocolError, match="--llm-family generic"):
+        resolve_endpoints(environ=env)  # a model id of no known family, no family named
+    (s,) = resolve_endpoints(environ={**env, "COLUMNA_LLM_FAMILY": "generic"})
+    assert s.family == "generic" and ChatClient.from_spec(s).family.name == "generic"
+    (s,) = resolve_endpoints(
+        base_url="http://f:2/v1",
+        model="smollm2-x",
+        family="smollm2",
+        environ={**env, "COLUMNA_LLM_FAMILY": "generic"},
+    )
+    assert s.family == "smollm2"  # the flag wins
+    with pytest.raises(UnknownReasoningProtocolError, match="valid: nemotron-49b"):
+        resolve_endpoints(environ={**env, "COLUMNA_LLM_FAMILY": "no-such-family"})
+
+
 def test_unknown_family_names_the_flag():
     with pytest.raises(UnknownReasoningProtocolError, match="--llm-family generic"):
         resolve_endpoints(base_url="http://f:2/v1", model="my-model", environ={})
@@ -164,6 +181,23 @@ def test_import_supervisor_resolves_from_the_current_directory(tmp_path, monkeyp
     assert len(recs) == 5 and all(r["status"] == "done" for r in recs)
 
 
+def test_an_import_supervisor_whose_constructor_raises_stops_the_cli_before_any_cell(
+    tmp_path, monkeypatch, capsys
+):
+    (tmp_path / "badsup.py").write_text(
+        "class Broken:\n"
+        "    def __init__(self):\n"
+        "        raise RuntimeError('no calibration file here')\n"
+    )
+    monkeypatch.chdir(tmp_path)
+    out = tmp_path / "o"
+    rc = main(["run", "nominal", "--configs", "C0,import:badsup:Broken", "--out", str(out)])
+    assert rc == 2 and not out.exists()  # nothing ran, not even C0
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1
+    assert "import:badsup:Broken: constructing it failed: RuntimeError: no calibration" in err
+
+
 # -- the retry policy (MockTransport: the error paths) -----------------------------------------
 def _client(responses, **kw):
     seen = []
@@ -196,7 +230,8 @@ def test_retry_after_is_honoured_capped_and_counted(monkeypatch):
     assert done.completion_tokens == 5
     assert slept == [1.0, 2.0]  # 30 s capped at 2 s
     assert (c.retries, c.requests) == (2, 3)
-    assert 0 <= c.retry_wait_s < 0.1  # measured around the (patched, instant) sleep
+    # measured around the (patched, instant) sleep, not the 3 s asked for
+    assert 0 <= c.retry_wait_s < 1.0
     assert all(r.headers["X-Columna-Group"] == "G1" for r in seen)
 
 
@@ -232,49 +267,72 @@ def test_retry_after_parsing():
 
 
 # -- the limiter, across processes ------------------------------------------------------------
-def _hold(lim, counter, peak, lock, n):
+def _hold(lim, counter, peak, alive, cond, limit, n):
+    """Take a slot ``n`` times; hold each until the expected peak is in flight (a barrier:
+    min(limit, processes still running) holders), so that the holders overlap whatever the
+    machine's speed, and any extra holder a broken limiter let in is counted."""
     for _ in range(n):
         i = lim.acquire("p")
-        with lock:
+        with cond:
             counter.value += 1
             peak.value = max(peak.value, counter.value)
-        time.sleep(0.02)
-        with lock:
+            cond.notify_all()
+            cond.wait_for(lambda: counter.value >= min(limit, alive.value), timeout=120)
+        with cond:
             counter.value -= 1
         lim.release(i)
+    with cond:
+        alive.value -= 1
+        cond.notify_all()
 
 
+@pytest.mark.integration
 @pytest.mark.parametrize("limit", [1, 2])
 def test_file_limiter_bounds_holders_across_processes(tmp_path, limit):
     ctx = mp.get_context("spawn")
     lim = FileLimiter(max_concurrency=limit, root=tmp_path)
-    counter, peak, lock = ctx.Value("i", 0), ctx.Value("i", 0), ctx.Lock()
-    procs = [ctx.Process(target=_hold, args=(lim, counter, peak, lock, 10)) for _ in range(4)]
+    counter, peak, alive = ctx.Value("i", 0), ctx.Value("i", 0), ctx.Value("i", 4)
+    cond = ctx.Condition()
+    args = (lim, counter, peak, alive, cond, limit, 5)
+    procs = [ctx.Process(target=_hold, args=args) for _ in range(4)]
     for p in procs:
         p.start()
     for p in procs:
-        p.join(60)
+        p.join(300)
     assert all(p.exitcode == 0 for p in procs)
-    assert peak.value == limit
+    assert peak.value == limit  # reached (the barrier), never exceeded
 
 
-def _grab_and_hang(lim):
+def _grab_and_hang(lim, held):
     lim.acquire("victim")
-    time.sleep(60)
+    held.set()
+    time.sleep(600)
 
 
+@pytest.mark.integration
 def test_a_killed_holder_gives_its_slot_back(tmp_path):
+    import threading
+
     ctx = mp.get_context("spawn")
     lim = FileLimiter(max_concurrency=1, root=tmp_path)
-    p = ctx.Process(target=_grab_and_hang, args=(lim,))
+    held = ctx.Event()
+    p = ctx.Process(target=_grab_and_hang, args=(lim, held))
     p.start()
-    time.sleep(3.0)  # it holds the only slot
-    p.kill()
-    p.join()
-    t0 = time.monotonic()
-    i = lim.acquire()
-    assert i == 0 and time.monotonic() - t0 < 1.0
-    lim.release(i)
+    try:
+        assert held.wait(120)  # the child holds the only slot
+        assert lim.health()["in_flight"] == 1
+        got: list[int] = []
+        waiter = threading.Thread(target=lambda: got.append(lim.acquire()), daemon=True)
+        waiter.start()
+        waiter.join(1.0)
+        assert not got  # a second holder waits while the child holds it
+    finally:
+        p.kill()
+        p.join()
+    waiter.join(120)  # the kernel gave the flock back: the waiter gets the slot
+    assert got == [0]
+    lim.release(0)
+    assert lim.health()["in_flight"] == 0
 
 
 def test_file_limiter_rate(tmp_path):
