@@ -6,6 +6,10 @@ grids with n points share one, whatever their span or start. Inputs are piecewis
 over the grid's intervals (CasADi's ``u`` input), so constant and time-varying inputs use the
 same compiled object.
 
+A JIT integrator is compiled once per machine: its library and the serialized integrator are
+cached under :func:`cache_dir` by the hash of the right-hand side's generated C, the grid and
+the options (:func:`cached_integrator`), so a fresh process loads it in milliseconds.
+
 Default tolerances are rtol 1e-8, atol 1e-10 (SPEC §1.7, transients). Against a run at
 rtol 1e-12 the 500-min open-loop step responses then agree to ≈ 1e-8 in y_D and x_B, two
 orders inside the 1e-6 required against Skogestad's MATLAB code.
@@ -13,6 +17,8 @@ orders inside the 1e-6 required against Skogestad's MATLAB code.
 
 from __future__ import annotations
 
+import hashlib
+import json
 import os
 import re
 import shutil
@@ -28,7 +34,17 @@ import numpy as np
 from .errors import IntegrationError
 from .model import ColumnAModel
 
-__all__ = ["IntegratorSettings", "Simulator", "jit_available", "jit_options", "sundials_reason"]
+__all__ = [
+    "IntegratorSettings",
+    "Simulator",
+    "cache_dir",
+    "cached_integrator",
+    "jit_available",
+    "jit_options",
+    "read_manifest",
+    "sundials_reason",
+    "write_manifest",
+]
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -55,20 +71,97 @@ def jit_available() -> bool:
 
 
 _CACHE: dict[tuple, ca.Function] = {}
-_JIT_DIR: list[str] = []
+_JIT_FLAGS = ("-O2",)
+#: the JIT's source-file prefix: CasADi's integrators also write a copy of the generated source
+#: into the working directory, which :func:`cached_integrator` removes (this process's only)
+_JIT_NAME = f"columna_jit_{os.getpid()}_"
+
+
+def cache_dir() -> Path:
+    """Where compiled code is cached: ``$COLUMNA_CACHE_DIR``, default ``~/.cache/columna-gym``."""
+    root = os.environ.get("COLUMNA_CACHE_DIR") or Path.home() / ".cache" / "columna-gym"
+    return Path(root)
 
 
 def jit_options() -> dict:
-    """CasADi shell-compiler options: -O2, and a private temporary directory per process for
-    the generated sources and libraries (CasADi removes its files at exit)."""
-    if not _JIT_DIR:
-        _JIT_DIR.append(tempfile.mkdtemp(prefix="columna_jit_"))
-    return {"flags": ["-O2"], "verbose": False, "directory": _JIT_DIR[0] + os.sep}
+    """CasADi shell-compiler options: -O2, the libraries kept in :func:`cache_dir` (each under
+    a name of its own, so a library another process has loaded is never overwritten)."""
+    return {
+        "flags": list(_JIT_FLAGS),
+        "verbose": False,
+        "directory": str(cache_dir()) + os.sep,
+        "cleanup": False,
+    }
 
 
-#: the JIT's source-file prefix: CasADi's integrators also write a copy of the generated source
-#: into the working directory, which :func:`_jit_integrator` removes (this process's only)
-_JIT_NAME = f"columna_jit_{os.getpid()}_"
+def read_manifest(manifest: Path) -> dict | None:
+    """A cache entry: the JSON ``manifest`` naming a library beside it and its SHA-256; None
+    where either is missing or unreadable or the library's bytes no longer match (truncated,
+    corrupt): the caller rebuilds."""
+    try:
+        entry = json.loads(manifest.read_text())
+        lib = manifest.with_name(entry["library"])
+        digest = hashlib.sha256(lib.read_bytes()).hexdigest()
+    except (OSError, ValueError, KeyError, TypeError):
+        return None
+    return entry if digest == entry.get("sha256") else None
+
+
+def write_manifest(manifest: Path, library: Path, **extra) -> None:
+    """Publish ``library`` (already complete, in the manifest's folder) under ``manifest``:
+    written to a temporary name and renamed, so a reader sees the old entry or the new one."""
+    entry = {"library": library.name, "sha256": hashlib.sha256(library.read_bytes()).hexdigest()}
+    with tempfile.NamedTemporaryFile("w", dir=manifest.parent, suffix=".tmp", delete=False) as f:
+        json.dump({**entry, **extra}, f)
+    os.replace(f.name, manifest)
+
+
+def cached_integrator(name: str, dae: dict, grid: list[float], opts: dict) -> ca.Function:
+    """``ca.integrator(name, "cvodes", dae, 0, grid, opts)`` JIT-compiled once per machine.
+
+    Keyed by the SHA-256 of the right-hand side's generated C (deterministic names), the grid,
+    the options, CasADi's version and the compiler; built and published under a per-key file
+    lock, so concurrent processes build once and all load the same valid library. An entry
+    whose library fails its checksum, or that this CasADi cannot load, is rebuilt.
+    """
+    from filelock import FileLock
+
+    rhs = ca.Function("dae", [dae["x"], dae["p"], dae["u"]], [dae["ode"]])
+    gen = ca.CodeGenerator("dae")
+    gen.add(rhs)
+    ident = [gen.dump(), name, grid, opts, ca.__version__, _compiler(), _JIT_FLAGS]
+    key = hashlib.sha256(json.dumps(ident, sort_keys=True).encode()).hexdigest()[:20]
+    d = cache_dir()
+    d.mkdir(parents=True, exist_ok=True)
+    stem = f"integrator_{key}"
+    manifest = d / f"{stem}.json"
+    with FileLock(str(d / f"{stem}.lock")):
+        entry = read_manifest(manifest)
+        if entry is not None:
+            try:
+                return ca.Function.deserialize(entry["function"])
+            except (RuntimeError, KeyError, TypeError):  # e.g. the library moved: rebuild
+                pass
+        before = set(d.glob(f"{stem}*.so"))
+        jit = {**jit_options(), "name": stem}
+        jit_opts = {"jit": True, "compiler": "shell", "jit_options": jit, "jit_name": _JIT_NAME}
+        # "link": the serialized integrator names its library, which stays in the cache
+        fun = ca.integrator(
+            name, "cvodes", dae, 0.0, grid, {**opts, **jit_opts, "jit_serialize": "link"}
+        )
+        for stray in (*Path.cwd().glob(f"{_JIT_NAME}*.c"), *d.glob(f"{stem}*.o")):
+            stray.unlink(missing_ok=True)  # the integrator's copy of its source, the objects
+        new = sorted(set(d.glob(f"{stem}*.so")) - before)
+        if len(new) != 1:
+            raise RuntimeError(f"CasADi's JIT left {len(new)} libraries {stem}*.so in {d}")
+        write_manifest(manifest, new[0], function=fun.serialize())
+        for old in before:  # replaced (a process that loaded one keeps its mapping)
+            old.unlink(missing_ok=True)
+    return fun
+
+
+def _compiler() -> str:
+    return shutil.which("gcc") or shutil.which("cc") or ""
 
 
 def sundials_reason(exc: RuntimeError) -> str:
@@ -96,9 +189,9 @@ class Simulator:
         self._dae = {"x": model.X, "p": T, "u": model.P, "ode": T * model.ode_lv}
 
     # -- integrator cache ------------------------------------------------------------------
-    def _options(self, jit: bool) -> dict:
+    def _options(self) -> dict:
         s = self.settings
-        opts = {
+        return {
             "reltol": s.rtol,
             "abstol": s.atol,
             "max_num_steps": s.max_num_steps,
@@ -107,30 +200,24 @@ class Simulator:
             # SUNDIALS prints its own warnings to stdout; failures surface as IntegrationError.
             "disable_internal_warnings": True,
         }
-        if jit:
-            opts.update(jit=True, compiler="shell", jit_options=jit_options(), jit_name=_JIT_NAME)
-        return opts
 
     def _integrator(self, grid: tuple[float, ...]) -> ca.Function:
         key = (id(self.model), self.settings, grid)
         fun = _CACHE.get(key)
         if fun is None:
-            try:
-                fun = ca.integrator(
-                    "column_a", "cvodes", self._dae, 0.0, list(grid), self._options(self._use_jit)
-                )
-            except RuntimeError as exc:  # compiler present but unusable: say so, keep going
-                if not self._use_jit or self.settings.jit is True:
-                    raise
-                warnings.warn(f"CasADi JIT failed ({exc}); using the interpreter", stacklevel=3)
-                self._use_jit = False
-                fun = ca.integrator(
-                    "column_a", "cvodes", self._dae, 0.0, list(grid), self._options(False)
-                )
-            for stray in Path.cwd().glob(f"{_JIT_NAME}*.c"):  # the integrator's copy
-                stray.unlink(missing_ok=True)
-            _CACHE[key] = fun
+            fun = _CACHE[key] = self._build(list(grid))
         return fun
+
+    def _build(self, grid: list[float]) -> ca.Function:
+        if self._use_jit:
+            try:
+                return cached_integrator("column_a", self._dae, grid, self._options())
+            except RuntimeError as exc:  # compiler present but unusable: say so, keep going
+                if self.settings.jit is True:
+                    raise
+                warnings.warn(f"CasADi JIT failed ({exc}); using the interpreter", stacklevel=4)
+                self._use_jit = False
+        return ca.integrator("column_a", "cvodes", self._dae, 0.0, grid, self._options())
 
     # -- integration -----------------------------------------------------------------------
     def integrate(self, x0: np.ndarray, t_eval: np.ndarray, inputs: np.ndarray) -> np.ndarray:

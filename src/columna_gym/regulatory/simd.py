@@ -11,7 +11,8 @@ what CasADi's own scalar code computes for that column, whatever the batch: the 
 (a batch of one) and every vector row run the same numbers (``tests/test_lockstep.py``).
 
 :func:`compile_shared` builds the shared library once per source text and caches it under
-``$COLUMNA_CACHE_DIR`` (default ``~/.cache/columna-gym``), as numba caches its kernels.
+``$COLUMNA_CACHE_DIR`` (default ``~/.cache/columna-gym``), as numba caches its kernels, beside
+a manifest with its checksum (a truncated or corrupt library is rebuilt).
 """
 
 from __future__ import annotations
@@ -27,6 +28,7 @@ from pathlib import Path
 import casadi as ca
 
 from ..errors import ColumnaError
+from ..simulator import cache_dir, read_manifest, write_manifest
 
 __all__ = ["LANES", "KernelBuildError", "cache_dir", "compile_shared", "emit_batched_c"]
 
@@ -123,11 +125,6 @@ def emit_batched_c(functions: dict[str, ca.Function]) -> str:
     return _PRELUDE + "\n\n".join(_kernel(f, name) for name, f in functions.items())
 
 
-def cache_dir() -> Path:
-    root = os.environ.get("COLUMNA_CACHE_DIR") or Path.home() / ".cache" / "columna-gym"
-    return Path(root)
-
-
 def _compiler() -> str:
     for cc in ("gcc", "cc"):
         if shutil.which(cc):
@@ -146,9 +143,9 @@ def compile_shared(source: str) -> ctypes.CDLL:
     key = hashlib.sha256((source + " ".join((cc, *_FLAGS))).encode()).hexdigest()[:20]
     d = cache_dir()
     d.mkdir(parents=True, exist_ok=True)
-    lib = d / f"batched_{key}.so"
+    lib, manifest = d / f"batched_{key}.so", d / f"batched_{key}.json"
     with FileLock(str(lib) + ".lock"):
-        if not lib.exists():
+        if read_manifest(manifest) is None:
             with tempfile.TemporaryDirectory(dir=d) as tmp:
                 src = Path(tmp) / "kernel.c"
                 src.write_text(source)
@@ -163,4 +160,5 @@ def compile_shared(source: str) -> ctypes.CDLL:
                         f"{cc} failed on the batched kernel:\n{r.stderr[-2000:]}"
                     )
                 os.replace(out, lib)  # atomic: a reader never sees half a library
+                write_manifest(manifest, lib)
     return ctypes.CDLL(str(lib))
