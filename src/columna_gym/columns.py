@@ -158,12 +158,9 @@ def make_backend(
 def trip_reasons(x: np.ndarray, lo: np.ndarray, hi: np.ndarray, errors) -> list[str | None]:
     """Each row's trip from its end state (R, 82), its fields' extremes over the ticks
     (R, len(TRAJ_FIELDS), NaN where not finite) and its integration error (or None)."""
-    finite = np.all(np.isfinite(x), axis=1) & ~np.any(np.isnan(lo) | np.isnan(hi), axis=1)
-    with np.errstate(invalid="ignore"):
-        drained = lo[:, _T["M_min"]] <= 0.0
-        outside = (lo[:, _T["x_min"]] < -COMPOSITION_TOL) | (
-            hi[:, _T["x_max"]] > 1 + COMPOSITION_TOL
-        )
+    finite = np.isfinite(x).all(axis=1) & ~np.isnan(lo).any(axis=1) & ~np.isnan(hi).any(axis=1)
+    drained = lo[:, _T["M_min"]] <= 0.0  # a NaN compares False (no warning in numpy 2)
+    outside = (lo[:, _T["x_min"]] < -COMPOSITION_TOL) | (hi[:, _T["x_max"]] > 1 + COMPOSITION_TOL)
     out: list[str | None] = [None] * x.shape[0]
     failed = np.array([e is not None for e in errors], bool)
     for i in np.flatnonzero(failed | ~finite | drained | outside):
@@ -216,6 +213,7 @@ class Columns:
         self.tick = tick or TickSettings()
         self.protocol, self.horizon_min_arg = protocol, horizon_min
         self.envelope, self.reward_contract = envelope, reward_contract
+        self._margin_keys = [(f"margin_{c}", f"cost_{c}") for c in envelope.names]
         self.backend_name = backend
         self.backend = make_backend(backend, self.col, tick=self.tick, mpc=mpc, pid=pid, n_rows=n)
         self.defaults = {"op": tuple(map(float, op)), "scenario": scenario, "submetric": submetric}
@@ -226,7 +224,9 @@ class Columns:
             None if m.exact else Analyzer(m, dt_min=self.tick.dt_min, step_min=STEP_MIN)
             for m in self.measurements
         ]
-        self.sample_ticks = [self._loop_sample_ticks(i) for i in range(n)]
+        # fixed per row: which rows have analyzers, and ticks per loop sample (0: the truth)
+        self.sampled = np.array([a is not None for a in self.analyzers], bool)
+        self.loop_per = np.array([self._loop_sample_ticks(i) or 0 for i in range(n)], int)
         self.plant_args = [_plant_arg(p) for p in per_row(plant_params, n, "plant_params")]
         self.plants = [PlantParameters()] * n
         self.x = np.zeros((n, self.col.model.n_states))
@@ -348,11 +348,13 @@ class Columns:
     # -- the step --------------------------------------------------------------------------
     def feeds(self, rows: np.ndarray, t: np.ndarray) -> np.ndarray:
         """Each row's (F, zF, qF) at its time t (min), from its scenario (R, 3)."""
-        return np.array([self.scenarios[i].feed(float(s)) for i, s in zip(rows, t, strict=True)])
+        s = self.scenarios
+        return np.array([s[i].feed(ti) for i, ti in zip(rows.tolist(), t.tolist(), strict=True)])
 
     def targets(self, rows: np.ndarray, t: np.ndarray) -> np.ndarray:
         """Each row's operator target (y_D, x_B) at its time t (min), (R, 2)."""
-        return np.array([self.scenarios[i].target(float(s)) for i, s in zip(rows, t, strict=True)])
+        s = self.scenarios
+        return np.array([s[i].target(ti) for i, ti in zip(rows.tolist(), t.tolist(), strict=True)])
 
     def horizons(self, rows: np.ndarray) -> np.ndarray:
         return np.array([self.scenarios[i].horizon_min for i in rows])
@@ -370,7 +372,7 @@ class Columns:
         :meth:`_info_columns`)."""
         rows = np.asarray(rows, int)
         raw = np.asarray(actions, float)
-        clipped = np.clip(raw, 0.0, 1.0)
+        clipped = raw.clip(0.0, 1.0)
         t0 = self.k[rows] * STEP_MIN
         feeds, targets = self.feeds(rows, t0), self.targets(rows, t0)
         adv = self.advance(rows, clipped, feeds)
@@ -380,33 +382,44 @@ class Columns:
         track = iae(y, xb, traj[:, _T["sp_y_D"]], traj[:, _T["sp_x_B"]], dt)
         ok = np.array([e is None for e in adv.errors])
         tripped = np.array([t is not None for t in adv.trips])
-        self.x[rows[~tripped]] = adv.x[~tripped]
-        self.k[rows] += 1
-        step_iae[~ok], track[~ok] = np.inf, np.inf
-        self.iae_total[rows[ok]] += step_iae[ok]
-        self.last[rows[ok]] = traj[ok][:, [_T[f] for f in _LAST], -1]
+        self._commit(rows, adv, ok, tripped, step_iae, track)
         horizons, t_end = self.horizons(rows), self.k[rows] * STEP_MIN
         reward = self._reward(step_iae, tripped, self.trip_penalty(rows, t0, horizons=horizons))
         truncated = ~tripped & (t_end >= horizons - TIME_TOL_MIN)
         now = {"feeds": self.feeds(rows, t_end), "targets": self.targets(rows, t_end)}
-        cols = self._info_columns(rows, adv, ok, raw, clipped, feeds, targets, now["targets"])
         every = np.ones(len(rows), bool)
+        cols = self._info_columns(rows, adv, ok, every, t_end, raw, clipped, feeds, targets, now)
         cols["iae"], cols["iae_tracking"] = (step_iae, every), (track, every)
-        return self.observe(rows, **now, horizons=horizons), reward, tripped, truncated, cols
+        obs = self.observe(rows, **now, horizons=horizons, t=t_end)
+        return obs, reward, tripped, truncated, cols
+
+    def _commit(self, rows, adv: Advance, ok, tripped, step_iae, track) -> None:
+        """The clock of ``rows`` on; the plant state of those that did not trip, the IAE total
+        and last MVs of those whose step was integrated (a failed step's IAEs become inf)."""
+        self.k[rows] += 1
+        if not tripped.any():  # the usual step (a failed step trips): every row, no masks
+            self.x[rows] = adv.x
+            self.iae_total[rows] += step_iae
+            self.last[rows] = adv.traj[:, _LAST, -1]
+            return
+        self.x[rows[~tripped]] = adv.x[~tripped]
+        step_iae[~ok], track[~ok] = np.inf, np.inf
+        self.iae_total[rows[ok]] += step_iae[ok]
+        self.last[rows[ok]] = adv.traj[:, _LAST, -1][ok]
 
     def _reward(self, step_iae, tripped, penalty) -> np.ndarray:
         if self.reward_contract == "v1":  # one terminal penalty for every trip
             return np.where(tripped, -penalty, -step_iae)
         return np.where(np.isfinite(step_iae), -step_iae, V0_FAILURE_REWARD)
 
-    def _info_columns(self, rows, adv: Advance, ok, raw, clipped, feeds, targets, next_t) -> dict:
+    def _info_columns(
+        self, rows, adv: Advance, ok, every, t_end, raw, clipped, feeds, targets, now
+    ):
         """The step's info as columns: {key: (values (R, ...), rows that have the key)}.
         A row whose step could not be integrated has only ``t_min``, ``trip``, the IAEs and
         ``cost`` (its last physical state is kept). :func:`info_row` reads one row."""
-        every = np.ones(len(rows), bool)
         last = adv.traj[:, :, -1]
-        t_end = self.k[rows] * STEP_MIN
-        cols = {"t_min": (t_end.astype(float), every)}
+        cols = {"t_min": (t_end, every)}
         for f in ("y_D", "x_B", "LT", "VB", "D", "B", "M_D", "M_B"):
             cols[f] = (last[:, _T[f]], ok)
         named = {
@@ -417,8 +430,8 @@ class Columns:
             "setpoint_requested": clipped,
             "setpoint_applied": last[:, [_T["sp_y_D"], _T["sp_x_B"]]],
             "target": targets,
-            "next_target": next_t,
-            "action_clipped": np.any(raw != clipped, axis=1),
+            "next_target": now["targets"],
+            "action_clipped": (raw != clipped).any(axis=1),
             "inverted_setpoint": clipped[:, 0] <= clipped[:, 1],
             "mpc_solves": np.full(len(rows), self.solves_per_step()),
         }
@@ -427,10 +440,10 @@ class Columns:
         cols["trip"] = (np.array(adv.trips, object), every)
         worst = self.envelope.worst_from_extremes(adv.lo, adv.hi)
         costs = (worst < 0.0).astype(float)
-        for k, name in enumerate(self.envelope.names):
-            cols[f"margin_{name}"], cols[f"cost_{name}"] = (worst[:, k], ok), (costs[:, k], ok)
+        for k, (margin, cost) in enumerate(self._margin_keys):
+            cols[margin], cols[cost] = (worst[:, k], ok), (costs[:, k], ok)
         cols["cost"] = (np.where(ok, costs.max(axis=1, initial=0.0), 1.0), every)
-        seen = ok & np.array([self.analyzers[i] is not None for i in rows])
+        seen = ok & self.sampled[rows]
         if seen.any():  # the analyzers' latest samples, where there are analyzers
             meas = np.array(
                 [self.meas[i] if s else (np.nan, np.nan) for i, s in zip(rows, seen, strict=True)]
@@ -448,10 +461,10 @@ class Columns:
         (committing only the regulator's state and the analyzers, which sample along it
         where it stays physical); the caller moves the plant state and the clock."""
         n_r = len(rows)
-        per_row = np.array([self.sample_ticks[i] or 0 for i in rows])
-        parts = [(per, np.flatnonzero(per_row == per)) for per in sorted(set(per_row.tolist()))]
-        if len(parts) == 1:  # one kind of row (the usual case): no gathering
-            x, traj, lo, hi, errors = self._advance_group(rows, setpoints, feeds, parts[0][0])
+        per_row = self.loop_per[rows]
+        kinds = sorted(set(per_row.tolist()))
+        if len(kinds) == 1:  # one kind of row (the usual case): no gathering
+            x, traj, lo, hi, errors = self._advance_group(rows, setpoints, feeds, kinds[0])
         else:
             x = np.full((n_r, self.x.shape[1]), np.nan)
             traj = np.full((n_r, len(TRAJ_FIELDS), self.ticks), np.nan)
@@ -460,16 +473,16 @@ class Columns:
                 np.full((n_r, len(TRAJ_FIELDS)), np.nan),
             )
             errors: list = [None] * n_r
-            for per, idx in parts:
+            for per in kinds:
+                idx = np.flatnonzero(per_row == per)
                 part = self._advance_group(rows[idx], setpoints[idx], feeds[idx], per)
                 x[idx], traj[idx], lo[idx], hi[idx] = part[:4]
                 for j, e in zip(idx, part[4], strict=True):
                     errors[j] = e
         trips = trip_reasons(x, lo, hi, errors)
-        for j in np.flatnonzero(per_row == 0):  # loops on the truth: the analyzers sample after
-            i = rows[j]
-            if self.analyzers[i] is not None and trips[j] is None:
-                self._sample(i, traj[j], 0)
+        for j in np.flatnonzero(self.sampled[rows] & (per_row == 0)):
+            if trips[j] is None:  # loops on the truth: the analyzers sample after
+                self._sample(rows[j], traj[j], 0)
         return Advance(x=x, traj=traj, lo=lo, hi=hi, errors=errors, trips=trips)
 
     def _advance_group(self, rows, setpoints, feeds, per: int):
@@ -584,7 +597,7 @@ class Columns:
         same ticks and certificate groups as step by step). Rows on analyzers, rows that
         needed CVODES and rows whose run failed are returned to be run step by step."""
         T = self.ticks
-        quick = np.array([self.sample_ticks[i] is None for i in rows], bool)
+        quick = self.loop_per[rows] == 0
         idx = np.flatnonzero(quick)
         if not len(idx):
             return np.arange(len(rows))
@@ -611,19 +624,20 @@ class Columns:
         return np.concatenate([np.flatnonzero(~quick), idx[redo]]).astype(int)
 
     # -- observation -------------------------------------------------------------------------
-    def observe(self, rows: np.ndarray, *, feeds=None, targets=None, horizons=None) -> np.ndarray:
+    def observe(
+        self, rows: np.ndarray, *, feeds=None, targets=None, horizons=None, t=None
+    ) -> np.ndarray:
         """The observation (``OBS_FIELDS``) of each row now, (R, 15) float32 (``feeds``,
-        ``targets`` and ``horizons`` now, when the caller has them)."""
+        ``targets``, ``horizons`` and the time ``t`` now, when the caller has them)."""
         rows = np.asarray(rows, int)
-        t = self.k[rows] * STEP_MIN
+        t = self.k[rows] * STEP_MIN if t is None else t
         feed = self.feeds(rows, t) if feeds is None else feeds
         tgt = self.targets(rows, t) if targets is None else targets
         x, last = self.x[rows], self.last[rows]
         obs = np.empty((len(rows), 15), np.float32)
         obs[:, 0], obs[:, 1] = x[:, IDX_YD], x[:, IDX_XB]
-        for j, i in enumerate(rows):
-            if self.analyzers[i] is not None:
-                obs[j, :2] = self.meas[i]
+        for j in np.flatnonzero(self.sampled[rows]):
+            obs[j, :2] = self.meas[rows[j]]
         obs[:, 2:6] = last[:, :4]
         obs[:, 6:8] = feed[:, :2]
         obs[:, 8], obs[:, 9] = x[:, IDX_MD], x[:, IDX_MB]
@@ -697,7 +711,8 @@ class Columns:
         return per
 
 
-_LAST = ("LT", "VB", "D", "B", "sp_y_D", "sp_x_B")
+#: the trajectory rows of the MVs and setpoints an env holds as applied last
+_LAST = [_T[f] for f in ("LT", "VB", "D", "B", "sp_y_D", "sp_x_B")]
 
 
 def _general(plant: PlantParameters) -> np.ndarray:
@@ -712,9 +727,12 @@ def _default_submetric(op) -> str:
 def info_row(cols: dict, j: int, dt_min: float) -> StepInfo:
     """Row j of :meth:`Columns._info_columns` as the single env's info (see
     :func:`info_value`)."""
-    t0 = float(cols["t_min"][0][j]) - STEP_MIN
+    t0 = cols["t_min"][0].item(j) - STEP_MIN
     return {
-        key: info_value(key, values[j], t0=t0, dt_min=dt_min)
+        # a scalar column's entry as a Python object (what info_value gives), read directly
+        key: values.item(j)
+        if values.ndim == 1
+        else info_value(key, values[j], t0=t0, dt_min=dt_min)
         for key, (values, has) in cols.items()
         if has[j]
     }

@@ -5,6 +5,7 @@ supervisor that proposes composition setpoints every 5 minutes (the one-row shel
 from __future__ import annotations
 
 import inspect
+import math
 from dataclasses import dataclass
 from typing import Any, ClassVar
 
@@ -96,15 +97,15 @@ def check_action(action, shape: tuple[int, ...]) -> np.ndarray:
     """The action as float64 of ``shape`` with every entry finite, or a named error naming
     the first bad row."""
     a = np.asarray(action, dtype=np.float64)
-    if a.size == int(np.prod(shape)) and len(shape) == 1:
+    if a.size == math.prod(shape) and len(shape) == 1:
         a = a.reshape(shape)
     if a.shape != shape:
         raise InvalidInputError(
             "action", f"expected shape {shape} of mole fractions, got {action!r}"
         )
-    bad = ~np.isfinite(a.reshape(-1, 2)).all(axis=1)
-    if bad.any():
-        row = int(np.argmax(bad))
+    finite = np.isfinite(a).reshape(-1, 2).all(axis=1)
+    if not finite.all():
+        row = int(np.argmin(finite))
         where = "" if len(shape) == 1 else f"row {row} "
         raise InvalidInputError(
             "action", f"{where}is not finite: {a.reshape(-1, 2)[row].tolist()} (got {action!r})"

@@ -45,11 +45,10 @@ _NT = len(TRAJ_FIELDS)
 _DRIVER = """
 void columna_block(int n_cols, int n_ticks, int group, int c0, int c1,
                    const double* X, const double* Z, const double* P,
-                   double* XE, double* ZE, double* TRAJ, double* BOUND,
+                   double* XE, double* ZE, double* TRAJ, double* CERT,
                    double* FMIN, double* FMAX) {{
   vd x[{nx}], z[{nz}], p[{np}], xn[{nx}], zn[{nz}], tr[{nt}], bd[1];
-  vd lo[{nt}], hi[{nt}], nan[{nt}];
-  const int n_groups = n_ticks / group;
+  vd lo[{nt}], hi[{nt}], nan[{nt}], cert;
   for (int c = c0; c < c1; ++c) {{
     int col[L];
     for (int l = 0; l < L; ++l) {{  /* pad the last chunk with its last column */
@@ -64,11 +63,15 @@ void columna_block(int n_cols, int n_ticks, int group, int c0, int c1,
     for (int f = 0; f < {nt}; ++f) {{
       lo[f] = (vd){{}} + __builtin_inf(); hi[f] = (vd){{}} - __builtin_inf(); nan[f] = (vd){{}};
     }}
+    cert = (vd){{}} - __builtin_inf();
     const vd* in[3] = {{x, z, p}};
     vd* out[4] = {{xn, zn, tr, bd}};
     for (int k = 0; k < n_ticks; ++k) {{
       int first = (k % group) == 0;
-      if (first) tick_bound(in, out); else tick(in, out);
+      if (first) {{  /* the largest certificate; a NaN one stays (as numpy's max) */
+        tick_bound(in, out);
+        cert = vsel((bd[0] > cert) | (bd[0] != bd[0]), bd[0], cert);
+      }} else tick(in, out);
       for (int f = 0; f < {nt}; ++f) {{  /* per-field extremes; a NaN or inf marks nan */
         lo[f] = vmin(tr[f], lo[f]); hi[f] = vmax(tr[f], hi[f]); nan[f] += tr[f] * 0.0;
       }}
@@ -76,7 +79,6 @@ void columna_block(int n_cols, int n_ticks, int group, int c0, int c1,
         if (c * L + l >= n_cols) break;
         double* row = TRAJ + (long)col[l] * {nt} * n_ticks + k;
         for (int f = 0; f < {nt}; ++f) row[(long)f * n_ticks] = tr[f][l];
-        if (first) BOUND[(long)col[l] * n_groups + k / group] = bd[0][l];
       }}
       memcpy(x, xn, sizeof x);
       memcpy(z, zn, sizeof z);
@@ -85,6 +87,7 @@ void columna_block(int n_cols, int n_ticks, int group, int c0, int c1,
       if (c * L + l >= n_cols) break;
       for (int i = 0; i < {nx}; ++i) XE[col[l] * {nx} + i] = x[i][l];
       for (int i = 0; i < {nz}; ++i) ZE[col[l] * {nz} + i] = z[i][l];
+      CERT[col[l]] = cert[l];
       for (int f = 0; f < {nt}; ++f) {{
         int bad = nan[f][l] != 0.0;
         FMIN[col[l] * {nt} + f] = bad ? __builtin_nan("") : lo[f][l];
@@ -186,12 +189,13 @@ class BatchTickBlock:
         n = X.shape[0]
         XE, ZE = np.empty_like(X), np.empty_like(Z)
         traj = np.empty((n, _NT, n_ticks))
-        lo, hi = np.empty((n, _NT)), np.empty((n, _NT))
-        cert = np.full(n, np.nan)
+        lo, hi, cert = np.empty((n, _NT)), np.empty((n, _NT)), np.empty(n)
         if self._fn is None:
+            cert[:] = np.nan
             bad = np.ones(n, bool)
         else:
-            bad = self._run_kernel(X, Z, P, n_ticks, XE, ZE, traj, lo, hi, cert)
+            self._run_kernel(n_ticks, X, Z, P, XE, ZE, traj, cert, lo, hi)
+            bad = ~(np.isfinite(XE).all(axis=1) & (cert <= RK4_SAFE_RADIUS))
         errors: list[Exception | None] = [None] * n
         if bad.any():
             single = tick_block(
@@ -209,31 +213,38 @@ class BatchTickBlock:
             x=XE, z=ZE, traj=traj, errors=errors, lo=lo, hi=hi, redone=bad, certificate=cert
         )
 
-    def _run_kernel(self, X, Z, P, n_ticks, XE, ZE, traj, lo, hi, cert) -> np.ndarray:
-        """The compiled ticks over every row; returns the rows that need CVODES."""
-        n = X.shape[0]
+    def _run_kernel(self, n_ticks: int, *arrays: np.ndarray) -> None:
+        """The compiled ticks over every row of the driver's arrays (X, Z, P, XE, ZE, TRAJ,
+        CERT, FMIN, FMAX), the chunks of ``LANES`` rows split over the threads."""
+        n = arrays[0].shape[0]
         group = 10 if n_ticks % 10 == 0 else 1
-        bound = np.empty((n, n_ticks // group))
-        ptrs = [a.ctypes.data for a in (X, Z, P, XE, ZE, traj, bound, lo, hi)]
+        ptrs = [_address(a) for a in arrays]
         chunks = -(-n // LANES)
         parts = min(self.threads, chunks)
-        edges = [round(i * chunks / parts) for i in range(parts + 1)]
         if self._pool is None or parts == 1:
             self._fn(n, n_ticks, group, 0, chunks, *ptrs)
-        else:
-            futs = [
-                self._pool.submit(self._fn, n, n_ticks, group, a, b, *ptrs)
-                for a, b in itertools.pairwise(edges)
-                if b > a
-            ]
-            for f in futs:
-                f.result()
-        cert[:] = bound.max(axis=1)
-        return ~(np.all(np.isfinite(XE), axis=1) & np.all(bound <= RK4_SAFE_RADIUS, axis=1))
+            return
+        edges = [round(i * chunks / parts) for i in range(parts + 1)]
+        futs = [
+            self._pool.submit(self._fn, n, n_ticks, group, a, b, *ptrs)
+            for a, b in itertools.pairwise(edges)
+            if b > a
+        ]
+        for f in futs:
+            f.result()
 
     def close(self) -> None:
         if self._pool is not None:
             self._pool.shutdown(wait=False)
+
+
+def _address(a: np.ndarray) -> int:
+    """The address of a C-contiguous array's data: through ctypes' buffer view where it is
+    writable (a third of ``a.ctypes.data``'s cost, nine arrays a call)."""
+    try:
+        return ctypes.addressof(ctypes.c_char.from_buffer(a))
+    except (TypeError, ValueError, BufferError):  # read-only, empty
+        return a.ctypes.data
 
 
 _BLOCKS: dict[tuple, BatchTickBlock] = {}

@@ -375,6 +375,6 @@ def loop_vector(
 def loop_rows(p0: np.ndarray, requested: np.ndarray, feeds: np.ndarray) -> np.ndarray:
     """The parameter rows (R, len(P_FIELDS)) of R columns: ``p0`` (a :func:`loop_vector`)
     with each row's requested setpoints (R, 2) and feed (R, 3)."""
-    P = np.tile(p0, (len(requested), 1))
-    P[:, 0:2], P[:, 2:5] = requested, feeds
+    P = np.empty((len(requested), len(p0)))
+    P[:], P[:, 0:2], P[:, 2:5] = p0, requested, feeds
     return P

@@ -140,8 +140,12 @@ class PIBackend:
         the general tick (``G_FIELDS``). Rows that complete keep their new controller state."""
         P = loop_rows(self._p0, requested, feeds)
         out = run_ticks(self.model, self.tick, X, self.z[rows], P, n_ticks, plant=plant)
-        ok = np.array([e is None for e in out.errors])
-        self.z[rows[ok]] = out.z[ok]
+        ok = [e is None for e in out.errors]
+        if all(ok):
+            self.z[rows] = out.z
+        else:
+            done = np.array(ok)
+            self.z[rows[done]] = out.z[done]
         return out
 
     @property
