@@ -231,11 +231,22 @@ def test_make_vec(mode):
     envs.close()
 
 
+@pytest.mark.integration
 def test_ppo_learns_on_the_env():
+    """Two PPO updates on the bare env behind the normalized action: the policy moves off
+    its initial weights, and its deterministic action moves with them."""
+    import torch
     from stable_baselines3 import PPO
 
     env = NormalizedSetpointAction(make(backend="pid"))
-    model = PPO("MlpPolicy", env, seed=0, verbose=0)
-    model.learn(1000)
-    action, _ = model.predict(env.observation_space.sample(), deterministic=True)
-    assert action.shape == (2,)
+    kw = {"seed": 0, "verbose": 0, "n_steps": 256, "batch_size": 64}
+    fresh, model = PPO("MlpPolicy", env, **kw), PPO("MlpPolicy", env, **kw)
+    obs = env.observation_space.sample()
+    before, _ = model.predict(obs, deterministic=True)
+    np.testing.assert_array_equal(before, fresh.predict(obs, deterministic=True)[0])
+    model.learn(512)
+    assert model.num_timesteps == 512
+    a, b = fresh.policy.state_dict(), model.policy.state_dict()
+    assert any(not torch.equal(a[k], b[k]) for k in a)
+    after, _ = model.predict(obs, deterministic=True)
+    assert after.shape == (2,) and not np.array_equal(after, before)

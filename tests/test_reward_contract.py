@@ -80,7 +80,10 @@ def test_integration_failure_and_non_physical_trips_cost_alike():
     _, r, term, _, info = env.step(np.array([1.0, 0.0], np.float32))
     assert term and info["trip"]
     assert r == pytest.approx(-TRIP_PENALTY_PER_MIN * env.scenario.horizon_min)
-    assert info["iae"] == float("inf") or np.isfinite(info["iae"])  # the metric is untouched
+    assert info["trip"].startswith("integration failed")
+    # the metric is untouched by the penalty: a step that could not be integrated has no
+    # IAE (∞, the record's failure), the reward is the finite trip price
+    assert info["iae"] == info["iae_total"] == float("inf") and np.isfinite(r)
 
 
 def test_a_run_fatal_gate_block_costs_the_trip_penalty():

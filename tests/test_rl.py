@@ -1,12 +1,33 @@
-"""The RL comparator: the training pipeline runs, saves and reloads to identical actions."""
+"""The RL comparator: the training pipeline runs, updates the policy, saves and reloads to
+identical actions. (Training runs SB3 for real: the integration tier.)"""
+
+import json
 
 import gymnasium as gym
 import numpy as np
+import pytest
 
 import columna_gym  # noqa: F401
+from columna_gym.wrappers import setpoint_from_normalized
 from supervisors.rl import SHIPPED_POLICY, RLSupervisor, RLTrainSettings, make_env, train
 
 
+def _trained_away_from_init(s: RLTrainSettings, path) -> bool:
+    """Whether the saved policy's weights differ from the untrained policy of the same seed
+    (the same initial weights: SB3 seeds them before building the policy)."""
+    import torch
+    from stable_baselines3 import PPO, SAC
+
+    algo = {"ppo": PPO, "sac": SAC}[s.algo]
+    kw = dict(s.algo_kwargs) if s.algo == "ppo" else {}
+    fresh = algo("MlpPolicy", make_env(s), seed=s.seed, policy_kwargs=s.policy_kwargs, **kw)
+    trained = algo.load(str(path), device="cpu")
+    a, b = fresh.policy.state_dict(), trained.policy.state_dict()
+    assert a.keys() == b.keys()
+    return any(not torch.equal(a[k], b[k]) for k in a)
+
+
+@pytest.mark.integration
 def test_train_save_reload_acts_identically(tmp_path):
     s = RLTrainSettings(
         total_steps=256,
@@ -27,10 +48,19 @@ def test_train_save_reload_acts_identically(tmp_path):
     a1 = sup.act(obs, info)
     again = RLSupervisor(tmp_path / "model.zip")
     np.testing.assert_array_equal(a1, again.act(obs, info))
-    assert 0.95 <= a1[0] <= 0.999 and 0.001 <= a1[1] <= 0.05
+    # the supervisor's setpoint is the saved policy's deterministic action, mapped onto the
+    # sub-box; and training moved that policy off its initial weights
+    from stable_baselines3 import PPO
+
+    raw, _ = PPO.load(str(tmp_path / "model.zip"), device="cpu").predict(obs, deterministic=True)
+    np.testing.assert_array_equal(a1, setpoint_from_normalized(raw, sup.low, sup.high))
+    assert _trained_away_from_init(s, tmp_path / "model.zip")
 
 
+@pytest.mark.integration
 def test_shielded_training_counts_blocks(tmp_path):
+    """Training behind the gate on plain SB3 envs (``vec="dummy"``): a fresh policy's
+    proposals get blocked, and the count is the gate's own."""
     s = RLTrainSettings(
         total_steps=64,
         n_envs=1,
@@ -43,7 +73,10 @@ def test_shielded_training_counts_blocks(tmp_path):
         algo_kwargs={"n_steps": 32, "batch_size": 32},
     )
     log = train(s, tmp_path)
-    assert isinstance(log["gate_blocks_per_env"], list) and len(log["gate_blocks_per_env"]) == 1
+    (blocks,) = log["gate_blocks_per_env"]
+    assert blocks > 0
+    saved = json.loads((tmp_path / "train_log.json").read_text())
+    assert saved["gate_blocks_per_env"] == [blocks]
 
 
 def test_shipped_policy_runs_an_episode():
@@ -58,21 +91,29 @@ def test_shipped_policy_runs_an_episode():
     assert np.isfinite(total) and total > 0
 
 
-def test_sac_pipeline_runs(tmp_path):
+@pytest.mark.integration
+def test_sac_pipeline_runs_and_updates_the_policy(tmp_path):
+    """Past SAC's 100 steps of warm-up (its learning_starts) the policy is updated; the
+    saved one reloads and acts as the same deterministic map."""
     s = RLTrainSettings(
         algo="sac",
-        total_steps=48,
+        total_steps=160,
         n_envs=1,
         vec="dummy",
         backend="pid",
-        eval_every=48,
+        eval_every=160,
         eval_episodes=1,
         ops=((1.0, 0.5),),
     )
     train(s, tmp_path)
+    assert _trained_away_from_init(s, tmp_path / "model.zip")
     sup = RLSupervisor(tmp_path / "model.zip", algo="sac")
     obs, info = make_env(s).reset(seed=0)
-    assert sup.act(obs, info).shape == (2,)
+    a = sup.act(obs, info)
+    np.testing.assert_array_equal(
+        a, RLSupervisor(tmp_path / "model.zip", algo="sac").act(obs, info)
+    )
+    assert not np.array_equal(a, sup.act(obs * 0.5, info))  # a function of the observation
 
 
 def test_lagrangian_cost_is_subtracted_and_the_multiplier_follows_the_cost():
@@ -108,6 +149,7 @@ def _short(tmp_path, **kw):
     return log, RLSupervisor(tmp_path / "model.zip").act(obs, info)
 
 
+@pytest.mark.integration
 def test_constraint_handling_changes_what_is_learned(tmp_path):
     """Same seed, same episodes: with the cost in the objective the policy moves elsewhere,
     and the multiplier rises while the mean cost is above its limit."""

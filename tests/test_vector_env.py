@@ -222,6 +222,7 @@ def test_batched_gate_decides_as_n_single_gates():
     assert len(bg.gates[3].decisions) >= 3
 
 
+@pytest.mark.integration
 def test_sb3_trains_through_the_vector_env_and_the_shield_counts_blocks(tmp_path):
     from supervisors.rl import RLTrainSettings, train, training_ops
 
