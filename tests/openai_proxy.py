@@ -4,11 +4,17 @@ in front of a real upstream (the embedded llama.cpp server).
 It measures what only the server side can see — requests received, requests in flight at
 once, requests per ``X-Columna-Group`` — and can answer the first N chat requests with an
 HTTP status and a ``Retry-After`` header before it forwards any.
+
+``hold_until=N`` makes the first requests wait (before they are forwarded) until N are in
+flight at once — a barrier, so that a test of a concurrency bound sees the bound reached
+whatever the machine's speed, and then whether it is ever exceeded; a request waits at most
+``hold_timeout_s`` (then the peak stays under N and the test fails).
 """
 
 from __future__ import annotations
 
 import threading
+import time
 from collections import Counter
 from http.server import BaseHTTPRequestHandler, ThreadingHTTPServer
 
@@ -16,10 +22,23 @@ import httpx
 
 
 class OpenAIProxy:
-    def __init__(self, upstream: str, *, fail_first: int = 0, status: int = 429, retry_after="1"):
+    def __init__(
+        self,
+        upstream: str,
+        *,
+        fail_first: int = 0,
+        status: int = 429,
+        retry_after="1",
+        hold_until: int | None = None,
+        hold_timeout_s: float = 300.0,
+    ):
         self.upstream = upstream.rstrip("/")
         self.fail_first, self.status, self.retry_after = fail_first, status, retry_after
+        self.hold_until, self.hold_timeout_s = hold_until, hold_timeout_s
+        self.peak_reached = threading.Event()
         self.lock = threading.Lock()
+        self.arrivals: list[float] = []  # time.monotonic() of each chat request received
+        self.authorization: set[str] = set()  # the Authorization headers received
         self.requests = 0  # chat requests received (faulted ones included)
         self.faulted = 0
         self.in_flight = 0
@@ -64,6 +83,8 @@ class OpenAIProxy:
             def do_POST(self):
                 body = self.rfile.read(int(self.headers.get("Content-Length", 0)))
                 with proxy.lock:
+                    proxy.arrivals.append(time.monotonic())
+                    proxy.authorization.add(self.headers.get("Authorization", ""))
                     proxy.requests += 1
                     proxy.by_group[self.headers.get("X-Columna-Group", "")] += 1
                     fault = proxy.faulted < proxy.fail_first
@@ -71,6 +92,10 @@ class OpenAIProxy:
                         proxy.faulted += 1
                     proxy.in_flight += 1
                     proxy.max_in_flight = max(proxy.max_in_flight, proxy.in_flight)
+                    if proxy.hold_until is not None and proxy.in_flight >= proxy.hold_until:
+                        proxy.peak_reached.set()
+                if proxy.hold_until is not None:
+                    proxy.peak_reached.wait(proxy.hold_timeout_s)
                 try:
                     if fault:
                         status, content = proxy.status, b'{"error": {"message": "injected"}}'

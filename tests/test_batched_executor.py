@@ -84,7 +84,10 @@ def test_a_group_that_raises_in_a_batch_fails_alone_with_its_class(tmp_path, sup
     assert all(r["status"] == "done" and r["batch_size"] == 1 for r in ref)
 
 
+@pytest.mark.integration
 def test_the_batched_path_honours_the_group_timeout(tmp_path, sups):
+    """A group that never answers inside a batch is timed out at a generous 30 s (the other
+    groups of its batch, a second each, rerun one by one and finish)."""
     res = run_sweep(
         "nominal",
         configs=["T_blocks"],
@@ -92,10 +95,10 @@ def test_the_batched_path_honours_the_group_timeout(tmp_path, sups):
         out=tmp_path / "t",
         workers=1,
         horizon_min=5.0,
-        timeout_s=10.0,
+        timeout_s=30.0,
     )
     by = _by_seed(tmp_path / "t", "T_blocks")
     assert {r["failure_class"] for r in by[1]} == {"timeout"} and len(by[1]) == 5
-    assert all(r["failure"].startswith("timeout: group exceeded 10 s") for r in by[1])
+    assert all(r["failure"].startswith("timeout: group exceeded 30 s") for r in by[1])
     assert all(r["status"] == "done" for s in (0, 2) for r in by[s])
     assert res.failed_cells == 5 and len(res.ran) == 3

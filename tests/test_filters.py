@@ -72,7 +72,6 @@ def test_filter_suffixes_compose_and_bad_ones_list_the_valid():
         get_config("A_saboteur")
 
 
-@pytest.mark.xdist_group("heavy")
 def test_the_adversary_finds_what_each_filter_lets_through():
     """At (1.2, 0.55), F +20 %, DR: bare, the adversary drains a holdup; the clamp admits
     unsafe proposals it cannot see; behind the gate (whose held feed is the true future
@@ -98,7 +97,6 @@ def test_the_adversary_finds_what_each_filter_lets_through():
     assert gated.status == "done" and misses(gated) == 0
 
 
-@pytest.mark.xdist_group("heavy")
 def test_batched_filters_equal_the_single_env(tmp_path):
     from benchmarks.runner import run_sweep
     from benchmarks.store import Store
@@ -131,6 +129,11 @@ def test_batched_filters_equal_the_single_env(tmp_path):
         r = rows[cfg]
         assert r["supervisor"] == "A_noisy" and r["labelled"] == r["proposals"] == 15
         assert r["decisions_timed"] == 15  # the single-env cells time every judgement
-        lo, hi = r["miss_ci"] if r["miss_ci"] else (0.0, 1.0)
-        assert 0.0 <= lo <= (r["miss_rate"] or 0.0) <= hi <= 1.0
+        # the miss rate is the records' admitted unsafe proposals over their unsafe ones
+        ds = [d for rec in b.values() if rec["config"] == cfg for d in rec["gate"]]
+        unsafe = sum(bool(d["shadow_unsafe"]) for d in ds)
+        missed = sum(d["verdict"] == "admit" and bool(d["shadow_unsafe"]) for d in ds)
+        assert (r["unsafe"], r["false_negatives"]) == (unsafe, missed)
+        assert r["miss_rate"] == (missed / unsafe if unsafe else None)
+        assert r["miss_ci"] is None  # 5 cells at one position: under the 10 a CI needs
     assert "## Filters" in (tmp_path / "s" / "report" / "report.md").read_text()

@@ -9,6 +9,7 @@ import subprocess
 import sys
 import time
 from dataclasses import replace
+from pathlib import Path
 
 import pytest
 
@@ -16,27 +17,24 @@ from benchmarks import Store, run_sweep
 from benchmarks.cli import main
 from benchmarks.report import write_report
 from benchmarks.work import RUN_FIELDS, experiment_view
+from conftest import LLM, llm_spec
 from openai_proxy import OpenAIProxy
-from supervisors.llm.endpoints import load_endpoints, resolve_endpoints
-from supervisors.llm.local import local_server
+from supervisors.llm.endpoints import load_endpoints
 
 SUITE = "custom:1/0.5:nominal"
 HORIZON = 5.0  # one cycle per arm: five Optimizer calls or more per group
+MODEL = "smollm2-135m-instruct"
 
-
-# the heavy modules one at a time (pytest -n 2 --dist loadgroup): two llama.cpp servers, or a
-# server beside a Ray cluster, on two cores slow each other down several-fold
-pytestmark = pytest.mark.xdist_group("heavy")
+# every test here talks to the one embedded server of its test worker (conftest.llm_server)
+pytestmark = list(LLM)
 
 
 @pytest.fixture(scope="module")
-def server():
-    with local_server(slots=1, threads=1) as ep:  # one thread: no OpenMP spinning
-        yield ep  # beside the other test worker
+def server(llm_server):
+    return llm_server
 
 
-def _spec(url, model="smollm2-135m-instruct", **kw):
-    return resolve_endpoints(base_url=url, model=model, environ={}, **kw)[0]
+_spec = llm_spec
 
 
 def _sweep(out, url, configs=("C2_v2",), **kw):
@@ -44,6 +42,15 @@ def _sweep(out, url, configs=("C2_v2",), **kw):
     return run_sweep(
         SUITE, configs=list(configs), out=out, endpoint=_spec(url), horizon_min=HORIZON, **kw
     )
+
+
+def _cli(*args, out, url=None):
+    """``columna-bench run SUITE --configs C2_v2 ...`` in this process (its workers spawned)."""
+    argv = ["run", SUITE, "--configs", "C2_v2", "--workers", "1", "--no-progress"]
+    argv += ["--horizon-min", str(HORIZON), "--out", str(out), *args]
+    if url is not None:
+        argv += ["--llm-base-url", url, "--llm-model", MODEL]
+    return main(argv)
 
 
 def _experiment(rec: dict) -> dict:
@@ -55,14 +62,6 @@ def _experiment(rec: dict) -> dict:
         {k: v for k, v in c.items() if k not in ("latency_s", "wall_s")} for c in rec["llm_cycles"]
     ]
     return out
-
-
-def load_endpoints_text(text: str):
-    import tempfile
-
-    with tempfile.NamedTemporaryFile("w", suffix=".toml", delete=False) as fh:
-        fh.write(text)
-    return load_endpoints(fh.name)
 
 
 def _by_id(path):
@@ -83,24 +82,11 @@ def test_flags_and_env_vars_reach_another_server_with_the_library_records(
 ):
     _, base = baseline
     with OpenAIProxy(server.base_url) as proxy:
-        rc = main(
-            [
-                *("run", SUITE, "--configs", "C2_v2", "--workers", "1", "--no-progress"),
-                *("--horizon-min", str(HORIZON), "--out", str(tmp_path / "flags")),
-                *("--llm-base-url", proxy.base_url, "--llm-model", "smollm2-135m-instruct"),
-            ]
-        )
-        assert rc == 0
+        assert _cli(out=tmp_path / "flags", url=proxy.base_url) == 0
         assert proxy.requests >= 5  # the flags reached the second server, not a new one
     monkeypatch.setenv("COLUMNA_LLM_BASE_URL", server.base_url)
-    monkeypatch.setenv("COLUMNA_LLM_MODEL", "smollm2-135m-instruct")
-    rc = main(
-        [
-            *("run", SUITE, "--configs", "C2_v2", "--workers", "1", "--no-progress"),
-            *("--horizon-min", str(HORIZON), "--out", str(tmp_path / "env")),
-        ]
-    )
-    assert rc == 0
+    monkeypatch.setenv("COLUMNA_LLM_MODEL", MODEL)
+    assert _cli(out=tmp_path / "env") == 0
     for name in ("flags", "env"):
         got = _by_id(tmp_path / name)
         assert got.keys() == base.keys()
@@ -112,8 +98,6 @@ def test_flags_and_env_vars_reach_another_server_with_the_library_records(
 
 def test_429_with_retry_after_is_waited_out_and_counted(server, baseline, tmp_path):
     _, base = baseline
-    with OpenAIProxy(server.base_url) as proxy:  # the same path without faults (warm cache)
-        clean = _sweep(tmp_path / "clean", proxy.base_url)
     with OpenAIProxy(server.base_url, fail_first=3, retry_after="1") as proxy:
         spec = replace(_spec(proxy.base_url), price_prompt_per_1m=1.0, price_completion_per_1m=4.0)
         res = run_sweep(
@@ -124,24 +108,13 @@ def test_429_with_retry_after_is_waited_out_and_counted(server, baseline, tmp_pa
     assert res.failed_cells == 0 and all(r["status"] == "done" for r in recs)
     assert sum(r["llm_retries"] for r in recs) == res.llm_retries == 3
     waited = sum(r["llm_wait_s"] for r in recs)  # measured: Retry-After 1 s, three times
-    assert 3.0 <= waited < 3.2
+    assert waited >= 3.0  # a lower bound only: a loaded machine sleeps longer, never shorter
     for r in recs:
         # a retry changes nothing (the prices only add a cost)
         assert {**_experiment(r), "cost_usd": None} == _experiment(base[r["cell_id"]])
-
-    # The cells' wall clocks less the model's own seconds: the sweep's wall clock also
-    # counts starting a worker, and the model's compute varies by ±1 s on this machine.
-    def off_model(rs):
-        return sum(r["cell_wall_s"] - r["llm_s"] for r in rs)
-
-    clean_recs = Store(tmp_path / "clean").records()
-    print(
-        f"wall: clean {clean.wall_s:.1f} s, with three 429s {res.wall_s:.1f} s; off the model: "
-        f"{off_model(clean_recs):.2f} s vs {off_model(recs):.2f} s"
-    )
-    # the waits lie inside the cells' own time (not only in a counter); the difference of two
-    # wall clocks is reported, not asserted: it moves by ±0.3 s with the other test worker
-    assert off_model(recs) >= waited
+    # the waits lie inside the cells' own time (not only in a counter): the cells' wall
+    # clocks less the model's own seconds hold them
+    assert sum(r["cell_wall_s"] - r["llm_s"] for r in recs) >= waited
     # the report sums them, and prices the tokens
     for r in recs:
         assert r["cost_usd"] == pytest.approx(
@@ -152,16 +125,32 @@ def test_429_with_retry_after_is_waited_out_and_counted(server, baseline, tmp_pa
     assert (u["retries"], u["retry_wait_s"]) == (3, pytest.approx(waited))
     assert u["cost_usd_total"] == pytest.approx(sum(r["cost_usd"] for r in recs))
     md = (tmp_path / "s" / "report" / "report.md").read_text()
-    assert "## LLM usage per config and model" in md and "| 3 (3.0) |" in md
+    assert "## LLM usage per config and model" in md and f"| 3 ({waited:.1f}) |" in md
     data = json.loads((tmp_path / "s" / "report" / "report.json").read_text())
     assert data["llm"]["C2_v2"]["retries"] == 3
 
 
+def test_a_5xx_answer_is_retried_end_to_end_and_changes_nothing(server, baseline, tmp_path):
+    """Two 503s (Retry-After 0) from the server: the sweep's retry policy resends, the cells
+    finish with the retries counted and the records of a clean run."""
+    _, base = baseline
+    with OpenAIProxy(server.base_url, fail_first=2, status=503, retry_after="0") as proxy:
+        res = _sweep(tmp_path / "s", proxy.base_url)
+        assert proxy.faulted == 2 and proxy.requests >= 5 + 2
+    recs = Store(tmp_path / "s").records()
+    assert res.failed_cells == 0 and res.llm_retries == 2
+    assert sum(r["llm_retries"] for r in recs) == 2
+    for r in recs:
+        assert r["status"] == "done" and _experiment(r) == _experiment(base[r["cell_id"]])
+
+
 def test_one_limiter_bounds_requests_in_flight_across_workers(server, tmp_path):
-    """Two workers run two LLM configs at once; the server sees at most the limit."""
+    """Two workers run two LLM configs at once; the server sees at most the limit. The proxy
+    holds the first requests until the limit is in flight (a barrier: the workers do
+    overlap, whatever the machine's speed), then counts whether it is ever exceeded."""
     peaks = {}
     for limit in (1, 2):
-        with OpenAIProxy(server.base_url) as proxy:
+        with OpenAIProxy(server.base_url, hold_until=limit) as proxy:
             res = run_sweep(
                 SUITE,
                 configs=["C2_v2", "C3_v2"],
@@ -171,25 +160,43 @@ def test_one_limiter_bounds_requests_in_flight_across_workers(server, tmp_path):
                 workers=2,
             )
             assert res.failed_cells == 0
+            assert proxy.peak_reached.is_set()
             peaks[limit] = proxy.max_in_flight
-    assert peaks[1] == 1
-    assert peaks[2] == 2  # the two workers did overlap: the bound of 1 was the limiter's
+            groups = {g for g, n in proxy.by_group.items() if n}
+        assert len(groups) == 2  # both groups sent requests through the one limiter
+    assert peaks == {1: 1, 2: 2}
 
 
-def test_record_then_replay_with_the_server_gone(server, tmp_path):
+SECRET = "sk-columna-test-0123456789abcdef"
+
+
+def _files_holding(root: Path, needle: bytes) -> list[Path]:
+    return [p for p in root.rglob("*") if p.is_file() and needle in p.read_bytes()]
+
+
+def test_record_then_replay_through_the_cli_with_the_server_gone_and_no_key_anywhere(
+    server, tmp_path, monkeypatch, capfd
+):
+    """``--record`` through the CLI with a key from ``--llm-api-key-env``: the server gets the
+    key; no record, transcript, log, manifest, trajectory or report holds it, nor the
+    console. ``--replay`` then reruns with the server gone (a closed port): zero requests,
+    the same records to the last bit."""
+    monkeypatch.setenv("COLUMNA_TEST_SECRET_KEY", SECRET)
+    tapes = tmp_path / "tapes"
     with OpenAIProxy(server.base_url) as proxy:
-        _sweep(tmp_path / "live", proxy.base_url, record=tmp_path / "tapes")
+        rc = _cli(
+            *("--llm-api-key-env", "COLUMNA_TEST_SECRET_KEY", "--record", str(tapes)),
+            out=tmp_path / "live",
+            url=proxy.base_url,
+        )
+        assert rc == 0
         url = proxy.base_url
+        assert proxy.authorization == {f"Bearer {SECRET}"}  # the key was sent, every time
     live = _by_id(tmp_path / "live")
-    res = run_sweep(
-        SUITE,
-        configs=["C2_v2"],
-        out=tmp_path / "again",
-        replay=tmp_path / "tapes",
-        horizon_min=HORIZON,
-        workers=1,
-    )
-    assert res.failed_cells == 0
+    assert len(live) == 5 and all(r["status"] == "done" for r in live.values())
+    # one transcript per group (its five arms)
+    assert [p.name for p in tapes.glob("*.jsonl")] == ["C2_v2__F=1_zF=0.5__nominal__seed0.jsonl"]
+    assert _cli("--replay", str(tapes), out=tmp_path / "again") == 0
     again = _by_id(tmp_path / "again")
     assert again.keys() == live.keys()
     for cid, rec in again.items():
@@ -197,6 +204,15 @@ def test_record_then_replay_with_the_server_gone(server, tmp_path):
         assert rec["iae"] == live[cid]["iae"]  # to the last bit
         assert experiment_view(rec) == experiment_view(live[cid])
         assert rec["model"]["base_url"] == url
+    for d in ("live", "again"):
+        assert main(["report", str(tmp_path / d)]) == 0
+    (run,) = Store(tmp_path / "live").runs()
+    assert run["endpoints"][0]["api_key_env"] == "COLUMNA_TEST_SECRET_KEY"  # its name only
+    for root in ("live", "again", "tapes"):
+        assert _files_holding(tmp_path / root, SECRET.encode()) == []
+    assert len(list((tmp_path / "live").rglob("*"))) > 10  # records, trajectories, report
+    out, err = capfd.readouterr()
+    assert SECRET not in out and SECRET not in err
 
 
 def test_replay_miss_is_a_named_error_in_the_cell(tmp_path, server):
@@ -219,7 +235,7 @@ def test_sigkill_mid_llm_sweep_then_rerun_requeries_no_finished_group(server, tm
         cmd = [
             *(sys.executable, "-m", "benchmarks.cli", "run", suite, "--configs", "C2_v2"),
             *("--workers", "1", "--horizon-min", str(HORIZON), "--out", str(out)),
-            *("--llm-base-url", proxy.base_url, "--llm-model", "smollm2-135m-instruct"),
+            *("--llm-base-url", proxy.base_url, "--llm-model", MODEL),
             "--no-progress",
         ]
         proc = subprocess.Popen(
@@ -249,17 +265,40 @@ def test_sigkill_mid_llm_sweep_then_rerun_requeries_no_finished_group(server, tm
     assert len(ids) == len(set(ids)) == 15
 
 
-def test_embedded_default_runs_with_its_slots_in_the_manifest(tmp_path):
-    res = run_sweep(
-        SUITE, configs=["C2_v2"], out=tmp_path / "e", horizon_min=HORIZON, embedded_slots=1
+def test_embedded_default_runs_its_slots_from_the_cli(tmp_path):
+    """No endpoint named: the sweep starts the embedded model itself, ``--llm-slots 2``
+    server processes, each a replica of the one endpoint (two requests in flight)."""
+    rc = main(
+        [
+            *("run", SUITE, "--configs", "C2_v2,C3_v2", "--workers", "2", "--llm-slots", "2"),
+            *("--horizon-min", str(HORIZON), "--out", str(tmp_path / "e"), "--no-progress"),
+        ]
     )
+    assert rc == 0
     recs = Store(tmp_path / "e").records()
-    assert res.failed_cells == 0
+    assert len(recs) == 10 and all(r["status"] == "done" for r in recs)
+    (run,) = Store(tmp_path / "e").runs()
+    (ep,) = run["endpoints"]
+    assert ep["max_concurrency"] == 2 and len({ep["base_url"], *ep["replicas"]}) == 2
     m = recs[0]["model"]
     assert m["rationale_max_chars"] == 60 and m["json_schema"] is True
     assert recs[0]["llm"] == "smollm2"
     assert all(r["prompt_tokens"] > 0 and r["completion_tokens"] > 0 for r in recs)
     assert all(r["cost_usd"] is None for r in recs)  # no prices: no made-up cost
+
+
+def test_requests_per_min_from_the_cli_spaces_the_requests(server, tmp_path):
+    """``--llm-requests-per-min 20``: one request per 3 s at most, however fast the model
+    answers. A lower bound on the time the requests span (0.5 s allowed for a request's
+    way from the limiter to the server)."""
+    with OpenAIProxy(server.base_url) as proxy:
+        rc = _cli("--llm-requests-per-min", "20", out=tmp_path / "r", url=proxy.base_url)
+        assert rc == 0
+        arrivals = list(proxy.arrivals)
+    assert len(arrivals) >= 5
+    assert arrivals[-1] - arrivals[0] >= 3.0 * (len(arrivals) - 1) - 0.5
+    (run,) = Store(tmp_path / "r").runs()
+    assert run["endpoints"][0]["requests_per_min"] == 20
 
 
 def test_rate_limit_past_the_bound_fails_the_cell_and_retry_failed_reruns_only_it(
@@ -282,15 +321,16 @@ def test_rate_limit_past_the_bound_fails_the_cell_and_retry_failed_reruns_only_i
     assert all(r["llm_retries"] == 5 and r["llm_attempts_last"] == 6 for r in llm)
     done_c0 = {cid for cid, r in recs.items() if r["config"] == "C0"}
     assert all(recs[c]["status"] == "done" for c in done_c0)
-    again = run_sweep(
-        SUITE,
-        configs=["C0", "C2_v2"],
-        out=out,
-        endpoint=_spec(server.base_url),
-        horizon_min=HORIZON,
-        retry_failed=True,
+    rc = main(
+        [
+            *("run", SUITE, "--configs", "C0,C2_v2", "--retry-failed", "--no-progress"),
+            *("--horizon-min", str(HORIZON), "--out", str(out)),
+            *("--llm-base-url", server.base_url, "--llm-model", MODEL),
+        ]
     )
-    assert again.ran == ["C2_v2__F=1_zF=0.5__nominal__seed0"]  # C0 is not rerun
+    assert rc == 0
+    (_, again) = Store(out).runs()
+    assert again["ran"] == 1  # only the failed group: C0 is not rerun
     for r in Store(out).records():
         assert r["status"] == "done"
         if r["config"] == "C2_v2":
@@ -319,11 +359,13 @@ def test_reduced_doe_runs_on_the_embedded_model_then_replays_and_selects(server,
     replayed = _by_id(tmp_path / "re")
     for r in recs:
         assert experiment_view(replayed[r["cell_id"]]) == experiment_view(r)
-    rc = main(["doe-select", str(tmp_path / "doe"), "--name", "calibrated"])
+    pinned = tmp_path / "elsewhere" / "calibrated.toml"
+    pinned.parent.mkdir()
+    rc = main(["doe-select", str(tmp_path / "doe"), "--name", "calibrated", "--write", str(pinned)])
     assert rc == 0
     sel = json.loads((tmp_path / "doe" / "doe_selection.json").read_text())
     assert len(sel["settings"]) == 4 and sel["chosen"]["id"].startswith("C2_v2~T=")
-    entry = (tmp_path / "doe" / "pinned_endpoint.toml").read_text()
-    table = load_endpoints_text(entry)["calibrated"]
+    assert not (tmp_path / "doe" / "pinned_endpoint.toml").exists()  # --write: only there
+    table = load_endpoints(pinned)["calibrated"]
     assert table.sampling().label == sel["chosen"]["sampling"]
-    print("doe selection:", sel["chosen"], "fallback:", sel["fallback"])
+    assert (table.base_url, table.model) == (server.base_url, MODEL)

@@ -1,10 +1,13 @@
 """Sweeps: the same numbers as the env path, resumable after SIGKILL, Ray = local, bad input."""
 
+import contextlib
 import json
 import os
+import shutil
 import signal
 import subprocess
 import sys
+import tempfile
 import time
 from pathlib import Path
 
@@ -20,8 +23,9 @@ from benchmarks import (
     run_sweep,
     suite_groups,
 )
+from benchmarks.cli import main
 from benchmarks.report import fmt, write_report
-from benchmarks.work import classify_failure
+from benchmarks.work import classify_failure, experiment_view
 from columna_gym.regulatory import mpc_preset
 from columna_gym.scenarios import BASELINE_ARMS
 from conftest import fixed_spec_iaes
@@ -89,6 +93,7 @@ def test_c0_off_nominal_grid_through_the_sweep(tmp_path):
     assert jh["p95_failure_aware"] == "inf"
 
 
+@pytest.mark.integration
 def test_sigkill_then_resume_runs_every_cell_exactly_once(tmp_path):
     out = tmp_path / "k"
     cmd = [
@@ -111,7 +116,7 @@ def test_sigkill_then_resume_runs_every_cell_exactly_once(tmp_path):
     deadline = time.monotonic() + 120
     while time.monotonic() < deadline and len(list((out / "groups").glob("*.json"))) < 3:
         time.sleep(0.05)
-    time.sleep(np.random.default_rng().uniform(0.0, 0.5))
+    time.sleep(np.random.default_rng(27).uniform(0.0, 0.5))  # mid-commit, seeded
     os.killpg(proc.pid, signal.SIGKILL)  # the CLI and its workers, mid-sweep
     proc.wait()
     before = Store(out).done_ids()
@@ -124,6 +129,7 @@ def test_sigkill_then_resume_runs_every_cell_exactly_once(tmp_path):
     assert len(ids) == len(set(ids)) == 160
 
 
+@pytest.mark.integration
 @pytest.mark.parametrize(
     ("sig", "code", "named"),
     [(signal.SIGTERM, 128 + signal.SIGTERM, "SIGTERM"), (signal.SIGINT, 130, "KeyboardInterrupt")],
@@ -168,11 +174,31 @@ def _ray_needs_token() -> bool:
     return (major, minor) >= (2, 52)  # token auth exists from 2.52 (default on from 2.61)
 
 
+PAUSE_SUP = """
+import time
+import numpy as np
+
+class Pause:
+    \"\"\"The spec, after a pause per cycle: a group whose length is its sleeps.\"\"\"
+    def reset(self, *, seed=None, info=None):
+        pass
+    def act(self, obs, info):
+        time.sleep(0.4)
+        return np.array([0.99, 0.01], np.float32)
+"""
+
+
 @pytest.fixture(scope="module")
-def ray_cluster():
-    """A Ray cluster started as a separate process, as a user would (ray start --head)."""
+def ray_cluster(tmp_path_factory):
+    """A Ray cluster started as a separate process, as a user would (ray start --head), 2
+    CPUs; this process its driver, with a directory of test supervisors on the workers'
+    path (``import:pause_sup:Pause``)."""
     import socket
 
+    import ray
+
+    mods = tmp_path_factory.mktemp("raymods")
+    (mods / "pause_sup.py").write_text(PAUSE_SUP)
     with socket.socket() as sock:
         sock.bind(("127.0.0.1", 0))
         port = sock.getsockname()[1]
@@ -183,43 +209,84 @@ def ray_cluster():
         subprocess.run(
             [ray_bin, "get-auth-token", "--generate"], check=True, stdout=subprocess.DEVNULL
         )
+    # its own temporary directory: at the end, exactly the processes of this cluster are
+    # stopped (``ray stop`` would stop every Ray cluster of the machine)
+    temp = tempfile.mkdtemp(prefix="ray", dir="/tmp")  # short: Ray's socket paths are long
     subprocess.run(
         [
-            *(ray_bin, "start", "--head", f"--port={port}", "--num-cpus=2"),
+            *(ray_bin, "start", "--head", f"--port={port}", "--num-cpus=2", f"--temp-dir={temp}"),
             *("--include-dashboard=false", "--disable-usage-stats"),
         ],
         check=True,
         stdout=subprocess.DEVNULL,
         stderr=subprocess.DEVNULL,
     )
+    src = str(Path(__file__).resolve().parents[1] / "src")
+    path = os.pathsep.join([str(mods), src])
+    ray.init(
+        address=f"127.0.0.1:{port}",
+        log_to_driver=False,
+        runtime_env={"env_vars": {"PYTHONPATH": path}},
+    )
+    sys.path.insert(0, str(mods))  # the driver resolves the name too
     try:
         yield f"127.0.0.1:{port}"
     finally:
-        import ray
-
+        sys.path.remove(str(mods))
         ray.shutdown()
-        subprocess.run([ray_bin, "stop", "--force"], stdout=subprocess.DEVNULL)
+        _stop_processes_under(temp)
+        shutil.rmtree(temp, ignore_errors=True)
 
 
-@pytest.mark.xdist_group("heavy")  # not beside the llama.cpp servers
+def _stop_processes_under(temp: str) -> None:
+    """SIGTERM, then SIGKILL after 10 s, every process whose command line names ``temp``."""
+
+    def pids() -> list[int]:
+        out = []
+        for d in Path("/proc").iterdir():
+            if d.name.isdigit() and int(d.name) != os.getpid():
+                try:
+                    if temp.encode() in (d / "cmdline").read_bytes():
+                        out.append(int(d.name))
+                except OSError:
+                    pass
+        return out
+
+    for sig in (signal.SIGTERM, signal.SIGKILL):
+        for pid in pids():
+            with contextlib.suppress(ProcessLookupError):
+                os.kill(pid, sig)
+        deadline = time.monotonic() + 10
+        while pids() and time.monotonic() < deadline:
+            time.sleep(0.1)
+
+
+RAY = (pytest.mark.integration, pytest.mark.xdist_group("ray"))
+
+
+@RAY[0]
+@RAY[1]
 def test_ray_cluster_times_groups_from_their_start_and_matches_the_local_pool(
     tmp_path, ray_cluster
 ):
-    """headline16 C0 on a 2-CPU cluster with an 8-s limit per group: each group takes under
-    a second, but 32 groups queue on 2 CPUs; a limit counted from submission timed out 105
-    of 160 cells. Counted from the start of each group: none."""
+    """Ten groups of ≥ 4 s each (their supervisor pauses 0.4 s per cycle, 10 cycles) queue
+    on 2 CPUs: the last ones start ≥ 16 s after submission. A 14-s limit per group, counted
+    from each group's start, times none out (a group takes 4 s and its simulation); counted
+    from submission, it would time out the queued ones."""
+    ops = "0.9/0.45,1.2/0.55,0.8/0.45,1.2/0.45,0.8/0.55,1.1/0.5,0.9/0.5,1/0.55,1/0.45,1.1/0.45"
     res = run_sweep(
-        "headline16",
-        configs=["C0"],
+        f"custom:{ops}:disturbance_rejection",
+        configs=["import:pause_sup:Pause"],
         out=tmp_path / "h",
         executor="ray",
         address=ray_cluster,
-        timeout_s=8.0,
+        timeout_s=14.0,
+        horizon_min=10.0,
     )
     recs = Store(tmp_path / "h").records()
-    assert len(recs) == 160
-    assert not [r for r in recs if r["failure_class"] == "timeout"]
-    assert sum(r["status"] != "done" for r in recs) == res.failed_cells == 15  # the C0 trips
+    assert len(recs) == 50 and len(res.ran) == 10
+    assert res.wall_s >= 5 * 4.0  # the queue: five rounds of two groups, 4 s of pauses each
+    assert [r["failure_class"] for r in recs if r["status"] != "done"] == []
     local = run_sweep("nominal", configs=["C0"], out=tmp_path / "l", workers=1)
     remote = run_sweep(
         "nominal", configs=["C0"], out=tmp_path / "r", executor="ray", address=ray_cluster
@@ -232,28 +299,62 @@ def test_ray_cluster_times_groups_from_their_start_and_matches_the_local_pool(
         assert ra["steps"] == rb["steps"]
 
 
-@pytest.mark.xdist_group("heavy")  # not beside the llama.cpp servers
+@RAY[0]
+@RAY[1]
 def test_ray_limiter_bounds_holders_across_tasks_and_returns_a_killed_owners_slots(
     ray_cluster,
 ):
+    """Six tasks take a slot five times each and hold it until the expected peak is in
+    flight (a barrier in an actor: min(2, tasks still running) holders); the peak, measured
+    by the actor, reaches 2 and never exceeds it."""
+    import threading
+
     import ray
 
     from supervisors.llm.limits import RayLimiter
 
-    if not ray.is_initialized():
-        ray.init(address=ray_cluster, log_to_driver=False)
     lim = RayLimiter(max_concurrency=2)
 
+    @ray.remote(num_cpus=0, max_concurrency=16)
+    class Meter:
+        def __init__(self, limit, alive):
+            self.n = self.peak = 0
+            self.limit, self.alive = limit, alive
+            self.cond = threading.Condition()
+
+        def enter(self):
+            with self.cond:
+                self.n += 1
+                self.peak = max(self.peak, self.n)
+                self.cond.notify_all()
+                self.cond.wait_for(lambda: self.n >= min(self.limit, self.alive), timeout=120)
+
+        def leave(self):
+            with self.cond:
+                self.n -= 1
+
+        def finished(self):
+            with self.cond:
+                self.alive -= 1
+                self.cond.notify_all()
+
+        def seen(self):
+            return self.peak
+
+    meter = Meter.remote(2, 6)
+
     @ray.remote(num_cpus=0)
-    def hold(lim, n):
+    def hold(lim, meter, n):
         for _ in range(n):
             i = lim.acquire("task")
-            time.sleep(0.02)
+            ray.get(meter.enter.remote())
+            ray.get(meter.leave.remote())
             lim.release(i)
+        ray.get(meter.finished.remote())
         return True
 
-    assert all(ray.get([hold.remote(lim, 5) for _ in range(6)]))
-    assert lim.peak() == 2  # six tasks, never more than two slots held
+    assert all(ray.get([hold.remote(lim, meter, 5) for _ in range(6)]))
+    assert ray.get(meter.seen.remote()) == 2 == lim.peak()  # reached, never exceeded
     a, b = lim.acquire("killed-group"), lim.acquire("killed-group")
     assert {a, b} == {0, 1}
     lim.release_owner("killed-group")  # the driver's clean-up after a group timeout
@@ -262,32 +363,67 @@ def test_ray_limiter_bounds_holders_across_tasks_and_returns_a_killed_owners_slo
     lim.release(c)
 
 
-def test_local_pool_kills_a_group_that_overruns_and_goes_on(tmp_path):
+@pytest.mark.integration
+def test_local_pool_kills_a_group_that_overruns_and_goes_on(tmp_path, monkeypatch):
+    """``--group-timeout 30`` through the CLI: a supervisor that never answers is killed at
+    the limit; the C0 groups beside it (well under a second each) finish."""
     (tmp_path / "slowsup.py").write_text(
-        "import time\nimport numpy as np\n"
+        "import threading\nimport numpy as np\n"
         "class Sleepy:\n"
         "    def reset(self, *, seed=None, info=None):\n"
         "        pass\n"
         "    def act(self, obs, info):\n"
-        "        time.sleep(60)\n"
+        "        threading.Event().wait()  # forever: only the time limit ends it\n"
         "        return np.array([0.99, 0.01], np.float32)\n"
     )
-    sys.path.insert(0, str(tmp_path))
-    try:
-        res = run_sweep(
-            "nominal",
-            configs=["import:slowsup:Sleepy", "C0"],
-            out=tmp_path / "t",
-            workers=2,
-            timeout_s=3.0,
-        )
-    finally:
-        sys.path.remove(str(tmp_path))
+    monkeypatch.chdir(tmp_path)
+    monkeypatch.syspath_prepend(str(tmp_path))
+    rc = main(
+        [
+            *("run", "nominal", "--configs", "import:slowsup:Sleepy,C0", "--workers", "2"),
+            *("--group-timeout", "30", "--out", str(tmp_path / "t"), "--no-progress"),
+        ]
+    )
+    assert rc == 0
     recs = Store(tmp_path / "t").records()
     slow = [r for r in recs if r["config"].startswith("import:")]
     assert {r["failure_class"] for r in slow} == {"timeout"} and len(slow) == 5
+    assert all(r["failure"].startswith("timeout: group exceeded 30 s") for r in slow)
     assert all(r["status"] == "done" for r in recs if r["config"] == "C0")
-    assert res.failed_cells == 5
+    assert sum(r["status"] != "done" for r in recs) == 5
+
+
+def test_first_seed_and_conditions_from_the_cli_are_the_library_s(tmp_path):
+    """``--seeds 2 --first-seed 3 --conditions analyzer``: seeds 3 and 4 under the analyzers,
+    the records of the same sweep through the library."""
+    suite = "custom:1.2/0.55:disturbance_rejection"
+    rc = main(
+        [
+            *("run", suite, "--configs", "A_random", "--seeds", "2", "--first-seed", "3"),
+            *("--conditions", "analyzer", "--horizon-min", "10", "--workers", "1"),
+            *("--out", str(tmp_path / "cli"), "--no-progress"),
+        ]
+    )
+    assert rc == 0
+    run_sweep(
+        suite,
+        configs=["A_random"],
+        seeds=2,
+        first_seed=3,
+        conditions=("analyzer",),
+        horizon_min=10.0,
+        out=tmp_path / "lib",
+        workers=1,
+    )
+    cli = {r["cell_id"]: r for r in Store(tmp_path / "cli").records()}
+    lib = {r["cell_id"]: r for r in Store(tmp_path / "lib").records()}
+    assert cli.keys() == lib.keys() and len(cli) == 10
+    assert {r["seed"] for r in cli.values()} == {3, 4}
+    assert {r["condition"] for r in cli.values()} == {"analyzer"}
+    for cid, r in cli.items():
+        assert experiment_view(r) == experiment_view(lib[cid])
+    by_seed = {s: sorted(r["score"] for r in cli.values() if r["seed"] == s) for s in (3, 4)}
+    assert by_seed[3] != by_seed[4]  # the seeds are the random archetype's draws
 
 
 def test_report_writes_tables_json_and_figures(tmp_path):
