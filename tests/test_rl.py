@@ -7,7 +7,7 @@ import gymnasium as gym
 import numpy as np
 import pytest
 
-import columna_gym  # noqa: F401
+import columna_gym
 from columna_gym.wrappers import setpoint_from_normalized
 from supervisors.rl import SHIPPED_POLICY, RLSupervisor, RLTrainSettings, make_env, train
 
@@ -174,3 +174,45 @@ def test_training_ops_stay_away_from_the_held_out_grid():
         assert 0.8 <= F <= 1.2 and 0.45 <= z <= 0.55
         for a, b in grid_points(include_nominal=False):
             assert abs(F - a) / a >= 0.05 or abs(z - b) / b >= 0.02
+
+
+def test_the_rl_ladder_through_a_sweep_uses_the_checkpoint_of_each_seed(tmp_path):
+    """RL (one PPO-Lagrangian checkpoint per training seed), RL+gate and RL_unconstrained
+    (one policy: one seed) in one sweep: each cell is the episode of its own checkpoint."""
+    from benchmarks import Store, run_sweep
+    from benchmarks.configs import get_config
+    from columna_gym.rollout import rollout
+    from supervisors.rl import SHIPPED_POLICIES
+
+    res = run_sweep(
+        "nominal",
+        configs=["RL", "RL+gate", "RL_unconstrained"],
+        seeds=2,
+        out=tmp_path / "s",
+        horizon_min=15.0,
+        workers=1,
+    )
+    recs = Store(tmp_path / "s").records()
+    assert res.failed_cells == 0 and len(recs) == 5 * (2 + 2 + 1)
+    seeds = {c: {r["seed"] for r in recs if r["config"] == c} for c in ("RL", "RL+gate")}
+    assert seeds == {"RL": {0, 1}, "RL+gate": {0, 1}}
+    assert {r["seed"] for r in recs if r["config"] == "RL_unconstrained"} == {0}
+
+    def episode(path, arm):
+        env = gym.make(
+            columna_gym.ENV_ID, **get_config("RL").env_kwargs(), horizon_min=15.0, scenario=arm
+        ).unwrapped
+        sup = RLSupervisor(path)
+        return rollout(env, sup.act, seed=0, on_reset=lambda i: sup.reset(info=i)).iae
+
+    arm = "F_step_+20pct"
+    by = {(r["config"], r["seed"], r["scenario"]): r for r in recs}
+    for s in (0, 1):
+        got = by[("RL", s, arm)]["iae"]
+        assert got == pytest.approx(episode(SHIPPED_POLICIES[s], arm), abs=1e-9)
+    assert by[("RL", 0, arm)]["iae"] != by[("RL", 1, arm)]["iae"]  # two checkpoints
+    got = by[("RL_unconstrained", 0, arm)]["iae"]
+    assert got == pytest.approx(episode(SHIPPED_POLICY, arm), abs=1e-9)
+    for r in recs:
+        if r["config"] == "RL+gate":
+            assert len(r["gate"]) == r["steps"] == 3  # one decision per cycle

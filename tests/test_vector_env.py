@@ -147,6 +147,28 @@ def test_same_step_autoreset_reports_the_final_observation():
     assert vec.t_min.tolist() == [0.0, 0.0]  # already reset
 
 
+def test_disabled_autoreset_leaves_the_resets_to_the_caller():
+    """``DISABLED``: an ended row is not reset by ``step`` (no reset info, no final
+    observation, its clock stays at the horizon); ``reset_mask`` resets the rows it marks,
+    each as the single env's reset, and leaves the others as they were."""
+    vec = ColumnAVectorEnv(2, backend="pid", horizon_min=10.0, autoreset_mode="Disabled")
+    assert vec.metadata["autoreset_mode"] == AutoresetMode.DISABLED
+    single = ColumnAEnv(backend="pid", horizon_min=10.0)
+    obs0, _ = vec.reset(seed=0)
+    s0, _ = single.reset(seed=0)
+    a = np.tile([0.99, 0.01], (2, 1))
+    vec.step(a)
+    obs, _, term, trunc, info = vec.step(a)
+    assert trunc.all() and not term.any() and vec.t_min.tolist() == [10.0, 10.0]
+    assert "final_obs" not in info and "op" not in info  # nothing was reset
+    ended = obs.copy()
+    obs, info = vec.reset(options={"reset_mask": np.array([True, False])})
+    assert vec.t_min.tolist() == [0.0, 10.0]
+    assert info["_op"].tolist() == [True, False]
+    assert np.array_equal(obs[0], obs0[0]) and np.array_equal(obs[0], s0)
+    assert np.array_equal(obs[1], ended[1])  # the unmarked row kept its ended state
+
+
 def test_state_and_fork_per_row_interchange_with_the_single_env():
     vec = ColumnAVectorEnv(2, backend="mpc", op=(1.2, 0.55), submetric="disturbance_rejection")
     vec.reset(seed=0)
