@@ -13,6 +13,7 @@ whatever the machine's speed, and then whether it is ever exceeded; a request wa
 
 from __future__ import annotations
 
+import json
 import threading
 import time
 from collections import Counter
@@ -39,6 +40,7 @@ class OpenAIProxy:
         self.lock = threading.Lock()
         self.arrivals: list[float] = []  # time.monotonic() of each chat request received
         self.authorization: set[str] = set()  # the Authorization headers received
+        self.bodies: list[dict] = []  # the chat requests received, as JSON
         self.requests = 0  # chat requests received (faulted ones included)
         self.faulted = 0
         self.in_flight = 0
@@ -85,6 +87,7 @@ class OpenAIProxy:
                 with proxy.lock:
                     proxy.arrivals.append(time.monotonic())
                     proxy.authorization.add(self.headers.get("Authorization", ""))
+                    proxy.bodies.append(json.loads(body))
                     proxy.requests += 1
                     proxy.by_group[self.headers.get("X-Columna-Group", "")] += 1
                     fault = proxy.faulted < proxy.fail_first

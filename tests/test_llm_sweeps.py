@@ -369,3 +369,46 @@ def test_reduced_doe_runs_on_the_embedded_model_then_replays_and_selects(server,
     table = load_endpoints(pinned)["calibrated"]
     assert table.sampling().label == sel["chosen"]["sampling"]
     assert (table.base_url, table.model) == (server.base_url, MODEL)
+
+
+def test_the_h3_configurations_show_the_last_three_cycles_and_c2_pid_runs_over_pi(server):
+    """C2_v2_h3's Observer adds the last three cycles (targets and what followed) to the
+    measurement line of C2_v2; C2_pid is the paper's v1 agent over the PI backend (on the
+    tiny model v1 ends the first cycle at the Critic's limit, as C2 does)."""
+    from benchmarks import run_cell
+    from benchmarks.configs import get_config
+
+    def observer_messages(config):
+        """The first round's user message of each cycle, as the server received them."""
+        with OpenAIProxy(server.base_url) as proxy:
+            r = run_cell(
+                config=config,
+                scenario="F_step_+20pct",
+                horizon_min=20.0,
+                endpoint=_spec(proxy.base_url),
+            )
+        users = [b["messages"][-1]["content"] for b in proxy.bodies]
+        return r, [u for u in users if "critic feedback" not in u]
+
+    h3, with_past = observer_messages("C2_v2_h3")
+    plain, without = observer_messages("C2_v2")
+    assert h3.status == plain.status == "done"
+    assert len(with_past) == len(without) == len(h3.llm_cycles) == 4
+    for k, (a, b) in enumerate(zip(with_past, without, strict=True)):
+        line, *rest = a.split("\nrecent cycles: ")
+        assert "recent cycles" not in b
+        assert line.startswith(f"cycle {k}, t = {5.0 * k:.1f} min")
+        if k == 0:
+            assert rest == [] and a == b  # nothing to show yet
+            continue
+        (past,) = rest
+        shown = [p.split(":")[0] for p in past.split("; ")]
+        assert shown == [f"cycle {j}" for j in range(max(0, k - 3), k)]
+    assert get_config("C3_v2_h3").ungated_twin == "C2_v2_h3"
+    cfg = get_config("C2_pid")
+    assert cfg.env_kwargs()["backend"] == "pid" and cfg.llm["prompt"] == "v1"
+    pid = run_cell(config="C2_pid", scenario="F_step_+20pct", endpoint=_spec(server.base_url))
+    assert (pid.status, pid.failure_class) == ("failed", "critic_limit")
+    (cycle,) = pid.llm_cycles
+    assert cycle["rounds"] == 3 and cycle["verdicts"] == ["revise", "revise", "escalate"]
+    assert cycle["target"] is None  # nothing accepted before: nothing to escalate to

@@ -71,11 +71,13 @@ def _headline(preset: str, mult: float, submetric: str) -> float:
     return float(np.percentile(per_op, 95))
 
 
+@pytest.mark.slow  # the 16 OPs × 5 arms over the MPC, 240 min each
 def test_headline_target_acquisition_comparator():
     # SPEC §7.5: P95 over OPs of per-OP P95 over arms, c1_off_nominal_baseline.json (×1) = 162.08
     assert _headline("paper_c1_reused", 1, "target_acquisition") == pytest.approx(162.08, rel=0.02)
 
 
+@pytest.mark.slow
 def test_headline_disturbance_rejection_comparator():
     # SPEC §7.5: ×100 = 0.3833 (the reference skipped (0.8, 0.475); we have its pre-stage)
     assert _headline("paper_c1_reused", 100, "disturbance_rejection") == pytest.approx(
