@@ -162,9 +162,11 @@ def trip_reasons(x: np.ndarray, lo: np.ndarray, hi: np.ndarray, errors) -> list[
     drained = lo[:, _T["M_min"]] <= 0.0  # a NaN compares False (no warning in numpy 2)
     outside = (lo[:, _T["x_min"]] < -COMPOSITION_TOL) | (hi[:, _T["x_max"]] > 1 + COMPOSITION_TOL)
     out: list[str | None] = [None] * x.shape[0]
-    failed = np.array([e is not None for e in errors], bool)
-    for i in np.flatnonzero(failed | ~finite | drained | outside):
-        if failed[i]:
+    tripped = ~finite | drained | outside
+    if not tripped.any() and all(e is None for e in errors):  # the usual step
+        return out
+    for i in np.flatnonzero(tripped | np.array([e is not None for e in errors], bool)):
+        if errors[i] is not None:
             out[i] = f"integration failed: {errors[i]}"
         elif not finite[i]:
             out[i] = "non-finite state"
@@ -226,9 +228,11 @@ class Columns:
         ]
         # fixed per row: which rows have analyzers, and ticks per loop sample (0: the truth)
         self.sampled = np.array([a is not None for a in self.analyzers], bool)
+        self.any_sampled = bool(self.sampled.any())
         self.loop_per = np.array([self._loop_sample_ticks(i) or 0 for i in range(n)], int)
         self.plant_args = [_plant_arg(p) for p in per_row(plant_params, n, "plant_params")]
         self.plants = [PlantParameters()] * n
+        self.tick_plants: list[np.ndarray | None] = [None] * n  # G_FIELDS of a drawn plant
         self.x = np.zeros((n, self.col.model.n_states))
         self.k = np.zeros(n, int)
         self.iae_total = np.zeros(n)
@@ -312,12 +316,8 @@ class Columns:
         plant = PlantParameters.parse(choice.get("params", self.plant_args[i]), rng)
         if not plant.nominal:  # the true plant starts from its own steady state
             x0, mv0 = plant_start_state(plant, op, submetric)
-        self.scenarios[i], self.ops[i], self.submetrics[i], self.plants[i] = (
-            scen,
-            op,
-            submetric,
-            plant,
-        )
+        self.scenarios[i], self.ops[i], self.submetrics[i] = scen, op, submetric
+        self._set_plant(i, plant)
         self.x[i], self.k[i], self.iae_total[i] = x0, 0, 0.0
         feed, sp0 = scen.feed(0.0), scen.target(0.0)
         self.backend.reset_row(i, x0=x0, mv0=mv0, setpoint=sp0, feed=feed)
@@ -384,7 +384,7 @@ class Columns:
         tripped = np.array([t is not None for t in adv.trips])
         self._commit(rows, adv, ok, tripped, step_iae, track)
         horizons, t_end = self.horizons(rows), self.k[rows] * STEP_MIN
-        reward = self._reward(step_iae, tripped, self.trip_penalty(rows, t0, horizons=horizons))
+        reward = self._reward(rows, t0, step_iae, tripped, horizons)
         truncated = ~tripped & (t_end >= horizons - TIME_TOL_MIN)
         now = {"feeds": self.feeds(rows, t_end), "targets": self.targets(rows, t_end)}
         every = np.ones(len(rows), bool)
@@ -407,9 +407,11 @@ class Columns:
         self.iae_total[rows[ok]] += step_iae[ok]
         self.last[rows[ok]] = adv.traj[:, _LAST, -1][ok]
 
-    def _reward(self, step_iae, tripped, penalty) -> np.ndarray:
+    def _reward(self, rows, t0, step_iae, tripped, horizons) -> np.ndarray:
+        if not tripped.any():  # every step integrated and physical: its IAE is finite
+            return -step_iae
         if self.reward_contract == "v1":  # one terminal penalty for every trip
-            return np.where(tripped, -penalty, -step_iae)
+            return np.where(tripped, -self.trip_penalty(rows, t0, horizons=horizons), -step_iae)
         return np.where(np.isfinite(step_iae), -step_iae, V0_FAILURE_REWARD)
 
     def _info_columns(
@@ -428,7 +430,7 @@ class Columns:
             "qF": feeds[:, 2],
             "feed": feeds,
             "setpoint_requested": clipped,
-            "setpoint_applied": last[:, [_T["sp_y_D"], _T["sp_x_B"]]],
+            "setpoint_applied": last[:, _T["sp_y_D"] : _T["sp_x_B"] + 1].copy(),
             "target": targets,
             "next_target": now["targets"],
             "action_clipped": (raw != clipped).any(axis=1),
@@ -443,8 +445,8 @@ class Columns:
         for k, (margin, cost) in enumerate(self._margin_keys):
             cols[margin], cols[cost] = (worst[:, k], ok), (costs[:, k], ok)
         cols["cost"] = (np.where(ok, costs.max(axis=1, initial=0.0), 1.0), every)
-        seen = ok & self.sampled[rows]
-        if seen.any():  # the analyzers' latest samples, where there are analyzers
+        seen = ok & self.sampled[rows] if self.any_sampled else None
+        if seen is not None and seen.any():  # the analyzers' latest samples, where there are
             meas = np.array(
                 [self.meas[i] if s else (np.nan, np.nan) for i, s in zip(rows, seen, strict=True)]
             )
@@ -480,7 +482,7 @@ class Columns:
                 for j, e in zip(idx, part[4], strict=True):
                     errors[j] = e
         trips = trip_reasons(x, lo, hi, errors)
-        for j in np.flatnonzero(self.sampled[rows] & (per_row == 0)):
+        for j in np.flatnonzero(self.sampled[rows] & (per_row == 0)) if self.any_sampled else ():
             if trips[j] is None:  # loops on the truth: the analyzers sample after
                 self._sample(rows[j], traj[j], 0)
         return Advance(x=x, traj=traj, lo=lo, hi=hi, errors=errors, trips=trips)
@@ -490,7 +492,7 @@ class Columns:
         ``per`` ticks: (x, traj, lo, hi, errors)."""
         if per:
             return self._advance_on_analyzers(rows, setpoints, feeds, per)
-        g = [None if self.plants[i].nominal else _general(self.plants[i]) for i in rows]
+        g = [self.tick_plants[i] for i in rows]
         out = self.backend.step(
             rows, self.x[rows], requested=setpoints, feeds=feeds, n_ticks=self.ticks, plant=g
         )
@@ -602,7 +604,7 @@ class Columns:
         if not len(idx):
             return np.arange(len(rows))
         r = rows[idx]
-        g = [None if self.plants[i].nominal else _general(self.plants[i]) for i in r]
+        g = [self.tick_plants[i] for i in r]
         out = self.backend.step(
             r,
             self.x[r],
@@ -636,7 +638,7 @@ class Columns:
         x, last = self.x[rows], self.last[rows]
         obs = np.empty((len(rows), 15), np.float32)
         obs[:, 0], obs[:, 1] = x[:, IDX_YD], x[:, IDX_XB]
-        for j in np.flatnonzero(self.sampled[rows]):
+        for j in np.flatnonzero(self.sampled[rows]) if self.any_sampled else ():
             obs[j, :2] = self.meas[rows[j]]
         obs[:, 2:6] = last[:, :4]
         obs[:, 6:8] = feed[:, :2]
@@ -680,7 +682,7 @@ class Columns:
         self.iae_total[i] = state.iae_total
         L = state.last
         self.last[i] = (L["LT"], L["VB"], L["D"], L["B"], *L["sp"])
-        self.plants[i] = state.plant if state.plant is not None else PlantParameters()
+        self._set_plant(i, state.plant if state.plant is not None else PlantParameters())
         if self.analyzers[i] is not None and state.analyzer is not None:
             self.analyzers[i].set_state(state.analyzer)
             self.meas[i] = self.analyzers[i].latest
@@ -688,6 +690,14 @@ class Columns:
             if self.rngs[i] is None:
                 self.rngs[i] = np.random.Generator(np.random.PCG64())
             self.rngs[i].bit_generator.state = state.rng
+
+    def _set_plant(self, i: int, plant: PlantParameters) -> None:
+        """Row i's true plant, and the general tick's ``G_FIELDS`` for it with the loops on
+        the truth (None for Column A: the default tick, the paper's path)."""
+        self.plants[i] = plant
+        self.tick_plants[i] = (
+            None if plant.nominal else np.array([*plant.tick_vector(), 0.0, 0.0, 0.0])
+        )
 
     def _loop_sample_ticks(self, i: int) -> int | None:
         """Ticks per analyzer sample for a row whose loops see the analyzers, else None."""
@@ -713,11 +723,6 @@ class Columns:
 
 #: the trajectory rows of the MVs and setpoints an env holds as applied last
 _LAST = [_T[f] for f in ("LT", "VB", "D", "B", "sp_y_D", "sp_x_B")]
-
-
-def _general(plant: PlantParameters) -> np.ndarray:
-    """The general tick's ``G_FIELDS`` for a drawn plant with the loops on the truth."""
-    return np.array([*plant.tick_vector(), 0.0, 0.0, 0.0])
 
 
 def _default_submetric(op) -> str:

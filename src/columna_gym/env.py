@@ -103,9 +103,8 @@ def check_action(action, shape: tuple[int, ...]) -> np.ndarray:
         raise InvalidInputError(
             "action", f"expected shape {shape} of mole fractions, got {action!r}"
         )
-    finite = np.isfinite(a).reshape(-1, 2).all(axis=1)
-    if not finite.all():
-        row = int(np.argmin(finite))
+    if not np.isfinite(a).all():
+        row = int(np.argmin(np.isfinite(a).reshape(-1, 2).all(axis=1)))
         where = "" if len(shape) == 1 else f"row {row} "
         raise InvalidInputError(
             "action", f"{where}is not finite: {a.reshape(-1, 2)[row].tolist()} (got {action!r})"

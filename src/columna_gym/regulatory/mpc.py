@@ -28,7 +28,7 @@ from ..linear import Linearization, linearize
 from ..model import ColumnAModel
 from ..tolerances import TIME_TOL_MIN
 from .base import RegulatoryBackendError
-from .batch_block import BlockResult, extremes, run_ticks
+from .batch_block import BlockResult, run_ticks
 from .closed_loop import (
     N_CONTROLLER,
     TRAJ_FIELDS,
@@ -513,7 +513,10 @@ class MPCBackend:
             raise RegulatoryBackendError(
                 f"an env step of {n_ticks} ticks is not a whole number of {k_s}-tick MPC samples"
             )
-        memory, mv = [c.get_memory() for c in ctrls], self.mv[rows].copy()
+        # a solve replaces a controller's memory arrays, never writes into them: references
+        # are the snapshot
+        memory = [(c.u_prev, c.w, c._last) for c in ctrls]
+        mv = self.mv[rows].copy()
         if self.settings.memory == "cycle":
             for c in ctrls:
                 c.reset_memory()
@@ -524,7 +527,7 @@ class MPCBackend:
             )
         except MPCSolveError:  # no row moved: every controller as it was before the step
             for c, mem in zip(ctrls, memory, strict=True):
-                c.set_memory(mem)
+                c.u_prev, c.w, c._last = mem
             self.mv[rows] = mv
             raise
 
@@ -535,6 +538,7 @@ class MPCBackend:
         errors: list = [None] * n
         redone = np.zeros(n, bool)
         cert = np.full(n, np.nan)
+        lo, hi = np.full((n, len(TRAJ_FIELDS)), np.inf), np.full((n, len(TRAJ_FIELDS)), -np.inf)
         alive = np.arange(n)
         for s in range(n_samples):
             if not len(alive):
@@ -551,14 +555,16 @@ class MPCBackend:
             traj[alive, :, s * k_s : (s + 1) * k_s] = out.traj
             redone[alive] |= out.redone
             cert[alive] = np.fmax(cert[alive], out.certificate)
+            # the step's extremes from the blocks' (a NaN field stays NaN: as extremes(traj))
+            lo[alive], hi[alive] = np.minimum(lo[alive], out.lo), np.maximum(hi[alive], out.hi)
             ok = np.array([e is None for e in out.errors])
             for j, e in zip(alive, out.errors, strict=True):
                 errors[j] = e
             X[alive[ok]], Z[alive[ok]] = out.x[ok], out.z[ok]
             alive = alive[ok]
         self.z[rows[alive]] = Z[alive]
-        lo, hi = extremes(traj)
-        X[[j for j in range(n) if errors[j] is not None]] = np.nan
+        failed = [j for j in range(n) if errors[j] is not None]  # NaN from there on
+        X[failed], lo[failed], hi[failed] = np.nan, np.nan, np.nan
         return BlockResult(
             x=X, z=Z, traj=traj, errors=errors, lo=lo, hi=hi, redone=redone, certificate=cert
         )
