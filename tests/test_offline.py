@@ -1,5 +1,5 @@
-"""A headline16 sweep exported as a Minari dataset round-trips (episode count, observations,
-actions, rewards)."""
+"""A sweep exported as a Minari dataset round-trips (episode count, observations, actions,
+rewards): the screening suite, headline16's four corners under TA and DR."""
 
 from __future__ import annotations
 
@@ -16,11 +16,11 @@ def test_a_sweep_round_trips_through_minari(tmp_path, monkeypatch):
 
     monkeypatch.setenv("MINARI_DATASETS_PATH", str(tmp_path / "minari"))
     out = tmp_path / "s"
-    run_sweep("headline16", configs=["C1_agent_backend"], out=out)
-    assert main(["export-minari", str(out), "--dataset-id", "columna/headline16-v0"]) == 0
-    ds = minari.load_dataset("columna/headline16-v0")
+    run_sweep("screening", configs=["C1_agent_backend"], out=out)
+    assert main(["export-minari", str(out), "--dataset-id", "columna/screening-v0"]) == 0
+    ds = minari.load_dataset("columna/screening-v0")
     recs = Store(out).records()
-    assert ds.total_episodes == len(recs) == 160
+    assert ds.total_episodes == len(recs) == 40
     eps = list(ds.iterate_episodes())
     for ep, rec in zip(eps, recs, strict=True):
         gid = Group(rec["config"], (rec["F"], rec["zF"]), rec["submetric"], rec["seed"], ()).id

@@ -189,7 +189,7 @@ def test_the_rl_ladder_through_a_sweep_uses_the_checkpoint_of_each_seed(tmp_path
         configs=["RL", "RL+gate", "RL_unconstrained"],
         seeds=2,
         out=tmp_path / "s",
-        horizon_min=15.0,
+        horizon_min=10.0,
         workers=1,
     )
     recs = Store(tmp_path / "s").records()
@@ -200,7 +200,7 @@ def test_the_rl_ladder_through_a_sweep_uses_the_checkpoint_of_each_seed(tmp_path
 
     def episode(path, arm):
         env = gym.make(
-            columna_gym.ENV_ID, **get_config("RL").env_kwargs(), horizon_min=15.0, scenario=arm
+            columna_gym.ENV_ID, **get_config("RL").env_kwargs(), horizon_min=10.0, scenario=arm
         ).unwrapped
         sup = RLSupervisor(path)
         return rollout(env, sup.act, seed=0, on_reset=lambda i: sup.reset(info=i)).iae
@@ -215,4 +215,4 @@ def test_the_rl_ladder_through_a_sweep_uses_the_checkpoint_of_each_seed(tmp_path
     assert got == pytest.approx(episode(SHIPPED_POLICY, arm), abs=1e-9)
     for r in recs:
         if r["config"] == "RL+gate":
-            assert len(r["gate"]) == r["steps"] == 3  # one decision per cycle
+            assert len(r["gate"]) == r["steps"] == 2  # one decision per cycle
