@@ -492,7 +492,7 @@ class Columns:
         ``per`` ticks: (x, traj, lo, hi, errors)."""
         if per:
             return self._advance_on_analyzers(rows, setpoints, feeds, per)
-        g = [self.tick_plants[i] for i in rows]
+        g = [self.tick_plants[i] for i in rows.tolist()]
         out = self.backend.step(
             rows, self.x[rows], requested=setpoints, feeds=feeds, n_ticks=self.ticks, plant=g
         )
@@ -604,7 +604,7 @@ class Columns:
         if not len(idx):
             return np.arange(len(rows))
         r = rows[idx]
-        g = [self.tick_plants[i] for i in r]
+        g = [self.tick_plants[i] for i in r.tolist()]
         out = self.backend.step(
             r,
             self.x[r],
@@ -722,7 +722,7 @@ class Columns:
 
 
 #: the trajectory rows of the MVs and setpoints an env holds as applied last
-_LAST = [_T[f] for f in ("LT", "VB", "D", "B", "sp_y_D", "sp_x_B")]
+_LAST = np.array([_T[f] for f in ("LT", "VB", "D", "B", "sp_y_D", "sp_x_B")])
 
 
 def _default_submetric(op) -> str:

@@ -47,7 +47,7 @@ void columna_block(int n_cols, int n_ticks, int group, int c0, int c1,
                    const double* X, const double* Z, const double* P,
                    double* XE, double* ZE, double* TRAJ, double* CERT,
                    double* FMIN, double* FMAX) {{
-  vd x[{nx}], z[{nz}], p[{np}], xn[{nx}], zn[{nz}], tr[{nt}], bd[1];
+  vd xs[2][{nx}], zs[2][{nz}], p[{np}], tr[{nt}], bd[1];  /* the state: now, next */
   vd lo[{nt}], hi[{nt}], nan[{nt}], cert;
   for (int c = c0; c < c1; ++c) {{
     int col[L];
@@ -55,18 +55,20 @@ void columna_block(int n_cols, int n_ticks, int group, int c0, int c1,
       int j = c * L + l;
       col[l] = j < n_cols ? j : n_cols - 1;
     }}
+    int now = 0;
     for (int l = 0; l < L; ++l) {{
-      for (int i = 0; i < {nx}; ++i) x[i][l] = X[col[l] * {nx} + i];
-      for (int i = 0; i < {nz}; ++i) z[i][l] = Z[col[l] * {nz} + i];
+      for (int i = 0; i < {nx}; ++i) xs[0][i][l] = X[col[l] * {nx} + i];
+      for (int i = 0; i < {nz}; ++i) zs[0][i][l] = Z[col[l] * {nz} + i];
       for (int i = 0; i < {np}; ++i) p[i][l] = P[col[l] * {np} + i];
     }}
     for (int f = 0; f < {nt}; ++f) {{
       lo[f] = (vd){{}} + __builtin_inf(); hi[f] = (vd){{}} - __builtin_inf(); nan[f] = (vd){{}};
     }}
     cert = (vd){{}} - __builtin_inf();
-    const vd* in[3] = {{x, z, p}};
-    vd* out[4] = {{xn, zn, tr, bd}};
+    const vd* in[3] = {{0, 0, p}};  /* the states' entries are set at each tick */
+    vd* out[4] = {{0, 0, tr, bd}};
     for (int k = 0; k < n_ticks; ++k) {{
+      in[0] = xs[now]; in[1] = zs[now]; out[0] = xs[1 - now]; out[1] = zs[1 - now];
       int first = (k % group) == 0;
       if (first) {{  /* the largest certificate; a NaN one stays (as numpy's max) */
         tick_bound(in, out);
@@ -80,13 +82,12 @@ void columna_block(int n_cols, int n_ticks, int group, int c0, int c1,
         double* row = TRAJ + (long)col[l] * {nt} * n_ticks + k;
         for (int f = 0; f < {nt}; ++f) row[(long)f * n_ticks] = tr[f][l];
       }}
-      memcpy(x, xn, sizeof x);
-      memcpy(z, zn, sizeof z);
+      now = 1 - now;  /* the next state is now's: no copy */
     }}
     for (int l = 0; l < L; ++l) {{
       if (c * L + l >= n_cols) break;
-      for (int i = 0; i < {nx}; ++i) XE[col[l] * {nx} + i] = x[i][l];
-      for (int i = 0; i < {nz}; ++i) ZE[col[l] * {nz} + i] = z[i][l];
+      for (int i = 0; i < {nx}; ++i) XE[col[l] * {nx} + i] = xs[now][i][l];
+      for (int i = 0; i < {nz}; ++i) ZE[col[l] * {nz} + i] = zs[now][i][l];
       CERT[col[l]] = cert[l];
       for (int f = 0; f < {nt}; ++f) {{
         int bad = nan[f][l] != 0.0;
