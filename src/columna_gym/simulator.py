@@ -55,7 +55,8 @@ class IntegratorSettings:
         rtol, atol: CVODES relative and absolute tolerances.
         max_num_steps: CVODES step cap per output interval.
         jit: ``"auto"`` compiles the right-hand side and Jacobian with the system C compiler
-            when one exists (≈ 0.6 s per integrator at start-up, ≈ 1.6× faster calls);
+            when one exists (≈ 0.7 s per integrator once per machine, then loaded from the
+            cache in ≈ 10 ms; ≈ 1.6× faster calls);
             ``True`` requires it; ``False`` uses CasADi's virtual machine.
     """
 
@@ -145,12 +146,13 @@ def cached_integrator(name: str, dae: dict, grid: list[float], opts: dict) -> ca
         before = set(d.glob(f"{stem}*.so"))
         jit = {**jit_options(), "name": stem}
         jit_opts = {"jit": True, "compiler": "shell", "jit_options": jit, "jit_name": _JIT_NAME}
-        # "link": the serialized integrator names its library, which stays in the cache
-        fun = ca.integrator(
-            name, "cvodes", dae, 0.0, grid, {**opts, **jit_opts, "jit_serialize": "link"}
-        )
-        for stray in (*Path.cwd().glob(f"{_JIT_NAME}*.c"), *d.glob(f"{stem}*.o")):
-            stray.unlink(missing_ok=True)  # the integrator's copy of its source, the objects
+        try:  # "link": the serialized integrator names its library, which stays in the cache
+            fun = ca.integrator(
+                name, "cvodes", dae, 0.0, grid, {**opts, **jit_opts, "jit_serialize": "link"}
+            )
+        finally:  # the integrator's copy of its source in the working directory, the objects
+            for stray in (*Path.cwd().glob(f"{_JIT_NAME}*.c"), *d.glob(f"{stem}*.o")):
+                stray.unlink(missing_ok=True)
         new = sorted(set(d.glob(f"{stem}*.so")) - before)
         if len(new) != 1:
             raise RuntimeError(f"CasADi's JIT left {len(new)} libraries {stem}*.so in {d}")
@@ -212,7 +214,7 @@ class Simulator:
         if self._use_jit:
             try:
                 return cached_integrator("column_a", self._dae, grid, self._options())
-            except RuntimeError as exc:  # compiler present but unusable: say so, keep going
+            except (RuntimeError, OSError) as exc:  # no usable compiler or cache: say so, go on
                 if self.settings.jit is True:
                     raise
                 warnings.warn(f"CasADi JIT failed ({exc}); using the interpreter", stacklevel=4)
