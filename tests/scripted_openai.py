@@ -4,6 +4,9 @@ deterministic server, so a sweep's records do not depend on the order requests a
 the server can go away — connections refused — for a while, as a remote endpoint does.
 
 It measures what only the server side sees: requests received, requests in flight at once.
+With ``hold_until=N`` it holds every request until N are in flight at once (or
+``hold_timeout_s`` has passed), so a test of concurrency waits for the peak it expects
+instead of hoping that requests overlap in time, then checks the peak was not exceeded.
 Run it alone for a measurement: ``python tests/scripted_openai.py --port 8099 --latency 0.5``.
 """
 
@@ -27,12 +30,23 @@ class ScriptedServer:
         down_after: after this many chat requests, refuse connections for ``down_s`` seconds
             (once), then listen again on the same port.
         port: 0 for a free one.
+        hold_until: hold requests until this many are in flight at once (then never again).
+        hold_timeout_s: the longest a request is held.
     """
 
     def __init__(
-        self, *, latency_s: float = 0.0, down_after: int | None = None, down_s: float = 0.0, port=0
+        self,
+        *,
+        latency_s: float = 0.0,
+        down_after: int | None = None,
+        down_s: float = 0.0,
+        port: int = 0,
+        hold_until: int | None = None,
+        hold_timeout_s: float = 120.0,
     ):
         self.latency_s, self.down_after, self.down_s = latency_s, down_after, down_s
+        self.hold_until, self.hold_timeout_s = hold_until, hold_timeout_s
+        self.peak_reached = threading.Event()
         self.lock = threading.Lock()
         self.requests = self.in_flight = self.max_in_flight = 0
         self.outages: list[tuple[float, float]] = []  # (start, end), time.monotonic()
@@ -117,7 +131,11 @@ class ScriptedServer:
                     n = server.requests
                     server.in_flight += 1
                     server.max_in_flight = max(server.max_in_flight, server.in_flight)
+                    if server.hold_until is not None and server.in_flight >= server.hold_until:
+                        server.peak_reached.set()
                 try:
+                    if server.hold_until is not None:
+                        server.peak_reached.wait(server.hold_timeout_s)
                     time.sleep(server.latency_s)
                 finally:
                     with server.lock:

@@ -322,16 +322,18 @@ class LocalPool:
         try:
             kind, jid, payload = s["conn"].recv()
         except EOFError:
-            yield from self._died(s, sched)
-            return
+            kind, jid, payload = "died", None, "worker process died"
         if kind == "ready":
             s["ready"] = True
             return
-        if jid is None:  # died while starting: start another, a few times
+        if not s["ready"]:  # died while starting: start another, a few times
             self._failed_starts += 1
             if self._failed_starts > 3:
                 raise RuntimeError(f"local pool: worker processes die at start ({payload})")
             s.update(self._spawn())
+            return
+        if kind == "died":
+            yield from self._died(s, sched)
             return
         job = s["running"].pop(jid).job
         if kind == "outage":

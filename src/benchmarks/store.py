@@ -166,8 +166,11 @@ class Store:
                     f"{st.root} holds another sweep ({old.get('sweep')}); use another --out "
                     "(nothing was overwritten)"
                 )
-        else:
+        try:  # (again, when a resumed sweep's groups/ was removed)
             st.groups_dir.mkdir(parents=True, exist_ok=True)
+        except OSError as exc:
+            raise StoreWriteError(f"cannot write {st.groups_dir}: {exc.strerror}") from None
+        if not man.exists():
             from .work import package_versions
 
             atomic_write(

@@ -1,0 +1,157 @@
+"""An endpoint's circuit breaker: a sweep waits out an outage (no cell failed, the outage
+recorded and shown), stops cleanly past the maximum outage and resumes; an endpoint that never
+answered stops the sweep at once."""
+
+from __future__ import annotations
+
+import pickle
+
+import pytest
+
+from benchmarks.cli import main
+from benchmarks.runner import run_sweep
+from benchmarks.store import Store
+from scripted_openai import MODEL, ScriptedServer
+from supervisors.llm.client import RetryPolicy
+from supervisors.llm.endpoints import EndpointSpec
+from supervisors.llm.errors import EndpointOutageError
+from supervisors.llm.limits import Breaker, FileLimiter, OutagePolicy
+
+POLICY = OutagePolicy(failures_to_open=3, probe_initial_s=1.0, probe_max_s=4.0, max_outage_s=60)
+FAST_RETRY = RetryPolicy(backoff_initial_s=0.05, backoff_max_s=0.2, jitter_s=0.0)
+
+
+def test_breaker_opens_after_a_run_of_failures_and_probes_with_backoff():
+    b = Breaker()
+    b.report(True, 0.0, POLICY)
+    for t in (1.0, 2.0):
+        b.report(False, t, POLICY)
+    assert b.open_since is None and b.admit(2.0, POLICY, "x")  # two in a row: still closed
+    b.report(False, 3.0, POLICY)
+    assert b.open_since == 3.0 and b.next_probe == 4.0
+    assert not b.admit(3.5, POLICY, "x")  # before the probe time: nothing goes
+    assert b.admit(4.0, POLICY, "x")  # the probe
+    assert not b.admit(4.1, POLICY, "x")  # one probe at a time
+    b.report(False, 5.0, POLICY)  # the probe failed: twice the wait
+    assert b.next_probe == 7.0 and not b.admit(6.9, POLICY, "x")
+    assert b.admit(7.0, POLICY, "x")
+    b.report(False, 8.0, POLICY)
+    b.admit(12.0, POLICY, "x")
+    b.report(False, 12.0, POLICY)
+    assert b.next_probe == 16.0  # capped at probe_max_s
+    b.report(True, 20.0, POLICY)
+    assert b.open_since is None and b.outages == [[3.0, 20.0]] and b.consecutive == 0
+
+
+def test_a_success_between_failures_keeps_it_closed():
+    b = Breaker()
+    for ok in (True, False, False, True, False, False):
+        b.report(ok, 1.0, POLICY)
+    assert b.open_since is None and b.failed == 4 and b.answered == 2
+
+
+def test_a_lost_probe_lets_another_go():
+    b = Breaker(answered=1)
+    pol = OutagePolicy(failures_to_open=1, probe_initial_s=1.0, probe_timeout_s=10.0)
+    b.report(False, 0.0, pol)
+    assert b.admit(1.0, pol, "x") and not b.admit(5.0, pol, "x")
+    assert b.admit(11.5, pol, "x")  # the first probe's worker never reported
+
+
+def test_past_the_maximum_outage_and_never_answered_are_named_errors():
+    b = Breaker(answered=5)
+    pol = OutagePolicy(failures_to_open=1, max_outage_s=30.0)
+    b.report(False, 100.0, pol)
+    b.admit(129.0, pol, "ep")
+    with pytest.raises(EndpointOutageError, match=r"ep unreachable since .* maximum outage of 30"):
+        b.admit(131.0, pol, "ep")
+    fresh = Breaker()
+    fresh.report(False, 0.0, pol)
+    with pytest.raises(EndpointOutageError, match="ep never answered: 1 attempts"):
+        fresh.admit(0.0, pol, "ep")
+
+
+def test_every_handle_of_a_file_limiter_shares_one_breaker(tmp_path):
+    lim = FileLimiter(max_concurrency=2, root=tmp_path, name="ep", outage=POLICY)
+    other = pickle.loads(pickle.dumps(lim))  # what a worker process holds
+    lim.report(True)
+    for _ in range(3):
+        other.report(False)
+    assert lim.outage_since() is not None
+    h = lim.health()
+    assert (h["answered"], h["failed"], h["in_flight"]) == (1, 3, 0)
+    assert h["open_since"] is not None and h["next_probe"] > h["open_since"]
+    lim.report(True)
+    assert other.outage_since() is None and len(other.health()["outages"]) == 1
+
+
+def test_in_flight_counts_held_slots_across_handles(tmp_path):
+    lim = FileLimiter(max_concurrency=3, root=tmp_path)
+    other = pickle.loads(pickle.dumps(lim))
+    a, b = lim.acquire(), other.acquire()
+    assert a != b and lim.health()["in_flight"] == 2
+    other.release(b)
+    assert lim.health()["in_flight"] == 1
+
+
+def _spec(server) -> EndpointSpec:
+    return EndpointSpec(
+        name="scripted", base_url=server.base_url, model=MODEL, family="generic", max_concurrency=2
+    )
+
+
+def _sweep(out, server, **kw):
+    return run_sweep(
+        "nominal",
+        configs=["C2_v2", "C3_v2"],
+        seeds=1,
+        out=out,
+        endpoint=_spec(server),
+        horizon_min=15,
+        retry=FAST_RETRY,
+        **kw,
+    )
+
+
+@pytest.mark.integration
+def test_an_outage_is_waited_out_recorded_and_shown(tmp_path):
+    seen = []
+    with ScriptedServer(down_after=8, down_s=6.0) as server:
+        res = _sweep(tmp_path, server, outage=POLICY, on_health=seen.append)
+        assert server.outages, "the server never went down"
+    assert res.failed_cells == 0 and len(res.ran) == 2
+    recs = Store(tmp_path).records()
+    assert len(recs) == 10 and all(r["status"] == "done" for r in recs)
+    (outage,) = Store(tmp_path).runs()[-1]["outages"]
+    assert outage["endpoint"] == "scripted" and outage["end"] > outage["start"]
+    assert any(s["endpoints"]["scripted"]["open_since"] is not None for s in seen)
+    assert seen[-1]["endpoints"]["scripted"]["open_since"] is None
+
+
+@pytest.mark.integration
+def test_an_outage_past_the_maximum_stops_cleanly_and_the_rerun_resumes(tmp_path, capsys):
+    short = OutagePolicy(failures_to_open=2, probe_initial_s=0.5, max_outage_s=3.0)
+    with ScriptedServer(down_after=20, down_s=3600.0) as server:
+        port = server.port
+        with pytest.raises(EndpointOutageError, match="scripted unreachable since"):
+            _sweep(tmp_path, server, outage=short)
+    st = Store(tmp_path)
+    assert st.runs()[-1]["interrupted"] == "EndpointOutageError"
+    assert all(r["status"] == "done" for r in st.records())  # nothing failed was stored
+    stored = len(st.records())
+    with ScriptedServer(port=port) as back:
+        res = _sweep(tmp_path, back, outage=short)
+    assert res.failed_cells == 0 and len(st.records()) == 10
+    assert len(res.skipped) * 5 == stored
+
+
+@pytest.mark.integration
+def test_an_endpoint_that_never_answered_stops_the_sweep_at_once(tmp_path, capsys):
+    with ScriptedServer() as server:
+        url = server.base_url
+    args = ["run", "nominal", "--configs", "C2_v2", "--seeds", "1", "--horizon-min", "5"]
+    args += ["--llm-base-url", url, "--llm-model", MODEL, "--llm-family", "generic"]
+    code = main([*args, "--out", str(tmp_path), "--no-progress"])
+    err = capsys.readouterr().err.strip().splitlines()
+    assert code == 2 and "EndpointOutageError" in err[-1] and "never answered" in err[-1]
+    assert Store(tmp_path).records() == []

@@ -1,0 +1,124 @@
+"""LLM sweeps at the endpoint's speed: as many requests in flight as the endpoint takes, on
+any number of cores, never more, and the same records as one request at a time."""
+
+from __future__ import annotations
+
+import pytest
+
+from benchmarks.cells import Group
+from benchmarks.executors import Job, Scheduler
+from benchmarks.runner import run_sweep
+from benchmarks.store import Store
+from benchmarks.work import experiment_view
+from scripted_openai import MODEL, ScriptedServer
+from supervisors.llm.endpoints import EndpointSpec
+
+LIMIT = 6  # requests in flight the endpoint takes (more than the machine's cores)
+pytestmark = pytest.mark.xdist_group("sweep_concurrency")  # the module's sweep runs once
+
+
+def _job(name: str, endpoint: str | None) -> Job:
+    return Job((Group(name, (1.0, 0.5), "nominal", 0, ("hold",)),), endpoint=endpoint)
+
+
+def test_scheduler_holds_a_core_per_cpu_job_and_an_endpoints_groups_per_limit():
+    jobs = [_job("C0", None), _job("C2", "a"), _job("C2b", "a"), _job("C2c", "a"), _job("C1", None)]
+    sch = Scheduler(jobs, {"a": 2})
+    assert sch.take(core_free=True).groups[0].config == "C0"
+    assert sch.take(core_free=False).groups[0].config == "C2"  # LLM groups need no core
+    third = sch.take(core_free=False)
+    assert third.groups[0].config == "C2b"
+    assert sch.take(core_free=False) is None  # the endpoint's two are running; C1 needs a core
+    assert sch.take(core_free=True).groups[0].config == "C1"
+    sch.done(third)
+    assert sch.take(core_free=False).groups[0].config == "C2c"
+    sch.again([third])  # its worker was killed: first in line again, counted once
+    assert sch.llm["a"] == 1 and sch.todo[0] is third
+
+
+def _spec(server, limit: int) -> EndpointSpec:
+    return EndpointSpec(
+        name="scripted",
+        base_url=server.base_url,
+        model=MODEL,
+        family="generic",
+        max_concurrency=limit,
+    )
+
+
+def _sweep(out, server, limit: int, **kw):
+    return run_sweep(
+        "headline16",
+        configs=["C2_v2"],
+        seeds=1,
+        out=out,
+        endpoint=_spec(server, limit),
+        horizon_min=5,
+        workers=2,
+        **kw,
+    )
+
+
+def _records(out) -> dict:
+    """What the cells measured: the experiment's view, less the round-trip times and the
+    address of the (ephemeral) server, which measure the run."""
+    out_ = {}
+    for r in Store(out).records():
+        v = experiment_view(r)
+        v.pop("llm_s")
+        v["model"].pop("base_url")
+        v["llm_cycles"] = [
+            {k: x for k, x in c.items() if k != "latency_s"} for c in v["llm_cycles"]
+        ]
+        out_[r["cell_id"]] = v
+    return out_
+
+
+@pytest.fixture(scope="module")
+def at_the_limit(tmp_path_factory):
+    """headline16 (32 groups) with the endpoint taking LIMIT at once, on two workers: the
+    server holds each request until LIMIT are in flight, so the peak is reached for sure."""
+    out = tmp_path_factory.mktemp("limit")
+    with ScriptedServer(hold_until=LIMIT, hold_timeout_s=120.0) as server:
+        res = _sweep(out, server, LIMIT)
+    return out, res, server
+
+
+@pytest.mark.integration
+def test_the_endpoints_limit_is_in_flight_on_two_workers_and_never_more(at_the_limit):
+    _out, res, server = at_the_limit
+    assert server.peak_reached.is_set() and server.max_in_flight == LIMIT
+    assert res.failed_cells == 0 and len(res.ran) == 32
+    assert server.requests == 32 * 5  # one cycle per arm, nothing sent twice
+
+
+@pytest.mark.integration
+def test_one_in_flight_gives_the_same_records(at_the_limit, tmp_path):
+    out, _, _ = at_the_limit
+    with ScriptedServer(latency_s=0.01) as server:
+        res = _sweep(tmp_path, server, 1)
+    assert server.max_in_flight == 1 and server.requests == 32 * 5
+    assert res.failed_cells == 0
+    assert _records(tmp_path) == _records(out)  # same cells, the same IAE to the last bit
+
+
+@pytest.mark.integration
+def test_ray_keeps_the_limit_in_flight_too(tmp_path):
+    import ray
+
+    try:
+        with ScriptedServer(hold_until=4, hold_timeout_s=120.0) as server:
+            res = run_sweep(
+                "headline16",
+                configs=["C2_v2"],
+                seeds=1,
+                out=tmp_path,
+                endpoint=_spec(server, 4),
+                horizon_min=5,
+                executor="ray",
+                workers=2,
+            )
+        assert server.peak_reached.is_set() and server.max_in_flight == 4
+        assert res.failed_cells == 0 and len(res.ran) == 32
+    finally:
+        ray.shutdown()
