@@ -8,7 +8,9 @@ HTTP status and a ``Retry-After`` header before it forwards any.
 ``hold_until=N`` makes the first requests wait (before they are forwarded) until N are in
 flight at once — a barrier, so that a test of a concurrency bound sees the bound reached
 whatever the machine's speed, and then whether it is ever exceeded; a request waits at most
-``hold_timeout_s`` (then the peak stays under N and the test fails).
+``hold_timeout_s``. The first time out ends the holding (``held_out`` is set): with N one
+more than a bound, the first request is held that long, an open door for a request the
+bound should keep out, and the rest go through unheld.
 """
 
 from __future__ import annotations
@@ -37,6 +39,7 @@ class OpenAIProxy:
         self.fail_first, self.status, self.retry_after = fail_first, status, retry_after
         self.hold_until, self.hold_timeout_s = hold_until, hold_timeout_s
         self.peak_reached = threading.Event()
+        self.held_out = threading.Event()
         self.lock = threading.Lock()
         self.arrivals: list[float] = []  # time.monotonic() of each chat request received
         self.authorization: set[str] = set()  # the Authorization headers received
@@ -97,8 +100,9 @@ class OpenAIProxy:
                     proxy.max_in_flight = max(proxy.max_in_flight, proxy.in_flight)
                     if proxy.hold_until is not None and proxy.in_flight >= proxy.hold_until:
                         proxy.peak_reached.set()
-                if proxy.hold_until is not None:
-                    proxy.peak_reached.wait(proxy.hold_timeout_s)
+                if proxy.hold_until is not None and not proxy.held_out.is_set():
+                    if not proxy.peak_reached.wait(proxy.hold_timeout_s):
+                        proxy.held_out.set()
                 try:
                     if fault:
                         status, content = proxy.status, b'{"error": {"message": "injected"}}'

@@ -145,12 +145,14 @@ def test_a_5xx_answer_is_retried_end_to_end_and_changes_nothing(server, baseline
 
 
 def test_one_limiter_bounds_requests_in_flight_across_workers(server, tmp_path):
-    """Two workers run two LLM configs at once; the server sees at most the limit. The proxy
-    holds the first requests until the limit is in flight (a barrier: the workers do
-    overlap, whatever the machine's speed), then counts whether it is ever exceeded."""
+    """Two workers run two LLM configs at once; the server sees at most the limit. Under a
+    limit of 2 the proxy holds the first requests until 2 are in flight (a barrier: the
+    workers do overlap, whatever the machine's speed); under a limit of 1 it holds the
+    first request 10 s, a door open to a second one, which the limiter keeps out."""
     peaks = {}
     for limit in (1, 2):
-        with OpenAIProxy(server.base_url, hold_until=limit) as proxy:
+        hold = {"hold_until": 2} if limit == 2 else {"hold_until": 2, "hold_timeout_s": 10.0}
+        with OpenAIProxy(server.base_url, **hold) as proxy:
             res = run_sweep(
                 SUITE,
                 configs=["C2_v2", "C3_v2"],
@@ -160,7 +162,7 @@ def test_one_limiter_bounds_requests_in_flight_across_workers(server, tmp_path):
                 workers=2,
             )
             assert res.failed_cells == 0
-            assert proxy.peak_reached.is_set()
+            assert proxy.peak_reached.is_set() == (limit == 2)
             peaks[limit] = proxy.max_in_flight
             groups = {g for g, n in proxy.by_group.items() if n}
         assert len(groups) == 2  # both groups sent requests through the one limiter

@@ -363,6 +363,39 @@ def test_ray_limiter_bounds_holders_across_tasks_and_returns_a_killed_owners_slo
     lim.release(c)
 
 
+@RAY[0]
+@RAY[1]
+def test_the_ray_limiter_bounds_an_llm_sweep_on_the_cluster(ray_cluster, llm_server, tmp_path):
+    """Two LLM groups on the Ray cluster through an endpoint of one request in flight (the
+    sweep's RayLimiter): the proxy holds the first request 10 s, a door open to a second
+    one at once, which the limiter keeps out; then the same records as the local pool."""
+    from conftest import llm_spec
+    from openai_proxy import OpenAIProxy
+
+    suite, kw = "custom:1/0.5:nominal", {"configs": ["C2_v2", "C3_v2"], "horizon_min": 5.0}
+    with OpenAIProxy(llm_server.base_url, hold_until=2, hold_timeout_s=10.0) as proxy:
+        res = run_sweep(
+            suite,
+            out=tmp_path / "ray",
+            executor="ray",
+            address=ray_cluster,
+            endpoint=llm_spec(proxy.base_url, max_concurrency=1),
+            **kw,
+        )
+        assert res.failed_cells == 0
+        assert proxy.held_out.is_set() and proxy.max_in_flight == 1
+        assert len({g for g, n in proxy.by_group.items() if n}) == 2
+    local = run_sweep(
+        suite, out=tmp_path / "local", workers=1, endpoint=llm_spec(llm_server.base_url), **kw
+    )
+    assert local.failed_cells == 0
+    a = {r["cell_id"]: experiment_view(r) for r in Store(tmp_path / "ray").records()}
+    b = {r["cell_id"]: experiment_view(r) for r in Store(tmp_path / "local").records()}
+    assert a.keys() == b.keys() and len(a) == 10
+    for cid in a:
+        assert a[cid]["iae"] == b[cid]["iae"], cid  # greedy decoding: the same replies
+
+
 @pytest.mark.integration
 def test_local_pool_kills_a_group_that_overruns_and_goes_on(tmp_path, monkeypatch):
     """``--group-timeout 30`` through the CLI: a supervisor that never answers is killed at
