@@ -122,3 +122,16 @@ def test_ray_keeps_the_limit_in_flight_too(tmp_path):
         assert res.failed_cells == 0 and len(res.ran) == 32
     finally:
         ray.shutdown()
+
+
+def test_an_endpoints_groups_spread_over_the_workers():
+    jobs = [_job(f"C2_{i}", "a") for i in range(5)] + [_job("C0", None)]
+    sch = Scheduler(jobs, {"a": 4}, workers=2)
+    assert sch.threads == 2
+    first, w = sch.place({"w0": [], "w1": []})
+    assert first.endpoint == "a"
+    only = {"w0": [first, _job("x", "a")]}  # the one worker ready has its two threads busy
+    job, w = sch.place(only)
+    assert job.groups[0].config == "C0" and w == "w0"  # the CPU job fits; no LLM group
+    job, w = sch.place({"w0": [_job("x", "a"), _job("y", "a")], "w1": []})
+    assert w == "w1" and job.endpoint == "a"

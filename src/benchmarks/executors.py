@@ -97,22 +97,44 @@ class Running:
 class Scheduler:
     """The jobs still to run and which may start where (one policy under every executor).
 
+    A worker holds at most one CPU job and ``threads`` LLM groups: every endpoint's groups
+    in flight, spread evenly over the workers (so that a worker ready first does not take
+    them all, and their CPU work uses every core).
+
     Args:
         jobs: in the order they should run.
         caps: LLM groups in flight per endpoint.
+        workers: how many workers run them.
     """
 
-    def __init__(self, jobs: list[Job], caps: dict[str, int]) -> None:
+    def __init__(self, jobs: list[Job], caps: dict[str, int], *, workers: int = 1) -> None:
         self.todo: deque[Job] = deque(jobs)
         self.caps = caps
+        self.threads = max(1, -(-sum(caps.values()) // max(1, workers)))
         self.llm = Counter()  # LLM groups running, per endpoint
         self.deaths: Counter = Counter()  # per group id: workers that died running it
 
-    def take(self, *, core_free: bool) -> Job | None:
-        """The first job that may start on a worker (with its core free or not)."""
+    def place(self, loads: dict) -> tuple[Job, object] | None:
+        """The next job to start and where: ``loads`` maps each ready worker to the jobs it
+        runs. A CPU job goes to a worker whose core is free, an LLM group to one with a
+        thread free; the least loaded first."""
+        core = [w for w, jobs in loads.items() if not any(j.endpoint is None for j in jobs)]
+        room = [
+            w
+            for w, jobs in loads.items()
+            if sum(j.endpoint is not None for j in jobs) < self.threads
+        ]
+        job = self.take(core_free=bool(core), thread_free=bool(room))
+        if job is None:
+            return None
+        return job, min(core if job.endpoint is None else room, key=lambda w: len(loads[w]))
+
+    def take(self, *, core_free: bool, thread_free: bool = True) -> Job | None:
+        """The first job that may start on a worker (with its core, a thread free or not)."""
         for i, job in enumerate(self.todo):
             ep = job.endpoint
-            if (ep is None and core_free) or (ep is not None and self.llm[ep] < self.caps[ep]):
+            llm_ok = ep is not None and thread_free and self.llm[ep] < self.caps[ep]
+            if (ep is None and core_free) or llm_ok:
                 del self.todo[i]
                 if ep is not None:
                     self.llm[ep] += 1
@@ -303,15 +325,14 @@ class LocalPool:
         return {"proc": p, "conn": parent, "running": {}, "ready": False}
 
     def _start(self, slots: list[dict], sched: Scheduler, on_start) -> None:
-        """Start what may start: a CPU job on a worker whose core is free, an LLM group on
-        the least loaded worker."""
+        """Start what may start, where the scheduler places it."""
         while True:
-            ready = [s for s in slots if s["ready"]]
-            free = [s for s in ready if not _holds_core(s["running"].values())]
-            job = sched.take(core_free=bool(free)) if ready else None
-            if job is None:
+            loads = {i: [r.job for r in s["running"].values()] for i, s in enumerate(slots)}
+            placed = sched.place({i: j for i, j in loads.items() if slots[i]["ready"]})
+            if placed is None:
                 return
-            s = min(free if job.endpoint is None else ready, key=lambda s: len(s["running"]))
+            job, i = placed
+            s = slots[i]
             jid = next(self._ids)
             s["running"][jid] = Running(job, time.monotonic(), self.watch.paused_s[job.endpoint])
             for g in job.groups if on_start else ():
@@ -377,9 +398,11 @@ class LocalPool:
     def run(
         self, groups: list[Group], on_start: Callable[[Group], None] | None = None
     ) -> Iterator[Outcome]:
-        sched = Scheduler(self.jobs(groups), self.caps)
+        jobs = self.jobs(groups)
+        n = min(self.workers, len(jobs))
+        sched = Scheduler(jobs, self.caps, workers=n)
         self._failed_starts = 0
-        slots = [self._spawn() for _ in range(min(self.workers, len(sched.todo)))]
+        slots = [self._spawn() for _ in range(n)]
         try:
             while sched.todo or any(s["running"] for s in slots):
                 self.watch.poll()
@@ -396,10 +419,6 @@ class LocalPool:
             self.watch.close()
             for s in slots:
                 _stop(s)
-
-
-def _holds_core(running) -> bool:
-    return any(r.job.endpoint is None for r in running)
 
 
 def _ended(job: Job, error: str, sched: Scheduler) -> Iterator[Outcome]:
@@ -479,12 +498,11 @@ class RayExecutor:
         self.caps = llm_caps(llm, llm_groups)
         self.watch = EndpointWatch(llm, on_health)
 
-    def _actor_class(self):
+    def _actor_class(self, threads: int):
         ray = self.ray
-        # threads per actor: its CPU job and its share of every endpoint's LLM groups
-        threads = 1 + -(-sum(self.caps.values()) // max(1, self.num_workers))
 
-        @ray.remote(num_cpus=1, max_restarts=0, max_concurrency=threads)
+        # threads per actor: its CPU job and its share of every endpoint's LLM groups
+        @ray.remote(num_cpus=1, max_restarts=0, max_concurrency=1 + threads)
         class GroupWorker:
             def __init__(self, llm, configs):
                 self.llm = llm
@@ -512,12 +530,13 @@ class RayExecutor:
     def run(
         self, groups: list[Group], on_start: Callable[[Group], None] | None = None
     ) -> Iterator[Outcome]:
-        sched = Scheduler([Job((g,), endpoint=endpoint_of(g, self.llm)) for g in groups], self.caps)
-        self._cls = self._actor_class()
+        jobs = [Job((g,), endpoint=endpoint_of(g, self.llm)) for g in groups]
+        n = max(1, min(self.num_workers, len(jobs)))
+        sched = Scheduler(jobs, self.caps, workers=n)
+        self._cls = self._actor_class(sched.threads)
         self._pending: dict = {}  # ready ref -> actor
-        self._idle: list = []  # actors ready, with what each runs: actor -> {ref: Running}
-        self._load: dict = {}
-        for _ in range(max(1, min(self.num_workers, len(sched.todo)))):
+        self._load: dict = {}  # actor ready -> the refs of what it runs
+        for _ in range(n):
             self._new_actor()
         running: dict = {}  # ref -> (actor, Running)
         try:
@@ -548,15 +567,12 @@ class RayExecutor:
                 self._load[self._pending.pop(ref)] = set()
 
     def _start(self, sched: Scheduler, running: dict, on_start) -> None:
-        while self._load:
-            free = [
-                a for a, refs in self._load.items() if not _holds_core(running[r][1] for r in refs)
-            ]
-            job = sched.take(core_free=bool(free))
-            if job is None:
+        while True:
+            loads = {a: [running[r][1].job for r in refs] for a, refs in self._load.items()}
+            placed = sched.place(loads)
+            if placed is None:
                 return
-            pool = free if job.endpoint is None else list(self._load)
-            a = min(pool, key=lambda a: len(self._load[a]))
+            job, a = placed
             if on_start:
                 on_start(job.groups[0])
             ref = a.run.remote(job.groups[0])
