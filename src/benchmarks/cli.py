@@ -120,8 +120,6 @@ def _run(a) -> int:
             outage=_outage(a),
             on_health=display.health,
         )
-    for path in res.corrupt:
-        print(f"columna-bench: {path} was corrupt: moved aside, its group was run again")
     print(
         f"{a.suite}: ran {len(res.ran)} groups, skipped {len(res.skipped)} already done, "
         f"{res.failed_cells} failed cells, {res.llm_retries} LLM retries "
@@ -164,6 +162,7 @@ class _Progress:
         self.bar = None
         self.llm = ""  # the endpoints' line
         self._down: dict[str, float] = {}
+        self._t0 = None
 
     def __enter__(self):
         if self.enabled:
@@ -234,9 +233,13 @@ class _Progress:
         self.failed += counts.get("failed", 0)
         self.retries += counts.get("retries", 0)
         if self.bar is None:
+            import time
+
+            self._t0 = self._t0 or time.monotonic()
+            eta = (time.monotonic() - self._t0) / max(1, i - 1) * (n - i) if i > 1 else None
             print(
                 f"[{i}/{n}] {gid[:60]:<60} failed cells {self.failed} retries {self.retries}"
-                f"{self.llm}",
+                f"{self.llm}" + (f" · ETA {eta:.0f} s" if eta is not None else ""),
                 file=sys.stderr,
                 flush=True,
             )
