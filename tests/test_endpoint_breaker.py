@@ -155,3 +155,14 @@ def test_an_endpoint_that_never_answered_stops_the_sweep_at_once(tmp_path, capsy
     err = capsys.readouterr().err.strip().splitlines()
     assert code == 2 and "EndpointOutageError" in err[-1] and "never answered" in err[-1]
     assert Store(tmp_path).records() == []
+
+
+def test_an_unreachable_endpoint_is_a_retryable_failure_class():
+    from benchmarks.work import RETRYABLE, classify_failure
+    from supervisors.llm.errors import LLMEndpointUnreachableError, LLMTimeoutError
+
+    assert classify_failure(LLMEndpointUnreachableError("refused")) == "unreachable"
+    assert classify_failure(LLMTimeoutError("slow")) == "timeout"
+    assert {"unreachable", "timeout"} <= set(RETRYABLE)
+    assert RetryPolicy().retryable(LLMEndpointUnreachableError("refused"))
+    assert not RetryPolicy(transport=False).retryable(LLMEndpointUnreachableError("refused"))
