@@ -42,8 +42,9 @@ class Config:
         name: label (also in cell ids).
         backend: ``"pid"`` or ``"mpc"``; ``mpc``: preset name; ``mpc_multiplier``: r ×.
         supervisor: ``"fixed_spec"``, ``"llm"``, ``"hybrid"`` (the fixed spec, handing over to
-            the LLM when the regime detector fires), ``"rl"``, ``"rl_unconstrained"`` or
-            ``"import:module:Class"`` (any Supervisor).
+            the LLM when the regime detector fires), ``"rl"``, ``"rl_unconstrained"``,
+            ``"oracle"`` / ``"oracle_safe"`` (perfect foresight, :mod:`supervisors.oracle`)
+            or ``"import:module:Class"`` (any Supervisor).
         gate: keyword arguments of the filter (:class:`gate.CounterfactualGate` by
             default), or ``None``.
         filter: which filter ``gate`` configures: ``"gate"`` (the counterfactual gate),
@@ -54,7 +55,8 @@ class Config:
         llm: options of the LLM supervisor (prompt, history).
         endpoint: the endpoint name of a ``config@name`` variant (``None``: the sweep's).
         role: ``"supervisor"`` (judged: ratios, outcome classes), ``"reference"`` (C1, the
-            fixed spec over the agents' backend) or ``"baseline"`` (C0).
+            fixed spec over the agents' backend), ``"baseline"`` (C0) or ``"oracle"`` (the
+            perfect-foresight search: the headroom's upper reference, never judged).
         same_backend_reference: the fixed spec over this config's own backend (the
             like-for-like reference; default by backend).
         ungated_twin: for a gated config, the same config without the gate.
@@ -152,6 +154,10 @@ class Config:
             from supervisors.archetypes import ARCHETYPES
 
             return ARCHETYPES[self.supervisor.split(":", 1)[1]]()
+        if self.supervisor in ORACLES:
+            from supervisors.oracle import Oracle
+
+            return Oracle(safe=self.supervisor == "oracle_safe", **ORACLE_BUDGET)
         if self.supervisor.startswith("import:"):
             return import_supervisor(self.supervisor)()
         raise UnknownConfigError(f"unknown supervisor {self.supervisor!r}")
@@ -184,6 +190,17 @@ _PAPER_GATE: dict = {}
 ARCHETYPE_NAMES = ("follower", "drift", "noisy", "random", "adversary")
 #: the hybrid's gate: the lever that the campaign shows usable from off-spec starts (docs/gate.md)
 HYBRID_GATE: dict = {"relative": True, "first_cycle": "hold_applied"}
+#: the oracle supervisors (supervisors/oracle.py) and the search budget of ORACLE* configs
+ORACLES = ("oracle", "oracle_safe")
+ORACLE_BUDGET: dict = {"plan_steps": 12, "samples": 48, "iterations": 3}
+#: the fixed spec each oracle is the 100 of (its 0), by backend: the oracle runs that
+#: reference's backend and protocol so that their cells pair one to one
+ORACLE_CONFIGS = {
+    "ORACLE": ("oracle", "mpc", "C1_agent_backend"),
+    "ORACLE_safe": ("oracle_safe", "mpc", "C1_agent_backend"),
+    "ORACLE_pid": ("oracle", "pid", "C0"),
+    "ORACLE_safe_pid": ("oracle_safe", "pid", "C0"),
+}
 #: the paper's comparators per sub-metric (SPEC §7: TA against the ×1 file, DR against ×100)
 PAPER_REFERENCES = {"target_acquisition": "C1_x1", "disturbance_rejection": "C1"}
 
@@ -262,6 +279,18 @@ CONFIGS: dict[str, Config] = {
         *(
             _agent(n, "hybrid", gate=HYBRID_GATE, stochastic=True, llm={"prompt": p, "history": 0})
             for n, p in (("C4", "v1"), ("C4_v2", "v2_disambiguated"))
+        ),
+        # the perfect-foresight oracles (the headroom's 100): they fork the env, so no batch
+        *(
+            Config(
+                name=n,
+                backend=b,
+                supervisor=s,
+                protocol="agent" if ref == "C1_agent_backend" else "baseline",
+                role="oracle",
+                same_backend_reference=ref,
+            )
+            for n, (s, b, ref) in ORACLE_CONFIGS.items()
         ),
     )
 }

@@ -13,12 +13,15 @@ the gate or the sweeps. The modules:
 * :mod:`.rl`: RL comparators trained with stable-baselines3 on the env's contract (episode
   draws, the Lagrangian cost, training and the policy adapter); :mod:`.sb3_vec` trains them
   on the native vector env;
-* :mod:`.hybrid`: the MPC's default with the LLM consulted on a regime change.
+* :mod:`.hybrid`: the MPC's default with the LLM consulted on a regime change;
+* :mod:`.oracle`: perfect foresight, a search over setpoint sequences on forks of the true
+  env (the headroom's upper reference, ``ORACLE`` / ``ORACLE_safe``).
 
 The heavy parts (SB3, the LLM client) load when first used.
 """
 
 from .base import Supervisor
 from .fixed import ConstantSetpoint, FixedSpec
+from .oracle import Oracle
 
-__all__ = ["ConstantSetpoint", "FixedSpec", "Supervisor"]
+__all__ = ["ConstantSetpoint", "FixedSpec", "Oracle", "Supervisor"]

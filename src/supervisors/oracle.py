@@ -1,0 +1,238 @@
+"""The oracle: a supervisor with perfect foresight, an estimate of the best achievable.
+
+At each 5-minute cycle it copies the true env's state (plant, regulator, clock, the
+scenario's true future feed) into the rows of one batched core (:class:`columna_gym.columns.
+Columns`), simulates candidate setpoint *sequences* over the next ``plan_steps`` steps (the
+rest of the episode when that is shorter) and proposes the first setpoint of the sequence of
+least IAE against the operator's target. The candidates of a cycle:
+
+* the operator's target throughout (what the fixed spec does) and the previous cycle's best
+  sequence shifted by one step (so that, planning over the rest of the episode, the realized
+  IAE is never above the first cycle's best prediction, hence never above the fixed spec's);
+* the applied setpoint held and the measured compositions held;
+* a coarse grid: constant offsets of the target (``TAIL_OFFSETS`` in y_D × x_B, a regulator's
+  steady offset), then on the best so far an offset (``GRID_OFFSETS``) of the first one or
+  two steps (a kick at the onset);
+* cross-entropy refinement: ``iterations`` rounds of ``samples`` sequences of offsets,
+  piecewise constant over the blocks ``BLOCKS``, drawn around the best so far;
+* a pattern search on the best: each block's y_D or x_B moved by ± ``POLISH_STEPS``.
+
+``safe=True`` (``ORACLE_safe``) admits only sequences whose fork keeps all nine margins
+≥ −``tolerance`` over the simulated steps (what an omniscient gate would admit); if none is
+admissible it proposes the first setpoint of the least unsafe one (largest worst margin).
+
+A search, not a proof: the oracle's IAE bounds the achievable from above only as far as the
+search found. Deterministic for a seed (the refinement draws from ``reset(seed=...)``).
+"""
+
+from __future__ import annotations
+
+import itertools
+from dataclasses import dataclass
+
+import numpy as np
+
+__all__ = ["BOX_HIGH", "BOX_LOW", "Oracle", "OracleError", "Plan"]
+
+#: the practical setpoint box the search stays in (the archetypes' box)
+BOX_LOW = np.array([0.95, 0.001])
+BOX_HIGH = np.array([0.999, 0.05])
+#: first-block offsets of the grid, mole fraction (y_D × x_B, each of these)
+GRID_OFFSETS = (-5e-3, -2e-3, 0.0, 2e-3, 5e-3)
+#: constant offsets of the grid over the whole sequence (a regulator's steady offset)
+TAIL_OFFSETS = (-3e-3, -1.5e-3, -5e-4, 0.0, 5e-4, 1.5e-3, 3e-3)
+#: block starts of a refined sequence (step indices): steps 0, 1, 2-3, 4-6, 7 onward
+BLOCKS = (0, 1, 2, 4, 7)
+#: the pattern search's steps, mole fraction (one pass each)
+POLISH_STEPS = (1e-3, 5e-4, 2.5e-4, 1.25e-4)
+STEP_MIN = 5.0
+
+
+class OracleError(RuntimeError):
+    """The oracle was used without the env it must see (``attach(env)`` first)."""
+
+
+@dataclass(frozen=True)
+class Plan:
+    """A cycle's chosen sequence: ``setpoints`` (L, 2), its predicted IAE over the L steps,
+    its worst margin (min over the nine and the steps) and whether it was admissible."""
+
+    setpoints: np.ndarray
+    iae: float
+    worst_margin: float
+    admissible: bool
+
+
+class Oracle:
+    """Perfect-foresight receding-horizon search over setpoint sequences (module docstring).
+
+    Args:
+        safe: admit only sequences whose fork keeps every margin ≥ −``tolerance``.
+        plan_steps: the planning horizon in 5-min steps (12: the agent protocol's episode).
+        samples: sequences per cross-entropy round; ``iterations``: rounds.
+        sigma: the first round's spread of the offsets (y_D, x_B), mole fraction.
+        tolerance: the margin tolerance of ``safe`` (the gate's default).
+    """
+
+    def __init__(
+        self,
+        *,
+        safe: bool = False,
+        plan_steps: int = 12,
+        samples: int = 48,
+        iterations: int = 3,
+        sigma: tuple[float, float] = (2e-3, 2e-3),
+        tolerance: float = 1e-6,
+    ) -> None:
+        if plan_steps < 1 or samples < 2 or iterations < 0:
+            raise ValueError("plan_steps ≥ 1, samples ≥ 2 and iterations ≥ 0 are required")
+        self.safe, self.plan_steps = bool(safe), int(plan_steps)
+        self.samples, self.iterations = int(samples), int(iterations)
+        self.sigma, self.tolerance = np.asarray(sigma, float), float(tolerance)
+        self.name = "oracle_safe" if safe else "oracle"
+        self.env = None
+        self._core = None
+        self.plans: list[Plan] = []
+
+    # -- the protocol ------------------------------------------------------------------------
+    def attach(self, env) -> None:
+        """The true env it supervises (the sweep calls this before the episode)."""
+        self.env = env
+        self._core = None
+
+    def reset(self, *, seed: int | None = None, info: dict | None = None) -> None:
+        self.rng = np.random.default_rng(seed)
+        self._incumbent: np.ndarray | None = None
+        self.plans = []
+
+    def act(self, obs: np.ndarray, info: dict) -> np.ndarray:
+        if self.env is None:
+            raise OracleError("the oracle needs the env it supervises: call attach(env) first")
+        base = self.env.unwrapped
+        steps = max(1, round((base.scenario.horizon_min - base.t_min) / STEP_MIN))
+        L = min(steps, self.plan_steps)
+        targets = np.array([base.scenario.target(base.t_min + s * STEP_MIN) for s in range(L)])
+        plan = self._search(base, targets, L)
+        self.plans.append(plan)
+        self._incumbent = plan.setpoints
+        return plan.setpoints[0].astype(np.float32)
+
+    # -- the search --------------------------------------------------------------------------
+    def _search(self, base, targets: np.ndarray, L: int) -> Plan:
+        state = base.get_state()
+        best = self._evaluate(base, state, self._seed_plans(base, targets, L))[0]
+        # the first one or two steps offset from the best so far (a kick at the onset)
+        kicks = []
+        for first in (1, 2)[: max(1, min(2, L - 1))]:
+            for dy in GRID_OFFSETS:
+                for dx in GRID_OFFSETS:
+                    p = best.setpoints.copy()
+                    p[:first] += (dy, dx)
+                    kicks.append(p)
+        kicked = self._evaluate(base, state, np.clip(np.stack(kicks), BOX_LOW, BOX_HIGH))[0]
+        best = min(best, kicked, key=self._rank)  # ties: the earlier one
+        nb = len([b for b in BLOCKS if b < L])
+        mean = self._offsets(best.setpoints - targets, nb)
+        sigma = np.tile(self.sigma, (nb, 1))
+        for _ in range(self.iterations):
+            theta = mean + sigma * self.rng.standard_normal((self.samples, nb, 2))
+            ranked = self._evaluate(
+                base, state, np.stack([self._expand(t, targets) for t in theta])
+            )
+            top = ranked[: max(2, len(ranked) // 4)]
+            elite = np.stack([self._offsets(p.setpoints - targets, nb) for p in top])
+            best = min(best, ranked[0], key=self._rank)
+            mean = self._offsets(best.setpoints - targets, nb)
+            sigma = np.maximum(elite.std(axis=0), 1e-5)
+        return self._polish(base, state, best, L)
+
+    def _polish(self, base, state, best: Plan, L: int) -> Plan:
+        """Pattern search on the best sequence: each block's y_D or x_B moved by ± a step,
+        the best kept, the step halved (``POLISH_STEPS``)."""
+        bounds = [*[b for b in BLOCKS if b < L], L]
+        for h in POLISH_STEPS:
+            moves = []
+            for a, b in itertools.pairwise(bounds):
+                for d in (0, 1):
+                    for sign in (1.0, -1.0):
+                        p = best.setpoints.copy()
+                        p[a:b, d] += sign * h
+                        moves.append(p)
+            tried = self._evaluate(base, state, np.clip(np.stack(moves), BOX_LOW, BOX_HIGH))[0]
+            best = min(best, tried, key=self._rank)
+        return best
+
+    def _seed_plans(self, base, targets: np.ndarray, L: int) -> np.ndarray:
+        """The deterministic candidates: the target, the shifted incumbent, the applied and
+        the measured setpoints held, and the grid of constant offsets of the target."""
+        plans = [targets.copy()]
+        if self._incumbent is not None and len(self._incumbent) > 1:
+            inc = self._incumbent[1:]
+            pad = np.repeat(inc[-1:], max(0, L - len(inc)), axis=0)
+            plans.append(np.concatenate([inc, pad])[:L])
+        plans.append(np.tile(base.applied_setpoint(), (L, 1)))
+        plans.append(np.tile(base.measured(), (L, 1)))
+        plans += [
+            targets + np.array([dy, dx]) for dy in TAIL_OFFSETS for dx in TAIL_OFFSETS if dy or dx
+        ]
+        return np.clip(np.stack(plans), BOX_LOW, BOX_HIGH)
+
+    def _expand(self, theta: np.ndarray, targets: np.ndarray) -> np.ndarray:
+        """Block offsets ``theta`` (blocks, 2) as a sequence (L, 2) in the box."""
+        idx = np.searchsorted(BLOCKS[: len(theta)], np.arange(len(targets)), side="right") - 1
+        return np.clip(targets + theta[idx], BOX_LOW, BOX_HIGH)
+
+    @staticmethod
+    def _offsets(delta: np.ndarray, nb: int) -> np.ndarray:
+        """A sequence's offsets as block means (the inverse of :meth:`_expand` on its own)."""
+        bounds = [*BLOCKS[:nb], len(delta)]
+        return np.array([delta[a:b].mean(axis=0) for a, b in itertools.pairwise(bounds)])
+
+    def _rank(self, p: Plan) -> tuple:
+        """Admissible before inadmissible (``safe``), then least IAE; an inadmissible one by
+        its worst margin."""
+        if not self.safe:
+            return (0, p.iae)
+        return (0, p.iae) if p.admissible else (1, -p.worst_margin)
+
+    def _evaluate(self, base, state, plans: np.ndarray) -> list[Plan]:
+        """Simulate ``plans`` (R, L, 2) from ``state`` on the batched rows: their
+        :class:`Plan` s, best first (ties: the earlier candidate)."""
+        plans = plans.astype(np.float32).astype(float)  # what the env is given: float32
+        iae, worst = self._rollout(base, state, plans)
+        out = [
+            Plan(plans[r], float(iae[r]), float(worst[r]), bool(worst[r] >= -self.tolerance))
+            for r in range(len(plans))
+        ]
+        return [out[r] for r in sorted(range(len(out)), key=lambda r: (self._rank(out[r]), r))]
+
+    def _rollout(self, base, state, plans: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """IAE (inf on a trip) and worst margin (−inf on a trip) of each sequence."""
+        R, L, _ = plans.shape
+        core = self._rows(base, R)
+        rows = np.arange(R)
+        for i in rows:
+            core.set_state(int(i), state)
+        iae, worst = np.zeros(R), np.full(R, np.inf)
+        alive = np.ones(R, bool)
+        for s in range(L):
+            r = rows[alive]
+            if not len(r):
+                break
+            _, _, tripped, _, cols = core.step_rows(r, plans[r, s])
+            iae[r] += cols["iae"][0]
+            m = np.column_stack([v for k, (v, _) in cols.items() if k.startswith("margin_")])
+            worst[r] = np.minimum(worst[r], np.where(np.isnan(m), np.inf, m).min(axis=1))
+            iae[r[tripped]], worst[r[tripped]] = np.inf, -np.inf
+            alive[r[tripped]] = False
+        return iae, worst
+
+    def _rows(self, base, n: int):
+        """The batched core of the candidates, built once per episode env and grown as
+        needed (its compiled parts are the true env's column's)."""
+        from columna_gym.columns import Columns
+
+        if self._core is None or self._core.n < n:
+            kw = {k: v for k, v in base._init_kwargs.items() if k != "render_mode"}
+            self._core = Columns(max(n, 64), column=base.col, **kw)
+        return self._core
