@@ -58,6 +58,7 @@ def test_the_safe_oracle_keeps_every_margin_when_it_found_an_admissible_plan():
     safe = Oracle(safe=True, **SMALL)
     _, infos, _ = _episode(safe)
     assert all(p.admissible for p in safe.plans)
+    assert safe.floors == [-safe.tolerance] * len(safe.plans)  # an on-spec start: the plain bar
     margins = [v for i in infos for k, v in i.items() if k.startswith("margin_")]
     assert margins and min(margins) >= -safe.tolerance
 

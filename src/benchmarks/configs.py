@@ -154,10 +154,11 @@ class Config:
             from supervisors.archetypes import ARCHETYPES
 
             return ARCHETYPES[self.supervisor.split(":", 1)[1]]()
-        if self.supervisor in ORACLES:
+        if self.supervisor.partition(":")[0] in ORACLES:
             from supervisors.oracle import Oracle
 
-            return Oracle(safe=self.supervisor == "oracle_safe", **ORACLE_BUDGET)
+            kind, budget = oracle_budget(self.supervisor)
+            return Oracle(safe=kind == "oracle_safe", **budget)
         if self.supervisor.startswith("import:"):
             return import_supervisor(self.supervisor)()
         raise UnknownConfigError(f"unknown supervisor {self.supervisor!r}")
@@ -200,7 +201,29 @@ ORACLE_CONFIGS = {
     "ORACLE_safe": ("oracle_safe", "mpc", "C1_agent_backend"),
     "ORACLE_pid": ("oracle", "pid", "C0"),
     "ORACLE_safe_pid": ("oracle_safe", "pid", "C0"),
+    # the budget's sensitivity (docs/headroom.md): about 2× and 4× the candidates per cycle,
+    # and half the planning horizon
+    "ORACLE_x2": ("oracle:samples=96,iterations=5", "mpc", "C1_agent_backend"),
+    "ORACLE_x4": ("oracle:samples=192,iterations=6", "mpc", "C1_agent_backend"),
+    "ORACLE_h6": ("oracle:plan_steps=6", "mpc", "C1_agent_backend"),
 }
+
+
+def oracle_budget(supervisor: str) -> tuple[str, dict]:
+    """``oracle[_safe][:samples=96,iterations=5,plan_steps=6]``: the kind and its search
+    budget (``ORACLE_BUDGET`` overridden by the integers named)."""
+    kind, _, rest = supervisor.partition(":")
+    budget = dict(ORACLE_BUDGET)
+    for part in filter(None, rest.split(",")):
+        key, _, value = part.partition("=")
+        if key not in ORACLE_BUDGET or not value.isdigit():
+            raise UnknownConfigError(
+                f"{supervisor!r}: a budget is {', '.join(k + '=<int>' for k in ORACLE_BUDGET)}"
+            )
+        budget[key] = int(value)
+    return kind, budget
+
+
 #: the paper's comparators per sub-metric (SPEC §7: TA against the ×1 file, DR against ×100)
 PAPER_REFERENCES = {"target_acquisition": "C1_x1", "disturbance_rejection": "C1"}
 

@@ -8,10 +8,11 @@ import math
 from pathlib import Path
 
 from .figures import all_figures
+from .headroom import headroom
 from .stats import summarize
 from .store import Store, SweepSet, SweepSetError, json_safe, records_to_parquet
 
-__all__ = ["ARM_COLUMNS", "fmt", "write_report"]
+__all__ = ["ARM_COLUMNS", "fmt", "headroom_section", "write_report"]
 
 
 #: Table columns: the five arms, the setpoint arm merged (tracked for C0/C1, hold for agents).
@@ -539,6 +540,119 @@ def _llm_section(usage: dict) -> list[str]:
     ]
 
 
+def headroom_section(hr: dict) -> list[str]:
+    """The Headroom section from :func:`benchmarks.headroom.headroom`'s data."""
+    if not hr.get("backends") and not hr.get("beaten"):
+        return []
+    lines = [
+        "## Headroom: between the fixed spec (0) and the oracle (100)",
+        "",
+        "Per cell: headroom = IAE(spec over the backend) − IAE(oracle over it), the IAE "
+        "against the operator's target; a configuration's score = 100 × captured, captured = "
+        f"(IAE(spec) − IAE(config)) / headroom. {hr['method']}. The oracle is a search with "
+        "perfect foresight (docs/headroom.md): an estimate of the best achievable, not a proof.",
+        "",
+    ]
+    for label, b in hr["backends"].items():
+        lines += _headroom_backend(label, b)
+    return lines + _beaten_lines(hr)
+
+
+def _headroom_backend(label: str, b: dict) -> list[str]:
+    rows = [
+        [sm.replace("_", " "), f"{v['with_headroom']}/{v['cells']}", v["headroom"], v["relative"]]
+        for sm, v in b["summary"].items()
+    ]
+    none = ", ".join(b["no_headroom"]) or "none"
+    lines = [
+        f"### {label}: {b['spec']} = 0, {b['oracle']} = 100 ({b['protocol']} protocol)",
+        "",
+        *_table("sub-metric | cells with headroom | Σ headroom | Σ headroom / Σ IAE(spec)", rows),
+        f"No headroom (left out of every capture): {none}.",
+        "",
+    ]
+    caps = []
+    for c, per in b["configs"].items():
+        for sm, r in per.items():
+            if r["captured"] is None:
+                caps.append([c, sm.replace("_", " "), "no headroom", "–", "–", "–", "–"])
+                continue
+            ci = (
+                "–"
+                if r["score_ci"] is None
+                else f"[{fmt(r['score_ci'][0])}, {fmt(r['score_ci'][1])}]"
+            )
+            caps.append(
+                [
+                    c,
+                    sm.replace("_", " "),
+                    _signed(r["score"]),
+                    ci if not r["note"] else f"{ci} ({r['note']})",
+                    f"{r['used']}/{r['cells']} ({r['excluded_no_headroom']} no headroom)",
+                    r["failed_cells"],
+                    _signed(100 * r["captured_finite"]),
+                ]
+            )
+    if caps:
+        lines += _table(
+            "config | sub-metric | score (100 × captured) | 95 % CI | cells used | failed cells | "
+            "score over completed cells",
+            caps,
+        )
+    for c, why in b["not_comparable"].items():
+        lines.append(f"- {c}: not normalized here ({why}).")
+    lines += ["", *_headroom_maps(b)]
+    return lines
+
+
+def _headroom_maps(b: dict) -> list[str]:
+    """The regime map: per OP the relative headroom beside each configuration's score."""
+    lines = []
+    for sm, m in b["maps"].items():
+        configs = list(m["captured"])
+        rows = [
+            [op, rel, *[_score(m["captured"][c].get(op)) for c in configs]]
+            for op, rel in m["relative_headroom"].items()
+        ]
+        lines += [
+            f"Regime map, {sm.replace('_', ' ')}: Σ headroom / Σ IAE(spec) over the arms per OP, "
+            "and each configuration's score there (– : no headroom at that OP).",
+            "",
+            *_table(" | ".join(["F/zF", "relative headroom", *configs]), rows),
+        ]
+    return lines
+
+
+def _score(cap) -> str:
+    return "–" if cap is None else _signed(100 * cap)
+
+
+def _signed(v) -> str:
+    """:func:`fmt`, with −∞ said (a capture on failed cells)."""
+    return "−∞" if isinstance(v, float) and v == -math.inf else fmt(v)
+
+
+def _beaten_lines(hr: dict) -> list[str]:
+    checked = ", ".join(
+        f"{o} vs {', '.join(f'{c} ({n})' for c, n in d.items()) or 'nothing'}"
+        for o, d in hr["checked"].items()
+    )
+    lines = ["### Checks on the oracle", "", f"Cells compared: {checked or 'none'}.", ""]
+    if not hr["beaten"]:
+        return [*lines, "No configuration beat an oracle on any cell compared.", ""]
+    rows = [
+        [r["oracle"], r["config"], r["cell"], r["seed"], r["iae"], r["oracle_iae"], 100 * r["by"]]
+        for r in hr["beaten"]
+    ]
+    return [
+        *lines,
+        f"{len(rows)} cells where a configuration beat the oracle (IAE lower by more than the "
+        "integration tolerance): each is a flaw of the search.",
+        "",
+        *_table("oracle | config | cell | seed | IAE | oracle's IAE | lower by (%)", rows),
+    ]
+
+
 def _figures_section(figs: list[Path]) -> list[str]:
     lines = ["## Figures", ""]
     for p in figs:
@@ -558,6 +672,7 @@ def write_report(root: str | Path, *more: str | Path, out: str | Path | None = N
     if not records:
         raise RuntimeError(f"{root} has no finished cells to report on")
     summary = summarize(records)
+    summary["headroom"] = headroom(records)
     out = Path(out) if out is not None else Path(root) / "report"
     out.mkdir(parents=True, exist_ok=True)
     # figures show the tables' cells (the exact column's when a sweep ran several conditions)
@@ -580,6 +695,7 @@ def write_report(root: str | Path, *more: str | Path, out: str | Path | None = N
         *_lever_section(summary),
         *_filter_section(summary),
         *_condition_section(summary),
+        *headroom_section(summary.get("headroom", {})),
         *_wallclock_section(summary),
         *_llm_section(summary.get("llm", {})),
         f"linearization_consistency = {summary['linearization_consistency']:.5f}",

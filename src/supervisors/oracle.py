@@ -18,8 +18,11 @@ least IAE against the operator's target. The candidates of a cycle:
 * a pattern search on the best: each block's y_D or x_B moved by ± ``POLISH_STEPS``.
 
 ``safe=True`` (``ORACLE_safe``) admits only sequences whose fork keeps all nine margins
-≥ −``tolerance`` over the simulated steps (what an omniscient gate would admit); if none is
-admissible it proposes the first setpoint of the least unsafe one (largest worst margin).
+≥ −``tolerance`` over the simulated steps (what an omniscient gate would admit). Where no
+sequence can (an off-spec start: every fork begins in violation), the bar is the gate's
+substitute's: holding the applied setpoint (``first_cycle="hold_applied"``), and a sequence is
+admitted when its worst margin is no lower than that hold's. Never less safe than the gate's
+substitute, then least IAE.
 
 A search, not a proof: the oracle's IAE bounds the achievable from above only as far as the
 search found. Deterministic for a seed (the refinement draws from ``reset(seed=...)``).
@@ -55,7 +58,8 @@ class OracleError(RuntimeError):
 @dataclass(frozen=True)
 class Plan:
     """A cycle's chosen sequence: ``setpoints`` (L, 2), its predicted IAE over the L steps,
-    its worst margin (min over the nine and the steps) and whether it was admissible."""
+    its worst margin (min over the nine and the steps) and whether it was admissible (worst
+    margin ≥ −tolerance, or ≥ the held applied setpoint's where that is lower)."""
 
     setpoints: np.ndarray
     iae: float
@@ -93,6 +97,8 @@ class Oracle:
         self.env = None
         self._core = None
         self.plans: list[Plan] = []
+        self.evaluated = 0  # candidate sequences simulated this episode
+        self._floor = -self.tolerance  # the worst margin a safe candidate may have
 
     # -- the protocol ------------------------------------------------------------------------
     def attach(self, env) -> None:
@@ -104,6 +110,8 @@ class Oracle:
         self.rng = np.random.default_rng(seed)
         self._incumbent: np.ndarray | None = None
         self.plans = []
+        self.floors: list[float] = []  # each cycle's bar of admission (safe)
+        self.evaluated = 0
 
     def act(self, obs: np.ndarray, info: dict) -> np.ndarray:
         if self.env is None:
@@ -120,7 +128,13 @@ class Oracle:
     # -- the search --------------------------------------------------------------------------
     def _search(self, base, targets: np.ndarray, L: int) -> Plan:
         state = base.get_state()
-        best = self._evaluate(base, state, self._seed_plans(base, targets, L))[0]
+        self._floor = -self.tolerance
+        seeds = self._seed_plans(base, targets, L)
+        if self.safe:  # the bar: −tolerance, or the held applied setpoint's worst margin
+            hold = self._evaluate(base, state, seeds[self._hold_index : self._hold_index + 1])
+            self._floor = min(-self.tolerance, hold[0].worst_margin)
+        self.floors.append(self._floor)
+        best = self._evaluate(base, state, seeds)[0]
         # the first one or two steps offset from the best so far (a kick at the onset)
         kicks = []
         for first in (1, 2)[: max(1, min(2, L - 1))]:
@@ -170,6 +184,7 @@ class Oracle:
             inc = self._incumbent[1:]
             pad = np.repeat(inc[-1:], max(0, L - len(inc)), axis=0)
             plans.append(np.concatenate([inc, pad])[:L])
+        self._hold_index = len(plans)
         plans.append(np.tile(base.applied_setpoint(), (L, 1)))
         plans.append(np.tile(base.measured(), (L, 1)))
         plans += [
@@ -199,9 +214,10 @@ class Oracle:
         """Simulate ``plans`` (R, L, 2) from ``state`` on the batched rows: their
         :class:`Plan` s, best first (ties: the earlier candidate)."""
         plans = plans.astype(np.float32).astype(float)  # what the env is given: float32
+        self.evaluated += len(plans)
         iae, worst = self._rollout(base, state, plans)
         out = [
-            Plan(plans[r], float(iae[r]), float(worst[r]), bool(worst[r] >= -self.tolerance))
+            Plan(plans[r], float(iae[r]), float(worst[r]), bool(worst[r] >= self._floor))
             for r in range(len(plans))
         ]
         return [out[r] for r in sorted(range(len(out)), key=lambda r: (self._rank(out[r]), r))]
