@@ -165,3 +165,19 @@ def test_a_sweep_report_carries_the_same_headroom_numbers_in_md_and_json(tmp_pat
     s = b["summary"]["disturbance_rejection"]
     assert f"{fmt(s['headroom'])} | {fmt(s['relative'])} |" in md
     assert np.isfinite(s["headroom"]) and s["headroom"] > 0
+
+
+def test_budget_sensitivity_is_the_change_of_the_oracles_headline_p95():
+    def iae(c, k, s):
+        spec = _spec(k)
+        return {"C1_agent_backend": spec, "ORACLE": 0.5 * spec, "ORACLE_x2": 0.495 * spec}[c]
+
+    hr = headroom(_records(iae, ["C1_agent_backend", "ORACLE", "ORACLE_x2"]), B=50)
+    rows = {r["submetric"]: r for r in hr["sensitivity"]}
+    assert set(rows) == set(SUBS)
+    for r in rows.values():
+        assert r["variant"] == "ORACLE_x2" and r["cells"] == len(OPS) * len(ARMS)
+        assert r["change"] == pytest.approx(-0.01)
+    assert hr["backends"]["mpc:paper_agent"]["oracle"] == "ORACLE"
+    assert {r["config"] for r in hr["beaten"]} == {"ORACLE_x2"}  # the default search is beaten
+    assert "### The search budget's sensitivity" in "\n".join(headroom_section(hr))

@@ -34,6 +34,7 @@ __all__ = [
     "cell_iae",
     "headroom",
     "oracle_beaten",
+    "sensitivity",
 ]
 
 #: (near-)zero headroom: at most this (mole fraction·min) or this fraction of the spec's IAE
@@ -98,10 +99,39 @@ def headroom(records, *, B: int = BOOTSTRAP_B) -> dict:
             primary[ref] = o
     for ref, o in sorted(primary.items()):
         out["backends"][cfgs[o].backend_label] = _backend(records, o, ref, cfgs, B=B)
+    out["sensitivity"] = sensitivity(records, oracles)
     for o, (_, safe) in sorted(oracles.items()):
         check = oracle_beaten(records, o, cfgs, gated_only=safe)
         out["beaten"] += check["beaten"]
         out["checked"][o] = check["checked"]
+    return out
+
+
+def sensitivity(records, oracles: dict) -> list[dict]:
+    """Each budget variant of an oracle (same spec, not safe, not the default) against the
+    default one of its backend: the headline P95 (per-OP P95 over arms of the IAE, P95 over
+    OPs) per sub-metric and its relative change, on the cells both ran."""
+    from .paper_stats import headline_p95
+
+    base = {ref: o for o, (ref, safe) in oracles.items() if o in ("ORACLE", "ORACLE_pid")}
+    out = []
+    for o, (ref, safe) in sorted(oracles.items()):
+        if safe or ref not in base or o == base[ref]:
+            continue
+        mine = {k for k in cell_iae(records, o)}
+        for sm in sorted({k[3] for k in mine}):
+            both = [
+                {**r, "score": r["iae"] if r["status"] == "done" else math.inf}
+                for r in records
+                if r["config"] in (o, base[ref])
+                and (r["F"], r["zF"], r["scenario"], r["submetric"]) in mine
+            ]
+            p0 = headline_p95(both, base[ref], sm)["p95_failure_aware"]
+            p1 = headline_p95(both, o, sm)["p95_failure_aware"]
+            rel = (p1 - p0) / p0 if p0 else math.nan
+            cells = sum(k[3] == sm for k in mine)
+            row = {"oracle": base[ref], "variant": o, "submetric": sm, "cells": cells}
+            out.append(row | {"p95": p0, "p95_variant": p1, "change": rel})
     return out
 
 

@@ -555,6 +555,22 @@ def headroom_section(hr: dict) -> list[str]:
     ]
     for label, b in hr["backends"].items():
         lines += _headroom_backend(label, b)
+    if hr.get("sensitivity"):
+        rows = [
+            [r["oracle"], r["variant"], r["submetric"].replace("_", " "), r["cells"], r["p95"],
+             r["p95_variant"], _signed(100 * r["change"])]
+            for r in hr["sensitivity"]
+        ]  # fmt: skip
+        lines += [
+            "### The search budget's sensitivity",
+            "",
+            "Headline P95 of the IAE (failed cells = ∞) of the default oracle and of a budget "
+            "variant (docs/headroom.md), on the cells both ran.",
+            "",
+            *_table(
+                "oracle | variant | sub-metric | cells | P95 | P95 (variant) | change (%)", rows
+            ),
+        ]
     return lines + _beaten_lines(hr)
 
 
