@@ -33,16 +33,18 @@ def _slot_processes() -> list[int]:
 @pytest.mark.integration
 def test_a_killed_slot_is_restarted_and_no_cell_fails(tmp_path):
     killed = []
+    others = set(_slot_processes())  # e.g. the session's shared server: not this sweep's
 
     def kill_a_slot(gid, i, n, counts):  # once the first group is stored, three remain
         if i == 1:
-            pids = _slot_processes()
+            pids = sorted(set(_slot_processes()) - others)
             assert len(pids) == 2
             os.kill(pids[-1], signal.SIGKILL)
             killed.append(pids[-1])
             # the driver waits here until the supervisor has a new process in its place
             deadline = time.monotonic() + 120
-            while not (set(_slot_processes()) - set(pids)) and time.monotonic() < deadline:
+            while not (set(_slot_processes()) - others - set(pids)):
+                assert time.monotonic() < deadline, "the killed slot was not restarted"
                 time.sleep(0.1)
 
     res = run_sweep(
@@ -50,7 +52,7 @@ def test_a_killed_slot_is_restarted_and_no_cell_fails(tmp_path):
         configs=["C2_v2", "C3_v2"],  # the configurations whose cells SmolLM2 completes
         seeds=2,
         out=tmp_path,
-        horizon_min=10,
+        horizon_min=5,
         workers=2,
         embedded_slots=2,
         progress=kill_a_slot,
