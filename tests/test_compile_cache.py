@@ -6,11 +6,12 @@ import os
 import subprocess
 import sys
 
-import pytest
-
 from columna_gym.simulator import jit_available, read_manifest
 
-pytestmark = pytest.mark.skipif(not jit_available(), reason="needs a C compiler")
+
+def test_this_machine_compiles():  # the suite's setup needs gcc: no silent skip without it
+    assert jit_available(), "no C compiler found: install gcc (README, Set up and run)"
+
 
 # One JIT integrator on a grid no other test uses; prints the end state's bytes.
 _SIMULATE = """
