@@ -274,21 +274,22 @@ def _bootstrap(cells: dict, conf: dict, use: list, *, B: int) -> list[float] | N
 
 
 def _maps(cells: dict, none: list[str], *, configs_iae: dict) -> dict:
-    """Per sub-metric, per OP ``"F/zF"``: the relative headroom Σh/Σspec over the arms, and
+    """Per sub-metric, per OP ``"F/zF"``: the headroom Σh and Σh/Σspec over the arms, and
     each configuration's pooled capture over the arms with headroom (None: none there)."""
     out: dict = {}
     for sm in sorted({k[3] for k in cells}):
         ops = sorted({k[:2] for k in cells if k[3] == sm})
-        rel, caps = {}, {c: {} for c in configs_iae}
+        rel, absolute, caps = {}, {}, {c: {} for c in configs_iae}
         for op in ops:
             mine = [k for k in cells if k[3] == sm and k[:2] == op]
             s = sum(cells[k]["spec"] for k in mine)
-            rel[f"{op[0]:g}/{op[1]:g}"] = sum(cells[k]["headroom"] for k in mine) / s if s else 0
+            absolute[f"{op[0]:g}/{op[1]:g}"] = h = sum(cells[k]["headroom"] for k in mine)
+            rel[f"{op[0]:g}/{op[1]:g}"] = h / s if s else 0.0
             use = [k for k in mine if _label(k) not in none]
             for c, conf in configs_iae.items():
                 u = [k for k in use if k in conf]
                 caps[c][f"{op[0]:g}/{op[1]:g}"] = _pooled(cells, conf, u)[0] if u else None
-        out[sm] = {"relative_headroom": rel, "captured": caps}
+        out[sm] = {"headroom": absolute, "relative_headroom": rel, "captured": caps}
     return out
 
 

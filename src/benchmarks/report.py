@@ -627,14 +627,14 @@ def _headroom_maps(b: dict) -> list[str]:
     for sm, m in b["maps"].items():
         configs = list(m["captured"])
         rows = [
-            [op, rel, *[_score(m["captured"][c].get(op)) for c in configs]]
+            [op, m["headroom"][op], rel, *[_score(m["captured"][c].get(op)) for c in configs]]
             for op, rel in m["relative_headroom"].items()
         ]
         lines += [
-            f"Regime map, {sm.replace('_', ' ')}: Σ headroom / Σ IAE(spec) over the arms per OP, "
-            "and each configuration's score there (– : no headroom at that OP).",
+            f"Regime map, {sm.replace('_', ' ')}: per OP the headroom Σ over the arms, the same "
+            "over Σ IAE(spec), and each configuration's score there (– : no headroom there).",
             "",
-            *_table(" | ".join(["F/zF", "relative headroom", *configs]), rows),
+            *_table(" | ".join(["F/zF", "headroom", "relative headroom", *configs]), rows),
         ]
     return lines
 
