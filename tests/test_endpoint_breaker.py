@@ -66,9 +66,30 @@ def test_past_the_maximum_outage_and_never_answered_are_named_errors():
     with pytest.raises(EndpointOutageError, match=r"ep unreachable since .* maximum outage of 30"):
         b.admit(131.0, pol, "ep")
     fresh = Breaker()
-    fresh.report(False, 0.0, pol)
+    fresh.report(False, 0.0, pol, reached=False)  # connection refused
     with pytest.raises(EndpointOutageError, match="ep never answered: 1 attempts"):
         fresh.admit(0.0, pol, "ep")
+
+
+def test_a_server_answering_503_while_it_loads_is_up_not_never_answered():
+    b = Breaker()
+    pol = OutagePolicy(failures_to_open=2, probe_initial_s=1.0)
+    for t in (0.0, 0.1):
+        b.report(False, t, pol, reached=True)  # 503 "Loading model"
+    assert b.open_since == 0.1 and not b.admit(0.5, pol, "ep")  # waits, does not stop
+    assert b.admit(1.1, pol, "ep")
+
+
+def test_failures_of_requests_sent_before_the_outage_do_not_back_the_probe_off():
+    b = Breaker(answered=1)
+    pol = OutagePolicy(failures_to_open=1, probe_initial_s=1.0, probe_max_s=30.0)
+    b.report(False, 0.0, pol)  # opens: first probe at 1.0
+    for _ in range(15):  # the other requests in flight fail too
+        b.report(False, 0.2, pol)
+    assert b.next_probe == 1.0 and b.probe_s == 1.0
+    assert b.admit(1.0, pol, "ep")
+    b.report(False, 1.5, pol)  # the probe's own failure
+    assert b.probe_s == 2.0 and b.next_probe == 3.5
 
 
 def test_every_handle_of_a_file_limiter_shares_one_breaker(tmp_path):

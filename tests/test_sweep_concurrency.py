@@ -30,10 +30,11 @@ def test_scheduler_holds_a_core_per_cpu_job_and_an_endpoints_groups_per_limit():
     assert third.groups[0].config == "C2b"
     assert sch.take(core_free=False) is None  # the endpoint's two are running; C1 needs a core
     assert sch.take(core_free=True).groups[0].config == "C1"
-    sch.done(third)
-    assert sch.take(core_free=False).groups[0].config == "C2c"
-    sch.again([third])  # its worker was killed: first in line again, counted once
-    assert sch.llm["a"] == 1 and sch.todo[0] is third
+    sch.done(third)  # finished
+    fourth = sch.take(core_free=False)
+    assert fourth.groups[0].config == "C2c" and sch.llm["a"] == 2
+    sch.again([fourth])  # its worker was killed: first in line again, off the running count
+    assert sch.llm["a"] == 1 and sch.todo[0] is fourth
 
 
 def _spec(server, limit: int) -> EndpointSpec:

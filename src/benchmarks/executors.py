@@ -38,6 +38,7 @@ from supervisors.llm.errors import EndpointOutageError
 
 from .cells import Group
 from .configs import get_config, register_config, registered
+from .work import WORKER_DIED
 
 __all__ = [
     "BatchedPool",
@@ -194,20 +195,12 @@ class EndpointWatch:
             self.on_health(self._status(health, now))
 
     def _track(self, name: str, h: dict, now: float, dt: float) -> None:
-        if h["open_since"] is not None:
-            self.paused_s[name] += dt if name in self._open else 0.0
-            self._open.setdefault(name, h["open_since"])
-        elif name in self._open:
-            start = self._open.pop(name)
-            end = next((e for s, e in reversed(h["outages"]) if s == start), time.time())
-            self.outages.append(
-                {
-                    "endpoint": name,
-                    "start": _iso(start),
-                    "end": _iso(end),
-                    "seconds": round(end - start, 3),
-                }
-            )
+        """The outage seconds that stop the clocks of an endpoint's groups."""
+        if h["open_since"] is None:
+            self._open.pop(name, None)
+            return
+        self.paused_s[name] += dt if name in self._open else 0.0
+        self._open[name] = h["open_since"]
 
     def _status(self, health: dict, now: float) -> dict:
         self._seen.append((now, sum(h["answered"] + h["failed"] for h in health.values())))
@@ -216,21 +209,28 @@ class EndpointWatch:
         return {"endpoints": health, "requests_per_min": rpm}
 
     def close(self) -> None:
-        """Read once more, so an outage that ended at the last moment is kept."""
-        try:
-            self.poll(force=True)
-        except EndpointOutageError:
-            pass
-        for name, start in self._open.items():  # still down at the end
-            self.outages.append(
-                {
-                    "endpoint": name,
-                    "start": _iso(start),
-                    "end": None,
-                    "seconds": round(time.time() - start, 3),
-                }
-            )
-        self._open.clear()
+        """The sweep's outages as each endpoint's breaker kept them (exact, however short),
+        and one still going at the end."""
+        lims = getattr(self.llm, "limiters", None) or {}
+        self.outages = []
+        for name, lim in lims.items():
+            if not hasattr(lim, "health"):
+                continue
+            h = lim.health(check=False)  # (down past the maximum: its state is still there)
+            for start, end in h["outages"]:
+                self.outages.append(_outage(name, start, end))
+            if h["open_since"] is not None:
+                self.outages.append(_outage(name, h["open_since"], None))
+
+
+def _outage(name: str, start: float, end: float | None) -> dict:
+    stop = time.time() if end is None else end
+    return {
+        "endpoint": name,
+        "start": _iso(start),
+        "end": None if end is None else _iso(end),
+        "seconds": round(stop - start, 3),
+    }
 
 
 def _iso(t: float) -> str:
@@ -268,7 +268,10 @@ def _worker(conn, *, llm, sys_path, configs):
         except BaseException as exc:
             msg = ("error", jid, f"{type(exc).__name__}: {exc}")
         with lock:
-            conn.send(msg)
+            try:
+                conn.send(msg)
+            except Exception as exc:  # e.g. a result that does not pickle: say so, not hang
+                conn.send(("error", jid, f"result could not be sent: {type(exc).__name__}: {exc}"))
 
     while True:
         item = conn.recv()
@@ -324,8 +327,9 @@ class LocalPool:
         child.close()
         return {"proc": p, "conn": parent, "running": {}, "ready": False}
 
-    def _start(self, slots: list[dict], sched: Scheduler, on_start) -> None:
-        """Start what may start, where the scheduler places it."""
+    def _start(self, slots: list[dict], sched: Scheduler, on_start) -> Iterator[Outcome]:
+        """Start what may start, where the scheduler places it (a worker found dead on the
+        way has its jobs run again)."""
         while True:
             loads = {i: [r.job for r in s["running"].values()] for i, s in enumerate(slots)}
             placed = sched.place({i: j for i, j in loads.items() if slots[i]["ready"]})
@@ -337,13 +341,16 @@ class LocalPool:
             s["running"][jid] = Running(job, time.monotonic(), self.watch.paused_s[job.endpoint])
             for g in job.groups if on_start else ():
                 on_start(g)
-            s["conn"].send((jid, job))
+            try:
+                s["conn"].send((jid, job))
+            except OSError:  # it died since the last look
+                yield from self._died(s, sched)
 
     def _receive(self, s: dict, sched: Scheduler) -> Iterator[Outcome]:
         try:
             kind, jid, payload = s["conn"].recv()
         except EOFError:
-            kind, jid, payload = "died", None, "worker process died"
+            kind, jid, payload = "died", None, WORKER_DIED
         if kind == "ready":
             s["ready"] = True
             return
@@ -375,7 +382,7 @@ class LocalPool:
             sched.deaths.update(g.id for g in job.groups)
             if any(sched.deaths[g.id] > 1 for g in job.groups):
                 sched.done(job)
-                yield from _ended(job, "worker process died", sched)
+                yield from _ended(job, WORKER_DIED, sched)
             else:
                 again.append(job)
         sched.again(again)
@@ -406,7 +413,7 @@ class LocalPool:
         try:
             while sched.todo or any(s["running"] for s in slots):
                 self.watch.poll()
-                self._start(slots, sched, on_start)
+                yield from self._start(slots, sched, on_start)
                 waiting = [s for s in slots if s["running"] or not s["ready"]]
                 ready = mp.connection.wait([s["conn"] for s in waiting], timeout=0.2)
                 now = time.monotonic()
@@ -585,8 +592,8 @@ class RayExecutor:
         g = r.job.groups[0]
         try:
             result = self.ray.get(ref)
-        except EndpointOutageError:
-            raise
+        except EndpointOutageError as exc:  # Ray's wrapper carries the remote traceback
+            raise EndpointOutageError(str(getattr(exc, "cause", None) or exc)) from None
         except self.ray.exceptions.RayActorError:  # the actor died: its groups run again
             yield from self._lost(a, running, sched, extra=[r.job])
             return
@@ -609,7 +616,7 @@ class RayExecutor:
             sched.deaths[job.groups[0].id] += 1
             if sched.deaths[job.groups[0].id] > 1:
                 sched.done(job)
-                yield job.groups[0], None, "worker process died"
+                yield job.groups[0], None, WORKER_DIED
             else:
                 again.append(job)
         sched.again(again)

@@ -29,11 +29,13 @@ __all__ = [
 ]
 
 FAILURE_CLASSES = tuple(
-    "rate_limit server_5xx timeout unreachable llm_parse critic_limit gate_fatal plant_trip "
-    "pre_stage_infeasible error".split()
+    "rate_limit server_5xx timeout unreachable worker_died llm_parse critic_limit gate_fatal "
+    "plant_trip pre_stage_infeasible error".split()
 )
+#: the message of a group whose worker died under it twice (class ``worker_died``)
+WORKER_DIED = "worker process died"
 #: classes worth a retry pass: infrastructure, not the experiment's outcome
-RETRYABLE = ("rate_limit", "server_5xx", "timeout", "unreachable")
+RETRYABLE = ("rate_limit", "server_5xx", "timeout", "unreachable", "worker_died")
 
 
 def classify_failure(exc: BaseException) -> str:
@@ -135,12 +137,15 @@ def base_record(cell) -> dict:
 
 
 def failed_record(cell, exc: BaseException | None = None, *, message: str = "") -> dict:
-    """A failed cell: the class from the exception's type (``timeout`` for a killed group),
+    """A failed cell: the class from the exception's type (``timeout`` for a killed group,
+    ``worker_died`` for one on a dying worker twice),
     infinite IAE, nothing else made up."""
     if exc is not None:
         klass, why = classify_failure(exc), f"{type(exc).__name__}: {exc}"[:500]
     else:
-        klass, why = ("timeout" if message.startswith("timeout") else "error"), message
+        klass = "timeout" if message.startswith("timeout") else "error"
+        klass = "worker_died" if message == WORKER_DIED else klass
+        why = message
     return {
         **base_record(cell),
         "status": "failed",
@@ -159,8 +164,8 @@ def failed_record(cell, exc: BaseException | None = None, *, message: str = "") 
 #: fields that measure the run, not the experiment: they differ between a live run and its
 #: replay (wall clocks, requests actually sent, retries and the waits they cost)
 RUN_FIELDS = tuple(
-    "cycle_wall_s decision_s cell_wall_s llm_requests llm_retries llm_wait_s llm_queue_s "
-    "traceback".split()
+    "cycle_wall_s decision_s cell_wall_s llm_requests llm_retries llm_outage_retries "
+    "llm_wait_s llm_queue_s traceback".split()
 )
 
 
@@ -185,6 +190,7 @@ def _llm_fields(sup, cfg) -> dict:
         "prompt_sha256": sup.prompt.sha256,
         "llm_requests": client.requests,
         "llm_retries": client.retries,
+        "llm_outage_retries": client.outage_retries,
         "llm_wait_s": client.retry_wait_s,
         "llm_queue_s": client.queue_wait_s,
         "prompt_tokens": client.prompt_tokens,

@@ -357,14 +357,20 @@ class ChatClient:
                 with _transport_errors(url):
                     resp = self._http.post(url, json=body, headers=headers)
             except LLMEndpointUnreachableError:
-                self._report(False)
+                self._report(False, reached=False)
                 raise
-            self._report(resp.status_code < 500)
+            self._report(not self._down_status(resp.status_code), reached=True)
             return _parse_response(resp, time.perf_counter() - t0)
 
-    def _report(self, answered: bool) -> None:
+    def _down_status(self, status: int) -> bool:
+        """A status that says the endpoint is down: a 5xx the policy retries (a 501 is an
+        answer that fails its cell, not an outage to wait out)."""
+        retried = self.retry.statuses if self.retry is not None else (500, 502, 503, 504)
+        return status >= 500 and status in retried
+
+    def _report(self, answered: bool, *, reached: bool) -> None:
         if self.limiter is not None and hasattr(self.limiter, "report"):
-            self.limiter.report(answered)
+            self.limiter.report(answered, reached=reached)
 
     def close(self) -> None:
         self._http.close()

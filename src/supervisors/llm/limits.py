@@ -59,7 +59,7 @@ class EndpointLimiter(Protocol):
 
     def release(self, slot: int) -> None: ...
 
-    def report(self, answered: bool) -> None: ...
+    def report(self, answered: bool, *, reached: bool = True) -> None: ...
 
     def outage_since(self) -> float | None: ...
 
@@ -122,25 +122,34 @@ class Breaker:
     probing_until: float = 0.0
     answered: int = 0  # attempts the endpoint answered (any status below 500)
     failed: int = 0  # transport failures and 5xx answers
+    responses: int = 0  # attempts that got any HTTP answer back (5xx included)
     outages: list = field(default_factory=list)  # [start, end] of each outage
 
-    def report(self, answered: bool, now: float, policy: OutagePolicy) -> None:
-        self.probing_until = 0.0
+    def report(
+        self, answered: bool, now: float, policy: OutagePolicy, *, reached: bool = True
+    ) -> None:
+        """One attempt's outcome: ``answered`` (the endpoint is up), ``reached`` (any HTTP
+        answer came back, a 5xx included)."""
+        self.responses += int(reached)
         if answered:
             self.answered += 1
             self.consecutive = 0
+            self.probing_until = 0.0
             if self.open_since is not None:
                 self.outages.append([self.open_since, now])
                 self.open_since = None
             return
         self.failed += 1
         self.consecutive += 1
-        if self.open_since is None and self.consecutive >= policy.failures_to_open:
+        if self.open_since is None:
+            if self.consecutive < policy.failures_to_open:
+                return
             self.open_since, self.probe_s = now, policy.probe_initial_s
-        elif self.open_since is not None:  # a failed probe: back off
+        elif self.probing_until:  # the probe failed: back off (not for requests sent before)
             self.probe_s = min(2 * self.probe_s, policy.probe_max_s)
         else:
             return
+        self.probing_until = 0.0
         self.next_probe = now + self.probe_s
 
     def admit(self, now: float, policy: OutagePolicy, name: str) -> bool:
@@ -155,14 +164,15 @@ class Breaker:
 
     def check(self, now: float, policy: OutagePolicy, name: str) -> None:
         """Raise ``EndpointOutageError`` for an outage past the maximum, or an endpoint that
-        is down and never answered in this sweep (a wrong URL is not an outage to wait out)."""
+        is down and never sent any HTTP answer in this sweep (a wrong URL is not an outage to
+        wait out; a server answering 503 while it loads is up)."""
         if self.open_since is None:
             return
         where = f"LLM endpoint {name or '(unnamed)'}"
-        if self.answered == 0:
+        if self.responses == 0:
             raise EndpointOutageError(
                 f"{where} never answered: {self.failed} attempts in a row failed (connection "
-                "refused, timeout or 5xx); check its URL and that it is up"
+                "refused or timeout); check its URL and that it is up"
             )
         if now - self.open_since > policy.max_outage_s:
             since = time.strftime("%H:%M:%S", time.localtime(self.open_since))
@@ -240,19 +250,22 @@ class FileLimiter:
             fcntl.flock(fd, fcntl.LOCK_UN)
             os.close(fd)
 
-    def report(self, answered: bool) -> None:
-        """One attempt's outcome: ``answered`` unless a transport failure or a 5xx."""
+    def report(self, answered: bool, *, reached: bool = True) -> None:
+        """One attempt's outcome: ``answered`` unless a transport failure or a 5xx;
+        ``reached`` unless a transport failure."""
         with self._breaker() as b:
-            b.report(answered, time.time(), self.outage)
+            b.report(answered, time.time(), self.outage, reached=reached)
 
     def outage_since(self) -> float | None:
         with self._breaker() as b:
             return b.open_since
 
-    def health(self) -> dict:
-        """The breaker's state and the requests in flight now (for a progress line)."""
+    def health(self, *, check: bool = True) -> dict:
+        """The breaker's state and the requests in flight now (for a progress line);
+        ``check``: raise ``EndpointOutageError`` past the maximum outage."""
         with self._breaker() as b:
-            b.check(time.time(), self.outage, self.name)
+            if check:
+                b.check(time.time(), self.outage, self.name)
             return {**b.view(), "in_flight": self._held(), "max_outage_s": self.outage.max_outage_s}
 
     def _held(self) -> int:
@@ -346,15 +359,17 @@ class RayLimiter:
     def release_owner(self, owner: str) -> None:
         _ray_get(self._actor.release_owner.remote(owner))
 
-    def report(self, answered: bool) -> None:
-        _ray_get(self._actor.report.remote(answered))
+    def report(self, answered: bool, *, reached: bool = True) -> None:
+        _ray_get(self._actor.report.remote(answered, reached))
 
     def outage_since(self) -> float | None:
         return _ray_get(self._actor.health.remote())["open_since"]
 
-    def health(self) -> dict:
+    def health(self, *, check: bool = True) -> dict:
         h = _ray_get(self._actor.health.remote())
-        Breaker(**{k: h[k] for k in Breaker().view()}).check(time.time(), self.outage, self.name)
+        if check:
+            b = Breaker(**{k: h[k] for k in Breaker().view()})
+            b.check(time.time(), self.outage, self.name)
         return {**h, "max_outage_s": self.outage.max_outage_s}
 
     def peak(self) -> int:
@@ -414,8 +429,8 @@ def _limiter_actor(ray):
                 if o == owner:
                     await self.release(i)
 
-        async def report(self, answered: bool) -> None:
-            self.breaker.report(answered, time.time(), self.outage)
+        async def report(self, answered: bool, reached: bool) -> None:
+            self.breaker.report(answered, time.time(), self.outage, reached=reached)
 
         async def health(self) -> dict:
             return {**self.breaker.view(), "in_flight": len(self.held)}

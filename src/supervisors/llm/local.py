@@ -114,8 +114,29 @@ class _Supervisor:
     def _watch(self) -> None:
         while not self.stop.wait(0.5):
             for i, proc in enumerate(self.procs):
-                if proc.poll() is not None and self.count[i] < MAX_RESTARTS:
+                if self.stop.is_set() or proc.poll() is None or self.count[i] > MAX_RESTARTS:
+                    continue
+                if self.count[i] == MAX_RESTARTS:
+                    self._give_up(i, proc.returncode)
+                else:
                     self._restart(i, proc.returncode)
+
+    def _give_up(self, i: int, code: int) -> None:
+        """Past the bound: said once, logged and recorded (its requests fail as unreachable
+        and ``--retry-failed`` reruns those cells)."""
+        import logging
+        from datetime import UTC, datetime
+
+        self.count[i] += 1
+        self.restarts.append(
+            {"slot": i, "exit_code": code, "at": datetime.now(UTC).isoformat(), "gave_up": True}
+        )
+        logging.getLogger("columna.llm").error(
+            "embedded LLM slot %d exited with code %s after %d restarts: given up",
+            i,
+            code,
+            MAX_RESTARTS,
+        )
 
     def _restart(self, i: int, code: int) -> None:
         import logging
@@ -123,6 +144,9 @@ class _Supervisor:
 
         self.count[i] += 1
         self.procs[i] = self.start(self.cmds[i])
+        if self.stop.is_set():  # the endpoint is stopping: this one must not outlive it
+            self.procs[i].terminate()
+            return
         entry = {
             "slot": i,
             "exit_code": code,
@@ -144,8 +168,9 @@ class _Supervisor:
             pass  # dead again: the next look restarts it, within the bound
 
     def close(self) -> None:
-        self.stop.set()
-        self.thread.join(timeout=5)
+        """After ``stop`` is set and the processes are stopped (a restart waiting for its
+        process to be ready then ends at once)."""
+        self.thread.join()
 
 
 @contextlib.contextmanager
@@ -207,9 +232,11 @@ def local_server(
         )
     finally:
         if sup is not None:
-            sup.close()
+            sup.stop.set()
         for proc in procs:
             proc.terminate()
+        if sup is not None:
+            sup.close()
         for proc in procs:
             try:
                 proc.wait(timeout=10)
