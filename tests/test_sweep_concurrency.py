@@ -136,3 +136,52 @@ def test_an_endpoints_groups_spread_over_the_workers():
     assert job.groups[0].config == "C0" and w == "w0"  # the CPU job fits; no LLM group
     job, w = sch.place({"w0": [_job("x", "a"), _job("y", "a")], "w1": []})
     assert w == "w1" and job.endpoint == "a"
+
+
+def _pool_workers() -> list[int]:
+    """This process's spawned pool workers."""
+    import os
+    from pathlib import Path
+
+    me, out = os.getpid(), []
+    for d in Path("/proc").iterdir():
+        if not d.name.isdigit():
+            continue
+        try:
+            cmd = (d / "cmdline").read_bytes()
+            ppid = int((d / "stat").read_text().rsplit(")", 1)[1].split()[1])
+        except (OSError, ValueError, IndexError):
+            continue
+        if ppid == me and b"spawn_main" in cmd and b"resource_tracker" not in cmd:
+            out.append(int(d.name))
+    return sorted(out)
+
+
+@pytest.mark.integration
+def test_a_worker_killed_under_its_llm_groups_has_them_rerun_not_failed(tmp_path):
+    import os
+    import signal
+
+    started, killed = [], []
+
+    def kill_when_all_started(group):  # the fourth LLM group is being placed: kill a worker
+        started.append(group.id)
+        if len(started) == 4 and not killed:
+            pid = _pool_workers()[0]
+            os.kill(pid, signal.SIGKILL)
+            killed.append(pid)
+
+    with ScriptedServer(latency_s=0.2) as server:
+        res = run_sweep(
+            "nominal",
+            configs=["C2_v2", "C3_v2"],
+            seeds=2,
+            out=tmp_path,
+            endpoint=_spec(server, 4),
+            horizon_min=10,
+            workers=2,
+            on_start=kill_when_all_started,
+        )
+    assert killed and len(started) > 4  # the killed worker's groups were started again
+    assert res.failed_cells == 0 and sorted(res.ran) == sorted(set(res.ran)) and len(res.ran) == 4
+    assert all(r["status"] == "done" for r in Store(tmp_path).records())
