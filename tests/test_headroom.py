@@ -100,7 +100,7 @@ def test_failed_cells_make_capture_minus_infinity_and_are_counted():
         assert row[sm]["captured"] == -math.inf and row[sm]["failed_cells"] == 1
         assert row[sm]["captured_finite"] == pytest.approx(0.2)
     text = "\n".join(headroom_section(headroom(rec, B=50)))
-    assert "| A_follower | target acquisition | −∞ |" in text
+    assert "| A_follower | target acquisition | −∞ | [−∞, " in text
 
 
 def test_near_zero_headroom_cells_are_named_and_left_out():

@@ -596,7 +596,7 @@ def _headroom_backend(label: str, b: dict) -> list[str]:
             ci = (
                 "–"
                 if r["score_ci"] is None
-                else f"[{fmt(r['score_ci'][0])}, {fmt(r['score_ci'][1])}]"
+                else f"[{_signed(r['score_ci'][0])}, {_signed(r['score_ci'][1])}]"
             )
             caps.append(
                 [
