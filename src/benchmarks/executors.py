@@ -48,6 +48,7 @@ __all__ = [
     "Outcome",
     "RayExecutor",
     "Scheduler",
+    "init_ray",
 ]
 
 Outcome = tuple[Group, dict | None, str | None]  # (group, result, timeout/crash message)
@@ -466,6 +467,25 @@ class BatchedPool(LocalPool):
         return [Job(tuple(b), batched=True) for b in batches(vec)] + single
 
 
+def init_ray(*, address: str | None = None, num_cpus: int | None = None):
+    """Ray, connected to the cluster at ``address`` or to a local one started here (once per
+    process: whatever first touches Ray — the sweep's limiter actors — must come after this,
+    or Ray would start a default local cluster of its own and ``address`` be ignored)."""
+    from columna_gym.extras import require
+
+    ray = require("ray", "sweep")
+    if not ray.is_initialized():
+        # the driver's directory travels with the job, so import:module:Class resolves
+        src = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))  # an editable src/
+        path = os.pathsep.join([os.getcwd(), src])
+        kw = {"log_to_driver": False, "runtime_env": {"env_vars": {"PYTHONPATH": path}}}
+        if address:
+            ray.init(address=address, **kw)
+        else:
+            ray.init(num_cpus=num_cpus, include_dashboard=False, **kw)
+    return ray
+
+
 class RayExecutor:
     """A pool of Ray actors, on a local cluster (started here) or at ``address``.
 
@@ -486,19 +506,8 @@ class RayExecutor:
         llm_groups: int | None = None,
         on_health: Callable[[dict], None] | None = None,
     ) -> None:
-        from columna_gym.extras import require
-
-        ray = require("ray", "sweep")
+        ray = init_ray(address=address, num_cpus=num_cpus)
         self.ray = ray
-        if not ray.is_initialized():
-            # the driver's directory travels with the job, so import:module:Class resolves
-            src = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))  # an editable src/
-            path = os.pathsep.join([os.getcwd(), src])
-            kw = {"log_to_driver": False, "runtime_env": {"env_vars": {"PYTHONPATH": path}}}
-            if address:
-                ray.init(address=address, **kw)
-            else:
-                ray.init(num_cpus=num_cpus, include_dashboard=False, **kw)
         self.num_workers = num_cpus or int(ray.cluster_resources().get("CPU", 1))
         self.timeout_s = timeout_s
         self.llm = llm

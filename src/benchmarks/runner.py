@@ -230,6 +230,10 @@ def run_sweep(
     slots = embedded_slots or min(workers or os.cpu_count() or 1, os.cpu_count() or 1)
     llm_kw = {"record": record, "replay": replay, "embedded_slots": slots, "retry": retry}
     llm_kw["outage"] = outage
+    if executor == "ray":  # before the limiter actors, which would start a cluster of their own
+        from .executors import init_ray
+
+        init_ray(address=address, num_cpus=workers)
     with llm_runtime(configs, endpoints=specs, executor=executor, **llm_kw) as llm:
         groups, sweep = _plan(
             suite,
