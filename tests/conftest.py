@@ -77,3 +77,22 @@ def llm_spec(url: str, model: str = "smollm2-135m-instruct", **kw):
 
 #: the marks of a test that talks to :func:`llm_server`
 LLM = (pytest.mark.integration, pytest.mark.xdist_group("llm"))
+
+
+def child_processes(marker: bytes) -> list[int]:
+    """The pids of this process's children whose command line holds ``marker`` (a test that
+    kills a llama.cpp slot or a pool worker finds it so)."""
+    import os
+
+    me, out = os.getpid(), []
+    for d in Path("/proc").iterdir():
+        if not d.name.isdigit():
+            continue
+        try:
+            cmd = (d / "cmdline").read_bytes()
+            ppid = int((d / "stat").read_text().rsplit(")", 1)[1].split()[1])
+        except (OSError, ValueError, IndexError):
+            continue
+        if ppid == me and marker in cmd and b"resource_tracker" not in cmd:
+            out.append(int(d.name))
+    return sorted(out)

@@ -6,28 +6,17 @@ from __future__ import annotations
 import os
 import signal
 import time
-from pathlib import Path
 
 import pytest
 
 from benchmarks.runner import run_sweep
 from benchmarks.store import Store
+from conftest import child_processes
 
 
 def _slot_processes() -> list[int]:
     """The llama.cpp servers this process started (its children running llama_cpp.server)."""
-    me, out = os.getpid(), []
-    for d in Path("/proc").iterdir():
-        if not d.name.isdigit():
-            continue
-        try:
-            cmd = (d / "cmdline").read_bytes().split(b"\0")
-            ppid = int((d / "stat").read_text().rsplit(")", 1)[1].split()[1])
-        except (OSError, ValueError, IndexError):
-            continue
-        if ppid == me and b"llama_cpp.server" in cmd:
-            out.append(int(d.name))
-    return sorted(out)
+    return child_processes(b"llama_cpp.server")
 
 
 @pytest.mark.integration

@@ -10,6 +10,7 @@ from benchmarks.executors import Job, Scheduler
 from benchmarks.runner import run_sweep
 from benchmarks.store import Store
 from benchmarks.work import experiment_view
+from conftest import child_processes
 from scripted_openai import MODEL, ScriptedServer
 from supervisors.llm.endpoints import EndpointSpec
 
@@ -140,21 +141,7 @@ def test_an_endpoints_groups_spread_over_the_workers():
 
 def _pool_workers() -> list[int]:
     """This process's spawned pool workers."""
-    import os
-    from pathlib import Path
-
-    me, out = os.getpid(), []
-    for d in Path("/proc").iterdir():
-        if not d.name.isdigit():
-            continue
-        try:
-            cmd = (d / "cmdline").read_bytes()
-            ppid = int((d / "stat").read_text().rsplit(")", 1)[1].split()[1])
-        except (OSError, ValueError, IndexError):
-            continue
-        if ppid == me and b"spawn_main" in cmd and b"resource_tracker" not in cmd:
-            out.append(int(d.name))
-    return sorted(out)
+    return child_processes(b"spawn_main")
 
 
 @pytest.mark.integration

@@ -350,7 +350,7 @@ class LocalPool:
     def _receive(self, s: dict, sched: Scheduler) -> Iterator[Outcome]:
         try:
             kind, jid, payload = s["conn"].recv()
-        except EOFError:
+        except (EOFError, OSError):  # a killed worker's pipe: EOF, or reset by peer
             kind, jid, payload = "died", None, WORKER_DIED
         if kind == "ready":
             s["ready"] = True
