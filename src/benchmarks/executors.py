@@ -213,15 +213,16 @@ class EndpointWatch:
         """The sweep's outages as each endpoint's breaker kept them (exact, however short),
         and one still going at the end."""
         lims = getattr(self.llm, "limiters", None) or {}
+        # (down past the maximum: its state is still there)
+        health = {n: lim.health(check=False) for n, lim in lims.items() if hasattr(lim, "health")}
         self.outages = []
-        for name, lim in lims.items():
-            if not hasattr(lim, "health"):
-                continue
-            h = lim.health(check=False)  # (down past the maximum: its state is still there)
+        for name, h in health.items():
             for start, end in h["outages"]:
                 self.outages.append(_outage(name, start, end))
             if h["open_since"] is not None:
                 self.outages.append(_outage(name, h["open_since"], None))
+        if health and self.on_health is not None:  # the last view is the end state, not 1 s old
+            self.on_health(self._status(health, time.monotonic()))
 
 
 def _outage(name: str, start: float, end: float | None) -> dict:
