@@ -6,7 +6,8 @@ the gate or the sweeps. The modules:
 
 * :mod:`.fixed`: the operator's fixed specification (C0/C1) and any constant setpoint;
 * :mod:`.archetypes`: deterministic, seeded stand-ins for a supervisor (the follower of the
-  target, drift, noise, a random walk, the adversary that probes the gate);
+  target, drift, noise, a random walk) and :mod:`.adversary` (the adversary that probes
+  the gate);
 * :mod:`.llm`: the LLM supervisor (C2/C3) over any OpenAI-compatible endpoint: the client
   with retries and limits, prompts, the critic, record/replay cassettes, the embedded local
   model;
@@ -20,8 +21,9 @@ the gate or the sweeps. The modules:
 The heavy parts (SB3, the LLM client) load when first used.
 """
 
+from .adversary import Adversary
 from .base import Supervisor
 from .fixed import ConstantSetpoint, FixedSpec
 from .oracle import Oracle
 
-__all__ = ["ConstantSetpoint", "FixedSpec", "Oracle", "Supervisor"]
+__all__ = ["Adversary", "ConstantSetpoint", "FixedSpec", "Oracle", "Supervisor"]
