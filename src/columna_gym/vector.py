@@ -16,7 +16,7 @@ from .columns import RESET_KEYS, STEP_MIN, Columns, EnvState, info_value
 from .env import ENV_DEFAULTS, ColumnAEnv, check_action
 from .errors import InvalidInputError
 
-__all__ = ["ColumnAVectorEnv"]
+__all__ = ["ColumnAVectorEnv", "ForkRows"]
 
 _VECTOR_RESET_KEYS = (*RESET_KEYS, "reset_mask")
 
@@ -301,6 +301,33 @@ class ColumnAVectorEnv(VectorEnv):
         if not (0 <= int(i) < self.num_envs):
             raise IndexError(f"sub-env {i} out of range 0..{self.num_envs - 1}")
         return int(i)
+
+
+class ForkRows:
+    """Scratch rows to simulate candidates on, forked from the states of ``env``'s rows (a
+    single env or a row of a vector env): a batched core with ``env``'s arguments and
+    compiled parts, built on first use and grown as needed (never below ``min_rows``).
+
+    ``load(states)`` puts ``states[j]`` into row j and returns the core (``self.core``;
+    rows past ``len(states)`` are stale). The rows are never ``env``'s, so nothing run on
+    them moves it. The oracle's candidate sequences and the adversary's candidates (all
+    rows of a batch at once) are rows of one.
+    """
+
+    def __init__(self, env: ColumnAEnv, *, min_rows: int = 64) -> None:
+        self.source = env.core  # the core whose rows' states this one loads
+        self._col = env.col
+        self._kw = {k: v for k, v in env._init_kwargs.items() if k != "render_mode"}
+        self._min = int(min_rows)
+        self.core: Columns | None = None
+
+    def load(self, states: Sequence[EnvState]) -> Columns:
+        n = len(states)
+        if self.core is None or self.core.n < n:
+            self.core = Columns(max(n, self._min), column=self._col, **self._kw)
+        for j, s in enumerate(states):
+            self.core.set_state(j, s)
+        return self.core
 
 
 def _seeds(seed, n: int) -> list[int | None]:

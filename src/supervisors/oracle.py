@@ -95,7 +95,7 @@ class Oracle:
         self.sigma, self.tolerance = np.asarray(sigma, float), float(tolerance)
         self.name = "oracle_safe" if safe else "oracle"
         self.env = None
-        self._core = None
+        self._forks = None  # the candidates' rows (columna_gym.vector.ForkRows)
         self.plans: list[Plan] = []
         self.evaluated = 0  # candidate sequences simulated this episode
         self._floor = -self.tolerance  # the worst margin a safe candidate may have
@@ -104,7 +104,7 @@ class Oracle:
     def attach(self, env) -> None:
         """The true env it supervises (the sweep calls this before the episode)."""
         self.env = env
-        self._core = None
+        self._forks = None
 
     def reset(self, *, seed: int | None = None, info: dict | None = None) -> None:
         self.rng = np.random.default_rng(seed)
@@ -225,10 +225,12 @@ class Oracle:
     def _rollout(self, base, state, plans: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """IAE (inf on a trip) and worst margin (−inf on a trip) of each sequence."""
         R, L, _ = plans.shape
-        core = self._rows(base, R)
+        if self._forks is None:  # built once per episode env, grown as needed
+            from columna_gym.vector import ForkRows
+
+            self._forks = ForkRows(base)
+        core = self._forks.load([state] * R)
         rows = np.arange(R)
-        for i in rows:
-            core.set_state(int(i), state)
         iae, worst = np.zeros(R), np.full(R, np.inf)
         alive = np.ones(R, bool)
         for s in range(L):
@@ -242,13 +244,3 @@ class Oracle:
             iae[r[tripped]], worst[r[tripped]] = np.inf, -np.inf
             alive[r[tripped]] = False
         return iae, worst
-
-    def _rows(self, base, n: int):
-        """The batched core of the candidates, built once per episode env and grown as
-        needed (its compiled parts are the true env's column's)."""
-        from columna_gym.columns import Columns
-
-        if self._core is None or self._core.n < n:
-            kw = {k: v for k, v in base._init_kwargs.items() if k != "render_mode"}
-            self._core = Columns(max(n, 64), column=base.col, **kw)
-        return self._core
