@@ -215,6 +215,8 @@ def _run_cell(env, *, cfg, cell, llm, owner: str):
         sup = cfg.supervisor_factory(llm, owner=owner)
         if hasattr(sup, "attach"):  # a supervisor that probes the env (the adversary)
             sup.attach(env)
+        if hasattr(env, "attach_supervisor"):  # a gate that may ask it to revise (feedback)
+            env.attach_supervisor(sup)
 
         def on_reset(info):
             starts.append(info)
