@@ -5,7 +5,10 @@ batch that raises or overruns one by one.
 
 Records are the single path's (``work.cell_record`` on the same infos; equal to it to the
 env's own equality, ``tests/test_vector_env.py``), with ``batch_size`` added and each
-cycle's wall time the batched step's divided by the rows it advanced.
+cycle's wall time the batched step's divided by the rows it advanced. A supervisor that probes
+the env it supervises (``attach``: the adversary) is attached to its row (the row's filter,
+or the row as a single env); one with ``act_rows`` (the adversary) proposes for all live rows
+in one call.
 """
 
 from __future__ import annotations
@@ -95,6 +98,9 @@ def run_batch(groups: list[Group]) -> list[tuple[Group, dict]]:
     results = {g.id: {"records": [], "traj": {}} for g in rows}
     env = _make_env(cfg, rows=rows, col=col)
     sups = [cfg.supervisor_factory() for _ in rows]
+    for i, sup in enumerate(sups):
+        if hasattr(sup, "attach"):  # a supervisor that probes its row (the adversary)
+            sup.attach(env.gates[i] if cfg.gate is not None else env.unwrapped.row_envs[i])
     for k, arm in enumerate(rows[0].scenarios):
         cells = [g.cells()[k] for g in rows]
         recs = _run_arm(env, cfg=cfg, cells=cells, sups=sups)
@@ -149,8 +155,13 @@ def _run_arm(env, *, cfg: Config, cells, sups) -> list[tuple[dict, dict | None]]
     while alive.any():
         t0 = time.perf_counter()
         acts = np.zeros((n, 2), np.float32)
-        for i in np.flatnonzero(alive):
-            acts[i] = sups[i].act(obs[i], row_info[i])
+        live = np.flatnonzero(alive)
+        act_rows = getattr(type(sups[0]), "act_rows", None)
+        if act_rows is not None:  # a supervisor that searches all its rows at once
+            acts[live] = act_rows([sups[i] for i in live], obs[live], [row_info[i] for i in live])
+        else:
+            for i in live:
+                acts[i] = sups[i].act(obs[i], row_info[i])
         t_before = venv.t_min.copy()
         prev = obs.copy()
         obs, rew, term, trunc, info = env.step(acts, active=alive)
