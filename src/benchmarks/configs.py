@@ -20,7 +20,7 @@ from typing import Any
 
 from supervisors.llm.families import Sampling
 
-from .names import GATE_LEVERS, USAGE, ConfigName, UnknownConfigError
+from .names import USAGE, ConfigName, UnknownConfigError, lever_settings
 
 __all__ = [
     "CONFIGS",
@@ -292,10 +292,8 @@ CONFIGS: dict[str, Config] = {
         _agent("RL_unconstrained", "rl_unconstrained", batchable=True),
         # archetype supervisors (supervisors/archetypes.py): proposals to stress a filter
         *(
-            # the adversary forks the env it supervises
-            _agent(
-                f"A_{a}", f"archetype:{a}", stochastic=a != "follower", batchable=a != "adversary"
-            )
+            # the adversary forks its row: all rows' candidates at once (Adversary.act_rows)
+            _agent(f"A_{a}", f"archetype:{a}", stochastic=a != "follower", batchable=True)
             for a in ARCHETYPE_NAMES
         ),
         # the regime-aware hybrid (supervisors/hybrid.py), the gate on every proposal
@@ -328,10 +326,12 @@ def get_config(name: str | ConfigName) -> Config:
     if key.filter is not None:
         if cfg.gate is not None and not (key.lever and cfg.filter == "gate"):
             raise UnknownConfigError(f"{key}: {key.base} is already gated")
-        gate = {**GATE_LEVERS.get(key.lever or "paper"), "shadow": True}
+        gate = {**lever_settings(key.lever), "shadow": True}
         if cfg.gate is None:
             twin = key.bare()
-        cfg = replace(cfg, gate=gate, filter=key.filter, role="supervisor")
+        # the batched gate asks no supervisor to revise: a feedback config runs its own env
+        batchable = cfg.batchable and "feedback" not in gate
+        cfg = replace(cfg, gate=gate, filter=key.filter, role="supervisor", batchable=batchable)
     for part, value in (("~sampling", key.sampling), ("@endpoint", key.endpoint)):
         if value is not None and not cfg.uses_llm:
             raise UnknownConfigError(f"{key}: only LLM configurations take {part}")
