@@ -82,6 +82,9 @@ def _cond_suffix(condition: str) -> str:
 
 @dataclass(frozen=True)
 class Cell:
+    """One episode of a sweep: a configuration at an operating point under one scenario arm,
+    sub-metric, seed and condition; :attr:`id` is its key in the store."""
+
     config: str
     op: tuple[float, float]
     scenario: str
@@ -92,6 +95,7 @@ class Cell:
 
     @property
     def id(self) -> str:
+        """The cell's id, e.g. ``C1_x1__F=1_zF=0.5__F_step_+20pct__nominal__seed0``."""
         return (
             f"{self.config}__F={self.op[0]:g}_zF={self.op[1]:g}__{self.scenario}__"
             f"{self.submetric}__seed{self.seed}{_cond_suffix(self.condition)}"
@@ -100,6 +104,9 @@ class Cell:
 
 @dataclass(frozen=True)
 class Group:
+    """The cells a worker runs together: one configuration, operating point, sub-metric, seed
+    and condition over the suite's scenario arms (one supervisor session)."""
+
     config: str
     op: tuple[float, float]
     submetric: str
@@ -111,12 +118,14 @@ class Group:
 
     @property
     def id(self) -> str:
+        """The group's id (its file in the store)."""
         return (
             f"{self.config}__F={self.op[0]:g}_zF={self.op[1]:g}__{self.submetric}__seed{self.seed}"
             f"{_cond_suffix(self.condition)}"
         )
 
     def cells(self) -> list[Cell]:
+        """The group's cells, one per scenario arm."""
         return [
             Cell(self.config, self.op, s, self.submetric, self.seed, condition=self.condition)
             for s in self.scenarios
@@ -124,6 +133,8 @@ class Group:
 
 
 _SUBS = ("target_acquisition", "disturbance_rejection")
+#: suite name → (operating points, sub-metrics); ``columna-bench run SUITE`` (``doe`` and
+#: ``custom:F/zF:SUBMETRIC`` are parsed by :func:`suite_groups`)
 SUITES: dict[str, tuple[list[tuple[float, float]], tuple[str, ...]]] = {
     "nominal": ([NOMINAL_OP], ("nominal",)),
     "headline16": (grid_points(include_nominal=False), _SUBS),
