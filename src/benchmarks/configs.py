@@ -262,6 +262,8 @@ def _fixed(name: str, *, backend: str = "mpc", protocol: str = "baseline", **kw)
     )
 
 
+#: every named configuration (``columna-bench run --configs``); :func:`get_config` also takes
+#: these names with ``+FILTER[:LEVER]``, ``~SAMPLING`` and ``@ENDPOINT``
 CONFIGS: dict[str, Config] = {
     c.name: c
     for c in (
