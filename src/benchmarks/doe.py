@@ -64,6 +64,9 @@ class Setting:
 
 @dataclass(frozen=True, kw_only=True)
 class Selection:
+    """What :func:`select_sampling` chose: the setting, whether no setting passed the rule
+    (``fallback``), the rule and every setting's summary."""
+
     chosen: Setting
     fallback: bool
     rule: Rule
