@@ -208,4 +208,5 @@ def _paper_envelope(M_nom: float = 0.5) -> Envelope:
 
 #: The paper's nine pinned constraints.
 PAPER_ENVELOPE = _paper_envelope()
+#: the nine constraints' names, in order (``info["margin_<name>"]``)
 CONSTRAINT_NAMES = PAPER_ENVELOPE.names
