@@ -143,6 +143,8 @@ def compute_operating_point(
 def compute_operating_points(
     col: ColumnA | None = None, points: list[tuple[float, float]] | None = None
 ) -> list[OperatingPoint]:
+    """:func:`compute_operating_point` at each point (default: the grid and the nominal
+    point), what ``scripts/generate_operating_points.py`` caches."""
     col = col or ColumnA()
     return [compute_operating_point(col, F, zF) for F, zF in (points or grid_points())]
 
