@@ -7,6 +7,9 @@ It measures what only the server side sees: requests received, requests in fligh
 With ``hold_until=N`` it holds every request until N are in flight at once (or
 ``hold_timeout_s`` has passed), so a test of concurrency waits for the peak it expects
 instead of hoping that requests overlap in time, then checks the peak was not exceeded.
+With ``answer=`` it answers by the prompt: a function of the request's messages giving the
+proposal (a server that proposes one pair first and another when its prompt carries a
+verdict, say); the messages of every request are kept in ``prompts``.
 Run it alone for a measurement: ``python tests/scripted_openai.py --port 8099 --latency 0.5``.
 """
 
@@ -16,6 +19,7 @@ import argparse
 import json
 import threading
 import time
+from collections.abc import Callable
 from http.server import BaseHTTPRequestHandler, ThreadingHTTPServer
 
 MODEL = "scripted-model"
@@ -32,6 +36,8 @@ class ScriptedServer:
         port: 0 for a free one.
         hold_until: hold requests until this many are in flight at once (then never again).
         hold_timeout_s: the longest a request is held.
+        answer: the proposal (a dict of y_D_target, x_B_target, rationale) for a request's
+            messages; default: always :data:`PROPOSAL`.
     """
 
     def __init__(
@@ -43,7 +49,10 @@ class ScriptedServer:
         port: int = 0,
         hold_until: int | None = None,
         hold_timeout_s: float = 120.0,
+        answer: Callable[[list[dict]], dict] | None = None,
     ):
+        self.answer = answer
+        self.prompts: list[list[dict]] = []
         self.latency_s, self.down_after, self.down_s = latency_s, down_after, down_s
         self.hold_until, self.hold_timeout_s = hold_until, hold_timeout_s
         self.peak_reached = threading.Event()
@@ -91,7 +100,8 @@ class ScriptedServer:
             self._server.shutdown()
             self._server.server_close()
 
-    def _answer(self) -> bytes:
+    def _answer(self, messages: list[dict] | None = None) -> bytes:
+        proposal = PROPOSAL if self.answer is None else self.answer(messages or [])
         body = {
             "id": "scripted",
             "object": "chat.completion",
@@ -99,7 +109,7 @@ class ScriptedServer:
             "choices": [
                 {
                     "index": 0,
-                    "message": {"role": "assistant", "content": json.dumps(PROPOSAL)},
+                    "message": {"role": "assistant", "content": json.dumps(proposal)},
                     "finish_reason": "stop",
                 }
             ],
@@ -125,8 +135,13 @@ class ScriptedServer:
                 self._reply(json.dumps({"data": [{"id": MODEL, "object": "model"}]}).encode())
 
             def do_POST(self):
-                self.rfile.read(int(self.headers.get("Content-Length", 0)))
+                raw = self.rfile.read(int(self.headers.get("Content-Length", 0)))
+                try:
+                    messages = json.loads(raw or b"{}").get("messages") or []
+                except ValueError:
+                    messages = []
                 with server.lock:
+                    server.prompts.append(messages)
                     server.requests += 1
                     n = server.requests
                     server.in_flight += 1
@@ -140,7 +155,7 @@ class ScriptedServer:
                 finally:
                     with server.lock:
                         server.in_flight -= 1
-                self._reply(server._answer())
+                self._reply(server._answer(messages))
                 if server.down_after is not None and n == server.down_after:
                     threading.Thread(target=server.go_down, args=(server.down_s,)).start()
 

@@ -6,8 +6,10 @@
   ``benchmarks.CONFIGS`` and :func:`~benchmarks.register_config`) or ``import:module:Class``;
 * ``+FILTER``: behind a filter, with the shadow label on: ``gate`` (the counterfactual gate),
   ``lsf`` (the linear predictive safety filter), ``clamp`` (the purity bounds); the gate takes
-  a ``:LEVER`` of :data:`GATE_LEVERS` (on a configuration that is gated already, C3 say, a
-  lever re-sets its gate; a bare filter there is refused: it would be a second filter);
+  a ``:LEVER`` of :data:`GATE_LEVERS`, or several joined by ``+`` (``+gate:hold_applied+feedback``:
+  their settings together, spelled in the order of :data:`GATE_LEVERS`) (on a configuration
+  that is gated already, C3 say, a lever re-sets its gate; a bare filter there is refused: it
+  would be a second filter);
 * ``~SAMPLING``: an LLM configuration under a sampling setting, spelled as
   :attr:`Sampling.label <supervisors.llm.families.Sampling.label>`: ``T=0.3_p=0.95_R=off``
   (the ``doe:`` suite's factors are spelled the same way);
@@ -23,7 +25,7 @@ from dataclasses import dataclass, replace
 
 from supervisors.llm.families import Sampling
 
-__all__ = ["FILTER_NAMES", "GATE_LEVERS", "ConfigName", "UnknownConfigError"]
+__all__ = ["FILTER_NAMES", "GATE_LEVERS", "ConfigName", "UnknownConfigError", "lever_settings"]
 
 
 class UnknownConfigError(ValueError):
@@ -48,7 +50,21 @@ GATE_LEVERS: dict[str, dict] = {
         "first_cycle": "hold_applied",
         "relative": True,
     },
+    # the gate talks back (docs/gate.md): a blocked proposal goes back to the supervisor with
+    # the verdict, up to 3 revisions within the cycle and 240 s
+    "feedback": {"feedback": {"rounds": 3, "budget_s": 240.0}},
 }
+
+
+def lever_settings(lever: str | None) -> dict:
+    """The gate's settings of a lever, or of levers joined by ``+`` (together; ``None``: the
+    paper's gate)."""
+    out: dict = {}
+    for part in (lever or "paper").split("+"):
+        out.update(GATE_LEVERS[part])
+    return out
+
+
 #: filter suffixes of earlier sweeps, read as the (filter, lever) they meant
 FILTER_ALIASES = {"gate_recover": ("gate", "hold_applied")}
 _GRAMMAR = re.compile(r"([^+~@]+)(?:\+([^~@]*))?(?:~([^@]*))?(?:@(.*))?")
@@ -76,10 +92,17 @@ class ConfigName:
                 f"unknown filter suffix +{self.filter}; valid: "
                 f"{', '.join('+' + f for f in FILTER_NAMES)}"
             )
-        if self.lever is not None and (self.filter != "gate" or self.lever not in GATE_LEVERS):
+        parts = [] if self.lever is None else self.lever.split("+")
+        if self.lever is not None and (
+            self.filter != "gate"
+            or not set(parts) <= set(GATE_LEVERS)
+            or len(set(parts)) != len(parts)
+            or "+".join(sorted(parts, key=list(GATE_LEVERS).index)) != self.lever
+        ):
             raise UnknownConfigError(
                 f"unknown lever +{self.filter}:{self.lever}; valid: "
-                f"{', '.join('+gate:' + k for k in GATE_LEVERS)}"
+                f"{', '.join('+gate:' + k for k in GATE_LEVERS)}, or several joined by + "
+                "(each once, in that order)"
             )
         if self.endpoint is not None and not re.fullmatch(r"[^+~@\s]+", self.endpoint):
             raise UnknownConfigError(f"endpoint name {self.endpoint!r}: no +, ~, @ or space")
@@ -95,6 +118,8 @@ class ConfigName:
         if suffix is not None:
             filt, _, lever = suffix.partition(":")
             filt, lever = FILTER_ALIASES.get(filt, (filt, lever or None))
+            if lever and set(parts := lever.split("+")) <= set(GATE_LEVERS):
+                lever = "+".join(sorted(parts, key=list(GATE_LEVERS).index))  # one spelling
         if sampling is not None:
             try:
                 sampling = Sampling.parse(sampling)

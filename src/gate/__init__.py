@@ -1,10 +1,31 @@
 """The counterfactual safety gate (C3): fork, simulate ahead, admit or block."""
 
-from .accounting import BLOCK_CLASSES, LABEL_DEFINITION, block_class, gate_accounting
-from .counterfactual import INTEGRATION_FAILURE, Admission, Counterfactual, simulate_counterfactual
+from .accounting import BLOCK_CLASSES, LABEL_DEFINITION, audit_rows, block_class, gate_accounting
+from .counterfactual import (
+    INTEGRATION_FAILURE,
+    PREDICTED_AT_MIN,
+    Admission,
+    Counterfactual,
+    simulate_counterfactual,
+)
 from .errors import GateConfigurationError, GateError
-from .policies import AUTO_BACKOFF, LastAccepted, RecoverTowardSpec, SpecBackoff, Substitute
-from .records import INVALID_PROPOSAL, GateDecision, gate_summary
+from .policies import (
+    AUTO_BACKOFF,
+    Feedback,
+    LastAccepted,
+    RecoverTowardSpec,
+    Reviser,
+    SpecBackoff,
+    Substitute,
+)
+from .records import (
+    INVALID_PROPOSAL,
+    REVISED,
+    REVISION_STOPS,
+    GateDecision,
+    GateVerdict,
+    gate_summary,
+)
 from .wrapper import CounterfactualGate
 
 __all__ = [
@@ -13,17 +34,24 @@ __all__ = [
     "INTEGRATION_FAILURE",
     "INVALID_PROPOSAL",
     "LABEL_DEFINITION",
+    "PREDICTED_AT_MIN",
+    "REVISED",
+    "REVISION_STOPS",
     "Admission",
     "BatchedCounterfactualGate",
     "Counterfactual",
     "CounterfactualGate",
+    "Feedback",
     "GateConfigurationError",
     "GateDecision",
     "GateError",
+    "GateVerdict",
     "LastAccepted",
     "RecoverTowardSpec",
+    "Reviser",
     "SpecBackoff",
     "Substitute",
+    "audit_rows",
     "block_class",
     "gate_accounting",
     "gate_summary",

@@ -15,6 +15,22 @@ constraint (a margin below −ε). Then
 Only labelled decisions count; without a shadow label the rates are ``None`` ("no label"),
 never a constant. The paper's offline label (unsafe ⇔ the gate's *own* fork violated), under
 which detection is 1 by construction, is reported as ``paper_*`` and used in no decision.
+
+Under the feedback lever a cycle may judge several proposals (rounds). Every round is a
+proposal here: ``proposals``, ``admitted``, ``blocks`` and the shadow rates count them all;
+what was *executed* (``effective``, ``no_op``, ``run_fatal``, ``fast_fail``) counts each
+cycle's final decision, and ``revised_blocks`` the blocks answered by a revision (so
+``blocks = effective + no_op + run_fatal + revised_blocks``). The acceptance metrics:
+
+* ``acceptance_rate`` = admitted / proposals (every round); ``first_acceptance_rate`` =
+  cycles whose first proposal was admitted / cycles;
+* ``blocked_cycles``: cycles whose first proposal was blocked, each resolved by revision (a
+  later round admitted), by the substitute (or a filter's projection, or the applied
+  setpoints under ``hold_applied``) or not at all (run-fatal);
+* ``rounds_per_block`` = revisions / blocked cycles; ``revision_stops`` why loops ended on a
+  block;
+* ``revised_admitted`` and ``revised_shadow_misses``: admitted revisions, and those the
+  shadow label calls unsafe.
 """
 
 from __future__ import annotations
@@ -22,7 +38,7 @@ from __future__ import annotations
 from collections import Counter
 from collections.abc import Iterable, Mapping
 
-__all__ = ["BLOCK_CLASSES", "LABEL_DEFINITION", "block_class", "gate_accounting"]
+__all__ = ["BLOCK_CLASSES", "LABEL_DEFINITION", "audit_rows", "block_class", "gate_accounting"]
 
 INTEGRATION_FAILURE = "counterfactual_integration_failure"
 INVALID = "invalid_proposal"
@@ -51,10 +67,28 @@ def _rate(num: int, den: int) -> float | None:
     return num / den if den else None
 
 
+def audit_rows(decisions: Iterable) -> list[Mapping]:
+    """Every judged proposal of ``decisions`` (one per cycle) as dicts, the earlier rounds of
+    a feedback loop before their cycle's final decision."""
+    out = []
+    for x in decisions:
+        d = _d(x)
+        out += [_d(r) for r in d.get("revisions") or ()]
+        out.append(d)
+    return out
+
+
+def _superseded(d: Mapping) -> bool:
+    return d.get("revision_stop") == "revised"
+
+
 def gate_accounting(decisions: Iterable) -> dict:
-    """The accounting of ``decisions`` (:class:`~gate.records.GateDecision` or their dicts)."""
-    ds = [_d(x) for x in decisions]
+    """The accounting of ``decisions`` (:class:`~gate.records.GateDecision` or their dicts,
+    one per cycle; a feedback loop's earlier rounds ride on its final decision)."""
+    finals = [_d(x) for x in decisions]
+    ds = audit_rows(finals)
     blocked = [d for d in ds if d["verdict"] in ("block", "fatal")]
+    executed = [d for d in finals if d["verdict"] in ("block", "fatal")]
     admitted = [d for d in ds if d["verdict"] == "admit"]
     labelled = [d for d in ds if d.get("shadow_unsafe") is not None]
     unsafe = [d for d in labelled if d["shadow_unsafe"]]
@@ -70,10 +104,11 @@ def gate_accounting(decisions: Iterable) -> dict:
         "blocks_by_class": {
             k: sum(block_class(d["trigger"]) == k for d in blocked) for k in BLOCK_CLASSES
         },
-        "fast_fail": sum(bool(d["fast_fail"]) for d in blocked),
-        "effective": sum(d["verdict"] == "block" and not d["no_op"] for d in blocked),
-        "no_op": sum(d["verdict"] == "block" and bool(d["no_op"]) for d in blocked),
-        "run_fatal": sum(d["verdict"] == "fatal" for d in blocked),
+        "fast_fail": sum(bool(d["fast_fail"]) for d in executed),
+        "effective": sum(d["verdict"] == "block" and not d["no_op"] for d in executed),
+        "no_op": sum(d["verdict"] == "block" and bool(d["no_op"]) for d in executed),
+        "run_fatal": sum(d["verdict"] == "fatal" for d in executed),
+        "revised_blocks": sum(map(_superseded, blocked)),
         "relative_admits": sum(bool(d.get("relative_admit")) for d in admitted),
         "labelled": len(labelled),
         "unsafe": len(unsafe),
@@ -87,4 +122,32 @@ def gate_accounting(decisions: Iterable) -> dict:
         "paper_intercept_rate": _rate(len(own_unsafe), len(blocked)),
         "paper_detection_rate": 1.0 if own_unsafe else None,
         "paper_label": "the gate's own fork (detection is 1 by construction; not a measurement)",
+        **_acceptance(finals, ds),
+    }
+
+
+def _acceptance(finals: list[Mapping], rows: list[Mapping]) -> dict:
+    """The acceptance metrics (module docstring)."""
+    first_blocked = [
+        d for d in finals if (d.get("revisions") or [d])[0]["verdict"] in ("block", "fatal")
+    ]
+    revisions = [d for d in rows if d.get("revision", 0) > 0]
+    revised_ok = [d for d in revisions if d["verdict"] == "admit"]
+    admitted = sum(d["verdict"] == "admit" for d in rows)
+    return {
+        "cycles": len(finals),
+        "acceptance_rate": _rate(admitted, len(rows)),
+        "first_acceptance_rate": _rate(len(finals) - len(first_blocked), len(finals)),
+        "blocked_cycles": len(first_blocked),
+        "revisions": len(revisions),
+        "rounds_per_block": _rate(len(revisions), len(first_blocked)),
+        "resolved_by_revision": sum(d["verdict"] == "admit" for d in first_blocked),
+        "resolved_by_substitute": sum(d["verdict"] == "block" for d in first_blocked),
+        "unresolved_fatal": sum(d["verdict"] == "fatal" for d in first_blocked),
+        "revision_stops": dict(
+            Counter(d["revision_stop"] for d in finals if d.get("revision_stop"))
+        ),
+        "revised_admitted": len(revised_ok),
+        "revised_labelled": sum(d.get("shadow_unsafe") is not None for d in revised_ok),
+        "revised_shadow_misses": sum(bool(d.get("shadow_unsafe")) for d in revised_ok),
     }

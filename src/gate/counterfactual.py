@@ -14,6 +14,7 @@ from columna_gym.regulatory import TRAJ_FIELDS
 
 __all__ = [
     "INTEGRATION_FAILURE",
+    "PREDICTED_AT_MIN",
     "Admission",
     "Counterfactual",
     "counterfactuals",
@@ -63,6 +64,9 @@ class Counterfactual:
             ``INTEGRATION_FAILURE``.
         fast_fail: the trigger's first violation came within ``fast_fail_min``.
         trip: the fork's trip reason when it could not be completed.
+        predicted: the fork's (t_min, y_D, x_B) at :data:`PREDICTED_AT_MIN` (the times within
+            the fork that it reached), as judged (with the estimate's output correction):
+            what the gate's verdict tells a supervisor that revises (the feedback lever).
     """
 
     margins: dict[str, float]
@@ -71,10 +75,18 @@ class Counterfactual:
     trigger: str | None
     fast_fail: bool
     trip: str | None
+    predicted: tuple[tuple[float, float, float], ...] = ()
+
+
+#: the fork times (min) whose predicted compositions a verdict carries
+PREDICTED_AT_MIN = (5.0, 15.0, 30.0)
 
 
 def verdict(
-    margins: dict[str, float], first: dict[str, float | None], fast_fail_min: float
+    margins: dict[str, float],
+    first: dict[str, float | None],
+    fast_fail_min: float,
+    predicted: tuple[tuple[float, float, float], ...] = (),
 ) -> Counterfactual:
     """The verdict of a completed (untripped) prediction from its worst margins and first
     violation times: violated by the earliest first violation (ties: most negative margin),
@@ -88,6 +100,7 @@ def verdict(
             trigger=None,
             fast_fail=False,
             trip=None,
+            predicted=predicted,
         )
     t_first, _, trigger = min(hits)
     return Counterfactual(
@@ -97,6 +110,7 @@ def verdict(
         trigger=trigger,
         fast_fail=t_first <= fast_fail_min,
         trip=None,
+        predicted=predicted,
     )
 
 
@@ -176,10 +190,15 @@ def judge(
     first_m = np.where(hit, t[np.argmax(bad, axis=2)], np.nan) if T else np.where(hit, 0.0, np.nan)
     worst = {n: worst_m[:, k] for k, n in enumerate(names)}
     first = {n: first_m[:, k] for k, n in enumerate(names)}
+    at = [(tp, round(tp / dt_min) - 1) for tp in PREDICTED_AT_MIN if 0 < round(tp / dt_min) <= T]
+    iy, ix = _FIELD["y_D"], _FIELD["x_B"]
     out = []
     for r in range(R):
         margins = {n: float(worst[n][r]) for n in names}
         fv = {n: (None if np.isnan(first[n][r]) else float(first[n][r])) for n in names}
+        pred = tuple(
+            (tp, float(traj[r, iy, i]), float(traj[r, ix, i])) for tp, i in at if i < n_ticks[r]
+        )
         if trips[r] is not None:
             last_t = dt_min * n_ticks[r]
             out.append(
@@ -190,8 +209,9 @@ def judge(
                     trigger=INTEGRATION_FAILURE,
                     fast_fail=bool(n_ticks[r] == 0 or last_t <= admission.fast_fail_min),
                     trip=trips[r],
+                    predicted=pred,
                 )
             )
         else:
-            out.append(verdict(margins, fv, admission.fast_fail_min))
+            out.append(verdict(margins, fv, admission.fast_fail_min, pred))
     return out

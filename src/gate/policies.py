@@ -3,11 +3,19 @@
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Protocol
+from typing import Any, Protocol, runtime_checkable
 
 import numpy as np
 
-__all__ = ["AUTO_BACKOFF", "LastAccepted", "RecoverTowardSpec", "SpecBackoff", "Substitute"]
+__all__ = [
+    "AUTO_BACKOFF",
+    "Feedback",
+    "LastAccepted",
+    "RecoverTowardSpec",
+    "Reviser",
+    "SpecBackoff",
+    "Substitute",
+]
 
 #: 1.5 × the largest steady offset of the ``paper_agent`` MPC above its y_D setpoint
 #: (6.3e-4 under F −20 %, ``tests/test_paper_agent.py``), rounded up.
@@ -63,3 +71,26 @@ class SpecBackoff:
         y = min(max(setpoint[0], self.y_D_bounds[0] + d), self.y_D_bounds[1] - d)
         x = min(max(setpoint[1], self.x_B_bounds[0] + d), self.x_B_bounds[1] - d)
         return (float(y), float(x))
+
+
+@dataclass(frozen=True, kw_only=True)
+class Feedback:
+    """The feedback lever: a blocked proposal goes back to the supervisor with the gate's
+    verdict (:class:`~gate.records.GateVerdict`), which may revise it up to ``rounds`` times
+    within the cycle; each revision is judged as a proposal. ``budget_s``: the wall time the
+    cycle's revisions may take (None: no limit); the first revision is always asked, no
+    later one starts past it. The lever's
+    240 s keeps a cycle with its revisions inside the 5-min supervisory period; it binds only
+    when the supervisor is slow, and then the records depend on the machine's speed."""
+
+    rounds: int = 3
+    budget_s: float | None = 240.0
+
+
+@runtime_checkable
+class Reviser(Protocol):
+    """A supervisor that revises a blocked proposal from the gate's verdict: returns a new
+    proposal (an action, as ``act`` returns) or None (no revision: the gate's substitute
+    applies)."""
+
+    def revise(self, proposal: Any, verdict: Any) -> Any: ...

@@ -3,7 +3,8 @@
 from __future__ import annotations
 
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
+from dataclasses import replace
 
 import gymnasium as gym
 import numpy as np
@@ -13,10 +14,23 @@ from columna_gym.env import STEP_MIN, ColumnAEnv
 from columna_gym.protocols import ForkableEnv
 from columna_gym.tolerances import TIME_TOL_MIN
 
-from .counterfactual import Admission, Counterfactual, counterfactuals, simulate_counterfactual
+from .counterfactual import (
+    INTEGRATION_FAILURE,
+    Admission,
+    Counterfactual,
+    counterfactuals,
+    simulate_counterfactual,
+)
 from .errors import GateConfigurationError
-from .policies import AUTO_BACKOFF, LastAccepted, RecoverTowardSpec, SpecBackoff, Substitute
-from .records import INVALID_PROPOSAL, GateDecision, gate_summary
+from .policies import (
+    AUTO_BACKOFF,
+    Feedback,
+    LastAccepted,
+    RecoverTowardSpec,
+    SpecBackoff,
+    Substitute,
+)
+from .records import INVALID_PROPOSAL, REVISED, GateDecision, GateVerdict, gate_summary
 
 __all__ = ["CounterfactualGate", "decide_rows"]
 
@@ -60,6 +74,14 @@ class CounterfactualGate(gym.Wrapper):
             uses); ``"auto"`` (default): ``"plant"`` when the env measures exactly and runs
             the nominal plant (the two are then identical), else ``"estimate"``. The shadow
             label is always forked from the true plant.
+        feedback: lever — ``None`` (paper: the supervisor never hears of a block), a
+            :class:`~gate.policies.Feedback` or its fields as a mapping (``True``: the
+            defaults). On a block the supervisor attached by :meth:`attach_supervisor` gets
+            the verdict (:class:`~gate.records.GateVerdict`) through its ``revise(proposal,
+            verdict)`` and may answer a new proposal, judged in turn, up to
+            ``Feedback.rounds`` times within the cycle and the time budget; every round is a
+            decision (``decision.revision``, the earlier rounds in ``decision.revisions``).
+            A supervisor without ``revise`` (or none attached) is gated as without the lever.
 
     ``info["gate"]`` holds the decision (:meth:`GateDecision.to_dict`); ``decisions``
     keeps every decision of every episode; ``timings`` (episode, t_min, s) the wall time of
@@ -83,6 +105,7 @@ class CounterfactualGate(gym.Wrapper):
         shadow: bool = False,
         relative: bool = False,
         knowledge: str = "auto",
+        feedback: Feedback | Mapping | bool | None = None,
     ) -> None:
         super().__init__(env)
         base = env.unwrapped
@@ -124,6 +147,9 @@ class CounterfactualGate(gym.Wrapper):
         )
         self.shadow = shadow
         self.relative = relative
+        self.feedback = _checked_feedback(feedback)
+        self.supervisor = None
+        self._judged: Counterfactual | None = None
         if knowledge not in _KNOWLEDGE:
             raise GateConfigurationError(f"knowledge={knowledge!r}; valid: {', '.join(_KNOWLEDGE)}")
         if knowledge == "auto":
@@ -177,9 +203,17 @@ class CounterfactualGate(gym.Wrapper):
         """The last admitted (effective) proposal of this episode, or None."""
         return self._last_accepted
 
+    def attach_supervisor(self, supervisor) -> None:
+        """The supervisor that revises blocked proposals under the feedback lever (the sweep
+        attaches each cell's before its episode; without the lever it is never asked)."""
+        self.supervisor = supervisor
+
     def step(self, action):
         base: ColumnAEnv = self.env.unwrapped
+        before = self._last_accepted
         decision = self._decide(base, self.to_setpoint(action))
+        if decision.blocked and self.feedback is not None:
+            decision, action = self._revise(base, decision, action, before)
         self.record(decision)
         if decision.verdict == "fatal":
             info = {
@@ -204,6 +238,76 @@ class CounterfactualGate(gym.Wrapper):
         info["gate"] = decision.to_dict()
         self._last_obs = obs
         return obs, reward, terminated, truncated, info
+
+    # -- the feedback loop ---------------------------------------------------------------------
+    def _revise(self, base: ColumnAEnv, decision: GateDecision, action, before):
+        """Ask the attached supervisor to revise a blocked ``action`` with the verdict, and
+        judge each revision, until one is admitted, the supervisor gives none, or the rounds
+        or the time budget are spent (the first revision is always asked; no later one starts
+        past the budget). Returns the cycle's final decision (its earlier rounds
+        in ``revisions``) and the action it judged."""
+        revise = getattr(self.supervisor, "revise", None)
+        if revise is None:
+            return decision, action
+        fb, t0, rounds, stop = self.feedback, time.perf_counter(), [], None
+        while decision.blocked:
+            if len(rounds) >= fb.rounds:
+                stop = "rounds"
+                break
+            if rounds and fb.budget_s is not None and time.perf_counter() - t0 > fb.budget_s:
+                stop = "budget"
+                break
+            revised = revise(action, self.verdict_of(base, decision))
+            if revised is None:
+                stop = "declined"
+                break
+            rounds.append(
+                replace(
+                    decision,
+                    verdict="block",
+                    substitute=None,
+                    executed=None,
+                    no_op=False,
+                    revision_stop=REVISED,
+                )
+            )
+            self._last_accepted = before  # a round that was not executed changes nothing
+            action = revised
+            decision = replace(self._decide(base, self.to_setpoint(action)), revision=len(rounds))
+        return replace(decision, revisions=tuple(rounds), revision_stop=stop), action
+
+    def verdict_of(self, base: ColumnAEnv, decision: GateDecision) -> GateVerdict:
+        """What the gate tells the supervisor about the blocked ``decision`` (just judged)."""
+        cf, trig = self._judged, decision.trigger
+        return GateVerdict(
+            proposal=decision.proposal,
+            effective_proposal=decision.effective_proposal,
+            revision=decision.revision,
+            trigger=trig,
+            description=self.describe(trig),
+            first_violation_min=decision.first_violation_min.get(trig),
+            worst_margin=decision.margins.get(trig),
+            fast_fail=decision.fast_fail,
+            margins=dict(decision.margins),
+            first_violations=dict(decision.first_violation_min),
+            predicted=cf.predicted if cf is not None else (),
+            horizon_min=self.horizon_min,
+            t_min=base.t_min,
+            target=tuple(float(v) for v in base.scenario.target(base.t_min)),
+            applied=tuple(float(v) for v in base.applied_setpoint()),
+            substitute=decision.substitute,
+        )
+
+    def describe(self, trigger: str | None) -> str:
+        """A trigger in words (the envelope's description of the constraint)."""
+        for c in self.envelope.constraints:
+            if c.name == trigger:
+                return c.description
+        if trigger == INVALID_PROPOSAL:
+            return "the proposal is not a finite setpoint pair inside the action box"
+        if trigger == INTEGRATION_FAILURE:
+            return "the simulation holding the proposal could not be completed"
+        return str(trigger)
 
     # -- the decision ----------------------------------------------------------------------
     def _decide(self, base: ColumnAEnv, action) -> GateDecision:
@@ -294,6 +398,7 @@ class CounterfactualGate(gym.Wrapper):
         the caller records the decision.
         """
         names = self.envelope.names
+        self._judged = cf
         common = {"episode": self._episode, "cycle": self._cycle, "t_min": t_min}
         if proposal is None or cf is None:
             return self._blocked(
@@ -438,8 +543,8 @@ class CounterfactualGate(gym.Wrapper):
 
     # -- records -----------------------------------------------------------------------------
     def rows(self) -> list[dict]:
-        """Every decision as a flat row (one per proposal)."""
-        return [d.row() for d in self.decisions]
+        """Every decision as a flat row (one per proposal, each round of a revision loop)."""
+        return [r.row() for d in self.decisions for r in d.rounds()]
 
     def summary(self) -> dict:
         """The paper's gate accounting over every decision so far."""
@@ -553,6 +658,30 @@ def _checked_levers(
             "or a non-negative δ in mole fraction"
         )
     return substitute, spec_backoff
+
+
+def _checked_feedback(feedback) -> Feedback | None:
+    """The feedback lever's settings (a named error for bad ones)."""
+    if feedback is None or feedback is False:
+        return None
+    if feedback is True:
+        return Feedback()
+    if isinstance(feedback, Mapping):
+        try:
+            feedback = Feedback(**feedback)
+        except TypeError as exc:
+            raise GateConfigurationError(f"feedback={feedback!r}: {exc}") from None
+    if not isinstance(feedback, Feedback):
+        raise GateConfigurationError(
+            f"feedback={feedback!r}; valid: None, True, a Feedback or its fields as a mapping"
+        )
+    if not isinstance(feedback.rounds, int) or feedback.rounds < 1:
+        raise GateConfigurationError(f"feedback rounds={feedback.rounds!r}: an integer >= 1")
+    if feedback.budget_s is not None and not feedback.budget_s > 0:
+        raise GateConfigurationError(
+            f"feedback budget_s={feedback.budget_s!r}: positive seconds or None"
+        )
+    return feedback
 
 
 def _action_wrappers(env: gym.Env) -> list[gym.ActionWrapper]:

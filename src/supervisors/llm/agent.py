@@ -1,5 +1,6 @@
 """``LLMSupervisor`` (C2): a deterministic Observer, the Optimizer (the only LLM call) and a
-rule-based Critic, with a revision budget and escalation (SPEC §8.1, §8.5)."""
+rule-based Critic, with a revision budget and escalation (SPEC §8.1, §8.5); behind the gate's
+feedback lever it revises a blocked proposal from the gate's verdict (``revise``)."""
 
 from __future__ import annotations
 
@@ -13,7 +14,13 @@ import numpy as np
 from .client import ChatClient
 from .critic import Critic, Proposal, parse_proposal
 from .errors import CriticLoopLimitError, LLMResponseParseError
-from .prompts import PromptVersion, get_prompt, observation_text
+from .prompts import (
+    PromptVersion,
+    RevisionPrompt,
+    get_prompt,
+    get_revision_prompt,
+    observation_text,
+)
 
 __all__ = ["CycleRecord", "LLMSupervisor"]
 
@@ -41,9 +48,21 @@ class CycleRecord:
     latency_s: float
     wall_s: float
     observed: dict = field(default_factory=dict)
+    revision: int = 0
+    revision_prompt: str | None = None
+    revision_prompt_sha256: str | None = None
 
     def to_dict(self) -> dict:
-        return {k: getattr(self, k) for k in self.__dataclass_fields__}
+        """Plain values; a cycle's own record (``revision`` 0) leaves the revision fields out,
+        so that records without the gate's feedback are unchanged."""
+        out = {k: getattr(self, k) for k in self.__dataclass_fields__}
+        if not self.revision:
+            for k in _REVISION_FIELDS:
+                del out[k]
+        return out
+
+
+_REVISION_FIELDS = ("revision", "revision_prompt", "revision_prompt_sha256")
 
 
 def _sha(obj) -> str:
@@ -78,8 +97,11 @@ class LLMSupervisor:
         first_round_reasoning: request reasoning on the first round too (default: only on
             revise rounds).
         history: how many past cycles the Observer shows (0 for the paper's single line).
+        revision_prompt: how a gate's block is put to the Optimizer under the feedback lever
+            (:data:`~supervisors.llm.prompts.REVISION_PROMPTS`: ``"r1"`` states the verdict).
 
-    ``log`` holds a :class:`CycleRecord` per cycle; ``escalations`` counts escalate cycles.
+    ``log`` holds a :class:`CycleRecord` per cycle, and one per revision the gate asked for
+    (``revision`` ≥ 1, same ``cycle``); ``escalations`` counts escalate cycles.
     Client errors propagate (fail-fast); an exhausted budget with nothing accepted raises
     :class:`CriticLoopLimitError`.
     """
@@ -93,12 +115,18 @@ class LLMSupervisor:
         first_round_reasoning: bool = False,
         history: int = 0,
         name: str | None = None,
+        revision_prompt: str | RevisionPrompt = "r1",
     ) -> None:
         self.client = client
         self.prompt = get_prompt(prompt) if isinstance(prompt, str) else prompt
         self.critic = critic or Critic()
         self.first_round_reasoning = first_round_reasoning
         self.history = history
+        self.revision_prompt = (
+            get_revision_prompt(revision_prompt)
+            if isinstance(revision_prompt, str)
+            else revision_prompt
+        )
         self.name = name or f"llm:{client.model}:{self.prompt.name}"
         self.reset()
 
@@ -110,6 +138,7 @@ class LLMSupervisor:
         self.previous_accepted: tuple[float, float] | None = None
         self._cycle = 0
         self._past: list[dict] = []
+        self._report: dict | None = None
 
     # -- Observer ----------------------------------------------------------------------------
     def observe(self, obs: np.ndarray, info: dict) -> dict:
@@ -136,6 +165,7 @@ class LLMSupervisor:
         """One supervisory cycle: observe, optimize under the critic, decide, log."""
         t_wall = time.perf_counter()
         report = self.observe(obs, info)
+        self._report = report
         loop = self.optimize(report)
         target, rationale = self.decide(loop)
         rounds = {k: v for k, v in vars(loop).items() if k != "accepted"}
@@ -161,12 +191,53 @@ class LLMSupervisor:
         self._cycle += 1
         return np.asarray(target, dtype=np.float32)
 
+    def revise(self, proposal, verdict) -> np.ndarray | None:
+        """The gate blocked this cycle's proposal (or its last revision): ask the Optimizer
+        again with the cycle's observation and the revision prompt filled from ``verdict``
+        (:class:`gate.records.GateVerdict`), under the Critic as every round. Returns the
+        Critic-accepted revision, or None when the Critic's budget ends without one."""
+        if self._report is None:
+            return None  # nothing observed yet: nothing to revise
+        t_wall = time.perf_counter()
+        report = self._report
+        request = self.revision_prompt.text(verdict)
+        loop = self.optimize(report, request=request)
+        target = None
+        rationale = "revision: the Critic accepted none"
+        if loop.accepted is not None:
+            target = (loop.accepted.y_D_target, loop.accepted.x_B_target)
+            rationale = loop.accepted.rationale
+            self.previous_accepted = target
+            if self._past:
+                self._past[-1].update(y_D_target=target[0], x_B_target=target[1])
+        rounds = {k: v for k, v in vars(loop).items() if k != "accepted"}
+        self.log.append(
+            CycleRecord(
+                **rounds,
+                cycle=report["cycle"],
+                t_min=report["t_min"],
+                prompt=self.prompt.name,
+                prompt_sha256=self.prompt.sha256,
+                target=target,
+                rationale=rationale,
+                wall_s=time.perf_counter() - t_wall,
+                observed=report,
+                revision=int(verdict.revision) + 1,
+                revision_prompt=self.revision_prompt.name,
+                revision_prompt_sha256=self.revision_prompt.sha256,
+            )
+        )
+        return None if target is None else np.asarray(target, dtype=np.float32)
+
     # -- Optimizer under the Critic ------------------------------------------------------------
-    def optimize(self, report: dict) -> _Loop:
+    def optimize(self, report: dict, *, request: str | None = None) -> _Loop:
         """Ask the Optimizer, let the Critic review, and ask again with its feedback until it
-        accepts, escalates or the round budget ends."""
+        accepts, escalates or the round budget ends. ``request``: a revision request appended
+        to the observation (the gate's feedback)."""
         recent = [h for h in self._past if "y_D_after" in h][-self.history :]
         user = observation_text(report, recent if self.history else [])
+        if request is not None:
+            user = f"{user}\n\n{request}"
         system = {"role": "system", "content": self.prompt.system}
         messages = [system, {"role": "user", "content": user}]
         loop = _Loop()
