@@ -305,6 +305,18 @@ def pareto_front(records: list[dict], out: Path) -> Path | None:
 
 
 def all_figures(store, records, *, summary, out: Path) -> list[Path]:
+    """Every figure of the report; none, with one line on stderr naming the extra, where
+    matplotlib is not installed (a core install still writes the tables)."""
+    import importlib.util
+    import sys
+
+    if importlib.util.find_spec("matplotlib") is None:
+        print(
+            "columna-bench report: no figures: matplotlib is not installed; it comes with "
+            "the 'plot' extra: pip install 'columna-gym[plot]'",
+            file=sys.stderr,
+        )
+        return []
     out.mkdir(parents=True, exist_ok=True)
     made = [
         per_scenario_iae(summary, records, out),
