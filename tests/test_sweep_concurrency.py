@@ -104,24 +104,39 @@ def test_one_in_flight_gives_the_same_records(at_the_limit, tmp_path):
     assert _records(tmp_path) == _records(out)  # same cells, the same IAE to the last bit
 
 
+HOLD_SUP = """
+import numpy as np
+
+class Hold:
+    def reset(self, *, seed=None, info=None):
+        pass
+    def act(self, obs, info):
+        return np.array([0.99, 0.01], np.float32)
+"""
+
+
 @pytest.mark.integration
-def test_ray_keeps_the_limit_in_flight_too(tmp_path):
+def test_ray_keeps_the_limit_in_flight_too(tmp_path, monkeypatch):
+    """On a cluster the sweep starts itself, beside an ``import:`` configuration from the
+    working directory (its workers inherit the driver's path, with no runtime env)."""
     import ray
 
+    (tmp_path / "hold_sup.py").write_text(HOLD_SUP)
+    monkeypatch.chdir(tmp_path)
     try:
         with ScriptedServer(hold_until=4, hold_timeout_s=120.0) as server:
             res = run_sweep(
                 "headline16",
-                configs=["C2_v2"],
+                configs=["C2_v2", "import:hold_sup:Hold"],
                 seeds=1,
-                out=tmp_path,
+                out=tmp_path / "out",
                 endpoint=_spec(server, 4),
                 horizon_min=5,
                 executor="ray",
                 workers=2,
             )
         assert server.peak_reached.is_set() and server.max_in_flight == 4
-        assert res.failed_cells == 0 and len(res.ran) == 32
+        assert res.failed_cells == 0 and len(res.ran) == 64
     finally:
         ray.shutdown()
 

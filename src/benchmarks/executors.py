@@ -23,6 +23,7 @@ in whatever state they were in.
 
 from __future__ import annotations
 
+import contextlib
 import itertools
 import multiprocessing as mp
 import multiprocessing.connection
@@ -479,12 +480,33 @@ def init_ray(*, address: str | None = None, num_cpus: int | None = None):
         # the driver's directory travels with the job, so import:module:Class resolves
         src = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))  # an editable src/
         path = os.pathsep.join([os.getcwd(), src])
-        kw = {"log_to_driver": False, "runtime_env": {"env_vars": {"PYTHONPATH": path}}}
-        if address:
-            ray.init(address=address, **kw)
+        if address:  # a cluster started elsewhere: the path travels as the job's runtime env
+            env = {"env_vars": {"PYTHONPATH": path}}
+            ray.init(address=address, log_to_driver=False, runtime_env=env)
         else:
-            ray.init(num_cpus=num_cpus, include_dashboard=False, **kw)
+            # a cluster of our own inherits this environment: no runtime env, so the workers
+            # Ray starts with the cluster serve the actors (a runtime env starts new ones:
+            # +4.5 s before the first group on 2 cores)
+            with _environ(
+                PYTHONPATH=os.pathsep.join(filter(None, [path, os.getenv("PYTHONPATH")]))
+            ):
+                ray.init(num_cpus=num_cpus, include_dashboard=False, log_to_driver=False)
     return ray
+
+
+@contextlib.contextmanager
+def _environ(**values: str):
+    """``os.environ`` with ``values`` set, restored after."""
+    old = {k: os.environ.get(k) for k in values}
+    os.environ.update(values)
+    try:
+        yield
+    finally:
+        for k, v in old.items():
+            if v is None:
+                os.environ.pop(k, None)
+            else:
+                os.environ[k] = v
 
 
 class RayExecutor:
