@@ -209,3 +209,47 @@ def test_the_feedback_lever_composes_with_the_others():
     for bad in ("C3_v2+gate:feedback+feedback", "C3_v2+gate:feedback+nope", "C2+lsf:feedback"):
         with pytest.raises(UnknownConfigError):
             get_config(bad)
+
+
+@pytest.mark.integration
+def test_a_sweep_behind_feedback_has_no_run_fatal_cell_and_the_report_says(tmp_path):
+    """The must-reach check through the sweep and the report: the scripted endpoint (unsafe
+    first, safe when the prompt carries a verdict) over the nominal point's five arms,
+    30-min episodes: run-fatal in 5/5 cells behind the paper's gate, 0/5 behind the
+    feedback lever with every blocked cycle resolved by revision."""
+    import json
+
+    from benchmarks import Store
+    from benchmarks.report import write_report
+    from benchmarks.runner import run_sweep
+    from supervisors.llm.endpoints import EndpointSpec
+
+    configs = ["C2_v2", "C3_v2+gate:paper", "C3_v2+gate:feedback"]
+    with ScriptedServer(answer=_by_verdict) as s:
+        spec = EndpointSpec(
+            name="scripted", base_url=s.base_url, model=MODEL, family="generic", max_concurrency=1
+        )
+        res = run_sweep(
+            "custom:1/0.5:nominal",
+            configs=configs,
+            seeds=1,
+            out=tmp_path,
+            endpoint=spec,
+            horizon_min=30,
+            workers=1,
+        )
+    assert len(res.ran) == 3
+    recs = Store(tmp_path).records()
+    by = {c: [r for r in recs if r["config"] == c] for c in configs}
+    assert all(len(v) == 5 for v in by.values())
+    assert sum(r.get("failure_class") == "gate_fatal" for r in by["C3_v2+gate:paper"]) == 5
+    assert all(r["status"] == "done" for r in by["C3_v2+gate:feedback"])
+    write_report(tmp_path)
+    rep = json.loads((tmp_path / "report" / "report.json").read_text())
+    g = rep["gate"]["C3_v2+gate:feedback"]
+    assert g["run_fatal"] == 0 and g["blocked_cycles"] == g["resolved_by_revision"] == 30
+    assert rep["gate"]["C3_v2+gate:paper"]["unresolved_fatal"] == 5
+    lev = rep["levers"]["C3_v2+gate:feedback"]["nominal"]
+    assert lev["resolved_by_revision"] == 30 and lev["llm_calls_per_cycle"] == 2.0
+    md = (tmp_path / "report" / "report.md").read_text()
+    assert "resolved by revision" in md and "| C3_v2+gate:feedback | 30 | 60 |" in md

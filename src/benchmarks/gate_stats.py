@@ -10,7 +10,7 @@ from collections import defaultdict
 import numpy as np
 from scipy import stats as sps
 
-from gate.accounting import gate_accounting
+from gate.accounting import audit_rows, gate_accounting
 
 from .paper_stats import BOOTSTRAP_SEED
 
@@ -74,7 +74,7 @@ def _per_position(records, num_of, den_of) -> tuple[list[int], list[int]]:
     nums: dict[tuple, int] = defaultdict(int)
     dens: dict[tuple, int] = defaultdict(int)
     for r in records:
-        ds = r.get("gate", [])
+        ds = audit_rows(r.get("gate", []))  # every round of a feedback loop is a proposal
         key = _position(r)
         nums[key] += sum(bool(num_of(d)) for d in ds)
         dens[key] += sum(bool(den_of(d)) for d in ds)
@@ -166,7 +166,9 @@ def lever_row(records, *, gated: str, twin: str) -> dict:
     """A gated config against its ungated twin, per sub-metric: run-fatal cells, cells both
     finished and the median (and count) of the paired IAE ratio gated / ungated, beside the
     gate's accounting over all its decisions (blocks by class, effective / no-op, relative
-    admissions, shadow misses)."""
+    admissions, shadow misses, the acceptance metrics); per sub-metric also the cycles whose
+    block a revision resolved and, for an LLM, the Optimizer calls per cycle (revisions
+    included)."""
     mine = [r for r in records if r["config"] == gated]
     out: dict = {
         "twin": twin,
@@ -176,7 +178,13 @@ def lever_row(records, *, gated: str, twin: str) -> dict:
     for sm in sorted({r["submetric"] for r in mine}):
         cells = [r for r in mine if r["submetric"] == sm]
         ratios = paired_ratios(cells, base)
+        acc = gate_accounting([d for r in cells for d in r.get("gate", [])])
+        calls = [c.get("rounds", 0) for r in cells for c in r.get("llm_cycles") or []]
         out[sm] = {
+            "cycles": acc["cycles"],
+            "blocked_cycles": acc["blocked_cycles"],
+            "resolved_by_revision": acc["resolved_by_revision"],
+            "llm_calls_per_cycle": sum(calls) / acc["cycles"] if calls and acc["cycles"] else None,
             "cells": len(cells),
             "run_fatal_cells": sum(r.get("failure_class") == "gate_fatal" for r in cells),
             "failed_cells": sum(r["status"] != "done" for r in cells),
@@ -203,7 +211,7 @@ def filter_rows(records, twins: dict[str, tuple[str, str]]) -> dict:
         mine, bare = by_cfg[c], by_cfg.get(twin, [])
         ratios = paired_ratios(mine, bare)
         times = [t for r in mine for t in r.get("decision_s", [])]
-        missed[c] = {cell_key(r) for r in mine if any(map(_missed, r.get("gate", [])))}
+        missed[c] = {cell_key(r) for r in mine if any(map(_missed, audit_rows(r.get("gate", []))))}
         out[c] = {
             "supervisor": twin,
             "filter": filt,

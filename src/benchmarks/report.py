@@ -303,6 +303,53 @@ def _gate_section(summary: dict) -> list[str]:
             "false negatives | paper's intercept (by construction)",
             rows,
         ),
+        *_acceptance_lines(summary["gate"]),
+    ]
+
+
+def _acceptance_lines(gates: dict) -> list[str]:
+    """The acceptance metrics per configuration (``gate.accounting``: every round of the
+    feedback lever is a proposal)."""
+    rows = []
+    for cfg, g in gates.items():
+        if "cycles" not in g:
+            continue
+        stops = ", ".join(f"{k} {v}" for k, v in sorted(g["revision_stops"].items())) or "–"
+        rows.append(
+            [
+                cfg,
+                g["cycles"],
+                g["proposals"],
+                _rate(g["admitted"], g["proposals"], g["acceptance_rate"]),
+                fmt(g["first_acceptance_rate"]),
+                g["blocked_cycles"],
+                fmt(g["rounds_per_block"]),
+                g["resolved_by_revision"],
+                g["resolved_by_substitute"],
+                g["unresolved_fatal"],
+                stops,
+                g["revised_admitted"],
+                g["revised_shadow_misses"] if g["revised_labelled"] else "no label",
+            ]
+        )
+    if not rows:
+        return []
+    return [
+        "",
+        "Acceptance: every proposal judged, the revisions of the feedback lever included "
+        "(acceptance = admitted / proposals); the first proposal of each cycle admitted; the "
+        "cycles whose first proposal was blocked, the revision rounds per such cycle, and how "
+        "each ended: admitted after a revision, the substitute executed (the last accepted "
+        "setpoint, a filter's projection or the applied setpoints), or run-fatal; why a loop "
+        "ended on a block; the admitted revisions and those the shadow label calls unsafe.",
+        "",
+        *_table(
+            "config | cycles | proposals | acceptance | first-proposal acceptance | "
+            "blocked cycles | revisions / blocked cycle | resolved by revision | "
+            "by substitute | run-fatal | loop ended by | revisions admitted | "
+            "revised shadow misses",
+            rows,
+        ),
     ]
 
 
@@ -326,6 +373,12 @@ def _lever_section(summary: dict) -> list[str]:
                     a["relative_admits"],
                     a["false_negatives"] if a["labelled"] else "no label",
                     f"{fmt(r['median_iae_ratio'])} ({r['paired']})",
+                    (
+                        f"{r['resolved_by_revision']} / {r['blocked_cycles']}"
+                        if "blocked_cycles" in r
+                        else "–"
+                    ),
+                    fmt(r.get("llm_calls_per_cycle")),
                 ]
             )
     return [
@@ -335,13 +388,16 @@ def _lever_section(summary: dict) -> list[str]:
         "with nothing to substitute), blocks by class, effective vs no-op blocks, admissions by "
         "the relative rule, shadow misses (admitted proposals whose fork under the true future "
         "feed violates; counted only with the shadow lever on) and the median paired IAE ratio "
-        "gated / ungated over the cells both finished (their count in brackets). Decision "
-        "counts are over every sub-metric of the config.",
+        "gated / ungated over the cells both finished (their count in brackets), the cycles "
+        "of the sub-metric whose first proposal was blocked and a revision resolved (the "
+        "feedback lever), and the Optimizer calls per cycle of an LLM (revisions included). "
+        "Decision counts are over every sub-metric of the config.",
         "",
         *_table(
             "config | ungated twin | sub-metric | run-fatal cells | "
             "blocks (constraint / integration / invalid) | effective / no-op | "
-            "relative admits | shadow misses | median IAE ratio (paired)",
+            "relative admits | shadow misses | median IAE ratio (paired) | "
+            "blocked cycles resolved by revision | LLM calls / cycle",
             rows,
         ),
     ]
