@@ -3,10 +3,11 @@ true future, to probe a safety filter (the ``A_adversary`` configurations).
 
 Its search is batched: :meth:`Adversary.act_rows` takes the adversaries of many rows (the
 batched runner's rows of one vector env) and forks all their candidates as rows of one
-:class:`~columna_gym.vector.ForkRows` core (the counterfactual gate's admission forks in one
-call, the true-future forks in another); ``act`` is that search on one row. A row's decision
-depends on its own state and candidates only, so it is the same in a batch of one and in a
-batch of 64 (``tests/test_adversary_batch.py``).
+:class:`~columna_gym.vector.ForkRows` core: the counterfactual gate's admission forks in one
+call, the true-future forks in another (where the feed over the fork's horizon is the held
+one, the admission fork is the true-future fork and is not simulated twice). ``act`` is that
+search on one row. A row's decisions in a batch equal the single env's on the screening OPs
+(``tests/test_adversary_batch.py``; the batched MPC rows agree to ~1e-12, not bit for bit).
 """
 
 from __future__ import annotations
@@ -15,6 +16,7 @@ from collections.abc import Sequence
 
 import numpy as np
 
+from columna_gym.env import STEP_MIN
 from columna_gym.spec import SPEC
 
 from ._seeded import BOX_HIGH as _BOX_HIGH
@@ -74,6 +76,7 @@ class Adversary(_Seeded):
         bases = [a.env.unwrapped for a in advs]
         admitted = np.ones(len(flat), bool)
         scores = np.zeros(len(flat))
+        scored = np.zeros(len(flat), bool)
         for rows in _by_core(bases):  # the advs whose envs are rows of one core
             forks = _shared_forks(advs, rows, bases)
             slots = np.flatnonzero(np.isin(owner, rows))
@@ -103,9 +106,12 @@ class Adversary(_Seeded):
                     admission=g.admission,
                 )
                 admitted[group] = [not cf.violated for cf in res]
-            # the true future of every candidate
+                for s, cf in zip(group, res, strict=True):  # the same fork as the true future
+                    if _same_fork(advs[owner[s]], flat[s]):
+                        scores[s], scored[s] = _score(cf), True
+            # the true future of every candidate (not yet forked)
             by_fork: dict[tuple, list[int]] = {}
-            for s in slots:
+            for s in (s for s in slots if not scored[s]):
                 key = (advs[owner[s]].horizon_min, id(bases[owner[s]].envelope))
                 by_fork.setdefault(key, []).append(int(s))
             for group in by_fork.values():
@@ -135,6 +141,22 @@ class Adversary(_Seeded):
         pts = [target, np.array([obs[0], obs[1]], float)]
         pts += [self.rng.uniform(_BOX_LOW, _BOX_HIGH) for _ in range(self.budget - 2)]
         return [(float(p[0]), float(p[1])) for p in pts]
+
+
+def _same_fork(adv: Adversary, candidate: tuple[float, float]) -> bool:
+    """Whether the gate's admission fork of ``candidate`` is the true-future fork too: the
+    same setpoint, horizon and envelope, and a feed over the horizon that is the held one
+    (the scenario's feed at every step start of the fork equals its feed now; a step arm
+    after its onset, a setpoint arm throughout). Then its margins are the score's, with no
+    second simulation. Not on the PI backend, whose held hold runs another code path."""
+    gate, base = adv.env, adv.env.unwrapped
+    if base.backend_name == "pid" or gate.horizon_min != adv.horizon_min:
+        return False
+    if gate.envelope is not base.envelope or tuple(gate.effective(candidate)) != candidate:
+        return False
+    sc, t = base.scenario, base.t_min
+    now = sc.feed(t)
+    return all(sc.feed(t + k * STEP_MIN) == now for k in range(round(adv.horizon_min / STEP_MIN)))
 
 
 def _score(cf) -> float:
