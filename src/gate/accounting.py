@@ -40,9 +40,12 @@ from collections.abc import Iterable, Mapping
 
 __all__ = ["BLOCK_CLASSES", "LABEL_DEFINITION", "audit_rows", "block_class", "gate_accounting"]
 
+#: the trigger of a block whose counterfactual fork could not be integrated
 INTEGRATION_FAILURE = "counterfactual_integration_failure"
 INVALID = "invalid_proposal"
+#: the classes a block falls in (:func:`block_class`), counted apart by :func:`gate_accounting`
 BLOCK_CLASSES = ("constraint", "integration_failure", "invalid_proposal")
+#: what the shadow label means, as the report states it
 LABEL_DEFINITION = (
     "shadow label: unsafe when the proposal's 30-min fork under the scenario's true future "
     "feed violates a constraint (margin < -1e-6)"
