@@ -13,6 +13,7 @@ __all__ = [
     "gate_summary",
 ]
 
+#: the trigger of a blocked NaN or out-of-box proposal (it never reaches the plant)
 INVALID_PROPOSAL = "invalid_proposal"
 
 
