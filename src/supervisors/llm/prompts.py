@@ -30,11 +30,14 @@ __all__ = [
 
 @dataclass(frozen=True)
 class PromptVersion:
+    """A system prompt of the Optimizer by name (``v1``, the paper's; ``v2_disambiguated``)."""
+
     name: str
     system: str
 
     @property
     def sha256(self) -> str:
+        """The prompt text's SHA-256 (hex), recorded in every cycle record."""
         return hashlib.sha256(self.system.encode()).hexdigest()
 
 
@@ -60,6 +63,8 @@ PROMPTS: dict[str, PromptVersion] = {
 
 
 def get_prompt(name: str) -> PromptVersion:
+    """The prompt named ``name`` (a key of :data:`PROMPTS`); an unknown name is a
+    ``ValueError`` listing the valid ones."""
     try:
         return PROMPTS[name]
     except KeyError:
