@@ -18,6 +18,8 @@ _KEYS = {"y_D_target", "x_B_target", "rationale"}
 
 @dataclass(frozen=True)
 class Proposal:
+    """The Optimizer's answer, parsed (:func:`parse_proposal`): the setpoint pair and why."""
+
     y_D_target: float
     x_B_target: float
     rationale: str
@@ -57,6 +59,9 @@ def parse_proposal(text: str) -> Proposal:
 
 @dataclass(frozen=True)
 class Verdict:
+    """The Critic's judgement of a proposal: accept it, ask for a revision (the reason is fed
+    back), or escalate (the cycle re-emits the last accepted target)."""
+
     kind: Literal["accept", "revise", "escalate"]
     reason: str
 
