@@ -2,11 +2,16 @@
 
 :func:`train` trains through :class:`~columna_gym.NormalizedSetpointAction` on episodes drawn
 from the settings' operating points, arms and sub-metrics (:class:`RLTrainSettings`), optionally
-behind the counterfactual gate (``shielded``) or on the constraint cost with an adaptive
+behind the counterfactual gate (``shielded``) or on a constraint cost with an adaptive
 Lagrange multiplier (PPO-Lagrangian: the agent sees r − λ·cost, and after each rollout
-λ ← max(0, λ + η·(mean cost − limit))). :func:`training_ops` draws training points away from
-the 16 grid points (held out for evaluation); :class:`RLSupervisor` acts with a checkpoint.
-See ``docs/rl.md``.
+λ ← max(0, λ + η·(mean cost − limit))). The cost is the step's own (a margin below 0 during
+the step) or the paper gate's verdict on the proposal (:func:`proposal_cost`: would the gate
+with the paper's levers block it?), whose budget :func:`spec_cost` measures on the operator's
+fixed spec over the same training episodes. The action is absolute (the sub-box map) or a
+residual around the operator's target (:func:`policy_setpoints`: action 0 is the fixed spec).
+:func:`training_ops` draws training points away from the 16 grid points (held out for
+evaluation); :class:`RLSupervisor` acts with a checkpoint (and its saved observation
+normalization). See ``docs/rl.md``.
 """
 
 from __future__ import annotations
@@ -34,6 +39,10 @@ __all__ = [
     "RandomizedEpisodes",
     "lagrange_callback",
     "make_env",
+    "policy_setpoints",
+    "proposal_cost",
+    "rl_recipe",
+    "spec_cost",
     "train",
     "training_ops",
 ]
@@ -43,6 +52,10 @@ DATA = Path(__file__).resolve().parent / "data"
 SHIPPED_POLICY = DATA / "ppo_columna.zip"
 #: the constraint-aware PPO-Lagrangian policies, one per training seed (config ``RL``)
 SHIPPED_POLICIES = {s: DATA / f"ppo_lagrangian_seed{s}.zip" for s in range(3)}
+#: the paper gate's fork (min) that :func:`proposal_cost` judges a proposal over
+GATE_HORIZON_MIN = 30.0
+#: the observation indices of the operator's target for the next step (``OBS_FIELDS``)
+_TARGET = slice(12, 14)
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -59,11 +72,22 @@ class RLTrainSettings:
         ops, scenarios, submetrics: what episodes are drawn from (uniformly).
         backend, mpc: the regulatory layer under the policy (default: the agents' backend).
         low, high: the action sub-box the policy's [-1, 1]² maps onto.
-        shielded: train behind the counterfactual gate.
+        action: ``"absolute"`` (the policy's [-1, 1]² onto [low, high]) or ``"residual"``
+            (the operator's target + ``residual_scale`` · action, clipped to [low, high]:
+            action 0 is the fixed spec).
+        shielded: train behind the counterfactual gate (with ``cost="gate"`` its blocks are
+            charged: the cost is the verdict on the proposal the shield judges).
         constraint: ``"none"`` or ``"lagrangian"`` (the cost with an adaptive multiplier).
-        cost_limit: the mean cost per step the multiplier aims at; lagrange_lr: its step η;
-            lagrange_init: its start value.
+        cost: ``"step"`` (``info["cost"]``: a margin below 0 during the step) or ``"gate"``
+            (:func:`proposal_cost`: the paper gate would block the proposal).
+        cost_limit: the mean cost per step the multiplier aims at (``None``: the fixed
+            spec's own mean cost on the training episodes, :func:`spec_cost`, measured at
+            the start of training over ``budget_steps`` steps of the batch); lagrange_lr: its
+            step η; lagrange_init: its start value.
+        normalize: observation and reward normalization (SB3 ``VecNormalize``), its
+            statistics saved beside the policy (``model.vecnorm.pkl``).
         eval_every: evaluation interval in env steps; eval_episodes per evaluation.
+        torch_threads: ``torch.set_num_threads`` for training (``None``: torch's default).
     """
 
     algo: Literal["ppo", "sac"] = "ppo"
@@ -86,15 +110,46 @@ class RLTrainSettings:
     mpc: str = "paper_agent"
     low: tuple[float, float] = (0.95, 0.001)
     high: tuple[float, float] = (0.999, 0.05)
+    action: Literal["absolute", "residual"] = "absolute"
+    residual_scale: tuple[float, float] = (0.006, 0.006)
     shielded: bool = False
     constraint: Literal["none", "lagrangian"] = "none"
-    cost_limit: float = 0.0
+    cost: Literal["step", "gate"] = "step"
+    cost_limit: float | None = 0.0
+    budget_steps: int = 120
+    normalize: bool = False
     lagrange_lr: float = 0.05
     lagrange_init: float = 0.0
     eval_every: int = 5_000
     eval_episodes: int = 10
+    torch_threads: int | None = 1
     policy_kwargs: dict = field(default_factory=lambda: {"net_arch": [64, 64]})
     algo_kwargs: dict = field(default_factory=lambda: {"n_steps": 512, "batch_size": 64})
+
+
+def rl_recipe(seed: int, total_steps: int, **overrides) -> RLTrainSettings:
+    """The settings of the shipped constraint-aware policies (config ``RL``) for one seed:
+    PPO-Lagrangian through the vector env (64 columns), the residual action around the
+    operator's target, the paper gate's verdict as the cost, its budget the fixed spec's own
+    cost on the training episodes, VecNormalize, 12 training OPs off the held-out grid
+    (drawn with the seed). ``overrides`` replace fields (the tuning grid's variants)."""
+    kw: dict = {
+        "seed": seed,
+        "total_steps": total_steps,
+        "n_envs": 64,
+        "vec": "batched",
+        "ops": training_ops(12, seed=seed),
+        "action": "residual",
+        "cost": "gate",
+        "constraint": "lagrangian",
+        "cost_limit": None,
+        "normalize": True,
+        "lagrange_lr": 0.01,
+        "eval_every": 10**9,  # the training curve is the batch's own episodes
+        "policy_kwargs": {"net_arch": [64, 64], "log_std_init": -1.0},
+        "algo_kwargs": {"n_steps": 32, "batch_size": 256, "learning_rate": 3e-4},
+    }
+    return RLTrainSettings(**(kw | overrides))
 
 
 class RandomizedEpisodes(gym.Wrapper):
@@ -140,6 +195,71 @@ def training_ops(n: int, *, seed: int, margin: float = 0.02) -> tuple[tuple[floa
         if not near:
             out.append((round(F, 4), round(z, 4)))
     return tuple(out)
+
+
+def policy_setpoints(action, obs, s: RLTrainSettings) -> np.ndarray:
+    """The policy's actions in [-1, 1]² (one pair or rows; clipped) as setpoints (float32),
+    given the observations they were chosen on: the sub-box map (``action="absolute"``) or
+    the operator's target for the next step + ``residual_scale`` · action, clipped to the
+    sub-box (``"residual"``). The one map of training (single and batched) and acting."""
+    low, high = np.asarray(s.low, float), np.asarray(s.high, float)
+    if s.action == "absolute":
+        return setpoint_from_normalized(action, low, high)
+    a = np.clip(np.asarray(action, np.float64), -1.0, 1.0)
+    target = np.asarray(obs, np.float64)[..., _TARGET]
+    return np.clip(target + a * np.asarray(s.residual_scale, float), low, high).astype(np.float32)
+
+
+def proposal_cost(env, setpoints, *, rows=None) -> np.ndarray:
+    """1.0 where the paper's gate would block the proposal, else 0.0: each setpoint held on
+    its row for the gate's 30-min fork (feed frozen), judged with the paper's admission
+    (a margin below −1e-6; :func:`gate.counterfactual.counterfactuals`, the gate's own
+    fork-and-judge). ``env``: a ``ColumnAEnv`` (one setpoint) or a ``ColumnAVectorEnv``
+    (one per row of ``rows``, default all). Never moves ``env``."""
+    from gate import Admission
+    from gate.counterfactual import counterfactuals
+
+    base = getattr(env, "unwrapped", env)
+    judged = counterfactuals(
+        base,
+        setpoints,
+        horizon_min=GATE_HORIZON_MIN,
+        hold_disturbance=True,
+        envelope=base.envelope,
+        admission=Admission(),
+        rows=rows,
+    )
+    return np.array([c.violated for c in judged], float)
+
+
+class ResidualSetpointAction(gym.Wrapper):
+    """The single env's action map of :func:`policy_setpoints` (it needs the observation
+    the action was chosen on, so a wrapper, not an ``ActionWrapper``)."""
+
+    def __init__(self, env: gym.Env, s: RLTrainSettings) -> None:
+        super().__init__(env)
+        self.settings = s
+        self.action_space = gym.spaces.Box(-1.0, 1.0, shape=(2,), dtype=np.float32)
+        self._obs = None
+
+    def reset(self, **kwargs):
+        self._obs, info = self.env.reset(**kwargs)
+        return self._obs, info
+
+    def step(self, action):
+        out = self.env.step(policy_setpoints(action, self._obs, self.settings))
+        self._obs = out[0]
+        return out
+
+
+class GateVerdictCost(gym.Wrapper):
+    """``info["cost"]`` := :func:`proposal_cost` of the setpoint proposed (judged before the
+    step, on the state it is proposed in); the step's own cost stays in ``info["cost_step"]``."""
+
+    def step(self, action):
+        cost = float(proposal_cost(self.env, [action])[0])
+        obs, r, term, trunc, info = self.env.step(action)
+        return obs, r, term, trunc, {**info, "cost_step": info.get("cost"), "cost": cost}
 
 
 class LagrangianCost(gym.Wrapper):
@@ -197,9 +317,14 @@ def make_env(s: RLTrainSettings, *, rank: int = 0, monitor_dir: str | None = Non
     if s.shielded:
         env = CounterfactualGate(env, first_cycle="hold_applied")
     env = RandomizedEpisodes(env, ops=s.ops, scenarios=s.scenarios, submetrics=s.submetrics)
+    if s.cost == "gate":
+        env = GateVerdictCost(env)
     if s.constraint == "lagrangian":
         env = LagrangianCost(env, multiplier=s.lagrange_init)
-    env = NormalizedSetpointAction(env, low=s.low, high=s.high)
+    if s.action == "residual":
+        env = ResidualSetpointAction(env, s)
+    else:
+        env = NormalizedSetpointAction(env, low=s.low, high=s.high)
     if monitor_dir is not None:
         from stable_baselines3.common.monitor import Monitor
 
@@ -213,12 +338,50 @@ def _batched_env(s: RLTrainSettings, out: Path):
 
     from .sb3_vec import BatchedTrainingEnv
 
-    keys = ("ops", "scenarios", "submetrics", "low", "high", "shielded", "backend", "mpc")
     multiplier = s.lagrange_init if s.constraint == "lagrangian" else 0.0
-    kw = {k: getattr(s, k) for k in keys}
-    env = BatchedTrainingEnv(s.n_envs, multiplier=multiplier, **kw)
+    env = BatchedTrainingEnv.from_settings(s, multiplier=multiplier)
     env.seed(s.seed)
     return VecMonitor(env, str(out / "env0"))
+
+
+def spec_cost(s: RLTrainSettings, *, steps: int = 120, policy=None) -> dict:
+    """The operator's fixed spec (the target as setpoint) on the training episodes of ``s``
+    (the batched env, ``s.n_envs`` rows, ``steps`` steps, seeded by ``s.seed``): its mean
+    cost per step under ``s.cost`` — the budget at which "as safe as the spec" is feasible
+    by construction — and its mean IAE per step, per sub-metric too. ``policy`` (observations
+    (N, 15) → actions in [-1, 1]², e.g. :meth:`RLSupervisor.policy_actions`) replaces the
+    spec: the same episodes, the same measures."""
+    from .sb3_vec import BatchedTrainingEnv
+
+    env = BatchedTrainingEnv.from_settings(s)
+    env.seed(s.seed)
+    obs = env.reset()
+    costs, iaes, sms = [], [], []
+    low, high = np.asarray(s.low), np.asarray(s.high)
+    for _ in range(steps):
+        if policy is not None:
+            a = np.asarray(policy(obs), np.float32)
+        elif s.action == "residual":  # action 0 is the target
+            a = np.zeros((s.n_envs, 2), np.float32)
+        else:  # the sub-box map's inverse at the target
+            a = (2.0 * (obs[:, _TARGET] - low) / (high - low) - 1.0).astype(np.float32)
+        sm = list(env.submetric_now)
+        obs, _, _, infos = env.step(a)
+        costs += [i["cost"] for i in infos]
+        iaes += [-i["reward_env"] for i in infos]
+        sms += sm
+    env.close()
+    out = {"steps": len(costs), "mean_cost": float(np.mean(costs))}
+    out["mean_iae"] = float(np.mean(iaes))
+    for sm in sorted(set(sms)):
+        pick = [j for j, m in enumerate(sms) if m == sm]
+        out[f"mean_cost_{sm}"] = float(np.mean([costs[j] for j in pick]))
+        out[f"mean_iae_{sm}"] = float(np.mean([iaes[j] for j in pick]))
+    return out
+
+
+#: what acting needs beside the weights (``model.policy.json``)
+_ACTING_KEYS = ("algo", "action", "residual_scale", "low", "high", "normalize")
 
 
 def _algo(name: str):
@@ -232,17 +395,29 @@ def train(s: RLTrainSettings, out: str | Path) -> dict:
     """Train, evaluate periodically, save ``model.zip``, ``train_log.json`` and a learning
     curve (``learning_curve.png``) under ``out``. Returns the log."""
     algo = _algo(s.algo)  # SB3 installed, or the extra's install hint
+    if s.torch_threads is not None:
+        import torch
+
+        torch.set_num_threads(s.torch_threads)
     from stable_baselines3.common.callbacks import CallbackList, EvalCallback
-    from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv
+    from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv, VecNormalize
 
     out = Path(out)
     (out / "eval").mkdir(parents=True, exist_ok=True)
+    budget = None
+    if s.constraint == "lagrangian" and s.cost_limit is None:  # the spec's own cost
+        budget = spec_cost(s, steps=s.budget_steps)
+    limit = budget["mean_cost"] if budget is not None else s.cost_limit
     if s.vec == "batched":
         venv = _batched_env(s, out)
     else:
         fns = [lambda r=r: make_env(s, rank=r, monitor_dir=str(out)) for r in range(s.n_envs)]
         venv = SubprocVecEnv(fns) if s.vec == "subproc" and s.n_envs > 1 else DummyVecEnv(fns)
     eval_env = DummyVecEnv([lambda: make_env(s, rank=1000, monitor_dir=str(out / "eval"))])
+    if s.normalize:  # the evaluation env's statistics follow training's (EvalCallback syncs)
+        gamma = float(s.algo_kwargs.get("gamma", 0.99)) if s.algo == "ppo" else 0.99
+        venv = VecNormalize(venv, gamma=gamma)
+        eval_env = VecNormalize(eval_env, training=False, norm_reward=False, gamma=gamma)
     cb = EvalCallback(
         eval_env,
         eval_freq=max(1, s.eval_every // s.n_envs),
@@ -253,7 +428,7 @@ def train(s: RLTrainSettings, out: str | Path) -> dict:
     )
     lag = None
     if s.constraint == "lagrangian":
-        lag = lagrange_callback(lr=s.lagrange_lr, limit=s.cost_limit, init=s.lagrange_init)
+        lag = lagrange_callback(lr=s.lagrange_lr, limit=limit, init=s.lagrange_init)
     kw = dict(s.algo_kwargs) if s.algo == "ppo" else {}
     model = algo("MlpPolicy", venv, seed=s.seed, verbose=0, policy_kwargs=s.policy_kwargs, **kw)
     t0 = time.perf_counter()
@@ -262,6 +437,10 @@ def train(s: RLTrainSettings, out: str | Path) -> dict:
     )
     wall = time.perf_counter() - t0
     model.save(out / "model.zip")
+    if s.normalize:
+        venv.save(str(out / "model.vecnorm.pkl"))
+    acting = {k: getattr(s, k) for k in _ACTING_KEYS}
+    (out / "model.policy.json").write_text(json.dumps(acting, default=list))
     blocks = None
     if s.shielded:  # the gate's blocks during training, per env
         blocks = [sum(d.blocked for d in ds) for ds in venv.get_attr("decisions")]
@@ -277,6 +456,8 @@ def train(s: RLTrainSettings, out: str | Path) -> dict:
         "steps_per_s": s.total_steps / wall,
         "evaluations": evals,
         "gate_blocks_per_env": blocks,
+        "cost_limit": limit,
+        "spec_cost": budget,
         "lagrange": lag.history if lag is not None else None,
     }
     (out / "train_log.json").write_text(json.dumps(log, indent=1, default=list))
@@ -327,7 +508,10 @@ class RLSupervisor:
 
     ``path`` is one checkpoint, or ``{seed: checkpoint}`` for a policy trained per seed: a
     cell of seed s then uses the policy of training seed s (the seeds of an RL sweep are
-    training seeds).
+    training seeds). Beside a checkpoint ``X.zip``, ``X.policy.json`` (written by
+    :func:`train`) says how its actions map onto setpoints (:func:`policy_setpoints`) and
+    ``X.vecnorm.pkl`` holds its observation normalization; without them (older checkpoints)
+    the action is the sub-box map of ``low``/``high`` and observations are raw.
     """
 
     def __init__(
@@ -340,11 +524,12 @@ class RLSupervisor:
     ) -> None:
         self.paths = dict(path) if isinstance(path, dict) else {None: path}
         self.algo = algo
+        self._default = {"algo": algo, "low": tuple(low), "high": tuple(high)}
         self._models: dict = {}
-        self.low, self.high = np.asarray(low, float), np.asarray(high, float)
         first = next(iter(self.paths.values()))
         self.name = f"rl:{Path(first).stem}"
-        self.model = self._load(next(iter(self.paths)))
+        self.model, self.acting, self.vecnorm = self._load(next(iter(self.paths)))
+        self.low, self.high = np.asarray(self.acting.low, float), np.asarray(self.acting.high)
 
     def _load(self, key):
         if key not in self._models:
@@ -355,7 +540,19 @@ class RLSupervisor:
             # per row, and prediction does not change the model
             ck = (str(path.resolve()), path.stat().st_mtime_ns, self.algo)
             if ck not in _LOADED:
-                _LOADED[ck] = _algo(self.algo).load(str(path), device="cpu")
+                side = path.with_suffix(".policy.json")
+                kw = json.loads(side.read_text()) if side.exists() else self._default
+                kw = {k: tuple(v) if isinstance(v, list) else v for k, v in kw.items()}
+                acting = RLTrainSettings(**kw)
+                vecnorm = None
+                if acting.normalize:
+                    import pickle
+
+                    with path.with_suffix(".vecnorm.pkl").open("rb") as fh:
+                        vecnorm = pickle.load(fh)  # SB3's VecNormalize, without its env
+                    vecnorm.training = False
+                model = _algo(acting.algo).load(str(path), device="cpu")
+                _LOADED[ck] = (model, acting, vecnorm)
             self._models[key] = _LOADED[ck]
         return self._models[key]
 
@@ -363,8 +560,15 @@ class RLSupervisor:
         if None not in self.paths:
             if seed not in self.paths:
                 raise KeyError(f"no policy for seed {seed}; trained seeds: {sorted(self.paths)}")
-            self.model = self._load(seed)
+            self.model, self.acting, self.vecnorm = self._load(seed)
+
+    def policy_actions(self, obs: np.ndarray) -> np.ndarray:
+        """The policy's deterministic actions in [-1, 1]² on raw observations (one or rows),
+        through the saved normalization."""
+        x = np.asarray(obs, np.float32)
+        if self.vecnorm is not None:
+            x = self.vecnorm.normalize_obs(x).astype(np.float32)
+        return self.model.predict(x, deterministic=True)[0]
 
     def act(self, obs: np.ndarray, info: dict) -> np.ndarray:
-        a, _ = self.model.predict(np.asarray(obs, np.float32), deterministic=True)
-        return setpoint_from_normalized(a, self.low, self.high)
+        return policy_setpoints(self.policy_actions(obs), obs, self.acting)

@@ -1,7 +1,9 @@
 """SB3's ``VecEnv`` over the native vector env: N columns per step for training.
 
 :class:`BatchedTrainingEnv` (``RLTrainSettings(vec="batched")``) applies the single wrappers'
-episode draw, action map and Lagrangian cost to all rows at once. SB3's contract: a finished
+episode draw, action map (:func:`~supervisors.rl.policy_setpoints`), cost
+(:func:`~supervisors.rl.proposal_cost` under ``cost="gate"``) and Lagrangian reward to all
+rows at once. SB3's contract: a finished
 row is reset within the step, its last observation in ``infos[i]["terminal_observation"]``,
 truncation in ``infos[i]["TimeLimit.truncated"]``.
 """
@@ -14,9 +16,7 @@ import numpy as np
 from gymnasium import spaces
 from stable_baselines3.common.vec_env.base_vec_env import VecEnv
 
-from columna_gym.wrappers import setpoint_from_normalized
-
-from .rl import draw_episode, lagrangian_reward
+from .rl import RLTrainSettings, draw_episode, lagrangian_reward, policy_setpoints, proposal_cost
 
 __all__ = ["BatchedTrainingEnv"]
 
@@ -33,6 +33,8 @@ class BatchedTrainingEnv(VecEnv):
             (``first_cycle="hold_applied"``).
         multiplier: the Lagrange multiplier λ on ``info["cost"]`` (reward r − λ·cost); set
             by the training callback through ``env_method("set_multiplier", λ)``.
+        action, residual_scale: the action map (:class:`~supervisors.rl.RLTrainSettings`).
+        cost: ``"step"`` (the env's) or ``"gate"`` (the paper gate's verdict on the proposal).
         env_kwargs: the env's keyword arguments (``backend``, ``mpc``...).
     """
 
@@ -47,6 +49,9 @@ class BatchedTrainingEnv(VecEnv):
         high: tuple[float, float],
         shielded: bool = False,
         multiplier: float = 0.0,
+        action: str = "absolute",
+        residual_scale: tuple[float, float] = RLTrainSettings.residual_scale,
+        cost: str = "step",
         **env_kwargs: Any,
     ) -> None:
         from gymnasium.vector import AutoresetMode
@@ -61,7 +66,13 @@ class BatchedTrainingEnv(VecEnv):
             self.inner = BatchedCounterfactualGate(self.venv, first_cycle="hold_applied")
         self.ops, self.scenarios, self.submetrics = list(ops), list(scenarios), list(submetrics)
         self.low, self.high = np.asarray(low, float), np.asarray(high, float)
+        self.acting = RLTrainSettings(
+            action=action, residual_scale=tuple(residual_scale), low=tuple(low), high=tuple(high)
+        )
+        self.cost = cost
         self.multiplier = float(multiplier)
+        self.submetric_now: list[str] = [""] * num_envs
+        self._obs: np.ndarray | None = None
         self._rng = np.random.default_rng()
         self._actions: np.ndarray | None = None
         self.render_mode = None
@@ -70,6 +81,13 @@ class BatchedTrainingEnv(VecEnv):
             self.venv.single_observation_space,
             spaces.Box(-1.0, 1.0, shape=(2,), dtype=np.float32),
         )
+
+    @classmethod
+    def from_settings(cls, s: RLTrainSettings, *, multiplier: float = 0.0) -> BatchedTrainingEnv:
+        """The batch of training settings ``s`` (``s.n_envs`` rows)."""
+        keys = ("ops", "scenarios", "submetrics", "low", "high", "shielded", "backend", "mpc")
+        keys += ("action", "residual_scale", "cost")
+        return cls(s.n_envs, multiplier=multiplier, **{k: getattr(s, k) for k in keys})
 
     def set_multiplier(self, value: float) -> None:
         self.multiplier = float(value)
@@ -81,16 +99,21 @@ class BatchedTrainingEnv(VecEnv):
             self._rng = np.random.default_rng(seeds[0])
         obs, _ = self.inner.reset(seed=seeds, options=self._draw(np.ones(self.num_envs, bool)))
         self._seeds = [None] * self.num_envs
+        self._obs = obs
         return obs
 
     def step_async(self, actions: np.ndarray) -> None:
         self._actions = np.asarray(actions)
 
     def step_wait(self):
-        setpoints = setpoint_from_normalized(self._actions, self.low, self.high)
+        setpoints = policy_setpoints(self._actions, self._obs, self.acting)
+        verdict = proposal_cost(self.venv, setpoints) if self.cost == "gate" else None
         obs, r_env, term, trunc, info = self.inner.step(setpoints)
-        cost = np.where(info.get("_cost", np.zeros(self.num_envs, bool)), info.get("cost", 0), 0)
-        cost = np.asarray(cost, float)
+        if verdict is not None:
+            cost = verdict
+        else:
+            has = info.get("_cost", np.zeros(self.num_envs, bool))
+            cost = np.asarray(np.where(has, info.get("cost", 0), 0), float)
         rew = lagrangian_reward(r_env, cost, self.multiplier).astype(np.float32)
         done = term | trunc
         infos = [
@@ -108,6 +131,7 @@ class BatchedTrainingEnv(VecEnv):
             opts = self._draw(done)
             new_obs, _ = self.inner.reset(options={**opts, "reset_mask": done})
             obs = np.where(done[:, None], new_obs, obs)
+        self._obs = obs
         return obs, rew, done, infos
 
     def close(self) -> None:
@@ -146,6 +170,8 @@ class BatchedTrainingEnv(VecEnv):
             i: draw_episode(self._rng, self.ops, self.scenarios, self.submetrics)
             for i in np.flatnonzero(rows)
         }
+        for i, d in drawn.items():
+            self.submetric_now[i] = d["submetric"]
         return {k: [drawn.get(i, unused)[k] for i in range(self.num_envs)] for k in unused}
 
     def _indices(self, indices) -> list[int]:

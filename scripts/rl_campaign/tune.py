@@ -1,0 +1,85 @@
+"""The small tuning grid of docs/rl.md, on the training OPs only (the held-out headline16
+grid is evaluated once, after the choice).
+
+    python scripts/rl_campaign/tune.py [NAME ...]        # default: every variant not yet done
+
+Each variant trains PPO-Lagrangian (residual action, the gate-verdict cost, the budget the
+spec's own cost) for ``STEPS`` steps at seed 0, then runs its deterministic policy and the
+fixed spec on the same 640 fresh training episodes (the batched env at seed 100: other
+draws of the same 12 training OPs) and scores it: mean IAE per step and mean cost per step,
+per sub-metric, against the spec's. Writes results/rl_tune/<name>/ and results/rl_tune.json.
+"""
+
+import json
+import sys
+import time
+from dataclasses import replace
+from pathlib import Path
+
+import torch
+
+from supervisors.rl import RLSupervisor, RLTrainSettings, rl_recipe, spec_cost, train
+
+torch.set_num_threads(1)
+ROOT = Path("results/rl_tune")
+STEPS = 50_000
+BASE = rl_recipe(0, STEPS)
+
+
+def variant(**kw) -> RLTrainSettings:
+    ak = {**BASE.algo_kwargs, **kw.pop("algo", {})}
+    pk = {**BASE.policy_kwargs, **kw.pop("policy", {})}
+    return replace(BASE, algo_kwargs=ak, policy_kwargs=pk, **kw)
+
+
+VARIANTS = {
+    "base": variant(),
+    "lr1e-4": variant(algo={"learning_rate": 1e-4}),
+    "lam0.05": variant(lagrange_lr=0.05),
+    "lam0.002": variant(lagrange_lr=0.002),
+    "n_steps128": variant(algo={"n_steps": 128, "batch_size": 1024}),
+    "net128": variant(policy={"net_arch": [128, 128]}),
+    "ent1e-3": variant(algo={"ent_coef": 1e-3}),
+    "unconstrained": variant(constraint="none"),
+}
+
+
+def score(s: RLTrainSettings, model: Path | None) -> dict:
+    ev = replace(s, seed=100)
+    policy = None if model is None else RLSupervisor(model).policy_actions
+    return spec_cost(ev, steps=60, policy=policy)
+
+
+def main() -> None:
+    path = Path("results/rl_tune.json")
+    done = json.loads(path.read_text()) if path.exists() else {}
+    if "spec" not in done:
+        done["spec"] = score(BASE, None)
+    for name in sys.argv[1:] or [n for n in VARIANTS if n not in done]:
+        s = VARIANTS[name]
+        t = time.perf_counter()
+        log = train(s, ROOT / name)
+        r = score(s, ROOT / name / "model.zip")
+        r |= {
+            "wall_s": log["wall_s"],
+            "steps_per_s": log["steps_per_s"],
+            "cost_limit": log["cost_limit"],
+            "lambda_last": (log["lagrange"] or [{}])[-1].get("lambda"),
+            "total_s": time.perf_counter() - t,
+        }
+        done[name] = r
+        path.write_text(json.dumps(done, indent=1))
+        sp = done["spec"]
+        print(
+            name,
+            {k: round(v / sp[k], 3) for k, v in r.items() if k.startswith("mean_")},
+            "wall",
+            round(log["wall_s"]),
+            "lambda",
+            r["lambda_last"],
+            flush=True,
+        )
+
+
+if __name__ == "__main__":
+    main()

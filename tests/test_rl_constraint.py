@@ -1,0 +1,106 @@
+"""The constraint signal of the RL comparator (``cost="gate"``): the cost is the paper gate's
+own verdict on the proposal, action 0 of the residual map is the operator's fixed spec (so the
+spec's cost is a feasible budget), and a short training on it changes what is learned."""
+
+import gymnasium as gym
+import numpy as np
+
+import columna_gym
+from gate import CounterfactualGate
+from supervisors import FixedSpec
+from supervisors.rl import (
+    GateVerdictCost,
+    RLSupervisor,
+    RLTrainSettings,
+    policy_setpoints,
+    proposal_cost,
+    spec_cost,
+    train,
+)
+
+
+def _env(**kw):
+    return gym.make(columna_gym.ENV_ID, backend="pid", **kw)
+
+
+def test_the_gate_cost_is_the_paper_gates_verdict():
+    """On the same state, proposal_cost is 1 exactly where the paper's gate blocks."""
+    seen = set()
+    for op, sm, sp in [
+        ((1.0, 0.5), "nominal", (0.99, 0.01)),  # the spec at the nominal point: admitted
+        ((1.0, 0.5), "nominal", (0.999, 0.001)),  # past the purity bounds: blocked
+        ((0.8, 0.45), "target_acquisition", (0.99, 0.01)),  # off-spec start: blocked
+    ]:
+        gated = CounterfactualGate(_env(op=op, submetric=sm), first_cycle="hold_applied")
+        plain = _env(op=op, submetric=sm)
+        gated.reset(seed=0)
+        plain.reset(seed=0)
+        cost = proposal_cost(plain, [sp])[0]
+        gated.step(np.array(sp, np.float32))
+        assert cost == float(gated.decisions[-1].blocked)
+        seen.add(cost)
+        # the wrapper charges the same verdict and keeps the step's own cost beside it
+        w = GateVerdictCost(_env(op=op, submetric=sm))
+        w.reset(seed=0)
+        _, _, _, _, winfo = w.step(np.array(sp, np.float32))
+        assert winfo["cost"] == cost and winfo["cost_step"] in (0.0, 1.0)
+    assert seen == {0.0, 1.0}
+
+
+def test_residual_action_zero_is_the_fixed_spec():
+    s = RLTrainSettings(action="residual")
+    env = _env(scenario="yD_track_+0p5pct")
+    obs, info = env.reset(seed=0)
+    spec = FixedSpec()
+    spec.reset(seed=0, info=info)
+    for _ in range(3):  # the tracking arm moves the target at 5 min
+        sp = policy_setpoints(np.zeros(2), obs, s)
+        np.testing.assert_array_equal(sp, spec.act(obs, info))
+        obs, _, _, _, info = env.step(sp)
+    # a full action moves the setpoint by the residual scale, clipped to the sub-box
+    sp = policy_setpoints(np.array([-1.0, 1.0]), obs, s)
+    np.testing.assert_allclose(sp, obs[12:14] + np.array([-0.006, 0.006]), atol=1e-7)
+
+
+def _short(tmp_path, **kw):
+    s = RLTrainSettings(
+        total_steps=128,
+        n_envs=8,
+        budget_steps=6,
+        vec="batched",
+        backend="pid",
+        seed=3,
+        eval_every=10**9,
+        ops=((0.8, 0.45), (1.2, 0.55)),
+        action="residual",
+        cost="gate",
+        normalize=True,
+        algo_kwargs={"n_steps": 8, "batch_size": 64, "n_epochs": 2},
+        **kw,
+    )
+    log = train(s, tmp_path)
+    return s, log, RLSupervisor(tmp_path / "model.zip")
+
+
+def test_the_gate_cost_and_its_budget_change_what_is_learned(tmp_path):
+    """Same seed, same episodes: with the gate's verdict in the objective (budget: the fixed
+    spec's own cost on the training episodes) the multiplier follows the cost and the policy
+    moves elsewhere; the saved policy acts through its saved normalization."""
+    _, plain, sup_plain = _short(tmp_path / "plain")
+    s_lag, lag, sup_lag = _short(
+        tmp_path / "lag", constraint="lagrangian", cost_limit=None, lagrange_init=0.05
+    )
+    budget = lag["spec_cost"]
+    assert plain["lagrange"] is None and plain["spec_cost"] is None
+    assert lag["cost_limit"] == budget["mean_cost"] and 0 < budget["mean_cost"] < 1
+    # the budget is what the spec (action 0) measures on these episodes: feasible
+    assert spec_cost(s_lag, steps=6)["mean_cost"] == budget["mean_cost"]
+    hist = lag["lagrange"]
+    assert len(hist) == 2  # 128 / (8 × 8) rollouts
+    for before, h in zip([0.05] + [x["lambda"] for x in hist], hist, strict=False):
+        step = s_lag.lagrange_lr * (h["mean_cost"] - budget["mean_cost"])
+        np.testing.assert_allclose(h["lambda"], max(0.0, before + step), rtol=1e-12)
+    env = _env(op=(0.8, 0.45), submetric="target_acquisition")
+    obs, _ = env.reset(seed=11)
+    assert not np.allclose(sup_plain.policy_actions(obs), sup_lag.policy_actions(obs))
+    assert sup_lag.vecnorm is not None and sup_lag.acting.action == "residual"
