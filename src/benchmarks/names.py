@@ -53,6 +53,9 @@ GATE_LEVERS: dict[str, dict] = {
     # the gate talks back (docs/gate.md): a blocked proposal goes back to the supervisor with
     # the verdict, up to 3 revisions within the cycle and 240 s
     "feedback": {"feedback": {"rounds": 3, "budget_s": 240.0}},
+    # the noise-aware tolerance (docs/gate.md): under analyzers, 3 σ of the bias estimate's
+    # standard error on the purity constraints (the paper's 1e-6 on the exact column)
+    "noise": {"noise_tolerance": 3.0},
 }
 
 

@@ -42,6 +42,9 @@ class Admission:
             bound counts as a settling transient, not a violation.
         settling_band: the allowed excursion in the window, mole fraction.
         spec_constraints: the constraints the window applies to.
+        tolerances: per constraint, a wider tolerance than ``tolerance`` ((name, tol)
+            pairs): the noise-aware gate's, from the measurement model
+            (:meth:`gate.CounterfactualGate` ``noise_tolerance``).
     """
 
     tolerance: float = 1e-6
@@ -49,6 +52,7 @@ class Admission:
     settling_min: float = 0.0
     settling_band: float = 1e-3
     spec_constraints: tuple[str, ...] = SPEC_CONSTRAINTS
+    tolerances: tuple[tuple[str, float], ...] = ()
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -185,6 +189,10 @@ def judge(
         if admission.settling_min > 0:  # the settling window relaxes the purity bounds
             settle = np.array([n in admission.spec_constraints for n in names])
             limit[np.ix_(settle, t <= admission.settling_min)] = -admission.settling_band
+        for name, tol in admission.tolerances:  # the noise-aware gate's wider tolerances
+            if name in names:
+                k = names.index(name)
+                limit[k] = np.minimum(limit[k], -tol)
         bad = m < limit[None]
     hit = bad.any(axis=2)  # a fork that never ran (T = 0) has no first violation
     first_m = np.where(hit, t[np.argmax(bad, axis=2)], np.nan) if T else np.where(hit, 0.0, np.nan)

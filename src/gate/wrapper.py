@@ -74,6 +74,14 @@ class CounterfactualGate(gym.Wrapper):
             uses); ``"auto"`` (default): ``"plant"`` when the env measures exactly and runs
             the nominal plant (the two are then identical), else ``"estimate"``. The shadow
             label is always forked from the true plant.
+        noise_tolerance: lever — ``None`` (paper) or z, a number of standard deviations:
+            where the forks are corrected by the measured bias (``knowledge="estimate"``), the
+            bias is the mean of the last ``noise_window`` steps' measured-minus-modelled
+            compositions and each purity constraint's tolerance is z × its composition's
+            analyzer σ / √(samples in the mean), never below ``tolerance`` — the standard
+            error the analyzer's noise leaves on the forked compositions (docs/gate.md). The
+            shadow label keeps ``tolerance``. Without analyzer noise nothing changes.
+        noise_window: the bias mean's length, steps (the noise lever only).
         feedback: lever — ``None`` (paper: the supervisor never hears of a block), a
             :class:`~gate.policies.Feedback` or its fields as a mapping (``True``: the
             defaults). On a block the supervisor attached by :meth:`attach_supervisor` gets
@@ -106,6 +114,8 @@ class CounterfactualGate(gym.Wrapper):
         relative: bool = False,
         knowledge: str = "auto",
         feedback: Feedback | Mapping | bool | None = None,
+        noise_tolerance: float | None = None,
+        noise_window: int = 6,
     ) -> None:
         super().__init__(env)
         base = env.unwrapped
@@ -157,6 +167,18 @@ class CounterfactualGate(gym.Wrapper):
         self.knowledge = knowledge
         self._twin: ColumnAEnv | None = base.nominal_twin() if knowledge == "estimate" else None
         self._bias = (0.0, 0.0)
+        if noise_tolerance is not None and not (
+            np.isfinite(noise_tolerance) and noise_tolerance >= 0
+        ):
+            raise GateConfigurationError(
+                f"noise_tolerance={noise_tolerance!r}: None or a number of σ >= 0"
+            )
+        if not isinstance(noise_window, int) or noise_window < 1:
+            raise GateConfigurationError(f"noise_window={noise_window!r}: an integer >= 1")
+        self.noise_tolerance, self.noise_window = noise_tolerance, noise_window
+        #: the shadow label's judgement: the gate's, without the noise-aware tolerances
+        self.label_admission = self.admission
+        self._bias_samples: list[tuple[float, float]] = []
         self.decisions: list[GateDecision] = []
         self.timings: list[tuple[int, float, float]] = []  # (episode, t_min, fork seconds)
         self._episode = -1
@@ -172,6 +194,7 @@ class CounterfactualGate(gym.Wrapper):
             twin_opts = {k: v for k, v in (options or {}).items() if k != "params"}
             self._twin.reset(seed=seed, options=twin_opts)
             self._twin.scenario = self.env.unwrapped.scenario  # the feed is measured
+            self._bias_samples = []
             self._update_bias()
         return obs, info
 
@@ -180,6 +203,24 @@ class CounterfactualGate(gym.Wrapper):
         ym, xm = self.env.unwrapped.measured()
         yt, xt = self._twin.measured()
         self._bias = (ym - yt, xm - xt)
+        if self.noise_tolerance is not None:
+            self._noise_aware()
+
+    def _noise_aware(self) -> None:
+        """The noise lever: the bias as the mean of the last ``noise_window`` samples, and
+        the purity constraints' tolerances from its standard error."""
+        self._bias_samples = [*self._bias_samples, self._bias][-self.noise_window :]
+        n = len(self._bias_samples)
+        self._bias = tuple(float(v) for v in np.mean(self._bias_samples, axis=0))
+        sy, sx = self.env.unwrapped.measurement.noise_std
+        z, tol = self.noise_tolerance, self.label_admission.tolerance
+        self.admission = replace(
+            self.label_admission,
+            tolerances=tuple(
+                (c, max(tol, z * (sy if c.startswith("y_D") else sx) / np.sqrt(n)))
+                for c in self.envelope.purity_constraints
+            ),
+        )
 
     @property
     def estimate_bias(self) -> tuple[float, float]:
@@ -582,7 +623,7 @@ def decide_rows(gates: list, env, rows, actions) -> tuple[dict, float | None]:
             horizon_min=g0.horizon_min,
             hold_disturbance=held,
             envelope=g0.envelope,
-            admission=g0.admission,
+            admission=g0.admission if held else g0.label_admission,
         )
         return dict(zip(rs, res, strict=True))
 

@@ -1,0 +1,88 @@
+"""The noise-aware tolerance (``noise_tolerance``, lever ``+gate:noise``): under analyzers the
+gate's forks are shifted by a noisy bias estimate, and the paper's 1e-6 turns the noise into
+blocks of safe proposals; the lever widens the purity constraints' tolerance by z standard
+errors of the estimate."""
+
+import gymnasium as gym
+import numpy as np
+import pytest
+
+import columna_gym  # noqa: F401
+from benchmarks import get_config
+from benchmarks.cells import ANALYZER
+from columna_gym import Measurement
+from columna_gym.rollout import rollout
+from gate import CounterfactualGate, GateConfigurationError
+
+SPEC = np.array([0.99, 0.01], np.float32)
+SIGMA = ANALYZER["noise_std"]
+
+
+def _env(measured=True, **gate_kw):
+    kw = {"measurement": Measurement(**ANALYZER)} if measured else {}
+    base = gym.make(
+        "columna/ColumnA-v1",
+        mpc="paper_agent",
+        protocol="agent",
+        op=(1.2, 0.55),
+        submetric="disturbance_rejection",
+        scenario="F_step_+20pct",
+        horizon_min=30,
+        **kw,
+    )
+    return CounterfactualGate(base, shadow=True, **gate_kw)
+
+
+def test_the_tolerance_is_z_standard_errors_of_the_bias_estimate():
+    env = _env(noise_tolerance=3.0, noise_window=4)
+    env.reset(seed=0)
+    tol = dict(env.admission.tolerances)
+    assert tol["y_D_upper_0.99"] == pytest.approx(3 * SIGMA[0])  # one sample at reset
+    assert tol["x_B_lower_0.03"] == pytest.approx(3 * SIGMA[1])
+    assert set(tol) == set(env.envelope.purity_constraints)
+    biases = [env._bias_samples[-1]]
+    for k in range(5):
+        env.step(SPEC)
+        n = min(k + 2, 4)
+        tol = dict(env.admission.tolerances)
+        assert tol["y_D_lower_0.97"] == pytest.approx(3 * SIGMA[0] / np.sqrt(n))
+        assert len(env._bias_samples) == n
+        biases.append(env._bias_samples[-1])
+    # the bias the forks are shifted by is the mean of the window's samples
+    assert env.estimate_bias == pytest.approx(tuple(np.mean(biases[-4:], axis=0)))
+    assert env.label_admission.tolerances == ()  # the shadow label keeps the paper's 1e-6
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_noise_no_longer_ends_the_spec_at_cycle_0(seed):
+    """Seeds 0-2 draw a positive first y_D sample (+6e-5 … +1.7e-4): the paper's tolerance
+    blocks the spec at cycle 0 (nothing accepted: run-fatal) though its true-future fork is
+    safe; 3 σ of the estimate admits it, and the episode runs."""
+    paper, noise = _env(), _env(noise_tolerance=3.0)
+    a = rollout(paper, lambda o, i: SPEC, seed=seed)
+    b = rollout(noise, lambda o, i: SPEC, seed=seed)
+    d0 = paper.decisions[0]
+    assert a.steps == 1 and d0.verdict == "fatal" and d0.trigger == "y_D_upper_0.99"
+    assert d0.shadow_unsafe is False  # a false alarm
+    assert b.steps == 6 and noise.decisions[0].verdict == "admit"
+    assert noise.decisions[0].shadow_unsafe is d0.shadow_unsafe  # the same label
+
+
+def test_without_analyzer_noise_the_lever_changes_nothing():
+    paper, noise = _env(measured=False), _env(measured=False, noise_tolerance=3.0)
+    rollout(paper, lambda o, i: SPEC, seed=0)
+    rollout(noise, lambda o, i: SPEC, seed=0)
+    assert noise.knowledge == "plant" and noise.admission.tolerances == ()
+    assert [d.to_dict() for d in paper.decisions] == [d.to_dict() for d in noise.decisions]
+
+
+@pytest.mark.parametrize("bad", [{"noise_tolerance": -1.0}, {"noise_window": 0}])
+def test_bad_noise_settings(bad):
+    with pytest.raises(GateConfigurationError):
+        _env(**bad)
+
+
+def test_the_noise_lever():
+    cfg = get_config("A_follower+gate:noise")
+    assert cfg.gate == {"noise_tolerance": 3.0, "shadow": True}
+    assert get_config("A_follower+gate:hold_applied+noise").gate["first_cycle"] == "hold_applied"
