@@ -309,6 +309,9 @@ def lagrange_callback(*, lr: float, limit: float, init: float = 0.0):
 
 
 def make_env(s: RLTrainSettings, *, rank: int = 0, monitor_dir: str | None = None) -> gym.Env:
+    """The training env of worker ``rank`` as the settings describe it: the env (behind the
+    gate when ``shielded``), randomized episodes, the cost wrappers, the action mapping, an
+    SB3 ``Monitor`` when ``monitor_dir`` is given; reset with seed ``s.seed + rank``."""
     import columna_gym
     from columna_gym import NormalizedSetpointAction
     from gate import CounterfactualGate
