@@ -182,6 +182,20 @@ class LinearSafetyFilter(CounterfactualGate):
 
     def judge_proposal(self, env: ColumnAEnv, setpoint):
         m0, J = self.affine(env, setpoint)
+        cf = self._verdict(m0)
+        if not cf.violated:
+            return cf, None
+        return cf, self._nearest(np.asarray(setpoint, float), m0, J)
+
+    def would_admit_many(self, proposals) -> list[bool]:
+        """``would_admit`` of each proposal, their predictions in one call (no replacement
+        QP: only the verdict is asked)."""
+        base = self.env.unwrapped
+        sp = np.array([self.effective(p) for p in proposals], float).reshape(-1, 2)
+        return [not self._verdict(m).violated for m in self._margins(base, sp)]
+
+    def _verdict(self, m0: np.ndarray):
+        """The verdict on one prediction's margins m0 (sub-steps, rows)."""
         owners = np.array(self._owners())
         tol = self.admission.tolerance
         t = self.resolution_min * np.arange(1, m0.shape[0] + 1)
@@ -191,10 +205,7 @@ class LinearSafetyFilter(CounterfactualGate):
             worst[name] = float(cols.min())
             bad = np.flatnonzero((cols < -tol).any(axis=1))
             first[name] = float(t[bad[0]]) if bad.size else None
-        cf = verdict(worst, first, self.admission.fast_fail_min)
-        if not cf.violated:
-            return cf, None
-        return cf, self._nearest(np.asarray(setpoint, float), m0, J)
+        return verdict(worst, first, self.admission.fast_fail_min)
 
     def _nearest(self, r0, m0, J) -> tuple[float, float] | None:
         """The setpoint nearest r0 whose prediction keeps every margin ≥ 0, or None."""
