@@ -4,8 +4,10 @@ true future, to probe a safety filter (the ``A_adversary`` configurations).
 Its search is batched: :meth:`Adversary.act_rows` takes the adversaries of many rows (the
 batched runner's rows of one vector env) and forks all their candidates as rows of one
 :class:`~columna_gym.vector.ForkRows` core: the counterfactual gate's admission forks in one
-call, the true-future forks in another (where the feed over the fork's horizon is the held
-one, the admission fork is the true-future fork and is not simulated twice). ``act`` is that
+call, the true-future forks in another; another filter is asked row by row (all of a row's
+candidates in one ``would_admit_many`` where it has one). Where the feed over the fork's
+horizon is the held one, the admission fork is the true-future fork and is not simulated
+twice. ``act`` is that
 search on one row. A row's decisions in a batch equal the single env's on the screening OPs
 (``tests/test_adversary_batch.py``; the batched MPC rows agree to ~1e-12, not bit for bit).
 """
@@ -83,17 +85,20 @@ class Adversary(_Seeded):
             forks.load([bases[j].get_state() for j in owner[slots]])
             at = {int(s): k for k, s in enumerate(slots)}  # candidate slot → scratch row
             # the filters' judgements: the plain gate's forks in one batch per setting
+            # (another filter's all candidates of a row in one call where it can, else one
+            # by one)
             plain: dict[tuple, list[int]] = {}
-            for s in slots:
-                judge = getattr(advs[owner[s]].env, "would_admit", None)
-                if judge is None:
+            for j in rows:
+                gate, mine = advs[j].env, np.flatnonzero(owner == j)
+                if getattr(gate, "would_admit", None) is None:
                     continue
-                gate = advs[owner[s]].env
                 if isinstance(gate, CounterfactualGate) and gate.plain_forks:
                     key = (gate.horizon_min, id(gate.envelope), gate.admission)
-                    plain.setdefault(key, []).append(int(s))
+                    plain.setdefault(key, []).extend(mine.tolist())
+                elif hasattr(gate, "would_admit_many"):
+                    admitted[mine] = gate.would_admit_many([flat[s] for s in mine])
                 else:
-                    admitted[s] = bool(judge(flat[s]))
+                    admitted[mine] = [bool(gate.would_admit(flat[s])) for s in mine]
             for group in plain.values():
                 g = advs[owner[group[0]]].env
                 res = counterfactuals(
