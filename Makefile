@@ -6,7 +6,7 @@ STAMP  := $(VENV)/.installed-stamp
 LADDER := C0,C1_x1,C1_agent_backend,C2,C3,C2_v2,C3_v2,RL,RL+gate,RL_unconstrained
 LLAMA_CMAKE_ARGS := -DGGML_NATIVE=OFF -DGGML_AVX512=OFF -DGGML_AMX_INT8=OFF -DGGML_AMX_TILE=OFF
 
-.PHONY: demo plant-demo test test-integration test-slow test-all lint perf clean
+.PHONY: demo plant-demo test test-integration test-slow test-all lint docs perf clean
 
 $(STAMP): pyproject.toml
 	$(PYTHON) -m venv $(VENV)
@@ -51,8 +51,14 @@ test-all: $(STAMP)  ## every tier in one run (<= 10 min on 2 cores)
 lint: $(STAMP)
 	$(BIN)/ruff check . && $(BIN)/ruff format --check .
 
+# the documentation site: warnings as errors (a broken cross-reference, a public name without
+# a docstring), the tutorial executed (docs/tutorial.md) -> docs/_build/html/index.html
+docs: $(STAMP)
+	rm -rf docs/_build/html docs/_docstrings
+	$(BIN)/python -m sphinx -b html -W --keep-going -q docs docs/_build/html
+
 perf: $(STAMP)
 	$(BIN)/columna-bench perf
 
 clean:
-	rm -rf $(VENV) out .pytest_cache .ruff_cache .hypothesis
+	rm -rf $(VENV) out .pytest_cache .ruff_cache .hypothesis docs/_build docs/_docstrings docs/jupyter_execute dist

@@ -1,0 +1,229 @@
+"""A wheel a user can install: ``python -m build`` makes the sdist and the wheel into ``dist/``
+with the package data, ``twine check`` passes, and in a fresh venv outside the repository
+``pip install dist/*.whl`` is a core install (no llama.cpp, no torch) in which ``gym.make``, a
+step, the gate, ``columna-bench run nominal --configs C0,C1_x1`` and ``columna-bench report``
+work; a missing extra fails in one line naming it, and the ``plot`` extra adds the figures.
+
+The install's time and size are printed (``-s`` or the captured output of a failure) and
+written to ``dist/core_install.json``.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import subprocess
+import sys
+import tarfile
+import time
+import zipfile
+from pathlib import Path
+
+import pytest
+
+REPO = Path(__file__).resolve().parents[1]
+DIST = REPO / "dist"
+
+pytestmark = [pytest.mark.integration, pytest.mark.xdist_group("wheel")]
+
+#: what the wheel must carry besides the code: the operating-point cache, the plant's
+#: reference state, the shipped policies and their logs, the hybrid's thresholds, the prompts
+PACKAGE_DATA = (
+    "columna_gym/data/operating_points.json",
+    "columna_gym/data/skogestad_column_a_steady_state.json",
+    "supervisors/data/ppo_columna.zip",
+    "supervisors/data/ppo_columna.json",
+    "supervisors/data/hybrid_thresholds.json",
+    "supervisors/llm/prompts.py",
+    "columna_gym/regulatory/simd.py",
+)
+
+CORE = """
+import gymnasium as gym, numpy as np
+import columna_gym
+from gate import CounterfactualGate
+env = CounterfactualGate(gym.make(columna_gym.ENV_ID), horizon_min=30)
+obs, info = env.reset(seed=0)
+obs, reward, terminated, truncated, info = env.step(np.array([0.99, 0.01], np.float32))
+assert info["gate"]["verdict"] == "admit", info["gate"]
+assert -1e-3 < reward <= 0.0, reward
+print(columna_gym.__file__)
+"""
+
+
+def run(cmd, **kw) -> subprocess.CompletedProcess:
+    return subprocess.run(cmd, capture_output=True, text=True, **kw)
+
+
+def _du(path: Path) -> int:
+    return sum(f.stat().st_size for f in path.rglob("*") if f.is_file() and not f.is_symlink())
+
+
+@pytest.fixture(scope="module")
+def dist() -> dict[str, Path]:
+    """``python -m build`` into ``dist/`` (the old artifacts of this version removed first)."""
+    import columna_gym
+
+    version = columna_gym.__version__
+    DIST.mkdir(exist_ok=True)
+    for old in DIST.glob(f"columna_gym-{version}*"):
+        old.unlink()
+    proc = run([sys.executable, "-m", "build", "--outdir", DIST, REPO], cwd=REPO, timeout=900)
+    assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-3000:]
+    wheel = DIST / f"columna_gym-{version}-py3-none-any.whl"
+    sdist = DIST / f"columna_gym-{version}.tar.gz"
+    assert wheel.is_file() and sdist.is_file(), sorted(p.name for p in DIST.iterdir())
+    return {"wheel": wheel, "sdist": sdist}
+
+
+@pytest.fixture(scope="module")
+def core(dist, tmp_path_factory) -> dict:
+    """A fresh venv outside the repository with the wheel's core install, timed and sized."""
+    root = tmp_path_factory.mktemp("wheel")
+    assert REPO not in root.parents
+    venv = root / "venv"
+    assert run([sys.executable, "-m", "venv", venv], timeout=300).returncode == 0
+    t0 = time.perf_counter()
+    proc = run([venv / "bin" / "python", "-m", "pip", "install", "-q", dist["wheel"]], timeout=1800)
+    install_s = time.perf_counter() - t0
+    assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-3000:]
+    figures = {
+        "install_s": round(install_s, 1),
+        "venv_mb": round(_du(venv) / 2**20, 1),
+        "wheel_kb": round(dist["wheel"].stat().st_size / 1024, 1),
+        "sdist_kb": round(dist["sdist"].stat().st_size / 1024, 1),
+        "loadavg": Path("/proc/loadavg").read_text().split()[:3],
+    }
+    (DIST / "core_install.json").write_text(json.dumps(figures, indent=1))
+    print(f"core install from the wheel: {figures}")
+    work = root / "work"  # outside the repository: nothing resolves from its src/
+    work.mkdir()
+    env = {k: v for k, v in os.environ.items() if k not in ("PYTHONPATH", "VIRTUAL_ENV")}
+    env["PATH"] = f"{venv / 'bin'}{os.pathsep}{env['PATH']}"
+    return {"venv": venv, "work": work, "env": env, "figures": figures}
+
+
+def test_build_makes_a_wheel_and_an_sdist_with_the_package_data(dist):
+    names = set(zipfile.ZipFile(dist["wheel"]).namelist())
+    missing = [p for p in PACKAGE_DATA if p not in names]
+    assert not missing, f"the wheel lacks {missing}"
+    shipped = sorted(
+        p for p in names if p.startswith("supervisors/data/ppo_") and p.endswith(".zip")
+    )
+    assert len(shipped) >= 2, shipped
+    metadata = (
+        zipfile.ZipFile(dist["wheel"])
+        .read(next(p for p in names if p.endswith(".dist-info/METADATA")))
+        .decode()
+    )
+    for extra in ("plot", "rl", "llm", "sweep", "offline", "qp", "docs"):
+        assert f"Provides-Extra: {extra}" in metadata, extra
+    assert "Requires-Dist: torch" not in metadata.split("Provides-Extra")[0]
+    with tarfile.open(dist["sdist"]) as tar:
+        members = {m.split("/", 1)[1] for m in tar.getnames() if "/" in m}
+    for p in PACKAGE_DATA:
+        assert f"src/{p}" in members, f"the sdist lacks src/{p}"
+
+
+def test_twine_check_passes(dist):
+    twine = shutil.which("twine", path=str(Path(sys.executable).parent)) or "twine"
+    proc = run([twine, "check", "--strict", dist["wheel"], dist["sdist"]], timeout=300)
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+    assert proc.stdout.count("PASSED") == 2, proc.stdout
+
+
+def test_core_install_has_no_llama_cpp_and_no_torch(core):
+    proc = run([core["venv"] / "bin" / "python", "-m", "pip", "list", "--format=json"], timeout=300)
+    installed = {p["name"].lower() for p in json.loads(proc.stdout)}
+    assert "columna-gym" in installed
+    for heavy in ("torch", "llama-cpp-python", "stable-baselines3", "ray", "matplotlib"):
+        assert heavy not in installed, heavy
+    # minutes at most, not the 6–15 min of the llama.cpp build
+    assert core["figures"]["install_s"] < 600, core["figures"]
+
+
+def test_core_commands_run_from_the_installed_wheel(core):
+    py = core["venv"] / "bin" / "python"
+    proc = run([py, "-c", CORE], cwd=core["work"], env=core["env"], timeout=600)
+    assert proc.returncode == 0, proc.stderr[-4000:]
+    assert str(core["venv"]) in proc.stdout, proc.stdout  # the installed package, not src/
+    bench = core["venv"] / "bin" / "columna-bench"
+    proc = run(
+        [bench, "run", "nominal", "--configs", "C0,C1_x1", "--out", "results/core"],
+        cwd=core["work"],
+        env=core["env"],
+        timeout=900,
+    )
+    assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-3000:]
+    assert "0 failed cells" in proc.stdout, proc.stdout[-2000:]
+    proc = run([bench, "report", "results/core"], cwd=core["work"], env=core["env"], timeout=900)
+    assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-3000:]
+    report = core["work"] / "results" / "core" / "report" / "report.md"
+    text = report.read_text(encoding="utf-8")
+    assert "IAE per arm" in text and "C1_x1" in text and "C0" in text
+    # no matplotlib: the tables without figures, and one line naming the extra
+    assert not list(report.parent.glob("*.png"))
+    assert "'plot' extra" in proc.stderr, proc.stderr
+
+
+@pytest.mark.parametrize(
+    ("args", "extra"),
+    [
+        (["run", "nominal", "--configs", "C0", "--executor", "ray", "--out", "r/ray"], "sweep"),
+        (["run", "nominal", "--configs", "C2", "--out", "r/llm"], "llm"),
+        (["export-minari", "results/none", "--dataset-id", "columna/none-v0"], "offline"),
+    ],
+)
+def test_a_missing_extra_fails_in_one_line_naming_it(core, args, extra):
+    (core["work"] / "results" / "none").mkdir(parents=True, exist_ok=True)
+    proc = run(
+        [core["venv"] / "bin" / "columna-bench", *args],
+        cwd=core["work"],
+        env=core["env"],
+        timeout=600,
+    )
+    assert proc.returncode != 0
+    errors = [line for line in proc.stderr.splitlines() if line.strip()]
+    assert len(errors) == 1, proc.stderr
+    assert f"'{extra}' extra" in errors[0] and "Traceback" not in proc.stderr, errors[0]
+
+
+def test_a_missing_rl_extra_fails_its_cells_naming_it(core):
+    bench = core["venv"] / "bin" / "columna-bench"
+    proc = run(
+        [bench, "run", "nominal", "--configs", "RL_unconstrained", "--out", "r/rl"],
+        cwd=core["work"],
+        env=core["env"],
+        timeout=600,
+    )
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    group = next((core["work"] / "r" / "rl" / "groups").glob("*.json"))
+    records = json.loads(group.read_text())
+    assert records and all(r["status"] == "failed" for r in records)
+    assert all("'rl' extra" in r["failure"] for r in records), records[0]["failure"]
+
+
+def test_the_plot_extra_adds_the_figures(core, dist):
+    py = core["venv"] / "bin" / "python"
+    proc = run([py, "-m", "pip", "install", "-q", f"{dist['wheel']}[plot]"], timeout=1800)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    bench = core["venv"] / "bin" / "columna-bench"
+    if not (core["work"] / "results" / "core").is_dir():
+        proc = run(
+            [bench, "run", "nominal", "--configs", "C0,C1_x1", "--out", "results/core"],
+            cwd=core["work"],
+            env=core["env"],
+            timeout=900,
+        )
+        assert proc.returncode == 0, proc.stderr[-3000:]
+    proc = run(
+        [bench, "report", "results/core", "--out", "results/core/report_plot"],
+        cwd=core["work"],
+        env=core["env"],
+        timeout=900,
+    )
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    pngs = list((core["work"] / "results" / "core" / "report_plot").glob("*.png"))
+    assert len(pngs) >= 3, pngs
+    assert "'plot' extra" not in proc.stderr
