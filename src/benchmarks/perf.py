@@ -16,7 +16,7 @@ from scipy.integrate import solve_ivp
 from columna_gym import ColumnA, IntegratorSettings
 from columna_gym.regulatory.closed_loop import TRAJ_FIELDS
 
-__all__ = ["PerfResult", "main", "plant_perf", "time_call"]
+__all__ = ["PerfResult", "adversary_perf", "main", "plant_perf", "time_call"]
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -335,6 +335,53 @@ def batched_gate_perf(*, num_envs: int = 64, repeat: int = 8) -> list[PerfResult
     return out
 
 
+def adversary_perf(*, num_envs: int = 16, repeat: int = 3) -> list[PerfResult]:
+    """The adversary's candidate search for N rows behind the gate (MPC ``paper_agent``,
+    (1.2, 0.55) under disturbance rejection after one step of F +20 %, seeded candidates):
+    all rows in one ``Adversary.act_rows`` call (every candidate a row of one core) vs row by
+    row (``act``: a batch of one each), same process, same state; max |diff| of the
+    proposals (the decisions: 0 when equal)."""
+    from gymnasium.vector import AutoresetMode
+
+    from columna_gym.vector import ColumnAVectorEnv
+    from gate import BatchedCounterfactualGate
+    from supervisors.adversary import Adversary
+
+    kw = {"op": (1.2, 0.55), "submetric": "disturbance_rejection", "scenario": "F_step_+20pct"}
+    venv = ColumnAVectorEnv(num_envs, autoreset_mode=AutoresetMode.DISABLED, backend="mpc")
+    env = BatchedCounterfactualGate(venv, first_cycle="hold_applied")
+    env.reset(seed=0, options=kw)
+    obs, *_ = env.step(np.tile(np.array([0.99, 0.01], np.float32), (num_envs, 1)))
+    infos = [{"next_target": tuple(t)} for t in venv.targets_now()]
+    advs = [Adversary() for _ in range(num_envs)]
+    for a, g in zip(advs, env.gates, strict=True):
+        a.attach(g)
+
+    def seeded():
+        for i, a in enumerate(advs):
+            a.reset(seed=i)
+        return advs
+
+    def batched():
+        return Adversary.act_rows(seeded(), obs, infos)
+
+    def by_row():
+        return np.stack([a.act(obs[i], infos[i]) for i, a in enumerate(seeded())])
+
+    diff = float(np.abs(batched() - by_row()).max())
+    t_batch = time_call(batched, repeat=repeat, warmup=1)
+    t_rows = time_call(by_row, repeat=repeat, warmup=0)
+    return [
+        PerfResult(
+            name=f"adversary search N={num_envs} behind the gate vs row by row",
+            ours_s=t_batch,
+            baseline_s=t_rows,
+            max_abs_diff=diff,
+            note=f"{num_envs * Adversary.budget} candidates, 30-min forks; all rows in one call",
+        )
+    ]
+
+
 def training_perf(*, steps: int = 163_840, num_envs: int = 64) -> list[str]:
     """PPO-Lagrangian through the vector env (``vec="batched"``) on the agents' backend: env
     steps/s over the whole training run (rollouts, updates and all)."""
@@ -439,7 +486,15 @@ def main(argv: list[str] | None = None) -> int:
 def run(a) -> int:
     """Print every case's line, and those of the flags ``a`` sets (:func:`add_arguments`)."""
     print("columna-gym speed (median wall time; ratio = baseline / ours, same process)")
-    cases = (plant_perf, env_perf, gate_perf, filter_perf, vector_perf, batched_gate_perf)
+    cases = (
+        plant_perf,
+        env_perf,
+        gate_perf,
+        filter_perf,
+        vector_perf,
+        batched_gate_perf,
+        adversary_perf,
+    )
     for r in [r for case in cases for r in case()]:
         print(r.line())
     for flag, fn in ((a.training, training_perf), (a.sweep, sweep_perf)):
