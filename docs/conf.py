@@ -31,7 +31,6 @@ extensions = [
     "myst_nb",
     "sphinx.ext.autodoc",
     "sphinx.ext.mathjax",
-    "sphinx.ext.viewcode",
 ]
 html_theme = "furo"
 html_title = f"columna-gym {release}"
@@ -56,7 +55,7 @@ nitpick_ignore_regex = [
 autodoc_member_order = "bysource"
 autodoc_typehints = "description"
 autodoc_typehints_format = "short"
-autodoc_preserve_defaults = False
+autodoc_preserve_defaults = True
 autodoc_default_options = {"show-inheritance": True}
 
 # -- the tutorial: executed at every build (no LLM), a failing cell fails the build ------------
@@ -155,7 +154,7 @@ def _entries(modname: str, names, seen: set) -> list[str]:
         directive = _directive(obj)
         if directive == "data":
             doc = _data_doc(modname, name)
-            lines += [f".. py:data:: {modname}.{name}", ""]
+            lines += [f".. py:data:: {name}", f"   :module: {modname}", ""]
             if doc:
                 lines += [f"   {line}" for line in _myst_include("data", f"{modname}.{name}", doc)]
             elif modname in PACKAGES:  # the packages' __all__: every name has a docstring
