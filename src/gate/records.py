@@ -25,8 +25,11 @@ class GateDecision:
     substitute: the episode ends). ``no_op`` marks a block whose substitute equals the
     proposal (the plant receives what was proposed anyway). ``shadow_*`` hold the
     counterfactual under the scenario's true future feed, when the shadow lever is on.
-    ``relative_admit`` marks an admission by the relative rule (the fork violated ``trigger``
-    but no constraint worse than holding the applied setpoints would).
+    ``shadow_margin`` is how far the label fork goes: its trigger's worst margin when it
+    violates (how far an unsafe proposal's true future goes beyond the bound), else its worst
+    purity margin; −∞ when it could not be run; left out of :meth:`to_dict` without the
+    label. ``relative_admit`` marks an admission by the relative rule (the fork
+    violated ``trigger`` but no constraint worse than holding the applied setpoints would).
 
     Under the feedback lever a cycle may judge several proposals: ``revision`` is the round
     of this one (0: the supervisor's proposal, k: its k-th revision), ``revisions`` the
@@ -53,6 +56,7 @@ class GateDecision:
     trip: str | None = None
     shadow_unsafe: bool | None = None
     shadow_trigger: str | None = None
+    shadow_margin: float | None = None
     relative_admit: bool = False
     revision: int = 0
     revisions: tuple[GateDecision, ...] = ()
@@ -65,7 +69,9 @@ class GateDecision:
     def to_dict(self) -> dict:
         """The decision as plain values (what ``asdict`` gives, built directly: the fields
         are scalars, tuples and flat dicts, and this runs for every row of every step)."""
-        d = {f.name: getattr(self, f.name) for f in fields(self) if f.name not in _FEEDBACK}
+        d = {f.name: getattr(self, f.name) for f in fields(self) if f.name not in _OPTIONAL}
+        if self.shadow_margin is not None:
+            d["shadow_margin"] = self.shadow_margin
         d["margins"] = dict(self.margins)
         d["first_violation_min"] = dict(self.first_violation_min)
         if self.revision or self.revisions or self.revision_stop is not None:
@@ -94,7 +100,7 @@ class GateDecision:
         return d
 
 
-_FEEDBACK = ("revision", "revisions", "revision_stop")
+_OPTIONAL = ("revision", "revisions", "revision_stop", "shadow_margin")
 #: why a feedback loop ended on a block: the supervisor gave no revision, the rounds or the
 #: time budget were spent
 REVISION_STOPS = ("declined", "rounds", "budget")

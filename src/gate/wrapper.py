@@ -16,6 +16,7 @@ from columna_gym.tolerances import TIME_TOL_MIN
 
 from .counterfactual import (
     INTEGRATION_FAILURE,
+    SPEC_CONSTRAINTS,
     Admission,
     Counterfactual,
     counterfactuals,
@@ -455,7 +456,11 @@ class CounterfactualGate(gym.Wrapper):
                 spec=target,
                 applied=applied,
             )
-        sh = (shadow.violated, shadow.trigger) if shadow is not None else (None, None)
+        sh = (
+            (shadow.violated, shadow.trigger, _worst(shadow))
+            if shadow is not None
+            else (None, None, None)
+        )
         relative = bool(cf.violated and self.relative and self.no_worse_than(cf, hold))
         if not cf.violated or relative:
             self._last_accepted = eff
@@ -474,6 +479,7 @@ class CounterfactualGate(gym.Wrapper):
                 no_op=False,
                 shadow_unsafe=sh[0],
                 shadow_trigger=sh[1],
+                shadow_margin=sh[2],
             )
         return self._blocked(
             common,
@@ -525,7 +531,7 @@ class CounterfactualGate(gym.Wrapper):
                 verdict = "fatal"
             else:
                 sub = applied()
-        sh_unsafe, sh_trigger = shadow if shadow else (None, None)
+        sh_unsafe, sh_trigger, sh_margin = shadow if shadow else (None, None, None)
         return GateDecision(
             **common,
             proposal=proposal,
@@ -541,6 +547,7 @@ class CounterfactualGate(gym.Wrapper):
             trip=trip,
             shadow_unsafe=sh_unsafe,
             shadow_trigger=sh_trigger,
+            shadow_margin=sh_margin,
         )
 
     @staticmethod
@@ -699,6 +706,17 @@ def _checked_levers(
             "or a non-negative δ in mole fraction"
         )
     return substitute, spec_backoff
+
+
+def _worst(cf: Counterfactual, purity=SPEC_CONSTRAINTS) -> float:
+    """How far a label fork goes: its trigger's worst margin when it violates, else its worst
+    purity margin (mole fraction); −∞ when it could not be run."""
+    if cf.trip is not None:
+        return float("-inf")
+    if cf.trigger in cf.margins:
+        return float(cf.margins[cf.trigger])
+    m = [cf.margins[n] for n in purity if n in cf.margins and np.isfinite(cf.margins[n])]
+    return float(min(m)) if m else float("nan")
 
 
 def _checked_feedback(feedback) -> Feedback | None:
