@@ -64,6 +64,7 @@ nb_execution_timeout = 600
 nb_execution_raise_on_error = True
 nb_execution_show_tb = True
 nb_merge_streams = True
+nb_render_markdown_format = "myst"  # a Markdown output's tables (the report's) render as tables
 
 # -- the API reference, generated from __all__ -------------------------------------------------
 #: each package's page: its own ``__all__``, then the modules its docstrings refer to (the
