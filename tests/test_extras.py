@@ -14,16 +14,20 @@ def _block(monkeypatch, *modules):
         monkeypatch.setitem(sys.modules, m, None)  # import now raises ModuleNotFoundError
 
 
-def test_report_without_the_plot_extra_names_it(tmp_path, monkeypatch, capsys):
+def test_report_without_the_plot_extra_writes_the_tables_and_names_it(
+    tmp_path, monkeypatch, capsys
+):
     from benchmarks.cli import main
     from benchmarks.runner import run_sweep
 
     run_sweep("nominal", configs=["C0"], out=tmp_path / "s", horizon_min=5.0)
     _block(monkeypatch, "matplotlib", "matplotlib.pyplot")
-    assert main(["report", str(tmp_path / "s")]) == 2
-    err = capsys.readouterr().err
-    assert "MissingExtraError" in err and "pip install 'columna-gym[plot]'" in err
-    assert "Traceback" not in err
+    # a core install reports: the tables, no figures, and one line naming the extra
+    assert main(["report", str(tmp_path / "s")]) == 0
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "pip install 'columna-gym[plot]'" in err[0]
+    md = (tmp_path / "s" / "report" / "report.md").read_text()
+    assert "C0" in md and ".png" not in md
 
 
 def test_rl_and_sweep_extras_are_named(monkeypatch):
