@@ -23,7 +23,9 @@ from supervisors.rl import RLSupervisor, RLTrainSettings, rl_recipe, spec_cost, 
 torch.set_num_threads(1)
 ROOT = Path("results/rl_tune")
 STEPS = 50_000
-BASE = rl_recipe(0, STEPS)
+# the grid's starting point: the recipe at an exploration std of e^−1 (the recipe, chosen
+# from this grid, is "std-2")
+BASE = rl_recipe(0, STEPS, policy_kwargs={"net_arch": [64, 64], "log_std_init": -1.0})
 
 
 def variant(**kw) -> RLTrainSettings:
@@ -41,6 +43,7 @@ VARIANTS = {
     "net128": variant(policy={"net_arch": [128, 128]}),
     "ent1e-3": variant(algo={"ent_coef": 1e-3}),
     "unconstrained": variant(constraint="none"),
+    "std-2": variant(policy={"log_std_init": -2.0}),
 }
 
 

@@ -146,7 +146,7 @@ def rl_recipe(seed: int, total_steps: int, **overrides) -> RLTrainSettings:
         "normalize": True,
         "lagrange_lr": 0.01,
         "eval_every": 10**9,  # the training curve is the batch's own episodes
-        "policy_kwargs": {"net_arch": [64, 64], "log_std_init": -1.0},
+        "policy_kwargs": {"net_arch": [64, 64], "log_std_init": -2.0},
         "algo_kwargs": {"n_steps": 32, "batch_size": 256, "learning_rate": 3e-4},
     }
     return RLTrainSettings(**(kw | overrides))

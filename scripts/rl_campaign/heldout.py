@@ -1,0 +1,118 @@
+"""The held-out evaluation of config ``RL`` (docs/rl.md): a suite (default headline16) with
+its 3 training seeds, bare, behind the paper's gate and behind ``hold_applied``, beside the
+fixed spec over the same backend (``C1_agent_backend``) under the same three; then the
+suite's own report (ratios with percentile-bootstrap CIs) and the per-cell gate comparison.
+
+    python scripts/rl_campaign/heldout.py run OUT_SPEC headline16 C1_agent_backend
+    python scripts/rl_campaign/heldout.py run OUT_RL headline16 RL
+    python scripts/rl_campaign/heldout.py report OUT_SPEC OUT_RL     # -> OUT_RL/heldout.json
+
+(``run``: the configuration bare, ``+gate:paper`` and ``+gate:hold_applied``, 3 seeds: a
+deterministic one runs seed 0 only. ``report``: one report over the sweeps.)
+
+Prints, per sub-metric: the headline P95 and the same-backend ratio [95 % CI] of each
+configuration; behind the paper's gate, the cells where RL is run-fatal while the spec is
+admitted (not fatal), and the blocks of each on the cells where the spec is admitted; behind
+``hold_applied``, the gated ratio beside the bare one; the IAE summed over the suite per seed.
+"""
+
+import json
+import sys
+import time
+from collections import defaultdict
+from pathlib import Path
+
+from benchmarks import Store
+from benchmarks.report import write_report
+from benchmarks.runner import run_sweep
+
+GATES = ("", "+gate:paper", "+gate:hold_applied")
+
+
+def cell(r) -> tuple:
+    return (r["F"], r["zF"], r["scenario"], r["submetric"])
+
+
+def blocks(r) -> int:
+    return sum(d["verdict"] in ("block", "fatal") for d in r.get("gate") or [])
+
+
+def main() -> None:
+    if sys.argv[1] == "run":
+        out, suite, cfg = Path(sys.argv[2]), sys.argv[3], sys.argv[4]
+        t = time.perf_counter()
+        run_sweep(suite, configs=[cfg + g for g in GATES], seeds=3, out=out)
+        print("wall", round(time.perf_counter() - t), "s", flush=True)
+        return
+    dirs = [Path(d) for d in sys.argv[2:]]
+    out = dirs[-1]
+    s = write_report(*dirs, out=out / "report")
+    recs = [r for d in dirs for r in Store(d).records()]
+    spec, rl = "C1_agent_backend", "RL"
+    rl = next((c for c in {r["config"] for r in recs} if "+" not in c and c != spec), rl)
+    cfgs = [c + g for c in (spec, rl) for g in GATES]
+    res: dict = {"headline": {}, "ratios": {}}
+    for c in cfgs:
+        res["headline"][c] = {sm: v.get("p95") for sm, v in s["headline"].get(c, {}).items()}
+        res["ratios"][c] = [
+            {k: r.get(k) for k in ("submetric", "kind", "reference", "ratio", "ratio_ci", "seeds")}
+            for r in s["ratios"].get(c, [])
+            if r.get("kind") == "same backend"
+        ]
+    by: dict = defaultdict(list)
+    for r in recs:
+        by[(r["config"], cell(r))].append(r)
+    paper = {}
+    for sm in sorted({cell(r)[3] for r in recs}):
+        cells = sorted({cell(r) for r in recs if cell(r)[3] == sm})
+        spec_ok = [
+            c
+            for c in cells
+            if not any(r["failure_class"] == "gate_fatal" for r in by[(spec + "+gate:paper", c)])
+        ]
+        rl_fatal = sum(
+            r["failure_class"] == "gate_fatal" for c in spec_ok for r in by[(rl + "+gate:paper", c)]
+        )
+        per_seed = defaultdict(int)
+        for c in spec_ok:
+            for r in by[(rl + "+gate:paper", c)]:
+                per_seed[r["seed"]] += blocks(r)
+        paper[sm] = {
+            "cells": len(cells),
+            "spec_admitted_cells": len(spec_ok),
+            "spec_fatal_cells": len(cells) - len(spec_ok),
+            "rl_fatal_runs_where_spec_admitted": rl_fatal,
+            "rl_fatal_runs_all": sum(
+                r["failure_class"] == "gate_fatal"
+                for c in cells
+                for r in by[(rl + "+gate:paper", c)]
+            ),
+            "rl_runs": sum(len(by[(rl + "+gate:paper", c)]) for c in cells),
+            "spec_blocks_where_admitted": sum(
+                blocks(r) for c in spec_ok for r in by[(spec + "+gate:paper", c)]
+            ),
+            "rl_blocks_where_spec_admitted_per_seed": dict(per_seed),
+            "spec_blocks_hold_applied": sum(
+                blocks(r) for c in cells for r in by[(spec + "+gate:hold_applied", c)]
+            ),
+            "rl_blocks_hold_applied_per_seed": {
+                sd: sum(
+                    blocks(r)
+                    for c in cells
+                    for r in by[(rl + "+gate:hold_applied", c)]
+                    if r["seed"] == sd
+                )
+                for sd in (0, 1, 2)
+            },
+        }
+    res["paper_gate"] = paper
+    sums: dict = defaultdict(lambda: defaultdict(float))  # Σ IAE over the suite, per seed
+    for r in recs:
+        sums[r["config"]][r["seed"]] += r["iae"] if r["iae"] is not None else float("inf")
+    res["iae_sum_per_seed"] = {c: dict(v) for c, v in sums.items()}
+    (out / "heldout.json").write_text(json.dumps(res, indent=1, default=str))
+    print(json.dumps(res, indent=1, default=str))
+
+
+if __name__ == "__main__":
+    main()
