@@ -4,11 +4,12 @@ fixed spec over the same backend (``C1_agent_backend``) under the same three; th
 suite's own report (ratios with percentile-bootstrap CIs) and the per-cell gate comparison.
 
     python scripts/rl_campaign/heldout.py run OUT_SPEC headline16 C1_agent_backend
-    python scripts/rl_campaign/heldout.py run OUT_RL headline16 RL
-    python scripts/rl_campaign/heldout.py report OUT_SPEC OUT_RL     # -> OUT_RL/heldout.json
+    python scripts/rl_campaign/heldout.py run OUT_RL headline16 RL [FIRST_SEED N_SEEDS]
+    python scripts/rl_campaign/heldout.py report OUT_SPEC OUT_RL...   # -> OUT_RL/heldout.json
 
-(``run``: the configuration bare, ``+gate:paper`` and ``+gate:hold_applied``, 3 seeds: a
-deterministic one runs seed 0 only. ``report``: one report over the sweeps.)
+(``run``: the configuration bare, ``+gate:paper`` and ``+gate:hold_applied``, seeds 0–2 or
+N_SEEDS from FIRST_SEED (a seed's sweep can run once its policy is trained); a deterministic
+configuration runs one seed. ``report``: one report over the sweeps, written to the last.)
 
 Prints, per sub-metric: the headline P95 and the same-backend ratio [95 % CI] of each
 configuration; behind the paper's gate, the cells where RL is run-fatal while the spec is
@@ -40,8 +41,9 @@ def blocks(r) -> int:
 def main() -> None:
     if sys.argv[1] == "run":
         out, suite, cfg = Path(sys.argv[2]), sys.argv[3], sys.argv[4]
+        first, n = (int(v) for v in sys.argv[5:7]) if len(sys.argv) > 6 else (0, 3)
         t = time.perf_counter()
-        run_sweep(suite, configs=[cfg + g for g in GATES], seeds=3, out=out)
+        run_sweep(suite, configs=[cfg + g for g in GATES], seeds=n, first_seed=first, out=out)
         print("wall", round(time.perf_counter() - t), "s", flush=True)
         return
     dirs = [Path(d) for d in sys.argv[2:]]
