@@ -70,44 +70,40 @@ nb_render_markdown_format = "myst"  # a Markdown output's tables (the report's) 
 #: each package's page: its own ``__all__``, then the modules its docstrings refer to (the
 #: names of theirs not already documented above them)
 PACKAGES = {
-    "columna_gym": (
-        "The plant, the environment and the vector environment",
-        [
-            "columna_gym.env",
-            "columna_gym.vector",
-            "columna_gym.columns",
-            "columna_gym.wrappers",
-            "columna_gym.scenarios",
-            "columna_gym.uncertainty",
-            "columna_gym.operating_points",
-            "columna_gym.regulatory",
-            "columna_gym.extras",
-        ],
-    ),
-    "gate": ("The counterfactual safety gate and the filters", ["gate.filters"]),
-    "supervisors": (
-        "Supervisors: the protocol, fixed specs, archetypes, the LLM agent, RL, the hybrid, "
-        "the oracle",
-        [
-            "supervisors.fixed",
-            "supervisors.archetypes",
-            "supervisors.adversary",
-            "supervisors._seeded",
-            "supervisors.oracle",
-            "supervisors.hybrid",
-            "supervisors.llm",
-            "supervisors.llm.client",
-            "supervisors.llm.endpoints",
-            "supervisors.llm.families",
-            "supervisors.llm.limits",
-            "supervisors.rl",
-            "supervisors.sb3_vec",
-        ],
-    ),
-    "benchmarks": (
-        "Benchmark sweeps: configurations, suites, the runner, executors, the store, the DoE",
-        ["benchmarks.names", "benchmarks.executors", "benchmarks.llm", "benchmarks.doe"],
-    ),
+    "columna_gym": [
+        "columna_gym.env",
+        "columna_gym.vector",
+        "columna_gym.columns",
+        "columna_gym.wrappers",
+        "columna_gym.scenarios",
+        "columna_gym.uncertainty",
+        "columna_gym.operating_points",
+        "columna_gym.regulatory",
+        "columna_gym.extras",
+    ],
+    "gate": ["gate.filters"],
+    "supervisors": [
+        "supervisors.fixed",
+        "supervisors.archetypes",
+        "supervisors.adversary",
+        "supervisors._seeded",
+        "supervisors.oracle",
+        "supervisors.hybrid",
+        "supervisors.llm",
+        "supervisors.llm.client",
+        "supervisors.llm.endpoints",
+        "supervisors.llm.families",
+        "supervisors.llm.limits",
+        "supervisors.rl",
+        "supervisors.sb3_vec",
+    ],
+    "benchmarks": [
+        "benchmarks.names",
+        "benchmarks.executors",
+        "benchmarks.llm",
+        "benchmarks.doe",
+        "benchmarks.report",
+    ],
 }
 
 
@@ -173,9 +169,9 @@ def write_api_pages() -> None:
     the modules its docstrings refer to."""
     out = DOCS / "api"
     out.mkdir(exist_ok=True)
-    for pkg, (title, submodules) in PACKAGES.items():
+    for pkg, submodules in PACKAGES.items():
         seen: set = set()
-        lines = [f"``{pkg}``", "=" * (len(pkg) + 4), "", title + ".", ""]
+        lines = [f"``{pkg}``", "=" * (len(pkg) + 4), ""]
         lines += [f".. automodule:: {pkg}", ""]
         lines += _entries(pkg, importlib.import_module(pkg).__all__, seen)
         for sub in submodules:

@@ -26,7 +26,45 @@ REPO = Path(__file__).resolve().parents[1]
 DOCS = REPO / "docs"
 PACKAGES = ("columna_gym", "gate", "supervisors", "benchmarks")
 
-pytestmark = [pytest.mark.integration, pytest.mark.xdist_group("docs")]
+# the tests that read the built site are integration (a build takes minutes); the checks of
+# docs/conf.py's helpers are default-tier
+
+
+def _conf():
+    """``docs/conf.py`` as a module (it generates nothing on import: its ``setup`` does)."""
+    import importlib.util
+
+    spec = importlib.util.spec_from_file_location("columna_docs_conf", DOCS / "conf.py")
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+def test_docstrings_are_read_as_myst_with_the_roles_translated():
+    conf = _conf()
+    out = conf.docstring_to_myst(
+        [
+            "Intro.",
+            "",
+            "## Action Space",
+            "",
+            "| a | b |",
+            "|---|---|",
+            "| 1 | 2 |",
+            "see :class:`~columna_gym.Measurement` and :py:func:`gate.gate_summary`",
+        ]
+    )
+    assert out[2] == "```{rubric} Action Space\n```"
+    assert out[4:7] == ["| a | b |", "|---|---|", "| 1 | 2 |"]  # tables left to MyST
+    assert out[7] == "see {py:class}`~columna_gym.Measurement` and {py:func}`gate.gate_summary`"
+
+
+def test_a_reference_to_a_name_that_does_not_exist_stays_broken():
+    conf = _conf()
+    assert conf._exists("columna_gym.columns.Columns", None, None)
+    assert conf._exists("Columns", "columna_gym.env", None)  # any module of the project's
+    assert not conf._exists("columna_gym.columns.NoSuchThing", None, None)
+    assert not conf._exists("NoSuchThing", "columna_gym.env", "ColumnAEnv")
 
 
 @pytest.fixture(scope="module")
@@ -63,6 +101,8 @@ def inventory(path: Path) -> dict[str, str]:
     return entries
 
 
+@pytest.mark.integration
+@pytest.mark.xdist_group("docs")
 def test_every_public_name_has_a_rendered_reference_entry(html):
     inv = inventory(html / "objects.inv")
     missing = []
@@ -81,6 +121,8 @@ def test_every_public_name_has_a_rendered_reference_entry(html):
     assert not missing, f"public names without a rendered entry: {missing}"
 
 
+@pytest.mark.integration
+@pytest.mark.xdist_group("docs")
 def test_the_tutorial_was_executed_in_the_build(html):
     page = (html / "tutorial.html").read_text(encoding="utf-8")
     # printed by its cells: the four episodes, the custom supervisor's cell, the report table
@@ -113,6 +155,8 @@ def _parse(path: Path) -> _Links:
     return parser
 
 
+@pytest.mark.integration
+@pytest.mark.xdist_group("docs")
 def test_no_internal_link_of_the_built_site_is_broken(html):
     pages = sorted(html.rglob("*.html"))
     assert len(pages) >= 20, [p.name for p in pages]
@@ -174,6 +218,8 @@ def _distinct_colours(png: Path) -> int:
     return len({tuple(p) for p in flat[:: max(1, len(flat) // 200_000)]})
 
 
+@pytest.mark.integration
+@pytest.mark.xdist_group("docs")
 @pytest.mark.parametrize(
     ("page", "expected"),
     [
