@@ -108,6 +108,11 @@ def test_build_makes_a_wheel_and_an_sdist_with_the_package_data(dist):
     names = set(zipfile.ZipFile(dist["wheel"]).namelist())
     missing = [p for p in PACKAGE_DATA if p not in names]
     assert not missing, f"the wheel lacks {missing}"
+    # every data file the repository tracks under src/ ships
+    tracked = run(["git", "ls-files", "src"], cwd=REPO, timeout=60).stdout.split()
+    data = [p.removeprefix("src/") for p in tracked if "/data/" in p]
+    assert len(data) >= 5, data
+    assert not [p for p in data if p not in names], [p for p in data if p not in names]
     shipped = sorted(
         p for p in names if p.startswith("supervisors/data/ppo_") and p.endswith(".zip")
     )
