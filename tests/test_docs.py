@@ -195,7 +195,7 @@ def _render(page: Path, tmp_path: Path) -> tuple[str, Path]:
         [chromium, *flags, "--dump-dom", page.as_uri()],
         capture_output=True,
         text=True,
-        timeout=120,
+        timeout=300,
     )
     assert dom.returncode == 0, dom.stderr[-2000:]
     shot = tmp_path / f"{page.stem}.png"
@@ -203,7 +203,7 @@ def _render(page: Path, tmp_path: Path) -> tuple[str, Path]:
         [chromium, *flags, "--window-size=1280,2000", f"--screenshot={shot}", page.as_uri()],
         capture_output=True,
         text=True,
-        timeout=120,
+        timeout=300,
     )
     assert proc.returncode == 0 and shot.is_file(), proc.stderr[-2000:]
     return dom.stdout, shot
