@@ -4,6 +4,7 @@ spec's cost is a feasible budget), and a short training on it changes what is le
 
 import gymnasium as gym
 import numpy as np
+import pytest
 
 import columna_gym
 from gate import CounterfactualGate
@@ -104,3 +105,35 @@ def test_the_gate_cost_and_its_budget_change_what_is_learned(tmp_path):
     obs, _ = env.reset(seed=11)
     assert not np.allclose(sup_plain.policy_actions(obs), sup_lag.policy_actions(obs))
     assert sup_lag.vecnorm is not None and sup_lag.acting.action == "residual"
+
+
+@pytest.mark.integration
+def test_the_recipe_reproduces_a_policy_from_its_seed(tmp_path):
+    """rl_recipe trained twice from one seed gives the same weights and the same saved
+    normalization (the shipped policies are reproducible from their seeds); another seed
+    another policy."""
+    import pickle
+
+    import torch
+    from stable_baselines3 import PPO
+
+    from supervisors.rl import rl_recipe
+
+    def run(seed, name):
+        s = rl_recipe(
+            seed,
+            128,
+            n_envs=8,
+            budget_steps=4,
+            backend="pid",
+            algo_kwargs={"n_steps": 8, "batch_size": 64, "n_epochs": 2},
+        )
+        train(s, tmp_path / name)
+        w = PPO.load(str(tmp_path / name / "model.zip"), device="cpu").policy.state_dict()
+        with (tmp_path / name / "model.vecnorm.pkl").open("rb") as fh:
+            return w, pickle.load(fh).obs_rms.mean
+
+    (wa, ma), (wb, mb), (wc, _) = run(1, "a"), run(1, "b"), run(2, "c")
+    assert all(torch.equal(wa[k], wb[k]) for k in wa)
+    np.testing.assert_array_equal(ma, mb)
+    assert not all(torch.equal(wa[k], wc[k]) for k in wa)
