@@ -152,5 +152,7 @@ def _equal_records(ra: dict, rb: dict, k: str) -> int:
         assert da["proposal"] == db["proposal"], k  # the adversary's pick, exactly
         assert (da["verdict"], da["trigger"]) == (db["verdict"], db["trigger"]), k
         assert da["shadow_unsafe"] == db["shadow_unsafe"], k
-        np.testing.assert_allclose(da["executed"], db["executed"], rtol=0, atol=1e-9)
+        assert (da["executed"] is None) == (db["executed"] is None), k  # None: fatal
+        if da["executed"] is not None:
+            np.testing.assert_allclose(da["executed"], db["executed"], rtol=0, atol=1e-9)
     return len(ra["gate"])
