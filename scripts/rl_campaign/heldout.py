@@ -5,11 +5,12 @@ suite's own report (ratios with percentile-bootstrap CIs) and the per-cell gate 
 
     python scripts/rl_campaign/heldout.py run OUT_SPEC headline16 C1_agent_backend
     python scripts/rl_campaign/heldout.py run OUT_RL headline16 RL [FIRST_SEED N_SEEDS]
-    python scripts/rl_campaign/heldout.py report OUT_SPEC OUT_RL...   # -> OUT_RL/heldout.json
+    python scripts/rl_campaign/heldout.py report OUT_SPEC [OUT_ORACLE] OUT_RL...   # -> last/
 
 (``run``: the configuration bare, ``+gate:paper`` and ``+gate:hold_applied``, seeds 0–2 or
 N_SEEDS from FIRST_SEED (a seed's sweep can run once its policy is trained); a deterministic
-configuration runs one seed. ``report``: one report over the sweeps, written to the last.)
+configuration runs one seed. ``report``: one report over the sweeps, written to the last; with
+an ``ORACLE`` sweep of the suite among them, the headroom captured too.)
 
 Prints, per sub-metric: the headline P95 and the same-backend ratio [95 % CI] of each
 configuration; behind the paper's gate, the cells where RL is run-fatal while the spec is
@@ -51,9 +52,12 @@ def main() -> None:
     s = write_report(*dirs, out=out / "report")
     recs = [r for d in dirs for r in Store(d).records()]
     spec, rl = "C1_agent_backend", "RL"
-    rl = next((c for c in {r["config"] for r in recs} if "+" not in c and c != spec), rl)
     cfgs = [c + g for c in (spec, rl) for g in GATES]
-    res: dict = {"headline": {}, "ratios": {}}
+    res: dict = {"headline": {}, "ratios": {}, "headroom_capture": {}}
+    for b in (s.get("headroom") or {}).get("backends", {}).values():  # with an ORACLE sweep
+        for c in cfgs:
+            for sm, x in b["configs"].get(c, {}).items():
+                res["headroom_capture"].setdefault(c, {})[sm] = (x.get("score"), x.get("score_ci"))
     for c in cfgs:
         res["headline"][c] = {sm: v.get("p95") for sm, v in s["headline"].get(c, {}).items()}
         res["ratios"][c] = [
