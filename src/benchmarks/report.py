@@ -329,7 +329,13 @@ def _acceptance_lines(gates: dict) -> list[str]:
                 g["unresolved_fatal"],
                 stops,
                 g["revised_admitted"],
-                g["revised_shadow_misses"] if g["revised_labelled"] else "no label",
+                (
+                    "–"
+                    if not g["revised_admitted"]
+                    else g["revised_shadow_misses"]
+                    if g["revised_labelled"]
+                    else "no label"
+                ),
             ]
         )
     if not rows:
