@@ -547,6 +547,7 @@ class RLSupervisor:
                 kw = json.loads(side.read_text()) if side.exists() else self._default
                 kw = {k: tuple(v) if isinstance(v, list) else v for k, v in kw.items()}
                 acting = RLTrainSettings(**kw)
+                algo = _algo(acting.algo)  # SB3 installed, or the extra's install hint
                 vecnorm = None
                 if acting.normalize:
                     import pickle
@@ -554,7 +555,7 @@ class RLSupervisor:
                     with path.with_suffix(".vecnorm.pkl").open("rb") as fh:
                         vecnorm = pickle.load(fh)  # SB3's VecNormalize, without its env
                     vecnorm.training = False
-                model = _algo(acting.algo).load(str(path), device="cpu")
+                model = algo.load(str(path), device="cpu")
                 _LOADED[ck] = (model, acting, vecnorm)
             self._models[key] = _LOADED[ck]
         return self._models[key]
