@@ -213,15 +213,15 @@ class CounterfactualGate(gym.Wrapper):
         self._bias_samples = [*self._bias_samples, self._bias][-self.noise_window :]
         n = len(self._bias_samples)
         self._bias = tuple(float(v) for v in np.mean(self._bias_samples, axis=0))
-        sy, sx = self.env.unwrapped.measurement.noise_std
+        sigma = dict(zip(("y_D", "x_B"), self.env.unwrapped.measurement.noise_std, strict=True))
         z, tol = self.noise_tolerance, self.label_admission.tolerance
-        self.admission = replace(
-            self.label_admission,
-            tolerances=tuple(
-                (c, max(tol, z * (sy if c.startswith("y_D") else sx) / np.sqrt(n)))
-                for c in self.envelope.purity_constraints
-            ),
-        )
+        purity = set(self.envelope.purity_constraints)
+        tols = []
+        for c in self.envelope.constraints:
+            if c.name in purity:  # its compositions' σ (the largest, if it bounds both)
+                s = max(sigma.get(f, 0.0) for f, _ in (*c.lower, *c.upper))
+                tols.append((c.name, max(tol, z * s / np.sqrt(n))))
+        self.admission = replace(self.label_admission, tolerances=tuple(tols))
 
     @property
     def estimate_bias(self) -> tuple[float, float]:
