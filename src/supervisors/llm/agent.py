@@ -168,20 +168,7 @@ class LLMSupervisor:
         self._report = report
         loop = self.optimize(report)
         target, rationale = self.decide(loop)
-        rounds = {k: v for k, v in vars(loop).items() if k != "accepted"}
-        self.log.append(
-            CycleRecord(
-                **rounds,
-                cycle=self._cycle,
-                t_min=report["t_min"],
-                prompt=self.prompt.name,
-                prompt_sha256=self.prompt.sha256,
-                target=target,
-                rationale=rationale,
-                wall_s=time.perf_counter() - t_wall,
-                observed=report,
-            )
-        )
+        self._log_cycle(loop, report, self._cycle, target, rationale, t_wall)
         if target is None:
             raise CriticLoopLimitError(
                 f"cycle {self._cycle}: {loop.rounds} Optimizer rounds without an acceptable "
@@ -210,11 +197,26 @@ class LLMSupervisor:
             self.previous_accepted = target
             if self._past:
                 self._past[-1].update(y_D_target=target[0], x_B_target=target[1])
+        self._log_cycle(
+            loop,
+            report,
+            report["cycle"],
+            target,
+            rationale,
+            t_wall,
+            revision=int(verdict.revision) + 1,
+            revision_prompt=self.revision_prompt.name,
+            revision_prompt_sha256=self.revision_prompt.sha256,
+        )
+        return None if target is None else np.asarray(target, dtype=np.float32)
+
+    def _log_cycle(self, loop, report, cycle, target, rationale, t_wall, **extra) -> None:
+        """One audit row of a cycle's (or a revision's) Optimizer rounds and outcome."""
         rounds = {k: v for k, v in vars(loop).items() if k != "accepted"}
         self.log.append(
             CycleRecord(
                 **rounds,
-                cycle=report["cycle"],
+                cycle=cycle,
                 t_min=report["t_min"],
                 prompt=self.prompt.name,
                 prompt_sha256=self.prompt.sha256,
@@ -222,12 +224,9 @@ class LLMSupervisor:
                 rationale=rationale,
                 wall_s=time.perf_counter() - t_wall,
                 observed=report,
-                revision=int(verdict.revision) + 1,
-                revision_prompt=self.revision_prompt.name,
-                revision_prompt_sha256=self.revision_prompt.sha256,
+                **extra,
             )
         )
-        return None if target is None else np.asarray(target, dtype=np.float32)
 
     # -- Optimizer under the Critic ------------------------------------------------------------
     def optimize(self, report: dict, *, request: str | None = None) -> _Loop:
