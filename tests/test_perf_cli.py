@@ -23,6 +23,7 @@ CASES = [
     "vector env N=64, mpc: one column-step vs single env",
     "batched gated step N=64, pid",
     "batched gated step N=64, mpc",
+    "adversary search N=16 behind the gate vs row by row",
 ]
 
 
@@ -50,3 +51,4 @@ def test_perf_prints_every_case_with_its_accuracy():
     assert diffs[CASES[2]] < 1e-5  # the env's PI step against the per-tick scipy loop
     # the vector env's rows against the single env: the same numbers
     assert diffs[CASES[9]] == 0.0 and diffs[CASES[10]] < 1e-9
+    assert diffs[CASES[13]] == 0.0  # the batched adversary proposes what it does row by row
