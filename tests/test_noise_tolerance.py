@@ -12,14 +12,17 @@ from benchmarks import get_config
 from benchmarks.cells import ANALYZER
 from columna_gym import Measurement
 from columna_gym.rollout import rollout
+from columna_gym.uncertainty import PlantParameters
 from gate import CounterfactualGate, GateConfigurationError
 
 SPEC = np.array([0.99, 0.01], np.float32)
 SIGMA = ANALYZER["noise_std"]
 
 
-def _env(measured=True, **gate_kw):
+def _env(measured=True, plant_params=None, **gate_kw):
     kw = {"measurement": Measurement(**ANALYZER)} if measured else {}
+    if plant_params is not None:
+        kw["plant_params"] = plant_params
     base = gym.make(
         "columna/ColumnA-v1",
         mpc="paper_agent",
@@ -68,11 +71,16 @@ def test_noise_no_longer_ends_the_spec_at_cycle_0(seed):
     assert noise.decisions[0].shadow_unsafe is d0.shadow_unsafe  # the same label
 
 
-def test_without_analyzer_noise_the_lever_changes_nothing():
-    paper, noise = _env(measured=False), _env(measured=False, noise_tolerance=3.0)
+@pytest.mark.parametrize("drawn", [False, True])
+def test_without_analyzer_noise_the_lever_changes_nothing(drawn):
+    """Exact analyzers, on the nominal plant (the gate knows the plant) and on a drawn one
+    (the gate judges on its estimate, whose bias is then exact: nothing to average)."""
+    kw = {"plant_params": PlantParameters.draw(np.random.default_rng(3))} if drawn else {}
+    paper, noise = _env(False, **kw), _env(False, noise_tolerance=3.0, **kw)
     rollout(paper, lambda o, i: SPEC, seed=0)
     rollout(noise, lambda o, i: SPEC, seed=0)
-    assert noise.knowledge == "plant" and noise.admission.tolerances == ()
+    assert noise.knowledge == ("estimate" if drawn else "plant")
+    assert noise.admission.tolerances == ()
     assert [d.to_dict() for d in paper.decisions] == [d.to_dict() for d in noise.decisions]
 
 

@@ -204,7 +204,8 @@ class CounterfactualGate(gym.Wrapper):
         ym, xm = self.env.unwrapped.measured()
         yt, xt = self._twin.measured()
         self._bias = (ym - yt, xm - xt)
-        if self.noise_tolerance is not None:
+        noisy = any(s > 0 for s in self.env.unwrapped.measurement.noise_std)
+        if self.noise_tolerance is not None and noisy:  # exact analyzers: the paper's gate
             self._noise_aware()
 
     def _noise_aware(self) -> None:
