@@ -137,3 +137,11 @@ def test_the_recipe_reproduces_a_policy_from_its_seed(tmp_path):
     assert all(torch.equal(wa[k], wb[k]) for k in wa)
     np.testing.assert_array_equal(ma, mb)
     assert not all(torch.equal(wa[k], wc[k]) for k in wa)
+
+
+@pytest.mark.parametrize("field", ["algo", "vec", "action", "constraint", "cost"])
+def test_a_setting_outside_its_choices_is_named(field):
+    from supervisors.rl import RLSettingsError
+
+    with pytest.raises(RLSettingsError, match=rf"^{field}='residul': one of "):
+        RLTrainSettings(**{field: "residul"})

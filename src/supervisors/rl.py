@@ -34,6 +34,7 @@ __all__ = [
     "SHIPPED_POLICIES",
     "SHIPPED_POLICY",
     "LagrangianCost",
+    "RLSettingsError",
     "RLSupervisor",
     "RLTrainSettings",
     "RandomizedEpisodes",
@@ -56,6 +57,21 @@ SHIPPED_POLICIES = {s: DATA / f"ppo_lagrangian_seed{s}.zip" for s in range(3)}
 GATE_HORIZON_MIN = 30.0
 #: the observation indices of the operator's target for the next step (``OBS_FIELDS``)
 _TARGET = slice(12, 14)
+
+
+class RLSettingsError(ValueError):
+    """An :class:`RLTrainSettings` field outside its choices (the message lists them)."""
+
+
+#: the choices of each enumerated setting (checked on construction: a typo in ``action`` would
+#: train on one action map and act on the other)
+_CHOICES = {
+    "algo": ("ppo", "sac"),
+    "vec": ("subproc", "dummy", "batched"),
+    "action": ("absolute", "residual"),
+    "constraint": ("none", "lagrangian"),
+    "cost": ("step", "gate"),
+}
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -125,6 +141,13 @@ class RLTrainSettings:
     torch_threads: int | None = 1
     policy_kwargs: dict = field(default_factory=lambda: {"net_arch": [64, 64]})
     algo_kwargs: dict = field(default_factory=lambda: {"n_steps": 512, "batch_size": 64})
+
+    def __post_init__(self) -> None:
+        for name, choices in _CHOICES.items():
+            if getattr(self, name) not in choices:
+                raise RLSettingsError(
+                    f"{name}={getattr(self, name)!r}: one of {', '.join(map(repr, choices))}"
+                )
 
 
 def rl_recipe(seed: int, total_steps: int, **overrides) -> RLTrainSettings:
