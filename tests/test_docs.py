@@ -125,11 +125,42 @@ def test_every_public_name_has_a_rendered_reference_entry(html):
 @pytest.mark.xdist_group("docs")
 def test_the_tutorial_was_executed_in_the_build(html):
     page = (html / "tutorial.html").read_text(encoding="utf-8")
-    # printed by its cells: the four episodes, the custom supervisor's cell, the report table
-    for text in ("follower + gate", "holdup drained", "tight", "IAE per arm", "C1_x1"):
-        assert text in page, f"the executed tutorial lacks {text!r}"
-    assert 'class="cell_output' in page
-    assert "data:image/png;base64" in page or (html / "_images").is_dir()
+    outputs = _CellOutputs()
+    outputs.feed(page)
+    printed = "".join(outputs.text)
+    # printed by its cells (not in its source): the four episodes, the custom supervisor's
+    # result, the report table, and a figure
+    for text in ("follower + gate", "holdup drained", "import:mysup:Tight done", "IAE per arm"):
+        assert text in printed, f"the executed tutorial's outputs lack {text!r}"
+    assert outputs.images, "no figure among the tutorial's outputs"
+
+
+class _CellOutputs(HTMLParser):
+    """The text and images inside MyST-NB's ``cell_output`` blocks (what the cells printed)."""
+
+    def __init__(self) -> None:
+        super().__init__()
+        self.depth = 0  # > 0 inside a cell_output block: its nesting depth
+        self.text: list[str] = []
+        self.images = 0
+
+    def handle_starttag(self, tag, attrs):
+        if self.depth:
+            self.depth += tag not in _VOID
+            self.images += tag == "img"
+        elif "cell_output" in (dict(attrs).get("class") or "").split():
+            self.depth = 1
+
+    def handle_endtag(self, tag):
+        if self.depth and tag not in _VOID:
+            self.depth -= 1
+
+    def handle_data(self, data):
+        if self.depth:
+            self.text.append(data)
+
+
+_VOID = {"img", "br", "hr", "meta", "link", "input", "source", "wbr", "area", "col", "embed"}
 
 
 class _Links(HTMLParser):
