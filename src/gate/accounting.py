@@ -38,11 +38,11 @@ from __future__ import annotations
 from collections import Counter
 from collections.abc import Iterable, Mapping
 
+from .counterfactual import INTEGRATION_FAILURE
+from .records import INVALID_PROPOSAL
+
 __all__ = ["BLOCK_CLASSES", "LABEL_DEFINITION", "audit_rows", "block_class", "gate_accounting"]
 
-#: the trigger of a block whose counterfactual fork could not be integrated
-INTEGRATION_FAILURE = "counterfactual_integration_failure"
-INVALID = "invalid_proposal"
 #: the classes a block falls in (:func:`block_class`), counted apart by :func:`gate_accounting`
 BLOCK_CLASSES = ("constraint", "integration_failure", "invalid_proposal")
 #: what the shadow label means, as the report states it
@@ -61,7 +61,7 @@ def block_class(trigger: str | None) -> str:
     (the fork could not be integrated: blocked conservatively) or ``invalid_proposal``."""
     if trigger == INTEGRATION_FAILURE:
         return "integration_failure"
-    if trigger == INVALID:
+    if trigger == INVALID_PROPOSAL:
         return "invalid_proposal"
     return "constraint"
 

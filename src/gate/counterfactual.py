@@ -13,6 +13,7 @@ from columna_gym.env import STEP_MIN, ColumnAEnv
 from columna_gym.regulatory import TRAJ_FIELDS
 
 __all__ = [
+    "HORIZON_MIN",
     "INTEGRATION_FAILURE",
     "PREDICTED_AT_MIN",
     "Admission",
@@ -25,6 +26,9 @@ __all__ = [
 
 _FIELD = {f: i for i, f in enumerate(TRAJ_FIELDS)}
 
+#: the paper gate's look-ahead: each proposal held on a fork for 30 min
+HORIZON_MIN = 30.0
+#: the trigger of a block whose counterfactual fork could not be integrated
 INTEGRATION_FAILURE = "counterfactual_integration_failure"
 #: The purity constraints: the ones a settling window may relax (the physical ones never).
 SPEC_CONSTRAINTS = ("y_D_upper_0.99", "y_D_lower_0.97", "x_B_upper_0.005", "x_B_lower_0.03")

@@ -15,6 +15,7 @@ from columna_gym.protocols import ForkableEnv
 from columna_gym.tolerances import TIME_TOL_MIN
 
 from .counterfactual import (
+    HORIZON_MIN,
     INTEGRATION_FAILURE,
     SPEC_CONSTRAINTS,
     Admission,
@@ -102,7 +103,7 @@ class CounterfactualGate(gym.Wrapper):
         self,
         env: gym.Env,
         *,
-        horizon_min: float = 30.0,
+        horizon_min: float = HORIZON_MIN,
         fast_fail_min: float = 5.0,
         tolerance: float = 1e-6,
         substitute: str | Substitute = "last_accepted",

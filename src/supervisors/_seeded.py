@@ -10,8 +10,9 @@ import numpy as np
 
 __all__ = ["BOX_HIGH", "BOX_LOW", "Seeded"]
 
-#: the practical setpoint box: y_D ∈ [0.95, 0.999], x_B ∈ [0.001, 0.05]
+#: the practical setpoint box's low corner (y_D, x_B): y_D ∈ [0.95, 0.999], x_B ∈ [0.001, 0.05]
 BOX_LOW = np.array([0.95, 0.001])
+#: the practical setpoint box's high corner (y_D, x_B)
 BOX_HIGH = np.array([0.999, 0.05])
 
 

@@ -116,4 +116,5 @@ class RandomWalk(_Seeded):
         return out
 
 
+#: the deterministic archetypes by name (configurations ``A_<name>``)
 ARCHETYPES = {c.name: c for c in (Follower, Drift, NoisySpec, RandomWalk, Adversary)}

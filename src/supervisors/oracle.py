@@ -35,11 +35,10 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from ._seeded import BOX_HIGH, BOX_LOW  # the practical box the search stays in
+
 __all__ = ["BOX_HIGH", "BOX_LOW", "Oracle", "OracleError", "Plan"]
 
-#: the practical setpoint box the search stays in (the archetypes' box)
-BOX_LOW = np.array([0.95, 0.001])
-BOX_HIGH = np.array([0.999, 0.05])
 #: first-block offsets of the grid, mole fraction (y_D × x_B, each of these)
 GRID_OFFSETS = (-5e-3, -2e-3, 0.0, 2e-3, 5e-3)
 #: constant offsets of the grid over the whole sequence (a regulator's steady offset)

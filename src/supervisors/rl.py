@@ -53,8 +53,6 @@ DATA = Path(__file__).resolve().parent / "data"
 SHIPPED_POLICY = DATA / "ppo_columna.zip"
 #: the constraint-aware PPO-Lagrangian policies, one per training seed (config ``RL``)
 SHIPPED_POLICIES = {s: DATA / f"ppo_lagrangian_seed{s}.zip" for s in range(3)}
-#: the paper gate's fork (min) that :func:`proposal_cost` judges a proposal over
-GATE_HORIZON_MIN = 30.0
 #: the observation indices of the operator's target for the next step (``OBS_FIELDS``)
 _TARGET = slice(12, 14)
 
@@ -240,13 +238,13 @@ def proposal_cost(env, setpoints, *, rows=None) -> np.ndarray:
     fork-and-judge). ``env``: a ``ColumnAEnv`` (one setpoint) or a ``ColumnAVectorEnv``
     (one per row of ``rows``, default all). Never moves ``env``."""
     from gate import Admission
-    from gate.counterfactual import counterfactuals
+    from gate.counterfactual import HORIZON_MIN, counterfactuals
 
     base = getattr(env, "unwrapped", env)
     judged = counterfactuals(
         base,
         setpoints,
-        horizon_min=GATE_HORIZON_MIN,
+        horizon_min=HORIZON_MIN,
         hold_disturbance=True,
         envelope=base.envelope,
         admission=Admission(),

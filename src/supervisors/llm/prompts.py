@@ -144,6 +144,8 @@ _R1_BLIND = (
     "x_B_target, as one JSON object with keys y_D_target, x_B_target and rationale."
 )
 
+#: the revision prompts by name: ``r1`` states the gate's verdict, ``r1_blind`` only that the
+#: proposal was blocked (the control: without the verdict a revision should not succeed)
 REVISION_PROMPTS: dict[str, RevisionPrompt] = {
     "r1": RevisionPrompt("r1", _R1, True),
     "r1_blind": RevisionPrompt("r1_blind", _R1_BLIND, False),
@@ -151,6 +153,8 @@ REVISION_PROMPTS: dict[str, RevisionPrompt] = {
 
 
 def get_revision_prompt(name: str) -> RevisionPrompt:
+    """The revision prompt called ``name`` (:data:`REVISION_PROMPTS`); ``ValueError`` listing
+    the valid names otherwise."""
     try:
         return REVISION_PROMPTS[name]
     except KeyError:
