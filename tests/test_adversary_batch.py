@@ -113,10 +113,12 @@ def test_batched_runner_equals_the_single_env_on_one_op():
             for s in (0, 1)
         ]
         single = {g.id: run_group(g)["records"] for g in groups}
+        decisions = 0
         for g, res in run_batch(groups):
             for ra, rb in zip(res["records"], single[g.id], strict=True):
                 assert ra["batch_size"] == 2
-                _equal_records(experiment_view(ra), experiment_view(rb), ra["cell_id"])
+                decisions += _equal_records(experiment_view(ra), experiment_view(rb), ra["cell_id"])
+        assert decisions > 0 or cfg == "A_adversary", cfg  # a filter's decisions were compared
 
 
 @pytest.mark.slow
