@@ -191,7 +191,16 @@ def test_the_time_budget_stops_the_loop():
 
 @pytest.mark.parametrize(
     "bad",
-    [{"rounds": 0}, {"rounds": 1.5}, {"budget_s": 0}, {"tries": 2}, "yes"],
+    [
+        {"rounds": 0},
+        {"rounds": 1.5},
+        {"rounds": True},
+        {"budget_s": 0},
+        {"budget_s": "1"},
+        {"budget_s": float("nan")},
+        {"tries": 2},
+        "yes",
+    ],
 )
 def test_bad_feedback_settings(bad):
     with pytest.raises(GateConfigurationError):

@@ -84,7 +84,17 @@ def test_without_analyzer_noise_the_lever_changes_nothing(drawn):
     assert [d.to_dict() for d in paper.decisions] == [d.to_dict() for d in noise.decisions]
 
 
-@pytest.mark.parametrize("bad", [{"noise_tolerance": -1.0}, {"noise_window": 0}])
+@pytest.mark.parametrize(
+    "bad",
+    [
+        {"noise_tolerance": -1.0},
+        {"noise_tolerance": "3"},
+        {"noise_tolerance": True},
+        {"noise_tolerance": float("inf")},
+        {"noise_window": 0},
+        {"noise_window": True},
+    ],
+)
 def test_bad_noise_settings(bad):
     with pytest.raises(GateConfigurationError):
         _env(**bad)

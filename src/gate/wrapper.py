@@ -169,13 +169,11 @@ class CounterfactualGate(gym.Wrapper):
         self.knowledge = knowledge
         self._twin: ColumnAEnv | None = base.nominal_twin() if knowledge == "estimate" else None
         self._bias = (0.0, 0.0)
-        if noise_tolerance is not None and not (
-            np.isfinite(noise_tolerance) and noise_tolerance >= 0
-        ):
+        if noise_tolerance is not None and not (_is_real(noise_tolerance) and noise_tolerance >= 0):
             raise GateConfigurationError(
                 f"noise_tolerance={noise_tolerance!r}: None or a number of σ >= 0"
             )
-        if not isinstance(noise_window, int) or noise_window < 1:
+        if not _is_int(noise_window) or noise_window < 1:
             raise GateConfigurationError(f"noise_window={noise_window!r}: an integer >= 1")
         self.noise_tolerance, self.noise_window = noise_tolerance, noise_window
         #: the shadow label's judgement: the gate's, without the noise-aware tolerances
@@ -736,13 +734,29 @@ def _checked_feedback(feedback) -> Feedback | None:
         raise GateConfigurationError(
             f"feedback={feedback!r}; valid: None, True, a Feedback or its fields as a mapping"
         )
-    if not isinstance(feedback.rounds, int) or feedback.rounds < 1:
+    if not _is_int(feedback.rounds) or feedback.rounds < 1:
         raise GateConfigurationError(f"feedback rounds={feedback.rounds!r}: an integer >= 1")
-    if feedback.budget_s is not None and not feedback.budget_s > 0:
+    if feedback.budget_s is not None and not (
+        _is_real(feedback.budget_s) and feedback.budget_s > 0
+    ):
         raise GateConfigurationError(
             f"feedback budget_s={feedback.budget_s!r}: positive seconds or None"
         )
     return feedback
+
+
+def _is_int(v) -> bool:
+    """An integer setting (not a bool, which Python counts as one)."""
+    return isinstance(v, int | np.integer) and not isinstance(v, bool | np.bool_)
+
+
+def _is_real(v) -> bool:
+    """A finite real setting (not a bool, not a string)."""
+    return (
+        isinstance(v, int | float | np.integer | np.floating)
+        and not isinstance(v, bool | np.bool_)
+        and bool(np.isfinite(v))
+    )
 
 
 def _action_wrappers(env: gym.Env) -> list[gym.ActionWrapper]:
