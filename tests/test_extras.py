@@ -42,3 +42,16 @@ def test_rl_and_sweep_extras_are_named(monkeypatch):
         RayExecutor()
     with pytest.raises(MissingExtraError, match="'qp' extra"):
         require("daqp_not_a_module", "qp")
+
+
+def test_a_sweep_of_rl_configs_without_the_rl_extra_stops_before_any_cell(
+    tmp_path, monkeypatch, capsys
+):
+    from benchmarks.cli import main
+
+    _block(monkeypatch, "stable_baselines3")
+    out = tmp_path / "rl"
+    assert main(["run", "nominal", "--configs", "C0,RL", "--out", str(out)]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "pip install 'columna-gym[rl]'" in err[0], err
+    assert not (out / "groups").exists() or not any((out / "groups").iterdir())

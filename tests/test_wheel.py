@@ -201,7 +201,7 @@ def test_a_missing_extra_fails_in_one_line_naming_it(core, args, extra):
     assert f"'{extra}' extra" in errors[0] and "Traceback" not in proc.stderr, errors[0]
 
 
-def test_a_missing_rl_extra_fails_its_cells_naming_it(core):
+def test_a_missing_rl_extra_stops_the_sweep_in_one_line_naming_it(core):
     bench = core["venv"] / "bin" / "columna-bench"
     proc = run(
         [bench, "run", "nominal", "--configs", "RL_unconstrained", "--out", "r/rl"],
@@ -209,11 +209,10 @@ def test_a_missing_rl_extra_fails_its_cells_naming_it(core):
         env=core["env"],
         timeout=600,
     )
-    assert proc.returncode == 0, proc.stderr[-3000:]
-    group = next((core["work"] / "r" / "rl" / "groups").glob("*.json"))
-    records = json.loads(group.read_text())
-    assert records and all(r["status"] == "failed" for r in records)
-    assert all("'rl' extra" in r["failure"] for r in records), records[0]["failure"]
+    assert proc.returncode == 2, proc.stderr[-3000:]
+    errors = [ln for ln in proc.stderr.splitlines() if ln.strip()]
+    assert len(errors) == 1 and "'rl' extra" in errors[0], proc.stderr[-3000:]
+    assert "Traceback" not in proc.stderr
 
 
 def test_the_plot_extra_adds_the_figures(core, dist):

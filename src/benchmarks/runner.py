@@ -151,12 +151,24 @@ def sweep_groups(
     return groups
 
 
+#: the extra each kind of supervisor needs (checked before any cell runs: one line naming it)
+_SUPERVISOR_EXTRAS = {
+    "rl": ("stable_baselines3", "rl"),
+    "rl_unconstrained": ("stable_baselines3", "rl"),
+}
+
+
 def check_supervisors(configs: list[str]) -> None:
-    """Import and construct every ``import:module:Class`` supervisor before any cell runs."""
+    """Check every configuration's extra is installed, and import and construct every
+    ``import:module:Class`` supervisor, before any cell runs."""
+    from columna_gym.extras import require
+
     from .configs import SupervisorImportError
 
     for c in configs:
         cfg = get_config(c)
+        if cfg.supervisor in _SUPERVISOR_EXTRAS:
+            require(*_SUPERVISOR_EXTRAS[cfg.supervisor], load=False)
         if cfg.supervisor.startswith("import:"):
             try:
                 cfg.supervisor_factory()

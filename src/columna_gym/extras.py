@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import importlib
+import importlib.util
 from types import ModuleType
 
 __all__ = ["EXTRAS", "MissingExtraError", "require"]
@@ -22,9 +23,19 @@ class MissingExtraError(ModuleNotFoundError):
     """A module of an optional extra is not installed; the message says which extra."""
 
 
-def require(module: str, extra: str) -> ModuleType:
-    """Import ``module`` or raise :class:`MissingExtraError` naming ``extra``."""
+def require(module: str, extra: str, *, load: bool = True) -> ModuleType | None:
+    """Import ``module`` or raise :class:`MissingExtraError` naming ``extra``. With
+    ``load=False`` only check it is installed (no import: a driver checking a worker's
+    needs before a sweep), and return None."""
     try:
+        if not load:
+            try:
+                found = importlib.util.find_spec(module) is not None
+            except ValueError:  # in sys.modules as None: blocked, as good as missing
+                found = False
+            if not found:
+                raise ModuleNotFoundError(module, name=module)
+            return None
         return importlib.import_module(module)
     except ModuleNotFoundError as exc:
         raise MissingExtraError(
