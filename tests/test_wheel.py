@@ -299,3 +299,29 @@ def test_each_extra_names_its_packages_in_the_wheel_metadata(dist):
                 and f'extra == "{extra}"' in line
                 for line in requires
             ), f"the {extra} extra does not name {package}"
+
+
+def test_the_rl_extra_adds_the_rl_comparators(core, dist):
+    """``[rl]`` on the core install (torch's CPU build first, as the Makefile does: a plain
+    ``torch`` from the index pulls CUDA): the shipped policies act in a sweep."""
+    py = core["venv"] / "bin" / "python"
+    t0 = time.perf_counter()
+    proc = run([py, "-m", "pip", "install", "-q", "torch==2.13.0"], timeout=1800)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    proc = run([py, "-m", "pip", "install", "-q", f"{dist['wheel']}[rl]"], timeout=1800)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    print(f"[rl] on the core install: {time.perf_counter() - t0:.1f} s")
+    bench = core["venv"] / "bin" / "columna-bench"
+    proc = run(
+        [bench, "run", "nominal", "--configs", "RL,RL_unconstrained", "--out", "r/rl_extra"],
+        cwd=core["work"],
+        env=core["env"],
+        timeout=1200,
+    )
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    records = [
+        r
+        for f in (core["work"] / "r" / "rl_extra" / "groups").glob("*.json")
+        for r in json.loads(f.read_text())
+    ]
+    assert len(records) == 10 and all(r["status"] == "done" for r in records), records[0]
