@@ -148,7 +148,7 @@ def llm_runtime(
     configs: list[str],
     *,
     endpoints: list[EndpointSpec] | None,
-    executor: str = "local",
+    ray_limiter: bool = False,
     record: str | Path | None = None,
     replay: str | Path | None = None,
     embedded_slots: int | None = None,
@@ -156,7 +156,9 @@ def llm_runtime(
     outage: OutagePolicy | None = None,
 ) -> Iterator[LLMRuntime | None]:
     """The sweep's runtime, with the embedded server running when no endpoint is given
-    (``None`` when no config needs an LLM)."""
+    (``None`` when no config needs an LLM). ``ray_limiter``: each endpoint's limiter is an
+    actor on the Ray cluster (one that spans machines); otherwise a file limiter on this
+    machine."""
     if not needs_llm(configs):
         yield None
         return
@@ -185,7 +187,7 @@ def llm_runtime(
         yield LLMRuntime(
             endpoints={s.name: s for s in endpoints},
             default=endpoints[0].name,
-            limiters={s.name: _limiter(s, executor, outage) for s in endpoints},
+            limiters={s.name: _limiter(s, ray_limiter, outage) for s in endpoints},
             retry=retry,
             record_dir=None if record is None else str(record),
             restarts=restarts,
@@ -209,10 +211,13 @@ def _embedded(slots: int | None, restarts: list) -> Iterator[EndpointSpec]:
         )
 
 
-def _limiter(spec: EndpointSpec, executor: str, outage: OutagePolicy | None):
+def _limiter(spec: EndpointSpec, ray_limiter: bool, outage: OutagePolicy | None):
+    """A limiter actor on a cluster of several machines; the file limiter where every worker
+    runs on this one (the local pool, a Ray cluster started here): no actor to start, no
+    round trip per request."""
     from supervisors.llm.limits import FileLimiter, RayLimiter
 
-    kind = RayLimiter if executor == "ray" else FileLimiter
+    kind = RayLimiter if ray_limiter else FileLimiter
     return kind(
         max_concurrency=spec.max_concurrency,
         requests_per_min=spec.requests_per_min,

@@ -242,11 +242,13 @@ def run_sweep(
     slots = embedded_slots or min(workers or os.cpu_count() or 1, os.cpu_count() or 1)
     llm_kw = {"record": record, "replay": replay, "embedded_slots": slots, "retry": retry}
     llm_kw["outage"] = outage
-    if executor == "ray":  # before the limiter actors, which would start a cluster of their own
+    if executor == "ray":
         from .executors import init_ray
 
+        # before the limiter actors, which would start a cluster of their own
         init_ray(address=address, num_cpus=workers)
-    with llm_runtime(configs, endpoints=specs, executor=executor, **llm_kw) as llm:
+    llm_kw["ray_limiter"] = executor == "ray" and bool(address)
+    with llm_runtime(configs, endpoints=specs, **llm_kw) as llm:
         groups, sweep = _plan(
             suite,
             configs=expand_configs(configs, list(llm.endpoints) if llm is not None else []),

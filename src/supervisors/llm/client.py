@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import contextlib
 import email.utils
+import functools
 import json
 import os
 import time
@@ -119,6 +120,14 @@ class Completion:
     raw: dict = field(default_factory=dict, repr=False)
 
 
+@functools.cache
+def _tls():
+    """One TLS context per process, as httpx builds it (certifi's bundle, or
+    ``$SSL_CERT_FILE`` / ``$SSL_CERT_DIR``): loading the bundle takes ≈ 23 ms of CPU, and a
+    sweep builds a client per cell, on threads that share the GIL."""
+    return httpx.create_ssl_context(trust_env=True)
+
+
 class ChatClient:
     """A Chat Completions client for any OpenAI-compatible endpoint.
 
@@ -192,7 +201,9 @@ class ChatClient:
         headers = {"Content-Type": "application/json"}
         if key:
             headers["Authorization"] = f"Bearer {key}"
-        self._http = httpx.Client(timeout=timeout_s, transport=transport, headers=headers)
+        self._http = httpx.Client(
+            timeout=timeout_s, transport=transport, headers=headers, verify=_tls()
+        )
         self._async_transport, self._headers = async_transport, headers
 
     @classmethod
@@ -286,7 +297,10 @@ class ChatClient:
         url = f"{self.base_url}/chat/completions"
         t0 = time.perf_counter()
         async with httpx.AsyncClient(
-            timeout=self.timeout_s, headers=self._headers, transport=self._async_transport
+            timeout=self.timeout_s,
+            headers=self._headers,
+            transport=self._async_transport,
+            verify=_tls(),
         ) as http:
             with _transport_errors(url):
                 resp = await http.post(url, json=body)
