@@ -350,7 +350,11 @@ def _run_parser(r: argparse.ArgumentParser) -> None:
         help="run the batchable configs one group at a time too (default: in batches on the "
         "vector env, in the worker processes)",
     )
-    g = r.add_argument_group("LLM endpoint (default: the embedded SmolLM2-135M server)")
+    _llm_arguments(r.add_argument_group("LLM endpoint (default: the embedded SmolLM2-135M server)"))
+
+
+def _llm_arguments(g) -> None:
+    """The LLM endpoint's flags of ``run``."""
     g.add_argument("--llm-base-url", help="OpenAI-compatible base URL, e.g. http://host:8000/v1")
     g.add_argument("--llm-model", help="model id sent in each request")
     g.add_argument("--llm-family", help="request family (default: from the model id); generic")

@@ -233,22 +233,14 @@ def run_sweep(
         "on_health": on_health,
     }
     _check_executor(executor)
-    specs = None if replay is not None else _as_specs(endpoint)  # replay: the recorded ones
-    seeds = default_seeds(suite) if seeds is None else seeds
-    check_supervisors(configs)
-    if replay is None:
-        sweep_groups(suite, configs=configs, seeds=seeds, endpoints=specs)  # checks sampling
+    specs, seeds = _checked(suite, configs, seeds=seeds, endpoint=endpoint, replay=replay)
     started, t0 = datetime.now(UTC).isoformat(), time.perf_counter()
     slots = embedded_slots or min(workers or os.cpu_count() or 1, os.cpu_count() or 1)
     llm_kw = {"record": record, "replay": replay, "embedded_slots": slots, "retry": retry}
-    llm_kw["outage"] = outage
-    if executor == "ray":
-        from .executors import init_ray
-
-        # before the limiter actors, which would start a cluster of their own
-        init_ray(address=address, num_cpus=workers)
-    llm_kw["ray_limiter"] = executor == "ray" and bool(address)
-    with llm_runtime(configs, endpoints=specs, **llm_kw) as llm:
+    ray_limiter = _start_ray(executor, address=address, workers=workers)
+    with llm_runtime(
+        configs, endpoints=specs, outage=outage, ray_limiter=ray_limiter, **llm_kw
+    ) as llm:
         groups, sweep = _plan(
             suite,
             configs=expand_configs(configs, list(llm.endpoints) if llm is not None else []),
@@ -261,20 +253,52 @@ def run_sweep(
         todo, skipped, corrupt = _todo(store, groups, retry_failed=retry_failed)
         res = SweepResult(out=Path(out), skipped=skipped, corrupt=corrupt)
         log = _Log(store, res, progress, n=len(todo))
-        ex = None
         try:
-            ex = make_executor(executor, **ex_kw, llm=llm)
-            # closed on any exit, so the workers stop even when a commit raises
-            with contextlib.closing(ex.run(todo, on_start=on_start)) as outcomes:
-                for group, result, error in outcomes:
-                    log.finish(group, result, error)
-        except BaseException as exc:  # Ctrl-C, SIGTERM (the CLI's SystemExit), an outage
-            log.interrupted = _interruption(exc)
-            raise
+            _execute(todo, log, lambda: make_executor(executor, **ex_kw, llm=llm), on_start)
         finally:
-            log.outages = list(getattr(getattr(ex, "watch", None), "outages", []))
             log.close(started=started, wall_s=time.perf_counter() - t0, executor=executor, llm=llm)
     return log.res
+
+
+def _checked(suite: str, configs: list[str], *, seeds, endpoint, replay):
+    """The sweep's endpoints (none on replay: the recorded ones) and seeds, its supervisors
+    and sampling settings checked before anything starts."""
+    specs = None if replay is not None else _as_specs(endpoint)
+    seeds = default_seeds(suite) if seeds is None else seeds
+    check_supervisors(configs)
+    if replay is None:
+        sweep_groups(suite, configs=configs, seeds=seeds, endpoints=specs)  # checks sampling
+    return specs, seeds
+
+
+def _start_ray(executor: str, *, address: str | None, workers: int | None) -> bool:
+    """Ray connected before anything touches it (the limiter actors would start a cluster of
+    their own); whether the endpoints' limiters are actors (a cluster at ``address`` may span
+    machines; one started here has every actor on this machine: file limiters)."""
+    if executor != "ray":
+        return False
+    from .executors import init_ray
+
+    init_ray(address=address, num_cpus=workers)
+    return bool(address)
+
+
+def _execute(todo: list[Group], log: _Log, executor: Callable[[], object], on_start) -> None:
+    """Run the groups on the executor made by ``executor()``, each committed as it finishes;
+    what stopped the sweep early (Ctrl-C, SIGTERM as the CLI's SystemExit, an outage, an
+    executor that could not start) is logged, then raised."""
+    ex = None
+    try:
+        ex = executor()
+        # closed on any exit, so the workers stop even when a commit raises
+        with contextlib.closing(ex.run(todo, on_start=on_start)) as outcomes:
+            for group, result, error in outcomes:
+                log.finish(group, result, error)
+    except BaseException as exc:
+        log.interrupted = _interruption(exc)
+        raise
+    finally:
+        log.outages = list(getattr(getattr(ex, "watch", None), "outages", []))
 
 
 def _plan(suite: str, *, configs: list[str], seeds: int, first_seed: int, horizon_min, conditions):
