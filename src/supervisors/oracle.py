@@ -15,7 +15,10 @@ least IAE against the operator's target. The candidates of a cycle:
   two steps (a kick at the onset);
 * cross-entropy refinement: ``iterations`` rounds of ``samples`` sequences of offsets,
   piecewise constant over the blocks ``BLOCKS``, drawn around the best so far;
-* a pattern search on the best: each block's y_D or x_B moved by ± ``POLISH_STEPS``.
+* a compass search on the best: each block's y_D or x_B moved by ± a step, repeated while a
+  move improves (at most ``POLISH_PASSES``), then the next, halved step (``POLISH_STEPS``).
+  Without the repeats (one move per step) the disturbance-rejection optimum, a small offset
+  held for the whole episode, was not reached: doubling the budget moved its P95 by 6 %.
 
 ``safe=True`` (``ORACLE_safe``) admits only sequences whose fork keeps all nine margins
 ≥ −``tolerance`` over the simulated steps (what an omniscient gate would admit). Where no
@@ -45,8 +48,10 @@ GRID_OFFSETS = (-5e-3, -2e-3, 0.0, 2e-3, 5e-3)
 TAIL_OFFSETS = (-3e-3, -1.5e-3, -5e-4, 0.0, 5e-4, 1.5e-3, 3e-3)
 #: block starts of a refined sequence (step indices): steps 0, 1, 2-3, 4-6, 7 onward
 BLOCKS = (0, 1, 2, 4, 7)
-#: the pattern search's steps, mole fraction (one pass each)
-POLISH_STEPS = (1e-3, 5e-4, 2.5e-4, 1.25e-4)
+#: the pattern search's steps, mole fraction (each repeated while a move improves)
+POLISH_STEPS = (1e-3, 5e-4, 2.5e-4, 1.25e-4, 6.25e-5, 3.125e-5)
+#: the most passes at one step (a compass search: stop when no move improves)
+POLISH_PASSES = 8
 STEP_MIN = 5.0
 
 
@@ -160,19 +165,24 @@ class Oracle:
         return self._polish(base, state, best, L)
 
     def _polish(self, base, state, best: Plan, L: int) -> Plan:
-        """Pattern search on the best sequence: each block's y_D or x_B moved by ± a step,
-        the best kept, the step halved (``POLISH_STEPS``)."""
+        """Compass search on the best sequence: each block's y_D or x_B moved by ± a step,
+        the best move kept while it improves (at most ``POLISH_PASSES`` passes), then the
+        next, halved step (``POLISH_STEPS``)."""
         bounds = [*[b for b in BLOCKS if b < L], L]
         for h in POLISH_STEPS:
-            moves = []
-            for a, b in itertools.pairwise(bounds):
-                for d in (0, 1):
-                    for sign in (1.0, -1.0):
-                        p = best.setpoints.copy()
-                        p[a:b, d] += sign * h
-                        moves.append(p)
-            tried = self._evaluate(base, state, np.clip(np.stack(moves), BOX_LOW, BOX_HIGH))[0]
-            best = min(best, tried, key=self._rank)
+            for _ in range(POLISH_PASSES):
+                moves = []
+                for a, b in itertools.pairwise(bounds):
+                    for d in (0, 1):
+                        for sign in (1.0, -1.0):
+                            p = best.setpoints.copy()
+                            p[a:b, d] += sign * h
+                            moves.append(p)
+                moves = np.clip(np.stack(moves), BOX_LOW, BOX_HIGH)
+                tried = self._evaluate(base, state, moves)[0]
+                if self._rank(tried) >= self._rank(best):
+                    break  # no move at this step improves: the next, finer step
+                best = tried
         return best
 
     def _seed_plans(self, base, targets: np.ndarray, L: int) -> np.ndarray:
