@@ -187,3 +187,24 @@ def test_a_worker_killed_under_its_llm_groups_has_them_rerun_not_failed(tmp_path
     assert killed and len(started) > 4  # the killed worker's groups were started again
     assert res.failed_cells == 0 and sorted(res.ran) == sorted(set(res.ran)) and len(res.ran) == 4
     assert all(r["status"] == "done" for r in Store(tmp_path).records())
+
+
+def test_file_limiters_only_on_a_ray_cluster_the_sweep_starts_itself(monkeypatch):
+    """A cluster that may span machines (``--address``, ``$RAY_ADDRESS``, a Ray already
+    connected) gets limiter actors; the one the sweep starts here, file locks."""
+    import ray
+
+    import benchmarks.executors as ex
+    from benchmarks.runner import _start_ray
+
+    monkeypatch.setattr(ex, "init_ray", lambda **kw: None)  # nothing started
+    monkeypatch.setattr(ray, "is_initialized", lambda: False)
+    monkeypatch.delenv("RAY_ADDRESS", raising=False)
+    assert _start_ray("local", address=None, workers=None) is False
+    assert _start_ray("ray", address=None, workers=2) is False
+    assert _start_ray("ray", address="10.0.0.1:6379", workers=None) is True
+    monkeypatch.setenv("RAY_ADDRESS", "10.0.0.1:6379")
+    assert _start_ray("ray", address=None, workers=None) is True
+    monkeypatch.delenv("RAY_ADDRESS")
+    monkeypatch.setattr(ray, "is_initialized", lambda: True)
+    assert _start_ray("ray", address=None, workers=None) is True

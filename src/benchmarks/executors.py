@@ -469,49 +469,14 @@ class BatchedPool(LocalPool):
         return [Job(tuple(b), batched=True) for b in batches(vec)] + single
 
 
-_STARTING: dict = {}  # the thread starting this process's Ray cluster, and what it raised
-
-
-def start_ray(*, address: str | None = None, num_cpus: int | None = None) -> None:
-    """Start :func:`init_ray` in a thread, so the cluster comes up (≈ 3 s on 2 cores) while
-    the driver plans the sweep and opens its store; the executor's own ``init_ray`` waits
-    for it. Nothing else may touch Ray meanwhile (see ``init_ray``)."""
-    from columna_gym.extras import require
-
-    require("ray", "sweep")  # a missing extra is named here, in the caller's thread
-    if "thread" in _STARTING:
-        return
-
-    def start() -> None:
-        try:
-            init_ray(address=address, num_cpus=num_cpus)
-        except BaseException as exc:  # raised again by the next init_ray, in its thread
-            _STARTING["error"] = exc
-
-    t = threading.Thread(target=start, name="ray-start", daemon=True)
-    _STARTING["thread"] = t
-    t.start()
-
-
-def _joined_start() -> None:
-    """Wait for a :func:`start_ray` in flight; raise what it raised."""
-    t = _STARTING.get("thread")
-    if t is None or t is threading.current_thread():
-        return
-    t.join()
-    _STARTING.pop("thread", None)
-    if (exc := _STARTING.pop("error", None)) is not None:
-        raise exc
-
-
 def init_ray(*, address: str | None = None, num_cpus: int | None = None):
     """Ray, connected to the cluster at ``address`` or to a local one started here (once per
-    process: whatever first touches Ray — the sweep's limiter actors — must come after this,
-    or Ray would start a default local cluster of its own and ``address`` be ignored)."""
+    process: whatever first touches Ray — the limiter actors of a sweep at ``address`` — must
+    come after this, or Ray would start a default local cluster of its own and ``address`` be
+    ignored)."""
     from columna_gym.extras import require
 
     ray = require("ray", "sweep")
-    _joined_start()
     if not ray.is_initialized():
         # the driver's directory travels with the job, so import:module:Class resolves
         src = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))  # an editable src/
@@ -551,7 +516,8 @@ class RayExecutor:
     One actor per CPU of the cluster (or ``num_cpus``), scheduled as the local pool's
     workers (:class:`Scheduler`): a CPU job per actor, LLM groups on an actor's threads. A
     group is timed from when an actor takes it. An actor that overruns is killed
-    (``ray.kill``) and replaced, the group's limiter slots are returned, and the actor's other
+    (``ray.kill``) and replaced, the group's limiter slots are returned (a limiter actor's by
+    the driver; file locks when the killed actor's process exits), and the actor's other
     groups run again.
     """
 

@@ -273,14 +273,19 @@ def _checked(suite: str, configs: list[str], *, seeds, endpoint, replay):
 
 def _start_ray(executor: str, *, address: str | None, workers: int | None) -> bool:
     """Ray connected before anything touches it (the limiter actors would start a cluster of
-    their own); whether the endpoints' limiters are actors (a cluster at ``address`` may span
-    machines; one started here has every actor on this machine: file limiters)."""
+    their own); whether the endpoints' limiters must be actors: on any cluster but one this
+    call starts on this machine (``address``, ``$RAY_ADDRESS`` or a Ray already connected may
+    span machines, where file locks would not bound anything)."""
     if executor != "ray":
         return False
+    from columna_gym.extras import require
+
     from .executors import init_ray
 
+    ray = require("ray", "sweep")  # a missing extra: one line naming it
+    started_here = not (address or os.environ.get("RAY_ADDRESS") or ray.is_initialized())
     init_ray(address=address, num_cpus=workers)
-    return bool(address)
+    return not started_here
 
 
 def _execute(todo: list[Group], log: _Log, executor: Callable[[], object], on_start) -> None:

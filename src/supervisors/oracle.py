@@ -48,7 +48,7 @@ GRID_OFFSETS = (-5e-3, -2e-3, 0.0, 2e-3, 5e-3)
 TAIL_OFFSETS = (-3e-3, -1.5e-3, -5e-4, 0.0, 5e-4, 1.5e-3, 3e-3)
 #: block starts of a refined sequence (step indices): steps 0, 1, 2-3, 4-6, 7 onward
 BLOCKS = (0, 1, 2, 4, 7)
-#: the pattern search's steps, mole fraction (each repeated while a move improves)
+#: the compass search's steps, mole fraction (each repeated while a move improves)
 POLISH_STEPS = (1e-3, 5e-4, 2.5e-4, 1.25e-4, 6.25e-5, 3.125e-5)
 #: the most passes at one step (a compass search: stop when no move improves)
 POLISH_PASSES = 8
