@@ -288,13 +288,13 @@ def _start_ray(executor: str, *, address: str | None, workers: int | None) -> bo
     return not started_here
 
 
-def _execute(todo: list[Group], log: _Log, executor: Callable[[], object], on_start) -> None:
-    """Run the groups on the executor made by ``executor()``, each committed as it finishes;
+def _execute(todo: list[Group], log: _Log, make: Callable[[], object], on_start) -> None:
+    """Run the groups on the executor made by ``make()``, each committed as it finishes;
     what stopped the sweep early (Ctrl-C, SIGTERM as the CLI's SystemExit, an outage, an
     executor that could not start) is logged, then raised."""
     ex = None
     try:
-        ex = executor()
+        ex = make()
         # closed on any exit, so the workers stop even when a commit raises
         with contextlib.closing(ex.run(todo, on_start=on_start)) as outcomes:
             for group, result, error in outcomes:
