@@ -2,6 +2,8 @@
 own verdict on the proposal, action 0 of the residual map is the operator's fixed spec (so the
 spec's cost is a feasible budget), and a short training on it changes what is learned."""
 
+import csv
+
 import gymnasium as gym
 import numpy as np
 import pytest
@@ -101,6 +103,11 @@ def test_the_gate_cost_and_its_budget_change_what_is_learned(tmp_path):
     for before, h in zip([0.05] + [x["lambda"] for x in hist], hist, strict=False):
         step = s_lag.lagrange_lr * (h["mean_cost"] - budget["mean_cost"])
         np.testing.assert_allclose(h["lambda"], max(0.0, before + step), rtol=1e-12)
+    # SB3's log in the run's folder, the multiplier in it
+    with (tmp_path / "lag" / "progress.csv").open() as fh:
+        rows = list(csv.DictReader(fh))
+    assert [float(r["lagrange/lambda"]) for r in rows] == [h["lambda"] for h in hist]
+    assert [int(r["time/total_timesteps"]) for r in rows] == [h["timesteps"] for h in hist]
     env = _env(op=(0.8, 0.45), submetric="target_acquisition")
     obs, _ = env.reset(seed=11)
     assert not np.allclose(sup_plain.policy_actions(obs), sup_lag.policy_actions(obs))

@@ -208,3 +208,23 @@ def test_file_limiters_only_on_a_ray_cluster_the_sweep_starts_itself(monkeypatch
     monkeypatch.delenv("RAY_ADDRESS")
     monkeypatch.setattr(ray, "is_initialized", lambda: True)
     assert _start_ray("ray", address=None, workers=None) is True
+
+
+def test_the_file_limiters_lock_files_go_with_the_sweep():
+    """Each endpoint's lock files in a directory of the sweep's own, removed when it ends
+    (they were left in the temporary directory, one per sweep)."""
+    from benchmarks.llm import llm_runtime
+
+    specs = [
+        EndpointSpec(name=n, base_url="http://127.0.0.1:9/v1", model=MODEL, max_concurrency=2)
+        for n in ("a/b", "c")
+    ]
+    with llm_runtime(["C2_v2"], endpoints=specs) as rt:
+        roots = []
+        for name in ("a/b", "c"):
+            lim = rt.limiters[name]
+            lim.release(lim.acquire())
+            roots.append(lim.root)
+            assert (lim.root / "slot0.lock").exists()
+        assert roots[0] != roots[1] and roots[0].parent == roots[1].parent
+    assert not roots[0].parent.exists()

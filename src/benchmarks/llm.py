@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import contextlib
 import json
+import tempfile
 from collections.abc import Iterator
 from dataclasses import dataclass, field, replace
 from pathlib import Path
@@ -184,10 +185,17 @@ def llm_runtime(
         if record is not None:
             Path(record).mkdir(parents=True, exist_ok=True)
             _write_endpoints(Path(record), endpoints)
+        # the file limiters' lock files live as long as the sweep, then go
+        locks = None
+        if not ray_limiter:
+            locks = Path(stack.enter_context(tempfile.TemporaryDirectory(prefix="columna-lim-")))
         yield LLMRuntime(
             endpoints={s.name: s for s in endpoints},
             default=endpoints[0].name,
-            limiters={s.name: _limiter(s, ray_limiter, outage) for s in endpoints},
+            limiters={
+                s.name: _limiter(s, outage, None if locks is None else locks / str(i))
+                for i, s in enumerate(endpoints)
+            },
             retry=retry,
             record_dir=None if record is None else str(record),
             restarts=restarts,
@@ -211,19 +219,19 @@ def _embedded(slots: int | None, restarts: list) -> Iterator[EndpointSpec]:
         )
 
 
-def _limiter(spec: EndpointSpec, ray_limiter: bool, outage: OutagePolicy | None):
-    """A limiter actor on a cluster of several machines; the file limiter where every worker
-    runs on this one (the local pool, a Ray cluster started here): no actor to start, no
-    round trip per request."""
+def _limiter(spec: EndpointSpec, outage: OutagePolicy | None, locks: Path | None):
+    """A limiter actor on a cluster of several machines (``locks`` None); the file limiter
+    with its lock files under ``locks`` where every worker runs on this one (the local pool,
+    a Ray cluster started here): no actor to start, no round trip per request."""
     from supervisors.llm.limits import FileLimiter, RayLimiter
 
-    kind = RayLimiter if ray_limiter else FileLimiter
-    return kind(
+    kw = dict(
         max_concurrency=spec.max_concurrency,
         requests_per_min=spec.requests_per_min,
         name=spec.name,
         outage=outage,
     )
+    return RayLimiter(**kw) if locks is None else FileLimiter(root=locks, **kw)
 
 
 def _write_endpoints(root: Path, specs: list[EndpointSpec]) -> None:

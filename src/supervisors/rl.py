@@ -324,6 +324,8 @@ def lagrange_callback(*, lr: float, limit: float, init: float = 0.0):
             self.history.append(
                 {"timesteps": int(self.num_timesteps), "mean_cost": mean, "lambda": self.multiplier}
             )
+            self.logger.record("lagrange/mean_cost", mean)  # beside SB3's own, progress.csv
+            self.logger.record("lagrange/lambda", self.multiplier)
             self.costs = []
 
     return LagrangeCallback()
@@ -417,13 +419,15 @@ def _algo(name: str):
 
 def train(s: RLTrainSettings, out: str | Path) -> dict:
     """Train, evaluate periodically, save ``model.zip``, ``train_log.json`` and a learning
-    curve (``learning_curve.png``) under ``out``. Returns the log."""
+    curve (``learning_curve.png``) under ``out``, with SB3's own log (``progress.csv``).
+    Returns the log."""
     algo = _algo(s.algo)  # SB3 installed, or the extra's install hint
     if s.torch_threads is not None:
         import torch
 
         torch.set_num_threads(s.torch_threads)
     from stable_baselines3.common.callbacks import CallbackList, EvalCallback
+    from stable_baselines3.common.logger import configure
     from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv, VecNormalize
 
     out = Path(out)
@@ -455,6 +459,8 @@ def train(s: RLTrainSettings, out: str | Path) -> dict:
         lag = lagrange_callback(lr=s.lagrange_lr, limit=limit, init=s.lagrange_init)
     kw = dict(s.algo_kwargs) if s.algo == "ppo" else {}
     model = algo("MlpPolicy", venv, seed=s.seed, verbose=0, policy_kwargs=s.policy_kwargs, **kw)
+    # SB3's log in the run's folder (its default makes a new folder in the temp dir per run)
+    model.set_logger(configure(str(out), ["csv"]))
     t0 = time.perf_counter()
     model.learn(
         total_timesteps=s.total_steps, callback=CallbackList([cb] if lag is None else [cb, lag])
