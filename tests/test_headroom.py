@@ -180,4 +180,20 @@ def test_budget_sensitivity_is_the_change_of_the_oracles_headline_p95():
         assert r["change"] == pytest.approx(-0.01)
     assert hr["backends"]["mpc:paper_agent"]["oracle"] == "ORACLE"
     assert {r["config"] for r in hr["beaten"]} == {"ORACLE_x2"}  # the default search is beaten
-    assert "### The search budget's sensitivity" in "\n".join(headroom_section(hr))
+    # the variant is measured against the oracle, not checked as one; its beats are counted
+    # in one row, not listed cell by cell
+    assert set(hr["checked"]) == {"ORACLE"}
+    n = len(OPS) * len(ARMS) * len(SUBS)
+    assert hr["beaten_by_oracles"] == [
+        {
+            "oracle": "ORACLE",
+            "config": "ORACLE_x2",
+            "cells": n,
+            "beaten": n,
+            "max_by": pytest.approx(0.01),
+        }
+    ]
+    md = "\n".join(headroom_section(hr))
+    assert "### The search budget's sensitivity" in md
+    assert f"| ORACLE | ORACLE_x2 | {n} | {n} | {fmt(1.0)} |" in md
+    assert "| ORACLE | ORACLE_x2 | F=" not in md and "No configuration beat an oracle" in md

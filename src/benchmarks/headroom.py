@@ -24,7 +24,7 @@ from collections import defaultdict
 
 import numpy as np
 
-from .configs import Config, get_config
+from .configs import ORACLE_BUDGET, Config, get_config, oracle_budget
 from .names import UnknownConfigError
 
 __all__ = [
@@ -101,10 +101,35 @@ def headroom(records, *, B: int = BOOTSTRAP_B) -> dict:
         out["backends"][cfgs[o].backend_label] = _backend(records, o, ref, cfgs, B=B)
     out["sensitivity"] = sensitivity(records, oracles)
     for o, (_, safe) in sorted(oracles.items()):
+        if oracle_budget(cfgs[o].supervisor)[1] != ORACLE_BUDGET:
+            continue  # a budget variant: measured against the oracle, not checked as one
         check = oracle_beaten(records, o, cfgs, gated_only=safe)
         out["beaten"] += check["beaten"]
         out["checked"][o] = check["checked"]
+    out["beaten_by_oracles"] = _by_oracles(out, set(oracles))
     return out
+
+
+def _by_oracles(out: dict, oracles: set[str]) -> list[dict]:
+    """Per oracle and each other oracle checked against it (the safe one, budget variants):
+    the cells compared, those where the other is lower, and by how much at most (the report
+    lists the beats of every other configuration cell by cell)."""
+    rows = []
+    for o, checked in sorted(out["checked"].items()):
+        for c, n in sorted(checked.items()):
+            if c not in oracles:
+                continue
+            by = [r["by"] for r in out["beaten"] if r["oracle"] == o and r["config"] == c]
+            rows.append(
+                {
+                    "oracle": o,
+                    "config": c,
+                    "cells": n,
+                    "beaten": len(by),
+                    "max_by": max(by, default=0.0),
+                }
+            )
+    return rows
 
 
 def sensitivity(records, oracles: dict) -> list[dict]:

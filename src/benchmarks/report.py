@@ -716,19 +716,36 @@ def _beaten_lines(hr: dict) -> list[str]:
         for o, d in hr["checked"].items()
     )
     lines = ["### Checks on the oracle", "", f"Cells compared: {checked or 'none'}.", ""]
-    if not hr["beaten"]:
-        return [*lines, "No configuration beat an oracle on any cell compared.", ""]
+    pairs = hr.get("beaten_by_oracles", [])
+    others = {(p["oracle"], p["config"]) for p in pairs}
     rows = [
         [r["oracle"], r["config"], r["cell"], r["seed"], r["iae"], r["oracle_iae"], 100 * r["by"]]
         for r in hr["beaten"]
+        if (r["oracle"], r["config"]) not in others
     ]
-    return [
-        *lines,
-        f"{len(rows)} cells where a configuration beat the oracle (IAE lower by more than the "
-        "integration tolerance): each is a flaw of the search.",
-        "",
-        *_table("oracle | config | cell | seed | IAE | oracle's IAE | lower by (%)", rows),
-    ]
+    if rows:
+        lines += [
+            f"{len(rows)} cells where a configuration beat the oracle (IAE lower by more than "
+            "the integration tolerance): each is a flaw of the search.",
+            "",
+            *_table("oracle | config | cell | seed | IAE | oracle's IAE | lower by (%)", rows),
+        ]
+    else:
+        lines += ["No configuration beat an oracle on any cell compared.", ""]
+    if pairs:
+        lines += [
+            "Against the other oracles (the safe one, budget variants): a cell where one is "
+            "lower is a flaw of the search too (every cell in report.json).",
+            "",
+            *_table(
+                "oracle | other oracle | cells compared | cells lower | largest (%)",
+                [
+                    [p["oracle"], p["config"], p["cells"], p["beaten"], 100 * p["max_by"]]
+                    for p in pairs
+                ],
+            ),
+        ]
+    return lines
 
 
 def _figures_section(figs: list[Path]) -> list[str]:
