@@ -196,4 +196,9 @@ def test_budget_sensitivity_is_the_change_of_the_oracles_headline_p95():
     md = "\n".join(headroom_section(hr))
     assert "### The search budget's sensitivity" in md
     assert f"| ORACLE | ORACLE_x2 | {n} | {n} | {fmt(1.0)} |" in md
-    assert "| ORACLE | ORACLE_x2 | F=" not in md and "No configuration beat an oracle" in md
+    assert (
+        "| ORACLE | ORACLE_x2 | F=" not in md and "No configuration but another oracle beat" in md
+    )
+    # a variant that is the 100 (no default-budget oracle in the sweep) is checked
+    alone = headroom(_records(iae, ["C1_agent_backend", "ORACLE_x2"]), B=50)
+    assert set(alone["checked"]) == {"ORACLE_x2"} and not alone["beaten"]

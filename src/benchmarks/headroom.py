@@ -101,8 +101,9 @@ def headroom(records, *, B: int = BOOTSTRAP_B) -> dict:
         out["backends"][cfgs[o].backend_label] = _backend(records, o, ref, cfgs, B=B)
     out["sensitivity"] = sensitivity(records, oracles)
     for o, (_, safe) in sorted(oracles.items()):
-        if oracle_budget(cfgs[o].supervisor)[1] != ORACLE_BUDGET:
-            continue  # a budget variant: measured against the oracle, not checked as one
+        variant = oracle_budget(cfgs[o].supervisor)[1] != ORACLE_BUDGET
+        if variant and o not in primary.values():
+            continue  # measured against the oracle (the 100), not checked as one
         check = oracle_beaten(records, o, cfgs, gated_only=safe)
         out["beaten"] += check["beaten"]
         out["checked"][o] = check["checked"]

@@ -731,7 +731,7 @@ def _beaten_lines(hr: dict) -> list[str]:
             *_table("oracle | config | cell | seed | IAE | oracle's IAE | lower by (%)", rows),
         ]
     else:
-        lines += ["No configuration beat an oracle on any cell compared.", ""]
+        lines += ["No configuration but another oracle beat an oracle on any cell compared.", ""]
     if pairs:
         lines += [
             "Against the other oracles (the safe one, budget variants): a cell where one is "

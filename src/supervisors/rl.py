@@ -419,7 +419,8 @@ def _algo(name: str):
 
 def train(s: RLTrainSettings, out: str | Path) -> dict:
     """Train, evaluate periodically, save ``model.zip``, ``train_log.json`` and a learning
-    curve (``learning_curve.png``) under ``out``, with SB3's own log (``progress.csv``).
+    curve (``learning_curve.png``) under ``out``, with SB3's own log (``progress.csv``: a row
+    per rollout, the multiplier's ``lagrange/*`` columns empty in the evaluation's own rows).
     Returns the log."""
     algo = _algo(s.algo)  # SB3 installed, or the extra's install hint
     if s.torch_threads is not None:
