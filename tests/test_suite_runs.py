@@ -11,14 +11,12 @@ from benchmarks.store import Store
 
 
 def _ran_as_planned(tmp_path, suite: str, config: str, *, seeds: int | None = None) -> list:
-    kw = {"horizon_min": 10.0} if seeds is None else {"horizon_min": 10.0, "seeds": seeds}
-    res = run_sweep(suite, configs=[config], out=tmp_path / suite, workers=1, **kw)
+    seeds = default_seeds(suite) if seeds is None else seeds
+    res = run_sweep(
+        suite, configs=[config], out=tmp_path / suite, workers=1, seeds=seeds, horizon_min=10.0
+    )
     planned = {
-        c.id
-        for g in suite_groups(
-            suite, [config], default_seeds(suite) if seeds is None else seeds, horizon_min=10.0
-        )
-        for c in g.cells()
+        c.id for g in suite_groups(suite, [config], seeds, horizon_min=10.0) for c in g.cells()
     }
     recs = Store(tmp_path / suite).records()
     assert {r["cell_id"] for r in recs} == planned and len(recs) == len(planned)

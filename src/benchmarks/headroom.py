@@ -72,16 +72,18 @@ def _mean(seeds: dict[int, float]) -> float:
     return float(np.mean(list(seeds.values())))
 
 
-def _oracles(cfgs: dict[str, Config | None]) -> dict[str, tuple[str, str]]:
-    """``{oracle: (its spec, safe or not)}`` for each oracle of the records whose spec ran:
-    the default-budget one of each backend is the 100 (``primary``)."""
+def _oracles(cfgs: dict[str, Config | None]) -> dict[str, tuple[str, bool, bool]]:
+    """``{oracle: (its spec, safe, default budget)}`` for each oracle of the records whose
+    spec ran: the default-budget unconstrained one of each backend is the 100 (``primary``);
+    the others of another budget are its variants."""
     out = {}
     for name, cfg in cfgs.items():
         if cfg is None or cfg.role != "oracle":
             continue
         ref = next(iter(cfg.same_backend().values()))
         if ref in cfgs:
-            out[name] = (ref, cfg.supervisor.startswith("oracle_safe"))
+            kind, budget = oracle_budget(cfg.supervisor)
+            out[name] = (ref, kind == "oracle_safe", budget == ORACLE_BUDGET)
     return out
 
 
@@ -94,16 +96,15 @@ def headroom(records, *, B: int = BOOTSTRAP_B) -> dict:
     oracles = _oracles(cfgs)
     out: dict = {"backends": {}, "beaten": [], "checked": {}, "method": _method(B)}
     primary = {}
-    for o, (ref, safe) in oracles.items():
-        if not safe and (ref not in primary or o in ("ORACLE", "ORACLE_pid")):
+    for o, (ref, safe, default) in sorted(oracles.items()):
+        if not safe and (ref not in primary or default):
             primary[ref] = o
     for ref, o in sorted(primary.items()):
         out["backends"][cfgs[o].backend_label] = _backend(records, o, ref, cfgs, B=B)
     out["sensitivity"] = sensitivity(records, oracles)
-    for o, (_, safe) in sorted(oracles.items()):
-        variant = oracle_budget(cfgs[o].supervisor)[1] != ORACLE_BUDGET
-        if variant and o not in primary.values():
-            continue  # measured against the oracle (the 100), not checked as one
+    for o, (_, safe, default) in sorted(oracles.items()):
+        if not default and o not in primary.values():
+            continue  # a variant: measured against the oracle (the 100), not checked as one
         check = oracle_beaten(records, o, cfgs, gated_only=safe)
         out["beaten"] += check["beaten"]
         out["checked"][o] = check["checked"]
@@ -139,9 +140,9 @@ def sensitivity(records, oracles: dict) -> list[dict]:
     OPs) per sub-metric and its relative change, on the cells both ran."""
     from .paper_stats import headline_p95
 
-    base = {ref: o for o, (ref, safe) in oracles.items() if o in ("ORACLE", "ORACLE_pid")}
+    base = {ref: o for o, (ref, safe, default) in oracles.items() if default and not safe}
     out = []
-    for o, (ref, safe) in sorted(oracles.items()):
+    for o, (ref, safe, _) in sorted(oracles.items()):
         if safe or ref not in base or o == base[ref]:
             continue
         mine = {k for k in cell_iae(records, o)}
