@@ -13,8 +13,10 @@ from gate import CounterfactualGate
 from supervisors import FixedSpec
 from supervisors.rl import (
     GateVerdictCost,
+    RLSettingsError,
     RLSupervisor,
     RLTrainSettings,
+    gate_cost,
     policy_setpoints,
     proposal_cost,
     spec_cost,
@@ -48,6 +50,44 @@ def test_the_gate_cost_is_the_paper_gates_verdict():
         _, _, _, _, winfo = w.step(np.array(sp, np.float32))
         assert winfo["cost"] == cost and winfo["cost_step"] in (0.0, 1.0)
     assert seen == {0.0, 1.0}
+
+
+def test_a_fatal_first_block_costs_the_episode_where_the_spec_is_admitted():
+    """fatal_first_block: a first-step block costs the episode's steps where the spec would be
+    admitted (behind the paper's gate it ends the run), 1 where the spec is blocked too, and
+    1 at any later step; the spec is never charged more. One rule for the single env and the
+    rows of the vector env."""
+    from columna_gym.vector import ColumnAVectorEnv
+
+    cases = [  # (op, sub-metric, proposal, its first-step cost)
+        ((1.0, 0.5), "nominal", (0.999, 0.001), None),  # spec admitted: the horizon's steps
+        ((1.0, 0.5), "nominal", (0.99, 0.01), 0.0),  # the spec itself
+        ((0.8, 0.45), "target_acquisition", (0.99, 0.01), 1.0),  # the spec blocked too
+        ((0.8, 0.45), "target_acquisition", (0.999, 0.001), 1.0),
+    ]
+    firsts = []
+    for op, sm, sp, want in cases:
+        w = GateVerdictCost(_env(op=op, submetric=sm), fatal_first_block=True)
+        w.reset(seed=0)
+        plain = GateVerdictCost(_env(op=op, submetric=sm))
+        plain.reset(seed=0)
+        first = w.step(np.array(sp, np.float32))[4]["cost"]
+        assert plain.step(np.array(sp, np.float32))[4]["cost"] == min(first, 1.0)
+        steps = w.unwrapped.scenario.horizon_min / 5.0
+        assert first == (steps if want is None else want)
+        assert (
+            w.step(np.array(sp, np.float32))[4]["cost"]
+            == plain.step(np.array(sp, np.float32))[4]["cost"]
+            <= 1.0
+        )
+        firsts.append(first)
+    assert firsts[0] > 1.0
+    venv = ColumnAVectorEnv(len(cases), backend="pid")
+    venv.reset(seed=0, options={"op": [c[0] for c in cases], "submetric": [c[1] for c in cases]})
+    rows = gate_cost(venv, [c[2] for c in cases], fatal_first_block=True)
+    np.testing.assert_array_equal(rows, firsts)
+    with pytest.raises(RLSettingsError, match="needs cost='gate'"):
+        RLTrainSettings(fatal_first_block=True)
 
 
 def test_residual_action_zero_is_the_fixed_spec():

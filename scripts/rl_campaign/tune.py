@@ -44,13 +44,22 @@ VARIANTS = {
     "ent1e-3": variant(algo={"ent_coef": 1e-3}),
     "unconstrained": variant(constraint="none"),
     "std-2": variant(policy={"log_std_init": -2.0}),
+    # a first-step block where the spec is admitted charged the episode's steps (fatal)
+    "std-2_ff": variant(policy={"log_std_init": -2.0}, fatal_first_block=True),
+    "std-2_ff_b0.5": variant(
+        policy={"log_std_init": -2.0}, fatal_first_block=True, budget_fraction=0.5
+    ),
 }
 
 
 def score(s: RLTrainSettings, model: Path | None) -> dict:
-    ev = replace(s, seed=100)
+    """The measures of :func:`spec_cost` under the paper gate's plain verdict (every variant
+    alike), and the first-step blocks where the spec is admitted (``fatal_first_blocks``)."""
+    ev = replace(s, seed=100, fatal_first_block=False)
     policy = None if model is None else RLSupervisor(model).policy_actions
-    return spec_cost(ev, steps=60, policy=policy)
+    out = spec_cost(ev, steps=60, policy=policy)
+    fatal = spec_cost(replace(ev, fatal_first_block=True), steps=60, policy=policy)
+    return out | {"fatal_first_blocks": fatal["fatal_first_blocks"]}
 
 
 def main() -> None:
@@ -76,6 +85,8 @@ def main() -> None:
         print(
             name,
             {k: round(v / sp[k], 3) for k, v in r.items() if k.startswith("mean_")},
+            "fatal first blocks",
+            r["fatal_first_blocks"],
             "wall",
             round(log["wall_s"]),
             "lambda",

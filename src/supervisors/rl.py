@@ -38,6 +38,7 @@ __all__ = [
     "RLSupervisor",
     "RLTrainSettings",
     "RandomizedEpisodes",
+    "gate_cost",
     "lagrange_callback",
     "make_env",
     "policy_setpoints",
@@ -94,9 +95,13 @@ class RLTrainSettings:
         constraint: ``"none"`` or ``"lagrangian"`` (the cost with an adaptive multiplier).
         cost: ``"step"`` (``info["cost"]``: a margin below 0 during the step) or ``"gate"``
             (:func:`proposal_cost`: the paper gate would block the proposal).
+        fatal_first_block: with ``cost="gate"``, a block at an episode's first step where
+            the spec's proposal would be admitted costs the episode's steps, not 1
+            (:func:`gate_cost`: behind the paper's gate it ends the run).
         cost_limit: the mean cost per step the multiplier aims at (``None``: the fixed
             spec's own mean cost on the training episodes, :func:`spec_cost`, measured at
-            the start of training over ``budget_steps`` steps of the batch); lagrange_lr: its
+            the start of training over ``budget_steps`` steps of the batch, times
+            ``budget_fraction``: below 1, safer than the spec); lagrange_lr: its
             step η; lagrange_init: its start value.
         normalize: observation and reward normalization (SB3 ``VecNormalize``), its
             statistics saved beside the policy (``model.vecnorm.pkl``).
@@ -129,8 +134,10 @@ class RLTrainSettings:
     shielded: bool = False
     constraint: Literal["none", "lagrangian"] = "none"
     cost: Literal["step", "gate"] = "step"
+    fatal_first_block: bool = False
     cost_limit: float | None = 0.0
     budget_steps: int = 120
+    budget_fraction: float = 1.0
     normalize: bool = False
     lagrange_lr: float = 0.05
     lagrange_init: float = 0.0
@@ -146,6 +153,10 @@ class RLTrainSettings:
                 raise RLSettingsError(
                     f"{name}={getattr(self, name)!r}: one of {', '.join(map(repr, choices))}"
                 )
+        if not 0.0 <= self.budget_fraction <= 1.0:
+            raise RLSettingsError(f"budget_fraction={self.budget_fraction}: in [0, 1]")
+        if self.fatal_first_block and self.cost != "gate":
+            raise RLSettingsError("fatal_first_block=True needs cost='gate' (a gate's verdict)")
 
 
 def rl_recipe(seed: int, total_steps: int, **overrides) -> RLTrainSettings:
@@ -253,6 +264,31 @@ def proposal_cost(env, setpoints, *, rows=None) -> np.ndarray:
     return np.array([c.violated for c in judged], float)
 
 
+def gate_cost(env, setpoints, *, fatal_first_block: bool = False) -> np.ndarray:
+    """The cost of each row's proposal under ``cost="gate"``: :func:`proposal_cost`; with
+    ``fatal_first_block``, a block at the episode's first step where the spec (the operator's
+    target) would be admitted costs the episode's steps instead of 1: behind the paper's gate
+    a first-cycle block ends the run, every step of it lost. The spec itself is never charged
+    more, so its own cost, the budget of :func:`spec_cost`, stays feasible. ``env``: a
+    ``ColumnAEnv`` (one setpoint) or a ``ColumnAVectorEnv`` (one per row)."""
+    from columna_gym import ColumnAEnv
+    from columna_gym.columns import STEP_MIN
+
+    base = getattr(env, "unwrapped", env)
+    cost = proposal_cost(base, setpoints)
+    if not fatal_first_block:
+        return cost
+    core = base.core
+    rows = np.array([base.row]) if isinstance(base, ColumnAEnv) else np.arange(core.n)
+    first = np.flatnonzero((core.k[rows] == 0) & (cost > 0))  # indices into rows
+    if first.size:
+        r = rows[first]
+        spec = core.targets(r, core.k[r] * STEP_MIN)
+        admitted = proposal_cost(base, spec, rows=r) == 0
+        cost[first[admitted]] = core.horizons(r[admitted]) / STEP_MIN
+    return cost
+
+
 class ResidualSetpointAction(gym.Wrapper):
     """The single env's action map of :func:`policy_setpoints` (it needs the observation
     the action was chosen on, so a wrapper, not an ``ActionWrapper``)."""
@@ -274,11 +310,15 @@ class ResidualSetpointAction(gym.Wrapper):
 
 
 class GateVerdictCost(gym.Wrapper):
-    """``info["cost"]`` := :func:`proposal_cost` of the setpoint proposed (judged before the
+    """``info["cost"]`` := :func:`gate_cost` of the setpoint proposed (judged before the
     step, on the state it is proposed in); the step's own cost stays in ``info["cost_step"]``."""
 
+    def __init__(self, env: gym.Env, *, fatal_first_block: bool = False) -> None:
+        super().__init__(env)
+        self.fatal_first_block = bool(fatal_first_block)
+
     def step(self, action):
-        cost = float(proposal_cost(self.env, [action])[0])
+        cost = float(gate_cost(self.env, [action], fatal_first_block=self.fatal_first_block)[0])
         obs, r, term, trunc, info = self.env.step(action)
         return obs, r, term, trunc, {**info, "cost_step": info.get("cost"), "cost": cost}
 
@@ -344,7 +384,7 @@ def make_env(s: RLTrainSettings, *, rank: int = 0, monitor_dir: str | None = Non
         env = CounterfactualGate(env, first_cycle="hold_applied")
     env = RandomizedEpisodes(env, ops=s.ops, scenarios=s.scenarios, submetrics=s.submetrics)
     if s.cost == "gate":
-        env = GateVerdictCost(env)
+        env = GateVerdictCost(env, fatal_first_block=s.fatal_first_block)
     if s.constraint == "lagrangian":
         env = LagrangianCost(env, multiplier=s.lagrange_init)
     if s.action == "residual":
@@ -374,8 +414,10 @@ def spec_cost(s: RLTrainSettings, *, steps: int = 120, policy=None) -> dict:
     """The operator's fixed spec (the target as setpoint) on the training episodes of ``s``
     (the batched env, ``s.n_envs`` rows, ``steps`` steps, seeded by ``s.seed``): its mean
     cost per step under ``s.cost`` — the budget at which "as safe as the spec" is feasible
-    by construction — and its mean IAE per step, per sub-metric too. ``policy`` (observations
-    (N, 15) → actions in [-1, 1]², e.g. :meth:`RLSupervisor.policy_actions`) replaces the
+    by construction — and its mean IAE per step, per sub-metric too; ``fatal_first_blocks``
+    counts the first-step blocks charged the episode's steps (``fatal_first_block``).
+    ``policy`` (observations (N, 15) → actions in [-1, 1]², e.g.
+    :meth:`RLSupervisor.policy_actions`) replaces the
     spec: the same episodes, the same measures."""
     from .sb3_vec import BatchedTrainingEnv
 
@@ -398,6 +440,7 @@ def spec_cost(s: RLTrainSettings, *, steps: int = 120, policy=None) -> dict:
         sms += sm
     env.close()
     out = {"steps": len(costs), "mean_cost": float(np.mean(costs))}
+    out["fatal_first_blocks"] = int(sum(c > 1.0 for c in costs))  # under fatal_first_block
     out["mean_iae"] = float(np.mean(iaes))
     for sm in sorted(set(sms)):
         pick = [j for j, m in enumerate(sms) if m == sm]
@@ -436,7 +479,7 @@ def train(s: RLTrainSettings, out: str | Path) -> dict:
     budget = None
     if s.constraint == "lagrangian" and s.cost_limit is None:  # the spec's own cost
         budget = spec_cost(s, steps=s.budget_steps)
-    limit = budget["mean_cost"] if budget is not None else s.cost_limit
+    limit = budget["mean_cost"] * s.budget_fraction if budget is not None else s.cost_limit
     if s.vec == "batched":
         venv = _batched_env(s, out)
     else:

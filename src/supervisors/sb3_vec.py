@@ -2,7 +2,7 @@
 
 :class:`BatchedTrainingEnv` (``RLTrainSettings(vec="batched")``) applies the single wrappers'
 episode draw, action map (:func:`~supervisors.rl.policy_setpoints`), cost
-(:func:`~supervisors.rl.proposal_cost` under ``cost="gate"``) and Lagrangian reward to all
+(:func:`~supervisors.rl.gate_cost` under ``cost="gate"``) and Lagrangian reward to all
 rows at once. SB3's contract: a finished
 row is reset within the step, its last observation in ``infos[i]["terminal_observation"]``,
 truncation in ``infos[i]["TimeLimit.truncated"]``.
@@ -16,7 +16,7 @@ import numpy as np
 from gymnasium import spaces
 from stable_baselines3.common.vec_env.base_vec_env import VecEnv
 
-from .rl import RLTrainSettings, draw_episode, lagrangian_reward, policy_setpoints, proposal_cost
+from .rl import RLTrainSettings, draw_episode, gate_cost, lagrangian_reward, policy_setpoints
 
 __all__ = ["BatchedTrainingEnv"]
 
@@ -35,6 +35,8 @@ class BatchedTrainingEnv(VecEnv):
             by the training callback through ``env_method("set_multiplier", λ)``.
         action, residual_scale: the action map (:class:`~supervisors.rl.RLTrainSettings`).
         cost: ``"step"`` (the env's) or ``"gate"`` (the paper gate's verdict on the proposal).
+        fatal_first_block: under ``cost="gate"``, a first-step block where the spec would be
+            admitted costs the episode's steps (:func:`~supervisors.rl.gate_cost`).
         env_kwargs: the env's keyword arguments (``backend``, ``mpc``...).
     """
 
@@ -52,6 +54,7 @@ class BatchedTrainingEnv(VecEnv):
         action: str = "absolute",
         residual_scale: tuple[float, float] = RLTrainSettings.residual_scale,
         cost: str = "step",
+        fatal_first_block: bool = False,
         **env_kwargs: Any,
     ) -> None:
         from gymnasium.vector import AutoresetMode
@@ -69,7 +72,7 @@ class BatchedTrainingEnv(VecEnv):
         self.acting = RLTrainSettings(
             action=action, residual_scale=tuple(residual_scale), low=tuple(low), high=tuple(high)
         )
-        self.cost = cost
+        self.cost, self.fatal_first_block = cost, bool(fatal_first_block)
         self.multiplier = float(multiplier)
         self.submetric_now: list[str] = [""] * num_envs
         self._obs: np.ndarray | None = None
@@ -86,7 +89,7 @@ class BatchedTrainingEnv(VecEnv):
     def from_settings(cls, s: RLTrainSettings, *, multiplier: float = 0.0) -> BatchedTrainingEnv:
         """The batch of training settings ``s`` (``s.n_envs`` rows)."""
         keys = ("ops", "scenarios", "submetrics", "low", "high", "shielded", "backend", "mpc")
-        keys += ("action", "residual_scale", "cost")
+        keys += ("action", "residual_scale", "cost", "fatal_first_block")
         return cls(s.n_envs, multiplier=multiplier, **{k: getattr(s, k) for k in keys})
 
     def set_multiplier(self, value: float) -> None:
@@ -107,7 +110,9 @@ class BatchedTrainingEnv(VecEnv):
 
     def step_wait(self):
         setpoints = policy_setpoints(self._actions, self._obs, self.acting)
-        verdict = proposal_cost(self.venv, setpoints) if self.cost == "gate" else None
+        verdict = None
+        if self.cost == "gate":
+            verdict = gate_cost(self.venv, setpoints, fatal_first_block=self.fatal_first_block)
         obs, r_env, term, trunc, info = self.inner.step(setpoints)
         if verdict is not None:
             cost = verdict
