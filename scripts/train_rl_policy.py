@@ -1,12 +1,13 @@
 """Train the RL comparators and copy them into the package.
 
-    python scripts/train_rl_policy.py --seeds 0 1 2 --steps 100000      # config RL
+    python scripts/train_rl_policy.py --seeds 0 1 2 --steps 300000      # config RL
     python scripts/train_rl_policy.py --unconstrained --steps 300000 --seeds 0   # RL_unconstrained
 
 Config ``RL`` (:func:`supervisors.rl.rl_recipe`): PPO-Lagrangian through the vector env, the
 residual action around the operator's target, the paper gate's verdict on the proposal as the
-cost with the fixed spec's own cost on the training episodes as its budget, VecNormalize saved
-with the policy; trained on 12 operating points drawn off the 16 grid points (held out for
+cost (a first-step block where the spec would be admitted charged as fatal) with the fixed
+spec's own cost on the training episodes as its budget, VecNormalize saved with the policy;
+trained on 48 operating points drawn off the 16 grid points (held out for
 evaluation), one policy per seed. ``--lagrange-lr`` overrides the multiplier's step.
 ``RL_unconstrained`` is the earlier unconstrained PPO (absolute action, the seven listed
 points, two subprocess envs).
@@ -28,7 +29,7 @@ from supervisors.rl import SHIPPED_POLICIES, SHIPPED_POLICY, RLTrainSettings, rl
 
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__)
-    ap.add_argument("--steps", type=int, default=100_000)
+    ap.add_argument("--steps", type=int, default=300_000)
     ap.add_argument("--seeds", type=int, nargs="+", default=[0])
     ap.add_argument("--unconstrained", action="store_true", help="RL_unconstrained's recipe")
     ap.add_argument("--lagrange-lr", type=float, default=None)

@@ -18,7 +18,7 @@ from pathlib import Path
 
 import torch
 
-from supervisors.rl import RLSupervisor, RLTrainSettings, rl_recipe, spec_cost, train
+from supervisors.rl import RLSupervisor, RLTrainSettings, rl_recipe, spec_cost, train, training_ops
 
 torch.set_num_threads(1)
 ROOT = Path("results/rl_tune")
@@ -49,6 +49,19 @@ VARIANTS = {
     "std-2_ff_b0.5": variant(
         policy={"log_std_init": -2.0}, fatal_first_block=True, budget_fraction=0.5
     ),
+    "std-2_ff_200k": variant(
+        policy={"log_std_init": -2.0}, fatal_first_block=True, total_steps=4 * STEPS
+    ),
+    # 48 training points instead of 12: the held-out grid's corners better surrounded
+    "std-2_ff_200k_ops48": variant(
+        policy={"log_std_init": -2.0},
+        fatal_first_block=True,
+        total_steps=4 * STEPS,
+        ops=training_ops(48, seed=0),
+    ),
+    # the recipe (300 000 steps) and the recipe with a quarter of the spec's cost as budget
+    "recipe": rl_recipe(0, 6 * STEPS),
+    "recipe_b0.25": rl_recipe(0, 6 * STEPS, budget_fraction=0.25),
 }
 
 
@@ -79,9 +92,12 @@ def main() -> None:
             "lambda_last": (log["lagrange"] or [{}])[-1].get("lambda"),
             "total_s": time.perf_counter() - t,
         }
+        spec = "spec" if s.ops == BASE.ops else f"spec_{name}"  # the spec on the same OPs
+        if spec not in done:
+            done[spec] = score(s, None)
         done[name] = r
         path.write_text(json.dumps(done, indent=1))
-        sp = done["spec"]
+        sp = done[spec]
         print(
             name,
             {k: round(v / sp[k], 3) for k, v in r.items() if k.startswith("mean_")},

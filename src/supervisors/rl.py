@@ -162,17 +162,18 @@ class RLTrainSettings:
 def rl_recipe(seed: int, total_steps: int, **overrides) -> RLTrainSettings:
     """The settings of the shipped constraint-aware policies (config ``RL``) for one seed:
     PPO-Lagrangian through the vector env (64 columns), the residual action around the
-    operator's target, the paper gate's verdict as the cost, its budget the fixed spec's own
-    cost on the training episodes, VecNormalize, 12 training OPs off the held-out grid
-    (drawn with the seed). ``overrides`` replace fields (the tuning grid's variants)."""
+    operator's target, the paper gate's verdict as the cost (a first-step block where the
+    spec is admitted charged as fatal), its budget the fixed spec's own cost on the training
+    episodes, VecNormalize, 48 training OPs off the held-out grid (drawn with the seed). ``overrides`` replace fields (the tuning grid's variants)."""
     kw: dict = {
         "seed": seed,
         "total_steps": total_steps,
         "n_envs": 64,
         "vec": "batched",
-        "ops": training_ops(12, seed=seed),
+        "ops": training_ops(48, seed=seed),
         "action": "residual",
         "cost": "gate",
+        "fatal_first_block": True,
         "constraint": "lagrangian",
         "cost_limit": None,
         "normalize": True,
