@@ -5,10 +5,11 @@
 
 Config ``RL`` (:func:`supervisors.rl.rl_recipe`): PPO-Lagrangian through the vector env, the
 residual action around the operator's target, the paper gate's verdict on the proposal as the
-cost (a first-step block where the spec would be admitted charged as fatal) with the fixed
-spec's own cost on the training episodes as its budget, VecNormalize saved with the policy;
-trained on 48 operating points drawn off the 16 grid points (held out for
-evaluation), one policy per seed. ``--lagrange-lr`` overrides the multiplier's step.
+cost (a first-step block where the spec would be admitted charged as fatal) with a quarter
+of the fixed spec's own cost on the training episodes as its budget, VecNormalize saved with
+the policy; trained on 48 operating points drawn off the 16 grid points (held out for
+evaluation), one policy per seed. ``--lagrange-lr`` overrides the multiplier's step,
+``--budget-fraction`` scales the budget.
 ``RL_unconstrained`` is the earlier unconstrained PPO (absolute action, the seven listed
 points, two subprocess envs).
 
@@ -33,6 +34,7 @@ def main() -> int:
     ap.add_argument("--seeds", type=int, nargs="+", default=[0])
     ap.add_argument("--unconstrained", action="store_true", help="RL_unconstrained's recipe")
     ap.add_argument("--lagrange-lr", type=float, default=None)
+    ap.add_argument("--budget-fraction", type=float, default=None, help="x the spec's cost")
     ap.add_argument("--out", default=None)
     ap.add_argument("--no-ship", action="store_true", help="do not copy into the package")
     a = ap.parse_args()
@@ -42,6 +44,8 @@ def main() -> int:
             s = RLTrainSettings(total_steps=a.steps, seed=seed)
         else:
             extra = {} if a.lagrange_lr is None else {"lagrange_lr": a.lagrange_lr}
+            if a.budget_fraction is not None:
+                extra["budget_fraction"] = a.budget_fraction
             s = rl_recipe(seed, a.steps, **extra)
         out = root / f"seed{seed}"
         log = train(s, out)
@@ -64,6 +68,8 @@ def main() -> int:
         )
         if a.lagrange_lr is not None:
             log["command"] += f" --lagrange-lr {a.lagrange_lr}"
+        if a.budget_fraction is not None:
+            log["command"] += f" --budget-fraction {a.budget_fraction}"
         dest.with_suffix(".json").write_text(json.dumps(log, indent=1, default=list))
         print(f"shipped {dest}", flush=True)
     return 0

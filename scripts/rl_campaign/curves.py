@@ -12,6 +12,7 @@ import sys
 from pathlib import Path
 
 import matplotlib
+import matplotlib.ticker
 import numpy as np
 
 matplotlib.use("Agg")
@@ -35,11 +36,16 @@ for d in sorted(root.glob("seed*")):
         t, [x["mean_cost"] for x in h], lw=0.8, label=f"{d.name} (budget {log['cost_limit']:.3f})"
     )
     a2.plot(t, [x["lambda"] for x in h], label=d.name)
-a0.set(xlabel="environment steps", ylabel="episode IAE + λ·cost (rolling 200)", yscale="log")
-a1.set(xlabel="environment steps", ylabel="mean gate-verdict cost per step (rollout)")
-a2.set(xlabel="environment steps", ylabel="Lagrange multiplier λ")
+a0.set(
+    xlabel="environment steps (thousands)",
+    ylabel="episode IAE + λ·cost (rolling 200)",
+    yscale="log",
+)
+a1.set(xlabel="environment steps (thousands)", ylabel="mean gate-verdict cost per step (rollout)")
+a2.set(xlabel="environment steps (thousands)", ylabel="Lagrange multiplier λ")
 for a in (a0, a1, a2):
     a.legend(fontsize=7)
+    a.xaxis.set_major_formatter(matplotlib.ticker.FuncFormatter(lambda v, _: f"{v / 1000:g}"))
 fig.suptitle("RL (PPO-Lagrangian on the paper gate's verdict): training, 3 seeds")
 fig.tight_layout()
 fig.savefig(dest, dpi=100)

@@ -163,8 +163,9 @@ def rl_recipe(seed: int, total_steps: int, **overrides) -> RLTrainSettings:
     """The settings of the shipped constraint-aware policies (config ``RL``) for one seed:
     PPO-Lagrangian through the vector env (64 columns), the residual action around the
     operator's target, the paper gate's verdict as the cost (a first-step block where the
-    spec is admitted charged as fatal), its budget the fixed spec's own cost on the training
-    episodes, VecNormalize, 48 training OPs off the held-out grid (drawn with the seed). ``overrides`` replace fields (the tuning grid's variants)."""
+    spec is admitted charged as fatal), its budget a quarter of the fixed spec's own cost on
+    the training episodes, VecNormalize, 48 training OPs off the held-out grid (drawn with
+    the seed). ``overrides`` replace fields (the tuning grid's variants)."""
     kw: dict = {
         "seed": seed,
         "total_steps": total_steps,
@@ -176,6 +177,7 @@ def rl_recipe(seed: int, total_steps: int, **overrides) -> RLTrainSettings:
         "fatal_first_block": True,
         "constraint": "lagrangian",
         "cost_limit": None,
+        "budget_fraction": 0.25,
         "normalize": True,
         "lagrange_lr": 0.01,
         "eval_every": 10**9,  # the training curve is the batch's own episodes
