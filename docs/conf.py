@@ -77,6 +77,7 @@ PACKAGES = {
         "columna_gym.wrappers",
         "columna_gym.scenarios",
         "columna_gym.uncertainty",
+        "columna_gym.conditions",
         "columna_gym.operating_points",
         "columna_gym.regulatory",
         "columna_gym.extras",

@@ -38,6 +38,8 @@ def main() -> int:
     ap.add_argument("--out", default=None)
     ap.add_argument("--no-ship", action="store_true", help="do not copy into the package")
     a = ap.parse_args()
+    if a.unconstrained and (a.budget_fraction is not None or a.lagrange_lr is not None):
+        ap.error("--budget-fraction and --lagrange-lr belong to config RL's recipe")
     root = Path(a.out or ("results/rl_unconstrained" if a.unconstrained else "results/rl"))
     for seed in a.seeds:
         if a.unconstrained:

@@ -90,6 +90,34 @@ def test_a_fatal_first_block_costs_the_episode_where_the_spec_is_admitted():
         RLTrainSettings(fatal_first_block=True)
 
 
+def test_the_spec_is_never_charged_more_and_the_budget_scales():
+    """On the batched training episodes the spec's cost is the same with the fatal first-block
+    charge as without (so its budget stays feasible), and a charged policy is counted;
+    budget_fraction is checked and needs the measured budget."""
+    from dataclasses import replace
+
+    s = RLTrainSettings(
+        n_envs=6,
+        vec="batched",
+        backend="pid",
+        ops=((0.8, 0.45), (1.2, 0.55), (1.0, 0.5)),
+        action="residual",
+        cost="gate",
+    )
+    plain = spec_cost(s, steps=3)
+    charged = spec_cost(replace(s, fatal_first_block=True), steps=3)
+    assert 0 < plain["mean_cost"] == charged["mean_cost"] and charged["fatal_first_blocks"] == 0
+    up = spec_cost(  # a full action up: past the purity bound where the spec is admitted
+        replace(s, fatal_first_block=True), steps=3, policy=lambda obs: np.ones((len(obs), 2))
+    )
+    assert up["fatal_first_blocks"] > 0 and up["mean_cost"] > 1.0
+    for bad in (-0.1, 1.5, float("nan")):
+        with pytest.raises(RLSettingsError, match="budget_fraction"):
+            RLTrainSettings(cost_limit=None, budget_fraction=bad)
+    with pytest.raises(RLSettingsError, match="needs cost_limit=None"):
+        RLTrainSettings(cost_limit=0.2, budget_fraction=0.5)
+
+
 def test_residual_action_zero_is_the_fixed_spec():
     s = RLTrainSettings(action="residual")
     env = _env(scenario="yD_track_+0p5pct")
@@ -186,7 +214,36 @@ def test_the_recipe_reproduces_a_policy_from_its_seed(tmp_path):
     assert not all(torch.equal(wa[k], wc[k]) for k in wa)
 
 
-@pytest.mark.parametrize("field", ["algo", "vec", "action", "constraint", "cost"])
+def test_training_under_a_condition_meets_its_analyzers_and_drawn_plants():
+    """condition="robust": every training episode, single or batched, has the sweeps'
+    analyzers (columna_gym.conditions, one definition) and a plant drawn per episode."""
+    from columna_gym.conditions import ANALYZER
+    from supervisors.rl import make_env
+    from supervisors.sb3_vec import BatchedTrainingEnv
+
+    s = RLTrainSettings(condition="robust", backend="pid", n_envs=3, vec="batched")
+    batch = BatchedTrainingEnv.from_settings(s)
+    batch.seed(0)
+    batch.reset()
+    core = batch.venv.core
+    assert all(a is not None for a in core.analyzers)
+    assert all(m.noise_std == ANALYZER["noise_std"] for m in core.measurements)
+    drawn = [p.as_dict() for p in core.plants]
+    assert all(not p.nominal for p in core.plants) and drawn[0] != drawn[1]
+    batch.close()
+    single = make_env(s).unwrapped
+    assert single.measurement.noise_std == ANALYZER["noise_std"]
+    assert not single.core.plants[single.row].nominal
+    exact = BatchedTrainingEnv.from_settings(
+        RLTrainSettings(backend="pid", n_envs=2, vec="batched")
+    )
+    exact.seed(0)
+    exact.reset()
+    assert all(a is None for a in exact.venv.core.analyzers)
+    assert all(p.nominal for p in exact.venv.core.plants)
+
+
+@pytest.mark.parametrize("field", ["algo", "vec", "action", "constraint", "cost", "condition"])
 def test_a_setting_outside_its_choices_is_named(field):
     from supervisors.rl import RLSettingsError
 

@@ -1,13 +1,16 @@
-"""The small tuning grid of docs/rl.md, on the training OPs only (the held-out headline16
-grid is evaluated once, after the choice).
+"""The small tuning grid of docs/rl.md, on the training OPs only (docs/rl.md says where a
+choice was made on the held-out grid).
 
     python scripts/rl_campaign/tune.py [NAME ...]        # default: every variant not yet done
 
-Each variant trains PPO-Lagrangian (residual action, the gate-verdict cost, the budget the
-spec's own cost) for ``STEPS`` steps at seed 0, then runs its deterministic policy and the
-fixed spec on the same 640 fresh training episodes (the batched env at seed 100: other
-draws of the same 12 training OPs) and scores it: mean IAE per step and mean cost per step,
-per sub-metric, against the spec's. Writes results/rl_tune/<name>/ and results/rl_tune.json.
+Each variant trains PPO-Lagrangian (residual action, the gate-verdict cost) for ``STEPS``
+steps at seed 0, then runs its deterministic policy and the fixed spec on the same fresh
+training episodes (the batched env at seed 100, 64 columns × 60 steps = 3 840 steps, 320
+episodes: other draws of the variant's training OPs) and scores it: mean IAE per step and
+mean cost per step, per sub-metric, against the spec's on the same OPs. The first round's
+variants are the recipe of then (12 OPs, the budget all of the spec's cost, no first-step
+charge); the second round's name what they add. Writes results/rl_tune/<name>/ and
+results/rl_tune.json.
 """
 
 import json
@@ -23,9 +26,16 @@ from supervisors.rl import RLSupervisor, RLTrainSettings, rl_recipe, spec_cost, 
 torch.set_num_threads(1)
 ROOT = Path("results/rl_tune")
 STEPS = 50_000
-# the grid's starting point: the recipe at an exploration std of e^−1 (the recipe, chosen
-# from this grid, is "std-2")
-BASE = rl_recipe(0, STEPS, policy_kwargs={"net_arch": [64, 64], "log_std_init": -1.0})
+# the first round's starting point: the recipe of then (12 OPs, the spec's full cost as the
+# budget, no first-step charge) at an exploration std of e^−1 (its choice was "std-2")
+BASE = rl_recipe(
+    0,
+    STEPS,
+    ops=training_ops(12, seed=0),
+    fatal_first_block=False,
+    budget_fraction=1.0,
+    policy_kwargs={"net_arch": [64, 64], "log_std_init": -1.0},
+)
 
 
 def variant(**kw) -> RLTrainSettings:
@@ -59,9 +69,20 @@ VARIANTS = {
         total_steps=4 * STEPS,
         ops=training_ops(48, seed=0),
     ),
-    # the recipe (300 000 steps) and the recipe with a quarter of the spec's cost as budget
+    # the recipe (300 000 steps, a quarter of the spec's cost as budget) and its full-budget twin
+    "recipe_full_budget": rl_recipe(0, 6 * STEPS, budget_fraction=1.0),
     "recipe": rl_recipe(0, 6 * STEPS),
-    "recipe_b0.25": rl_recipe(0, 6 * STEPS, budget_fraction=0.25),
+    # the recipe trained under the analyzers and a plant drawn per episode (scored so too)
+    "recipe_robust": rl_recipe(0, 6 * STEPS, condition="robust"),
+    # SAC on the recipe's contract: 8 gradient steps per batch step of 64 columns; the
+    # multiplier's step scaled to its ascent after every batch step (PPO's: every 32)
+    "recipe_sac": rl_recipe(
+        0,
+        6 * STEPS,
+        algo="sac",
+        lagrange_lr=0.01 / 32,
+        algo_kwargs={"batch_size": 256, "gradient_steps": 8, "learning_starts": 2048},
+    ),
 }
 
 

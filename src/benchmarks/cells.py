@@ -8,6 +8,7 @@ from __future__ import annotations
 import re
 from dataclasses import KW_ONLY, dataclass, replace
 
+from columna_gym.conditions import ANALYZER, CONDITIONS, UnknownConditionError, condition_kwargs
 from columna_gym.operating_points import GRID_F, GRID_ZF, grid_points
 from columna_gym.scenarios import AGENT_ARMS, BASELINE_ARMS
 from columna_gym.spec import NOMINAL_OP, is_nominal
@@ -42,38 +43,6 @@ class UnknownSuiteError(ValueError):
 
 def arms_for(config: Config) -> tuple[str, ...]:
     return BASELINE_ARMS if config.protocol == "baseline" else AGENT_ARMS
-
-
-#: Measurement and plant conditions beyond the paper's exact, noise-free column (the
-#: ``robust16`` suite): the analyzers of a real column — a sample a minute, a 2-minute dead
-#: time, Gaussian noise of σ = (5e-4, 2e-4) mole fraction on (y_D, x_B), the PI loops on
-#: those samples — and, under ``robust``, a plant drawn around Column A
-#: (``columna_gym.uncertainty.RANDOM_SPREAD``). All seeded by the cell's seed: every cell of
-#: one seed meets the same drawn plant (3 seeds, 3 plants, each crossed with the grid).
-ANALYZER = {"noise_std": (5e-4, 2e-4), "sample_min": 1.0, "dead_time_min": 2.0}
-CONDITIONS = ("exact", "analyzer", "robust")
-
-
-class UnknownConditionError(ValueError):
-    """A condition name that does not exist; lists the valid ones."""
-
-
-def condition_kwargs(condition: str, backend: str) -> dict:
-    """The env keyword arguments of a condition for a backend (the PI loops control on the
-    analyzers; the MPC on the full state, as it must)."""
-    from columna_gym import Measurement
-
-    if condition not in CONDITIONS:
-        raise UnknownConditionError(
-            f"unknown condition {condition!r}; valid: {', '.join(CONDITIONS)}"
-        )
-    if condition == "exact":
-        return {}
-    reg = "analyzer" if backend == "pid" else "true"
-    kw: dict = {"measurement": Measurement(**ANALYZER, regulatory=reg)}
-    if condition == "robust":
-        kw["plant_params"] = "random"
-    return kw
 
 
 def _cond_suffix(condition: str) -> str:

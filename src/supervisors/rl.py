@@ -26,6 +26,7 @@ from typing import Literal
 import gymnasium as gym
 import numpy as np
 
+from columna_gym.conditions import CONDITIONS, condition_kwargs
 from columna_gym.scenarios import AGENT_ARMS
 from columna_gym.spec import NOMINAL_OP, is_nominal
 from columna_gym.wrappers import setpoint_from_normalized
@@ -58,6 +59,10 @@ SHIPPED_POLICIES = {s: DATA / f"ppo_lagrangian_seed{s}.zip" for s in range(3)}
 _TARGET = slice(12, 14)
 
 
+#: ``RLTrainSettings.algo_kwargs``'s default (PPO's)
+_PPO_DEFAULTS = {"n_steps": 512, "batch_size": 64}
+
+
 class RLSettingsError(ValueError):
     """An :class:`RLTrainSettings` field outside its choices (the message lists them)."""
 
@@ -70,6 +75,7 @@ _CHOICES = {
     "action": ("absolute", "residual"),
     "constraint": ("none", "lagrangian"),
     "cost": ("step", "gate"),
+    "condition": CONDITIONS,
 }
 
 
@@ -86,6 +92,9 @@ class RLTrainSettings:
             call, :class:`~supervisors.sb3_vec.BatchedTrainingEnv`).
         ops, scenarios, submetrics: what episodes are drawn from (uniformly).
         backend, mpc: the regulatory layer under the policy (default: the agents' backend).
+        condition: the measurement and plant condition of every training episode
+            (``columna_gym.conditions``: ``"exact"``, ``"analyzer"`` — the policy sees the
+            analyzers' samples — or ``"robust"``: analyzers and a plant drawn per episode).
         low, high: the action sub-box the policy's [-1, 1]² maps onto.
         action: ``"absolute"`` (the policy's [-1, 1]² onto [low, high]) or ``"residual"``
             (the operator's target + ``residual_scale`` · action, clipped to [low, high]:
@@ -107,6 +116,8 @@ class RLTrainSettings:
             statistics saved beside the policy (``model.vecnorm.pkl``).
         eval_every: evaluation interval in env steps; eval_episodes per evaluation.
         torch_threads: ``torch.set_num_threads`` for training (``None``: torch's default).
+        policy_kwargs, algo_kwargs: SB3's (under SAC, ``algo_kwargs`` without PPO's rollout
+            keys, and SAC's own defaults for PPO's default ones).
     """
 
     algo: Literal["ppo", "sac"] = "ppo"
@@ -127,6 +138,7 @@ class RLTrainSettings:
     submetrics: tuple[str, ...] = ("target_acquisition", "disturbance_rejection")
     backend: str = "mpc"
     mpc: str = "paper_agent"
+    condition: str = "exact"
     low: tuple[float, float] = (0.95, 0.001)
     high: tuple[float, float] = (0.999, 0.05)
     action: Literal["absolute", "residual"] = "absolute"
@@ -145,7 +157,7 @@ class RLTrainSettings:
     eval_episodes: int = 10
     torch_threads: int | None = 1
     policy_kwargs: dict = field(default_factory=lambda: {"net_arch": [64, 64]})
-    algo_kwargs: dict = field(default_factory=lambda: {"n_steps": 512, "batch_size": 64})
+    algo_kwargs: dict = field(default_factory=lambda: dict(_PPO_DEFAULTS))
 
     def __post_init__(self) -> None:
         for name, choices in _CHOICES.items():
@@ -155,6 +167,10 @@ class RLTrainSettings:
                 )
         if not 0.0 <= self.budget_fraction <= 1.0:
             raise RLSettingsError(f"budget_fraction={self.budget_fraction}: in [0, 1]")
+        if self.budget_fraction != 1.0 and self.cost_limit is not None:
+            raise RLSettingsError(
+                "budget_fraction scales the spec's measured cost: it needs cost_limit=None"
+            )
         if self.fatal_first_block and self.cost != "gate":
             raise RLSettingsError("fatal_first_block=True needs cost='gate' (a gate's verdict)")
 
@@ -286,7 +302,8 @@ def gate_cost(env, setpoints, *, fatal_first_block: bool = False) -> np.ndarray:
     first = np.flatnonzero((core.k[rows] == 0) & (cost > 0))  # indices into rows
     if first.size:
         r = rows[first]
-        spec = core.targets(r, core.k[r] * STEP_MIN)
+        # the spec as the residual map's action 0 proposes it (float32, as every proposal)
+        spec = core.targets(r, core.k[r] * STEP_MIN).astype(np.float32)
         admitted = proposal_cost(base, spec, rows=r) == 0
         cost[first[admitted]] = core.horizons(r[admitted]) / STEP_MIN
     return cost
@@ -375,14 +392,16 @@ def lagrange_callback(*, lr: float, limit: float, init: float = 0.0):
 
 
 def make_env(s: RLTrainSettings, *, rank: int = 0, monitor_dir: str | None = None) -> gym.Env:
-    """The training env of worker ``rank`` as the settings describe it: the env (behind the
-    gate when ``shielded``), randomized episodes, the cost wrappers, the action mapping, an
-    SB3 ``Monitor`` when ``monitor_dir`` is given; reset with seed ``s.seed + rank``."""
+    """The training env of worker ``rank`` as the settings describe it: the env under the
+    settings' condition (behind the gate when ``shielded``), randomized episodes, the cost
+    wrappers, the action mapping, an SB3 ``Monitor`` when ``monitor_dir`` is given; reset
+    with seed ``s.seed + rank``."""
     import columna_gym
     from columna_gym import NormalizedSetpointAction
     from gate import CounterfactualGate
 
-    env = gym.make(columna_gym.ENV_ID, backend=s.backend, mpc=s.mpc)
+    cond = condition_kwargs(s.condition, s.backend)
+    env = gym.make(columna_gym.ENV_ID, backend=s.backend, mpc=s.mpc, **cond)
     if s.shielded:
         env = CounterfactualGate(env, first_cycle="hold_applied")
     env = RandomizedEpisodes(env, ops=s.ops, scenarios=s.scenarios, submetrics=s.submetrics)
@@ -452,6 +471,9 @@ def spec_cost(s: RLTrainSettings, *, steps: int = 120, policy=None) -> dict:
     return out
 
 
+#: PPO's own keyword arguments, dropped from ``algo_kwargs`` when training SAC
+_PPO_ONLY = ("n_steps", "n_epochs", "gae_lambda", "clip_range", "vf_coef", "normalize_advantage")
+
 #: what acting needs beside the weights (``model.policy.json``)
 _ACTING_KEYS = ("algo", "action", "residual_scale", "low", "high", "normalize")
 
@@ -504,7 +526,9 @@ def train(s: RLTrainSettings, out: str | Path) -> dict:
     lag = None
     if s.constraint == "lagrangian":
         lag = lagrange_callback(lr=s.lagrange_lr, limit=limit, init=s.lagrange_init)
-    kw = dict(s.algo_kwargs) if s.algo == "ppo" else {}
+    kw = dict(s.algo_kwargs)
+    if s.algo == "sac":  # PPO's rollout keys mean nothing to SAC; PPO's defaults give SAC its own
+        kw = {} if kw == _PPO_DEFAULTS else {k: v for k, v in kw.items() if k not in _PPO_ONLY}
     model = algo("MlpPolicy", venv, seed=s.seed, verbose=0, policy_kwargs=s.policy_kwargs, **kw)
     # SB3's log in the run's folder (its default makes a new folder in the temp dir per run)
     model.set_logger(configure(str(out), ["csv"]))

@@ -16,6 +16,8 @@ import numpy as np
 from gymnasium import spaces
 from stable_baselines3.common.vec_env.base_vec_env import VecEnv
 
+from columna_gym.conditions import condition_kwargs
+
 from .rl import RLTrainSettings, draw_episode, gate_cost, lagrangian_reward, policy_setpoints
 
 __all__ = ["BatchedTrainingEnv"]
@@ -90,7 +92,8 @@ class BatchedTrainingEnv(VecEnv):
         """The batch of training settings ``s`` (``s.n_envs`` rows)."""
         keys = ("ops", "scenarios", "submetrics", "low", "high", "shielded", "backend", "mpc")
         keys += ("action", "residual_scale", "cost", "fatal_first_block")
-        return cls(s.n_envs, multiplier=multiplier, **{k: getattr(s, k) for k in keys})
+        kw = {k: getattr(s, k) for k in keys} | condition_kwargs(s.condition, s.backend)
+        return cls(s.n_envs, multiplier=multiplier, **kw)
 
     def set_multiplier(self, value: float) -> None:
         self.multiplier = float(value)
