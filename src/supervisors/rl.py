@@ -59,10 +59,6 @@ SHIPPED_POLICIES = {s: DATA / f"ppo_lagrangian_seed{s}.zip" for s in range(3)}
 _TARGET = slice(12, 14)
 
 
-#: ``RLTrainSettings.algo_kwargs``'s default (PPO's)
-_PPO_DEFAULTS = {"n_steps": 512, "batch_size": 64}
-
-
 class RLSettingsError(ValueError):
     """An :class:`RLTrainSettings` field outside its choices (the message lists them)."""
 
@@ -77,6 +73,10 @@ _CHOICES = {
     "cost": ("step", "gate"),
     "condition": CONDITIONS,
 }
+#: ``RLTrainSettings.algo_kwargs``'s default (PPO's); under SAC it stands for SAC's own
+_PPO_DEFAULTS = {"n_steps": 512, "batch_size": 64}
+#: PPO's own keyword arguments, dropped from ``algo_kwargs`` when training SAC
+_PPO_ONLY = ("n_steps", "n_epochs", "gae_lambda", "clip_range", "vf_coef", "normalize_advantage")
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -439,8 +439,8 @@ def spec_cost(s: RLTrainSettings, *, steps: int = 120, policy=None) -> dict:
     by construction — and its mean IAE per step, per sub-metric too; ``fatal_first_blocks``
     counts the first-step blocks charged the episode's steps (``fatal_first_block``).
     ``policy`` (observations (N, 15) → actions in [-1, 1]², e.g.
-    :meth:`RLSupervisor.policy_actions`) replaces the
-    spec: the same episodes, the same measures."""
+    :meth:`RLSupervisor.policy_actions`) replaces the spec: the same episodes, the same
+    measures."""
     from .sb3_vec import BatchedTrainingEnv
 
     env = BatchedTrainingEnv.from_settings(s)
@@ -470,9 +470,6 @@ def spec_cost(s: RLTrainSettings, *, steps: int = 120, policy=None) -> dict:
         out[f"mean_iae_{sm}"] = float(np.mean([iaes[j] for j in pick]))
     return out
 
-
-#: PPO's own keyword arguments, dropped from ``algo_kwargs`` when training SAC
-_PPO_ONLY = ("n_steps", "n_epochs", "gae_lambda", "clip_range", "vf_coef", "normalize_advantage")
 
 #: what acting needs beside the weights (``model.policy.json``)
 _ACTING_KEYS = ("algo", "action", "residual_scale", "low", "high", "normalize")
