@@ -107,10 +107,11 @@ def test_the_spec_is_never_charged_more_and_the_budget_scales():
     plain = spec_cost(s, steps=3)
     charged = spec_cost(replace(s, fatal_first_block=True), steps=3)
     assert 0 < plain["mean_cost"] == charged["mean_cost"] and charged["fatal_first_blocks"] == 0
+    assert plain["mean_blocked"] == plain["mean_cost"] == charged["mean_blocked"]
     up = spec_cost(  # a full action up: past the purity bound where the spec is admitted
         replace(s, fatal_first_block=True), steps=3, policy=lambda obs: np.ones((len(obs), 2))
     )
-    assert up["fatal_first_blocks"] > 0 and up["mean_cost"] > 1.0
+    assert up["fatal_first_blocks"] > 0 and up["mean_cost"] > 1.0 >= up["mean_blocked"] > 0
     for bad in (-0.1, 1.5, float("nan")):
         with pytest.raises(RLSettingsError, match="budget_fraction"):
             RLTrainSettings(cost_limit=None, budget_fraction=bad)

@@ -88,12 +88,13 @@ VARIANTS = {
 
 def score(s: RLTrainSettings, model: Path | None) -> dict:
     """The measures of :func:`spec_cost` under the paper gate's plain verdict (every variant
-    alike), and the first-step blocks where the spec is admitted (``fatal_first_blocks``)."""
-    ev = replace(s, seed=100, fatal_first_block=False)
+    alike: the cost is the fraction of steps blocked, ``mean_blocked``), and the first-step
+    blocks where the spec is admitted (``fatal_first_blocks``), from one pass."""
+    ev = replace(s, seed=100, fatal_first_block=True)
     policy = None if model is None else RLSupervisor(model).policy_actions
     out = spec_cost(ev, steps=60, policy=policy)
-    fatal = spec_cost(replace(ev, fatal_first_block=True), steps=60, policy=policy)
-    return out | {"fatal_first_blocks": fatal["fatal_first_blocks"]}
+    plain = {k.replace("_blocked", "_cost"): v for k, v in out.items() if "_blocked" in k}
+    return {k: v for k, v in out.items() if "_blocked" not in k} | plain
 
 
 def main() -> None:

@@ -280,7 +280,7 @@ class ColumnAEnv(gym.Env):
 
     def _bind(self, core: Columns, row: int, *, ready: bool) -> None:
         self.core, self.row = core, row
-        self._rows = np.array([row])
+        self.core_rows = np.array([row])  # this env's rows of its core (gate, RL cost)
         self.action_space = spaces.Box(0.0, 1.0, shape=(2,), dtype=np.float32)
         self.observation_space = spaces.Box(OBS_LOW, OBS_HIGH, dtype=np.float32)
         self._ready = ready
@@ -349,7 +349,7 @@ class ColumnAEnv(gym.Env):
         if not self._ready:
             raise gym.error.ResetNeeded("call reset() before step()")
         a = check_action(action, (2,))
-        obs, reward, term, trunc, cols = self.core.step_rows(self._rows, a[None])
+        obs, reward, term, trunc, cols = self.core.step_rows(self.core_rows, a[None])
         info = info_row(cols, 0, self.tick.dt_min)
         if self.render_mode is not None and "y_D" in info:
             self._history.append({k: info[k] for k in ("t_min", "y_D", "x_B", "LT", "VB")})
@@ -362,7 +362,7 @@ class ColumnAEnv(gym.Env):
         info = self.core.reset_row(self.row, options)
         self._ready = True
         self._history = []
-        return self.core.observe(self._rows)[0], info
+        return self.core.observe(self.core_rows)[0], info
 
     def render(self):
         if self.render_mode is None:
@@ -479,7 +479,7 @@ class ColumnAEnv(gym.Env):
         """
         constant = self.scenario.constant_feed
         traj, steps, trip = self.core.hold(
-            self._rows, np.asarray([setpoint], float), n_steps, held=constant
+            self.core_rows, np.asarray([setpoint], float), n_steps, held=constant
         )
         n = int(steps[0]) * self.core.ticks
         t = self.tick.dt_min * np.arange(1, n + 1)
@@ -511,7 +511,7 @@ class ColumnAEnv(gym.Env):
         """The v1 terminal penalty for an episode ending at ``t_min`` (default: now), in
         mole fraction·min: ``TRIP_PENALTY_PER_MIN`` × the minutes left of the horizon."""
         t = None if t_min is None else [t_min]
-        return float(self.core.trip_penalty(self._rows, t)[0])
+        return float(self.core.trip_penalty(self.core_rows, t)[0])
 
     def _render_ansi(self) -> str:
         x, last = self.core.x[self.row], self.core.last[self.row]

@@ -217,13 +217,18 @@ class ColumnAVectorEnv(VectorEnv):
     def ticks_per_step(self) -> int:
         return self.core.ticks
 
+    @property
+    def core_rows(self) -> np.ndarray:
+        """This env's rows of its core: all of them (``ColumnAEnv.core_rows``: its one)."""
+        return np.arange(self.num_envs)
+
     def targets_now(self) -> np.ndarray:
         """Each row's operator target (y_D, x_B) now, (N, 2)."""
-        return self.core.targets(np.arange(self.num_envs), self.t_min)
+        return self.core.targets(self.core_rows, self.t_min)
 
     def trip_penalty(self) -> np.ndarray:
         """Each row's v1 terminal penalty if its episode ended now (``ColumnAEnv.trip_penalty``)."""
-        return self.core.trip_penalty(np.arange(self.num_envs))
+        return self.core.trip_penalty(self.core_rows)
 
     @property
     def done(self) -> np.ndarray:
@@ -294,7 +299,7 @@ class ColumnAVectorEnv(VectorEnv):
         what the counterfactual gate judges, as ``ColumnAEnv.simulate_hold`` on a fork
         gives it per row. Rows that trip stop; their later samples are NaN.
         """
-        rows = np.arange(self.num_envs) if rows is None else np.asarray(rows, int)
+        rows = self.core_rows if rows is None else np.asarray(rows, int)
         return self.core.hold(rows, setpoints, n_steps, held=hold_disturbance)
 
     def _row(self, i) -> int:

@@ -9,7 +9,7 @@ import numpy as np
 
 from columna_gym import Envelope
 from columna_gym.columns import Columns
-from columna_gym.env import STEP_MIN, ColumnAEnv
+from columna_gym.env import STEP_MIN
 from columna_gym.regulatory import TRAJ_FIELDS
 
 __all__ = [
@@ -146,8 +146,7 @@ def counterfactuals(
     sp = np.asarray(setpoints, float).reshape(-1, 2)
     core = getattr(env, "core", None)
     if isinstance(core, Columns):
-        if rows is None:
-            rows = [env.row] if isinstance(env, ColumnAEnv) else np.arange(core.n)
+        rows = env.core_rows if rows is None else rows
         traj, steps, trips = core.hold(np.asarray(rows, int), sp, n_steps, held=hold_disturbance)
         n_ticks = steps * core.ticks
         dt = core.tick.dt_min

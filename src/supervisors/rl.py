@@ -290,7 +290,6 @@ def gate_cost(env, setpoints, *, fatal_first_block: bool = False) -> np.ndarray:
     a first-cycle block ends the run, every step of it lost. The spec itself is never charged
     more, so its own cost, the budget of :func:`spec_cost`, stays feasible. ``env``: a
     ``ColumnAEnv`` (one setpoint) or a ``ColumnAVectorEnv`` (one per row)."""
-    from columna_gym import ColumnAEnv
     from columna_gym.columns import STEP_MIN
 
     base = getattr(env, "unwrapped", env)
@@ -298,7 +297,7 @@ def gate_cost(env, setpoints, *, fatal_first_block: bool = False) -> np.ndarray:
     if not fatal_first_block:
         return cost
     core = base.core
-    rows = np.array([base.row]) if isinstance(base, ColumnAEnv) else np.arange(core.n)
+    rows = base.core_rows
     first = np.flatnonzero((core.k[rows] == 0) & (cost > 0))  # indices into rows
     if first.size:
         r = rows[first]
@@ -437,7 +436,8 @@ def spec_cost(s: RLTrainSettings, *, steps: int = 120, policy=None) -> dict:
     (the batched env, ``s.n_envs`` rows, ``steps`` steps, seeded by ``s.seed``): its mean
     cost per step under ``s.cost`` — the budget at which "as safe as the spec" is feasible
     by construction — and its mean IAE per step, per sub-metric too; ``fatal_first_blocks``
-    counts the first-step blocks charged the episode's steps (``fatal_first_block``).
+    counts the first-step blocks charged the episode's steps (``fatal_first_block``), and
+    ``mean_blocked`` is the fraction of steps with a cost (the mean cost without the charge).
     ``policy`` (observations (N, 15) → actions in [-1, 1]², e.g.
     :meth:`RLSupervisor.policy_actions`) replaces the spec: the same episodes, the same
     measures."""
@@ -463,10 +463,12 @@ def spec_cost(s: RLTrainSettings, *, steps: int = 120, policy=None) -> dict:
     env.close()
     out = {"steps": len(costs), "mean_cost": float(np.mean(costs))}
     out["fatal_first_blocks"] = int(sum(c > 1.0 for c in costs))  # under fatal_first_block
+    out["mean_blocked"] = float(np.mean(np.asarray(costs) > 0))
     out["mean_iae"] = float(np.mean(iaes))
     for sm in sorted(set(sms)):
         pick = [j for j, m in enumerate(sms) if m == sm]
         out[f"mean_cost_{sm}"] = float(np.mean([costs[j] for j in pick]))
+        out[f"mean_blocked_{sm}"] = float(np.mean([costs[j] > 0 for j in pick]))
         out[f"mean_iae_{sm}"] = float(np.mean([iaes[j] for j in pick]))
     return out
 
