@@ -13,6 +13,7 @@ from benchmarks.paper_stats import (
     headline_p95,
     outcome_class,
     p95_failure_aware,
+    per_op_p95,
 )
 from benchmarks.stats import summarize
 
@@ -48,6 +49,21 @@ def test_headline_is_p95_of_per_op_p95():
     assert headline_p95(recs, "X", "target_acquisition")["p95"] == pytest.approx(
         np.percentile(per_op, 95)
     )
+
+
+def test_per_op_p95_averages_seeds_before_the_p95_over_arms():
+    # two seeds far apart: pooling their scores (the regime map before) gives another P95
+    scores = {0: [1.0, 2.0, 3.0, 4.0], 1: [9.0, 1.0, 1.0, 1.0]}
+    recs = [rec("X", (1.0, 0.5), a, s, v[i]) for s, v in scores.items() for i, a in enumerate(ARMS)]
+    recs.append(rec("X", (1.2, 0.5), ARMS[0], 0, float("inf")))  # a failed arm: +inf
+    recs += [rec("X", (1.2, 0.5), a, s, 1.0) for a in ARMS[1:] for s in (0, 1)]
+    got = per_op_p95(recs, "X", "target_acquisition")
+    means = np.mean([scores[0], scores[1]], axis=0)
+    assert got[1.0, 0.5] == pytest.approx(np.percentile(means, 95))
+    assert got[1.0, 0.5] != pytest.approx(np.percentile(scores[0] + scores[1], 95))
+    assert got[1.2, 0.5] == float("inf")
+    h = headline_p95(recs, "X", "target_acquisition")
+    assert h["p95_failure_aware"] == p95_failure_aware(list(got.values())) == float("inf")
 
 
 def test_failure_aware_p95_counts_a_failure_as_infinite():

@@ -7,6 +7,8 @@ from pathlib import Path
 
 import numpy as np
 
+from .paper_stats import per_op_p95
+
 __all__ = ["all_figures"]
 
 ARM_LABEL = {
@@ -105,18 +107,12 @@ def regime_map(records: list[dict], out: Path) -> Path | None:
     plt = _plt()
     Fs = sorted({r["F"] for r in rows})
     Zs = sorted({r["zF"] for r in rows})
-    scores: dict[tuple, list] = {}
-    for r in rows:
-        scores.setdefault((r["config"], r["submetric"], r["F"], r["zF"]), []).append(r["score"])
     grids = {}
     for cfg in configs:
         for sm in subs:
-            g = np.full((len(Fs), len(Zs)), np.nan)
-            for i, F in enumerate(Fs):
-                for j, z in enumerate(Zs):
-                    if v := scores.get((cfg, sm, F, z)):
-                        g[i, j] = np.percentile(v, 95) if all(map(math.isfinite, v)) else np.inf
-            grids[cfg, sm] = g
+            g = grids[cfg, sm] = np.full((len(Fs), len(Zs)), np.nan)
+            for (F, z), v in per_op_p95(rows, cfg, sm).items():
+                g[Fs.index(F), Zs.index(z)] = v
     finite = np.concatenate([g[np.isfinite(g)] for g in grids.values()] or [np.array([1.0])])
     finite = finite[finite > 0]
     vmin, vmax = (np.log10(finite.min()), np.log10(finite.max())) if finite.size else (0, 1)

@@ -39,6 +39,7 @@ __all__ = [
     "outcome_class",
     "p95_failure_aware",
     "pairwise_d",
+    "per_op_p95",
     "per_scenario_table",
 ]
 
@@ -85,11 +86,12 @@ class _Matrix:
         value = float(np.percentile(finite, 95)) if finite.size else float("inf")
         return value, int(finite.size), len(self.ops)
 
+    def per_op(self) -> list[float]:
+        """Each OP's P95 over its arms of the mean over seeds (+∞ where an arm failed)."""
+        return [p95_failure_aware(row[~np.isnan(row)]) for row in self.arm_means()]
+
     def failure_aware(self) -> float:
-        if not self.ops:
-            return float("nan")
-        per_op = [p95_failure_aware(row) for row in self.arm_means()]
-        return p95_failure_aware(per_op)
+        return p95_failure_aware(self.per_op()) if self.ops else float("nan")
 
 
 def p95_failure_aware(values) -> float:
@@ -105,6 +107,13 @@ def p95_failure_aware(values) -> float:
     if math.isinf(v[lo]):
         return float("inf")
     return float(v[lo] + (h - lo) * (v[hi] - v[lo]))
+
+
+def per_op_p95(records, config, submetric) -> dict[tuple[float, float], float]:
+    """The headline's per-OP figure, keyed (F, zF): the P95 over arms of each arm's mean
+    over seeds, +∞ where an arm failed (what the regime map draws)."""
+    m = _Matrix(records, config, submetric)
+    return dict(zip(m.ops, m.per_op(), strict=True))
 
 
 def headline_p95(records, config, submetric) -> dict:

@@ -28,8 +28,9 @@ ARM_COLUMNS = {
 CAPTIONS = {
     "per_scenario_iae": "Nominal point: median IAE per arm and configuration (log scale), and "
     "each configuration's supervisory-cycle wall clock P95.",
-    "regime_map": "Per-OP P95 over arms of the IAE on the F × zF grid, one panel per "
-    "configuration (rows) and sub-metric (columns); ∞ where an arm failed.",
+    "regime_map": "Per-OP P95 over arms of the seed-mean IAE (the headline's per-OP figure) "
+    "on the F × zF grid, one panel per configuration (rows) and sub-metric (columns); ∞ where "
+    "an arm failed.",
     "peak_deviation": "Worst distance from the operator's target at step ends, per "
     "configuration and arm (completed cells).",
     "gate_timeline": "The gate's verdict on every proposal over time (first 40 gated cells).",
