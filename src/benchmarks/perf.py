@@ -447,13 +447,14 @@ def llm_latency(*, shared: int = 3, slots: int | None = None) -> list[str]:
 
     from .runner import run_sweep
     from .store import Store
+    from .usage import wallclock
 
     def cycles(out, head: str, target: str) -> str:
         recs = Store(out).records()
-        w = np.array([x for r in recs for x in r["cycle_wall_s"]])
+        w = wallclock(recs)
         return (
-            f"{head}: {w.size} cycles in {len(recs)} cells, P50 {np.percentile(w, 50):.2f} s, "
-            f"P95 {np.percentile(w, 95):.2f} s, max {w.max():.2f} s (target P95 <= {target})"
+            f"{head}: {w['n']} cycles in {len(recs)} cells, P50 {w['p50']:.2f} s, "
+            f"P95 {w['p95']:.2f} s, max {w['max']:.2f} s (target P95 <= {target})"
         )
 
     lines = []

@@ -9,17 +9,16 @@ __all__ = ["llm_usage", "wallclock"]
 
 
 def wallclock(records) -> dict:
+    """The supervisory cycles' wall clock (s) over ``records``: count, mean, P50/P95/P99, max,
+    and whether the P95 fits a 60-s decision budget."""
     w = np.array([x for r in records for x in r.get("cycle_wall_s", [])])
     if w.size == 0:
         return {}
-    return {
-        "n": int(w.size),
+    p95 = float(np.percentile(w, 95))
+    return _pcts(w) | {
         "mean": float(w.mean()),
-        "p50": float(np.percentile(w, 50)),
-        "p95": float(np.percentile(w, 95)),
         "p99": float(np.percentile(w, 99)),
-        "max": float(w.max()),
-        "deployable_p95_le_60s": bool(np.percentile(w, 95) <= 60),
+        "deployable_p95_le_60s": p95 <= 60,
     }
 
 
