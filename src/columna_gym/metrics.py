@@ -14,13 +14,14 @@ def iae(
     x_B: np.ndarray,
     target_y: np.ndarray | float,
     target_x: np.ndarray | float,
-    dt_min: float,
+    dt_min: float | np.ndarray,
 ) -> float | np.ndarray:
     """Σ_k (|y_D(t_{k+1}) − y*_k| + |x_B(t_{k+1}) − x*_k|)·Δt (mole fraction·min).
 
     ``y_D``/``x_B`` are the samples at the ends of the ticks, the targets those applied
-    during each tick (right-endpoint rectangle rule, SPEC §6.1). Over the last axis: a float
-    for one trajectory, an array for rows of them (targets broadcast, e.g. (R, 1)).
+    during each tick (right-endpoint rectangle rule, SPEC §6.1), ``dt_min`` one tick's length
+    or each tick's. Over the last axis: a float for one trajectory, an array for rows of them
+    (targets broadcast, e.g. (R, 1)).
     """
     out = np.sum((np.abs(y_D - target_y) + np.abs(x_B - target_x)) * dt_min, axis=-1)
     return float(out) if np.ndim(out) == 0 else out
@@ -71,7 +72,7 @@ def run_kpis(
     """
     dt = np.diff(t)
     return {
-        "iae": float(np.sum((np.abs(y_D[1:] - sp_y) + np.abs(x_B[1:] - sp_x)) * dt)),
+        "iae": iae(y_D[1:], x_B[1:], sp_y, sp_x, dt),
         "specific_energy": float(np.sum(VB * dt) / np.sum(D * dt)),
         "light_yield": float(np.sum(D * y_D[1:] * dt) / np.sum(F * zF * dt)),
         "violations": int(np.sum((y_D < spec[0]) | (x_B > spec[1]))),
