@@ -3,8 +3,13 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from hypothesis import settings
 
 from columna_gym import ColumnA
+
+# every property test draws the same examples on every machine and run (seeded randomness)
+settings.register_profile("columna", derandomize=True, database=None)
+settings.load_profile("columna")
 
 DATA = Path(__file__).resolve().parents[1] / "src" / "columna_gym" / "data"
 REFERENCE = DATA / "skogestad_column_a_steady_state.json"

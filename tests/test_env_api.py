@@ -241,7 +241,7 @@ def test_ppo_learns_on_the_env():
     env = NormalizedSetpointAction(make(backend="pid"))
     kw = {"seed": 0, "verbose": 0, "n_steps": 256, "batch_size": 64}
     fresh, model = PPO("MlpPolicy", env, **kw), PPO("MlpPolicy", env, **kw)
-    obs = env.observation_space.sample()
+    obs, _ = env.reset(seed=0)  # a real (seeded) observation, not a draw from the box
     before, _ = model.predict(obs, deterministic=True)
     np.testing.assert_array_equal(before, fresh.predict(obs, deterministic=True)[0])
     model.learn(512)

@@ -203,7 +203,9 @@ def test_the_time_budget_stops_the_loop():
     ],
 )
 def test_bad_feedback_settings(bad):
-    with pytest.raises(GateConfigurationError):
+    field = next(iter(bad)) if isinstance(bad, dict) else None
+    named = f"{field}=" if field in ("rounds", "budget_s") else "feedback="  # the field at fault
+    with pytest.raises(GateConfigurationError, match=named):
         _env({"feedback": bad})
 
 

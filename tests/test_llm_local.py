@@ -109,8 +109,15 @@ def test_v1_prompt_on_the_tiny_model_is_a_counted_critic_limit(endpoint):
     """Under the paper's v1 prompt SmolLM2-135M proposes x_B_target = 1.0 ≥ y_D_target: the
     Critic revises twice, and with nothing accepted yet the cycle ends in the named
     CriticLoopLimitError — no default setpoint — with the cycle's row still logged."""
-    from supervisors.llm import CriticLoopLimitError
+    from supervisors.llm import CriticLoopLimitError, parse_proposal
 
     client = ChatClient(base_url=endpoint.base_url, model=endpoint.model)
+    env = gym.make("columna/ColumnA-v1", scenario="F_step_-20pct", mpc="paper_agent")
+    agent = LLMSupervisor(client=client, prompt="v1")
     with pytest.raises(CriticLoopLimitError):
-        _episode(client, prompt="v1")
+        rollout(env, agent.act, seed=0, on_reset=lambda i: agent.reset(seed=0, info=i))
+    (rec,) = agent.log  # the first cycle, logged before it raised
+    assert rec.verdicts == ["revise", "revise", "escalate"] and rec.target is None
+    for reply in rec.replies:  # what the Critic refused: an x_B target at or above y_D's
+        p = parse_proposal(reply)
+        assert p.x_B_target >= p.y_D_target, reply

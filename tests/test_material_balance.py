@@ -86,10 +86,14 @@ def test_the_simulator_leaves_no_generated_source_in_the_working_directory(tmp_p
     the simulator removes it (once, 51 stray ``jit_tmp*.c`` piled up in the repository)."""
     from columna_gym import ColumnA
 
-    monkeypatch.chdir(tmp_path)
+    cwd, cache = tmp_path / "cwd", tmp_path / "cache"
+    cwd.mkdir()
+    monkeypatch.chdir(cwd)
+    monkeypatch.setenv("COLUMNA_CACHE_DIR", str(cache))  # an empty cache: a build must run
     col = ColumnA()
     t = np.linspace(0.0, 7.3, 4)  # a grid no other test uses: a new integrator is built here
     X = col.simulate(col.nominal_state(), t, LT=2.70629, VB=3.20629)
     assert X.shape == (4, 82) and np.all(np.isfinite(X))
     assert col.simulator._use_jit  # the JIT path ran (gcc is on the machine)
-    assert list(tmp_path.iterdir()) == []
+    assert list(cache.glob("integrator_*.so")), "no integrator was compiled"
+    assert list(cwd.iterdir()) == []

@@ -96,7 +96,7 @@ def test_without_analyzer_noise_the_lever_changes_nothing(drawn):
     ],
 )
 def test_bad_noise_settings(bad):
-    with pytest.raises(GateConfigurationError):
+    with pytest.raises(GateConfigurationError, match=f"{next(iter(bad))}="):  # the field at fault
         _env(**bad)
 
 

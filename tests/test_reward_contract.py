@@ -30,6 +30,9 @@ def _episode(env, action):
     [((0.8, 0.45), "mpc"), ((1.2, 0.55), "mpc"), ((0.8, 0.45), "pid"), ((1.2, 0.55), "pid")],
 )
 def test_no_trip_is_cheaper_than_any_physical_continuation(op, backend):
+    """Over MPC some constant setpoints of the grid trip the column, and each costs more
+    than the worst that holds; the PI loops hold it under every one (PI's trip price is
+    checked by the integration-failure test below)."""
     env = gym.make(
         columna_gym.ENV_ID,
         op=op,
@@ -41,13 +44,16 @@ def test_no_trip_is_cheaper_than_any_physical_continuation(op, backend):
     tripped = {a: r for a, r in runs.items() if r[2] is not None}
     held = {a: r for a, r in runs.items() if r[2] is None}
     assert held, "some constant setpoint must hold the plant"
-    if tripped:
-        worst_held = min(r[0] for r in held.values())
-        for a, (ret, steps, trip, last) in tripped.items():
-            assert ret < worst_held, (a, trip, ret, worst_held)
-            # one price for every trip class: 2 per minute left, the tripping step included
-            remaining = env.scenario.horizon_min - 5.0 * (steps - 1)
-            assert last == pytest.approx(-TRIP_PENALTY_PER_MIN * remaining)
+    if backend == "pid":
+        assert not tripped, tripped
+        return
+    assert tripped, "some constant setpoint of the grid trips the column over MPC"
+    worst_held = min(r[0] for r in held.values())
+    for a, (ret, steps, trip, last) in tripped.items():
+        assert ret < worst_held, (a, trip, ret, worst_held)
+        # one price for every trip class: 2 per minute left, the tripping step included
+        remaining = env.scenario.horizon_min - 5.0 * (steps - 1)
+        assert last == pytest.approx(-TRIP_PENALTY_PER_MIN * remaining)
 
 
 def test_the_trip_from_the_issue_now_costs_more_than_the_bad_hold():
