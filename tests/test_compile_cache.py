@@ -5,6 +5,7 @@ builders, and a corrupt or truncated cached library is detected and rebuilt."""
 import os
 import subprocess
 import sys
+import time
 
 from columna_gym.simulator import jit_available, read_manifest
 
@@ -13,21 +14,32 @@ def test_this_machine_compiles():  # the suite's setup needs gcc: no silent skip
     assert jit_available(), "no C compiler found: install gcc (README, Set up and run)"
 
 
-# One JIT integrator on a grid no other test uses; prints the end state's bytes.
+# One JIT integrator on a grid no other test uses; prints the end state's bytes. With a
+# barrier directory it first says it is ready and waits for "go" (processes that overlap).
 _SIMULATE = """
+import os, pathlib, sys, time
 import numpy as np
 from columna_gym import ColumnA
 col = ColumnA()
+if len(sys.argv) > 1:
+    barrier = pathlib.Path(sys.argv[1])
+    (barrier / f"ready{os.getpid()}").touch()
+    while not (barrier / "go").exists():
+        time.sleep(0.01)
 X = col.simulate(col.nominal_state(), np.linspace(0.0, 9.1, 3), F=1.1)
 assert col.simulator._use_jit
 print(X[-1].tobytes().hex())
 """
 
 
-def _run(cache, cwd) -> subprocess.Popen:
+def _run(cache, cwd, *barrier) -> subprocess.Popen:
     env = {**os.environ, "COLUMNA_CACHE_DIR": str(cache)}
     return subprocess.Popen(
-        [sys.executable, "-c", _SIMULATE], cwd=cwd, env=env, stdout=subprocess.PIPE, text=True
+        [sys.executable, "-c", _SIMULATE, *map(str, barrier)],
+        cwd=cwd,
+        env=env,
+        stdout=subprocess.PIPE,
+        text=True,
     )
 
 
@@ -60,8 +72,14 @@ def test_a_fresh_process_loads_the_integrator_from_the_cache(tmp_path):
 
 
 def test_two_processes_compiling_at_once_both_load_a_valid_library(tmp_path):
-    cache = tmp_path / "cache"
-    procs = [_run(cache, tmp_path) for _ in range(2)]
+    cache, barrier = tmp_path / "cache", tmp_path / "barrier"
+    barrier.mkdir()
+    procs = [_run(cache, tmp_path, barrier) for _ in range(2)]
+    for _ in range(30_000):  # both imported and waiting: they start compiling together
+        if len(list(barrier.glob("ready*"))) == 2 or any(p.poll() is not None for p in procs):
+            break
+        time.sleep(0.01)
+    (barrier / "go").touch()
     outs = [p.communicate(timeout=300)[0].strip() for p in procs]
     assert [p.returncode for p in procs] == [0, 0]
     assert outs[0] == outs[1]

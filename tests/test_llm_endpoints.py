@@ -4,6 +4,7 @@ paths) and the limiter shared across processes."""
 import json
 import multiprocessing as mp
 import time
+from datetime import UTC, datetime
 
 import httpx
 import pytest
@@ -262,8 +263,9 @@ def test_retry_after_parsing():
     assert retry_after_s("2") == 2.0
     assert retry_after_s(None) is None and retry_after_s("soon") is None
     assert retry_after_s("Wed, 21 Oct 2015 07:28:00 GMT") == 0.0  # a date in the past
-    future = time.strftime("%a, %d %b %Y %H:%M:%S GMT", time.gmtime(time.time() + 100))
-    assert 90 < retry_after_s(future) <= 100
+    now = datetime(2015, 10, 21, 7, 26, 20, tzinfo=UTC)  # 100 s before that date
+    assert retry_after_s("Wed, 21 Oct 2015 07:28:00 GMT", now=now) == 100.0
+    assert retry_after_s("Wed, 21 Oct 2015 07:28:00", now=now) == 100.0  # no zone: UTC
 
 
 # -- the limiter, across processes ------------------------------------------------------------

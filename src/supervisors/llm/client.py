@@ -423,8 +423,9 @@ def _parse_response(resp: httpx.Response, latency: float) -> Completion:
     return completion_from_json(data, latency)
 
 
-def retry_after_s(value: str | None) -> float | None:
-    """``Retry-After`` as seconds (delta-seconds or an HTTP date); ``None`` if unreadable."""
+def retry_after_s(value: str | None, *, now: datetime | None = None) -> float | None:
+    """``Retry-After`` as seconds (delta-seconds or an HTTP date, counted from ``now``,
+    default the clock's); ``None`` if unreadable."""
     if not value:
         return None
     try:
@@ -437,7 +438,7 @@ def retry_after_s(value: str | None) -> float | None:
         return None
     if when.tzinfo is None:
         when = when.replace(tzinfo=UTC)
-    return max(0.0, (when - datetime.now(UTC)).total_seconds())
+    return max(0.0, (when - (now or datetime.now(UTC))).total_seconds())
 
 
 def completion_from_json(data: dict, latency: float) -> Completion:
