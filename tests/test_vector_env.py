@@ -111,6 +111,22 @@ def test_bad_actions_name_the_row():
         ColumnAVectorEnv(0)
 
 
+def test_a_reset_with_one_bad_row_changes_no_row():
+    vec = ColumnAVectorEnv(2, backend="pid")
+    vec.reset(seed=0)
+    a = np.tile([0.99, 0.01], (2, 1)).astype(np.float32)
+    for _ in range(2):
+        vec.step(a)
+    before = [vec.get_state(i) for i in range(2)]
+    with pytest.raises(InvalidInputError, match="alpha"):
+        vec.reset(seed=7, options={"params": [{"alpha": 1.5}, {"alpha": 99.0}]})
+    np.testing.assert_array_equal(vec.t_min, [10.0, 10.0])  # row 0 did not start either
+    for i, s in enumerate(before):
+        np.testing.assert_array_equal(vec.get_state(i).x, s.x)
+    obs, _, _, _, _ = vec.step(a)  # no bad option kept for an autoreset: it steps on
+    assert vec.t_min.tolist() == [15.0, 15.0] and np.all(np.isfinite(obs))
+
+
 def test_a_tripped_column_autoresets_without_disturbing_the_others():
     kw = {"backend": "mpc", "op": (0.8, 0.45), "submetric": "disturbance_rejection"}
     vec = ColumnAVectorEnv(3, **kw)

@@ -300,6 +300,12 @@ class Columns:
     def reset_row(self, i: int, options: dict) -> dict:
         """Start row i's episode with the defaults updated by ``options`` (``RESET_KEYS``),
         drawing what is random from the row's generator; returns the reset info."""
+        return self.start_row(i, self.draw_start(i, options))
+
+    def draw_start(self, i: int, options: dict) -> tuple:
+        """Row i's next episode (scenario, op, sub-metric, plant, start state), drawn from its
+        generator and checked, nothing of the row changed: a bad option raises here, before
+        any row of a reset starts (:meth:`start_row`)."""
         rng = self.rng(i)
         choice = self._draw_random({**self.defaults, **options}, rng)
         self.check_choice(choice)
@@ -316,6 +322,12 @@ class Columns:
         plant = PlantParameters.parse(choice.get("params", self.plant_args[i]), rng)
         if not plant.nominal:  # the true plant starts from its own steady state
             x0, mv0 = plant_start_state(plant, op, submetric)
+        return scen, op, submetric, plant, x0, mv0
+
+    def start_row(self, i: int, start: tuple) -> dict:
+        """Start row i's episode from :meth:`draw_start`'s draw; returns the reset info."""
+        scen, op, submetric, plant, x0, mv0 = start
+        rng = self.rng(i)
         self.scenarios[i], self.ops[i], self.submetrics[i] = scen, op, submetric
         self._set_plant(i, plant)
         self.x[i], self.k[i], self.iae_total[i] = x0, 0, 0.0

@@ -3,6 +3,7 @@ shell of :mod:`.columns`)."""
 
 from __future__ import annotations
 
+import copy
 from collections.abc import Sequence
 from typing import Any, ClassVar
 
@@ -248,12 +249,21 @@ class ColumnAVectorEnv(VectorEnv):
         picked = {i: {k: _pick(v, i, n, k) for k, v in options.items()} for i in rows}
         for opts in picked.values():  # every row's choice checked before any row resets
             self.core.check_choice({**self.core.defaults, **opts})
+        rngs = [copy.deepcopy(self.core.rngs[i]) for i in rows]
+        try:  # every row drawn and checked before any row starts: a bad row changes none
+            starts = []
+            for i in rows:
+                if seeds[i] is not None:
+                    self.core.rngs[i], _ = seeding.np_random(seeds[i])
+                starts.append(self.core.draw_start(i, picked[i]))
+        except Exception:
+            for i, g in zip(rows, rngs, strict=True):
+                self.core.rngs[i] = g
+            raise
         infos = []
-        for i in rows:
-            if seeds[i] is not None:
-                self.core.rngs[i], _ = seeding.np_random(seeds[i])
+        for i, start in zip(rows, starts, strict=True):
             self._options[i] = picked[i]  # an autoreset repeats the row's last explicit options
-            infos.append(self.core.reset_row(i, self._options[i]))
+            infos.append(self.core.start_row(i, start))
         self._done[rows] = False
         self._ready = True
         return self.core.observe(np.arange(n)), stack_infos(infos, rows, n)
