@@ -171,6 +171,11 @@ def test_bad_configuration():
         ({"substitute": "magic"}, "valid"),
         ({"first_cycle": "default"}, "fatal"),
         ({"spec_backoff": -1.0}, "δ"),
+        ({"horizon_min": float("nan")}, "horizon_min"),
+        ({"horizon_min": "30"}, "horizon_min"),
+        ({"tolerance": float("nan")}, "tolerance=nan"),  # NaN passed "< 0": no check at all
+        ({"settling_band": float("inf")}, "settling_band"),
+        ({"fast_fail_min": -5.0}, "fast_fail_min"),
     ]:
         with pytest.raises(GateConfigurationError, match=match):
             CounterfactualGate(base, **kw)

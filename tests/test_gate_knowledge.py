@@ -51,6 +51,19 @@ def test_under_mismatch_the_estimate_carries_a_measured_bias():
     assert [d["shadow_unsafe"] for d in ds] == [d["shadow_unsafe"] for d in oracle]
 
 
+def test_the_twin_runs_the_episode_the_env_drew():
+    """A "random" op or sub-metric is drawn from the env's generator (which analyzer noise
+    also draws from): the twin starts where the env did, not at a draw of its own."""
+    env = ColumnAEnv(backend="pid", measurement=NOISY)
+    g = CounterfactualGate(env, first_cycle="hold_applied")
+    g.reset(seed=0, options={"op": "random", "submetric": "random"})
+    for _ in range(6):  # unseeded resets: the generators have parted
+        g.reset(options={"op": "random", "submetric": "random"})
+        assert (g._twin.op, g._twin.submetric) == (env.op, env.submetric)
+        np.testing.assert_array_equal(g._twin.state_vector, env.state_vector)
+        g.step(np.array([0.99, 0.01], np.float32))
+
+
 def test_a_bad_knowledge_is_named():
     with pytest.raises(GateConfigurationError, match="knowledge"):
         _gated("oracle")

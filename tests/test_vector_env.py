@@ -111,6 +111,17 @@ def test_bad_actions_name_the_row():
         ColumnAVectorEnv(0)
 
 
+def test_the_batched_gate_refuses_what_it_would_silently_skip():
+    from gymnasium.wrappers.vector import TransformReward
+
+    from gate import BatchedCounterfactualGate, GateConfigurationError
+
+    with pytest.raises(GateConfigurationError, match="put other wrappers around the gate"):
+        BatchedCounterfactualGate(TransformReward(ColumnAVectorEnv(2), lambda r: 1000 * r))
+    with pytest.raises(GateConfigurationError, match="revise"):
+        BatchedCounterfactualGate(ColumnAVectorEnv(2), feedback=True)
+
+
 def test_a_reset_with_one_bad_row_changes_no_row():
     vec = ColumnAVectorEnv(2, backend="pid")
     vec.reset(seed=0)

@@ -39,6 +39,11 @@ class BatchedCounterfactualGate(VectorWrapper):
             raise GateConfigurationError(
                 f"BatchedCounterfactualGate needs a ColumnAVectorEnv, got {type(base).__name__}"
             )
+        if env is not base:  # its step drives the env's rows directly (``active``)
+            raise GateConfigurationError(
+                f"BatchedCounterfactualGate wraps the ColumnAVectorEnv itself, got it inside "
+                f"{type(env).__name__}: put other wrappers around the gate"
+            )
         if base.metadata["autoreset_mode"] == AutoresetMode.SAME_STEP:
             raise GateConfigurationError(
                 "the batched gate supports the NEXT_STEP and DISABLED autoreset modes"
@@ -54,6 +59,11 @@ class BatchedCounterfactualGate(VectorWrapper):
                 f"rows {estimated} measure with analyzers or run a drawn plant: their gate "
                 "judges on an estimate (knowledge='estimate'), which the batched gate does not "
                 "run; pass knowledge='plant' to judge on the true plant, or use one "
+                "CounterfactualGate per single env"
+            )
+        if self.gates[0].feedback is not None:
+            raise GateConfigurationError(
+                "the batched gate does not ask supervisors to revise (feedback=...): use one "
                 "CounterfactualGate per single env"
             )
         g0 = self.gates[0]

@@ -191,9 +191,14 @@ class CounterfactualGate(gym.Wrapper):
         obs, info = self.env.reset(seed=seed, options=options)
         self.begin_episode(obs)
         if self._twin is not None:
-            twin_opts = {k: v for k, v in (options or {}).items() if k != "params"}
-            self._twin.reset(seed=seed, options=twin_opts)
-            self._twin.scenario = self.env.unwrapped.scenario  # the feed is measured
+            base = self.env.unwrapped
+            # the episode the env drew (a "random" op or sub-metric is drawn from the env's
+            # generator, which the twin's does not follow); the nominal plant; the feed measured
+            twin_opts = {**(options or {}), "op": base.op, "submetric": base.submetric}
+            self._twin.reset(
+                seed=seed, options={k: v for k, v in twin_opts.items() if k != "params"}
+            )
+            self._twin.scenario = base.scenario
             self._bias_samples = []
             self._update_bias()
         return obs, info
@@ -679,15 +684,21 @@ def _checked_levers(
 ) -> tuple[Substitute, float | None]:
     """The gate's settings checked (a named error for each bad one): the substitute policy
     and the back-off δ they resolve to."""
-    n = horizon_min / STEP_MIN
-    if horizon_min <= 0 or abs(n - round(n)) > TIME_TOL_MIN:
+    real = _is_real(horizon_min)
+    n = horizon_min / STEP_MIN if real else 0.0
+    if not (real and horizon_min > 0 and abs(n - round(n)) <= TIME_TOL_MIN):
         raise GateConfigurationError(
             f"horizon_min={horizon_min!r}: a positive multiple of {STEP_MIN:g} min"
         )
-    if tolerance < 0 or fast_fail_min < 0 or settling_min < 0 or settling_band < 0:
-        raise GateConfigurationError(
-            "tolerance, fast_fail_min, settling_min and settling_band must be >= 0"
-        )
+    named = {
+        "tolerance": tolerance,
+        "fast_fail_min": fast_fail_min,
+        "settling_min": settling_min,
+        "settling_band": settling_band,
+    }
+    for name, v in named.items():  # NaN would pass a "< 0" test and turn every check off
+        if not _is_real(v) or v < 0:
+            raise GateConfigurationError(f"{name}={v!r}: a finite number >= 0")
     if isinstance(substitute, str):
         if substitute not in _SUBSTITUTES:
             raise GateConfigurationError(
