@@ -55,6 +55,22 @@ def test_the_linear_filter_is_linear_and_its_replacement_is_admissible():
     assert abs(proj[1] - 0.035) > 0.004 and proj[1] <= 0.03 + 1e-6
 
 
+@pytest.mark.parametrize("mpc", ["paper_c1", "paper_agent"])
+def test_the_linear_filter_starts_from_the_mpc_s_memory(mpc):
+    """Its first predicted move is the MPC's next one: under an episode's memory the
+    controller's last move enters the law (the prediction started from none before)."""
+    f = LinearSafetyFilter(_env(scenario="F_step_+20pct", mpc=mpc))
+    f.reset(seed=0)
+    spec = np.array([0.99, 0.01], np.float32)
+    for _ in range(3):
+        f.step(spec)
+    base = f.env.unwrapped
+    _, U = f.predict(base, spec[None].astype(float))
+    _, _, _, _, info = base.step(spec)
+    first = [info["trajectory"][mv][0] for mv in ("LT", "VB")]
+    np.testing.assert_allclose(U[:, 0, 0], first, rtol=1e-6)
+
+
 def test_the_linear_filter_needs_the_mpc_and_a_plain_preset():
     with pytest.raises(GateConfigurationError, match="backend='mpc'"):
         LinearSafetyFilter(_env(backend="pid"))

@@ -110,13 +110,14 @@ class LinearSafetyFilter(CounterfactualGate):
             got = self._disc[key] = (ctrl.qp, hessian_inverse(ctrl.qp), fine)
         return got[1], got[2]
 
-    def _margins(self, base: ColumnAEnv, setpoints: np.ndarray) -> np.ndarray:
-        """Margin rows (setpoints × sub-steps × rows, the row order of :meth:`_owners`) of
-        every constraint on the prediction for each setpoint (``setpoints`` (k, 2))."""
+    def predict(self, base: ColumnAEnv, setpoints: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """The linear prediction of the states (82, T, k) and the MVs (2, T, k) over the
+        horizon at every sub-step, for each setpoint (``setpoints`` (k, 2)): the MPC's
+        unconstrained law from its memory of its last move (none under ``memory="cycle"``)
+        on its linearization, the feed frozen."""
         ctrl = base.controller
         lin, qp, s = ctrl.lin, ctrl.qp, ctrl.settings
         Hinv, (Ad, Bu, Bd) = self._matrices(ctrl)
-        model = base.col.model
         feed = base.scenario.feed(base.t_min)
         k = setpoints.shape[0]
         dd = np.asarray(feed[:2], float) - lin.d_ss
@@ -124,7 +125,8 @@ class LinearSafetyFilter(CounterfactualGate):
         dx = np.repeat((np.asarray(base.state_vector, float) - lin.x_ss)[:, None], k, axis=1)
         n_samples = round(self.horizon_min / s.sample_min)
         per_step = round(STEP_MIN / s.sample_min)
-        u_prev = np.zeros((2, k))
+        u0 = np.zeros(2) if s.memory == "cycle" else np.asarray(ctrl.u_prev, float)
+        u_prev = np.repeat(u0[:, None], k, axis=1)
         xs, us = [], []
         for j in range(n_samples):
             if s.memory == "cycle" and j % per_step == 0:
@@ -137,8 +139,14 @@ class LinearSafetyFilter(CounterfactualGate):
                 dx = Ad @ dx + Bu @ u + (Bd @ dd)[:, None]
                 xs.append(lin.x_ss[:, None] + dx)
                 us.append(lin.u_ss[:, None] + u)
-        X = np.stack(xs, axis=1)  # (82, T, k)
-        U = np.stack(us, axis=1)  # (2, T, k)
+        return np.stack(xs, axis=1), np.stack(us, axis=1)
+
+    def _margins(self, base: ColumnAEnv, setpoints: np.ndarray) -> np.ndarray:
+        """Margin rows (setpoints × sub-steps × rows, the row order of :meth:`_owners`) of
+        every constraint on :meth:`predict`'s prediction for each setpoint (``(k, 2)``)."""
+        X, U = self.predict(base, setpoints)
+        model = base.col.model
+        feed = base.scenario.feed(base.t_min)
         n = model.params.n_stages
         D, B = model.level_law(X)
         L = model.tray_liquid_flows([X[n + i] for i in range(n)], U[1], feed[0], feed[2])
