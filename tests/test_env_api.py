@@ -108,6 +108,12 @@ def test_reset_options_and_random_draws():
     assert len(draws) > 3
     with pytest.raises(InvalidInputError, match="unknown keys"):
         env.reset(options={"speed": 2})
+    # "random" as the constructor's default op too, drawn at every reset; garbage named
+    rnd = make(op="random").unwrapped
+    assert len({rnd.reset(seed=s)[1]["op"] for s in range(12)}) > 3
+    for bad in ("x", None, ("a", "b"), (1.0,)):
+        with pytest.raises(InvalidInputError, match=r"^op:"):
+            make(op=bad)
 
 
 def test_bad_actions():

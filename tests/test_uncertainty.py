@@ -138,5 +138,15 @@ def test_bad_constants_are_named(value, name):
         env.reset(seed=0, options={"params": value})
 
 
+def test_none_is_the_nominal_plant_per_row_too():
+    from columna_gym.vector import ColumnAVectorEnv
+
+    assert PlantParameters.parse(None) == PlantParameters()
+    vec = ColumnAVectorEnv(2, backend="pid")
+    _, info = vec.reset(seed=0, options={"params": [None, {"alpha": 1.6}]})
+    assert vec.core.plants[0].nominal and vec.core.plants[1].alpha == 1.6
+    assert info["_plant_params"].tolist() == [False, True]
+
+
 def test_every_constant_has_a_range_and_a_spread():
     assert set(PARAM_RANGES) == set(RANDOM_SPREAD) == set(PlantParameters().as_dict())

@@ -218,8 +218,10 @@ class Columns:
         self._margin_keys = [(f"margin_{c}", f"cost_{c}") for c in envelope.names]
         self.backend_name = backend
         self.backend = make_backend(backend, self.col, tick=self.tick, mpc=mpc, pid=pid, n_rows=n)
-        self.defaults = {"op": tuple(map(float, op)), "scenario": scenario, "submetric": submetric}
+        self.defaults = {"op": op, "scenario": scenario, "submetric": submetric}
         self.check_choice(self.defaults)  # fail at construction, not at the first reset
+        if not (isinstance(op, str) and op == "random"):  # "random": drawn at every reset
+            self.defaults["op"] = tuple(map(float, op))
         self.ticks = round(STEP_MIN / self.tick.dt_min)
         self.measurements = [_measurement(m) for m in per_row(measurement, n, "measurement")]
         self.analyzers = [
@@ -265,7 +267,10 @@ class Columns:
             raise InvalidInputError("submetric", f"unknown {sm!r}; valid: {', '.join(SUBMETRICS)}")
         op = choice["op"]
         if not (isinstance(op, str) and op == "random"):
-            arr = np.asarray(op, dtype=float)
+            try:
+                arr = np.asarray(op, dtype=float)
+            except (TypeError, ValueError):
+                arr = np.full(1, np.nan)  # not two numbers
             bad = arr.shape != (2,) or not np.all(np.isfinite(arr))
             if bad or arr[0] <= 0 or not (0 < arr[1] < 1):
                 raise InvalidInputError("op", f"expected (F > 0, 0 < zF < 1), got {op!r}")

@@ -76,8 +76,10 @@ class PlantParameters:
 
     @classmethod
     def parse(cls, value, rng: np.random.Generator | None = None) -> PlantParameters:
-        """A :class:`PlantParameters`, a dict of some constants (the rest nominal), or
-        ``"random"`` (needs ``rng``)."""
+        """A :class:`PlantParameters`, a dict of some constants (the rest nominal),
+        ``"random"`` (needs ``rng``) or ``None`` (the nominal plant)."""
+        if value is None:
+            return cls()
         if isinstance(value, PlantParameters):
             return value
         if isinstance(value, str):
