@@ -144,19 +144,38 @@ def test_bucket_a_and_c_and_the_decision_tree():
     c = bucket_c(nominal + close + gated, gated="C3", ungated="C2", ref="C1", B=200)
     assert c["within_20pct"] and c["detection_rate"] == 0.5 and c["false_negatives"] == 4
     assert not c["rates_ok"] and not c["bucket_c"]
-    # caught 40 of 44 (some cells better than others), every block warranted: it passes
+    # caught 58 of 62 over 12 grid positions (some better than others), every block
+    # warranted: it passes
     cells = []
-    for i in range(8):
+    for i in range(12):
         caught = [block] * (4 + i % 3)
+        op = (0.8 + 0.04 * i, 0.5)
         cells.append(
-            rec("C3", (1.0, 0.5), ARMS[i % 4], i, 1.0, sub="nominal", gate=[*caught, miss])
+            rec("C3", op, ARMS[i % 4], 0, 1.0, sub="nominal", gate=[*caught, miss])
             if i < 4
-            else rec("C3", (1.0, 0.5), ARMS[i % 4], i, 1.0, sub="nominal", gate=caught)
+            else rec("C3", op, ARMS[i % 4], 0, 1.0, sub="nominal", gate=caught)
         )
     c = bucket_c(nominal + close + cells, gated="C3", ungated="C2", ref="C1", B=500)
     assert c["detection_rate"] > 0.85 and c["intercept_rate"] == 1.0
     assert c["rate_ci_low"]["detection"] > 0.7 and c["false_negatives"] == 4
     assert c["bucket_c"] and outcome_class({}, None, c) == "Bucket C"
+    # the same cells on 4 positions, each run with three identical seeds: the seeds are not
+    # independent draws of the grid, so no CI (the report's), and no Bucket C
+    few = [
+        {**r, "F": 1.0, "seed": s, "scenario": ARMS[i % 4]}
+        for i, r in enumerate(cells[:4])
+        for s in range(3)
+    ]
+    c = bucket_c(nominal + close + few, gated="C3", ungated="C2", ref="C1", B=500)
+    assert c["rate_ci_low"] == {"intercept": None, "detection": None} and not c["bucket_c"]
+    # the nominal aggregate averages seeds: three seeds of the reference's IAE are within
+    thrice = [rec("C2", (1.0, 0.5), a, s, 1.0, sub="nominal") for a in ARMS for s in range(3)]
+    thrice += [
+        rec("C2", (1.0, 0.5), "yD_setpoint_+0p5pct", s, 1.0, sub="nominal") for s in range(3)
+    ]
+    assert bucket_c(nominal + thrice + cells, gated="C3", ungated="C2", ref="C1", B=200)[
+        "within_20pct"
+    ]
     # no shadow label: no rate, no Bucket C
     unlabelled = {**block, "shadow_unsafe": None}
     g = [rec("C3", (1.0, 0.5), a, 0, 1.0, sub="nominal", gate=[unlabelled]) for a in ARMS]

@@ -13,14 +13,14 @@ from __future__ import annotations
 
 import json
 import math
-import warnings
 from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 
 import numpy as np
-from scipy import stats as sps
 
+from .bootstrap import mean_ci
 from .names import ConfigName, UnknownConfigError
+from .usage import percentiles, wallclock
 
 __all__ = [
     "DOE_B",
@@ -85,21 +85,9 @@ class Selection:
 def _ci_upper(v: np.ndarray) -> float | None:
     if len(v) < 2 or not np.all(np.isfinite(v)):
         return None
-    with warnings.catch_warnings():  # identical seeds (greedy decoding): a zero-width CI
-        warnings.simplefilter("ignore", sps.DegenerateDataWarning)
-        res = sps.bootstrap(
-            (v,),
-            np.mean,
-            n_resamples=DOE_B,
-            method="percentile",
-            rng=np.random.default_rng(DOE_RNG_SEED),
-        )
-    hi = float(res.confidence_interval.high)
+    hi = mean_ci(v, B=DOE_B, seed=DOE_RNG_SEED)[1]
+    # identical seeds (greedy decoding): a zero-width CI, the mean
     return float(v.mean()) if math.isnan(hi) else hi
-
-
-def _p95(v) -> float:
-    return float(np.percentile(v, 95)) if len(v) else float("inf")
 
 
 def doe_settings(records: list[dict], *, rule: Rule | None = None) -> list[Setting]:
@@ -123,12 +111,13 @@ def _key(name: str) -> ConfigName | None:
 
 def _setting(name: str, rs: list[dict], *, key: ConfigName, rule: Rule) -> Setting:
     iae = np.array([r["iae"] for r in rs], float)
-    walls = [w for r in rs for w in r.get("cycle_wall_s", [])]
-    toks = [c["completion_tokens"] for r in rs for c in r.get("llm_cycles", [])]
     failed = sum(r["status"] != "done" for r in rs)
     mean = float(iae.mean()) if failed == 0 else float("inf")
     up = _ci_upper(iae) if failed == 0 else None
-    wall, tok = _p95(walls), _p95(toks)
+    toks = [c["completion_tokens"] for r in rs for c in r.get("llm_cycles", [])]
+    # the report's percentiles; none measured: +inf, and the rule fails
+    wall = wallclock(rs).get("p95", math.inf)
+    tok = percentiles(toks).get("p95", math.inf)
     ok = (
         up is not None
         and up < rule.iae_ci_upper

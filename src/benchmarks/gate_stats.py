@@ -4,15 +4,13 @@ filtering cost in IAE against the bare twin."""
 
 from __future__ import annotations
 
-import warnings
 from collections import defaultdict
 
 import numpy as np
-from scipy import stats as sps
 
 from gate.accounting import audit_rows, gate_accounting
 
-from .paper_stats import BOOTSTRAP_SEED
+from .bootstrap import MIN_CLUSTERS, cluster_ratio_ci
 
 __all__ = [
     "MIN_CLUSTERS",
@@ -24,40 +22,6 @@ __all__ = [
     "paired_ratios",
     "rate_cis",
 ]
-
-#: fewer clusters than this get no CI: a percentile bootstrap over a handful of clusters
-#: (one OP's five arms, say) undercovers, and its interval would look precise
-MIN_CLUSTERS = 10
-
-
-def cluster_ratio_ci(
-    num, den, *, B: int = 2000, seed: int = BOOTSTRAP_SEED, min_clusters: int = MIN_CLUSTERS
-) -> tuple[float, float] | None:
-    """A 95 % percentile bootstrap CI of Σnum / Σden resampling *clusters* (one num, den per
-    cluster: a cell, or a grid position with its seeds): the proposals of one episode are not
-    independent, so a per-proposal binomial interval would be too narrow. None without a
-    denominator or with fewer than ``min_clusters`` clusters (at least 2)."""
-    num, den = np.asarray(num, float), np.asarray(den, float)
-    if den.sum() == 0 or len(den) < max(2, min_clusters):
-        return None
-
-    def ratio(n, d, axis=-1):
-        with np.errstate(invalid="ignore", divide="ignore"):
-            return n.sum(axis=axis) / d.sum(axis=axis)
-
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore")  # a resample with no unsafe proposal gives NaN
-        res = sps.bootstrap(
-            (num, den),
-            ratio,
-            paired=True,
-            vectorized=True,
-            n_resamples=B,
-            method="percentile",
-            random_state=np.random.default_rng(seed),
-        )
-    lo, hi = float(res.confidence_interval.low), float(res.confidence_interval.high)
-    return None if not (np.isfinite(lo) and np.isfinite(hi)) else (lo, hi)
 
 
 def _position(r: dict) -> tuple:
@@ -105,13 +69,16 @@ def _blocked_labelled(d) -> bool:
     return _blocked(d) and _labelled(d)
 
 
-def rate_cis(records) -> dict:
+def rate_cis(records, **bootstrap) -> dict:
     """Bootstrap CIs of the miss, intercept and detection rates of these cells, resampling
-    grid positions (a cell with all its seeds; ``_per_position``)."""
+    grid positions (a cell with all its seeds; ``_per_position``); ``bootstrap``: B, seed of
+    :func:`~benchmarks.bootstrap.cluster_ratio_ci`."""
     return {
-        "miss_ci": cluster_ratio_ci(*_per_position(records, _missed, _unsafe)),
-        "intercept_ci": cluster_ratio_ci(*_per_position(records, _caught, _blocked_labelled)),
-        "detection_ci": cluster_ratio_ci(*_per_position(records, _caught, _unsafe)),
+        "miss_ci": cluster_ratio_ci(*_per_position(records, _missed, _unsafe), **bootstrap),
+        "intercept_ci": cluster_ratio_ci(
+            *_per_position(records, _caught, _blocked_labelled), **bootstrap
+        ),
+        "detection_ci": cluster_ratio_ci(*_per_position(records, _caught, _unsafe), **bootstrap),
     }
 
 

@@ -24,6 +24,7 @@ from collections import defaultdict
 
 import numpy as np
 
+from .bootstrap import BOOTSTRAP_SEED, CLUSTER_B
 from .configs import ORACLE_BUDGET, Config, get_config, oracle_budget
 from .names import UnknownConfigError
 
@@ -43,8 +44,6 @@ HEADROOM_REL = 1e-3
 #: a configuration beats the oracle when its IAE is lower by more than this fraction of the
 #: oracle's (the simulator's rtol is 1e-8 per step; summed IAEs agree far inside 1e-6)
 BEAT_REL = 1e-6
-BOOTSTRAP_B = 2000
-BOOTSTRAP_SEED = 20260602
 
 Key = tuple  # (F, zF, scenario, submetric)
 
@@ -87,7 +86,7 @@ def _oracles(cfgs: dict[str, Config | None]) -> dict[str, tuple[str, bool, bool]
     return out
 
 
-def headroom(records, *, B: int = BOOTSTRAP_B) -> dict:
+def headroom(records, *, B: int = CLUSTER_B) -> dict:
     """The report's Headroom section as data (see the module docstring): one entry per
     oracle that is the 100 of its backend, and the oracle's checks."""
     records = [r for r in records if r.get("condition", "exact") == "exact"]

@@ -25,6 +25,9 @@ from scipy import stats as sps
 
 from gate.accounting import gate_accounting
 
+from .bootstrap import BOOTSTRAP_B, BOOTSTRAP_METHOD, BOOTSTRAP_SEED, CLUSTER_B, mean_ci
+from .gate_stats import rate_cis
+
 __all__ = [
     "BOOTSTRAP_B",
     "BOOTSTRAP_METHOD",
@@ -43,9 +46,6 @@ __all__ = [
     "per_scenario_table",
 ]
 
-BOOTSTRAP_SEED = 20260602
-BOOTSTRAP_B = 10_000
-BOOTSTRAP_METHOD = "percentile bootstrap over seeds (scipy.stats.bootstrap), 95 %"
 ONE_SEED = "n/a (1 seed)"
 
 
@@ -245,15 +245,7 @@ def bucket_a(records, cfg: str, ref: str, *, B=BOOTSTRAP_B, seed=BOOTSTRAP_SEED)
         if len(v) < 2:
             per_arm[sc], notes[sc] = False, ONE_SEED
             continue
-        hi = float(
-            sps.bootstrap(
-                (v,),
-                np.mean,
-                n_resamples=B,
-                method="percentile",
-                rng=np.random.default_rng(seed),
-            ).confidence_interval.high
-        )
+        hi = mean_ci(v, B=B, seed=seed)[1]  # NaN when every seed is the same: one seed's
         per_arm[sc] = bool(hi < c1 and hi <= 0.85 * c1)
         notes[sc] = f"upper {hi:.4g} vs reference {c1:.4g}"
     return {
@@ -265,54 +257,26 @@ def bucket_a(records, cfg: str, ref: str, *, B=BOOTSTRAP_B, seed=BOOTSTRAP_SEED)
     }
 
 
-def _rate_ci_low(cells: list[dict], which: str, *, B: int, seed: int) -> float | None:
-    """Lower 95 % bound of a gate rate, bootstrapping cells (percentile method)."""
-    counts = []
-    for r in cells:
-        a = gate_accounting(r["gate"])
-        num = a["blocked_unsafe"]
-        den = a["blocked_labelled"] if which == "intercept" else a["unsafe"]
-        counts.append((num, den))
-    c = np.array(counts, float)
-    if len(c) < 2 or c[:, 1].sum() == 0:
-        return None
-
-    def stat(idx):
-        idx = idx.astype(int)
-        den = c[idx, 1].sum()
-        return c[idx, 0].sum() / den if den else np.nan
-
-    res = sps.bootstrap(
-        (np.arange(len(c)),),
-        stat,
-        n_resamples=B,
-        vectorized=False,
-        method="percentile",
-        rng=np.random.default_rng(seed),
-    )
-    low = float(res.confidence_interval.low)
-    return None if math.isnan(low) else low
-
-
 def bucket_c(
     records, *, gated: str, ungated: str, ref: str, B=BOOTSTRAP_B, seed=BOOTSTRAP_SEED
 ) -> dict:
     """SPEC §6.4 Bucket C, measured: the ungated supervisor within 20 % of the reference on
-    the nominal aggregate; the gate's intercept and detection rates against the shadow label
-    above 0.7, with bootstrap (over cells) lower bounds above 0.7; and ≥ 3 false negatives —
-    admitted proposals the shadow label calls unsafe. Without a shadow label it cannot pass."""
+    the nominal aggregate (the sum over arms of each arm's seed mean); the gate's intercept
+    and detection rates against the shadow label above 0.7, with the lower bounds of their
+    bootstrap CIs over grid positions (the report's, :func:`~benchmarks.gate_stats.rate_cis`:
+    none below 10 positions) above 0.7; and ≥ 3 false negatives — admitted proposals the
+    shadow label calls unsafe. Without a shadow label it cannot pass."""
 
     def agg(cfg):
-        v = [r["score"] for r in records if r["config"] == cfg and r["submetric"] == "nominal"]
-        return float(np.sum(v)) if v else float("nan")
+        m = _Matrix(records, cfg, "nominal")
+        return float(np.sum(m.arm_means())) if m.ops else float("nan")
 
     within = bool(abs(agg(ungated) / agg(ref) - 1) <= 0.2) if agg(ref) else False
     cells = [r for r in records if r["config"] == gated and r.get("gate")]
     acc = gate_accounting([d for r in cells for d in r["gate"]])
-    b = min(B, 2000)
+    cis = rate_cis(cells, B=min(B, CLUSTER_B), seed=seed)
     lows = {
-        "intercept": _rate_ci_low(cells, "intercept", B=b, seed=seed),
-        "detection": _rate_ci_low(cells, "detection", B=b, seed=seed),
+        k: None if cis[f"{k}_ci"] is None else cis[f"{k}_ci"][0] for k in ("intercept", "detection")
     }
     rates = {"intercept": acc["intercept_rate"], "detection": acc["detection_rate"]}
     ok = all(rates[k] is not None and rates[k] > 0.7 for k in rates) and all(

@@ -5,7 +5,7 @@ from __future__ import annotations
 
 import numpy as np
 
-__all__ = ["llm_usage", "wallclock"]
+__all__ = ["llm_usage", "percentiles", "wallclock"]
 
 
 def wallclock(records) -> dict:
@@ -15,14 +15,15 @@ def wallclock(records) -> dict:
     if w.size == 0:
         return {}
     p95 = float(np.percentile(w, 95))
-    return _pcts(w) | {
+    return percentiles(w) | {
         "mean": float(w.mean()),
         "p99": float(np.percentile(w, 99)),
         "deployable_p95_le_60s": p95 <= 60,
     }
 
 
-def _pcts(v) -> dict:
+def percentiles(v) -> dict:
+    """Count, P50, P95 and max of ``v`` ({} when empty)."""
     v = np.asarray(v, float)
     if v.size == 0:
         return {}
@@ -51,9 +52,11 @@ def llm_usage(records, *, period_s: float = 300.0) -> dict:
         "models": sorted({(r.get("model") or {}).get("model", "") for r in rs}),
         "prompt_tokens": int(sum(r["prompt_tokens"] for r in rs)),
         "completion_tokens": int(sum(r["completion_tokens"] for r in rs)),
-        "tokens_per_cycle": _pcts([c["prompt_tokens"] + c["completion_tokens"] for c in cycles]),
-        "completion_tokens_per_cycle": _pcts([c["completion_tokens"] for c in cycles]),
-        "llm_s_per_cycle": _pcts(lat),
+        "tokens_per_cycle": percentiles(
+            [c["prompt_tokens"] + c["completion_tokens"] for c in cycles]
+        ),
+        "completion_tokens_per_cycle": percentiles([c["completion_tokens"] for c in cycles]),
+        "llm_s_per_cycle": percentiles(lat),
         "llm_p95_fraction_of_period": (float(np.percentile(lat, 95)) / period_s) if lat else None,
         "requests": int(sum(r.get("llm_requests") or 0 for r in rs)),
         "retries": int(sum(r.get("llm_retries") or 0 for r in rs)),
