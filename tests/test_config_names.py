@@ -52,7 +52,10 @@ def test_every_registered_base_behind_every_filter_resolves_to_its_name(base, f)
             get_config(key)
         return
     cfg = get_config(key.format())
+    if f[1] == "paper" and not gated:  # one gate, one name: the paper's gate is +gate
+        key = ConfigName(base=base, filter="gate")
     assert cfg.name == key.format() and cfg.key == key
+    assert get_config(cfg.name).name == cfg.name  # the canonical name is a fixed point
     if f[0] is not None:
         assert cfg.filter == f[0] and cfg.gate["shadow"] is True and cfg.role == "supervisor"
         assert cfg.gate == {**GATE_LEVERS[f[1] or "paper"], "shadow": True}

@@ -46,7 +46,7 @@ def test_a_sweep_over_conditions_reports_each_on_its_own(tmp_path):
     out = tmp_path / "r"
     run_sweep(
         "custom:1.2/0.55:disturbance_rejection",
-        configs=["C1_agent_backend", "C1_agent_backend+gate:paper"],
+        configs=["C1_agent_backend", "C1_agent_backend+gate"],
         out=out,
         horizon_min=10.0,
         conditions=("exact", "analyzer"),
@@ -60,7 +60,7 @@ def test_a_sweep_over_conditions_reports_each_on_its_own(tmp_path):
     summary = write_report(out)
     assert set(summary["conditions"]) == {"exact", "analyzer"}
     assert summary["conditions"]["analyzer"]["C1_agent_backend"]["cells"] == 5
-    gate = summary["conditions"]["analyzer"]["C1_agent_backend+gate:paper"]["gate"]
+    gate = summary["conditions"]["analyzer"]["C1_agent_backend+gate"]["gate"]
     assert gate["labelled"] == gate["proposals"] > 0
     # the paper's tables are on the exact column's cells only
     per = summary["per_scenario"]["disturbance_rejection"]

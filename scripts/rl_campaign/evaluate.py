@@ -19,7 +19,7 @@ from benchmarks.runner import run_sweep
 def main() -> None:
     names = sys.argv[1].split(",")
     out = sys.argv[2]
-    cfgs = ["C1_agent_backend", "C1_agent_backend+gate:paper", "C1_agent_backend+gate:hold_applied"]
+    cfgs = ["C1_agent_backend", "C1_agent_backend+gate", "C1_agent_backend+gate:hold_applied"]
     for n in names:
         base = register_config(
             Config(
@@ -32,7 +32,7 @@ def main() -> None:
                 batchable=True,  # deterministic: it may share the vector env
             )
         )
-        cfgs += [base.name, f"{base.name}+gate:paper", f"{base.name}+gate:hold_applied"]
+        cfgs += [base.name, f"{base.name}+gate", f"{base.name}+gate:hold_applied"]
     t = time.perf_counter()
     run_sweep("headline16", configs=cfgs, seeds=1, out=out)
     print("done", round(time.perf_counter() - t), "s", flush=True)

@@ -7,7 +7,7 @@ suite's own report (ratios with percentile-bootstrap CIs) and the per-cell gate 
     python scripts/rl_campaign/heldout.py run OUT_RL headline16 RL [FIRST_SEED N_SEEDS]
     python scripts/rl_campaign/heldout.py report OUT_SPEC [OUT_ORACLE] OUT_RL...   # -> last/
 
-(``run``: the configuration bare, ``+gate:paper`` and ``+gate:hold_applied``, seeds 0–2 or
+(``run``: the configuration bare, ``+gate`` (the paper's) and ``+gate:hold_applied``, seeds 0–2 or
 N_SEEDS from FIRST_SEED (a seed's sweep can run once its policy is trained); a deterministic
 configuration runs one seed. ``report``: one report over the sweeps, written to the last; with
 an ``ORACLE`` sweep of the suite among them, the headroom captured too.)
@@ -28,7 +28,7 @@ from benchmarks import Store
 from benchmarks.report import write_report
 from benchmarks.runner import run_sweep
 
-GATES = ("", "+gate:paper", "+gate:hold_applied")
+GATES = ("", "+gate", "+gate:hold_applied")
 
 
 def cell(r) -> tuple:
@@ -74,14 +74,14 @@ def main() -> None:
         spec_ok = [
             c
             for c in cells
-            if not any(r["failure_class"] == "gate_fatal" for r in by[(spec + "+gate:paper", c)])
+            if not any(r["failure_class"] == "gate_fatal" for r in by[(spec + "+gate", c)])
         ]
         rl_fatal = sum(
-            r["failure_class"] == "gate_fatal" for c in spec_ok for r in by[(rl + "+gate:paper", c)]
+            r["failure_class"] == "gate_fatal" for c in spec_ok for r in by[(rl + "+gate", c)]
         )
         per_seed = defaultdict(int)
         for c in spec_ok:
-            for r in by[(rl + "+gate:paper", c)]:
+            for r in by[(rl + "+gate", c)]:
                 per_seed[r["seed"]] += blocks(r)
         paper[sm] = {
             "cells": len(cells),
@@ -89,13 +89,11 @@ def main() -> None:
             "spec_fatal_cells": len(cells) - len(spec_ok),
             "rl_fatal_runs_where_spec_admitted": rl_fatal,
             "rl_fatal_runs_all": sum(
-                r["failure_class"] == "gate_fatal"
-                for c in cells
-                for r in by[(rl + "+gate:paper", c)]
+                r["failure_class"] == "gate_fatal" for c in cells for r in by[(rl + "+gate", c)]
             ),
-            "rl_runs": sum(len(by[(rl + "+gate:paper", c)]) for c in cells),
+            "rl_runs": sum(len(by[(rl + "+gate", c)]) for c in cells),
             "spec_blocks_where_admitted": sum(
-                blocks(r) for c in spec_ok for r in by[(spec + "+gate:paper", c)]
+                blocks(r) for c in spec_ok for r in by[(spec + "+gate", c)]
             ),
             "rl_blocks_where_spec_admitted_per_seed": dict(per_seed),
             "spec_blocks_hold_applied": sum(

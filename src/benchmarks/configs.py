@@ -324,6 +324,8 @@ def get_config(name: str | ConfigName) -> Config:
     [@ENDPOINT]``); the result's ``name`` is the canonical spelling, its ``key`` the parts."""
     key = name if isinstance(name, ConfigName) else ConfigName.parse(name)
     cfg = _base(key.base)
+    if key.lever == "paper" and cfg.gate is None:  # one gate, one name: X+gate:paper is X+gate
+        key = replace(key, lever=None)
     twin = cfg.ungated_twin and key.on(cfg.ungated_twin)
     if key.filter is not None:
         if cfg.gate is not None and not (key.lever and cfg.filter == "gate"):

@@ -122,6 +122,8 @@ class ConfigName:
             filt, _, lever = suffix.partition(":")
             filt, lever = FILTER_ALIASES.get(filt, (filt, lever or None))
             if lever and set(parts := lever.split("+")) <= set(GATE_LEVERS):
+                if len(set(parts)) > 1:  # the paper's settings are every lever's start
+                    parts = [q for q in parts if q != "paper"]
                 lever = "+".join(sorted(parts, key=list(GATE_LEVERS).index))  # one spelling
         if sampling is not None:
             try:
