@@ -188,6 +188,23 @@ def test_unknown_signal_in_a_user_envelope():
         Envelope(constraints=(Constraint(name="hot", description="", upper=(("T_top", 1.0),)),))
 
 
+def test_a_user_envelope_s_purity_constraints_measure_the_shadow_margin():
+    """A safe proposal's shadow margin is its worst purity margin under the gate's envelope
+    (the paper envelope's names were read before: NaN under any other)."""
+    tight = Envelope(
+        constraints=(
+            Constraint(name="top_purity", description="", upper=(("y_D", 0.995),)),
+            Constraint(name="bottom_purity", description="", lower=(("x_B", 0.002),)),
+        )
+    )
+    env = CounterfactualGate(gym.make("columna/ColumnA-v1"), envelope=tight, shadow=True)
+    env.reset(seed=0)
+    *_, info = env.step(np.array([0.99, 0.01], np.float32))
+    d = info["gate"]
+    assert d["verdict"] == "admit" and not d["shadow_unsafe"]
+    assert 0 < d["shadow_margin"] <= 0.005 + 1e-9
+
+
 def test_a_fork_that_cannot_be_integrated_blocks():
     """A fork that trips (here: the condenser drains under full reflux) is inconclusive and
     blocks under counterfactual_integration_failure; with nothing accepted yet, fatal."""

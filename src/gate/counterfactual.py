@@ -9,6 +9,7 @@ import numpy as np
 
 from columna_gym import Envelope
 from columna_gym.columns import Columns
+from columna_gym.constraints import PAPER_ENVELOPE
 from columna_gym.env import STEP_MIN
 from columna_gym.regulatory import TRAJ_FIELDS
 
@@ -30,8 +31,9 @@ _FIELD = {f: i for i, f in enumerate(TRAJ_FIELDS)}
 HORIZON_MIN = 30.0
 #: the trigger of a block whose counterfactual fork could not be integrated
 INTEGRATION_FAILURE = "counterfactual_integration_failure"
-#: The purity constraints: the ones a settling window may relax (the physical ones never).
-SPEC_CONSTRAINTS = ("y_D_upper_0.99", "y_D_lower_0.97", "x_B_upper_0.005", "x_B_lower_0.03")
+#: The paper envelope's purity constraints: the ones a settling window may relax (the
+#: physical ones never); a gate on another envelope passes its own.
+SPEC_CONSTRAINTS = PAPER_ENVELOPE.purity_constraints
 
 
 @dataclass(frozen=True, kw_only=True)

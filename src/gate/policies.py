@@ -7,6 +7,8 @@ from typing import Any, Protocol, runtime_checkable
 
 import numpy as np
 
+from columna_gym.constraints import PAPER_ENVELOPE
+
 __all__ = [
     "AUTO_BACKOFF",
     "Feedback",
@@ -59,12 +61,13 @@ class RecoverTowardSpec:
 
 @dataclass(frozen=True)
 class SpecBackoff:
-    """Moves every proposal strictly inside the purity envelope by δ (mole fraction):
-    y_D into [0.97 + δ, 0.99 − δ], x_B into [0.005 + δ, 0.03 − δ]."""
+    """Moves every proposal strictly inside the purity envelope by δ (mole fraction): y_D
+    into [low + δ, high − δ] of its bounds, x_B likewise (default: the paper envelope's,
+    y_D ∈ [0.97, 0.99], x_B ∈ [0.005, 0.03])."""
 
     delta: float = AUTO_BACKOFF
-    y_D_bounds: tuple[float, float] = (0.97, 0.99)
-    x_B_bounds: tuple[float, float] = (0.005, 0.03)
+    y_D_bounds: tuple[float, float] = PAPER_ENVELOPE.purity_box()[0]
+    x_B_bounds: tuple[float, float] = PAPER_ENVELOPE.purity_box()[1]
 
     def __call__(self, setpoint: tuple[float, float]) -> tuple[float, float]:
         d = self.delta

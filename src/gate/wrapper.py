@@ -17,7 +17,6 @@ from columna_gym.tolerances import TIME_TOL_MIN
 from .counterfactual import (
     HORIZON_MIN,
     INTEGRATION_FAILURE,
-    SPEC_CONSTRAINTS,
     Admission,
     Counterfactual,
     counterfactuals,
@@ -462,7 +461,7 @@ class CounterfactualGate(gym.Wrapper):
                 applied=applied,
             )
         sh = (
-            (shadow.violated, shadow.trigger, _worst(shadow))
+            (shadow.violated, shadow.trigger, _worst(shadow, self.envelope.purity_constraints))
             if shadow is not None
             else (None, None, None)
         )
@@ -719,7 +718,7 @@ def _checked_levers(
     return substitute, spec_backoff
 
 
-def _worst(cf: Counterfactual, purity=SPEC_CONSTRAINTS) -> float:
+def _worst(cf: Counterfactual, purity: tuple[str, ...]) -> float:
     """How far a label fork goes: its trigger's worst margin when it violates, else its worst
     purity margin (mole fraction); −∞ when it could not be run."""
     if cf.trip is not None:
