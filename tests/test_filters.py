@@ -71,6 +71,20 @@ def test_the_linear_filter_starts_from_the_mpc_s_memory(mpc):
     np.testing.assert_allclose(U[:, 0, 0], first, rtol=1e-6)
 
 
+def test_the_linear_filter_judges_with_the_gate_s_settling_window():
+    """The same prediction, judged with and without a 30-min window: the lever relaxes the
+    purity bounds within it as the gate's fork is judged (it was ignored before)."""
+    plain = LinearSafetyFilter(_env(scenario="F_step_+20pct"))
+    window = LinearSafetyFilter(_env(scenario="F_step_+20pct"), settling_min=30.0)
+    for f in (plain, window):
+        f.reset(seed=0)
+    sp = (0.9915, 0.012)  # a purity excursion inside the band (1e-3) after a step up
+    a, _ = plain.judge_proposal(plain.env.unwrapped, sp)
+    b, _ = window.judge_proposal(window.env.unwrapped, sp)
+    assert a.violated and a.trigger == "y_D_upper_0.99"
+    assert not b.violated and b.margins == a.margins  # the margins are raw either way
+
+
 def test_the_linear_filter_needs_the_mpc_and_a_plain_preset():
     with pytest.raises(GateConfigurationError, match="backend='mpc'"):
         LinearSafetyFilter(_env(backend="pid"))

@@ -23,6 +23,7 @@ __all__ = [
     "judge",
     "simulate_counterfactual",
     "verdict",
+    "violation_limits",
 ]
 
 _FIELD = {f: i for i, f in enumerate(TRAJ_FIELDS)}
@@ -169,6 +170,23 @@ def simulate_counterfactual(env, setpoint: tuple[float, float], **kwargs) -> Cou
     return counterfactuals(env, [setpoint], **kwargs)[0]
 
 
+def violation_limits(names, t: np.ndarray, admission: Admission) -> np.ndarray:
+    """The margin below which each constraint of ``names`` is violated at each time ``t``
+    (min into the prediction), (len(names), len(t)): −tolerance, the settling window's
+    −band on the purity constraints within it, the noise-aware gate's wider tolerances.
+    The gate's fork and the linear filter's prediction are judged by it."""
+    names = list(names)
+    limit = np.full((len(names), len(t)), -admission.tolerance)
+    if admission.settling_min > 0:  # the settling window relaxes the purity bounds
+        settle = np.array([n in admission.spec_constraints for n in names])
+        limit[np.ix_(settle, np.asarray(t) <= admission.settling_min)] = -admission.settling_band
+    for name, tol in admission.tolerances:
+        if name in names:
+            k = names.index(name)
+            limit[k] = np.minimum(limit[k], -tol)
+    return limit
+
+
 def judge(
     traj: np.ndarray,
     n_ticks: np.ndarray,
@@ -190,15 +208,7 @@ def judge(
         if not bool(np.all(n_ticks == T)):  # past a row's trip: never worst, never bad
             m = np.where((np.arange(T)[None, :] < n_ticks[:, None])[:, None, :], m, np.inf)
         worst_m = np.where(n_ticks[:, None] > 0, m.min(axis=2, initial=np.inf), np.nan)
-        limit = np.full((len(names), T), -admission.tolerance)
-        if admission.settling_min > 0:  # the settling window relaxes the purity bounds
-            settle = np.array([n in admission.spec_constraints for n in names])
-            limit[np.ix_(settle, t <= admission.settling_min)] = -admission.settling_band
-        for name, tol in admission.tolerances:  # the noise-aware gate's wider tolerances
-            if name in names:
-                k = names.index(name)
-                limit[k] = np.minimum(limit[k], -tol)
-        bad = m < limit[None]
+        bad = m < violation_limits(names, t, admission)[None]
     hit = bad.any(axis=2)  # a fork that never ran (T = 0) has no first violation
     first_m = np.where(hit, t[np.argmax(bad, axis=2)], np.nan) if T else np.where(hit, 0.0, np.nan)
     worst = {n: worst_m[:, k] for k, n in enumerate(names)}

@@ -21,7 +21,7 @@ from columna_gym.env import STEP_MIN, ColumnAEnv
 from columna_gym.regulatory.mpc import discretize, hessian_inverse
 from columna_gym.tolerances import TIME_TOL_MIN
 
-from .counterfactual import verdict
+from .counterfactual import verdict, violation_limits
 from .errors import GateConfigurationError
 from .wrapper import CounterfactualGate
 
@@ -205,13 +205,13 @@ class LinearSafetyFilter(CounterfactualGate):
     def _verdict(self, m0: np.ndarray):
         """The verdict on one prediction's margins m0 (sub-steps, rows)."""
         owners = np.array(self._owners())
-        tol = self.admission.tolerance
         t = self.resolution_min * np.arange(1, m0.shape[0] + 1)
+        limits = violation_limits(self.envelope.names, t, self.admission)  # the gate's
         worst, first = {}, {}
-        for name in self.envelope.names:
+        for name, limit in zip(self.envelope.names, limits, strict=True):
             cols = m0[:, owners == name]
             worst[name] = float(cols.min())
-            bad = np.flatnonzero((cols < -tol).any(axis=1))
+            bad = np.flatnonzero((cols < limit[:, None]).any(axis=1))
             first[name] = float(t[bad[0]]) if bad.size else None
         return verdict(worst, first, self.admission.fast_fail_min)
 
