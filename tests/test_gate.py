@@ -86,7 +86,10 @@ def test_passive_follower_is_contained():
     env = _gated(**kw)
     gated = _run(env, _follower)
     s = env.summary()
-    assert gated.iae < 0.25 * ungated.iae
+    # ungated it trips (an unfinished episode scores +inf); gated it finishes, with less IAE
+    # than the ungated run had gathered by its trip
+    assert ungated.trip and ungated.iae == float("inf")
+    assert not gated.trip and gated.iae < 0.25 * sum(i["iae"] for i in ungated.infos)
     assert s["blocks"] > 0 and s["blocks_by_trigger"].get("x_B_lower_0.03", 0) > 0
     x_blocks = [d for d in env.decisions if d.trigger == "x_B_lower_0.03"]
     assert all(d.fast_fail for d in x_blocks)

@@ -10,7 +10,7 @@ import traceback
 import gymnasium as gym
 import numpy as np
 
-from columna_gym.rollout import rollout
+from columna_gym.rollout import episode_iae, rollout
 from supervisors.llm.errors import EndpointOutageError, LLMServerError
 
 from .cells import Group, condition_kwargs
@@ -307,8 +307,7 @@ def cell_record(cell, cfg, *, start: dict, infos: list[dict], profiles, walls, s
         status, fclass, why = "failed", "gate_fatal", last["fatal"]
     elif last.get("trip"):
         status, fclass, why = "failed", "plant_trip", last["trip"]
-    iae = float(sum(i["iae"] for i in infos)) if status == "done" else float("inf")
-    iae_t = float(sum(i["iae_tracking"] for i in infos)) if status == "done" else float("inf")
+    iae, iae_t = episode_iae(infos)
     stepped = [i for i in infos if "trajectory" in i]
     traj = None
     if stepped:

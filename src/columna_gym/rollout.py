@@ -11,12 +11,13 @@ import numpy as np
 
 from .metrics import run_kpis
 
-__all__ = ["EpisodeResult", "rollout"]
+__all__ = ["EpisodeResult", "episode_iae", "rollout"]
 
 
 @dataclass(frozen=True, kw_only=True, eq=False)
 class EpisodeResult:
-    """One episode: canonical and tracking IAE (mole fraction·min), end status, trajectory.
+    """One episode: canonical and tracking IAE (mole fraction·min; +∞ for an episode that
+    did not finish, :func:`episode_iae`), end status, trajectory.
 
     ``trajectory`` holds the tick-resolution rows of every step concatenated, with the
     initial sample prepended to ``t_min``, ``y_D`` and ``x_B`` (n + 1 samples; the per-tick
@@ -47,6 +48,17 @@ class EpisodeResult:
             sp_x=tr["sp_x_B"],
             onset_min=onset_min,
         )
+
+
+def episode_iae(infos: list[dict]) -> tuple[float, float]:
+    """An episode's (IAE, tracking IAE) from its step infos, mole fraction·min: the sums over
+    its steps, +∞ when it did not finish — it tripped or a gate ended it (``trip`` or
+    ``fatal`` in its last info), or a step has none — so that ending early never scores
+    lower. The sweep's records are scored by it too."""
+    if not infos or infos[-1].get("trip") or infos[-1].get("fatal"):
+        return float("inf"), float("inf")
+    total = (float(sum(i.get(k, float("inf")) for i in infos)) for k in ("iae", "iae_tracking"))
+    return tuple(total)
 
 
 def rollout(
@@ -102,10 +114,10 @@ def rollout(
     ticks = [len(i["trajectory"]["y_D"]) for i in done]
     traj["F"] = np.repeat([i["F"] for i in done], ticks)
     traj["zF"] = np.repeat([i["zF"] for i in done], ticks)
+    iae, iae_tracking = episode_iae(infos)
     return EpisodeResult(
-        # a step without an IAE (a filter ended the run) leaves the episode unfinished: inf
-        iae=float(sum(i.get("iae", float("inf")) for i in infos)),
-        iae_tracking=float(sum(i.get("iae_tracking", float("inf")) for i in infos)),
+        iae=iae,
+        iae_tracking=iae_tracking,
         steps=len(infos),
         terminated=bool(terminated),
         truncated=bool(truncated),
