@@ -45,6 +45,14 @@ def test_bad_states_name_x0(col):
     ]:
         with pytest.raises(InvalidInputError, match=rf"^x0: .*{what}"):
             col.simulate(bad, T)
+    # what the simulator itself may return (a pure product's rounding, within
+    # COMPOSITION_TOL) is a state it takes back
+    from columna_gym.tolerances import COMPOSITION_TOL
+
+    edge = np.r_[x[:40], 1 + COMPOSITION_TOL / 2, x[41:]]
+    assert np.all(np.isfinite(col.simulate(edge, T)))
+    with pytest.raises(InvalidInputError, match="outside"):
+        col.simulate(np.r_[x[:40], 1 + 2 * COMPOSITION_TOL, x[41:]], T)
 
 
 def test_bad_time_grid(col):

@@ -16,6 +16,7 @@ from .params import NOMINAL_INPUTS, ColumnAParameters, LevelLoops
 from .simulator import IntegratorSettings, Simulator
 from .spec import SPEC
 from .steady_state import PreStage, SteadyStateSettings, solve_lv_steady_state, solve_pre_stage
+from .tolerances import COMPOSITION_TOL
 from .validation import check_flow, check_fraction, check_state, check_time_grid
 
 __all__ = ["ColumnA", "get_model"]
@@ -40,15 +41,12 @@ def _reference_state() -> np.ndarray:
     return np.r_[ss["compositions"], ss["holdups_kmol"]].astype(float)
 
 
-_PHYS_TOL = 1e-9
-
-
 def _check_trajectory(X: np.ndarray, t: np.ndarray) -> None:
     n = X.shape[1] // 2
     comp, hold = X[:, :n], X[:, n:]
     bad = (
-        (comp.min(axis=1) < -_PHYS_TOL)
-        | (comp.max(axis=1) > 1 + _PHYS_TOL)
+        (comp.min(axis=1) < -COMPOSITION_TOL)
+        | (comp.max(axis=1) > 1 + COMPOSITION_TOL)
         | (hold.min(axis=1) <= 0)
     )
     if bad.any():

@@ -12,6 +12,7 @@ from .errors import PreStageInfeasibleError, SteadyStateError
 from .model import IDX_XB, IDX_YD, ColumnAModel
 from .simulator import Simulator
 from .spec import SPEC
+from .tolerances import COMPOSITION_TOL
 
 __all__ = ["PreStage", "SteadyStateSettings", "solve_lv_steady_state", "solve_pre_stage"]
 
@@ -49,8 +50,14 @@ class PreStage:
 
 
 def _physical(x: np.ndarray, n: int) -> bool:
+    """Finite, compositions in [0, 1] (to ``COMPOSITION_TOL``, as the simulator's), holdups
+    positive."""
+    comp = x[:n]
     return bool(
-        np.all(np.isfinite(x)) and x[:n].min() >= 0 and x[:n].max() <= 1 and x[n:].min() > 0
+        np.all(np.isfinite(x))
+        and comp.min() >= -COMPOSITION_TOL
+        and comp.max() <= 1 + COMPOSITION_TOL
+        and x[n:].min() > 0
     )
 
 

@@ -8,12 +8,14 @@ import numpy as np
 
 from .errors import InvalidInputError
 from .params import N_STATES
+from .tolerances import COMPOSITION_TOL
 
 __all__ = ["check_flow", "check_fraction", "check_state", "check_time_grid"]
 
 
 def check_state(x, name: str = "x0", *, n_states: int = N_STATES) -> np.ndarray:
-    """A finite (82,) state with compositions in [0, 1] and positive holdups."""
+    """A finite (82,) state with compositions in [0, 1] (to ``COMPOSITION_TOL``, what the
+    simulator itself returns) and positive holdups."""
     arr = np.asarray(x, dtype=float)
     if arr.shape != (n_states,):
         raise InvalidInputError(name, f"expected shape ({n_states},), got {arr.shape}")
@@ -21,8 +23,9 @@ def check_state(x, name: str = "x0", *, n_states: int = N_STATES) -> np.ndarray:
         raise InvalidInputError(name, "contains NaN or inf")
     n = n_states // 2
     comp, hold = arr[:n], arr[n:]
-    if comp.min() < 0.0 or comp.max() > 1.0:
-        i = int(np.argmax((comp < 0) | (comp > 1)))
+    outside = (comp < -COMPOSITION_TOL) | (comp > 1.0 + COMPOSITION_TOL)
+    if outside.any():
+        i = int(np.argmax(outside))
         raise InvalidInputError(name, f"composition x[{i}] = {comp[i]!r} outside [0, 1]")
     if hold.min() <= 0.0:
         i = int(np.argmin(hold))
