@@ -38,7 +38,7 @@ from __future__ import annotations
 from collections import Counter
 from collections.abc import Iterable, Mapping
 
-from .counterfactual import INTEGRATION_FAILURE
+from .counterfactual import INTEGRATION_FAILURE, PAPER_TOLERANCE
 from .records import INVALID_PROPOSAL
 
 __all__ = ["BLOCK_CLASSES", "LABEL_DEFINITION", "audit_rows", "block_class", "gate_accounting"]
@@ -48,7 +48,7 @@ BLOCK_CLASSES = ("constraint", "integration_failure", "invalid_proposal")
 #: what the shadow label means, as the report states it
 LABEL_DEFINITION = (
     "shadow label: unsafe when the proposal's 30-min fork under the scenario's true future "
-    "feed violates a constraint (margin < -1e-6)"
+    f"feed violates a constraint (margin < -{PAPER_TOLERANCE:g})"
 )
 
 

@@ -16,6 +16,7 @@ from columna_gym.regulatory import TRAJ_FIELDS
 __all__ = [
     "HORIZON_MIN",
     "INTEGRATION_FAILURE",
+    "PAPER_TOLERANCE",
     "PREDICTED_AT_MIN",
     "Admission",
     "Counterfactual",
@@ -32,6 +33,8 @@ _FIELD = {f: i for i, f in enumerate(TRAJ_FIELDS)}
 HORIZON_MIN = 30.0
 #: the trigger of a block whose counterfactual fork could not be integrated
 INTEGRATION_FAILURE = "counterfactual_integration_failure"
+#: The paper's gate: a margin below −this (mole fraction, kmol/min, kmol) is a violation
+PAPER_TOLERANCE = 1e-6
 #: The paper envelope's purity constraints: the ones a settling window may relax (the
 #: physical ones never); a gate on another envelope passes its own.
 SPEC_CONSTRAINTS = PAPER_ENVELOPE.purity_constraints
@@ -54,7 +57,7 @@ class Admission:
             (:meth:`gate.CounterfactualGate` ``noise_tolerance``).
     """
 
-    tolerance: float = 1e-6
+    tolerance: float = PAPER_TOLERANCE
     fast_fail_min: float = 5.0
     settling_min: float = 0.0
     settling_band: float = 1e-3

@@ -17,6 +17,7 @@ from columna_gym.tolerances import TIME_TOL_MIN
 from .counterfactual import (
     HORIZON_MIN,
     INTEGRATION_FAILURE,
+    PAPER_TOLERANCE,
     Admission,
     Counterfactual,
     counterfactuals,
@@ -104,7 +105,7 @@ class CounterfactualGate(gym.Wrapper):
         *,
         horizon_min: float = HORIZON_MIN,
         fast_fail_min: float = 5.0,
-        tolerance: float = 1e-6,
+        tolerance: float = PAPER_TOLERANCE,
         substitute: str | Substitute = "last_accepted",
         first_cycle: str = "fatal",
         envelope: Envelope | None = None,

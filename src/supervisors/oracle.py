@@ -38,6 +38,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from gate.counterfactual import PAPER_TOLERANCE
+
 from ._seeded import BOX_HIGH, BOX_LOW  # the practical box the search stays in
 
 __all__ = ["BOX_HIGH", "BOX_LOW", "Oracle", "OracleError", "Plan"]
@@ -90,7 +92,7 @@ class Oracle:
         samples: int = 48,
         iterations: int = 3,
         sigma: tuple[float, float] = (2e-3, 2e-3),
-        tolerance: float = 1e-6,
+        tolerance: float = PAPER_TOLERANCE,
     ) -> None:
         if plan_steps < 1 or samples < 2 or iterations < 0:
             raise ValueError("plan_steps ≥ 1, samples ≥ 2 and iterations ≥ 0 are required")
