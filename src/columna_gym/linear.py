@@ -55,6 +55,13 @@ class Linearization:
         """2-norm condition number of G_mv."""
         return float(np.linalg.cond(self.G_mv))
 
+    def drift_from(self, nominal: Linearization | np.ndarray, *, ord: int | str = 2) -> float:
+        """‖A − A_nom‖ / ‖A_nom‖: how far this linearization's dynamics are from the
+        nominal one's (``nominal`` a Linearization or its A); ``ord`` the matrix norm
+        (numpy's: 2 the spectral norm, the operating points' ``drift_rel``; ``"fro"``)."""
+        A_nom = nominal.A if isinstance(nominal, Linearization) else np.asarray(nominal)
+        return float(np.linalg.norm(self.A - A_nom, ord) / np.linalg.norm(A_nom, ord))
+
     @cached_property
     def eigenvalues(self) -> np.ndarray:
         """Eigenvalues of A (1/min), slowest first."""

@@ -120,7 +120,7 @@ def compute_operating_point(
     if A_nom is None:
         x_nom = col.nominal_state()
         A_nom = col.linearize(x_nom, LT=p.L0, VB=p.V0).A
-    drift = float(np.linalg.norm(lin.A - A_nom, 2) / np.linalg.norm(A_nom, 2))
+    drift = lin.drift_from(A_nom)
     common = {"F": F, "zF": zF, "qF": qF, "natural_state": natural, "cond_natural": lin.cond}
     common["drift_rel"] = drift
     try:

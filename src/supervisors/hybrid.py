@@ -83,7 +83,7 @@ def _measures_cached(F: float, zF: float, LT: float, VB: float) -> tuple[float, 
     except Exception:  # no steady state at these MVs (a drained holdup): out of region
         return float("inf"), float("inf")
     lin = col.linearize(xs, LT=LT, VB=VB, F=F, zF=zF)
-    drift = float(np.linalg.norm(lin.A - lin_nom.A) / np.linalg.norm(lin_nom.A))
+    drift = lin.drift_from(lin_nom, ord="fro")  # the detector's calibrated measure
     return drift, float(lin.cond)
 
 
