@@ -3,7 +3,9 @@
 :class:`BatchedTrainingEnv` (``RLTrainSettings(vec="batched")``) applies the single wrappers'
 episode draw, action map (:func:`~supervisors.rl.policy_setpoints`), cost
 (:func:`~supervisors.rl.gate_cost` under ``cost="gate"``) and Lagrangian reward to all
-rows at once. SB3's contract: a finished
+rows at once; the episodes are drawn, in row order, from one generator seeded by the first
+row's seed (the single envs draw each from its own env's), so for one seed the two paths train
+on different (equally distributed) episode sequences. SB3's contract: a finished
 row is reset within the step, its last observation in ``infos[i]["terminal_observation"]``,
 truncation in ``infos[i]["TimeLimit.truncated"]``.
 """
