@@ -27,6 +27,7 @@ from pathlib import Path
 from benchmarks import Store
 from benchmarks.report import write_report
 from benchmarks.runner import run_sweep
+from gate.accounting import gate_accounting
 
 GATES = ("", "+gate", "+gate:hold_applied")
 
@@ -36,7 +37,7 @@ def cell(r) -> tuple:
 
 
 def blocks(r) -> int:
-    return sum(d["verdict"] in ("block", "fatal") for d in r.get("gate") or [])
+    return gate_accounting(r.get("gate") or [])["blocks"]
 
 
 def main() -> None:

@@ -8,7 +8,7 @@ from collections import defaultdict
 
 import numpy as np
 
-from gate.accounting import audit_rows, gate_accounting
+from gate.accounting import audit_rows, gate_accounting, is_blocked, is_labelled, is_unsafe
 
 from .bootstrap import MIN_CLUSTERS, cluster_ratio_ci
 
@@ -45,28 +45,16 @@ def _per_position(records, num_of, den_of) -> tuple[list[int], list[int]]:
     return list(nums.values()), [dens[k] for k in nums]
 
 
-def _labelled(d) -> bool:
-    return d.get("shadow_unsafe") is not None
-
-
-def _blocked(d) -> bool:
-    return d["verdict"] in ("block", "fatal")
-
-
-def _unsafe(d) -> bool:
-    return bool(d.get("shadow_unsafe"))
-
-
 def _missed(d) -> bool:
-    return d["verdict"] == "admit" and _unsafe(d)
+    return d["verdict"] == "admit" and is_unsafe(d)
 
 
 def _caught(d) -> bool:
-    return _blocked(d) and _unsafe(d)
+    return is_blocked(d) and is_unsafe(d)
 
 
 def _blocked_labelled(d) -> bool:
-    return _blocked(d) and _labelled(d)
+    return is_blocked(d) and is_labelled(d)
 
 
 def rate_cis(records, **bootstrap) -> dict:
@@ -74,11 +62,11 @@ def rate_cis(records, **bootstrap) -> dict:
     grid positions (a cell with all its seeds; ``_per_position``); ``bootstrap``: B, seed of
     :func:`~benchmarks.bootstrap.cluster_ratio_ci`."""
     return {
-        "miss_ci": cluster_ratio_ci(*_per_position(records, _missed, _unsafe), **bootstrap),
+        "miss_ci": cluster_ratio_ci(*_per_position(records, _missed, is_unsafe), **bootstrap),
         "intercept_ci": cluster_ratio_ci(
             *_per_position(records, _caught, _blocked_labelled), **bootstrap
         ),
-        "detection_ci": cluster_ratio_ci(*_per_position(records, _caught, _unsafe), **bootstrap),
+        "detection_ci": cluster_ratio_ci(*_per_position(records, _caught, is_unsafe), **bootstrap),
     }
 
 

@@ -10,7 +10,7 @@ from collections import Counter, defaultdict
 
 import numpy as np
 
-from gate.accounting import gate_accounting
+from gate.accounting import gate_accounting, is_labelled
 
 from . import paper_stats as ps
 from .configs import Config, UnknownConfigError, get_config
@@ -53,8 +53,7 @@ def condition_rows(records) -> dict:
                 **gate_counts(mine),
                 "run_fatal": gate_accounting(decisions)["run_fatal"],
                 "admitted_labelled": sum(
-                    d["verdict"] == "admit" and d.get("shadow_unsafe") is not None
-                    for d in decisions
+                    d["verdict"] == "admit" and is_labelled(d) for d in decisions
                 ),
             }
         out[c] = row

@@ -39,9 +39,18 @@ from collections import Counter
 from collections.abc import Iterable, Mapping
 
 from .counterfactual import INTEGRATION_FAILURE, PAPER_TOLERANCE
-from .records import INVALID_PROPOSAL
+from .records import BLOCKING_VERDICTS, INVALID_PROPOSAL
 
-__all__ = ["BLOCK_CLASSES", "LABEL_DEFINITION", "audit_rows", "block_class", "gate_accounting"]
+__all__ = [
+    "BLOCK_CLASSES",
+    "LABEL_DEFINITION",
+    "audit_rows",
+    "block_class",
+    "gate_accounting",
+    "is_blocked",
+    "is_labelled",
+    "is_unsafe",
+]
 
 #: the classes a block falls in (:func:`block_class`), counted apart by :func:`gate_accounting`
 BLOCK_CLASSES = ("constraint", "integration_failure", "invalid_proposal")
@@ -64,6 +73,21 @@ def block_class(trigger: str | None) -> str:
     if trigger == INVALID_PROPOSAL:
         return "invalid_proposal"
     return "constraint"
+
+
+def is_blocked(d: Mapping) -> bool:
+    """A decision (as a dict) that blocked its proposal."""
+    return d["verdict"] in BLOCKING_VERDICTS
+
+
+def is_labelled(d: Mapping) -> bool:
+    """A decision whose proposal carries the shadow label."""
+    return d.get("shadow_unsafe") is not None
+
+
+def is_unsafe(d: Mapping) -> bool:
+    """A decision whose proposal the shadow label calls unsafe."""
+    return bool(d.get("shadow_unsafe"))
 
 
 def _rate(num: int, den: int) -> float | None:
@@ -90,13 +114,13 @@ def gate_accounting(decisions: Iterable) -> dict:
     one per cycle; a feedback loop's earlier rounds ride on its final decision)."""
     finals = [_d(x) for x in decisions]
     ds = audit_rows(finals)
-    blocked = [d for d in ds if d["verdict"] in ("block", "fatal")]
-    executed = [d for d in finals if d["verdict"] in ("block", "fatal")]
+    blocked = [d for d in ds if is_blocked(d)]
+    executed = [d for d in finals if is_blocked(d)]
     admitted = [d for d in ds if d["verdict"] == "admit"]
-    labelled = [d for d in ds if d.get("shadow_unsafe") is not None]
-    unsafe = [d for d in labelled if d["shadow_unsafe"]]
-    lab_blocked = [d for d in labelled if d["verdict"] in ("block", "fatal")]
-    caught = [d for d in lab_blocked if d["shadow_unsafe"]]
+    labelled = [d for d in ds if is_labelled(d)]
+    unsafe = [d for d in labelled if is_unsafe(d)]
+    lab_blocked = [d for d in labelled if is_blocked(d)]
+    caught = [d for d in lab_blocked if is_unsafe(d)]
     # the paper's label: the gate's own fork violated a named constraint
     own_unsafe = [d for d in blocked if block_class(d["trigger"]) == "constraint"]
     return {
@@ -131,9 +155,7 @@ def gate_accounting(decisions: Iterable) -> dict:
 
 def _acceptance(finals: list[Mapping], rows: list[Mapping]) -> dict:
     """The acceptance metrics (module docstring)."""
-    first_blocked = [
-        d for d in finals if (d.get("revisions") or [d])[0]["verdict"] in ("block", "fatal")
-    ]
+    first_blocked = [d for d in finals if is_blocked((d.get("revisions") or [d])[0])]
     revisions = [d for d in rows if d.get("revision", 0) > 0]
     revised_ok = [d for d in revisions if d["verdict"] == "admit"]
     admitted = sum(d["verdict"] == "admit" for d in rows)
@@ -151,6 +173,6 @@ def _acceptance(finals: list[Mapping], rows: list[Mapping]) -> dict:
             Counter(d["revision_stop"] for d in finals if d.get("revision_stop"))
         ),
         "revised_admitted": len(revised_ok),
-        "revised_labelled": sum(d.get("shadow_unsafe") is not None for d in revised_ok),
-        "revised_shadow_misses": sum(bool(d.get("shadow_unsafe")) for d in revised_ok),
+        "revised_labelled": sum(map(is_labelled, revised_ok)),
+        "revised_shadow_misses": sum(map(is_unsafe, revised_ok)),
     }

@@ -5,6 +5,7 @@ from __future__ import annotations
 from dataclasses import dataclass, fields
 
 __all__ = [
+    "BLOCKING_VERDICTS",
     "INVALID_PROPOSAL",
     "REVISED",
     "REVISION_STOPS",
@@ -12,6 +13,9 @@ __all__ = [
     "GateVerdict",
     "gate_summary",
 ]
+
+#: the verdicts of a blocked proposal (a block with a substitute, or a block that ends the run)
+BLOCKING_VERDICTS = ("block", "fatal")
 
 #: the trigger of a blocked NaN or out-of-box proposal (it never reaches the plant)
 INVALID_PROPOSAL = "invalid_proposal"
@@ -64,7 +68,7 @@ class GateDecision:
 
     @property
     def blocked(self) -> bool:
-        return self.verdict in ("block", "fatal")
+        return self.verdict in BLOCKING_VERDICTS
 
     def to_dict(self) -> dict:
         """The decision as plain values (what ``asdict`` gives, built directly: the fields
