@@ -27,6 +27,8 @@ from pathlib import Path
 
 import numpy as np
 
+from columna_gym import files
+
 #: zlib level of the trajectory archives: 1 compresses these smooth float arrays almost as
 #: well as numpy's default (6) in a fraction of the time (the commit was a third of a sweep)
 NPZ_LEVEL = 1
@@ -75,18 +77,11 @@ class SweepSetError(ValueError):
 
 
 def atomic_write(path: Path, data: bytes) -> None:
-    """Write ``data`` to ``path`` whole or not at all (temporary file, fsync, rename);
+    """Write ``data`` to ``path`` whole or not at all (:func:`columna_gym.files.atomic_write`);
     :class:`StoreWriteError` naming the path when it cannot be written."""
-    tmp = path.with_name(path.name + ".tmp")
     try:
-        with open(tmp, "wb") as fh:
-            fh.write(data)
-            fh.flush()
-            os.fsync(fh.fileno())
-        os.replace(tmp, path)
+        files.atomic_write(path, data)
     except OSError as exc:
-        with contextlib.suppress(OSError):
-            tmp.unlink()
         raise StoreWriteError(f"cannot write {path}: {exc.strerror or exc}") from None
 
 

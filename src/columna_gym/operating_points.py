@@ -17,6 +17,7 @@ import numpy as np
 
 from .column import ColumnA
 from .errors import ColumnaError, InvalidInputError, PreStageInfeasibleError
+from .files import atomic_write
 from .params import ColumnAParameters
 from .simulator import IntegratorSettings
 from .spec import NOMINAL_OP, is_nominal, same_op
@@ -150,7 +151,7 @@ def compute_operating_points(
 
 
 def save_operating_points(ops: list[OperatingPoint], path: Path) -> None:
-    """Write the cache atomically (temporary file, then rename)."""
+    """Write the cache whole or not at all (:func:`~columna_gym.files.atomic_write`)."""
     payload = {
         "schema_version": 1,
         "description": "Column A operating points: natural LV-closed steady states at nominal "
@@ -159,10 +160,7 @@ def save_operating_points(ops: list[OperatingPoint], path: Path) -> None:
         "target": list(SPEC_TARGET),
         "points": [op.to_json() for op in ops],
     }
-    path = Path(path)
-    tmp = path.with_suffix(".tmp")
-    tmp.write_text(json.dumps(payload, indent=1))
-    tmp.replace(path)
+    atomic_write(path, json.dumps(payload, indent=1))
 
 
 @lru_cache(maxsize=1)

@@ -22,7 +22,6 @@ import json
 import os
 import re
 import shutil
-import tempfile
 import warnings
 from dataclasses import dataclass
 from pathlib import Path
@@ -32,6 +31,7 @@ import casadi as ca
 import numpy as np
 
 from .errors import IntegrationError
+from .files import atomic_write
 from .model import ColumnAModel
 
 __all__ = [
@@ -112,9 +112,7 @@ def write_manifest(manifest: Path, library: Path, **extra) -> None:
     """Publish ``library`` (already complete, in the manifest's folder) under ``manifest``:
     written to a temporary name and renamed, so a reader sees the old entry or the new one."""
     entry = {"library": library.name, "sha256": hashlib.sha256(library.read_bytes()).hexdigest()}
-    with tempfile.NamedTemporaryFile("w", dir=manifest.parent, suffix=".tmp", delete=False) as f:
-        json.dump({**entry, **extra}, f)
-    os.replace(f.name, manifest)
+    atomic_write(manifest, json.dumps({**entry, **extra}))
 
 
 def cached_integrator(name: str, dae: dict, grid: list[float], opts: dict) -> ca.Function:

@@ -34,6 +34,8 @@ from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Protocol, runtime_checkable
 
+from columna_gym.files import atomic_write
+
 from .errors import EndpointOutageError
 
 __all__ = [
@@ -303,9 +305,7 @@ class FileLimiter:
             yield b
             after = json.dumps(b.view())
             if after != before:
-                tmp = path.with_name(f"breaker.{os.getpid()}.tmp")
-                tmp.write_text(after)
-                os.replace(tmp, path)
+                atomic_write(path, after)
         finally:
             fcntl.flock(fd, fcntl.LOCK_UN)
             os.close(fd)
