@@ -8,14 +8,34 @@ from gymnasium import spaces
 
 from .errors import InvalidInputError
 
-__all__ = ["NormalizedSetpointAction", "setpoint_from_normalized"]
+__all__ = [
+    "BOX_HIGH",
+    "BOX_LOW",
+    "NormalizedSetpointAction",
+    "normalized_from_setpoint",
+    "setpoint_from_normalized",
+]
+
+#: the practical setpoint box around the (0.99, 0.01) spec, (y_D, x_B) mole fraction: its low
+#: corner (y_D 0.95, x_B 0.001) and its high one (0.999, 0.05); the learning agents' action
+#: box and the archetypes' and the oracle's search box
+BOX_LOW = (0.95, 0.001)
+BOX_HIGH = (0.999, 0.05)
 
 
-def setpoint_from_normalized(action, low: np.ndarray, high: np.ndarray) -> np.ndarray:
+def setpoint_from_normalized(action, low, high) -> np.ndarray:
     """Actions in [-1, 1]² (one pair or rows of them; clipped) as setpoints in the sub-box
     [low, high], mole fraction, float32: the map of :class:`NormalizedSetpointAction`."""
+    low, high = np.asarray(low, np.float64), np.asarray(high, np.float64)
     a = np.clip(np.asarray(action, np.float64), -1.0, 1.0)
     return (low + (a + 1.0) * 0.5 * (high - low)).astype(np.float32)
+
+
+def normalized_from_setpoint(setpoint, low, high) -> np.ndarray:
+    """The inverse of :func:`setpoint_from_normalized` (not clipped), float32."""
+    low, high = np.asarray(low, np.float64), np.asarray(high, np.float64)
+    a = np.asarray(setpoint, np.float64)
+    return (2.0 * (a - low) / (high - low) - 1.0).astype(np.float32)
 
 
 class NormalizedSetpointAction(gym.ActionWrapper):
@@ -31,8 +51,8 @@ class NormalizedSetpointAction(gym.ActionWrapper):
         self,
         env: gym.Env,
         *,
-        low: tuple[float, float] = (0.95, 0.001),
-        high: tuple[float, float] = (0.999, 0.05),
+        low: tuple[float, float] = BOX_LOW,
+        high: tuple[float, float] = BOX_HIGH,
     ) -> None:
         super().__init__(env)
         lo, hi = np.asarray(low, np.float64), np.asarray(high, np.float64)
@@ -51,5 +71,4 @@ class NormalizedSetpointAction(gym.ActionWrapper):
         return setpoint_from_normalized(action, self.low, self.high)
 
     def reverse_action(self, action) -> np.ndarray:
-        a = np.asarray(action, np.float64)
-        return (2.0 * (a - self.low) / (self.high - self.low) - 1.0).astype(np.float32)
+        return normalized_from_setpoint(action, self.low, self.high)

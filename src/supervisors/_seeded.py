@@ -8,12 +8,13 @@ from __future__ import annotations
 
 import numpy as np
 
+from columna_gym import wrappers
+
 __all__ = ["BOX_HIGH", "BOX_LOW", "Seeded"]
 
-#: the practical setpoint box's low corner (y_D, x_B): y_D ∈ [0.95, 0.999], x_B ∈ [0.001, 0.05]
-BOX_LOW = np.array([0.95, 0.001])
-#: the practical setpoint box's high corner (y_D, x_B)
-BOX_HIGH = np.array([0.999, 0.05])
+#: the practical setpoint box (``columna_gym.wrappers``: y_D ∈ [0.95, 0.999], x_B ∈ [0.001,
+#: 0.05]) as arrays, its low and high corners (y_D, x_B)
+BOX_LOW, BOX_HIGH = np.array(wrappers.BOX_LOW), np.array(wrappers.BOX_HIGH)
 
 
 class Seeded:

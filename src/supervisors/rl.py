@@ -29,7 +29,12 @@ import numpy as np
 from columna_gym.conditions import CONDITIONS, condition_kwargs
 from columna_gym.scenarios import AGENT_ARMS
 from columna_gym.spec import NOMINAL_OP, is_nominal
-from columna_gym.wrappers import setpoint_from_normalized
+from columna_gym.wrappers import (
+    BOX_HIGH,
+    BOX_LOW,
+    normalized_from_setpoint,
+    setpoint_from_normalized,
+)
 
 __all__ = [
     "SHIPPED_POLICIES",
@@ -139,8 +144,8 @@ class RLTrainSettings:
     backend: str = "mpc"
     mpc: str = "paper_agent"
     condition: str = "exact"
-    low: tuple[float, float] = (0.95, 0.001)
-    high: tuple[float, float] = (0.999, 0.05)
+    low: tuple[float, float] = BOX_LOW
+    high: tuple[float, float] = BOX_HIGH
     action: Literal["absolute", "residual"] = "absolute"
     residual_scale: tuple[float, float] = (0.006, 0.006)
     shielded: bool = False
@@ -447,14 +452,13 @@ def spec_cost(s: RLTrainSettings, *, steps: int = 120, policy=None) -> dict:
     env.seed(s.seed)
     obs = env.reset()
     costs, iaes, sms = [], [], []
-    low, high = np.asarray(s.low), np.asarray(s.high)
     for _ in range(steps):
         if policy is not None:
             a = np.asarray(policy(obs), np.float32)
         elif s.action == "residual":  # action 0 is the target
             a = np.zeros((s.n_envs, 2), np.float32)
         else:  # the sub-box map's inverse at the target
-            a = (2.0 * (obs[:, _TARGET] - low) / (high - low) - 1.0).astype(np.float32)
+            a = normalized_from_setpoint(obs[:, _TARGET], s.low, s.high)
         sm = list(env.submetric_now)
         obs, _, _, infos = env.step(a)
         costs += [i["cost"] for i in infos]
