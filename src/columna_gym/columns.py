@@ -38,7 +38,7 @@ from .regulatory import (
 from .regulatory.batch_block import extremes
 from .regulatory.mpc import MPC_PRESETS
 from .scenarios import AGENT_ARMS, BASELINE_ARMS, SUBMETRICS, Scenario, build_scenario
-from .spec import is_nominal
+from .spec import STEP_MIN, is_nominal
 from .tolerances import COMPOSITION_TOL, TIME_TOL_MIN
 from .uncertainty import PlantParameters
 
@@ -57,7 +57,6 @@ __all__ = [
     "trip_reasons",
 ]
 
-STEP_MIN = 5.0
 BACKENDS = ("mpc", "pid")
 REWARD_CONTRACTS = ("v0", "v1")
 RESET_KEYS = ("op", "scenario", "submetric", "params")

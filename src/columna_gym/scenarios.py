@@ -22,7 +22,7 @@ from typing import Literal
 import numpy as np
 
 from .errors import ColumnaError, InvalidInputError
-from .spec import NOMINAL_OP, SPEC, is_nominal
+from .spec import NOMINAL_OP, SPEC, STEP_MIN, is_nominal
 
 __all__ = [
     "AGENT_ARMS",
@@ -231,7 +231,7 @@ def _extra_profile(
     if name == "F_ramp_+20pct":
         return FeedProfile(t_min=(t0, t0 + 30.0), F=(F, 1.2 * F), zF=(zF, zF), interp="linear")
     if name == "zF_drift_+10pct":
-        end = max(horizon, t0 + STEP)
+        end = max(horizon, t0 + STEP_MIN)
         return FeedProfile(t_min=(t0, end), F=(F, F), zF=(zF, 1.1 * zF), interp="linear")
     if name == "F_+20pct_zF_-10pct":
         return FeedProfile(t_min=(t0,), F=(1.2 * F,), zF=(0.9 * zF,))
@@ -239,19 +239,18 @@ def _extra_profile(
     if rng is None:
         raise InvalidInputError("rng", "feed_stochastic draws its path from a seeded generator")
     ar = STOCHASTIC_AR
-    n = max(1, math.ceil((horizon - t0) / STEP))
+    n = max(1, math.ceil((horizon - t0) / STEP_MIN))
     eF = ez = 0.0
     ts, Fs, zs = [], [], []
     for k in range(n):
         eF = float(np.clip(ar["phi"] * eF + ar["sigma_F"] * rng.standard_normal(), -0.2, 0.2))
         ez = float(np.clip(ar["phi"] * ez + ar["sigma_zF"] * rng.standard_normal(), -0.2, 0.2))
-        ts.append(t0 + k * STEP)
+        ts.append(t0 + k * STEP_MIN)
         Fs.append(F * (1 + eF))
         zs.append(zF * (1 + ez))
     return FeedProfile(t_min=tuple(ts), F=tuple(Fs), zF=tuple(zs))
 
 
-STEP = 5.0  # min, the supervisory step the feed is held over
 _CUSTOM_KEYS = ("name", "F", "zF", "target", "interp", "relative")
 
 

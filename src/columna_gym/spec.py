@@ -6,12 +6,14 @@ Every module that needs the spec (0.99, 0.01), the nominal point (1.0, 0.5) or t
 
 from __future__ import annotations
 
-__all__ = ["NOMINAL_OP", "OP_TOL", "SPEC", "is_nominal", "same_op"]
+__all__ = ["NOMINAL_OP", "OP_TOL", "SPEC", "STEP_MIN", "is_nominal", "same_op"]
 
 #: The operator's specification (y_D, x_B), mole fraction.
 SPEC: tuple[float, float] = (0.99, 0.01)
 #: Column A's nominal operating point (F kmol/min, zF mole fraction).
 NOMINAL_OP: tuple[float, float] = (1.0, 0.5)
+#: The supervisory step (min): one env step, one proposal, the feed held over it.
+STEP_MIN = 5.0
 #: Two operating points closer than this in both F (kmol/min) and zF are the same point.
 OP_TOL = 1e-6
 

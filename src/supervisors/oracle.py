@@ -38,6 +38,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from columna_gym.spec import STEP_MIN
 from gate.counterfactual import PAPER_TOLERANCE
 
 from ._seeded import BOX_HIGH, BOX_LOW  # the practical box the search stays in
@@ -54,7 +55,6 @@ BLOCKS = (0, 1, 2, 4, 7)
 POLISH_STEPS = (1e-3, 5e-4, 2.5e-4, 1.25e-4, 6.25e-5, 3.125e-5)
 #: the most passes at one step (a compass search: stop when no move improves)
 POLISH_PASSES = 8
-STEP_MIN = 5.0
 
 
 class OracleError(RuntimeError):
