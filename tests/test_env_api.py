@@ -114,6 +114,9 @@ def test_reset_options_and_random_draws():
     for bad in ("x", None, ("a", "b"), (1.0,)):
         with pytest.raises(InvalidInputError, match=r"^op:"):
             make(op=bad)
+    for bad in (float("nan"), float("inf"), "30", 7.0, -5.0):  # NaN: a bare ValueError before
+        with pytest.raises(InvalidInputError, match=r"^horizon_min:"):
+            make(horizon_min=bad)
 
 
 def test_bad_actions():

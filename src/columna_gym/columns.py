@@ -12,6 +12,7 @@ the single env by construction: the same kernel, the same solves, the same check
 
 from __future__ import annotations
 
+import numbers
 from dataclasses import dataclass
 from typing import Any, TypedDict
 
@@ -39,7 +40,7 @@ from .regulatory.batch_block import extremes
 from .regulatory.mpc import MPC_PRESETS
 from .scenarios import AGENT_ARMS, BASELINE_ARMS, SUBMETRICS, Scenario, build_scenario
 from .spec import STEP_MIN, is_nominal
-from .tolerances import COMPOSITION_TOL, TIME_TOL_MIN
+from .tolerances import COMPOSITION_TOL, TIME_TOL_MIN, is_whole
 from .uncertainty import PlantParameters
 
 __all__ = [
@@ -728,7 +729,7 @@ class Columns:
             )
         period = self.analyzers[i].period / self.tick.dt_min
         per = round(period)
-        if abs(period - per) > TIME_TOL_MIN or per < 1 or self.ticks % per:
+        if not is_whole(period) or per < 1 or self.ticks % per:
             raise InvalidInputError(
                 "measurement",
                 f"regulatory='analyzer' needs a sample period that divides the {STEP_MIN:g}-min "
@@ -790,8 +791,8 @@ def _plant_arg(p):
 
 def _check_settings(horizon_min: float | None, reward_contract: str) -> None:
     if horizon_min is not None:
-        n = horizon_min / STEP_MIN
-        if horizon_min <= 0 or abs(n - round(n)) > TIME_TOL_MIN:
+        number = isinstance(horizon_min, numbers.Real) and not isinstance(horizon_min, bool)
+        if not (number and horizon_min > 0 and is_whole(horizon_min / STEP_MIN)):
             raise InvalidInputError(
                 "horizon_min", f"{horizon_min!r} must be a positive multiple of 5"
             )

@@ -15,7 +15,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from .errors import InvalidInputError
-from .tolerances import TIME_TOL_MIN
+from .tolerances import TIME_TOL_MIN, is_whole
 
 __all__ = ["REGULATORY_VIEWS", "Analyzer", "Measurement"]
 
@@ -83,7 +83,7 @@ class Analyzer:
         self.dt = dt_min
         self.period = m.sample_min if m.sample_min is not None else step_min
         k = m.dead_time_min / dt_min
-        if abs(k - round(k)) > TIME_TOL_MIN:
+        if not is_whole(k):
             raise InvalidInputError(
                 "dead_time_min", f"{m.dead_time_min!r} must be a multiple of the {dt_min} min tick"
             )

@@ -19,7 +19,7 @@ import numpy as np
 
 from columna_gym.env import STEP_MIN, ColumnAEnv
 from columna_gym.regulatory.mpc import discretize, hessian_inverse
-from columna_gym.tolerances import TIME_TOL_MIN
+from columna_gym.tolerances import is_whole
 
 from .counterfactual import verdict, violation_limits
 from .errors import GateConfigurationError
@@ -93,7 +93,7 @@ class LinearSafetyFilter(CounterfactualGate):
                 "estimate is not in the linear prediction"
             )
         sub = s.sample_min / resolution_min
-        if abs(sub - round(sub)) > TIME_TOL_MIN:
+        if not is_whole(sub):
             raise GateConfigurationError(
                 f"resolution_min={resolution_min!r} must divide the MPC sample {s.sample_min}"
             )

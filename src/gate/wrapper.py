@@ -12,7 +12,7 @@ import numpy as np
 from columna_gym import Envelope
 from columna_gym.env import STEP_MIN, ColumnAEnv
 from columna_gym.protocols import ForkableEnv
-from columna_gym.tolerances import TIME_TOL_MIN
+from columna_gym.tolerances import is_whole
 
 from .counterfactual import (
     HORIZON_MIN,
@@ -686,7 +686,7 @@ def _checked_levers(
     and the back-off δ they resolve to."""
     real = _is_real(horizon_min)
     n = horizon_min / STEP_MIN if real else 0.0
-    if not (real and horizon_min > 0 and abs(n - round(n)) <= TIME_TOL_MIN):
+    if not (real and horizon_min > 0 and is_whole(n)):
         raise GateConfigurationError(
             f"horizon_min={horizon_min!r}: a positive multiple of {STEP_MIN:g} min"
         )

@@ -26,7 +26,7 @@ import numpy as np
 
 from ..linear import Linearization, linearize
 from ..model import ColumnAModel
-from ..tolerances import TIME_TOL_MIN
+from ..tolerances import is_whole
 from .base import RegulatoryBackendError
 from .batch_block import BlockResult, run_ticks
 from .closed_loop import (
@@ -449,7 +449,7 @@ class MPCBackend:
         self.tick = tick or TickSettings()
         self._nominal = np.asarray(nominal_state, float)
         ratio = self.settings.sample_min / self.tick.dt_min
-        if abs(ratio - round(ratio)) > TIME_TOL_MIN:
+        if not is_whole(ratio):
             raise RegulatoryBackendError("MPC sample_min must be a whole number of ticks")
         self._ticks_per_sample = int(round(ratio))
         self.controllers: list[LinearMPC | None] = [None] * n_rows
