@@ -7,7 +7,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .paper_stats import per_op_p95
+from .paper_stats import ARM_GROUPS, group_value, per_op_p95
 
 __all__ = ["all_figures"]
 
@@ -40,14 +40,8 @@ def _plt():
     return require("matplotlib.pyplot", "plot")
 
 
-_ARMS = (
-    ("F_step_+20pct",),
-    ("F_step_-20pct",),
-    ("zF_step_+10pct",),
-    ("zF_step_-10pct",),
-    ("yD_track_+0p5pct", "yD_setpoint_+0p5pct"),
-)
-_ARM_NAMES = ("F +20%", "F −20%", "zF +10%", "zF −10%", "yD arm\n(tracked / hold)")
+_ARMS = tuple(ARM_GROUPS)
+_ARM_NAMES = tuple(n.replace(" (", "\n(") for n in ARM_GROUPS.values())
 #: a grid of panels that lays itself out; a value written in the middle of its pixel
 _GRID = {"squeeze": False, "layout": "constrained"}
 _CENTER = {"ha": "center", "va": "center", "fontsize": 7}
@@ -71,10 +65,8 @@ def per_scenario_iae(summary: dict, records: list[dict], out: Path) -> Path | No
     fig, (ax, ax2) = plt.subplots(1, 2, figsize=(12, 4.2), gridspec_kw={"width_ratios": [3, 1]})
     width = 0.8 / len(configs)
     for i, cfg in enumerate(configs):
-        vals = [
-            next((table[cfg][a]["median"] for a in arms if a in table[cfg]), np.nan)
-            for arms in _ARMS
-        ]
+        medians = {a: v["median"] for a, v in table[cfg].items()}
+        vals = [group_value(medians, arms) for arms in _ARMS]
         failed = [not math.isfinite(v) for v in vals]
         vals = [np.nan if f else v for v, f in zip(vals, failed, strict=True)]
         klass = {r["failure_class"] for r in records if r["config"] == cfg and r["failure_class"]}

@@ -29,15 +29,18 @@ from .bootstrap import BOOTSTRAP_B, BOOTSTRAP_METHOD, BOOTSTRAP_SEED, CLUSTER_B,
 from .gate_stats import rate_cis
 
 __all__ = [
+    "ARM_GROUPS",
     "BOOTSTRAP_B",
     "BOOTSTRAP_METHOD",
     "BOOTSTRAP_SEED",
     "ONE_SEED",
+    "arm_group",
     "band",
     "bootstrap_ratio",
     "bucket_a",
     "bucket_c",
     "cohens_d",
+    "group_value",
     "headline_p95",
     "outcome_class",
     "p95_failure_aware",
@@ -219,9 +222,25 @@ def cohens_d(a, b) -> float:
     return float((a.mean() - b.mean()) / sp) if sp > 0 else float("nan")
 
 
-def _arm_kind(scenario: str) -> str:
-    """The setpoint arm is tracked for C0/C1 and a hold for agents: compare them as one."""
-    return "yD" if scenario.startswith("yD") else scenario
+#: the five arms of a nominal table and their labels, the setpoint arm merged: tracked
+#: (0.99 → 0.995) for C0/C1, the undisturbed hold for agents, compared as one
+ARM_GROUPS = {
+    ("F_step_+20pct",): "F +20 %",
+    ("F_step_-20pct",): "F −20 %",
+    ("zF_step_+10pct",): "zF +10 %",
+    ("zF_step_-10pct",): "zF −10 %",
+    ("yD_track_+0p5pct", "yD_setpoint_+0p5pct"): "yD arm (tracked / hold)",
+}
+
+
+def arm_group(scenario: str) -> tuple[str, ...]:
+    """The :data:`ARM_GROUPS` key ``scenario`` belongs to (itself alone if none)."""
+    return next((g for g in ARM_GROUPS if scenario in g), (scenario,))
+
+
+def group_value(by_arm: dict, group: tuple[str, ...], default=float("nan")):
+    """The value of the first arm of ``group`` present in ``by_arm`` (a config runs one)."""
+    return next((by_arm[a] for a in group if a in by_arm), default)
 
 
 def bucket_a(records, cfg: str, ref: str, *, B=BOOTSTRAP_B, seed=BOOTSTRAP_SEED) -> dict:
@@ -230,7 +249,7 @@ def bucket_a(records, cfg: str, ref: str, *, B=BOOTSTRAP_B, seed=BOOTSTRAP_SEED)
     0.85 × the reference; Bucket A needs that in ≥ 4 of 5 arms. It needs a CI: with one seed
     no arm can pass."""
     ref_by = {
-        _arm_kind(r["scenario"]): r["score"]
+        arm_group(r["scenario"]): r["score"]
         for r in records
         if r["config"] == ref and r["submetric"] == "nominal"
     }
@@ -238,7 +257,7 @@ def bucket_a(records, cfg: str, ref: str, *, B=BOOTSTRAP_B, seed=BOOTSTRAP_SEED)
     per_arm, notes = {}, {}
     for sc in sorted({r["scenario"] for r in mine}):
         v = np.array([r["score"] for r in mine if r["scenario"] == sc])
-        c1 = ref_by.get(_arm_kind(sc))
+        c1 = ref_by.get(arm_group(sc))
         if c1 is None or not np.all(np.isfinite(v)):
             per_arm[sc], notes[sc] = False, "failed or no reference"
             continue

@@ -9,6 +9,7 @@ from pathlib import Path
 
 from .figures import all_figures
 from .headroom import headroom
+from .paper_stats import ARM_GROUPS, group_value
 from .stats import summarize
 from .store import Store, SweepSet, SweepSetError, json_safe, records_to_parquet
 
@@ -16,13 +17,7 @@ __all__ = ["ARM_COLUMNS", "fmt", "headroom_section", "write_report"]
 
 
 #: Table columns: the five arms, the setpoint arm merged (tracked for C0/C1, hold for agents).
-ARM_COLUMNS = {
-    ("F_step_+20pct",): "F +20 %",
-    ("F_step_-20pct",): "F −20 %",
-    ("zF_step_+10pct",): "zF +10 %",
-    ("zF_step_-10pct",): "zF −10 %",
-    ("yD_track_+0p5pct", "yD_setpoint_+0p5pct"): "yD arm (tracked / hold)",
-}
+ARM_COLUMNS = ARM_GROUPS
 
 #: what each figure shows, printed under it
 CAPTIONS = {
@@ -166,9 +161,8 @@ def _per_arm_section(summary: dict) -> list[str]:
         ]
         rows = []
         for cfg, t in sorted(table.items()):
-            vals = [
-                next((t[a]["median"] for a in arms if a in t), float("nan")) for arms in ARM_COLUMNS
-            ]
+            medians = {a: v["median"] for a, v in t.items()}
+            vals = [group_value(medians, arms) for arms in ARM_COLUMNS]
             failed = sum(t[a]["failed"] for a in t)
             rows.append([cfg, *vals, sum(vals), f"{failed}/{sum(t[a]['n'] for a in t)}"])
         lines += _table(" | ".join(["config", *ARM_COLUMNS.values(), "sum", "failed cells"]), rows)
