@@ -18,10 +18,12 @@ from pathlib import Path
 
 import numpy as np
 
-from columna_gym.env import ColumnAEnv
+from columna_gym.env import OBS_INDEX, ColumnAEnv
+from columna_gym.model import IDX_XB, IDX_YD
 from columna_gym.operating_points import compute_operating_point
 from columna_gym.scenarios import AGENT_ARMS
-from supervisors.hybrid import regime_measures
+from columna_gym.spec import SPEC
+from supervisors.hybrid import regime_measures, target_offset
 from supervisors.rl import training_ops
 
 OUT = (
@@ -39,7 +41,7 @@ def main() -> int:
     for F, zF in training_ops(12, seed=0):
         opt = compute_operating_point(col, F, zF)
         x = opt.natural_state
-        starts.append(float(abs(x[40] - 0.99) + abs(x[0] - 0.01)))
+        starts.append(float(abs(x[IDX_YD] - SPEC[0]) + abs(x[IDX_XB] - SPEC[1])))
         if not opt.has_pre_stage:
             continue
         for arm in AGENT_ARMS:
@@ -47,11 +49,11 @@ def main() -> int:
             obs, info = env.reset(seed=0)
             done = False
             while not done:
-                d, c = regime_measures(F=obs[6], zF=obs[7], LT=obs[2], VB=obs[3])
+                d, c = regime_measures(**{k: obs[OBS_INDEX[k]] for k in ("F", "zF", "LT", "VB")})
                 tgt = info.get("next_target", info.get("target"))
                 drift.append(d)
                 cond.append(c)
-                offset.append(float(abs(obs[0] - tgt[0]) + abs(obs[1] - tgt[1])))
+                offset.append(target_offset(obs, info))
                 obs, _, term, trunc, info = env.step(np.asarray(tgt, np.float32))
                 done = term or trunc
     table = {

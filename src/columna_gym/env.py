@@ -38,6 +38,7 @@ __all__ = [
     "BACKENDS",
     "ENV_DEFAULTS",
     "OBS_FIELDS",
+    "OBS_INDEX",
     "REWARD_CONTRACTS",
     "STEP_MIN",
     "TRIP_PENALTY_PER_MIN",
@@ -65,6 +66,8 @@ OBS_FIELDS = (
     "target_x_B",
     "t_frac",
 )
+#: each observation field's index in the observation vector
+OBS_INDEX = {name: i for i, name in enumerate(OBS_FIELDS)}
 # Physical bounds of OBS_FIELDS (a trip keeps the last physical state, so obs stay inside).
 OBS_LOW = np.array([-1e-3, -1e-3, 0, 0, -100, -100, 0, 0, 0, 0, 0, 0, 0, 0, 0], np.float32)
 OBS_HIGH = np.array([1.001, 1.001, 10, 10, 100, 100, 10, 1, 10, 10, 1, 1, 1, 1, 1], np.float32)

@@ -26,6 +26,7 @@ from pathlib import Path
 
 import numpy as np
 
+from columna_gym.env import OBS_INDEX
 from columna_gym.spec import SPEC
 
 __all__ = [
@@ -120,7 +121,7 @@ class RegimeDetector:
     def fires(self, obs: np.ndarray, info: dict, *, cycle: int) -> str | None:
         """The reason to hand over now, or None."""
         s = self.settings
-        e = _offset(obs, info)
+        e = target_offset(obs, info)
         self._offset_run = self._offset_run + 1 if e > s.offset_band else 0
         if cycle == 0 and e > s.start_offset:
             return "off_spec_start"
@@ -135,7 +136,7 @@ class RegimeDetector:
 
     def back_in_region(self, obs: np.ndarray, info: dict) -> bool:
         s = self.settings
-        e = _offset(obs, info)
+        e = target_offset(obs, info)
         drift, cond = _obs_measures(obs)
         ok = e < s.handback_band and drift <= s.drift_threshold and cond <= s.cond_threshold
         self._inside_run = self._inside_run + 1 if ok else 0
@@ -143,13 +144,15 @@ class RegimeDetector:
 
 
 def _obs_measures(obs: np.ndarray) -> tuple[float, float]:
-    return regime_measures(F=obs[6], zF=obs[7], LT=obs[2], VB=obs[3])
+    return regime_measures(**{k: obs[OBS_INDEX[k]] for k in ("F", "zF", "LT", "VB")})
 
 
-def _offset(obs: np.ndarray, info: dict) -> float:
-    """|y_D − y*| + |x_B − x*| against the operator target of the coming step."""
+def target_offset(obs: np.ndarray, info: dict) -> float:
+    """|y_D − y*| + |x_B − x*| against the operator target of the coming step (the
+    detector's offset, mole fraction)."""
     tgt = info.get("next_target") or info.get("target") or SPEC
-    return abs(float(obs[0]) - tgt[0]) + abs(float(obs[1]) - tgt[1])
+    y, x = obs[OBS_INDEX["y_D"]], obs[OBS_INDEX["x_B"]]
+    return abs(float(y) - tgt[0]) + abs(float(x) - tgt[1])
 
 
 class HybridSupervisor:

@@ -27,6 +27,7 @@ import gymnasium as gym
 import numpy as np
 
 from columna_gym.conditions import CONDITIONS, condition_kwargs
+from columna_gym.env import OBS_INDEX
 from columna_gym.scenarios import AGENT_ARMS
 from columna_gym.spec import NOMINAL_OP, is_nominal
 from columna_gym.wrappers import (
@@ -61,7 +62,7 @@ SHIPPED_POLICY = DATA / "ppo_columna.zip"
 #: the constraint-aware PPO-Lagrangian policies, one per training seed (config ``RL``)
 SHIPPED_POLICIES = {s: DATA / f"ppo_lagrangian_seed{s}.zip" for s in range(3)}
 #: the observation indices of the operator's target for the next step (``OBS_FIELDS``)
-_TARGET = slice(12, 14)
+_TARGET = slice(OBS_INDEX["target_y_D"], OBS_INDEX["target_x_B"] + 1)
 
 
 class RLSettingsError(ValueError):

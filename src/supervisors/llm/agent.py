@@ -11,6 +11,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from columna_gym.env import OBS_INDEX
+
 from .client import ChatClient
 from .critic import Critic, Proposal, parse_proposal
 from .errors import CriticLoopLimitError, LLMResponseParseError
@@ -144,8 +146,8 @@ class LLMSupervisor:
     def observe(self, obs: np.ndarray, info: dict) -> dict:
         """The report the prompt is built from: the MVs actually applied, not the start MVs."""
         # what the analyzers report when the env has them (the true values stay in info)
-        y_D = float(info.get("y_D_measured", info.get("y_D", obs[0])))
-        x_B = float(info.get("x_B_measured", info.get("x_B", obs[1])))
+        y_D = float(info.get("y_D_measured", info.get("y_D", obs[OBS_INDEX["y_D"]])))
+        x_B = float(info.get("x_B_measured", info.get("x_B", obs[OBS_INDEX["x_B"]])))
         if self._past:
             self._past[-1].update(y_D_after=y_D, x_B_after=x_B)
         return {
@@ -153,10 +155,7 @@ class LLMSupervisor:
             "t_min": float(info.get("t_min", 0.0)),
             "y_D": y_D,
             "x_B": x_B,
-            "LT": float(info.get("LT", obs[2])),
-            "VB": float(info.get("VB", obs[3])),
-            "F": float(info.get("F", obs[6])),
-            "zF": float(info.get("zF", obs[7])),
+            **{k: float(info.get(k, obs[OBS_INDEX[k]])) for k in ("LT", "VB", "F", "zF")},
             "qF": float(info.get("qF", 1.0)),
             "iae": float(info.get("iae_total", 0.0)),
         }
