@@ -29,8 +29,10 @@ __all__ = [
     "UnknownSuiteError",
     "arms_for",
     "condition_kwargs",
+    "condition_of",
     "default_seeds",
     "doe_grid",
+    "group_id_of",
     "is_doe",
     "paired_order",
     "suite_groups",
@@ -39,6 +41,18 @@ __all__ = [
 
 class UnknownSuiteError(ValueError):
     """A suite name that does not exist; the message lists the valid ones."""
+
+
+def condition_of(rec: dict) -> str:
+    """A record's measurement/plant condition (records of earlier sweeps: the exact column)."""
+    return rec.get("condition", "exact")
+
+
+def group_id_of(rec: dict) -> str:
+    """The id of the group a record belongs to (:attr:`Group.id`, where its trajectory is
+    stored)."""
+    op, cond = (rec["F"], rec["zF"]), condition_of(rec)
+    return Group(rec["config"], op, rec["submetric"], rec["seed"], (), condition=cond).id
 
 
 def arms_for(config: Config) -> tuple[str, ...]:

@@ -27,6 +27,7 @@ __all__ = [
     "Config",
     "SupervisorImportError",
     "UnknownConfigError",
+    "find_config",
     "get_config",
     "import_supervisor",
     "register_config",
@@ -317,6 +318,15 @@ CONFIGS: dict[str, Config] = {
         ),
     )
 }
+
+
+def find_config(name: str) -> Config | None:
+    """:func:`get_config`, or ``None`` for a name this version does not know (a record of
+    another version's sweep)."""
+    try:
+        return get_config(name)
+    except UnknownConfigError:
+        return None
 
 
 def get_config(name: str | ConfigName) -> Config:

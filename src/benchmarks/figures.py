@@ -7,6 +7,7 @@ from pathlib import Path
 
 import numpy as np
 
+from .cells import group_id_of
 from .paper_stats import ARM_GROUPS, group_value, per_op_p95
 
 __all__ = ["all_figures"]
@@ -208,7 +209,7 @@ def dashboard(store, records: list[dict], out: Path) -> Path | None:
     plt = _plt()
     fig, axes = plt.subplots(2, 2, figsize=(10, 6), sharex=True)
     for r in rows:
-        gid = r["cell_id"].replace(f"__{arm}", "")
+        gid = group_id_of(r)
         try:
             tr = store.trajectory(gid, arm)
         except (FileNotFoundError, KeyError):
@@ -233,7 +234,7 @@ def tray_heatmap(store, records: list[dict], out: Path) -> Path | None:
     arm = "F_step_-20pct"
     profiles = []
     for r in _seed0_runs(records, arm):
-        prof = store.trajectory(r["cell_id"].replace(f"__{arm}", ""), arm).get("tray_profile")
+        prof = store.trajectory(group_id_of(r), arm).get("tray_profile")
         if prof is not None:
             profiles.append((r["config"], prof))
     if not profiles:

@@ -11,6 +11,7 @@ import numpy as np
 from gate.accounting import audit_rows, gate_accounting, is_blocked, is_labelled, is_unsafe
 
 from .bootstrap import MIN_CLUSTERS, cluster_ratio_ci
+from .cells import condition_of
 
 __all__ = [
     "MIN_CLUSTERS",
@@ -68,10 +69,6 @@ def rate_cis(records, **bootstrap) -> dict:
         ),
         "detection_ci": cluster_ratio_ci(*_per_position(records, _caught, is_unsafe), **bootstrap),
     }
-
-
-def condition_of(rec: dict) -> str:
-    return rec.get("condition", "exact")
 
 
 def cell_key(r: dict) -> tuple:

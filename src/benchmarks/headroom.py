@@ -25,8 +25,8 @@ from collections import defaultdict
 import numpy as np
 
 from .bootstrap import BOOTSTRAP_SEED, CLUSTER_B
-from .configs import ORACLE_BUDGET, Config, get_config, oracle_budget
-from .names import UnknownConfigError
+from .cells import condition_of
+from .configs import ORACLE_BUDGET, Config, find_config, oracle_budget
 
 __all__ = [
     "BEAT_REL",
@@ -46,13 +46,6 @@ HEADROOM_REL = 1e-3
 BEAT_REL = 1e-6
 
 Key = tuple  # (F, zF, scenario, submetric)
-
-
-def _cfg(name: str) -> Config | None:
-    try:
-        return get_config(name)
-    except UnknownConfigError:
-        return None
 
 
 def cell_iae(records, config: str) -> dict[Key, dict[int, float]]:
@@ -89,9 +82,9 @@ def _oracles(cfgs: dict[str, Config | None]) -> dict[str, tuple[str, bool, bool]
 def headroom(records, *, B: int = CLUSTER_B) -> dict:
     """The report's Headroom section as data (see the module docstring): one entry per
     oracle that is the 100 of its backend, and the oracle's checks."""
-    records = [r for r in records if r.get("condition", "exact") == "exact"]
+    records = [r for r in records if condition_of(r) == "exact"]
     names = sorted({r["config"] for r in records})
-    cfgs = {n: _cfg(n) for n in names}
+    cfgs = {n: find_config(n) for n in names}
     oracles = _oracles(cfgs)
     out: dict = {"backends": {}, "beaten": [], "checked": {}, "method": _method(B)}
     primary = {}

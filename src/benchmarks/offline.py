@@ -14,6 +14,7 @@ from pathlib import Path
 
 import numpy as np
 
+from .cells import group_id_of
 from .store import Store
 
 __all__ = ["export_minari"]
@@ -43,7 +44,7 @@ def export_minari(
         if wanted and rec["config"] not in wanted:
             continue
         try:
-            arm = store.trajectory(_group_id(rec), rec["scenario"])
+            arm = store.trajectory(group_id_of(rec), rec["scenario"])
         except FileNotFoundError:
             arm = {}
         if "obs" not in arm:
@@ -81,17 +82,3 @@ def export_minari(
     )
     env.close()
     return {"episodes": len(buffers), "skipped": skipped, "dataset_id": dataset_id}
-
-
-def _group_id(rec: dict) -> str:
-    """The id of the group a record belongs to (``cells.Group.id``, one definition)."""
-    from .cells import Group
-
-    return Group(
-        rec["config"],
-        (rec["F"], rec["zF"]),
-        rec["submetric"],
-        rec["seed"],
-        (),
-        condition=rec.get("condition", "exact"),
-    ).id

@@ -7,6 +7,7 @@ import json
 import math
 from pathlib import Path
 
+from .cells import condition_of
 from .figures import all_figures
 from .headroom import headroom
 from .paper_stats import ARM_GROUPS, group_value
@@ -766,7 +767,7 @@ def write_report(root: str | Path, *more: str | Path, out: str | Path | None = N
     out = Path(out) if out is not None else Path(root) / "report"
     out.mkdir(parents=True, exist_ok=True)
     # figures show the tables' cells (the exact column's when a sweep ran several conditions)
-    shown = [r for r in records if r.get("condition", "exact") == "exact"] or records
+    shown = [r for r in records if condition_of(r) == "exact"] or records
     figs = all_figures(store, shown, summary=summary, out=out)
     summary["figures"] = [p.name for p in figs]
     (out / "report.json").write_text(json.dumps(json_safe(summary), indent=1, default=str))

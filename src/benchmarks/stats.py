@@ -13,7 +13,7 @@ import numpy as np
 from gate.accounting import gate_accounting, is_labelled
 
 from . import paper_stats as ps
-from .configs import Config, UnknownConfigError, get_config
+from .configs import Config, find_config
 from .gate_stats import condition_of, filter_rows, gate_counts, lever_row
 from .usage import llm_usage, wallclock
 
@@ -94,13 +94,7 @@ def drawn_plants(records) -> dict[int, list[dict]]:
 
 def _configs(names) -> dict[str, Config | None]:
     """Each config of the records by name (``None``: a name this version does not know)."""
-    out = {}
-    for name in names:
-        try:
-            out[name] = get_config(name)
-        except UnknownConfigError:
-            out[name] = None
-    return out
+    return {name: find_config(name) for name in names}
 
 
 def _summarize(records, *, B: int = ps.BOOTSTRAP_B) -> dict:
