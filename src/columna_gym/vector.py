@@ -140,7 +140,8 @@ class ColumnAVectorEnv(VectorEnv):
     def step(self, actions, *, active: np.ndarray | None = None):
         """Step every sub-env; ``active`` (booleans) leaves the unmarked rows where they are
         (reward 0, not done, no step info): for wrappers that end a row themselves, as the
-        batched gate does with a fatal block (then :meth:`mark_done`)."""
+        batched gate does with a fatal block (then :meth:`mark_done`). A row that finished at
+        the last step is reset (``NEXT_STEP``) whether marked or not."""
         if not self._ready:
             raise gym.error.ResetNeeded("call reset() before step()")
         n = self.num_envs
