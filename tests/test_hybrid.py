@@ -61,6 +61,25 @@ def test_the_batched_gate_applies_the_relative_rule_as_the_single_gate():
     assert any(d.relative_admit for g in bg.gates for d in g.decisions)
 
 
+def test_a_persistent_offset_is_counted_afresh_after_a_hand_back(monkeypatch):
+    """Three cycles off the band hand over, two in it hand back; then one cycle off is not
+    a persistent offset (the count from before the hand-over fired it)."""
+    import supervisors.hybrid as hybrid
+    from supervisors.fixed import ConstantSetpoint
+
+    monkeypatch.setattr(hybrid, "_obs_measures", lambda obs: (0.0, 0.0))  # the offset alone
+    spec = (0.99, 0.01)
+    hy = hybrid.HybridSupervisor(expert=ConstantSetpoint(spec), local=ConstantSetpoint(spec))
+    hy.reset(seed=0, info={})
+    band = RegimeSettings().offset_band
+    for e in (0.0, 1.2 * band, 1.2 * band, 1.2 * band, 0.4 * band, 0.4 * band, 1.2 * band):
+        obs = np.zeros(15, np.float32)
+        obs[:2] = (spec[0] - e, spec[1])
+        hy.act(obs, {"next_target": spec})
+    assert [(s["cycle"], s["to"]) for s in hy.switches] == [(3, "expert"), (5, "local")]
+    assert hy.switches[0]["reason"].startswith("persistent_offset")
+
+
 def test_detector_defaults_are_the_training_points_calibration():
     """The defaults are the calibration's (1.25 × the largest measures along the training
     points' DR episodes); the calibration's first cycles are re-measured here."""

@@ -115,8 +115,11 @@ class RegimeDetector:
         self._inside_run = 0
 
     def handed_over(self) -> None:
-        """Start counting the cycles back in region afresh."""
+        """Start counting afresh: the cycles back in region, and (for the hand-back after
+        them) the cycles off the band, which :meth:`fires` does not see while the expert
+        proposes."""
         self._inside_run = 0
+        self._offset_run = 0
 
     def fires(self, obs: np.ndarray, info: dict, *, cycle: int) -> str | None:
         """The reason to hand over now, or None."""
