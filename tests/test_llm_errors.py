@@ -64,6 +64,17 @@ def client(handler, **kw):
     )
 
 
+_USAGE = {"prompt_tokens": 5, "completion_tokens": 3}
+
+
+def _json(body):
+    return httpx.Response(200, json=body)
+
+
+def _body(*, usage):
+    return {"choices": [{"message": {"content": good()}, "finish_reason": "stop"}], "usage": usage}
+
+
 def good(y=0.99, x=0.01):
     return json.dumps({"y_D_target": y, "x_B_target": x, "rationale": "hold the spec"})
 
@@ -88,6 +99,19 @@ def _raise(exc):
         (lambda r: reply("   "), LLMResponseFormatError),
         (lambda r: httpx.Response(200, json={"choices": []}), LLMResponseFormatError),
         (lambda r: reply(good(), usage=False), MissingUsageError),
+        # malformed shapes a named error too (AttributeError, TypeError, ValueError before)
+        (
+            lambda r: _json({"choices": [{"message": "hello"}], "usage": _USAGE}),
+            LLMResponseFormatError,
+        ),
+        (
+            lambda r: _json(_body(usage={"prompt_tokens": None, "completion_tokens": 3})),
+            MissingUsageError,
+        ),
+        (
+            lambda r: _json(_body(usage={"prompt_tokens": "abc", "completion_tokens": 3})),
+            MissingUsageError,
+        ),
     ],
 )
 def test_transport_and_format_errors_are_named(handler, error):
@@ -163,6 +187,8 @@ def test_family_request_options():
         ('{"y_D_target": "high", "x_B_target": 0.01, "rationale": "r"}', "finite number"),
         ('{"y_D_target": 0.99, "x_B_target": 0.01, "rationale": ""}', "rationale"),
         ("{'y_D_target': 0.99}", "invalid JSON"),
+        # an integer too large for a float (an OverflowError escaped the Critic before)
+        ('{"y_D_target": 1' + "0" * 400 + ', "x_B_target": 0.01, "rationale": "r"}', "finite"),
     ],
 )
 def test_parse_failures(text, match):

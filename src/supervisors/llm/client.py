@@ -448,6 +448,8 @@ def completion_from_json(data: dict, latency: float) -> Completion:
         message = choice["message"]
     except (KeyError, IndexError, TypeError):
         raise LLMResponseFormatError("response has no choices[0].message") from None
+    if not isinstance(message, dict):
+        raise LLMResponseFormatError(f"choices[0].message is not an object: {message!r:.80}")
     content = message.get("content")
     finish = choice.get("finish_reason")
     if content is None or not str(content).strip():
@@ -458,13 +460,17 @@ def completion_from_json(data: dict, latency: float) -> Completion:
     usage = data.get("usage")
     if not isinstance(usage, dict) or not {"prompt_tokens", "completion_tokens"} <= usage.keys():
         raise MissingUsageError("response has no usage.prompt_tokens/completion_tokens")
+    try:
+        tokens = [int(usage[k]) for k in ("prompt_tokens", "completion_tokens")]
+    except (TypeError, ValueError):
+        raise MissingUsageError(f"usage's token counts are not integers: {usage!r:.120}") from None
     reasoning = message.get("reasoning") or message.get("reasoning_content")
     return Completion(
         content=str(content),
         reasoning=reasoning,
         finish_reason=finish,
-        prompt_tokens=int(usage["prompt_tokens"]),
-        completion_tokens=int(usage["completion_tokens"]),
+        prompt_tokens=tokens[0],
+        completion_tokens=tokens[1],
         latency_s=latency,
         model=str(data.get("model", "")),
         raw=data,

@@ -48,8 +48,12 @@ def parse_proposal(text: str) -> Proposal:
     vals = []
     for k in ("y_D_target", "x_B_target"):
         v = obj[k]
-        if isinstance(v, bool) or not isinstance(v, int | float) or not math.isfinite(v):
-            raise LLMResponseParseError(f"{k} must be a finite number, got {v!r}")
+        try:  # an integer of 400 digits does not fit a float: OverflowError
+            ok = not isinstance(v, bool) and isinstance(v, int | float) and math.isfinite(v)
+        except OverflowError:
+            ok = False
+        if not ok:
+            raise LLMResponseParseError(f"{k} must be a finite number, got {str(v)[:40]!r}")
         vals.append(float(v))
     rationale = obj["rationale"]
     if not isinstance(rationale, str) or not rationale.strip():
