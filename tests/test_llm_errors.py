@@ -212,6 +212,17 @@ def _scripted(replies):
     return handler, seen
 
 
+def test_a_client_error_mid_cycle_is_raised_with_the_answered_rounds_logged():
+    answers = iter([reply("no json here"), httpx.Response(503, text="down")])
+    agent = LLMSupervisor(client=client(lambda r: next(answers)), history=0)
+    agent.reset()
+    with pytest.raises(LLMServerError):
+        agent.act(OBS, INFO)
+    (row,) = agent.log  # the first round's reply and tokens are kept, the failure named
+    assert row.replies[0] == "no json here" and row.verdicts == ["revise", "error"]
+    assert row.prompt_tokens == 120 and row.target is None and "LLMServerError" in row.reasons[-1]
+
+
 @pytest.mark.parametrize(
     "bad",
     [

@@ -4,6 +4,7 @@ feedback lever it revises a blocked proposal from the gate's verdict (``revise``
 
 from __future__ import annotations
 
+import contextlib
 import hashlib
 import json
 import time
@@ -165,7 +166,9 @@ class LLMSupervisor:
         t_wall = time.perf_counter()
         report = self.observe(obs, info)
         self._report = report
-        loop = self.optimize(report)
+        loop = _Loop()
+        with self._logged_on_error(loop, report, self._cycle, t_wall):
+            self.optimize(report, loop=loop)
         target, rationale = self.decide(loop)
         self._log_cycle(loop, report, self._cycle, target, rationale, t_wall)
         if target is None:
@@ -187,7 +190,14 @@ class LLMSupervisor:
         t_wall = time.perf_counter()
         report = self._report
         request = self.revision_prompt.text(verdict)
-        loop = self.optimize(report, request=request)
+        loop = _Loop()
+        revision = {
+            "revision": int(verdict.revision) + 1,
+            "revision_prompt": self.revision_prompt.name,
+            "revision_prompt_sha256": self.revision_prompt.sha256,
+        }
+        with self._logged_on_error(loop, report, report["cycle"], t_wall, **revision):
+            self.optimize(report, request=request, loop=loop)
         target = None
         rationale = "revision: the Critic accepted none"
         if loop.accepted is not None:
@@ -196,18 +206,24 @@ class LLMSupervisor:
             self.previous_accepted = target
             if self._past:
                 self._past[-1].update(y_D_target=target[0], x_B_target=target[1])
-        self._log_cycle(
-            loop,
-            report,
-            report["cycle"],
-            target,
-            rationale,
-            t_wall,
-            revision=int(verdict.revision) + 1,
-            revision_prompt=self.revision_prompt.name,
-            revision_prompt_sha256=self.revision_prompt.sha256,
-        )
+        self._log_cycle(loop, report, report["cycle"], target, rationale, t_wall, **revision)
         return None if target is None else np.asarray(target, dtype=np.float32)
+
+    @contextlib.contextmanager
+    def _logged_on_error(self, loop, report, cycle, t_wall, **extra):
+        """A client error mid-cycle propagates (fail-fast), the rounds already answered
+        logged first: their replies and tokens stay in the audit (the last round's verdict
+        ``error``, its reason the exception)."""
+        try:
+            yield
+        except Exception as exc:
+            loop.replies.append("")
+            loop.finish_reasons.append(None)
+            loop.verdicts.append("error")
+            loop.reasons.append(f"{type(exc).__name__}: {exc}")
+            why = "client error: no proposal"
+            self._log_cycle(loop, report, cycle, None, why, t_wall, **extra)
+            raise
 
     def _log_cycle(self, loop, report, cycle, target, rationale, t_wall, **extra) -> None:
         """One audit row of a cycle's (or a revision's) Optimizer rounds and outcome."""
@@ -228,17 +244,20 @@ class LLMSupervisor:
         )
 
     # -- Optimizer under the Critic ------------------------------------------------------------
-    def optimize(self, report: dict, *, request: str | None = None) -> _Loop:
+    def optimize(
+        self, report: dict, *, request: str | None = None, loop: _Loop | None = None
+    ) -> _Loop:
         """Ask the Optimizer, let the Critic review, and ask again with its feedback until it
         accepts, escalates or the round budget ends. ``request``: a revision request appended
-        to the observation (the gate's feedback)."""
+        to the observation (the gate's feedback); ``loop``: the record the rounds are written
+        into (a fresh one by default), the caller's to keep should a round raise."""
         recent = [h for h in self._past if "y_D_after" in h][-self.history :]
         user = observation_text(report, recent if self.history else [])
         if request is not None:
             user = f"{user}\n\n{request}"
         system = {"role": "system", "content": self.prompt.system}
         messages = [system, {"role": "user", "content": user}]
-        loop = _Loop()
+        loop = _Loop() if loop is None else loop
         while True:
             loop.rounds += 1
             loop.messages_sha256.append(_sha(messages))
