@@ -91,6 +91,19 @@ def test_shipped_policy_runs_an_episode():
     assert np.isfinite(total) and total > 0
 
 
+def test_a_checkpoint_without_its_side_file_acts_on_each_supervisor_s_box():
+    """The unconstrained policy ships without a .policy.json: two supervisors of other boxes
+    load it once each, and neither takes the other's map (whichever is built first)."""
+    assert not SHIPPED_POLICY.with_suffix(".policy.json").exists()
+    wide = RLSupervisor(SHIPPED_POLICY)
+    narrow = RLSupervisor(SHIPPED_POLICY, low=(0.97, 0.005), high=(0.995, 0.02))
+    assert wide.acting.low == (0.95, 0.001) and narrow.acting.low == (0.97, 0.005)
+    obs, info = gym.make("columna/ColumnA-v1").reset(seed=0)
+    a = np.asarray(narrow.policy_actions(obs), float)
+    expected = np.array([0.97, 0.005]) + (np.clip(a, -1, 1) + 1) / 2 * np.array([0.025, 0.015])
+    np.testing.assert_allclose(narrow.act(obs, info), expected, rtol=1e-6)
+
+
 @pytest.mark.integration
 def test_sac_pipeline_runs_and_updates_the_policy(tmp_path):
     """Past SAC's 100 steps of warm-up (its learning_starts) the policy is updated; the

@@ -643,9 +643,11 @@ class RLSupervisor:
                 raise FileNotFoundError(f"no RL checkpoint at {path} (train it: see docs/rl.md)")
             # a checkpoint is loaded once per process: a batched sweep builds one supervisor
             # per row, and prediction does not change the model
-            ck = (str(path.resolve()), path.stat().st_mtime_ns, self.algo)
+            side = path.with_suffix(".policy.json")
+            # without its side file a checkpoint acts on this supervisor's map: part of the key
+            own = None if side.exists() else tuple(self._default.items())
+            ck = (str(path.resolve()), path.stat().st_mtime_ns, self.algo, own)
             if ck not in _LOADED:
-                side = path.with_suffix(".policy.json")
                 kw = json.loads(side.read_text()) if side.exists() else self._default
                 kw = {k: tuple(v) if isinstance(v, list) else v for k, v in kw.items()}
                 acting = RLTrainSettings(**kw)
