@@ -335,6 +335,7 @@ def test_async_client_and_concurrent_cells_do_not_mix():
     outs = asyncio.run(main())
     for i, out in enumerate(outs):
         assert parse_proposal(out.content).y_D_target == pytest.approx(0.9 + i / 1000)
+    assert (c.prompt_tokens, c.completion_tokens) == (8 * 120, 8 * 30)  # counted as complete's
 
 
 def test_openrouter_never_falls_back():

@@ -281,6 +281,10 @@ class ChatClient:
             done = self.cassette.play(body, lambda: self._post(body))
         else:
             done = self._post(body)
+        return self._counted(done)
+
+    def _counted(self, done: Completion) -> Completion:
+        """``done`` added to the client's token and latency counters (every path's)."""
         self.prompt_tokens += done.prompt_tokens
         self.completion_tokens += done.completion_tokens
         self.latency_s += done.latency_s
@@ -293,7 +297,7 @@ class ChatClient:
         if self.cassette is not None:
             recorded = self.cassette.lookup(body)
             if recorded is not None:
-                return recorded
+                return self._counted(recorded)
         url = f"{self.base_url}/chat/completions"
         t0 = time.perf_counter()
         async with httpx.AsyncClient(
@@ -306,8 +310,8 @@ class ChatClient:
                 resp = await http.post(url, json=body)
         done = _parse_response(resp, time.perf_counter() - t0)
         if self.cassette is not None:
-            self.cassette.store(body, done)
-        return done
+            done = self.cassette.store(body, done)  # with its request hash
+        return self._counted(done)
 
     def _post(self, body: dict) -> Completion:
         """The live call: one attempt, or the retry policy's attempts; while the endpoint's
