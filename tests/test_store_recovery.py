@@ -49,6 +49,15 @@ def test_atomic_write_names_the_path_and_leaves_nothing(tmp_path):
     with pytest.raises(StoreWriteError, match=r"cannot write .*gone/x\.json"):
         atomic_write(target, b"{}")
     assert not (tmp_path / "gone").exists()
+    # a written file has the mode open() gives (mkstemp's 0600 would hide results from others)
+    import os
+    import stat
+
+    atomic_write(tmp_path / "y.json", b"{}")
+    umask = os.umask(0o022)
+    os.umask(umask)
+    assert stat.S_IMODE((tmp_path / "y.json").stat().st_mode) == 0o666 & ~umask
+    assert [p.name for p in tmp_path.iterdir()] == ["y.json"]  # no temporary left beside it
 
 
 @pytest.mark.integration
