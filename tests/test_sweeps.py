@@ -496,6 +496,36 @@ def test_bad_input_lists_valid_names(tmp_path):
     assert ok.status == "done" and ok.score == pytest.approx(0.331154, rel=5e-3)
 
 
+def test_a_sweep_plan_is_checked_before_anything_runs_and_each_group_runs_once(tmp_path):
+    from benchmarks.cells import SweepSettingsError
+
+    # a configuration twice, or under two names of one gate: one group each
+    groups = suite_groups("nominal", ["C0", "C0", "C0+gate", "C0+gate:paper"])
+    assert [g.config for g in groups] == ["C0", "C0+gate"]
+    for kw, match in [
+        ({"seeds": 0}, "seeds=0"),
+        ({"first_seed": -1}, "first_seed=-1"),
+        ({"horizon_min": float("nan")}, "horizon_min=nan"),
+        ({"horizon_min": 7.0}, "horizon_min=7.0"),
+    ]:
+        with pytest.raises(SweepSettingsError, match=match):
+            suite_groups("nominal", ["C0"], **kw)
+    for suite, match in [
+        ("custom:1.2/0.55:foo", "unknown sub-metric"),
+        ("custom:-1/0.5", "F > 0"),
+        ("custom:nan/0.5", "F > 0"),
+    ]:
+        with pytest.raises(UnknownSuiteError, match=match):
+            suite_groups(suite, ["C0"])
+    with pytest.raises(SweepSettingsError, match="no group"):  # nominal only at (1, 0.5)
+        suite_groups("custom:1.2/0.55:nominal", ["C0"])
+    with pytest.raises(SweepSettingsError, match="share the id"):  # they print alike
+        suite_groups("custom:1.2/0.55,1.2000001/0.55:target_acquisition", ["C0"])
+    with pytest.raises(ValueError, match="workers=-1"):  # it waited forever for no worker
+        run_sweep("nominal", configs=["C0"], out=tmp_path / "w", workers=-1)
+    assert not (tmp_path / "w").exists()
+
+
 def test_incompatible_store_is_refused_and_untouched(tmp_path):
     out = tmp_path / "s"
     run_sweep("nominal", configs=["C0"], out=out, workers=1)

@@ -5,13 +5,15 @@ arm to arm exactly as the reference's baselines did."""
 
 from __future__ import annotations
 
+import math
 import re
 from dataclasses import KW_ONLY, dataclass, replace
 
 from columna_gym.conditions import ANALYZER, CONDITIONS, UnknownConditionError, condition_kwargs
 from columna_gym.operating_points import GRID_F, GRID_ZF, grid_points
 from columna_gym.scenarios import AGENT_ARMS, BASELINE_ARMS
-from columna_gym.spec import NOMINAL_OP, is_nominal
+from columna_gym.spec import NOMINAL_OP, STEP_MIN, is_nominal
+from columna_gym.tolerances import is_whole
 from supervisors.llm.families import Sampling
 
 from .configs import ARCHETYPE_NAMES, Config, get_config
@@ -25,6 +27,7 @@ __all__ = [
     "SUITE_CONFIGS",
     "Cell",
     "Group",
+    "SweepSettingsError",
     "UnknownConditionError",
     "UnknownSuiteError",
     "arms_for",
@@ -41,6 +44,10 @@ __all__ = [
 
 class UnknownSuiteError(ValueError):
     """A suite name that does not exist; the message lists the valid ones."""
+
+
+class SweepSettingsError(ValueError):
+    """Seeds, a horizon or a plan a sweep cannot run (checked before anything runs)."""
 
 
 def condition_of(rec: dict) -> str:
@@ -215,10 +222,51 @@ def custom_suite(spec: str) -> tuple[list[tuple[float, float]], tuple[str, ...]]
         ops = [tuple(float(v) for v in op.split("/")) for op in parts[1].split(",")]
     except ValueError:
         raise UnknownSuiteError(f"custom suite {spec!r}: operating points are F/zF") from None
-    if any(len(op) != 2 for op in ops):
-        raise UnknownSuiteError(f"custom suite {spec!r}: operating points are F/zF")
+    if any(len(op) != 2 or not (0 < op[0] < math.inf and 0 < op[1] < 1) for op in ops):
+        raise UnknownSuiteError(
+            f"custom suite {spec!r}: operating points are F/zF with F > 0 and 0 < zF < 1"
+        )
     subs = tuple(parts[2].split(",")) if len(parts) == 3 else ("nominal", *_SUBS)
+    unknown = [sm for sm in subs if sm not in ("nominal", *_SUBS)]
+    if unknown:
+        raise UnknownSuiteError(
+            f"custom suite {spec!r}: unknown sub-metric(s) {unknown}; valid: nominal, "
+            f"{', '.join(_SUBS)}"
+        )
     return ops, subs
+
+
+def _check_plan(seeds, first_seed, horizon_min) -> None:
+    def integer(v) -> bool:
+        return isinstance(v, int) and not isinstance(v, bool)
+
+    if not (integer(seeds) and seeds >= 1):
+        raise SweepSettingsError(f"seeds={seeds!r}: an integer >= 1")
+    if not (integer(first_seed) and first_seed >= 0):
+        raise SweepSettingsError(f"first_seed={first_seed!r}: an integer >= 0")
+    real = isinstance(horizon_min, int | float) and not isinstance(horizon_min, bool)
+    if horizon_min is not None and not (
+        real and horizon_min > 0 and is_whole(horizon_min / STEP_MIN)
+    ):
+        raise SweepSettingsError(
+            f"horizon_min={horizon_min!r}: a positive multiple of {STEP_MIN:g} min"
+        )
+
+
+def _unique(groups: list[Group], suite: str) -> list[Group]:
+    """The groups once each (a configuration named twice, or by two names of one, runs
+    once); two groups of one id that differ (operating points that print alike) refused."""
+    seen: dict[str, Group] = {}
+    for g in groups:
+        prev = seen.setdefault(g.id, g)
+        if prev != g:
+            raise SweepSettingsError(
+                f"two groups share the id {g.id} ({prev.op} and {g.op}): give operating "
+                "points that differ within 6 significant digits"
+            )
+    if not seen:
+        raise SweepSettingsError(f"{suite!r} with these configurations has no group to run")
+    return list(seen.values())
 
 
 def suite_groups(
@@ -236,8 +284,10 @@ def suite_groups(
     'nominal' sub-metric applies, elsewhere only
     target acquisition and disturbance rejection. ``doe`` runs each LLM config under every
     sampling setting of the design on the nominal baseline."""
+    _check_plan(seeds, first_seed, horizon_min)
     if is_doe(suite):
-        return _doe_groups(suite, configs, seeds, first_seed=first_seed, horizon_min=horizon_min)
+        groups = _doe_groups(suite, configs, seeds, first_seed=first_seed, horizon_min=horizon_min)
+        return _unique(groups, suite)
     if suite.startswith("custom:"):
         ops, subs = custom_suite(suite)
     elif suite in SUITES:
@@ -265,7 +315,7 @@ def suite_groups(
                     for seed in range(first_seed, first_seed + n_seeds):
                         kw = {"horizon_min": horizon_min, "condition": cond}
                         out.append(Group(cfg.name, op, sm, seed, arms_for(cfg), **kw))
-    return out
+    return _unique(out, suite)
 
 
 def paired_order(groups: list[Group]) -> list[Group]:

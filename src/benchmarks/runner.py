@@ -64,9 +64,13 @@ def run_cell(
 EXECUTORS = ("local", "ray")
 
 
-def _check_executor(name: str) -> None:
+def _check_executor(name: str, *, workers: int | None, timeout_s: float) -> None:
     if name not in EXECUTORS:
         raise ValueError(f"unknown executor {name!r}; valid: {', '.join(EXECUTORS)}")
+    if workers is not None and not (isinstance(workers, int) and workers >= 0):
+        raise ValueError(f"workers={workers!r}: an integer >= 1 (0 or None: every core)")
+    if not (isinstance(timeout_s, int | float) and timeout_s > 0):  # NaN fails too
+        raise ValueError(f"timeout_s={timeout_s!r}: positive seconds per group")
 
 
 def make_executor(
@@ -86,7 +90,7 @@ def make_executor(
     flight per endpoint (default: the endpoint's ``max_concurrency``)."""
     from .executors import BatchedPool, LocalPool, RayExecutor
 
-    _check_executor(executor)
+    _check_executor(executor, workers=workers, timeout_s=timeout_s)
     kw = {"timeout_s": timeout_s, "llm": llm, "llm_groups": llm_groups, "on_health": on_health}
     if executor == "ray":
         return RayExecutor(address=address, num_cpus=workers, **kw)
@@ -232,7 +236,7 @@ def run_sweep(
         "llm_groups": llm_groups,
         "on_health": on_health,
     }
-    _check_executor(executor)
+    _check_executor(executor, workers=workers, timeout_s=timeout_s)
     specs, seeds = _checked(suite, configs, seeds=seeds, endpoint=endpoint, replay=replay)
     started, t0 = datetime.now(UTC).isoformat(), time.perf_counter()
     slots = embedded_slots or min(workers or os.cpu_count() or 1, os.cpu_count() or 1)
