@@ -60,6 +60,18 @@ def test_atomic_write_names_the_path_and_leaves_nothing(tmp_path):
     assert [p.name for p in tmp_path.iterdir()] == ["y.json"]  # no temporary left beside it
 
 
+def test_a_rerun_without_trajectories_leaves_none_of_the_earlier_run(tmp_path):
+    store = Store(tmp_path)
+    store.groups_dir.mkdir(parents=True)
+    arm = {"t_min": [0.0, 5.0], "y_D": [0.99, 0.99]}
+    store.commit("g", {"records": [{"cell_id": "g__a"}], "traj": {"a": arm}})
+    assert store.trajectory("g", "a")
+    store.commit("g", {"records": [{"cell_id": "g__a", "status": "failed"}], "traj": {}})
+    assert not (store.groups_dir / "g.npz").exists()
+    with pytest.raises(FileNotFoundError):  # what readers take for "no trajectories"
+        store.trajectory("g", "a")
+
+
 @pytest.mark.integration
 def test_a_truncated_group_is_rerun_alone_with_the_same_records(tmp_path):
     first = _sweep(tmp_path)

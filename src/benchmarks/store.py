@@ -216,9 +216,15 @@ class Store:
     def commit(self, group_id: str, result: dict) -> None:
         """Trajectories first, then the records: the .json marks the group as done."""
         traj = result.get("traj") or {}
+        npz = self.groups_dir / f"{group_id}.npz"
         if traj:
             arrays = {f"{arm}|{k}": v for arm, d in traj.items() for k, v in d.items()}
-            atomic_write(self.groups_dir / f"{group_id}.npz", npz_bytes(arrays))
+            atomic_write(npz, npz_bytes(arrays))
+        else:  # a rerun without trajectories: an earlier run's would pass for this one's
+            try:
+                npz.unlink(missing_ok=True)
+            except OSError as exc:
+                raise StoreWriteError(f"cannot remove {npz}: {exc.strerror or exc}") from None
         body = json.dumps(json_safe(result["records"]), default=_json_default)
         atomic_write(self.groups_dir / f"{group_id}.json", body.encode())
 
