@@ -526,6 +526,24 @@ def test_a_sweep_plan_is_checked_before_anything_runs_and_each_group_runs_once(t
     assert not (tmp_path / "w").exists()
 
 
+def test_a_sweep_resumed_on_another_model_is_refused(tmp_path):
+    """Two recordings of one endpoint name, different models (no transcript: every LLM cell
+    fails, the sweep still runs): the second may not resume the first's store."""
+    from benchmarks.llm import _write_endpoints
+    from benchmarks.store import StoreVersionError
+    from supervisors.llm.endpoints import EndpointSpec
+
+    for d, model in (("a", "model-one"), ("b", "model-two")):
+        (tmp_path / d).mkdir()
+        spec = EndpointSpec(name="e", base_url="http://127.0.0.1:9/v1", model=model)
+        _write_endpoints(tmp_path / d, [spec])
+    out = tmp_path / "s"
+    run_sweep("nominal", configs=["C2"], out=out, replay=tmp_path / "a", workers=1)
+    assert Store(out).manifest()["sweep"]["models"]["e"][0] == "model-one"
+    with pytest.raises(StoreVersionError, match="another sweep"):
+        run_sweep("nominal", configs=["C2"], out=out, replay=tmp_path / "b", workers=1)
+
+
 def test_incompatible_store_is_refused_and_untouched(tmp_path):
     out = tmp_path / "s"
     run_sweep("nominal", configs=["C0"], out=out, workers=1)

@@ -96,6 +96,13 @@ class LLMRuntime:
     def manifest(self) -> list[dict]:
         return [s.manifest() for s in self.endpoints.values()]
 
+    def identity(self) -> dict[str, list]:
+        """What decides an LLM cell's results, per endpoint name: the model, its request
+        family and a pinned sampling (not its host, limits or prices): a sweep resumed on
+        another model is another sweep."""
+        keys = ("model", "family", "temperature", "top_p", "reasoning_budget")
+        return {n: [getattr(s, k) for k in keys] for n, s in self.endpoints.items()}
+
 
 def check_sampling(groups, specs: list[EndpointSpec] | None) -> None:
     """Before any cell runs: a reasoning-on sampling setting needs a family with a

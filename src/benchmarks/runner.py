@@ -253,6 +253,8 @@ def run_sweep(
             horizon_min=horizon_min,
             conditions=conditions,
         )
+        if llm is not None:
+            sweep["models"] = llm.identity()
         store = Store.open(out, sweep=sweep)
         todo, skipped, corrupt = _todo(store, groups, retry_failed=retry_failed)
         res = SweepResult(out=Path(out), skipped=skipped, corrupt=corrupt)
