@@ -9,6 +9,7 @@ from datetime import UTC, datetime
 import httpx
 import pytest
 
+from benchmarks import UnknownConfigError, get_config
 from benchmarks.cli import main
 from supervisors.llm import ChatClient, LLMRateLimitError, LLMServerError
 from supervisors.llm.client import RetryPolicy, retry_after_s
@@ -350,6 +351,12 @@ def test_spec_validation_rejects_nonsense():
         EndpointSpec(
             name="a", base_url="http://a/v1", model="smollm2", max_concurrency=0
         ).validate()
+    # a name ends cell ids and file names: "groq/llama" failed only when the store wrote
+    for bad in ("groq/llama", "a b", "", "x@y"):
+        with pytest.raises(EndpointConfigError, match="letters, digits"):
+            EndpointSpec(name=bad, base_url="http://a/v1", model="smollm2").validate()
+    with pytest.raises(UnknownConfigError, match="letters, digits"):
+        get_config("C2@groq/llama")
 
 
 # -- the sampling design of experiments ---------------------------------------------------

@@ -23,6 +23,7 @@ from __future__ import annotations
 import re
 from dataclasses import dataclass, replace
 
+from supervisors.llm.endpoints import ENDPOINT_NAME
 from supervisors.llm.families import Sampling
 
 __all__ = ["FILTER_NAMES", "GATE_LEVERS", "ConfigName", "UnknownConfigError", "lever_settings"]
@@ -107,8 +108,10 @@ class ConfigName:
                 f"{', '.join('+gate:' + k for k in GATE_LEVERS)}, or several joined by + "
                 "(each once, in that order)"
             )
-        if self.endpoint is not None and not re.fullmatch(r"[^+~@\s]+", self.endpoint):
-            raise UnknownConfigError(f"endpoint name {self.endpoint!r}: no +, ~, @ or space")
+        if self.endpoint is not None and not ENDPOINT_NAME.fullmatch(self.endpoint):
+            raise UnknownConfigError(
+                f"endpoint name {self.endpoint!r}: letters, digits, '.', '_' and '-' only"
+            )
 
     @classmethod
     def parse(cls, text: str) -> ConfigName:

@@ -20,6 +20,7 @@ where the request is made. Specs are validated before any cell runs.
 from __future__ import annotations
 
 import os
+import re
 import tomllib
 from collections.abc import Mapping
 from dataclasses import asdict, dataclass, fields, replace
@@ -90,6 +91,11 @@ class EndpointSpec:
         """Check everything that can be checked without a request; returns ``self``."""
         env = os.environ if environ is None else environ
         where = f"endpoint {self.name!r}"
+        if not ENDPOINT_NAME.fullmatch(str(self.name)):
+            raise EndpointConfigError(
+                f"{where}: a name of letters, digits, '.', '_' and '-' (it names the cells' "
+                "files and transcripts)"
+            )
         for url in self.urls:
             u = urlparse(url)
             if u.scheme not in ("http", "https") or not u.netloc:
@@ -161,6 +167,8 @@ class EndpointSpec:
         return cls(**kw)
 
 
+#: an endpoint's name: it ends cell ids (``C2@name``), so file names
+ENDPOINT_NAME = re.compile(r"[A-Za-z0-9._-]+")
 #: the fields a table of an endpoints file cannot set (its name is the table's)
 _NOT_IN_FILES = ("name", "replicas", "embedded")
 
