@@ -526,6 +526,14 @@ def test_a_sweep_plan_is_checked_before_anything_runs_and_each_group_runs_once(t
     assert not (tmp_path / "w").exists()
 
 
+def test_a_path_that_cannot_be_made_is_one_line_not_a_traceback(tmp_path, capsys):
+    run_sweep("custom:1.2/0.55:disturbance_rejection", configs=["C0"], out=tmp_path / "s")
+    (tmp_path / "afile").write_text("")  # a file where the report's directory would go
+    assert main(["report", str(tmp_path / "s"), "--out", str(tmp_path / "afile")]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and err[0].startswith("columna-bench: error: FileExistsError")
+
+
 def test_a_sweep_resumed_on_another_model_is_refused(tmp_path):
     """Two recordings of one endpoint name, different models (no transcript: every LLM cell
     fails, the sweep still runs): the second may not resume the first's store."""

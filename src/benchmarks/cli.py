@@ -444,7 +444,8 @@ def main(argv: list[str] | None = None) -> int:
         from .perf import run as perf_run
 
         return perf_run(a)
-    except (*known, ValueError, RuntimeError, KeyError) as exc:
+    except (*known, ValueError, RuntimeError, KeyError, OSError) as exc:
+        # OSError: a path that cannot be made or written (a file where a directory goes)
         msg = " ".join(str(exc).split())
         print(f"columna-bench: error: {type(exc).__name__}: {msg}", file=sys.stderr)
         return 2
