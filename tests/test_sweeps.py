@@ -552,6 +552,18 @@ def test_a_sweep_resumed_on_another_model_is_refused(tmp_path):
         run_sweep("nominal", configs=["C2"], out=out, replay=tmp_path / "b", workers=1)
 
 
+def test_a_dry_run_of_a_replay_lists_the_groups_of_its_recorded_endpoints(tmp_path, capsys):
+    from benchmarks.llm import _write_endpoints
+    from supervisors.llm.endpoints import EndpointSpec
+
+    url = "http://127.0.0.1:9/v1"
+    _write_endpoints(tmp_path, [EndpointSpec(name=n, base_url=url, model="m") for n in "ab"])
+    args = ["run", "nominal", "--configs", "C2", "--replay", str(tmp_path), "--dry-run"]
+    assert main(args) == 0
+    out = capsys.readouterr().out
+    assert "10 cells in 2 groups" in out and "C2@a__" in out and "C2@b__" in out
+
+
 def test_incompatible_store_is_refused_and_untouched(tmp_path):
     out = tmp_path / "s"
     run_sweep("nominal", configs=["C0"], out=out, workers=1)

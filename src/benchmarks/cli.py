@@ -91,12 +91,17 @@ def _llm_calls(groups) -> tuple[int, int]:
 
 def _run(a) -> int:
     from .cells import SUITE_CONFIGS
+    from .llm import needs_llm
     from .runner import check_supervisors, run_sweep
 
     configs = _split(a.configs) or list(SUITE_CONFIGS.get(a.suite, ("C0", "C1")))
     specs = None if a.replay else _endpoints(a)
     if a.dry_run:
         check_supervisors(configs)
+        if a.replay and needs_llm(configs):  # the groups the replay will run: its endpoints'
+            from .llm import recorded_endpoints
+
+            specs = recorded_endpoints(a.replay)
         return _dry_run(a, configs, specs)
     display = _Progress(enabled=not a.no_progress)
     with display, _exit_on_sigterm():

@@ -174,7 +174,7 @@ def llm_runtime(
         raise EndpointConfigError("--record and --replay exclude each other")
     retry = retry or RetryPolicy()
     if replay is not None:
-        specs = _recorded_endpoints(Path(replay))
+        specs = recorded_endpoints(Path(replay))
         yield LLMRuntime(
             endpoints={s.name: s for s in specs},
             default=specs[0].name,
@@ -248,7 +248,9 @@ def _write_endpoints(root: Path, specs: list[EndpointSpec]) -> None:
     atomic_write(root / ENDPOINTS_FILE, body)
 
 
-def _recorded_endpoints(root: Path) -> list[EndpointSpec]:
+def recorded_endpoints(root: str | Path) -> list[EndpointSpec]:
+    """The endpoints a recorded sweep used (``endpoints.json`` beside its transcripts)."""
+    root = Path(root)
     path = root / ENDPOINTS_FILE
     if not path.exists():
         raise CassetteMissError(f"{root} holds no recorded sweep ({ENDPOINTS_FILE} missing)")
