@@ -83,6 +83,11 @@ def test_the_linear_filter_judges_with_the_gate_s_settling_window():
     b, _ = window.judge_proposal(window.env.unwrapped, sp)
     assert a.violated and a.trigger == "y_D_upper_0.99"
     assert not b.violated and b.margins == a.margins  # the margins are raw either way
+    # beyond the band both block; the window's replacement uses the relaxation it admits
+    far = (0.995, 0.012)
+    (a, pa), (b, pb) = (f.judge_proposal(f.env.unwrapped, far) for f in (plain, window))
+    assert a.violated and b.violated and pb[0] > pa[0] + 5e-4
+    assert not window.judge_proposal(window.env.unwrapped, pb)[0].violated
 
 
 def test_the_linear_filter_needs_the_mpc_and_a_plain_preset():

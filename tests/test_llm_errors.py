@@ -65,6 +65,10 @@ def client(handler, **kw):
 
 
 _USAGE = {"prompt_tokens": 5, "completion_tokens": 3}
+_INFINITE_USAGE = (
+    b'{"choices": [{"message": {"content": "x"}}], '
+    b'"usage": {"prompt_tokens": Infinity, "completion_tokens": 3}}'
+)
 
 
 def _json(body):
@@ -112,6 +116,8 @@ def _raise(exc):
             lambda r: _json(_body(usage={"prompt_tokens": "abc", "completion_tokens": 3})),
             MissingUsageError,
         ),
+        # JSON's Infinity (Python's json reads it): int() of it raised OverflowError
+        (lambda r: httpx.Response(200, content=_INFINITE_USAGE), MissingUsageError),
     ],
 )
 def test_transport_and_format_errors_are_named(handler, error):

@@ -168,6 +168,12 @@ def test_bucket_a_and_c_and_the_decision_tree():
     ]
     c = bucket_c(nominal + close + few, gated="C3", ungated="C2", ref="C1", B=500)
     assert c["rate_ci_low"] == {"intercept": None, "detection": None} and not c["bucket_c"]
+    # three identical seeds of every cell are one draw of the grid: the same CI as one seed
+    # (resampling cells, the bound rose with the copies: 0.743 against 0.6875 on such a case)
+    one = bucket_c(nominal + close + cells, gated="C3", ungated="C2", ref="C1", B=500)
+    copies = [{**r, "seed": s} for r in cells for s in range(3)]
+    three = bucket_c(nominal + close + copies, gated="C3", ungated="C2", ref="C1", B=500)
+    assert three["rate_ci_low"] == one["rate_ci_low"] and one["rate_ci_low"]["detection"]
     # the nominal aggregate averages seeds: three seeds of the reference's IAE are within
     thrice = [rec("C2", (1.0, 0.5), a, s, 1.0, sub="nominal") for a in ARMS for s in range(3)]
     thrice += [

@@ -53,10 +53,12 @@ def test_atomic_write_names_the_path_and_leaves_nothing(tmp_path):
     import os
     import stat
 
-    atomic_write(tmp_path / "y.json", b"{}")
-    umask = os.umask(0o022)
-    os.umask(umask)
-    assert stat.S_IMODE((tmp_path / "y.json").stat().st_mode) == 0o666 & ~umask
+    umask = os.umask(0o022)  # a umask under which mkstemp's 0600 would show
+    try:
+        atomic_write(tmp_path / "y.json", b"{}")
+    finally:
+        os.umask(umask)
+    assert stat.S_IMODE((tmp_path / "y.json").stat().st_mode) == 0o644
     assert [p.name for p in tmp_path.iterdir()] == ["y.json"]  # no temporary left beside it
 
 

@@ -502,6 +502,9 @@ def test_a_sweep_plan_is_checked_before_anything_runs_and_each_group_runs_once(t
     # a configuration twice, or under two names of one gate: one group each
     groups = suite_groups("nominal", ["C0", "C0", "C0+gate", "C0+gate:paper"])
     assert [g.config for g in groups] == ["C0", "C0+gate"]
+    import numpy as np
+
+    assert len(suite_groups("nominal", ["A_noisy"], np.int64(2), first_seed=np.int64(1))) == 2
     for kw, match in [
         ({"seeds": 0}, "seeds=0"),
         ({"first_seed": -1}, "first_seed=-1"),
@@ -548,6 +551,8 @@ def test_a_sweep_resumed_on_another_model_is_refused(tmp_path):
     out = tmp_path / "s"
     run_sweep("nominal", configs=["C2"], out=out, replay=tmp_path / "a", workers=1)
     assert Store(out).manifest()["sweep"]["models"]["e"][0] == "model-one"
+    again = run_sweep("nominal", configs=["C2"], out=out, replay=tmp_path / "a", workers=1)
+    assert again.skipped and not again.ran  # the same model resumes (nothing left to run)
     with pytest.raises(StoreVersionError, match="another sweep"):
         run_sweep("nominal", configs=["C2"], out=out, replay=tmp_path / "b", workers=1)
 

@@ -25,6 +25,7 @@ from collections import defaultdict
 from pathlib import Path
 
 from benchmarks import Store
+from benchmarks.configs import find_config
 from benchmarks.report import write_report
 from benchmarks.runner import run_sweep
 from gate.accounting import gate_accounting
@@ -38,6 +39,17 @@ def cell(r) -> tuple:
 
 def blocks(r) -> int:
     return gate_accounting(r.get("gate") or [])["blocks"]
+
+
+def canon(name: str) -> str:
+    """A configuration's name as this version spells it (stores of earlier runs name the
+    paper's gate +gate:paper, now +gate)."""
+    cfg = find_config(name)
+    return name if cfg is None else cfg.name
+
+
+def by_canon(table: dict) -> dict:
+    return {canon(k): v for k, v in table.items()}
 
 
 def main() -> None:
@@ -57,18 +69,19 @@ def main() -> None:
     res: dict = {"headline": {}, "ratios": {}, "headroom_capture": {}}
     for b in (s.get("headroom") or {}).get("backends", {}).values():  # with an ORACLE sweep
         for c in cfgs:
-            for sm, x in b["configs"].get(c, {}).items():
+            for sm, x in by_canon(b["configs"]).get(c, {}).items():
                 res["headroom_capture"].setdefault(c, {})[sm] = (x.get("score"), x.get("score_ci"))
     for c in cfgs:
-        res["headline"][c] = {sm: v.get("p95") for sm, v in s["headline"].get(c, {}).items()}
+        headline = by_canon(s["headline"]).get(c, {})
+        res["headline"][c] = {sm: v.get("p95") for sm, v in headline.items()}
         res["ratios"][c] = [
             {k: r.get(k) for k in ("submetric", "kind", "reference", "ratio", "ratio_ci", "seeds")}
-            for r in s["ratios"].get(c, [])
+            for r in by_canon(s["ratios"]).get(c, [])
             if r.get("kind") == "same backend"
         ]
     by: dict = defaultdict(list)
     for r in recs:
-        by[(r["config"], cell(r))].append(r)
+        by[(canon(r["config"]), cell(r))].append(r)
     paper = {}
     for sm in sorted({cell(r)[3] for r in recs}):
         cells = sorted({cell(r) for r in recs if cell(r)[3] == sm})
@@ -113,7 +126,7 @@ def main() -> None:
     res["paper_gate"] = paper
     sums: dict = defaultdict(lambda: defaultdict(float))  # Σ IAE over the suite, per seed
     for r in recs:
-        sums[r["config"]][r["seed"]] += r["iae"] if r["iae"] is not None else float("inf")
+        sums[canon(r["config"])][r["seed"]] += r["iae"] if r["iae"] is not None else float("inf")
     res["iae_sum_per_seed"] = {c: dict(v) for c, v in sums.items()}
     (out / "heldout.json").write_text(json.dumps(res, indent=1, default=str))
     print(json.dumps(res, indent=1, default=str))

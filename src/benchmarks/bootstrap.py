@@ -1,5 +1,8 @@
-"""The suite's bootstrap settings and the two resamplings every statistic uses: the CI of a
-seed mean, and the CI of a ratio of counts resampling clusters (grid positions)."""
+"""The suite's bootstrap settings and the two resamplings shared by its statistics: the CI
+of a seed mean (Bucket A, the DoE) and the CI of a ratio of counts resampling clusters (the
+gate's rates, grid positions). The headline ratio (``paper_stats.bootstrap_ratio``: seeds
+jointly over arms and OPs) and the headroom capture (OPs and seeds together) resample their
+own statistics, with these settings."""
 
 from __future__ import annotations
 

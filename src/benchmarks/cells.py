@@ -6,6 +6,7 @@ arm to arm exactly as the reference's baselines did."""
 from __future__ import annotations
 
 import math
+import numbers
 import re
 from dataclasses import KW_ONLY, dataclass, replace
 
@@ -237,14 +238,14 @@ def custom_suite(spec: str) -> tuple[list[tuple[float, float]], tuple[str, ...]]
 
 
 def _check_plan(seeds, first_seed, horizon_min) -> None:
-    def integer(v) -> bool:
-        return isinstance(v, int) and not isinstance(v, bool)
+    def integer(v) -> bool:  # numpy's integers too, not a bool
+        return isinstance(v, numbers.Integral) and not isinstance(v, bool)
 
     if not (integer(seeds) and seeds >= 1):
         raise SweepSettingsError(f"seeds={seeds!r}: an integer >= 1")
     if not (integer(first_seed) and first_seed >= 0):
         raise SweepSettingsError(f"first_seed={first_seed!r}: an integer >= 0")
-    real = isinstance(horizon_min, int | float) and not isinstance(horizon_min, bool)
+    real = isinstance(horizon_min, numbers.Real) and not isinstance(horizon_min, bool)
     if horizon_min is not None and not (
         real and horizon_min > 0 and is_whole(horizon_min / STEP_MIN)
     ):

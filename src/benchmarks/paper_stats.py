@@ -11,7 +11,8 @@
   seed indices for both sides) where the reference is stochastic over the same seeds, else
   against its point value. With fewer than two seeds there is no CI: "n/a (1 seed)".
 * **Outcome classes** only for supervisor configurations that have their reference in the
-  sweep; Bucket C from the gate's measured rates (:mod:`gate.accounting`).
+  sweep; Bucket C from the gate's measured rates (:mod:`gate.accounting`), their CIs the
+  report's, resampling grid positions (:func:`benchmarks.gate_stats.rate_cis`).
 """
 
 from __future__ import annotations
@@ -90,8 +91,9 @@ class _Matrix:
         return value, int(finite.size), len(self.ops)
 
     def per_op(self) -> list[float]:
-        """Each OP's P95 over its arms of the mean over seeds (+∞ where an arm failed)."""
-        return [p95_failure_aware(row[~np.isnan(row)]) for row in self.arm_means()]
+        """Each OP's P95 over its arms of the mean over seeds (+∞ where an arm failed, NaN
+        where one did not run)."""
+        return [p95_failure_aware(row) for row in self.arm_means()]
 
     def failure_aware(self) -> float:
         return p95_failure_aware(self.per_op()) if self.ops else float("nan")

@@ -237,7 +237,8 @@ def run_sweep(
         "on_health": on_health,
     }
     _check_executor(executor, workers=workers, timeout_s=timeout_s)
-    specs, seeds = _checked(suite, configs, seeds=seeds, endpoint=endpoint, replay=replay)
+    plan = {"first_seed": first_seed, "horizon_min": horizon_min, "conditions": conditions}
+    specs, seeds = _checked(suite, configs, seeds=seeds, endpoint=endpoint, replay=replay, **plan)
     started, t0 = datetime.now(UTC).isoformat(), time.perf_counter()
     slots = embedded_slots or min(workers or os.cpu_count() or 1, os.cpu_count() or 1)
     llm_kw = {"record": record, "replay": replay, "embedded_slots": slots, "retry": retry}
@@ -266,14 +267,17 @@ def run_sweep(
     return log.res
 
 
-def _checked(suite: str, configs: list[str], *, seeds, endpoint, replay):
-    """The sweep's endpoints (none on replay: the recorded ones) and seeds, its supervisors
-    and sampling settings checked before anything starts."""
+def _checked(suite: str, configs: list[str], *, seeds, endpoint, replay, **plan):
+    """The sweep's endpoints (none on replay: the recorded ones) and seeds, its supervisors,
+    plan (``plan``: first seed, horizon, conditions) and sampling settings checked before
+    anything starts (a server, a recording, a store)."""
     specs = None if replay is not None else _as_specs(endpoint)
     seeds = default_seeds(suite) if seeds is None else seeds
     check_supervisors(configs)
-    if replay is None:
-        sweep_groups(suite, configs=configs, seeds=seeds, endpoints=specs)  # checks sampling
+    if replay is None:  # the plan, and the sampling each endpoint's groups ask for
+        sweep_groups(suite, configs=configs, seeds=seeds, endpoints=specs, **plan)
+    else:  # the plan (a replay's sampling was checked when it was recorded)
+        suite_groups(suite, configs, seeds, **plan)
     return specs, seeds
 
 

@@ -309,8 +309,9 @@ class Columns:
 
     def draw_start(self, i: int, options: dict) -> tuple:
         """Row i's next episode (scenario, op, sub-metric, plant, start state), drawn from its
-        generator and checked, nothing of the row changed: a bad option raises here, before
-        any row of a reset starts (:meth:`start_row`)."""
+        generator and checked; of the row only the generator moves (the vector env's reset
+        restores it on a bad row): a bad option raises here, before any row of a reset
+        starts (:meth:`start_row`)."""
         rng = self.rng(i)
         choice = self._draw_random({**self.defaults, **options}, rng)
         self.check_choice(choice)

@@ -202,27 +202,38 @@ class LinearSafetyFilter(CounterfactualGate):
         sp = np.array([self.effective(p) for p in proposals], float).reshape(-1, 2)
         return [not self._verdict(m).violated for m in self._margins(base, sp)]
 
+    def _limits(self, n_steps: int) -> np.ndarray:
+        """The gate's violation limit of every margin row at every sub-step (sub-steps,
+        rows): :func:`~gate.counterfactual.violation_limits` of each row's constraint."""
+        t = self.resolution_min * np.arange(1, n_steps + 1)
+        limits = violation_limits(self.envelope.names, t, self.admission)  # (names, T)
+        index = {n: k for k, n in enumerate(self.envelope.names)}
+        return limits[[index[o] for o in self._owners()]].T
+
     def _verdict(self, m0: np.ndarray):
         """The verdict on one prediction's margins m0 (sub-steps, rows)."""
         owners = np.array(self._owners())
         t = self.resolution_min * np.arange(1, m0.shape[0] + 1)
-        limits = violation_limits(self.envelope.names, t, self.admission)  # the gate's
+        below = m0 < self._limits(m0.shape[0])
         worst, first = {}, {}
-        for name, limit in zip(self.envelope.names, limits, strict=True):
-            cols = m0[:, owners == name]
-            worst[name] = float(cols.min())
-            bad = np.flatnonzero((cols < limit[:, None]).any(axis=1))
+        for name in self.envelope.names:
+            mine = owners == name
+            worst[name] = float(m0[:, mine].min())
+            bad = np.flatnonzero(below[:, mine].any(axis=1))
             first[name] = float(t[bad[0]]) if bad.size else None
         return verdict(worst, first, self.admission.fast_fail_min)
 
     def _nearest(self, r0, m0, J) -> tuple[float, float] | None:
-        """The setpoint nearest r0 whose prediction keeps every margin ≥ 0, or None."""
+        """The setpoint nearest r0 whose prediction keeps every margin ≥ 0, or, where the
+        gate's limits relax (a settling window, noise-aware tolerances), within them by the
+        tolerance (so that :meth:`_verdict` admits it), or None."""
         import qpsolvers
 
         A = J.reshape(-1, 2)
-        b = m0.reshape(-1)
+        floor = np.minimum(self._limits(m0.shape[0]) + self.admission.tolerance, 0.0)
+        b = (m0 - floor).reshape(-1)  # ≥ 0: kept
         keep = np.abs(A).sum(axis=1) > 0  # rows the setpoint cannot move are checks only
-        if np.any(b[~keep] < -self.admission.tolerance):
+        if np.any(b[~keep] < 0):
             return None
         # m0 + A (r − r0) ≥ 0  ⇔  −A r ≤ m0 − A r0
         G, h = -A[keep], b[keep] - A[keep] @ r0

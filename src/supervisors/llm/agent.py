@@ -211,17 +211,19 @@ class LLMSupervisor:
 
     @contextlib.contextmanager
     def _logged_on_error(self, loop, report, cycle, t_wall, **extra):
-        """A client error mid-cycle propagates (fail-fast), the rounds already answered
-        logged first: their replies and tokens stay in the audit (the last round's verdict
-        ``error``, its reason the exception)."""
+        """An error mid-cycle (the client's, fail-fast) propagates, the rounds already
+        answered logged first: their replies and tokens stay in the audit (the failed
+        round's verdict ``error``, its reason the exception)."""
         try:
             yield
         except Exception as exc:
-            loop.replies.append("")
-            loop.finish_reasons.append(None)
-            loop.verdicts.append("error")
-            loop.reasons.append(f"{type(exc).__name__}: {exc}")
-            why = "client error: no proposal"
+            if len(loop.replies) < loop.rounds:  # the round that raised got no reply
+                loop.replies.append("")
+                loop.finish_reasons.append(None)
+            if len(loop.verdicts) < loop.rounds:
+                loop.verdicts.append("error")
+                loop.reasons.append(f"{type(exc).__name__}: {exc}")
+            why = f"{type(exc).__name__}: no proposal"
             self._log_cycle(loop, report, cycle, None, why, t_wall, **extra)
             raise
 

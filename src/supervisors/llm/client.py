@@ -466,7 +466,7 @@ def completion_from_json(data: dict, latency: float) -> Completion:
         raise MissingUsageError("response has no usage.prompt_tokens/completion_tokens")
     try:
         tokens = [int(usage[k]) for k in ("prompt_tokens", "completion_tokens")]
-    except (TypeError, ValueError):
+    except (TypeError, ValueError, OverflowError):  # null, "abc", Infinity
         raise MissingUsageError(f"usage's token counts are not integers: {usage!r:.120}") from None
     reasoning = message.get("reasoning") or message.get("reasoning_content")
     return Completion(
