@@ -55,6 +55,20 @@ def test_bad_states_name_x0(col):
         col.simulate(np.r_[x[:40], 1 + 2 * COMPOSITION_TOL, x[41:]], T)
 
 
+def test_a_steady_state_no_plant_can_hold_is_an_error(col):
+    """Converged roots the plant cannot be in (a drained reboiler, a product flowing back)
+    were returned as steady states; so was a pre-stage needing D < 0."""
+    from columna_gym import SteadyStateError
+    from columna_gym.errors import PreStageInfeasibleError
+
+    with pytest.raises(SteadyStateError, match="holdup"):
+        col.steady_state(LT=0.0, VB=6.0)
+    with pytest.raises(SteadyStateError, match="negative product flow"):
+        col.steady_state(LT=3.8, VB=3.2)
+    with pytest.raises(PreStageInfeasibleError, match="negative product flow"):
+        col.pre_stage(F=1.0, zF=0.5, target=(0.999, 0.9))
+
+
 def test_bad_time_grid(col):
     for bad in ([0.0], [0.0, 0.0], [5.0, 1.0], [0.0, np.nan]):
         with pytest.raises(InvalidInputError, match=r"^t_eval:"):

@@ -61,6 +61,18 @@ def _physical(x: np.ndarray, n: int) -> bool:
     )
 
 
+def _unphysical(model: ColumnAModel, x: np.ndarray) -> str | None:
+    """Why a converged steady state is no plant's (a holdup or composition out of range, a
+    negative product flow: the level loops would need a valve to pump backwards), or None."""
+    n = model.n_states // 2
+    if not _physical(x, n):
+        return "a holdup ≤ 0 or a composition outside [0, 1]"
+    D, B = (float(v) for v in model.level_flows(x))
+    if D < 0 or B < 0:
+        return f"a negative product flow (D = {D:.3g}, B = {B:.3g} kmol/min)"
+    return None
+
+
 def _damped_newton(fun, jac, z, *, tol, max_iter, physical):
     """Newton with backtracking on ‖f‖∞; returns (z, ‖f‖∞). Stops when no step helps."""
     r = fun(z)
@@ -116,7 +128,8 @@ def solve_lv_steady_state(
         physical=lambda z: _physical(z, n),
     )
     if res <= settings.tol:
-        return x, res
+        where = f"LT={P[0]:g}, VB={P[1]:g}, F={P[2]:g}, zF={P[3]:g}, qF={P[4]:g}"
+        return _checked_state(model, x, res, where)
     # Newton could not get there from the guess: let the plant itself settle, then polish.
     settled = simulator.integrate(
         np.asarray(x_guess, float), np.array([0.0, settings.settle_min]), P[None, :]
@@ -129,12 +142,16 @@ def solve_lv_steady_state(
         max_iter=settings.max_newton,
         physical=lambda z: _physical(z, n),
     )
+    where = f"LT={P[0]:g}, VB={P[1]:g}, F={P[2]:g}, zF={P[3]:g}, qF={P[4]:g}"
     if res > settings.tol:
-        raise SteadyStateError(
-            f"LV-closed steady state not found at LT={P[0]:g}, VB={P[1]:g}, F={P[2]:g}, "
-            f"zF={P[3]:g}, qF={P[4]:g}",
-            residual=res,
-        )
+        raise SteadyStateError(f"LV-closed steady state not found at {where}", residual=res)
+    return _checked_state(model, x, res, where)
+
+
+def _checked_state(model: ColumnAModel, x: np.ndarray, res: float, where: str):
+    why = _unphysical(model, x)
+    if why is not None:
+        raise SteadyStateError(f"the LV-closed steady state at {where} has {why}", residual=res)
     return x, res
 
 
@@ -188,10 +205,12 @@ def solve_pre_stage(
     )
     x, LT, VB = z[:-2], float(z[-2]), float(z[-1])
     err = max(abs(x[IDX_YD] - target[0]), abs(x[IDX_XB] - target[1]))
-    if res > settings.tol or err > composition_tol:
+    why = _unphysical(model, x)
+    if res > settings.tol or err > composition_tol or why is not None:
         raise PreStageInfeasibleError(
             f"no on-spec pre-stage found at F={F:g}, zF={zF:g} inside LT, VB in [{lo:g}, {hi:g}]"
-            f" (best ‖f‖∞ = {res:.2g}, composition error {err:.2g} at LT={LT:.5g}, VB={VB:.5g})"
+            f" (best ‖f‖∞ = {res:.2g}, composition error {err:.2g} at LT={LT:.5g}, VB={VB:.5g}"
+            + (f"; it has {why})" if why else ")")
         )
     f_res = float(np.abs(np.asarray(model.f_lv(x, [LT, VB, F, zF, qF]))).max())
     return PreStage(
