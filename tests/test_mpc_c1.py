@@ -141,3 +141,23 @@ def test_offset_free_variants_remove_the_spec_on_bound_offset(preset):
     assert abs(info["y_D"] - 0.99) < 1e-6 and abs(info["x_B"] - 0.01) < 1e-6
     if preset == "modern":
         assert info["mpc_solves"] == 5  # five 1-min samples per 5-min step
+
+
+def test_a_persistent_offset_free_mpc_starts_its_estimate_afresh_at_a_reset():
+    """The move is carried across episodes (the reused-MPC pattern); the disturbance
+    estimate is not: the state jumps at a reset, and the last episode's one-step prediction
+    read that jump as a disturbance (|w| 0.047 at a plant at its nominal steady state)."""
+    from columna_gym.env import ColumnAEnv
+    from columna_gym.regulatory import MPCSettings
+
+    s = MPCSettings(name="p", memory="persistent", offset_free=True, linearization="nominal")
+    env = ColumnAEnv(backend="mpc", mpc=s, scenario="F_step_+20pct", horizon_min=30)
+    env.reset(seed=0)
+    for _ in range(6):
+        env.step(np.array([0.99, 0.01], np.float32))
+    moved = env.controller.u_prev.copy()
+    env.reset(seed=1, options={"scenario": "hold"})
+    c = env.controller
+    np.testing.assert_array_equal(c.u_prev, moved)  # the move, carried
+    assert not np.any(c.w) and c.get_memory()[2] is None  # the estimate, afresh
+

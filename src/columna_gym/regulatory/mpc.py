@@ -72,7 +72,9 @@ class MPCSettings:
         linearization: ``"start"`` linearizes at the episode's start state and MVs (per
             operating point); ``"nominal"`` always at the nominal steady state.
         memory: ``"episode"`` a fresh controller each episode; ``"persistent"`` one
-            controller carried across episodes (the reference's reused-MPC pattern);
+            controller's last move carried across episodes (the reference's reused-MPC
+            pattern; an offset-free estimate starts afresh: the plant's state jumps at a
+            reset, so the last one-step prediction says nothing of a disturbance);
             ``"cycle"`` a fresh controller every supervisory step (the paper's agent backend).
         offset_free: estimate a constant state disturbance from the one-step prediction
             error and add it to the model (removes the steady-state offset).
@@ -483,7 +485,8 @@ class MPCBackend:
         old = self.controllers[i]
         ctrl = self.controllers[i] = self._controller_for(x0, mv0, feed)
         if self.settings.memory == "persistent" and old is not None:
-            ctrl.set_memory(old.get_memory())
+            u_prev, _, _ = old.get_memory()  # the move; not the estimate across a reset
+            ctrl.set_memory((u_prev, np.zeros_like(ctrl.w), None))
         self.mv[i] = mv0
         self.z[i] = ControllerState(
             v=tuple(float(v) for v in mv0),
