@@ -160,4 +160,3 @@ def test_a_persistent_offset_free_mpc_starts_its_estimate_afresh_at_a_reset():
     c = env.controller
     np.testing.assert_array_equal(c.u_prev, moved)  # the move, carried
     assert not np.any(c.w) and c.get_memory()[2] is None  # the estimate, afresh
-
