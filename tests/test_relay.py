@@ -48,3 +48,15 @@ def test_bad_loop_name(col):
 
     with pytest.raises(ValueError, match="top"):
         relay_test(col.model, col.nominal_state(), loop="middle")
+
+
+def test_a_relay_that_never_oscillates_is_the_named_error(col):
+    """A hysteresis wider than the output ever moves in 30 min: no zero crossing at all
+    (an IndexError before the check)."""
+    from columna_gym.regulatory import relay_test
+    from columna_gym.regulatory.relay import RelaySettings
+
+    wide = RelaySettings(hysteresis=0.2, duration_min=30.0)
+    with pytest.raises(RuntimeError, match="sustained oscillation"):
+        relay_test(col.model, col.nominal_state(), loop="top", settings=wide)
+

@@ -93,6 +93,8 @@ def _extract(t: np.ndarray, dev: np.ndarray, d: float) -> tuple[float, float, fl
     """Ku, Pu, a from the last three full periods (same-direction zero crossings)."""
     s = np.sign(dev)
     idx = np.nonzero(s[:-1] * s[1:] < 0)[0]
+    if len(idx) == 0:  # never crossed: no period at all
+        raise RuntimeError("relay did not reach a sustained oscillation (no zero crossing)")
     cross = t[idx] - dev[idx] * (t[idx + 1] - t[idx]) / (dev[idx + 1] - dev[idx])
     rising = dev[idx + 1] > dev[idx]
     same = cross[rising == rising[-1]]
