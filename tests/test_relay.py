@@ -59,4 +59,3 @@ def test_a_relay_that_never_oscillates_is_the_named_error(col):
     wide = RelaySettings(hysteresis=0.2, duration_min=30.0)
     with pytest.raises(RuntimeError, match="sustained oscillation"):
         relay_test(col.model, col.nominal_state(), loop="top", settings=wide)
-
