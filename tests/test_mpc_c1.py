@@ -160,3 +160,13 @@ def test_a_persistent_offset_free_mpc_starts_its_estimate_afresh_at_a_reset():
     c = env.controller
     np.testing.assert_array_equal(c.u_prev, moved)  # the move, carried
     assert not np.any(c.w) and c.get_memory()[2] is None  # the estimate, afresh
+
+
+@pytest.mark.parametrize(
+    "bad",
+    [{"max_rate": 0.0}, {"max_rate": -0.01}, {"max_rate": float("nan")}, {"mv_bounds": (5, 1)}],
+)
+def test_bad_mpc_settings_are_named(bad):
+    """max_rate 0 meant no limiter and a negative one drove the setpoints away."""
+    with pytest.raises(RegulatoryBackendError, match=next(iter(bad))):
+        MPCSettings(name="x", **bad)

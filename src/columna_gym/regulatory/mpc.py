@@ -19,6 +19,7 @@ Radau IIA method: x⁺ = R(hA)x + (R(hA) − I)A⁻¹(Bu + B_d d), R(Z) = (I −
 from __future__ import annotations
 
 import dataclasses
+import math
 from dataclasses import dataclass, replace
 from typing import Any, Literal
 
@@ -122,6 +123,14 @@ class MPCSettings:
             raise RegulatoryBackendError(
                 "MPCSettings: sample_min, horizon and multiplier must be positive"
             )
+        rate = self.max_rate
+        if rate is not None and not (isinstance(rate, int | float) and 0 < rate < math.inf):
+            raise RegulatoryBackendError(  # 0 read as "no limiter", a negative one ran away
+                f"MPCSettings.max_rate={rate!r}: None or a finite rate > 0 (mole fraction/min)"
+            )
+        lo, hi = self.mv_bounds
+        if not lo < hi:
+            raise RegulatoryBackendError(f"MPCSettings.mv_bounds={self.mv_bounds!r}: low < high")
 
     @property
     def r_effective(self) -> tuple[float, float]:
@@ -457,7 +466,8 @@ class MPCBackend:
         self.controllers: list[LinearMPC | None] = [None] * n_rows
         self.z = np.zeros((n_rows, N_CONTROLLER))
         self.mv = np.zeros((n_rows, 2))
-        hold = LoopParams(mv_bounds=self.settings.mv_bounds, max_rate=self.settings.max_rate or 1e9)
+        rate = self.settings.max_rate
+        hold = LoopParams(mv_bounds=self.settings.mv_bounds, max_rate=1e9 if rate is None else rate)
         self._p0 = loop_vector(req=(0, 0), feed=(0, 0, 0), loops=hold, dt_min=self.tick.dt_min)
 
     def _controller_for(self, x0, mv0, feed) -> LinearMPC:
