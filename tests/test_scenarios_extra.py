@@ -107,8 +107,23 @@ def test_the_env_runs_a_custom_scenario_and_its_held_fork():
         ({"interp": "cubic"}, "scenario.interp"),
         ({"Feed": [[5, 1.2]]}, "unknown keys"),
         ({"target": [[5, 0.01, 0.99]]}, "scenario.target"),
+        # passed silently before: a knot that never applies, a target order by value, a
+        # string read as True, a short knot as a bare ValueError
+        ({"target": [[float("nan"), 0.99, 0.01]]}, "scenario.target"),
+        ({"target": [[10, 0.995, 0.01], [10, 0.985, 0.01]]}, "scenario.target"),
+        ({"target": [[30, 0.985, 0.015], [10, 0.995, 0.01]]}, "scenario.target"),
+        ({"F": [[float("inf"), 1.2]]}, "scenario.F"),
+        ({"relative": "false"}, "scenario.relative"),
+        ({"F": [[5]]}, "scenario.F"),
     ],
 )
 def test_bad_custom_scenarios_are_named(spec, name):
     with pytest.raises(InvalidInputError, match=name):
         custom_scenario(spec, op=OP)
+
+
+def test_a_custom_scenario_is_held_to_the_protocol_as_a_named_arm():
+    from columna_gym.scenarios import UnknownScenarioError, build_scenario
+
+    with pytest.raises(UnknownScenarioError, match="protocol"):
+        build_scenario({"F": [[5, 1.2]]}, op=OP, protocol="baselin")

@@ -185,10 +185,10 @@ def build_scenario(
     Feed arms step F to 1.2·F_op or 0.8·F_op. zF arms step to 1.1·zF_op / 0.9·zF_op under
     the agent protocol and to zF_op ± 0.05 under the baseline protocol.
     """
+    if protocol not in PROTOCOLS:  # a custom scenario's horizon is the protocol's too
+        raise UnknownScenarioError(f"unknown protocol {protocol!r}; valid: {', '.join(PROTOCOLS)}")
     if isinstance(name, dict):
         return custom_scenario(name, op=op, protocol=protocol, horizon_min=horizon_min, qF=qF)
-    if protocol not in PROTOCOLS:
-        raise UnknownScenarioError(f"unknown protocol {protocol!r}; valid: {', '.join(PROTOCOLS)}")
     if name not in SCENARIO_NAMES:
         raise UnknownScenarioError(f"unknown scenario {name!r}; valid: {', '.join(SCENARIO_NAMES)}")
     F, zF = float(op[0]), float(op[1])
@@ -254,6 +254,22 @@ def _extra_profile(
 _CUSTOM_KEYS = ("name", "F", "zF", "target", "interp", "relative")
 
 
+def _knots(raw, key: str, width: int) -> list[tuple[float, ...]]:
+    """A channel's knots ``[t_min, value...]`` (``width`` numbers each): finite, times >= 0
+    and increasing, or a named error."""
+    try:
+        knots = [tuple(float(v) for v in k) for k in raw]
+    except (TypeError, ValueError):
+        knots = None
+    if knots is None or any(len(k) != width for k in knots):
+        raise InvalidInputError(f"scenario.{key}", f"knots of {width} numbers each, got {raw!r}")
+    if not all(math.isfinite(v) for k in knots for v in k) or any(k[0] < 0 for k in knots):
+        raise InvalidInputError(f"scenario.{key}", f"finite knots at times >= 0, got {raw!r}")
+    if any(b[0] <= a[0] for a, b in itertools.pairwise(knots)):
+        raise InvalidInputError(f"scenario.{key}", "knot times must be >= 0 and increasing")
+    return knots
+
+
 def custom_scenario(
     spec: dict,
     *,
@@ -284,15 +300,13 @@ def custom_scenario(
     interp = spec.get("interp", "step")
     if interp not in ("step", "linear"):
         raise InvalidInputError("scenario.interp", f"{interp!r}; valid: step, linear")
-    rel = bool(spec.get("relative", True))
+    rel = spec.get("relative", True)
+    if not isinstance(rel, bool):  # "false" would read as True
+        raise InvalidInputError("scenario.relative", f"True or False, got {rel!r}")
     F0, z0 = float(op[0]), float(op[1])
     chans = {}
     for key, base in (("F", F0), ("zF", z0)):
-        knots = [(float(t), float(v) * (base if rel else 1.0)) for t, v in spec.get(key, [])]
-        if any(not (math.isfinite(t) and t >= 0) for t, _ in knots) or any(
-            b[0] <= a[0] for a, b in itertools.pairwise(knots)
-        ):
-            raise InvalidInputError(f"scenario.{key}", "knot times must be >= 0 and increasing")
+        knots = [(t, v * (base if rel else 1.0)) for t, v in _knots(spec.get(key, []), key, 2)]
         chans[key] = [(0.0, base), *knots] if not knots or knots[0][0] > 0 else knots
     for t, v in chans["F"]:
         if not (math.isfinite(v) and v > 0):
@@ -309,18 +323,16 @@ def custom_scenario(
             return float(np.interp(t, ts, vs))
         return vs[int(np.searchsorted(ts, t, side="right")) - 1]
 
-    target = []
-    for knot in spec.get("target", []):
-        t, y, x = (float(v) for v in knot)
+    target = _knots(spec.get("target", []), "target", 3)
+    for _, y, x in target:
         if not (0 <= x < y <= 1):
             raise InvalidInputError("scenario.target", f"({y!r}, {x!r}): needs 0 <= x_B < y_D <= 1")
-        target.append((t, y, x))
     profile = FeedProfile(
         t_min=tuple(times),
         F=tuple(value(chans["F"], t) for t in times),
         zF=tuple(value(chans["zF"], t) for t in times),
         interp=interp,
-        target=tuple(sorted(target)),
+        target=tuple(target),
     )
     horizon = default_horizon_min((F0, z0), protocol) if horizon_min is None else horizon_min
     return Scenario(
