@@ -246,16 +246,7 @@ def run_sweep(
     with llm_runtime(
         configs, endpoints=specs, outage=outage, ray_limiter=ray_limiter, **llm_kw
     ) as llm:
-        groups, sweep = _plan(
-            suite,
-            configs=expand_configs(configs, list(llm.endpoints) if llm is not None else []),
-            seeds=seeds,
-            first_seed=first_seed,
-            horizon_min=horizon_min,
-            conditions=conditions,
-        )
-        if llm is not None:
-            sweep["models"] = llm.identity()
+        groups, sweep = _plan(suite, configs=configs, seeds=seeds, llm=llm, **plan)
         store = Store.open(out, sweep=sweep)
         todo, skipped, corrupt = _todo(store, groups, retry_failed=retry_failed)
         res = SweepResult(out=Path(out), skipped=skipped, corrupt=corrupt)
@@ -316,11 +307,17 @@ def _execute(todo: list[Group], log: _Log, make: Callable[[], object], on_start)
         log.outages = list(getattr(getattr(ex, "watch", None), "outages", []))
 
 
-def _plan(suite: str, *, configs: list[str], seeds: int, first_seed: int, horizon_min, conditions):
-    """The sweep's groups and its identity (what its store was opened for)."""
+def _plan(
+    suite: str, *, configs: list[str], seeds: int, llm, first_seed: int, horizon_min, conditions
+):
+    """The sweep's groups (LLM configs once per endpoint of ``llm``, the runtime) and its
+    identity (what its store was opened for; an LLM sweep's models too)."""
+    configs = expand_configs(configs, list(llm.endpoints) if llm is not None else [])
     kw = {"horizon_min": horizon_min, "first_seed": first_seed, "conditions": conditions}
     groups = suite_groups(suite, configs, seeds, **kw)
     sweep = {"suite": suite, "configs": configs, "seeds": seeds}
+    if llm is not None:
+        sweep["models"] = llm.identity()
     if conditions is not None:
         sweep["conditions"] = list(conditions)
     if horizon_min is not None:
