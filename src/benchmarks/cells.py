@@ -13,8 +13,7 @@ from dataclasses import KW_ONLY, dataclass, replace
 from columna_gym.conditions import ANALYZER, CONDITIONS, UnknownConditionError, condition_kwargs
 from columna_gym.operating_points import GRID_F, GRID_ZF, grid_points
 from columna_gym.scenarios import AGENT_ARMS, BASELINE_ARMS
-from columna_gym.spec import NOMINAL_OP, STEP_MIN, is_nominal
-from columna_gym.tolerances import is_whole
+from columna_gym.spec import NOMINAL_OP, STEP_MIN, is_nominal, is_whole_steps
 from supervisors.llm.families import Sampling
 
 from .configs import ARCHETYPE_NAMES, Config, get_config
@@ -245,10 +244,7 @@ def _check_plan(seeds, first_seed, horizon_min) -> None:
         raise SweepSettingsError(f"seeds={seeds!r}: an integer >= 1")
     if not (integer(first_seed) and first_seed >= 0):
         raise SweepSettingsError(f"first_seed={first_seed!r}: an integer >= 0")
-    real = isinstance(horizon_min, numbers.Real) and not isinstance(horizon_min, bool)
-    if horizon_min is not None and not (
-        real and horizon_min > 0 and is_whole(horizon_min / STEP_MIN)
-    ):
+    if horizon_min is not None and not is_whole_steps(horizon_min):
         raise SweepSettingsError(
             f"horizon_min={horizon_min!r}: a positive multiple of {STEP_MIN:g} min"
         )

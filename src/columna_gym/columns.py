@@ -12,7 +12,6 @@ the single env by construction: the same kernel, the same solves, the same check
 
 from __future__ import annotations
 
-import numbers
 from dataclasses import dataclass
 from typing import Any, TypedDict
 
@@ -39,7 +38,7 @@ from .regulatory import (
 from .regulatory.batch_block import extremes
 from .regulatory.mpc import MPC_PRESETS
 from .scenarios import AGENT_ARMS, BASELINE_ARMS, SUBMETRICS, Scenario, build_scenario
-from .spec import STEP_MIN, is_nominal
+from .spec import STEP_MIN, is_nominal, is_whole_steps
 from .tolerances import COMPOSITION_TOL, TIME_TOL_MIN, is_whole
 from .uncertainty import PlantParameters
 
@@ -792,8 +791,7 @@ def _plant_arg(p):
 
 def _check_settings(horizon_min: float | None, reward_contract: str) -> None:
     if horizon_min is not None:
-        number = isinstance(horizon_min, numbers.Real) and not isinstance(horizon_min, bool)
-        if not (number and horizon_min > 0 and is_whole(horizon_min / STEP_MIN)):
+        if not is_whole_steps(horizon_min):
             raise InvalidInputError(
                 "horizon_min", f"{horizon_min!r} must be a positive multiple of 5"
             )

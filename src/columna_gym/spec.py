@@ -6,7 +6,11 @@ Every module that needs the spec (0.99, 0.01), the nominal point (1.0, 0.5) or t
 
 from __future__ import annotations
 
-__all__ = ["NOMINAL_OP", "OP_TOL", "SPEC", "STEP_MIN", "is_nominal", "same_op"]
+import numbers
+
+from .tolerances import is_whole
+
+__all__ = ["NOMINAL_OP", "OP_TOL", "SPEC", "STEP_MIN", "is_nominal", "is_whole_steps", "same_op"]
 
 #: The operator's specification (y_D, x_B), mole fraction.
 SPEC: tuple[float, float] = (0.99, 0.01)
@@ -26,3 +30,10 @@ def same_op(a, b) -> bool:
 def is_nominal(op) -> bool:
     """Whether ``op`` (F, zF) is the nominal point (1.0, 0.5)."""
     return same_op(op, NOMINAL_OP)
+
+
+def is_whole_steps(minutes) -> bool:
+    """Whether ``minutes`` is a horizon of whole supervisory steps: a real number (not a
+    bool), positive, a multiple of ``STEP_MIN`` within the time tolerance (NaN, inf: no)."""
+    real = isinstance(minutes, numbers.Real) and not isinstance(minutes, bool)
+    return real and minutes > 0 and is_whole(minutes / STEP_MIN)

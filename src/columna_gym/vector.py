@@ -248,8 +248,6 @@ class ColumnAVectorEnv(VectorEnv):
         rows = np.arange(n) if mask is None else np.flatnonzero(np.asarray(mask, bool))
         seeds = _seeds(seed, n)
         picked = {i: {k: _pick(v, i, n, k) for k, v in options.items()} for i in rows}
-        for opts in picked.values():  # every row's choice checked before any row resets
-            self.core.check_choice({**self.core.defaults, **opts})
         rngs = [copy.deepcopy(self.core.rngs[i]) for i in rows]
         try:  # every row drawn and checked before any row starts: a bad row changes none
             starts = []

@@ -81,6 +81,7 @@ class LinearSafetyFilter(CounterfactualGate):
 
     def __init__(self, env, *, resolution_min: float = 0.5, **kw) -> None:
         super().__init__(env, **{**kw, "knowledge": "plant"})
+        self._limits_cache: dict = {}
         base = self.env.unwrapped
         if base.backend_name != "mpc":
             raise GateConfigurationError(
@@ -204,11 +205,16 @@ class LinearSafetyFilter(CounterfactualGate):
 
     def _limits(self, n_steps: int) -> np.ndarray:
         """The gate's violation limit of every margin row at every sub-step (sub-steps,
-        rows): :func:`~gate.counterfactual.violation_limits` of each row's constraint."""
-        t = self.resolution_min * np.arange(1, n_steps + 1)
-        limits = violation_limits(self.envelope.names, t, self.admission)  # (names, T)
-        index = {n: k for k, n in enumerate(self.envelope.names)}
-        return limits[[index[o] for o in self._owners()]].T
+        rows): :func:`~gate.counterfactual.violation_limits` of each row's constraint, built
+        once per horizon and admission (every proposal of the adversary's search asks)."""
+        key, cache = (n_steps, self.admission), self._limits_cache
+        if key not in cache:
+            t = self.resolution_min * np.arange(1, n_steps + 1)
+            limits = violation_limits(self.envelope.names, t, self.admission)  # (names, T)
+            index = {n: k for k, n in enumerate(self.envelope.names)}
+            cache[key] = limits[[index[o] for o in self._owners()]].T
+            cache[key].flags.writeable = False
+        return cache[key]
 
     def _verdict(self, m0: np.ndarray):
         """The verdict on one prediction's margins m0 (sub-steps, rows)."""

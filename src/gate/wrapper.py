@@ -12,7 +12,7 @@ import numpy as np
 from columna_gym import Envelope
 from columna_gym.env import STEP_MIN, ColumnAEnv
 from columna_gym.protocols import ForkableEnv
-from columna_gym.tolerances import is_whole
+from columna_gym.spec import is_whole_steps
 
 from .counterfactual import (
     HORIZON_MIN,
@@ -684,9 +684,7 @@ def _checked_levers(
 ) -> tuple[Substitute, float | None]:
     """The gate's settings checked (a named error for each bad one): the substitute policy
     and the back-off δ they resolve to."""
-    real = _is_real(horizon_min)
-    n = horizon_min / STEP_MIN if real else 0.0
-    if not (real and horizon_min > 0 and is_whole(n)):
+    if not is_whole_steps(horizon_min):
         raise GateConfigurationError(
             f"horizon_min={horizon_min!r}: a positive multiple of {STEP_MIN:g} min"
         )
