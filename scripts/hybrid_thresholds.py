@@ -18,12 +18,12 @@ from pathlib import Path
 
 import numpy as np
 
-from columna_gym.env import OBS_INDEX, ColumnAEnv
+from columna_gym.env import ColumnAEnv
 from columna_gym.model import IDX_XB, IDX_YD
 from columna_gym.operating_points import compute_operating_point
 from columna_gym.scenarios import AGENT_ARMS
 from columna_gym.spec import SPEC
-from supervisors.hybrid import regime_measures, target_offset
+from supervisors.hybrid import obs_measures, target_offset
 from supervisors.rl import training_ops
 
 OUT = (
@@ -49,7 +49,7 @@ def main() -> int:
             obs, info = env.reset(seed=0)
             done = False
             while not done:
-                d, c = regime_measures(**{k: obs[OBS_INDEX[k]] for k in ("F", "zF", "LT", "VB")})
+                d, c = obs_measures(obs)
                 tgt = info.get("next_target", info.get("target"))
                 drift.append(d)
                 cond.append(c)

@@ -67,7 +67,7 @@ def test_a_persistent_offset_is_counted_afresh_after_a_hand_back(monkeypatch):
     import supervisors.hybrid as hybrid
     from supervisors.fixed import ConstantSetpoint
 
-    monkeypatch.setattr(hybrid, "_obs_measures", lambda obs: (0.0, 0.0))  # the offset alone
+    monkeypatch.setattr(hybrid, "obs_measures", lambda obs: (0.0, 0.0))  # the offset alone
     spec = (0.99, 0.01)
     hy = hybrid.HybridSupervisor(expert=ConstantSetpoint(spec), local=ConstantSetpoint(spec))
     hy.reset(seed=0, info={})

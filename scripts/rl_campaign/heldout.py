@@ -28,7 +28,7 @@ from benchmarks import Store
 from benchmarks.configs import find_config
 from benchmarks.report import write_report
 from benchmarks.runner import run_sweep
-from gate.accounting import gate_accounting
+from gate.accounting import audit_rows, is_blocked
 
 GATES = ("", "+gate", "+gate:hold_applied")
 
@@ -38,7 +38,7 @@ def cell(r) -> tuple:
 
 
 def blocks(r) -> int:
-    return gate_accounting(r.get("gate") or [])["blocks"]
+    return sum(map(is_blocked, audit_rows(r.get("gate") or [])))  # = the accounting's
 
 
 def canon(name: str) -> str:

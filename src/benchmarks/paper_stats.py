@@ -292,7 +292,8 @@ def bucket_c(
         m = _Matrix(records, cfg, "nominal")
         return float(np.sum(m.arm_means())) if m.ops else float("nan")
 
-    within = bool(abs(agg(ungated) / agg(ref) - 1) <= 0.2) if agg(ref) else False
+    a_ref = agg(ref)
+    within = bool(abs(agg(ungated) / a_ref - 1) <= 0.2) if a_ref else False
     cells = [r for r in records if r["config"] == gated and r.get("gate")]
     acc = gate_accounting([d for r in cells for d in r["gate"]])
     cis = rate_cis(cells, B=min(B, CLUSTER_B), seed=seed)

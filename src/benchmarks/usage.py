@@ -14,11 +14,11 @@ def wallclock(records) -> dict:
     w = np.array([x for r in records for x in r.get("cycle_wall_s", [])])
     if w.size == 0:
         return {}
-    p95 = float(np.percentile(w, 95))
-    return percentiles(w) | {
+    out = percentiles(w)
+    return out | {
         "mean": float(w.mean()),
         "p99": float(np.percentile(w, 99)),
-        "deployable_p95_le_60s": p95 <= 60,
+        "deployable_p95_le_60s": out["p95"] <= 60,
     }
 
 

@@ -185,10 +185,9 @@ def build_scenario(
     Feed arms step F to 1.2·F_op or 0.8·F_op. zF arms step to 1.1·zF_op / 0.9·zF_op under
     the agent protocol and to zF_op ± 0.05 under the baseline protocol.
     """
-    if protocol not in PROTOCOLS:  # a custom scenario's horizon is the protocol's too
-        raise UnknownScenarioError(f"unknown protocol {protocol!r}; valid: {', '.join(PROTOCOLS)}")
     if isinstance(name, dict):
         return custom_scenario(name, op=op, protocol=protocol, horizon_min=horizon_min, qF=qF)
+    _check_protocol(protocol)
     if name not in SCENARIO_NAMES:
         raise UnknownScenarioError(f"unknown scenario {name!r}; valid: {', '.join(SCENARIO_NAMES)}")
     F, zF = float(op[0]), float(op[1])
@@ -254,6 +253,11 @@ def _extra_profile(
 _CUSTOM_KEYS = ("name", "F", "zF", "target", "interp", "relative")
 
 
+def _check_protocol(protocol) -> None:
+    if protocol not in PROTOCOLS:
+        raise UnknownScenarioError(f"unknown protocol {protocol!r}; valid: {', '.join(PROTOCOLS)}")
+
+
 def _knots(raw, key: str, width: int) -> list[tuple[float, ...]]:
     """A channel's knots ``[t_min, value...]`` (``width`` numbers each): finite, times >= 0
     and increasing, or a named error."""
@@ -292,6 +296,7 @@ def custom_scenario(
     """
     if not isinstance(spec, dict):
         raise InvalidInputError("scenario", f"a custom scenario is a dict, got {spec!r}")
+    _check_protocol(protocol)  # its horizon is the protocol's, as a named arm's
     unknown = sorted(set(spec) - set(_CUSTOM_KEYS))
     if unknown:
         raise InvalidInputError(

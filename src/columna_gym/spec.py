@@ -6,9 +6,8 @@ Every module that needs the spec (0.99, 0.01), the nominal point (1.0, 0.5) or t
 
 from __future__ import annotations
 
-import numbers
-
 from .tolerances import is_whole
+from .validation import is_finite_real
 
 __all__ = ["NOMINAL_OP", "OP_TOL", "SPEC", "STEP_MIN", "is_nominal", "is_whole_steps", "same_op"]
 
@@ -35,5 +34,4 @@ def is_nominal(op) -> bool:
 def is_whole_steps(minutes) -> bool:
     """Whether ``minutes`` is a horizon of whole supervisory steps: a real number (not a
     bool), positive, a multiple of ``STEP_MIN`` within the time tolerance (NaN, inf: no)."""
-    real = isinstance(minutes, numbers.Real) and not isinstance(minutes, bool)
-    return real and minutes > 0 and is_whole(minutes / STEP_MIN)
+    return is_finite_real(minutes) and minutes > 0 and is_whole(minutes / STEP_MIN)

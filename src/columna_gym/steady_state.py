@@ -127,8 +127,8 @@ def solve_lv_steady_state(
         max_iter=settings.max_newton,
         physical=lambda z: _physical(z, n),
     )
+    where = f"LT={P[0]:g}, VB={P[1]:g}, F={P[2]:g}, zF={P[3]:g}, qF={P[4]:g}"
     if res <= settings.tol:
-        where = f"LT={P[0]:g}, VB={P[1]:g}, F={P[2]:g}, zF={P[3]:g}, qF={P[4]:g}"
         return _checked_state(model, x, res, where)
     # Newton could not get there from the guess: let the plant itself settle, then polish.
     settled = simulator.integrate(
@@ -142,7 +142,6 @@ def solve_lv_steady_state(
         max_iter=settings.max_newton,
         physical=lambda z: _physical(z, n),
     )
-    where = f"LT={P[0]:g}, VB={P[1]:g}, F={P[2]:g}, zF={P[3]:g}, qF={P[4]:g}"
     if res > settings.tol:
         raise SteadyStateError(f"LV-closed steady state not found at {where}", residual=res)
     return _checked_state(model, x, res, where)

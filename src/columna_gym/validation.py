@@ -10,7 +10,18 @@ from .errors import InvalidInputError
 from .params import N_STATES
 from .tolerances import COMPOSITION_TOL
 
-__all__ = ["check_flow", "check_fraction", "check_state", "check_time_grid"]
+__all__ = ["check_flow", "check_fraction", "check_state", "check_time_grid", "is_finite_real"]
+
+
+def is_finite_real(v) -> bool:
+    """A finite real number (Python's or numpy's), not a bool or a string; an integer too
+    large for a float is not finite."""
+    if isinstance(v, bool | np.bool_) or not isinstance(v, int | float | np.integer | np.floating):
+        return False
+    try:
+        return bool(np.isfinite(v))
+    except (TypeError, OverflowError):  # a 400-digit int
+        return False
 
 
 def check_state(x, name: str = "x0", *, n_states: int = N_STATES) -> np.ndarray:

@@ -82,6 +82,7 @@ class LinearSafetyFilter(CounterfactualGate):
     def __init__(self, env, *, resolution_min: float = 0.5, **kw) -> None:
         super().__init__(env, **{**kw, "knowledge": "plant"})
         self._limits_cache: dict = {}
+        self._owner_array = np.array(self._owners())  # each margin row's constraint
         base = self.env.unwrapped
         if base.backend_name != "mpc":
             raise GateConfigurationError(
@@ -218,7 +219,7 @@ class LinearSafetyFilter(CounterfactualGate):
 
     def _verdict(self, m0: np.ndarray):
         """The verdict on one prediction's margins m0 (sub-steps, rows)."""
-        owners = np.array(self._owners())
+        owners = self._owner_array
         t = self.resolution_min * np.arange(1, m0.shape[0] + 1)
         below = m0 < self._limits(m0.shape[0])
         worst, first = {}, {}

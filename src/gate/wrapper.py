@@ -13,6 +13,7 @@ from columna_gym import Envelope
 from columna_gym.env import STEP_MIN, ColumnAEnv
 from columna_gym.protocols import ForkableEnv
 from columna_gym.spec import is_whole_steps
+from columna_gym.validation import is_finite_real
 
 from .counterfactual import (
     HORIZON_MIN,
@@ -169,7 +170,9 @@ class CounterfactualGate(gym.Wrapper):
         self.knowledge = knowledge
         self._twin: ColumnAEnv | None = base.nominal_twin() if knowledge == "estimate" else None
         self._bias = (0.0, 0.0)
-        if noise_tolerance is not None and not (_is_real(noise_tolerance) and noise_tolerance >= 0):
+        if noise_tolerance is not None and not (
+            is_finite_real(noise_tolerance) and noise_tolerance >= 0
+        ):
             raise GateConfigurationError(
                 f"noise_tolerance={noise_tolerance!r}: None or a number of σ >= 0"
             )
@@ -695,7 +698,7 @@ def _checked_levers(
         "settling_band": settling_band,
     }
     for name, v in named.items():  # NaN would pass a "< 0" test and turn every check off
-        if not _is_real(v) or v < 0:
+        if not is_finite_real(v) or v < 0:
             raise GateConfigurationError(f"{name}={v!r}: a finite number >= 0")
     if isinstance(substitute, str):
         if substitute not in _SUBSTITUTES:
@@ -746,7 +749,7 @@ def _checked_feedback(feedback) -> Feedback | None:
     if not _is_int(feedback.rounds) or feedback.rounds < 1:
         raise GateConfigurationError(f"feedback rounds={feedback.rounds!r}: an integer >= 1")
     if feedback.budget_s is not None and not (
-        _is_real(feedback.budget_s) and feedback.budget_s > 0
+        is_finite_real(feedback.budget_s) and feedback.budget_s > 0
     ):
         raise GateConfigurationError(
             f"feedback budget_s={feedback.budget_s!r}: positive seconds or None"
@@ -757,15 +760,6 @@ def _checked_feedback(feedback) -> Feedback | None:
 def _is_int(v) -> bool:
     """An integer setting (not a bool, which Python counts as one)."""
     return isinstance(v, int | np.integer) and not isinstance(v, bool | np.bool_)
-
-
-def _is_real(v) -> bool:
-    """A finite real setting (not a bool, not a string)."""
-    return (
-        isinstance(v, int | float | np.integer | np.floating)
-        and not isinstance(v, bool | np.bool_)
-        and bool(np.isfinite(v))
-    )
 
 
 def _action_wrappers(env: gym.Env) -> list[gym.ActionWrapper]:

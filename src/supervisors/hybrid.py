@@ -128,7 +128,7 @@ class RegimeDetector:
         self._offset_run = self._offset_run + 1 if e > s.offset_band else 0
         if cycle == 0 and e > s.start_offset:
             return "off_spec_start"
-        drift, cond = _obs_measures(obs)
+        drift, cond = obs_measures(obs)
         if drift > s.drift_threshold:
             return f"drift {drift:.3f} > {s.drift_threshold:g}"
         if cond > s.cond_threshold:
@@ -140,13 +140,14 @@ class RegimeDetector:
     def back_in_region(self, obs: np.ndarray, info: dict) -> bool:
         s = self.settings
         e = target_offset(obs, info)
-        drift, cond = _obs_measures(obs)
+        drift, cond = obs_measures(obs)
         ok = e < s.handback_band and drift <= s.drift_threshold and cond <= s.cond_threshold
         self._inside_run = self._inside_run + 1 if ok else 0
         return self._inside_run >= s.handback_cycles
 
 
-def _obs_measures(obs: np.ndarray) -> tuple[float, float]:
+def obs_measures(obs: np.ndarray) -> tuple[float, float]:
+    """:func:`regime_measures` at an observation's feed and MVs."""
     return regime_measures(**{k: obs[OBS_INDEX[k]] for k in ("F", "zF", "LT", "VB")})
 
 

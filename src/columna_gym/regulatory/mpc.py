@@ -19,7 +19,6 @@ Radau IIA method: x⁺ = R(hA)x + (R(hA) − I)A⁻¹(Bu + B_d d), R(Z) = (I −
 from __future__ import annotations
 
 import dataclasses
-import math
 from dataclasses import dataclass, replace
 from typing import Any, Literal
 
@@ -28,6 +27,7 @@ import numpy as np
 from ..linear import Linearization, linearize
 from ..model import ColumnAModel
 from ..tolerances import is_whole
+from ..validation import is_finite_real
 from .base import RegulatoryBackendError
 from .batch_block import BlockResult, run_ticks
 from .closed_loop import (
@@ -124,7 +124,7 @@ class MPCSettings:
                 "MPCSettings: sample_min, horizon and multiplier must be positive"
             )
         rate = self.max_rate
-        if rate is not None and not (isinstance(rate, int | float) and 0 < rate < math.inf):
+        if rate is not None and not (is_finite_real(rate) and rate > 0):
             raise RegulatoryBackendError(  # 0 read as "no limiter", a negative one ran away
                 f"MPCSettings.max_rate={rate!r}: None or a finite rate > 0 (mole fraction/min)"
             )

@@ -3,10 +3,11 @@
 from __future__ import annotations
 
 import json
-import math
 import re
 from dataclasses import dataclass
 from typing import Literal
+
+from columna_gym.validation import is_finite_real
 
 from .errors import LLMResponseParseError
 
@@ -48,11 +49,7 @@ def parse_proposal(text: str) -> Proposal:
     vals = []
     for k in ("y_D_target", "x_B_target"):
         v = obj[k]
-        try:  # an integer of 400 digits does not fit a float: OverflowError
-            ok = not isinstance(v, bool) and isinstance(v, int | float) and math.isfinite(v)
-        except OverflowError:
-            ok = False
-        if not ok:
+        if not is_finite_real(v):  # a 400-digit integer does not fit a float either
             raise LLMResponseParseError(f"{k} must be a finite number, got {str(v)[:40]!r}")
         vals.append(float(v))
     rationale = obj["rationale"]
