@@ -139,3 +139,19 @@ def test_a_corrupt_kernel_library_is_detected_and_rebuilt(tmp_path, monkeypatch)
     assert read_manifest(manifest) is None
     assert compile_shared(source).columna_answer() == 42
     assert read_manifest(manifest) is not None
+
+
+def test_the_kernel_cache_is_keyed_by_the_cpu_target(tmp_path, monkeypatch):
+    """``-march=native`` builds for this CPU: a cache shared with another CPU (an NFS home)
+    must not hand that CPU this library (it would die on an illegal instruction)."""
+    from columna_gym.regulatory import simd
+
+    monkeypatch.setenv("COLUMNA_CACHE_DIR", str(tmp_path))
+    cc = simd._compiler()
+    here = simd.native_target(cc)
+    assert "march" in here  # the compiler's own expansion of -march=native
+    source = "int columna_answer(void) { return 42; }\n"
+    assert simd.compile_shared(source).columna_answer() == 42
+    monkeypatch.setattr(simd, "native_target", lambda cc: here + " -mno-avx2")
+    assert simd.compile_shared(source).columna_answer() == 42
+    assert len(list(tmp_path.glob("batched_*.so"))) == 2  # one library per target

@@ -5,8 +5,9 @@ that all run the same regulatory tick, :func:`emit_batched_c` walks the SX funct
 instruction list (``Function.instruction_id`` / ``_input`` / ``_output`` / ``_constant``) and
 writes each instruction once as an operation on a GCC vector of ``LANES`` doubles, so one
 pass advances ``LANES`` columns (AVX-512 where the CPU has it: the code is compiled on the
-machine that runs it with ``-march=native``). The operations and their order are CasADi's,
-and contraction into fused multiply-adds is switched off, so every lane computes bit for bit
+machine that runs it with ``-march=native``, and cached per CPU target). The operations and
+their order are CasADi's, and contraction into fused multiply-adds is switched off, so every
+lane computes bit for bit
 what CasADi's own scalar code computes for that column, whatever the batch: the single env
 (a batch of one) and every vector row run the same numbers (``tests/test_lockstep.py``).
 
@@ -18,6 +19,7 @@ a manifest with its checksum (a truncated or corrupt library is rebuilt).
 from __future__ import annotations
 
 import ctypes
+import functools
 import hashlib
 import os
 import shutil
@@ -135,12 +137,29 @@ def _compiler() -> str:
     )
 
 
+@functools.cache
+def native_target(cc: str) -> str:
+    """What ``-march=native`` means to ``cc`` on this CPU (its version, the target and every
+    feature flag, from ``-###``), so a cache shared between machines (an NFS home) never hands
+    one CPU a library built with another's instructions."""
+    r = subprocess.run(
+        [cc, "-march=native", "-###", "-E", "-x", "c", os.devnull],
+        capture_output=True,
+        text=True,
+    )
+    if r.returncode != 0:
+        raise KernelBuildError(f"{cc} cannot resolve -march=native:\n{r.stderr[-2000:]}")
+    return r.stderr
+
+
 def compile_shared(source: str) -> ctypes.CDLL:
-    """Compile ``source`` into a shared library (cached by the hash of source and flags)."""
+    """Compile ``source`` into a shared library (cached by the hash of source, flags, compiler
+    and CPU target)."""
     from filelock import FileLock
 
     cc = _compiler()
-    key = hashlib.sha256((source + " ".join((cc, *_FLAGS))).encode()).hexdigest()[:20]
+    ident = "\0".join((source, cc, *_FLAGS, native_target(cc)))
+    key = hashlib.sha256(ident.encode()).hexdigest()[:20]
     d = cache_dir()
     d.mkdir(parents=True, exist_ok=True)
     lib, manifest = d / f"batched_{key}.so", d / f"batched_{key}.json"
