@@ -8,7 +8,8 @@ pass advances ``LANES`` columns (AVX-512 where the CPU has it: the code is compi
 machine that runs it with ``-march=native``, and cached per CPU target). The operations and
 their order are CasADi's, and contraction into fused multiply-adds is switched off, so every
 lane computes bit for bit what CasADi's own scalar code computes for that column, whatever
-the batch: the single env (a batch of one) and every vector row run the same numbers (``tests/test_lockstep.py``).
+the batch: the single env (a batch of one) and every vector row run the same numbers
+(``tests/test_lockstep.py``).
 
 :func:`compile_shared` builds the shared library once per source text and caches it under
 ``$COLUMNA_CACHE_DIR`` (default ``~/.cache/columna-gym``), as numba caches its kernels, beside
