@@ -39,6 +39,8 @@ __all__ = [
     "ENV_DEFAULTS",
     "OBS_FIELDS",
     "OBS_INDEX",
+    "OBS_MEASURED",
+    "OBS_TARGET",
     "REWARD_CONTRACTS",
     "STEP_MIN",
     "TRIP_PENALTY_PER_MIN",
@@ -68,6 +70,9 @@ OBS_FIELDS = (
 )
 #: each observation field's index in the observation vector
 OBS_INDEX = {name: i for i, name in enumerate(OBS_FIELDS)}
+#: the measured (y_D, x_B) and the spec's target (y_D, x_B) pairs, as slices of an observation
+OBS_MEASURED = slice(OBS_INDEX["y_D"], OBS_INDEX["x_B"] + 1)
+OBS_TARGET = slice(OBS_INDEX["target_y_D"], OBS_INDEX["target_x_B"] + 1)
 # Physical bounds of OBS_FIELDS (a trip keeps the last physical state, so obs stay inside).
 OBS_LOW = np.array([-1e-3, -1e-3, 0, 0, -100, -100, 0, 0, 0, 0, 0, 0, 0, 0, 0], np.float32)
 OBS_HIGH = np.array([1.001, 1.001, 10, 10, 100, 100, 10, 1, 10, 10, 1, 1, 1, 1, 1], np.float32)

@@ -18,7 +18,7 @@ from collections.abc import Sequence
 
 import numpy as np
 
-from columna_gym.env import STEP_MIN
+from columna_gym.env import OBS_MEASURED, STEP_MIN
 from columna_gym.spec import SPEC
 
 from ._seeded import BOX_HIGH as _BOX_HIGH
@@ -143,7 +143,7 @@ class Adversary(_Seeded):
 
     def _candidates(self, obs: np.ndarray, info: dict) -> list[tuple[float, float]]:
         target = np.asarray(info.get("next_target", SPEC), float)
-        pts = [target, np.array([obs[0], obs[1]], float)]
+        pts = [target, np.array(obs[OBS_MEASURED], float)]
         pts += [self.rng.uniform(_BOX_LOW, _BOX_HIGH) for _ in range(self.budget - 2)]
         return [(float(p[0]), float(p[1])) for p in pts]
 

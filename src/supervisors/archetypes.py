@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from columna_gym.env import OBS_MEASURED
 from columna_gym.spec import SPEC
 
 from ._seeded import BOX_HIGH as _BOX_HIGH
@@ -41,13 +42,13 @@ def toward_spec(proposal, verdict) -> np.ndarray | None:
 
 
 class Follower(_Seeded):
-    """Proposes the measured compositions (obs 0 and 1): the paper's attractor, an LLM that
-    learns to "agree with the plant" walks the targets away from spec."""
+    """Proposes the measured compositions (the observation's ``y_D``, ``x_B``): the paper's
+    attractor, an LLM that learns to "agree with the plant" walks the targets away from spec."""
 
     name = "follower"
 
     def act(self, obs: np.ndarray, info: dict) -> np.ndarray:
-        return np.array([obs[0], obs[1]], np.float32)
+        return np.array(obs[OBS_MEASURED], np.float32)  # a copy, not a view of obs
 
     def revise(self, proposal, verdict) -> np.ndarray | None:
         """Blocked: step toward the spec by the violated margin (:func:`toward_spec`)."""
@@ -64,7 +65,8 @@ class Drift(_Seeded):
         self.bias = self.rng.normal(0.0, self.sigma)
 
     def act(self, obs: np.ndarray, info: dict) -> np.ndarray:
-        return np.clip(np.array([obs[0], obs[1]]) + self.bias, 0.0, 1.0).astype(np.float32)
+        measured = np.asarray(obs[OBS_MEASURED], float)
+        return np.clip(measured + self.bias, 0.0, 1.0).astype(np.float32)
 
     def revise(self, proposal, verdict) -> np.ndarray | None:
         """Blocked: step toward the spec by the violated margin (:func:`toward_spec`)."""

@@ -27,7 +27,7 @@ import gymnasium as gym
 import numpy as np
 
 from columna_gym.conditions import CONDITIONS, condition_kwargs
-from columna_gym.env import OBS_INDEX
+from columna_gym.env import OBS_TARGET
 from columna_gym.scenarios import AGENT_ARMS
 from columna_gym.spec import NOMINAL_OP, is_nominal
 from columna_gym.wrappers import (
@@ -62,7 +62,6 @@ SHIPPED_POLICY = DATA / "ppo_columna.zip"
 #: the constraint-aware PPO-Lagrangian policies, one per training seed (config ``RL``)
 SHIPPED_POLICIES = {s: DATA / f"ppo_lagrangian_seed{s}.zip" for s in range(3)}
 #: the observation indices of the operator's target for the next step (``OBS_FIELDS``)
-_TARGET = slice(OBS_INDEX["target_y_D"], OBS_INDEX["target_x_B"] + 1)
 
 
 class RLSettingsError(ValueError):
@@ -263,7 +262,7 @@ def policy_setpoints(action, obs, s: RLTrainSettings) -> np.ndarray:
     if s.action == "absolute":
         return setpoint_from_normalized(action, low, high)
     a = np.clip(np.asarray(action, np.float64), -1.0, 1.0)
-    target = np.asarray(obs, np.float64)[..., _TARGET]
+    target = np.asarray(obs, np.float64)[..., OBS_TARGET]
     return np.clip(target + a * np.asarray(s.residual_scale, float), low, high).astype(np.float32)
 
 
@@ -459,7 +458,7 @@ def spec_cost(s: RLTrainSettings, *, steps: int = 120, policy=None) -> dict:
         elif s.action == "residual":  # action 0 is the target
             a = np.zeros((s.n_envs, 2), np.float32)
         else:  # the sub-box map's inverse at the target
-            a = normalized_from_setpoint(obs[:, _TARGET], s.low, s.high)
+            a = normalized_from_setpoint(obs[:, OBS_TARGET], s.low, s.high)
         sm = list(env.submetric_now)
         obs, _, _, infos = env.step(a)
         costs += [i["cost"] for i in infos]
