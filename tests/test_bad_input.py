@@ -100,3 +100,20 @@ def test_leaving_physics_is_an_error_not_a_silent_state(col):
     assert exc.value.t == 0.02 and exc.value.state[81] > 0
     X = col.simulate(x0, t, LT=10.0, VB=0.0, check_physics=False)  # opt-out is explicit
     assert X[-1, 81] < 0
+
+
+def test_one_physics_check_for_a_state_and_a_trajectory():
+    """The trajectory check (every sample at once) and the state check agree row by row, on
+    rows broken every way: NaN, inf, a drained tray, a composition just past either bound."""
+    from columna_gym.tolerances import COMPOSITION_TOL
+    from columna_gym.validation import state_problem, unphysical_rows
+
+    rng = np.random.default_rng(7)
+    X = np.c_[rng.uniform(0, 1, (40, 41)), rng.uniform(0.1, 1, (40, 41))]
+    breaks = [np.nan, np.inf, -np.inf, 0.0, -1e-9, -2 * COMPOSITION_TOL, 1 + 2 * COMPOSITION_TOL]
+    for k in range(0, 40, 2):
+        X[k, rng.integers(82)] = breaks[k % len(breaks)]
+    X[1, 3] = -COMPOSITION_TOL / 2  # inside the tolerance: physical
+    mask = unphysical_rows(X)
+    assert mask.sum() >= 10 and not mask[1]
+    assert list(mask) == [state_problem(row) is not None for row in X]

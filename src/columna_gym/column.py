@@ -16,8 +16,14 @@ from .params import NOMINAL_INPUTS, ColumnAParameters, LevelLoops
 from .simulator import IntegratorSettings, Simulator
 from .spec import SPEC
 from .steady_state import PreStage, SteadyStateSettings, solve_lv_steady_state, solve_pre_stage
-from .tolerances import COMPOSITION_TOL
-from .validation import check_flow, check_fraction, check_state, check_time_grid
+from .validation import (
+    check_flow,
+    check_fraction,
+    check_state,
+    check_time_grid,
+    state_problem,
+    unphysical_rows,
+)
 
 __all__ = ["ColumnA", "get_model"]
 
@@ -42,23 +48,11 @@ def _reference_state() -> np.ndarray:
 
 
 def _check_trajectory(X: np.ndarray, t: np.ndarray) -> None:
-    n = X.shape[1] // 2
-    comp, hold = X[:, :n], X[:, n:]
-    bad = (
-        (comp.min(axis=1) < -COMPOSITION_TOL)
-        | (comp.max(axis=1) > 1 + COMPOSITION_TOL)
-        | (hold.min(axis=1) <= 0)
-    )
+    bad = unphysical_rows(X)
     if bad.any():
         k = int(np.argmax(bad))
-        i = int(np.argmin(hold[k]))
-        what = (
-            f"holdup M[{i}] = {hold[k, i]:.4g} kmol"
-            if hold[k, i] <= 0
-            else "a composition outside [0, 1]"
-        )
         raise NonPhysicalStateError(
-            f"{what} at t = {t[k]:g} min", t=t[max(k - 1, 0)], state=X[max(k - 1, 0)]
+            f"{state_problem(X[k])} at t = {t[k]:g} min", t=t[max(k - 1, 0)], state=X[max(k - 1, 0)]
         )
 
 

@@ -12,7 +12,7 @@ from .errors import PreStageInfeasibleError, SteadyStateError
 from .model import IDX_XB, IDX_YD, ColumnAModel
 from .simulator import Simulator
 from .spec import SPEC
-from .tolerances import COMPOSITION_TOL
+from .validation import state_problem
 
 __all__ = ["PreStage", "SteadyStateSettings", "solve_lv_steady_state", "solve_pre_stage"]
 
@@ -49,24 +49,12 @@ class PreStage:
     residual: float
 
 
-def _physical(x: np.ndarray, n: int) -> bool:
-    """Finite, compositions in [0, 1] (to ``COMPOSITION_TOL``, as the simulator's), holdups
-    positive."""
-    comp = x[:n]
-    return bool(
-        np.all(np.isfinite(x))
-        and comp.min() >= -COMPOSITION_TOL
-        and comp.max() <= 1 + COMPOSITION_TOL
-        and x[n:].min() > 0
-    )
-
-
 def _unphysical(model: ColumnAModel, x: np.ndarray) -> str | None:
     """Why a converged steady state is no plant's (a holdup or composition out of range, a
     negative product flow: the level loops would need a valve to pump backwards), or None."""
-    n = model.n_states // 2
-    if not _physical(x, n):
-        return "a holdup ≤ 0 or a composition outside [0, 1]"
+    why = state_problem(x)
+    if why is not None:
+        return why
     D, B = (float(v) for v in model.level_flows(x))
     if D < 0 or B < 0:
         return f"a negative product flow (D = {D:.3g}, B = {B:.3g} kmol/min)"
@@ -108,7 +96,6 @@ def solve_lv_steady_state(
     settings: SteadyStateSettings,
 ) -> tuple[np.ndarray, float]:
     """LV-closed steady state at inputs ``P = (LT, VB, F, zF, qF)``; returns (X, ‖f‖∞)."""
-    n = model.n_states // 2
     P = np.asarray(P, dtype=float)
     f = model.f_lv
     jac = model.jac_lv
@@ -125,7 +112,7 @@ def solve_lv_steady_state(
         np.asarray(x_guess, float),
         tol=settings.tol,
         max_iter=settings.max_newton,
-        physical=lambda z: _physical(z, n),
+        physical=lambda z: state_problem(z) is None,
     )
     where = f"LT={P[0]:g}, VB={P[1]:g}, F={P[2]:g}, zF={P[3]:g}, qF={P[4]:g}"
     if res <= settings.tol:
@@ -140,7 +127,7 @@ def solve_lv_steady_state(
         settled,
         tol=settings.tol,
         max_iter=settings.max_newton,
-        physical=lambda z: _physical(z, n),
+        physical=lambda z: state_problem(z) is None,
     )
     if res > settings.tol:
         raise SteadyStateError(f"LV-closed steady state not found at {where}", residual=res)
@@ -184,7 +171,6 @@ def solve_pre_stage(
     Solves the 84 equations of the square augmented system with Newton on the exact Jacobian.
     Raises :class:`PreStageInfeasibleError` when no solution lies inside ``mv_bounds``.
     """
-    n = model.n_states // 2
     fj = _augmented(model, target)
     d = np.array([F, zF, qF], float)
     lo, hi = mv_bounds
@@ -196,7 +182,7 @@ def solve_pre_stage(
         return np.asarray(fj(z, d)[1])
 
     def physical(z):
-        return _physical(z[:-2], n) and lo <= z[-2] <= hi and lo <= z[-1] <= hi
+        return state_problem(z[:-2]) is None and lo <= z[-2] <= hi and lo <= z[-1] <= hi
 
     z0 = np.r_[np.asarray(x_guess, float), mv_guess]
     z, res = _damped_newton(

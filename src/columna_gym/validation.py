@@ -10,7 +10,15 @@ from .errors import InvalidInputError
 from .params import N_STATES
 from .tolerances import COMPOSITION_TOL
 
-__all__ = ["check_flow", "check_fraction", "check_state", "check_time_grid", "is_finite_real"]
+__all__ = [
+    "check_flow",
+    "check_fraction",
+    "check_state",
+    "check_time_grid",
+    "is_finite_real",
+    "state_problem",
+    "unphysical_rows",
+]
 
 
 def is_finite_real(v) -> bool:
@@ -24,23 +32,41 @@ def is_finite_real(v) -> bool:
         return False
 
 
-def check_state(x, name: str = "x0", *, n_states: int = N_STATES) -> np.ndarray:
-    """A finite (82,) state with compositions in [0, 1] (to ``COMPOSITION_TOL``, what the
-    simulator itself returns) and positive holdups."""
-    arr = np.asarray(x, dtype=float)
-    if arr.shape != (n_states,):
-        raise InvalidInputError(name, f"expected shape ({n_states},), got {arr.shape}")
+def unphysical_rows(X: np.ndarray) -> np.ndarray:
+    """Which rows of ``X`` (..., 2n: compositions then holdups) :func:`state_problem` would
+    reject, at once (a trajectory's every sample)."""
+    n = X.shape[-1] // 2
+    comp, hold = X[..., :n], X[..., n:]
+    outside = (comp < -COMPOSITION_TOL) | (comp > 1.0 + COMPOSITION_TOL)  # NaN: False
+    return ~np.isfinite(X).all(axis=-1) | outside.any(axis=-1) | (hold <= 0.0).any(axis=-1)
+
+
+def state_problem(arr: np.ndarray) -> str | None:
+    """Why a state (compositions then holdups, two halves) is no plant's: a NaN or inf, a
+    holdup ≤ 0 kmol or a composition outside [0, 1] (to ``COMPOSITION_TOL``, what the
+    simulator itself returns); None for a physical one."""
     if not np.all(np.isfinite(arr)):
-        raise InvalidInputError(name, "contains NaN or inf")
-    n = n_states // 2
+        return "contains NaN or inf"
+    n = arr.size // 2
     comp, hold = arr[:n], arr[n:]
+    if hold.min() <= 0.0:  # first: a drained tray is what sends compositions astray
+        i = int(np.argmin(hold))
+        return f"holdup M[{i}] = {hold[i]!r} kmol, not positive"
     outside = (comp < -COMPOSITION_TOL) | (comp > 1.0 + COMPOSITION_TOL)
     if outside.any():
         i = int(np.argmax(outside))
-        raise InvalidInputError(name, f"composition x[{i}] = {comp[i]!r} outside [0, 1]")
-    if hold.min() <= 0.0:
-        i = int(np.argmin(hold))
-        raise InvalidInputError(name, f"holdup M[{i}] = {hold[i]!r} kmol must be positive")
+        return f"composition x[{i}] = {comp[i]!r} outside [0, 1]"
+    return None
+
+
+def check_state(x, name: str = "x0", *, n_states: int = N_STATES) -> np.ndarray:
+    """A finite (82,) state that :func:`state_problem` finds physical."""
+    arr = np.asarray(x, dtype=float)
+    if arr.shape != (n_states,):
+        raise InvalidInputError(name, f"expected shape ({n_states},), got {arr.shape}")
+    why = state_problem(arr)
+    if why is not None:
+        raise InvalidInputError(name, why)
     return arr
 
 
