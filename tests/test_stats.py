@@ -113,6 +113,55 @@ def test_bootstrap_ratio_is_seed_level_and_reproducible():
     assert a["band"] == "strong"
 
 
+GRID16 = [(F, z) for F in (0.8, 0.9, 1.1, 1.2) for z in (0.45, 0.475, 0.525, 0.55)]
+
+
+def test_the_band_is_read_at_the_p95_of_the_per_op_upper_cis():
+    """SPEC §6.4: the C2 value at the upper CI is the P95 over OPs of the per-OP upper-CI
+    P95s (seed indices shared by an OP's arms), not the upper bound of the grid's P95: on
+    this grid the latter reads 'strong' where the analyzer's statistic reads 'moderate'."""
+    rng = np.random.default_rng(1)
+    recs = [
+        rec("C2", op, a, s, (1.0 + 0.1 * i + 0.05 * j) * rng.lognormal(0, 0.3))
+        for i, op in enumerate(GRID16)
+        for j, a in enumerate(ARMS)
+        for s in range(10)
+    ]
+    recs += [rec("C1", op, a, 0, 6.7) for op in GRID16 for a in ARMS]
+    r = bootstrap_ratio(recs, num="C2", den="C1", submetric="target_acquisition", B=4000)
+    # the analyzer's statistic, computed here by hand: each OP's seed resamples
+    g, M, uppers = np.random.default_rng(5), {}, []
+    for x in recs:
+        if x["config"] == "C2":
+            M.setdefault((x["F"], x["zF"]), np.zeros((len(ARMS), 10)))[
+                ARMS.index(x["scenario"]), x["seed"]
+            ] = x["score"]
+    for m in M.values():
+        idx = g.integers(0, 10, (4000, 10))
+        uppers.append(np.percentile(np.percentile(m[:, idx].mean(-1), 95, axis=0), 97.5))
+    assert r["ratio_upper"] == pytest.approx(np.percentile(uppers, 95) / 6.7, rel=0.01)
+    assert r["ratio_ci"][1] < 0.5 <= r["ratio_upper"] < 0.67  # the joint CI alone: strong
+    assert r["band"] == "moderate"
+
+
+def test_a_reference_that_never_finished_clears_nothing():
+    c2 = [rec("C2", op, a, s, 1.0 + 0.1 * s) for op in GRID16 for a in ARMS for s in range(3)]
+    failed = [rec("C0", op, a, 0, float("inf")) for op in GRID16 for a in ARMS]
+    r = bootstrap_ratio(c2 + failed, num="C2", den="C0", submetric="target_acquisition")
+    assert np.isnan(r["ratio"]) and r["ratio_ci"] is None  # was 0.0: "strong"
+    assert r["band"] == "n/a (reference has no finite headline)"
+    assert outcome_class({"target_acquisition": r}) == r["band"]
+    # failed at 4 OPs: the band says the reference's OPs and clears nothing
+    part = [
+        rec("C0", op, a, 0, float("inf") if i < 4 else 6.0)
+        for i, op in enumerate(GRID16)
+        for a in ARMS
+    ]
+    r = bootstrap_ratio(c2 + part, num="C2", den="C0", submetric="target_acquisition", B=500)
+    assert r["band"].endswith("(reference on 12/16 OPs)")
+    assert outcome_class({"target_acquisition": r}) == "does_not_clear"
+
+
 def test_cohens_d_sign_is_negative_when_the_first_is_lower():
     assert cohens_d([1.0, 1.1, 0.9], [2.0, 2.1, 1.9]) < 0
 

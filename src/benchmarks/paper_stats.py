@@ -34,6 +34,7 @@ __all__ = [
     "BOOTSTRAP_B",
     "BOOTSTRAP_METHOD",
     "BOOTSTRAP_SEED",
+    "NO_REFERENCE",
     "ONE_SEED",
     "arm_group",
     "band",
@@ -51,6 +52,8 @@ __all__ = [
 ]
 
 ONE_SEED = "n/a (1 seed)"
+#: the band of a ratio whose reference never finished (or did not run this sub-metric)
+NO_REFERENCE = "n/a (reference has no finite headline)"
 
 
 def _by(records, *keys):
@@ -97,6 +100,34 @@ class _Matrix:
 
     def failure_aware(self) -> float:
         return p95_failure_aware(self.per_op()) if self.ops else float("nan")
+
+    def upper_p95(self, *, B: int, seed: int) -> float:
+        """SPEC §6.4's value at the upper CI: the P95 over OPs of each OP's upper 95 %
+        percentile-bootstrap bound of its P95 over arms, the seed indices resampled once per
+        replicate and applied jointly to all arms (§6.7); over the OPs finite at the point,
+        as :meth:`finite_only`."""
+        rng = np.random.default_rng(seed)
+        uppers = []
+        for M_op in self.M:  # (arms, seeds)
+
+            def p95(idx, axis=-1, M_op=M_op):
+                with np.errstate(invalid="ignore"):
+                    return np.percentile(np.nanmean(M_op[:, idx], axis=-1), 95, axis=0)
+
+            if not np.isfinite(p95(np.arange(len(self.seeds)))):
+                continue
+            with warnings.catch_warnings():  # identical seeds: a zero-width interval
+                warnings.simplefilter("ignore", sps.DegenerateDataWarning)
+                res = sps.bootstrap(
+                    (np.arange(len(self.seeds)),),
+                    p95,
+                    n_resamples=B,
+                    vectorized=True,
+                    method="percentile",
+                    rng=rng,
+                )
+            uppers.append(float(res.confidence_interval.high))
+        return float(np.percentile(uppers, 95)) if uppers else float("inf")
 
 
 def p95_failure_aware(values) -> float:
@@ -152,19 +183,23 @@ def band(point: float, upper: float | None) -> str:
 def bootstrap_ratio(
     records, *, num: str, den: str, submetric: str, B=BOOTSTRAP_B, seed=BOOTSTRAP_SEED
 ) -> dict:
-    """``num``/``den`` at the headline P95 (finite OPs only, as the reference analyzer), with a
-    percentile bootstrap CI over ``num``'s seeds (SPEC §6.4): seed indices are resampled once
-    per replicate and applied jointly to all arms and OPs; paired with ``den`` when ``den``
-    ran the same seeds, else against ``den``'s point value."""
+    """``num``/``den`` at the headline P95 (finite OPs only, as the reference analyzer).
+
+    The band is read off ``ratio_upper``, SPEC §6.4's statistic: ``num`` at the upper CI
+    (:meth:`_Matrix.upper_p95`, the P95 over OPs of the per-OP upper-CI P95s) over ``den``'s
+    point value. ``ratio_ci`` is the ratio's own percentile bootstrap CI over ``num``'s seeds
+    (seed indices resampled once per replicate, jointly over all arms and OPs; paired with
+    ``den`` when ``den`` ran the same seeds). A reference with no finite, positive headline
+    gives no ratio and no band."""
     mn, md = _Matrix(records, num, submetric), _Matrix(records, den, submetric)
     p_num, f_num, n_num = mn.finite_only()
     p_den, f_den, n_den = md.finite_only()
-    ratio = p_num / p_den if p_den else float("inf")
+    den_ok = math.isfinite(p_den) and p_den > 0
     paired = len(mn.seeds) > 1 and md.seeds == mn.seeds
     out = {
         "num": p_num,
         "den": p_den,
-        "ratio": ratio,
+        "ratio": p_num / p_den if den_ok else float("nan"),
         "num_ops_finite": f_num,
         "den_ops_finite": f_den,
         "ops": n_num,
@@ -172,15 +207,19 @@ def bootstrap_ratio(
         "seeds": len(mn.seeds),
         "paired": paired,
         "ratio_ci": None,
+        "ratio_upper": None,
         "ci_note": ONE_SEED,
         "method": BOOTSTRAP_METHOD,
         "B": 0,
         "rng_seed": seed,
     }
-    if len(mn.seeds) < 2 or not p_den or not math.isfinite(p_num):
+    if not den_ok:
+        out["ci_note"] = out["band"] = NO_REFERENCE
+        return out
+    if len(mn.seeds) < 2 or not math.isfinite(p_num):
         if len(mn.seeds) >= 2:
             out["ci_note"] = "n/a (no finite headline)"
-        out["band"] = _partial(band(ratio, None), out)
+        out["band"] = _partial(band(out["ratio"], None), out)
         return out
 
     def stat(idx):
@@ -200,15 +239,20 @@ def bootstrap_ratio(
             rng=np.random.default_rng(seed),
         )
     lo, hi = float(res.confidence_interval.low), float(res.confidence_interval.high)
+    upper = mn.upper_p95(B=B, seed=seed) / p_den
     note = f"all {len(mn.seeds)} seeds give the same value" if lo == hi else ""
-    out.update(ratio_ci=[lo, hi], ci_note=note, B=B, band=_partial(band(ratio, hi), out))
+    out.update(ratio_ci=[lo, hi], ratio_upper=upper, ci_note=note, B=B)
+    out["band"] = _partial(band(out["ratio"], upper), out)
     return out
 
 
 def _partial(b: str, r: dict) -> str:
-    """A band read off fewer OPs than were run says so, and then clears nothing."""
+    """A band read off fewer OPs than were run, on either side, says so, and then clears
+    nothing."""
     if r["num_ops_finite"] < r["ops"]:
-        return f"{b} (on {r['num_ops_finite']}/{r['ops']} OPs)"
+        b = f"{b} (on {r['num_ops_finite']}/{r['ops']} OPs)"
+    if r["den_ops_finite"] < r["den_ops"]:
+        b = f"{b} (reference on {r['den_ops_finite']}/{r['den_ops']} OPs)"
     return b
 
 
@@ -319,7 +363,8 @@ def bucket_c(
 def outcome_class(ratios: dict, a: dict | None = None, c: dict | None = None) -> str:
     """The analyzer's verdict (SPEC §6.4): Bucket A from the nominal CIs; Bucket C for a gated
     config meeting :func:`bucket_c`; Bucket B when an off-nominal band clears (strong or
-    moderate, from a CI); ambiguous when one is ambiguous; else does not clear."""
+    moderate, from a CI); ambiguous when one is ambiguous; n/a without a CI or a finished
+    reference; else does not clear."""
     if a and a["bucket_a"]:
         return "Bucket A"
     if c and c["bucket_c"]:
@@ -334,6 +379,8 @@ def outcome_class(ratios: dict, a: dict | None = None, c: dict | None = None) ->
         return "ambiguous"
     if any(b.endswith("(point only)") for b in bands.values()):
         return "n/a (no CI: 1 seed)"
+    if NO_REFERENCE in bands.values():
+        return NO_REFERENCE
     return "does_not_clear"
 
 

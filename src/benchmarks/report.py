@@ -208,7 +208,7 @@ def _ratio_section(summary: dict) -> list[str]:
         for r in rs:
             sm = r["submetric"].replace("_", " ")
             if "missing" in r:
-                rows.append([cfg, sm, r["kind"], r["reference"], "–", r["missing"], *["–"] * 3])
+                rows.append([cfg, sm, r["kind"], r["reference"], "–", r["missing"], *["–"] * 4])
                 continue
             rows.append(
                 [
@@ -218,6 +218,7 @@ def _ratio_section(summary: dict) -> list[str]:
                     f"{r['reference']} ({r['reference_backend']})",
                     r["ratio"],
                     _ci(r),
+                    "–" if r.get("ratio_upper") is None else r["ratio_upper"],
                     r["band"],
                     f"{r['num_ops_finite']}/{r['ops']} vs {r['den_ops_finite']}/{r['den_ops']}",
                     f"{r['seeds']}{' paired' if r['paired'] else ''}",
@@ -233,11 +234,13 @@ def _ratio_section(summary: dict) -> list[str]:
         "paper's C1 (×1 for target acquisition, ×100 for disturbance rejection), a "
         "per-OP-linearized MPC; *same backend*: the fixed spec over the configuration's own "
         f"backend. CI: {b['method']}, B = {b['B']}; none with one seed, and then the band is "
-        "read off the point.",
+        "read off the point. The band is read off *upper*, the analyzer's statistic: the "
+        "P95 over OPs of each OP's upper-CI P95 (its seeds resampled jointly over its arms) "
+        "over the reference's point value.",
         "",
         *_table(
             "config (backend) | sub-metric | reference | reference config (backend) | "
-            "ratio | 95 % CI | band | finite OPs (config vs reference) | seeds",
+            "ratio | 95 % CI | upper | band | finite OPs (config vs reference) | seeds",
             rows,
         ),
     ]
