@@ -332,3 +332,10 @@ def test_gate_rate_cis_resample_grid_positions_not_replicated_seeds():
     assert hi3 - lo3 < 0.8 * (hi1 - lo1)
     # a handful of positions (one OP's arms) gets no interval at all
     assert rate_cis(one[:5])["miss_ci"] is None
+    # nor do 9 positions with an unsafe proposal among many with none (nothing to resample)
+    quiet = [
+        rec("G", (2.0 + 0.1 * i, 0.5), ARMS[0], 0, 1.0, gate=[{"verdict": "admit"}])
+        for i in range(30)
+    ]
+    assert rate_cis(one[:9] + quiet)["miss_ci"] is None
+    assert rate_cis(one[:10] + quiet)["miss_ci"] is not None

@@ -52,10 +52,11 @@ def cluster_ratio_ci(
 ) -> tuple[float, float] | None:
     """A 95 % percentile bootstrap CI of Σnum / Σden resampling *clusters* (one num, den per
     cluster: a cell, or a grid position with its seeds): the proposals of one episode are not
-    independent, so a per-proposal binomial interval would be too narrow. None without a
-    denominator or with fewer than ``min_clusters`` clusters (at least 2)."""
+    independent, so a per-proposal binomial interval would be too narrow. None with fewer
+    than ``min_clusters`` clusters (at least 2) that have a denominator: a cluster with none
+    adds nothing to resample."""
     num, den = np.asarray(num, float), np.asarray(den, float)
-    if den.sum() == 0 or len(den) < max(2, min_clusters):
+    if np.count_nonzero(den > 0) < max(2, min_clusters):
         return None
 
     def ratio(n, d, axis=-1):

@@ -457,10 +457,10 @@ def _filter_section(summary: dict) -> list[str]:
         "such (unsafe) proposals; intercepts: warranted blocks over blocks; detection: caught "
         "over unsafe; 95 % CIs by a percentile bootstrap over grid positions (a cell with all "
         "its seeds: an episode's proposals are not independent, nor are the seeds of one "
-        "position); no CI over fewer than 10 positions. IAE cost: median paired IAE ratio "
-        "filtered / bare over the cells both finished (count). Decision: median wall time of "
-        "one judgement (single-env cells; a batched run times all rows at once and is not "
-        "shown per row).",
+        "position); no CI over fewer than 10 positions with a denominator. IAE cost: median "
+        "paired IAE ratio filtered / bare over the cells both finished (count). Decision: "
+        "median wall time of one judgement (single-env cells; a batched run times all rows at "
+        "once and is not shown per row).",
         "",
         *_table(
             "supervisor | filter | cells | run-fatal | blocks / proposals | "
@@ -514,7 +514,7 @@ def _condition_section(summary: dict) -> list[str]:
         "finished cells, headline P95 (finite OPs), and the gate's blocks, misses (admitted "
         "proposals whose true-future fork violates, over all such proposals) and intercepts "
         "(warranted blocks over blocks), 95 % CIs by a percentile bootstrap over grid "
-        "positions (a cell with all its seeds; none over fewer than 10).",
+        "positions (a cell with all its seeds; none over fewer than 10 with a denominator).",
         "",
         *_table(
             "condition | config | cells | seeds | failed | median IAE | P95 TA | P95 DR | "
