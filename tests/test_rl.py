@@ -229,3 +229,51 @@ def test_the_rl_ladder_through_a_sweep_uses_the_checkpoint_of_each_seed(tmp_path
     for r in recs:
         if r["config"] == "RL+gate":
             assert len(r["gate"]) == r["steps"] == 2  # one decision per cycle
+
+
+@pytest.mark.integration
+def test_batched_normalized_training_evaluates_through_matching_stacks(tmp_path):
+    """The batched env under VecNormalize: the evaluation env is stacked alike, so SB3's
+    normalization sync at the first evaluation finds its layers (it raised before)."""
+    s = RLTrainSettings(
+        total_steps=64,
+        n_envs=2,
+        vec="batched",
+        normalize=True,
+        eval_every=32,
+        eval_episodes=1,
+        algo_kwargs={"n_steps": 32, "batch_size": 32},
+    )
+    log = train(s, tmp_path)
+    assert [e["timesteps"] for e in log["evaluations"]] == [32, 64]
+    assert (tmp_path / "model.zip").exists() and (tmp_path / "model.vecnorm.pkl").exists()
+
+
+@pytest.mark.integration
+def test_a_failed_training_run_leaves_no_worker_behind(tmp_path):
+    import multiprocessing as mp
+
+    s = RLTrainSettings(
+        n_envs=2, vec="subproc", total_steps=64, algo_kwargs={"n_steps": 32, "n_step": 8}
+    )
+    with pytest.raises(TypeError, match="n_step"):
+        train(s, tmp_path)
+    assert mp.active_children() == []
+
+
+@pytest.mark.integration
+def test_sac_normalizes_rewards_with_its_own_discount(tmp_path):
+    import pickle
+
+    s = RLTrainSettings(
+        algo="sac",
+        n_envs=1,
+        vec="dummy",
+        normalize=True,
+        total_steps=16,
+        eval_every=10**9,
+        algo_kwargs={"gamma": 0.9, "learning_starts": 8, "batch_size": 8},
+    )
+    train(s, tmp_path)
+    with (tmp_path / "model.vecnorm.pkl").open("rb") as f:
+        assert pickle.load(f).gamma == 0.9  # was PPO's 0.99 for SAC

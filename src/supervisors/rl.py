@@ -498,9 +498,6 @@ def train(s: RLTrainSettings, out: str | Path) -> dict:
         import torch
 
         torch.set_num_threads(s.torch_threads)
-    from stable_baselines3.common.callbacks import CallbackList, EvalCallback
-    from stable_baselines3.common.logger import configure
-    from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv, VecNormalize
 
     out = Path(out)
     (out / "eval").mkdir(parents=True, exist_ok=True)
@@ -508,16 +505,45 @@ def train(s: RLTrainSettings, out: str | Path) -> dict:
     if s.constraint == "lagrangian" and s.cost_limit is None:  # the spec's own cost
         budget = spec_cost(s, steps=s.budget_steps)
     limit = budget["mean_cost"] * s.budget_fraction if budget is not None else s.cost_limit
-    if s.vec == "batched":
+    kw = dict(s.algo_kwargs)
+    if s.algo == "sac":  # PPO's rollout keys mean nothing to SAC; PPO's defaults give SAC its own
+        kw = {} if kw == _PPO_DEFAULTS else {k: v for k, v in kw.items() if k not in _PPO_ONLY}
+    venv, eval_env = _training_envs(s, out, gamma=float(kw.get("gamma", 0.99)))
+    try:
+        return _learn(s, out, algo, kw, venv, eval_env, limit=limit, budget=budget)
+    finally:  # a failed run leaves no worker process behind
+        venv.close()
+        eval_env.close()
+
+
+def _training_envs(s: RLTrainSettings, out: Path, *, gamma: float):
+    """The training and evaluation vector envs, VecNormalize'd alike when ``s.normalize``:
+    the stacks match layer for layer, as SB3's ``sync_envs_normalization`` walks them."""
+    from stable_baselines3.common.vec_env import (
+        DummyVecEnv,
+        SubprocVecEnv,
+        VecMonitor,
+        VecNormalize,
+    )
+
+    if s.vec == "batched":  # VecMonitor over the batch: the evaluation gets one too
         venv = _batched_env(s, out)
+        eval_env = VecMonitor(DummyVecEnv([lambda: make_env(s, rank=1000)]), str(out / "eval"))
     else:
         fns = [lambda r=r: make_env(s, rank=r, monitor_dir=str(out)) for r in range(s.n_envs)]
         venv = SubprocVecEnv(fns) if s.vec == "subproc" and s.n_envs > 1 else DummyVecEnv(fns)
-    eval_env = DummyVecEnv([lambda: make_env(s, rank=1000, monitor_dir=str(out / "eval"))])
+        eval_env = DummyVecEnv([lambda: make_env(s, rank=1000, monitor_dir=str(out / "eval"))])
     if s.normalize:  # the evaluation env's statistics follow training's (EvalCallback syncs)
-        gamma = float(s.algo_kwargs.get("gamma", 0.99)) if s.algo == "ppo" else 0.99
         venv = VecNormalize(venv, gamma=gamma)
         eval_env = VecNormalize(eval_env, training=False, norm_reward=False, gamma=gamma)
+    return venv, eval_env
+
+
+def _learn(s, out: Path, algo, kw: dict, venv, eval_env, *, limit, budget) -> dict:
+    """Train on ``venv`` with periodic evaluation on ``eval_env``; save and log (:func:`train`)."""
+    from stable_baselines3.common.callbacks import CallbackList, EvalCallback
+    from stable_baselines3.common.logger import configure
+
     cb = EvalCallback(
         eval_env,
         eval_freq=max(1, s.eval_every // s.n_envs),
@@ -529,9 +555,6 @@ def train(s: RLTrainSettings, out: str | Path) -> dict:
     lag = None
     if s.constraint == "lagrangian":
         lag = lagrange_callback(lr=s.lagrange_lr, limit=limit, init=s.lagrange_init)
-    kw = dict(s.algo_kwargs)
-    if s.algo == "sac":  # PPO's rollout keys mean nothing to SAC; PPO's defaults give SAC its own
-        kw = {} if kw == _PPO_DEFAULTS else {k: v for k, v in kw.items() if k not in _PPO_ONLY}
     model = algo("MlpPolicy", venv, seed=s.seed, verbose=0, policy_kwargs=s.policy_kwargs, **kw)
     # SB3's log in the run's folder (its default makes a new folder in the temp dir per run)
     model.set_logger(configure(str(out), ["csv"]))
@@ -557,7 +580,7 @@ def train(s: RLTrainSettings, out: str | Path) -> dict:
     log = {
         "settings": asdict(s),
         "wall_s": wall,
-        "steps_per_s": s.total_steps / wall,
+        "steps_per_s": model.num_timesteps / wall,  # SB3 runs whole rollouts
         "evaluations": evals,
         "gate_blocks_per_env": blocks,
         "cost_limit": limit,
@@ -566,8 +589,6 @@ def train(s: RLTrainSettings, out: str | Path) -> dict:
     }
     (out / "train_log.json").write_text(json.dumps(log, indent=1, default=list))
     _curve(out, evals, lagrangian=lag is not None)
-    venv.close()
-    eval_env.close()
     return log
 
 
