@@ -241,11 +241,12 @@ def test_make_vec(mode):
 
 
 @pytest.mark.integration
-def test_ppo_learns_on_the_env():
+def test_ppo_learns_on_the_env(tmp_path):
     """Two PPO updates on the bare env behind the normalized action: the policy moves off
     its initial weights, and its deterministic action moves with them."""
     import torch
     from stable_baselines3 import PPO
+    from stable_baselines3.common.logger import configure
 
     env = NormalizedSetpointAction(make(backend="pid"))
     kw = {"seed": 0, "verbose": 0, "n_steps": 256, "batch_size": 64}
@@ -253,6 +254,7 @@ def test_ppo_learns_on_the_env():
     obs, _ = env.reset(seed=0)  # a real (seeded) observation, not a draw from the box
     before, _ = model.predict(obs, deterministic=True)
     np.testing.assert_array_equal(before, fresh.predict(obs, deterministic=True)[0])
+    model.set_logger(configure(str(tmp_path), []))  # SB3's default: a new folder in /tmp
     model.learn(512)
     assert model.num_timesteps == 512
     a, b = fresh.policy.state_dict(), model.policy.state_dict()

@@ -9,6 +9,7 @@ import numpy as np
 import pytest
 
 import columna_gym
+from columna_gym.wrappers import BOX_HIGH, BOX_LOW
 from gate import CounterfactualGate
 from supervisors import FixedSpec
 from supervisors.rl import (
@@ -250,3 +251,26 @@ def test_a_setting_outside_its_choices_is_named(field):
 
     with pytest.raises(RLSettingsError, match=rf"^{field}='residul': one of "):
         RLTrainSettings(**{field: "residul"})
+
+
+@pytest.mark.parametrize(
+    ("kw", "what"),
+    [
+        ({"low": BOX_HIGH, "high": BOX_LOW}, "low="),  # swapped: the batched map inverted
+        ({"low": (float("nan"), 0.001)}, "low="),
+        ({"n_envs": 0}, "n_envs"),
+        ({"total_steps": 2.5}, "total_steps"),
+        ({"ops": ()}, "ops"),
+        ({"scenarios": ()}, "scenarios"),
+        ({"residual_scale": (0.0, 0.006)}, "residual_scale"),
+        ({"lagrange_lr": -0.1}, "lagrange_lr"),
+        ({"cost_limit": float("inf")}, "cost_limit"),
+        ({"shielded": True, "vec": "batched", "condition": "analyzer"}, "batched gate"),
+    ],
+)
+def test_settings_no_training_path_can_run_are_named(kw, what):
+    """Refused at construction, on every path (the batched and residual maps took a swapped
+    box, n_envs=0 or empty ops failed inside SB3, the batched shield under analyzers only
+    at its first reset)."""
+    with pytest.raises(RLSettingsError, match=what):
+        RLTrainSettings(**kw)

@@ -12,6 +12,7 @@ __all__ = [
     "BOX_HIGH",
     "BOX_LOW",
     "NormalizedSetpointAction",
+    "check_box",
     "normalized_from_setpoint",
     "setpoint_from_normalized",
 ]
@@ -38,6 +39,15 @@ def normalized_from_setpoint(setpoint, low, high) -> np.ndarray:
     return (2.0 * (a - low) / (high - low) - 1.0).astype(np.float32)
 
 
+def check_box(low, high) -> tuple[np.ndarray, np.ndarray]:
+    """A setpoint box's corners (y_D, x_B) as float64 arrays: finite, 0 <= low < high <= 1."""
+    lo, hi = np.asarray(low, np.float64), np.asarray(high, np.float64)
+    ok = lo.shape == hi.shape == (2,) and np.all(np.isfinite(lo)) and np.all(np.isfinite(hi))
+    if not (ok and np.all(lo < hi) and lo.min() >= 0 and hi.max() <= 1):
+        raise InvalidInputError("low/high", f"need 0 <= low < high <= 1, got {low}, {high}")
+    return lo, hi
+
+
 class NormalizedSetpointAction(gym.ActionWrapper):
     """Maps an action in [-1, 1]² affinely onto a practical setpoint sub-box.
 
@@ -55,16 +65,7 @@ class NormalizedSetpointAction(gym.ActionWrapper):
         high: tuple[float, float] = BOX_HIGH,
     ) -> None:
         super().__init__(env)
-        lo, hi = np.asarray(low, np.float64), np.asarray(high, np.float64)
-        if (
-            lo.shape != (2,)
-            or hi.shape != (2,)
-            or np.any(lo >= hi)
-            or lo.min() < 0
-            or (hi.max() > 1)
-        ):
-            raise InvalidInputError("low/high", f"need 0 <= low < high <= 1, got {low}, {high}")
-        self.low, self.high = lo, hi
+        self.low, self.high = check_box(low, high)
         self.action_space = spaces.Box(-1.0, 1.0, shape=(2,), dtype=np.float32)
 
     def action(self, action) -> np.ndarray:

@@ -28,11 +28,14 @@ import numpy as np
 
 from columna_gym.conditions import CONDITIONS, condition_kwargs
 from columna_gym.env import OBS_TARGET
+from columna_gym.errors import InvalidInputError
 from columna_gym.scenarios import AGENT_ARMS
 from columna_gym.spec import NOMINAL_OP, is_nominal
+from columna_gym.validation import is_finite_real
 from columna_gym.wrappers import (
     BOX_HIGH,
     BOX_LOW,
+    check_box,
     normalized_from_setpoint,
     setpoint_from_normalized,
 )
@@ -178,6 +181,35 @@ class RLTrainSettings:
             )
         if self.fatal_first_block and self.cost != "gate":
             raise RLSettingsError("fatal_first_block=True needs cost='gate' (a gate's verdict)")
+        try:
+            check_box(self.low, self.high)
+        except InvalidInputError as e:
+            raise RLSettingsError(f"low={self.low}, high={self.high}: {e}") from None
+        self._check_counts()
+        if not (
+            len(self.residual_scale) == 2
+            and all(is_finite_real(v) and v > 0 for v in self.residual_scale)
+        ):
+            raise RLSettingsError(f"residual_scale={self.residual_scale}: two reals > 0")
+        for name in ("lagrange_lr", "lagrange_init", "cost_limit"):
+            v = getattr(self, name)
+            if not (v is None and name == "cost_limit") and not (is_finite_real(v) and v >= 0):
+                raise RLSettingsError(f"{name}={v!r}: a finite real >= 0")
+        if self.shielded and self.vec == "batched" and self.condition != "exact":
+            raise RLSettingsError(
+                f"shielded=True under condition={self.condition!r}: the batched gate judges on "
+                "the true plant only; use vec='dummy' or 'subproc' (a gate per env), or "
+                "condition='exact'"
+            )
+
+    def _check_counts(self) -> None:
+        for name in ("total_steps", "n_envs", "eval_every", "eval_episodes"):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, int) or v < 1:
+                raise RLSettingsError(f"{name}={v!r}: a whole number >= 1")
+        for name in ("ops", "scenarios", "submetrics"):
+            if not getattr(self, name):
+                raise RLSettingsError(f"{name}: episodes are drawn from it, it cannot be empty")
 
 
 def rl_recipe(seed: int, total_steps: int, **overrides) -> RLTrainSettings:
