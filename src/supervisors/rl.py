@@ -270,18 +270,23 @@ def lagrangian_reward(reward, cost, multiplier: float):
 
 def training_ops(n: int, *, seed: int, margin: float = 0.02) -> tuple[tuple[float, float], ...]:
     """``n`` operating points drawn uniformly from the envelope F ∈ [0.8, 1.2] kmol/min,
-    zF ∈ [0.45, 0.55], none within ``margin`` (relative, in both coordinates) of a grid point
-    or the nominal point: the 16 grid points stay held out for evaluation."""
+    zF ∈ [0.45, 0.55], none near a grid point or the nominal point (relative distance below
+    2.5·``margin`` in F and ``margin`` in zF at once): the 16 grid points stay held out for
+    evaluation. A margin that leaves no room is an :class:`RLSettingsError`."""
     from columna_gym.operating_points import grid_points
 
     held = [*grid_points(include_nominal=False), NOMINAL_OP]
     rng = np.random.default_rng(seed)
     out: list[tuple[float, float]] = []
-    while len(out) < n:
+    for _ in range(1000 * n):  # bounded: a margin too wide to leave room would loop forever
+        if len(out) == n:
+            break
         F, z = float(rng.uniform(0.8, 1.2)), float(rng.uniform(0.45, 0.55))
         near = any(abs(F - a) / a < margin * 2.5 and abs(z - b) / b < margin for a, b in held)
         if not near:
             out.append((round(F, 4), round(z, 4)))
+    if len(out) < n:
+        raise RLSettingsError(f"margin={margin}: leaves no operating point off the grid")
     return tuple(out)
 
 
