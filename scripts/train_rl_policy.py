@@ -15,7 +15,7 @@ points, two subprocess envs).
 
 Writes results/rl[_unconstrained]/seed<s>/{model.zip, model.vecnorm.pkl, model.policy.json,
 train_log.json, learning_curve.png} and copies them into src/supervisors/data/ as
-ppo_rl_seed<s>.* (or ppo_columna.*).
+ppo_lagrangian_seed<s>.* (or ppo_columna.*; one seed only) unless ``--no-ship``.
 """
 
 from __future__ import annotations
@@ -40,6 +40,11 @@ def main() -> int:
     a = ap.parse_args()
     if a.unconstrained and (a.budget_fraction is not None or a.lagrange_lr is not None):
         ap.error("--budget-fraction and --lagrange-lr belong to config RL's recipe")
+    if not a.no_ship:  # refused before hours of training, not after
+        if a.unconstrained and len(a.seeds) > 1:
+            ap.error("--unconstrained ships one policy (ppo_columna.*): one seed, or --no-ship")
+        if not a.unconstrained and set(a.seeds) - set(SHIPPED_POLICIES):
+            ap.error(f"config RL ships seeds {sorted(SHIPPED_POLICIES)}; others need --no-ship")
     root = Path(a.out or ("results/rl_unconstrained" if a.unconstrained else "results/rl"))
     for seed in a.seeds:
         if a.unconstrained:

@@ -26,7 +26,7 @@ for d in sorted(root.glob("seed*")):
         next(fh)
         rows = [(float(r["l"]), -float(r["r"])) for r in csv.DictReader(fh)]
     length, ret = np.array(rows).T
-    k = 200
+    k = min(200, len(ret))  # a short run: one window over all of it
     roll = np.convolve(ret, np.ones(k) / k, mode="valid")
     a0.plot(np.cumsum(length)[k - 1 :], roll, label=d.name)
     log = json.loads((d / "train_log.json").read_text())

@@ -37,6 +37,9 @@ def cell(r) -> tuple:
     return (r["F"], r["zF"], r["scenario"], r["submetric"])
 
 
+RATIO_KEYS = ("submetric", "kind", "reference", "ratio", "ratio_ci", "ratio_upper", "seeds")
+
+
 def blocks(r) -> int:
     return sum(map(is_blocked, audit_rows(r.get("gate") or [])))  # = the accounting's
 
@@ -55,7 +58,9 @@ def by_canon(table: dict) -> dict:
 def main() -> None:
     if sys.argv[1] == "run":
         out, suite, cfg = Path(sys.argv[2]), sys.argv[3], sys.argv[4]
-        first, n = (int(v) for v in sys.argv[5:7]) if len(sys.argv) > 6 else (0, 3)
+        if len(sys.argv) not in (5, 7):
+            sys.exit("usage: heldout.py run OUT SUITE CONFIG [FIRST_SEED N_SEEDS]")
+        first, n = (int(v) for v in sys.argv[5:7]) if len(sys.argv) == 7 else (0, 3)
         t = time.perf_counter()
         run_sweep(suite, configs=[cfg + g for g in GATES], seeds=n, first_seed=first, out=out)
         print("wall", round(time.perf_counter() - t), "s", flush=True)
@@ -73,16 +78,19 @@ def main() -> None:
                 res["headroom_capture"].setdefault(c, {})[sm] = (x.get("score"), x.get("score_ci"))
     for c in cfgs:
         headline = by_canon(s["headline"]).get(c, {})
-        res["headline"][c] = {sm: v.get("p95") for sm, v in headline.items()}
+        res["headline"][c] = {  # failed OPs shown: a finite-OPs P95 alone can hide them
+            sm: {k: v.get(k) for k in ("p95", "ops_finite", "ops", "p95_failure_aware")}
+            for sm, v in headline.items()
+        }
         res["ratios"][c] = [
-            {k: r.get(k) for k in ("submetric", "kind", "reference", "ratio", "ratio_ci", "seeds")}
+            {k: r.get(k) for k in (*RATIO_KEYS, "band")}
             for r in by_canon(s["ratios"]).get(c, [])
             if r.get("kind") == "same backend"
         ]
     by: dict = defaultdict(list)
     for r in recs:
         by[(canon(r["config"]), cell(r))].append(r)
-    paper = {}
+    paper, rl_held = {}, rl + "+gate:hold_applied"
     for sm in sorted({cell(r)[3] for r in recs}):
         cells = sorted({cell(r) for r in recs if cell(r)[3] == sm})
         spec_ok = [
@@ -120,7 +128,7 @@ def main() -> None:
                     for r in by[(rl + "+gate:hold_applied", c)]
                     if r["seed"] == sd
                 )
-                for sd in (0, 1, 2)
+                for sd in sorted({r["seed"] for r in recs if canon(r["config"]) == rl_held})
             },
         }
     res["paper_gate"] = paper
