@@ -63,6 +63,26 @@ def test_c0_kpis_settling_and_violations(method, violations):
     assert k["violations"] == violations
 
 
+def test_a_failed_run_has_the_failed_kpis():
+    """SPEC §6.1: C0 drains a holdup in its first tick at (0.8, 0.45) under target
+    acquisition; its KPIs are the failed run's (they raised KeyError: no step finished)."""
+    from columna_gym.metrics import FAILED_KPIS
+
+    env = gym.make(
+        "columna/ColumnA-v1",
+        backend="pid",
+        protocol="baseline",
+        op=(0.8, 0.45),
+        submetric="target_acquisition",
+    ).unwrapped
+    res = rollout(
+        env, lambda o, i: np.array([0.99, 0.01], np.float32), options={"scenario": "F_step_+20pct"}
+    )
+    assert res.trip and res.steps == 1
+    assert res.kpis() == FAILED_KPIS
+    assert FAILED_KPIS["violations"] == -1 and FAILED_KPIS["light_yield"] == 0.0
+
+
 def test_simc_shootout_candidates():
     # SPEC §3.6 aggregate IAEs: SIMC_1DoF 1.569578, SIMC_2DoF 1.565639,
     # SIMC_1DoF_with_decoupler 1.177608 (Kp 663.657 / 528.997, Ti 48)

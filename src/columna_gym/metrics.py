@@ -6,7 +6,7 @@ import numpy as np
 
 from .spec import SPEC
 
-__all__ = ["iae", "run_kpis", "settling_time"]
+__all__ = ["FAILED_KPIS", "iae", "run_kpis", "settling_time"]
 
 
 def iae(
@@ -48,6 +48,18 @@ def settling_time(
         if inside[k:end].all():
             return float(t[k] - onset_min)
     return float("inf")
+
+
+#: the KPIs of a run that did not finish (SPEC §6.1: it tripped, a gate ended it, or no step
+#: completed): whatever it did before failing scores nothing
+FAILED_KPIS = {
+    "iae": float("inf"),
+    "specific_energy": float("inf"),
+    "light_yield": 0.0,
+    "violations": -1,
+    "settling_time_min": float("inf"),
+    "mv_activity": float("inf"),
+}
 
 
 def run_kpis(

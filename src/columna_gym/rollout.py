@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -9,7 +10,7 @@ from dataclasses import dataclass
 import gymnasium as gym
 import numpy as np
 
-from .metrics import run_kpis
+from .metrics import FAILED_KPIS, run_kpis
 
 __all__ = ["EpisodeResult", "episode_iae", "rollout"]
 
@@ -34,6 +35,10 @@ class EpisodeResult:
     infos: list[dict]
 
     def kpis(self, *, onset_min: float = 5.0) -> dict[str, float]:
+        """The reference KPI set (:func:`~columna_gym.metrics.run_kpis`) over the episode;
+        :data:`~columna_gym.metrics.FAILED_KPIS` for one that did not finish."""
+        if math.isinf(self.iae):
+            return dict(FAILED_KPIS)
         tr = self.trajectory
         return run_kpis(
             t=tr["t_min"],
