@@ -117,3 +117,15 @@ def test_one_physics_check_for_a_state_and_a_trajectory():
     mask = unphysical_rows(X)
     assert mask.sum() >= 10 and not mask[1]
     assert list(mask) == [state_problem(row) is not None for row in X]
+
+
+@pytest.mark.parametrize(
+    "kw", [{"dt_min": 0.03}, {"dt_min": 0.0}, {"dt_min": float("nan")}, {"substeps": 0}]
+)
+def test_a_tick_that_does_not_divide_the_step_is_refused(kw):
+    """0.03 min made 167 ticks of a '5-min' step: 5.01 min integrated while the clock said 5."""
+    from columna_gym.regulatory.closed_loop import TickSettings
+
+    with pytest.raises(InvalidInputError, match="tick"):
+        TickSettings(**kw)
+    assert TickSettings(dt_min=0.1, substeps=4).dt_min == 0.1  # the relay test's: divides

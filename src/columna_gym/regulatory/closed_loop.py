@@ -26,9 +26,12 @@ from typing import Literal
 import casadi as ca
 import numpy as np
 
-from ..errors import IntegrationError, NonPhysicalStateError
+from ..errors import IntegrationError, InvalidInputError, NonPhysicalStateError
 from ..model import IDX_XB, IDX_YD, ColumnAModel
 from ..simulator import sundials_reason
+from ..spec import STEP_MIN
+from ..tolerances import is_whole
+from ..validation import is_finite_real
 
 __all__ = [
     "G_FIELDS",
@@ -114,6 +117,25 @@ class TickSettings:
     dt_min: float = 0.05
     substeps: int = 2
     method: Literal["rk4", "cvodes"] = "rk4"
+
+    def __post_init__(self) -> None:
+        # a tick that does not divide the 5-min step would integrate 4.97 or 5.01 min per
+        # step while the env's clock says 5
+        if not (is_finite_real(self.dt_min) and self.dt_min > 0) or not is_whole(
+            STEP_MIN / self.dt_min
+        ):
+            raise InvalidInputError(
+                "tick.dt_min",
+                f"{self.dt_min!r} min must be > 0 and divide the {STEP_MIN:g}-min step",
+            )
+        if (
+            isinstance(self.substeps, bool)
+            or not isinstance(self.substeps, int)
+            or self.substeps < 1
+        ):
+            raise InvalidInputError("tick.substeps", f"{self.substeps!r}: a whole number >= 1")
+        if self.method not in ("rk4", "cvodes"):
+            raise InvalidInputError("tick.method", f"{self.method!r}: 'rk4' or 'cvodes'")
 
 
 @dataclass(frozen=True, kw_only=True)
