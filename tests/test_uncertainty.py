@@ -150,3 +150,25 @@ def test_none_is_the_nominal_plant_per_row_too():
 
 def test_every_constant_has_a_range_and_a_spread():
     assert set(PARAM_RANGES) == set(RANDOM_SPREAD) == set(PlantParameters().as_dict())
+
+
+def test_a_plant_drawn_per_episode_does_not_keep_a_model_each():
+    """Each drawn plant solves its start on a column of its own; the process's shared models
+    (compiled code is cached per model) must not gain one per reset (0.12 MB each, forever)."""
+    import gc
+
+    from columna_gym.column import get_model
+    from columna_gym.env import ColumnAEnv
+    from columna_gym.model import ColumnAModel
+
+    env = ColumnAEnv(
+        op=(1.2, 0.55), submetric="disturbance_rejection", backend="pid", plant_params="random"
+    )
+    env.reset(seed=0)
+    shared = get_model.cache_info().currsize
+    for _ in range(12):
+        env.reset()
+    gc.collect()
+    live = sum(isinstance(o, ColumnAModel) for o in gc.get_objects())
+    assert get_model.cache_info().currsize == shared
+    assert live <= shared + 8  # at most the drawn-plant columns' cache (8) alive

@@ -32,7 +32,8 @@ InputLike = float | Sequence[float] | np.ndarray | Callable[[float], float]
 
 @cache
 def get_model(params: ColumnAParameters, level: LevelLoops) -> ColumnAModel:
-    """One symbolic model per parameter set per process."""
+    """One symbolic model per parameter set per process (kept: compiled code is cached per
+    model)."""
     return ColumnAModel(params=params, level=level)
 
 
@@ -67,6 +68,9 @@ class ColumnA:
         level: the P level loops (default: Kc = 10 on both, setpoints 0.5 kmol).
         integrator: tolerances and JIT of the compiled integrator.
         steady: settings of the steady-state solvers.
+        own_model: build a model for this column alone instead of the process's shared one
+            (:func:`get_model`, kept for good): a plant drawn per episode is freed with its
+            column.
     """
 
     def __init__(
@@ -76,10 +80,15 @@ class ColumnA:
         level: LevelLoops | None = None,
         integrator: IntegratorSettings | None = None,
         steady: SteadyStateSettings | None = None,
+        own_model: bool = False,
     ) -> None:
         self.params = params or ColumnAParameters()
         self.level = level or LevelLoops()
-        self.model = get_model(self.params, self.level)
+        self.model = (
+            ColumnAModel(params=self.params, level=self.level)
+            if own_model
+            else get_model(self.params, self.level)
+        )
         self.simulator = Simulator(self.model, settings=integrator)
         self.steady_settings = steady or SteadyStateSettings()
 

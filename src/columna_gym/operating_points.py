@@ -242,8 +242,9 @@ def start_state(
 
 @lru_cache(maxsize=8)
 def _plant_column(params: ColumnAParameters) -> ColumnA:
-    # interpreted CVODES: a JIT-compiled integrator per drawn plant would cost seconds each
-    return ColumnA(params=params, integrator=IntegratorSettings(jit=False))
+    # interpreted CVODES: a JIT-compiled integrator per drawn plant would cost seconds each;
+    # its own model: one drawn per episode is freed when this cache lets its column go
+    return ColumnA(params=params, integrator=IntegratorSettings(jit=False), own_model=True)
 
 
 @lru_cache(maxsize=512)

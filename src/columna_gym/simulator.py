@@ -202,7 +202,7 @@ class Simulator:
         }
 
     def _integrator(self, grid: tuple[float, ...]) -> ca.Function:
-        key = (id(self.model), self.settings, grid)
+        key = (self.model, self.settings, grid)  # the model itself: an id can be reused
         fun = _CACHE.get(key)
         if fun is None:
             fun = _CACHE[key] = self._build(list(grid))

@@ -256,7 +256,7 @@ def batch_tick_block(
 ) -> BatchTickBlock:
     """The cached block for (model, settings, general); built (or read from the kernel
     cache on disk) once per process."""
-    key = (id(model), settings, general)
+    key = (model, settings, general)  # the model itself: an id can be reused
     blk = _BLOCKS.get(key)
     if blk is None:
         blk = _BLOCKS[key] = BatchTickBlock(model, settings, general=general)

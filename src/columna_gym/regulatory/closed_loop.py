@@ -360,7 +360,7 @@ def tick_block(
 ) -> TickBlock:
     """The cached CVODES block for (model, settings, n_ticks, general); built once per
     process."""
-    key = (id(model), settings, n_ticks, general)
+    key = (model, settings, n_ticks, general)  # the model itself: an id can be reused
     blk = _BLOCKS.get(key)
     if blk is None:
         blk = _BLOCKS[key] = TickBlock(model, settings, n_ticks, general=general)

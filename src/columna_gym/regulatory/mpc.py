@@ -476,7 +476,7 @@ class MPCBackend:
             x_l, mv_l, d_l = self._nominal, (p.L0, p.V0), (p.F0, 0.5, p.qF0)
         else:
             x_l, mv_l, d_l = x0, mv0, feed
-        key = (id(self.model), dataclasses.astuple(self.settings), _point_key(x_l, mv_l, d_l))
+        key = (self.model, dataclasses.astuple(self.settings), _point_key(x_l, mv_l, d_l))
         cached = _CONTROLLERS.get(key)
         if cached is None:
             lin = linearize(self.model, x_l, np.array([*mv_l, *d_l], float))
