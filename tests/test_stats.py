@@ -339,3 +339,24 @@ def test_gate_rate_cis_resample_grid_positions_not_replicated_seeds():
     ]
     assert rate_cis(one[:9] + quiet)["miss_ci"] is None
     assert rate_cis(one[:10] + quiet)["miss_ci"] is not None
+
+
+def test_without_exact_cells_the_conditions_are_not_pooled():
+    """analyzer cells all 1.0, robust cells all 10.0 at the same places: the main tables
+    are one condition's (pooled, the robust cells overwrote the analyzer ones: P95 10.0)."""
+    recs = []
+    for cond, v in (("analyzer", 1.0), ("robust", 10.0)):
+        recs += [
+            {**rec("C2", op, a, s, v), "condition": cond}
+            for op in GRID16[:4]
+            for a in ARMS
+            for s in range(2)
+        ]
+    out = summarize(recs, B=200)
+    assert out["main_condition"].startswith("analyzer")
+    assert out["headline"]["C2"]["target_acquisition"]["p95"] == 1.0
+    assert out["per_scenario"]["target_acquisition"]["C2"][ARMS[0]]["n"] == 8  # not 16
+    heads = {
+        c: t["C2"]["headline"]["target_acquisition"]["p95"] for c, t in out["conditions"].items()
+    }
+    assert heads == {"analyzer": 1.0, "robust": 10.0}

@@ -10,6 +10,7 @@ from collections import Counter, defaultdict
 
 import numpy as np
 
+from columna_gym.conditions import CONDITIONS
 from gate.accounting import gate_accounting, is_labelled
 
 from . import paper_stats as ps
@@ -60,17 +61,25 @@ def condition_rows(records) -> dict:
     return out
 
 
+def _condition_rank(c: str) -> tuple[int, str]:
+    return (CONDITIONS.index(c) if c in CONDITIONS else len(CONDITIONS), c)
+
+
 def summarize(records, *, B: int = ps.BOOTSTRAP_B) -> dict:
     """Every statistic of the report, from the records alone (roles and references come from
     each config's data). A sweep over several conditions (``robust16``) gets the paper's
-    statistics on its exact-column cells and one table per condition (``conditions``):
-    cells under different analyzers or plants are never pooled."""
+    statistics on its exact-column cells (without any, on its first condition) and one
+    table per condition (``conditions``): cells under different analyzers or plants are
+    never pooled."""
     conds = sorted({condition_of(r) for r in records})
     if conds == ["exact"]:
         return _summarize(records, B=B)
-    exact = [r for r in records if condition_of(r) == "exact"]
-    out = _summarize(exact or records, B=B)
-    out["main_condition"] = "exact" if exact else "all (no exact-column cells)"
+    # the paper's statistics on one condition: the exact column where there is one, else
+    # the first in CONDITIONS' order (pooled, two cells of one place would be one matrix
+    # entry, the last one read)
+    main = "exact" if "exact" in conds else min(conds, key=_condition_rank)
+    out = _summarize([r for r in records if condition_of(r) == main], B=B)
+    out["main_condition"] = main if main == "exact" else f"{main} (no exact-column cells)"
     out["cells"] = len(records)
     out["conditions"] = {
         c: condition_rows([r for r in records if condition_of(r) == c]) for c in conds
