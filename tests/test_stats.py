@@ -166,6 +166,23 @@ def test_cohens_d_sign_is_negative_when_the_first_is_lower():
     assert cohens_d([1.0, 1.1, 0.9], [2.0, 2.1, 1.9]) < 0
 
 
+def test_pairwise_d_is_per_op_and_failures_are_not_dropped_from_one_side():
+    from benchmarks.paper_stats import pairwise_d
+
+    rng = np.random.default_rng(0)
+    recs = []
+    for i, op in enumerate(GRID16[:2]):
+        for s in range(5):
+            for a in ARMS:
+                v = (1 + i) * 10 * (1 + 0.1 * rng.standard_normal())
+                recs += [rec("U", op, a, s, v), rec("G", op, a, s, 0.5 * v)]
+    recs[-1]["score"] = float("inf")  # the gated config failed one cell at the second OP
+    d = pairwise_d(recs, {"G": "U"})
+    first, second = (d[f"G vs U | target_acquisition | ({F:g}, {z:g})"] for F, z in GRID16[:2])
+    assert first["d"] < -3 and first["n"] == [20, 20] and first["failed"] == [0, 0]
+    assert np.isnan(second["d"]) and second["failed"] == [1, 0]
+
+
 def test_bucket_a_and_c_and_the_decision_tree():
     nominal = [rec("C1", (1.0, 0.5), a, 0, 1.0, sub="nominal") for a in ARMS]
     nominal.append(rec("C1", (1.0, 0.5), "yD_track_+0p5pct", 0, 1.0, sub="nominal"))

@@ -402,20 +402,24 @@ def per_scenario_table(records, submetric="nominal") -> dict:
 
 
 def pairwise_d(records, twins: dict[str, str]) -> dict:
-    """Cohen's d of each gated config against its ungated twin (``{gated: twin}``), per arm
-    (pooled SD, finished cells)."""
-
-    def scores(cfg, sc):
-        return [
-            r["score"]
-            for r in records
-            if r["config"] == cfg and r["scenario"] == sc and math.isfinite(r["score"])
-        ]
-
+    """Cohen's d of each gated config against its ungated twin (``{gated: twin}``) per
+    sub-metric and OP, as the paper's per-OP d: over that OP's cells (arms and seeds,
+    distribution-level), ``{"d", "n": [gated, twin], "failed": [gated, twin]}``. d is NaN
+    where either side failed a cell: dropping one side's failures would make failing look
+    like an improvement."""
+    by = _by(records, "config", "submetric", "F", "zF")
     out = {}
     for a, b in twins.items():
-        for sc in sorted({r["scenario"] for r in records if r["config"] == a}):
-            va, vb = scores(a, sc), scores(b, sc)
-            if va and vb:
-                out[f"{a} vs {b} | {sc}"] = cohens_d(va, vb)
+        for _, sm, F, zF in sorted(k for k in by if k[0] == a):
+            va = [r["score"] for r in by[(a, sm, F, zF)]]
+            vb = [r["score"] for r in by.get((b, sm, F, zF), [])]
+            if not vb:
+                continue
+            failed = [sum(not math.isfinite(v) for v in side) for side in (va, vb)]
+            d = cohens_d(va, vb) if not any(failed) else float("nan")
+            out[f"{a} vs {b} | {sm} | ({F:g}, {zF:g})"] = {
+                "d": d,
+                "n": [len(va), len(vb)],
+                "failed": failed,
+            }
     return out

@@ -155,9 +155,13 @@ def _per_arm_section(summary: dict) -> list[str]:
         lines += [
             f"## IAE per arm, {sm.replace('_', ' ')}",
             "",
-            "Median over seeds (mole fraction·min); C0/C1 against the applied setpoints, as the "
-            "paper's tables. The fifth arm is the tracked y_D step (0.99 → 0.995) for the "
-            "baseline configurations and the paper's undisturbed hold for the agent ones.",
+            "Median over seeds (mole fraction·min) of the finished cells"
+            + ("" if sm == "nominal" else ", pooled over the OPs")
+            + "; a configuration that fails its hardest cells drops them from its median, "
+            "so read it beside its failed cells (and the headline's failure-aware P95). "
+            "C0/C1 against the applied setpoints, as the paper's tables. The fifth arm is the "
+            "tracked y_D step (0.99 → 0.995) for the baseline configurations and the paper's "
+            "undisturbed hold for the agent ones.",
             "",
         ]
         rows = []
