@@ -124,6 +124,15 @@ class Config:
             kw["mpc"] = mpc_preset(self.mpc, multiplier=self.mpc_multiplier)
         return kw
 
+    def runnable_seeds(self) -> frozenset[int] | None:
+        """The seeds this configuration can run (None: any): config RL acts with the policy
+        of the cell's training seed, and has one per shipped seed."""
+        if self.supervisor == "rl":
+            from supervisors.rl import SHIPPED_POLICIES
+
+            return frozenset(SHIPPED_POLICIES)
+        return None
+
     def supervisor_factory(self, llm=None, *, owner: str = ""):
         """A fresh supervisor for one cell; ``llm`` is the sweep's
         :class:`~benchmarks.llm.LLMRuntime`, ``owner`` the group id (limiter, cassette)."""
