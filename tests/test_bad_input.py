@@ -129,3 +129,19 @@ def test_a_tick_that_does_not_divide_the_step_is_refused(kw):
     with pytest.raises(InvalidInputError, match="tick"):
         TickSettings(**kw)
     assert TickSettings(dt_min=0.1, substeps=4).dt_min == 0.1  # the relay test's: divides
+
+
+def test_analyzer_and_plant_settings_of_the_wrong_type_get_named_errors():
+    """A bare number for the two stds, a string dead time: named errors (bare TypeErrors
+    before); a numpy scalar plant constant is a number like any other (it was 'outside its
+    physical range')."""
+    from columna_gym.measurement import Measurement
+    from columna_gym.uncertainty import PlantParameters
+
+    for kw, arg in (({"noise_std": 0.001}, "noise_std"), ({"dead_time_min": "2"}, "dead_time")):
+        with pytest.raises(InvalidInputError, match=arg):
+            Measurement(**kw)
+    p = PlantParameters(alpha=np.float32(1.5))
+    assert p.nominal and type(p.alpha) is float
+    with pytest.raises(InvalidInputError, match=r"params\.qF"):
+        PlantParameters(qF=True)

@@ -16,6 +16,7 @@ import numpy as np
 
 from .errors import InvalidInputError
 from .tolerances import TIME_TOL_MIN, is_whole
+from .validation import is_finite_real
 
 __all__ = ["REGULATORY_VIEWS", "Analyzer", "Measurement"]
 
@@ -46,17 +47,17 @@ class Measurement:
     regulatory: str = "true"
 
     def __post_init__(self) -> None:
-        std = tuple(self.noise_std)
-        if len(std) != 2 or not all(math.isfinite(s) and s >= 0 for s in std):
+        std = tuple(self.noise_std) if isinstance(self.noise_std, tuple | list | np.ndarray) else ()
+        if len(std) != 2 or not all(is_finite_real(s) and s >= 0 for s in std):
             raise InvalidInputError(
                 "noise_std",
                 f"expected two finite stds >= 0 (mole fraction), got {self.noise_std!r}",
             )
         if self.sample_min is not None and not (
-            math.isfinite(self.sample_min) and self.sample_min > 0
+            is_finite_real(self.sample_min) and self.sample_min > 0
         ):
             raise InvalidInputError("sample_min", f"{self.sample_min!r} must be > 0 minutes")
-        if not (math.isfinite(self.dead_time_min) and self.dead_time_min >= 0):
+        if not (is_finite_real(self.dead_time_min) and self.dead_time_min >= 0):
             raise InvalidInputError("dead_time_min", f"{self.dead_time_min!r} must be >= 0 minutes")
         if self.regulatory not in REGULATORY_VIEWS:
             raise InvalidInputError(

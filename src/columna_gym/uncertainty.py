@@ -10,13 +10,13 @@ MPC its nominal linearization: plant-model mismatch is the point.
 
 from __future__ import annotations
 
-import math
 from dataclasses import asdict, dataclass, fields
 
 import numpy as np
 
 from .errors import InvalidInputError
 from .params import ColumnAParameters
+from .validation import is_finite_real
 
 __all__ = ["PARAM_RANGES", "RANDOM_SPREAD", "PlantParameters"]
 
@@ -57,10 +57,11 @@ class PlantParameters:
         for f in fields(self):
             v = getattr(self, f.name)
             lo, hi = PARAM_RANGES[f.name]
-            if not (isinstance(v, int | float) and math.isfinite(v) and lo <= v <= hi):
+            if not (is_finite_real(v) and lo <= v <= hi):
                 raise InvalidInputError(
                     f"params.{f.name}", f"{v!r} is outside its physical range [{lo:g}, {hi:g}]"
                 )
+            object.__setattr__(self, f.name, float(v))  # numpy's scalars too: one type
 
     @property
     def nominal(self) -> bool:
