@@ -114,20 +114,26 @@ class _Matrix:
                 with np.errstate(invalid="ignore"):
                     return np.percentile(np.nanmean(M_op[:, idx], axis=-1), 95, axis=0)
 
-            if not np.isfinite(p95(np.arange(len(self.seeds)))):
-                continue
-            with warnings.catch_warnings():  # identical seeds: a zero-width interval
-                warnings.simplefilter("ignore", sps.DegenerateDataWarning)
-                res = sps.bootstrap(
-                    (np.arange(len(self.seeds)),),
-                    p95,
-                    n_resamples=B,
-                    vectorized=True,
-                    method="percentile",
-                    rng=rng,
-                )
-            uppers.append(float(res.confidence_interval.high))
+            if np.isfinite(p95(np.arange(len(self.seeds)))):
+                uppers.append(seed_bootstrap(len(self.seeds), p95, B=B, rng=rng)[1])
         return float(np.percentile(uppers, 95)) if uppers else float("inf")
+
+
+def seed_bootstrap(n_seeds: int, stat, *, B: int, rng) -> tuple[float, float]:
+    """The 95 % percentile bootstrap CI of ``stat`` (seed indices (..., n) → values) over
+    ``n_seeds`` seeds, resampled with replacement (identical seeds: a zero-width CI)."""
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", sps.DegenerateDataWarning)
+        res = sps.bootstrap(
+            (np.arange(n_seeds),),
+            stat,
+            n_resamples=B,
+            vectorized=True,
+            method="percentile",
+            confidence_level=0.95,
+            rng=rng,
+        )
+    return float(res.confidence_interval.low), float(res.confidence_interval.high)
 
 
 def p95_failure_aware(values) -> float:
@@ -222,23 +228,14 @@ def bootstrap_ratio(
         out["band"] = _partial(band(out["ratio"], None), out)
         return out
 
-    def stat(idx):
+    def stat(idx, axis=-1):
+        if idx.ndim > 1:  # scipy's batch of resamples: one at a time
+            return np.array([stat(row) for row in idx])
         idx = idx.astype(int)
         d = md.finite_only(idx)[0] if paired else p_den
         return mn.finite_only(idx)[0] / d
 
-    with warnings.catch_warnings():  # identical seeds: a zero-width CI, said below
-        warnings.simplefilter("ignore", sps.DegenerateDataWarning)
-        res = sps.bootstrap(
-            (np.arange(len(mn.seeds)),),
-            stat,
-            n_resamples=B,
-            vectorized=False,
-            method="percentile",
-            confidence_level=0.95,
-            rng=np.random.default_rng(seed),
-        )
-    lo, hi = float(res.confidence_interval.low), float(res.confidence_interval.high)
+    lo, hi = seed_bootstrap(len(mn.seeds), stat, B=B, rng=np.random.default_rng(seed))
     upper = mn.upper_p95(B=B, seed=seed) / p_den
     note = f"all {len(mn.seeds)} seeds give the same value" if lo == hi else ""
     out.update(ratio_ci=[lo, hi], ratio_upper=upper, ci_note=note, B=B)
