@@ -5,7 +5,9 @@ actions the env received, rewards, the constraint cost, terminations and truncat
 becomes one Minari episode, stored as Apache Arrow; ``infos["cost"]`` ((steps + 1, 1))
 carries the constraint cost of each step (the first entry belongs to the reset and is 0).
 Cells that never stepped (a run-fatal first cycle, an infeasible start) have no episode and
-are counted as skipped.
+are counted as skipped. Behind a filter the env is the filtered one: an action is the
+supervisor's proposal, and the setpoint the plant ran (the filter's substitute where it
+blocked) is the next observation's ``sp_y_D``, ``sp_x_B``.
 """
 
 from __future__ import annotations
