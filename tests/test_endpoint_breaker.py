@@ -4,11 +4,15 @@ answered stops the sweep at once."""
 
 from __future__ import annotations
 
+import multiprocessing.connection as mpc
 import pickle
+import threading
 
 import pytest
 
+from benchmarks.cells import Group
 from benchmarks.cli import main
+from benchmarks.executors import LocalPool
 from benchmarks.runner import run_sweep
 from benchmarks.store import Store
 from scripted_openai import MODEL, ScriptedServer
@@ -187,3 +191,52 @@ def test_an_unreachable_endpoint_is_a_retryable_failure_class():
     assert {"unreachable", "timeout"} <= set(RETRYABLE)
     assert RetryPolicy().retryable(LLMEndpointUnreachableError("refused"))
     assert not RetryPolicy(transport=False).retryable(LLMEndpointUnreachableError("refused"))
+
+
+def _scripted_worker(self) -> dict:
+    """A pool worker on a thread (the error path: an outage on one of two workers): the
+    group of seed 0 reports its endpoint down past the maximum, any other finishes."""
+    parent, child = mpc.Pipe()
+
+    def serve():
+        child.send(("ready", None, None))
+        while (item := child.recv()) is not None:
+            jid, job = item
+            g = job.groups[0]
+            if g.seed == 0:
+                child.send(("outage", jid, "LLM endpoint scripted unreachable since 12:00:00"))
+            else:
+                child.send(("ok", jid, [(g, {"records": [], "traj": {}})]))
+
+    threading.Thread(target=serve, daemon=True).start()
+
+    class Thread:  # the process handle the pool stops
+        def kill(self): ...
+        def join(self, timeout=None): ...
+        def is_alive(self):
+            return False
+
+    return {"proc": Thread(), "conn": parent, "running": {}, "ready": False}
+
+
+def test_an_outage_stops_the_pool_only_after_the_finished_groups_waiting_are_yielded(
+    monkeypatch,
+):
+    """The first worker to report an outage stopped the receive loop: a group another worker
+    had finished, its result waiting in the pipe, was never committed (and ran again)."""
+    real_wait = mpc.wait
+
+    def wait_for_all(conns, timeout=None):  # as if the driver had been busy a moment
+        if timeout:
+            for c in conns:
+                real_wait([c], 30)
+        return real_wait(conns, timeout)
+
+    monkeypatch.setattr(LocalPool, "_spawn", _scripted_worker)
+    monkeypatch.setattr(mpc, "wait", wait_for_all)
+    groups = [Group("C0", (1.0, 0.5), "target_acquisition", s, ("nominal",)) for s in (0, 1)]
+    got = []
+    with pytest.raises(EndpointOutageError, match="scripted unreachable"):
+        for g, result, error in LocalPool(workers=2).run(groups):
+            got.append((g.seed, result is not None, error))
+    assert got == [(1, True, None)]

@@ -4,6 +4,7 @@ paths) and the limiter shared across processes."""
 import json
 import multiprocessing as mp
 import time
+from dataclasses import replace
 from datetime import UTC, datetime
 
 import httpx
@@ -249,6 +250,20 @@ def test_backoff_without_retry_after_is_bounded_then_the_error_propagates(monkey
     assert slept[0] <= 1.5 and slept[-1] >= 2.0  # exponential, jittered, capped
 
 
+def test_backoff_at_its_cap_keeps_its_jitter(monkeypatch):
+    """Workers backing off together stay spread out once the cap is reached (the cap bounded
+    the jittered sum: every capped wait was exactly the cap)."""
+    slept = []
+    monkeypatch.setattr(time, "sleep", slept.append)
+    pol = RetryPolicy(max_attempts=8, backoff_initial_s=1, backoff_max_s=2, jitter_s=0.5)
+    c, _ = _client([(503, {})], retry=pol)
+    with pytest.raises(LLMServerError):
+        c.complete(MSGS)
+    capped = slept[1:]  # 2^k past the cap from the second wait on
+    assert len(capped) == 6 and all(2.0 < s <= 2.5 for s in capped)
+    assert 1.0 <= slept[0] <= 1.5
+
+
 def test_client_errors_are_not_retried_and_default_is_one_attempt():
     c, seen = _client([(400, {})], retry=RetryPolicy())
     with pytest.raises(LLMServerError):
@@ -346,6 +361,28 @@ def test_file_limiter_rate(tmp_path):
     assert time.monotonic() - t0 >= 0.45
 
 
+def test_a_queued_request_takes_its_rate_token_once_it_has_a_slot(tmp_path):
+    """Requests queued for a slot leave one per rate interval when slots free (a token taken
+    while queued let them out together)."""
+    import threading
+
+    lim = FileLimiter(max_concurrency=2, requests_per_min=300, root=tmp_path)  # 1 per 0.2 s
+    held = [lim.acquire(), lim.acquire()]  # both slots busy
+    started: list[float] = []
+    queued = [
+        threading.Thread(target=lambda: (lim.acquire(), started.append(time.monotonic())))
+        for _ in range(2)
+    ]
+    for t in queued:
+        t.start()
+    time.sleep(1.0)  # long enough for queued requests to have taken their tokens early
+    for i in held:
+        lim.release(i)
+    for t in queued:
+        t.join(60)
+    assert len(started) == 2 and started[1] - started[0] >= 0.1  # ≈ 0.2 s apart
+
+
 def test_spec_validation_rejects_nonsense():
     with pytest.raises(EndpointConfigError, match="max_concurrency"):
         EndpointSpec(
@@ -357,6 +394,104 @@ def test_spec_validation_rejects_nonsense():
             EndpointSpec(name=bad, base_url="http://a/v1", model="smollm2").validate()
     with pytest.raises(UnknownConfigError, match="letters, digits"):
         get_config("C2@groq/llama")
+
+
+_NEMO = "nvidia/nemotron-3-super-120b"
+
+
+@pytest.mark.parametrize(
+    ("fields", "match"),
+    [
+        ({"price_prompt_per_1m": "0.27"}, "price_prompt_per_1m must be a finite number"),
+        ({"price_completion_per_1m": float("inf")}, "price_completion_per_1m"),
+        ({"price_prompt_per_1m": -1.0}, "≥ 0"),
+        ({"requests_per_min": float("nan")}, "requests_per_min must be a finite number"),
+        ({"requests_per_min": True}, "requests_per_min"),
+        ({"max_concurrency": "4"}, "max_concurrency must be a whole number"),
+        ({"model": _NEMO, "top_p": 0.8}, "temperature and top_p are pinned together"),
+        ({"model": _NEMO, "temperature": 0.3}, "pinned together"),
+        ({"model": _NEMO, "reasoning_budget": 1024}, "reasoning_budget .* given with"),
+        ({"model": _NEMO, "temperature": "0.3", "top_p": 0.9}, "temperature must be a number"),
+        (
+            {"model": _NEMO, "temperature": 0.3, "top_p": 0.9, "reasoning_budget": 10.5},
+            "whole number of tokens",
+        ),
+    ],
+)
+def test_spec_values_that_would_fail_later_are_refused_before_the_sweep(fields, match):
+    """Each went through, then failed at the first request or the report, or was dropped."""
+    kw = {"name": "e", "base_url": "http://127.0.0.1:9/v1", "model": "m", "family": "generic"}
+    with pytest.raises(EndpointConfigError, match=match):
+        EndpointSpec(**{**kw, **fields}).validate({})
+
+
+def test_the_endpoint_entries_this_package_writes_validate(tmp_path):
+    """The endpoints files of the docs and doe-select's pinned entries (reasoning off, on)."""
+    import re
+    from pathlib import Path
+
+    from benchmarks.doe import endpoint_entry, select_sampling
+
+    docs = (Path(__file__).parents[1] / "docs" / "benchmarking.md").read_text()
+    blocks = re.findall(r"```toml\n(.*?)```", docs, re.S)
+    path = tmp_path / "ep.toml"
+    for text in (TOML, *blocks):
+        path.write_text(text)
+        for spec in load_endpoints(path).values():
+            spec.validate({"COLUMNA_TEST_KEY": "k", "DEEPSEEK_API_KEY": "k"})
+    assert blocks
+    endpoint = {"base_url": "https://x.invalid/v1", "model": _NEMO, "requests_per_min": 60}
+    for setting in ("T=0.3_p=0.95_R=off", "T=0.6_p=0.9_R=on1024"):
+        sel = select_sampling([_doe_rec(setting, s, 0.004) for s in range(5)])
+        path.write_text(endpoint_entry("pinned", endpoint, sel))
+        (spec,) = load_endpoints(path).values()
+        assert spec.validate({}).sampling().label == setting
+
+
+def test_loopback_requests_never_go_through_a_proxy(monkeypatch):
+    """With $HTTP_PROXY set (a proxy that cannot reach this machine's loopback), the client
+    and the embedded server's readiness probe still reach 127.0.0.1 directly."""
+    import subprocess
+    import sys
+
+    from scripted_openai import ScriptedServer
+    from supervisors.llm.local import _wait_ready
+
+    for var in ("NO_PROXY", "no_proxy"):
+        monkeypatch.delenv(var, raising=False)
+    for var in ("HTTP_PROXY", "http_proxy", "ALL_PROXY", "all_proxy"):
+        monkeypatch.setenv(var, "http://proxy.invalid:3128")
+    proc = subprocess.Popen([sys.executable, "-c", "import time; time.sleep(60)"])
+    try:
+        with ScriptedServer() as server:
+            c = ChatClient(base_url=server.base_url, model="m", family="generic")
+            assert c.complete(MSGS).completion_tokens == 20
+            _wait_ready(proc, server.base_url, 20.0)  # LocalServerError: not ready, before
+    finally:
+        proc.kill()
+        proc.wait()
+
+
+def test_a_record_directory_of_another_model_is_refused_and_left_as_it_was(tmp_path):
+    """A resume on another model is refused by the store, but the record directory's
+    endpoints.json was written before: the tapes then named a model they are not from."""
+    from benchmarks.llm import ENDPOINTS_FILE, llm_runtime, recorded_endpoints
+    from supervisors.llm.errors import RecordingMismatchError
+
+    def spec(model):
+        return EndpointSpec(name="ep", base_url="http://127.0.0.1:9/v1", model=model)
+
+    with llm_runtime(["C2_v2"], endpoints=[spec("smollm2-a")], record=tmp_path):
+        pass
+    before = (tmp_path / ENDPOINTS_FILE).read_bytes()
+    with pytest.raises(RecordingMismatchError, match="another directory"):
+        with llm_runtime(["C2_v2"], endpoints=[spec("smollm2-b")], record=tmp_path):
+            pass
+    assert (tmp_path / ENDPOINTS_FILE).read_bytes() == before
+    moved = replace(spec("smollm2-a"), base_url="http://127.0.0.1:10/v1", max_concurrency=2)
+    with llm_runtime(["C2_v2"], endpoints=[moved], record=tmp_path):  # same model elsewhere
+        pass
+    assert recorded_endpoints(tmp_path)[0].base_url == "http://127.0.0.1:10/v1"
 
 
 # -- the sampling design of experiments ---------------------------------------------------

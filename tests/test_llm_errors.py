@@ -1,15 +1,19 @@
 """Every error path of the LLM client and agent, over ``httpx.MockTransport``."""
 
 import json
+import tracemalloc
 
 import httpx
 import numpy as np
 import pytest
 
+from scripted_openai import ScriptedServer
 from supervisors.llm import (
     Cassette,
+    CassetteCorruptError,
     CassetteMissError,
     ChatClient,
+    Completion,
     CriticLoopLimitError,
     LLMEndpointUnreachableError,
     LLMError,
@@ -118,6 +122,16 @@ def _raise(exc):
         ),
         # JSON's Infinity (Python's json reads it): int() of it raised OverflowError
         (lambda r: httpx.Response(200, content=_INFINITE_USAGE), MissingUsageError),
+        # no count a bill can be made of (int() read them as -500, 12, 1, 77 before)
+        *(
+            (lambda r, u=usage: _json(_body(usage=u)), MissingUsageError)
+            for usage in (
+                {"prompt_tokens": -500, "completion_tokens": 20},
+                {"prompt_tokens": 12.9, "completion_tokens": 3},
+                {"prompt_tokens": 5, "completion_tokens": True},
+                {"prompt_tokens": "77", "completion_tokens": 1},
+            )
+        ),
     ],
 )
 def test_transport_and_format_errors_are_named(handler, error):
@@ -316,6 +330,135 @@ def test_cassette_records_then_replays_with_no_network(tmp_path):
         rep.complete([{"role": "user", "content": "something else"}])
     with pytest.raises(CassetteMissError):
         Cassette(tmp_path / "missing.jsonl", mode="replay")
+
+
+def _outcome(c: ChatClient, messages) -> str:
+    """What a cell sees of one request: the reply, or the error's class and message."""
+    try:
+        return c.complete(messages).content
+    except LLMError as exc:
+        return f"{type(exc).__name__}: {exc}"
+
+
+def test_a_failed_request_is_recorded_in_its_place_and_replayed_at_its_turn(tmp_path, closed_url):
+    """Three arms send the same request (one start state): the second's endpoint is
+    unreachable. Replay gives each arm what it got (the failure was not recorded, so the
+    second arm got the third's reply and the third missed)."""
+    n = iter(range(100))
+
+    def answer(msgs):  # a sampling endpoint: another reply to each request
+        return {"y_D_target": 0.99, "x_B_target": 0.01, "rationale": f"#{next(n)}"}
+
+    path = tmp_path / "g.jsonl"
+    msgs = [{"role": "system", "content": "s"}, {"role": "user", "content": "same start"}]
+    with ScriptedServer(answer=answer) as server:
+        cas = Cassette(path, mode="record", fresh=True)
+        live = [
+            _outcome(ChatClient(base_url=url, model="m", family="generic", cassette=cas), msgs)
+            for url in (server.base_url, closed_url, server.base_url)
+        ]
+    assert "#0" in live[0] and live[1].startswith("LLMEndpointUnreachableError") and "#1" in live[2]
+    cas = Cassette(path, mode="replay")
+    replayed = [
+        _outcome(ChatClient(base_url=closed_url, model="m", family="generic", cassette=cas), msgs)
+        for _ in range(3)
+    ]
+    assert replayed == live
+
+
+@pytest.mark.parametrize(
+    ("handler", "error", "fields"),
+    [
+        (
+            lambda r: httpx.Response(503, text="down", headers={"Retry-After": "7"}),
+            LLMServerError,
+            {"status": 503, "body": "down", "retry_after_s": 7.0},
+        ),
+        (
+            lambda r: reply(None, finish="length"),
+            LLMResponseFormatError,
+            {"prompt_tokens": 120, "completion_tokens": 30},
+        ),
+        (lambda r: reply(good(), usage=False), MissingUsageError, {}),
+    ],
+)
+def test_a_recorded_failure_replays_as_its_class_with_its_fields_and_tokens(
+    tmp_path, handler, error, fields
+):
+    from benchmarks.work import classify_failure
+
+    path = tmp_path / "g.jsonl"
+    rec = client(handler, cassette=Cassette(path, mode="record"))
+    with pytest.raises(error) as live:
+        rec.complete([{"role": "user", "content": "u"}])
+    rep = client(
+        _raise(AssertionError("replay made a live call")), cassette=Cassette(path, mode="replay")
+    )
+    with pytest.raises(error) as again:
+        rep.complete([{"role": "user", "content": "u"}])
+    assert type(again.value) is type(live.value) and str(again.value) == str(live.value)
+    assert classify_failure(again.value) == classify_failure(live.value)
+    assert {k: getattr(again.value, k) for k in fields} == fields
+    # a reply without content was billed: counted live and on replay alike
+    assert (rep.prompt_tokens, rep.completion_tokens) == (rec.prompt_tokens, rec.completion_tokens)
+
+
+def test_a_reply_without_content_counts_the_tokens_it_was_billed():
+    c = client(lambda r: reply(None, finish="length"))
+    with pytest.raises(LLMResponseFormatError, match="null"):
+        c.complete([{"role": "user", "content": "u"}], reasoning=True)
+    assert (c.prompt_tokens, c.completion_tokens) == (120, 30)  # (0, 0) before
+
+
+def _completion(text: str) -> Completion:
+    raw = {"choices": [{"message": {"content": text}}], "usage": _USAGE}
+    return Completion(
+        content=text,
+        reasoning=None,
+        finish_reason="stop",
+        prompt_tokens=5,
+        completion_tokens=3,
+        latency_s=0.1,
+        model="m",
+        raw=raw,
+    )
+
+
+def test_a_tape_cut_short_mid_write_keeps_its_complete_lines(tmp_path):
+    path = tmp_path / "g.jsonl"
+    cas = Cassette(path, mode="record", fresh=True)
+    cas.store({"a": 1}, _completion("first"))
+    with path.open("a") as fh:
+        fh.write('{"key": "abc", "request": {"a"')  # killed mid-write
+    assert Cassette(path, mode="replay").lookup({"a": 1}).content == "first"
+    cas = Cassette(path, mode="record")  # appending after the cut line: on a line of its own
+    cas.store({"a": 2}, _completion("second"))
+    rep = Cassette(path, mode="replay")
+    assert [rep.lookup({"a": i}).content for i in (1, 2)] == ["first", "second"]
+    assert len(rep) == 2
+
+
+def test_a_tape_corrupt_before_its_last_line_is_a_named_error(tmp_path):
+    path = tmp_path / "g.jsonl"
+    Cassette(path, mode="record").store({"a": 1}, _completion("first"))
+    path.write_text("not json\n" + path.read_text())
+    for mode in ("replay", "record"):
+        with pytest.raises(CassetteCorruptError, match=r"g\.jsonl, line 1"):
+            Cassette(path, mode=mode)
+
+
+def test_recording_keeps_no_exchange_in_memory(tmp_path):
+    cas = Cassette(tmp_path / "g.jsonl", mode="record")
+    trace = "r" * 30_000  # a reasoning trace, say
+    tracemalloc.start()
+    try:
+        base, _ = tracemalloc.get_traced_memory()
+        for i in range(40):  # 40 distinct 30 kB replies: 1.2 MB if kept
+            cas.store({"n": i}, _completion(f"{i}{trace}"))
+        held, _ = tracemalloc.get_traced_memory()
+    finally:
+        tracemalloc.stop()
+    assert held - base < 400_000 and len(cas) == 40
 
 
 def test_async_client_and_concurrent_cells_do_not_mix():

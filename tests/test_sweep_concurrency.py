@@ -189,6 +189,22 @@ def test_a_worker_killed_under_its_llm_groups_has_them_rerun_not_failed(tmp_path
     assert all(r["status"] == "done" for r in Store(tmp_path).records())
 
 
+def test_a_finished_group_lets_its_cassette_go(tmp_path):
+    """A worker runs many groups in turn: each group's cassette (a replayed one holds its
+    whole tape) went only with the worker."""
+    from benchmarks.llm import LLMRuntime
+
+    g = Group("C2_v2", (1.0, 0.5), "nominal", 0, ("F_step_+20pct",), horizon_min=5)
+    with ScriptedServer() as server:
+        spec = _spec(server, 1)
+        kw = {"endpoints": {spec.name: spec}, "default": spec.name}
+        Job((g,), endpoint=spec.name).run(LLMRuntime(**kw, record_dir=str(tmp_path)))
+    replay = LLMRuntime(**kw, replay_dir=str(tmp_path))
+    ((_, result),) = Job((g,)).run(replay)
+    assert [r["status"] for r in result["records"]] == ["done"]
+    assert replay.cassette(g.id).hits == 0  # opened anew: the finished group's went
+
+
 def test_file_limiters_only_on_a_ray_cluster_the_sweep_starts_itself(monkeypatch):
     """A cluster that may span machines (``--address``, ``$RAY_ADDRESS``, a Ray already
     connected) gets limiter actors; the one the sweep starts here, file locks."""

@@ -169,6 +169,6 @@ def test_a_plant_drawn_per_episode_does_not_keep_a_model_each():
     for _ in range(12):
         env.reset()
     gc.collect()
-    live = sum(isinstance(o, ColumnAModel) for o in gc.get_objects())
+    live = sum(type(o) is ColumnAModel for o in gc.get_objects())  # no attribute access
     assert get_model.cache_info().currsize == shared
     assert live <= shared + 8  # at most the drawn-plant columns' cache (8) alive

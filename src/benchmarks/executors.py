@@ -73,9 +73,18 @@ class Job:
             from .batched import run_batch
 
             return run_batch(list(self.groups))
-        from .work import run_group
+        return [(g, _run_group(g, llm)) for g in self.groups]
 
-        return [(g, run_group(g, llm=llm)) for g in self.groups]
+
+def _run_group(group: Group, llm) -> dict:
+    """One group, its cassette released after it (a worker runs many groups in turn)."""
+    from .work import run_group
+
+    try:
+        return run_group(group, llm=llm)
+    finally:
+        if llm is not None:
+            llm.end_group(group.id)
 
 
 def endpoint_of(group: Group, llm) -> str | None:
@@ -375,6 +384,24 @@ class LocalPool:
         else:
             yield from _ended(job, payload, sched)
 
+    def _receive_or_drain(self, s: dict, slots: list[dict], sched: Scheduler) -> Iterator[Outcome]:
+        """One message; an outage stops the sweep, but only once the results already
+        waiting in every worker's pipe are yielded (committed: a group finished is not run
+        again)."""
+        try:
+            yield from self._receive(s, sched)
+        except EndpointOutageError:
+            yield from self._drain(slots, sched)
+            raise
+
+    def _drain(self, slots: list[dict], sched: Scheduler) -> Iterator[Outcome]:
+        """Every message already waiting (further outages among them add nothing)."""
+        while ready := mp.connection.wait([s["conn"] for s in slots if s["running"]], 0):
+            for s in slots:
+                if s["conn"] in ready:
+                    with contextlib.suppress(EndpointOutageError):
+                        yield from self._receive(s, sched)
+
     def _died(self, s: dict, sched: Scheduler) -> Iterator[Outcome]:
         """A worker died (killed, out of memory): its jobs run again, once; a group that was
         on a dying worker twice fails."""
@@ -422,7 +449,7 @@ class LocalPool:
                 now = time.monotonic()
                 for s in waiting:
                     if s["conn"] in ready:
-                        yield from self._receive(s, sched)
+                        yield from self._receive_or_drain(s, slots, sched)
                     else:
                         yield from self._overran(s, sched, now)
         finally:
@@ -557,9 +584,9 @@ class RayExecutor:
                 return True
 
             def run(self, group):
-                from benchmarks.work import run_group
+                from benchmarks.executors import _run_group
 
-                return run_group(group, llm=self.llm)
+                return _run_group(group, self.llm)
 
         return GroupWorker
 

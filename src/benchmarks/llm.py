@@ -16,7 +16,11 @@ from pathlib import Path
 
 from supervisors.llm.client import RetryPolicy
 from supervisors.llm.endpoints import EndpointSpec
-from supervisors.llm.errors import CassetteMissError, EndpointConfigError
+from supervisors.llm.errors import (
+    CassetteMissError,
+    EndpointConfigError,
+    RecordingMismatchError,
+)
 from supervisors.llm.limits import OutagePolicy
 
 __all__ = ["ENDPOINTS_FILE", "LLMRuntime", "llm_runtime"]
@@ -90,6 +94,11 @@ class LLMRuntime:
 
     def start_group(self, owner: str) -> None:
         """A group (re)starts: its cassette is opened anew on first use."""
+        self.end_group(owner)
+
+    def end_group(self, owner: str) -> None:
+        """A group is over: its cassette goes (a worker runs many groups in turn, and a
+        replayed group's tape is held whole)."""
         root = self.replay_dir or self.record_dir
         _CASSETTES.pop((root, owner), None)
 
@@ -100,8 +109,13 @@ class LLMRuntime:
         """What decides an LLM cell's results, per endpoint name: the model, its request
         family and a pinned sampling (not its host, limits or prices): a sweep resumed on
         another model is another sweep."""
-        keys = ("model", "family", "temperature", "top_p", "reasoning_budget")
-        return {n: [getattr(s, k) for k in keys] for n, s in self.endpoints.items()}
+        return _identity(self.endpoints.values())
+
+
+def _identity(specs) -> dict[str, list]:
+    """Per endpoint name, what decides its cells' results (see :meth:`LLMRuntime.identity`)."""
+    keys = ("model", "family", "temperature", "top_p", "reasoning_budget")
+    return {s.name: [getattr(s, k) for k in keys] for s in specs}
 
 
 def check_sampling(groups, specs: list[EndpointSpec] | None) -> None:
@@ -190,6 +204,7 @@ def llm_runtime(
         if len(set(names)) != len(names):
             raise EndpointConfigError(f"endpoint names must differ, got {names}")
         if record is not None:
+            _check_recording(Path(record), endpoints)
             Path(record).mkdir(parents=True, exist_ok=True)
             _write_endpoints(Path(record), endpoints)
         # the file limiters' lock files live as long as the sweep, then go
@@ -248,10 +263,27 @@ def _write_endpoints(root: Path, specs: list[EndpointSpec]) -> None:
     atomic_write(root / ENDPOINTS_FILE, body)
 
 
+def _check_recording(root: Path, specs: list[EndpointSpec]) -> None:
+    """Before ``endpoints.json`` is written: a directory holding another identity's tapes
+    is refused (overwritten, it would describe tapes of a model they are not from)."""
+    if not (root / ENDPOINTS_FILE).exists():
+        return
+    old, new = _identity(recorded_endpoints(root)), _identity(specs)
+    if old != new:
+        raise RecordingMismatchError(
+            f"{root} holds the transcripts of other endpoints (model, family, sampling: "
+            f"{old}; this sweep's: {new}); record into another directory (nothing was "
+            "overwritten)"
+        )
+
+
 def recorded_endpoints(root: str | Path) -> list[EndpointSpec]:
     """The endpoints a recorded sweep used (``endpoints.json`` beside its transcripts)."""
     root = Path(root)
     path = root / ENDPOINTS_FILE
     if not path.exists():
         raise CassetteMissError(f"{root} holds no recorded sweep ({ENDPOINTS_FILE} missing)")
-    return [EndpointSpec.from_manifest(d) for d in json.loads(path.read_text())]
+    try:
+        return [EndpointSpec.from_manifest(d) for d in json.loads(path.read_text())]
+    except (ValueError, TypeError) as exc:  # not JSON, or not a list of specs
+        raise EndpointConfigError(f"{path} is not a list of endpoints: {exc}") from None

@@ -21,6 +21,7 @@ from collections.abc import Iterator
 from dataclasses import dataclass, field
 from datetime import UTC, datetime
 from typing import Any
+from urllib.parse import urlparse
 
 import httpx
 
@@ -137,7 +138,10 @@ class ChatClient:
         api_key: bearer token; default ``$COLUMNA_LLM_API_KEY``. Never logged or shown.
         require_api_key: raise at construction when no key is set (hosted endpoints).
         family: model family name (default: chosen by model-id prefix).
-        timeout_s: one overall timeout per request (connect, read, write, pool).
+        timeout_s: httpx's timeout, applied to each phase of a request on its own:
+            connecting, waiting for a pooled connection, and each read or write on the
+            socket (not the request's total: a reply that keeps trickling in can last longer;
+            a sweep's group timeout bounds that).
         seed: passed in the request body (servers may ignore it).
         provider: OpenRouter routing, e.g. ``{"order": ["novita"]}``; ``allow_fallbacks``
             is always sent as false (fail-fast: no other provider).
@@ -201,8 +205,14 @@ class ChatClient:
         headers = {"Content-Type": "application/json"}
         if key:
             headers["Authorization"] = f"Bearer {key}"
+        # a proxy from $HTTP_PROXY cannot reach this machine's loopback (the embedded server)
+        self._trust_env = not all(_loopback(u) for u in self.urls)
         self._http = httpx.Client(
-            timeout=timeout_s, transport=transport, headers=headers, verify=_tls()
+            timeout=timeout_s,
+            transport=transport,
+            headers=headers,
+            verify=_tls(),
+            trust_env=self._trust_env,
         )
         self._async_transport, self._headers = async_transport, headers
 
@@ -277,11 +287,22 @@ class ChatClient:
     def complete(self, messages: list[dict], *, reasoning: bool = False) -> Completion:
         """One attempt; raises a named :class:`LLMError` on any failure."""
         body = self.request_body(messages, reasoning=reasoning)
-        if self.cassette is not None:
-            done = self.cassette.play(body, lambda: self._post(body))
-        else:
-            done = self._post(body)
+        with self._billed():
+            if self.cassette is not None:
+                done = self.cassette.play(body, lambda: self._post(body))
+            else:
+                done = self._post(body)
         return self._counted(done)
+
+    @contextlib.contextmanager
+    def _billed(self) -> Iterator[None]:
+        """A reply that failed for its content still counts the tokens it was billed."""
+        try:
+            yield
+        except LLMResponseFormatError as exc:
+            self.prompt_tokens += exc.prompt_tokens
+            self.completion_tokens += exc.completion_tokens
+            raise
 
     def _counted(self, done: Completion) -> Completion:
         """``done`` added to the client's token and latency counters (every path's)."""
@@ -294,10 +315,17 @@ class ChatClient:
         """The async twin of :meth:`complete` (one ``httpx.AsyncClient`` per call; one
         attempt, no limiter: sweeps use the sync path)."""
         body = self.request_body(messages, reasoning=reasoning)
-        if self.cassette is not None:
-            recorded = self.cassette.lookup(body)
-            if recorded is not None:
-                return self._counted(recorded)
+        cas = self.cassette
+        with self._billed():
+            done = None if cas is None else cas.lookup(body)
+            if done is None:
+                with contextlib.nullcontext() if cas is None else cas.failures_recorded(body):
+                    done = await self._apost(body)
+                if cas is not None:
+                    done = cas.store(body, done)  # with its request hash
+        return self._counted(done)
+
+    async def _apost(self, body: dict) -> Completion:
         url = f"{self.base_url}/chat/completions"
         t0 = time.perf_counter()
         async with httpx.AsyncClient(
@@ -305,13 +333,11 @@ class ChatClient:
             headers=self._headers,
             transport=self._async_transport,
             verify=_tls(),
+            trust_env=self._trust_env,
         ) as http:
             with _transport_errors(url):
                 resp = await http.post(url, json=body)
-        done = _parse_response(resp, time.perf_counter() - t0)
-        if self.cassette is not None:
-            done = self.cassette.store(body, done)  # with its request hash
-        return self._counted(done)
+        return _parse_response(resp, time.perf_counter() - t0)
 
     def _post(self, body: dict) -> Completion:
         """The live call: one attempt, or the retry policy's attempts; while the endpoint's
@@ -336,9 +362,10 @@ class ChatClient:
             return self._attempt(body)
         import tenacity
 
-        backoff = tenacity.wait_exponential_jitter(
-            initial=pol.backoff_initial_s, max=pol.backoff_max_s, jitter=pol.jitter_s
-        )
+        # the cap bounds the exponential, not the jitter: capped waits stay spread out
+        backoff = tenacity.wait_exponential(
+            multiplier=pol.backoff_initial_s, max=pol.backoff_max_s
+        ) + tenacity.wait_random(0, pol.jitter_s)
 
         def wait(state: tenacity.RetryCallState) -> float:
             ra = getattr(state.outcome.exception(), "retry_after_s", None)
@@ -400,6 +427,11 @@ class ChatClient:
         self.close()
 
 
+def _loopback(url: str) -> bool:
+    """A URL of this machine's loopback interface (no proxy can reach it)."""
+    return urlparse(url).hostname in ("127.0.0.1", "localhost", "::1")
+
+
 @contextlib.contextmanager
 def _transport_errors(url: str) -> Iterator[None]:
     """httpx's transport failures as named errors that name the URL."""
@@ -446,7 +478,35 @@ def retry_after_s(value: str | None, *, now: datetime | None = None) -> float | 
 
 
 def completion_from_json(data: dict, latency: float) -> Completion:
-    """Validate an OpenAI-style response dict (shared by live calls and replay)."""
+    """Validate an OpenAI-style response dict (shared by live calls and replay). A reply
+    that fails for its content keeps its valid usage on the error (it was billed)."""
+    try:
+        tokens, no_usage = _token_counts(data), None
+    except MissingUsageError as exc:
+        tokens, no_usage = None, exc
+    try:
+        choice, message, content = _choice(data)
+    except LLMResponseFormatError as exc:
+        if tokens is not None:
+            exc.prompt_tokens, exc.completion_tokens = tokens
+        raise
+    if no_usage is not None:
+        raise no_usage
+    reasoning = message.get("reasoning") or message.get("reasoning_content")
+    return Completion(
+        content=content,
+        reasoning=reasoning,
+        finish_reason=choice.get("finish_reason"),
+        prompt_tokens=tokens[0],
+        completion_tokens=tokens[1],
+        latency_s=latency,
+        model=str(data.get("model", "")),
+        raw=data,
+    )
+
+
+def _choice(data) -> tuple[dict, dict, str]:
+    """``choices[0]``, its message and its non-empty content."""
     try:
         choice = data["choices"][0]
         message = choice["message"]
@@ -455,27 +515,24 @@ def completion_from_json(data: dict, latency: float) -> Completion:
     if not isinstance(message, dict):
         raise LLMResponseFormatError(f"choices[0].message is not an object: {message!r:.80}")
     content = message.get("content")
-    finish = choice.get("finish_reason")
     if content is None or not str(content).strip():
         raise LLMResponseFormatError(
             f"choices[0].message.content is {'null' if content is None else 'empty'} "
-            f"(finish_reason={finish!r}: the reasoning trace may have used the token budget)"
+            f"(finish_reason={choice.get('finish_reason')!r}: the reasoning trace may have "
+            "used the token budget)"
         )
-    usage = data.get("usage")
+    return choice, message, str(content)
+
+
+def _token_counts(data) -> tuple[int, int]:
+    """``usage``'s prompt and completion tokens: non-negative integers (a bool, a float, a
+    string or a negative count is no count a bill can be made of)."""
+    usage = data.get("usage") if isinstance(data, dict) else None
     if not isinstance(usage, dict) or not {"prompt_tokens", "completion_tokens"} <= usage.keys():
         raise MissingUsageError("response has no usage.prompt_tokens/completion_tokens")
-    try:
-        tokens = [int(usage[k]) for k in ("prompt_tokens", "completion_tokens")]
-    except (TypeError, ValueError, OverflowError):  # null, "abc", Infinity
-        raise MissingUsageError(f"usage's token counts are not integers: {usage!r:.120}") from None
-    reasoning = message.get("reasoning") or message.get("reasoning_content")
-    return Completion(
-        content=str(content),
-        reasoning=reasoning,
-        finish_reason=finish,
-        prompt_tokens=tokens[0],
-        completion_tokens=tokens[1],
-        latency_s=latency,
-        model=str(data.get("model", "")),
-        raw=data,
-    )
+    tokens = tuple(usage[k] for k in ("prompt_tokens", "completion_tokens"))
+    if not all(isinstance(t, int) and not isinstance(t, bool) and t >= 0 for t in tokens):
+        raise MissingUsageError(
+            f"usage's token counts are not non-negative integers: {usage!r:.120}"
+        )
+    return tokens

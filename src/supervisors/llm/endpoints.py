@@ -19,6 +19,7 @@ where the request is made. Specs are validated before any cell runs.
 
 from __future__ import annotations
 
+import math
 import os
 import re
 import tomllib
@@ -111,25 +112,57 @@ class EndpointSpec:
             raise UnknownReasoningProtocolError(
                 f"{where}: {exc}; on the command line: --llm-family generic"
             ) from None
+        self._check_sampling(where)
         try:
             smp = self.sampling()
         except ValueError as exc:
             raise EndpointConfigError(f"{where}: {exc}") from None
         if smp is not None and smp.reasoning_budget is not None:
             fam.reasoning_body(smp.reasoning_budget)  # no reasoning switch: a named error
-        if self.max_concurrency < 1:
-            raise EndpointConfigError(
-                f"{where}: max_concurrency must be ≥ 1, got {self.max_concurrency}"
-            )
-        if self.requests_per_min is not None and self.requests_per_min <= 0:
-            raise EndpointConfigError(
-                f"{where}: requests_per_min must be > 0, got {self.requests_per_min}"
-            )
+        self._check_limits(where)
         if self.api_key_env and not env.get(self.api_key_env):
             raise MissingAPIKeyError(
                 f"{where}: the key variable ${self.api_key_env} is named but unset"
             )
         return self
+
+    def _check_sampling(self, where: str) -> None:
+        """A pinned setting is whole: temperature and top_p, numbers, both or neither (one
+        alone would be sent beside the family's pin of the other); a reasoning budget, a
+        whole number of tokens, only with them (alone it would be dropped)."""
+        t, p, budget = self.temperature, self.top_p, self.reasoning_budget
+        if (t is None) != (p is None):
+            raise EndpointConfigError(
+                f"{where}: temperature and top_p are pinned together; got temperature={t!r}, "
+                f"top_p={p!r}"
+            )
+        for key in ("temperature", "top_p"):
+            if (v := getattr(self, key)) is not None and not _real(v):
+                raise EndpointConfigError(f"{where}: {key} must be a number, got {v!r}")
+        if budget is not None and (t is None or not _whole(budget)):
+            raise EndpointConfigError(
+                f"{where}: reasoning_budget must be a whole number of tokens, given with "
+                f"temperature and top_p; got reasoning_budget={budget!r}, temperature={t!r}"
+            )
+
+    def _check_limits(self, where: str) -> None:
+        """Concurrency a whole number ≥ 1; rate and prices finite numbers (the rate > 0,
+        prices ≥ 0): a string or NaN would fail only at the first request or the report."""
+        if not _whole(self.max_concurrency) or self.max_concurrency < 1:
+            raise EndpointConfigError(
+                f"{where}: max_concurrency must be a whole number ≥ 1, got {self.max_concurrency!r}"
+            )
+        rpm = self.requests_per_min
+        if rpm is not None and not (_real(rpm) and rpm > 0):
+            raise EndpointConfigError(
+                f"{where}: requests_per_min must be a finite number > 0, got {rpm!r}"
+            )
+        for key in ("price_prompt_per_1m", "price_completion_per_1m"):
+            v = getattr(self, key)
+            if v is not None and not (_real(v) and v >= 0):
+                raise EndpointConfigError(
+                    f"{where}: {key} must be a finite number ≥ 0 (USD per 1M tokens), got {v!r}"
+                )
 
     def sampling(self) -> Sampling | None:
         """The pinned :class:`~supervisors.llm.families.Sampling`, or ``None``."""
@@ -165,6 +198,15 @@ class EndpointSpec:
         kw = dict(d)
         kw["replicas"] = tuple(kw.get("replicas") or ())
         return cls(**kw)
+
+
+def _real(v) -> bool:
+    """A finite int or float (not a bool, a string or NaN)."""
+    return isinstance(v, int | float) and not isinstance(v, bool) and math.isfinite(v)
+
+
+def _whole(v) -> bool:
+    return isinstance(v, int) and not isinstance(v, bool)
 
 
 #: an endpoint's name: it ends cell ids (``C2@name``), so file names

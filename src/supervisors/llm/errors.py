@@ -7,6 +7,7 @@ from __future__ import annotations
 
 __all__ = [
     "AgentError",
+    "CassetteCorruptError",
     "CassetteMissError",
     "CriticLoopLimitError",
     "EndpointConfigError",
@@ -23,6 +24,7 @@ __all__ = [
     "MissingBackendConfigError",
     "MissingUsageError",
     "ReasoningNotSupportedError",
+    "RecordingMismatchError",
     "UnknownEndpointError",
     "UnknownReasoningProtocolError",
 ]
@@ -77,11 +79,18 @@ def _rebuild_server_error(cls, args, state):
 
 
 class LLMResponseFormatError(LLMError):
-    """The body is not JSON, or ``choices[0].message.content`` is missing, null or empty."""
+    """The body is not JSON, or ``choices[0].message.content`` is missing, null or empty.
+
+    ``prompt_tokens`` / ``completion_tokens``: what the reply's ``usage`` billed (0 when it
+    gave none): a reply without content is paid for all the same."""
+
+    prompt_tokens = 0
+    completion_tokens = 0
 
 
 class MissingUsageError(LLMError):
-    """The ``usage`` block, or its prompt/completion token counts, is missing."""
+    """The ``usage`` block, or its prompt/completion token counts, is missing (or a count is
+    not a non-negative integer)."""
 
 
 class LLMResponseParseError(LLMError):
@@ -104,6 +113,11 @@ class UnknownEndpointError(EndpointConfigError):
     """``--llm NAME`` names no table of the endpoints file; the message lists the valid ones."""
 
 
+class RecordingMismatchError(EndpointConfigError):
+    """A ``--record`` directory holds the transcripts of other endpoints (another model or
+    sampling): recording into it would leave tapes its ``endpoints.json`` does not describe."""
+
+
 class UnknownReasoningProtocolError(LLMError):
     """The model id matches no known family; pass ``family=`` explicitly."""
 
@@ -118,6 +132,11 @@ class CriticLoopLimitError(LLMError):
 
 class CassetteMissError(LLMError):
     """Replay mode found no recorded response for a request (no live call is made)."""
+
+
+class CassetteCorruptError(LLMError):
+    """A cassette line before its last is not a recorded exchange (a last line cut short by
+    a kill mid-write is dropped instead); names the file and the line."""
 
 
 class LocalServerError(LLMError):

@@ -228,7 +228,17 @@ class FileLimiter:
 
     def acquire(self, owner: str = "") -> int:
         self._wait_admitted()
-        self._wait_rate()
+        i = self._wait_slot()
+        try:
+            # the rate's token after the slot (as the Ray actor takes them): a token taken
+            # while queued would let the queue out in a burst when slots free
+            self._wait_rate()
+        except BaseException:
+            self.release(i)
+            raise
+        return i
+
+    def _wait_slot(self) -> int:
         while True:
             for i in range(self.max_concurrency):
                 if i in self._fds:  # this handle holds it already (another thread)

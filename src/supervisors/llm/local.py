@@ -256,7 +256,8 @@ def _wait_ready(proc: subprocess.Popen, base: str, timeout_s: float) -> None:
                 "before it was ready (pass log_path= to see why)"
             )
         try:
-            if httpx.get(f"{base}/models", timeout=2.0).status_code == 200:
+            # on loopback: never through a proxy from $HTTP_PROXY (it cannot reach us)
+            if httpx.get(f"{base}/models", timeout=2.0, trust_env=False).status_code == 200:
                 return
         except httpx.RequestError:
             pass
