@@ -240,3 +240,37 @@ def test_an_outage_stops_the_pool_only_after_the_finished_groups_waiting_are_yie
         for g, result, error in LocalPool(workers=2).run(groups):
             got.append((g.seed, result is not None, error))
     assert got == [(1, True, None)]
+
+
+def test_an_outage_stops_ray_only_after_the_groups_other_actors_finished_are_yielded():
+    """The Ray executor's twin of the pool's rule: one actor's outage raised at once, and a
+    group another actor had finished was never committed. Ray's API is stood in for (an
+    error path: the outage), the executor's own bookkeeping is the real one."""
+    from benchmarks.executors import Job, RayExecutor, Running, Scheduler
+
+    groups = [Group("C0", (1.0, 0.5), "target_acquisition", s, ("nominal",)) for s in (0, 1)]
+    jobs = [Job((g,)) for g in groups]
+
+    class Ray:  # refs "down" and "done": one raising the outage, one finished
+        class exceptions:
+            RayActorError = RuntimeError
+
+        def get(self, ref):
+            if ref == "down":
+                raise EndpointOutageError("ep unreachable")
+            return {"seed": 1}
+
+        def wait(self, refs, num_returns, timeout):
+            return [r for r in refs if r == "done"], []
+
+    ex = RayExecutor.__new__(RayExecutor)
+    ex.ray, ex.llm, ex._load = Ray(), None, {"actor": {"down", "done"}}
+    sched = Scheduler(jobs, {}, workers=2)
+    running = {
+        ref: ("actor", Running(job, 0.0)) for ref, job in zip(("down", "done"), jobs, strict=True)
+    }
+    got = []
+    with pytest.raises(EndpointOutageError, match="ep unreachable"):
+        for g, result, error in ex._finished_or_drain("down", running, sched):
+            got.append((g.seed, result, error))
+    assert got == [(1, {"seed": 1}, None)] and not running

@@ -617,7 +617,7 @@ class RayExecutor:
                     continue
                 done, _ = self.ray.wait(list(running), num_returns=1, timeout=0.2)
                 for ref in done:
-                    yield from self._finished(ref, running, sched)
+                    yield from self._finished_or_drain(ref, running, sched)
                 yield from self._overran(running, sched, time.monotonic())
         finally:
             self.watch.close()
@@ -646,6 +646,18 @@ class RayExecutor:
             ref = a.run.remote(job.groups[0])
             running[ref] = (a, Running(job, time.monotonic(), self.watch.paused_s[job.endpoint]))
             self._load[a].add(ref)
+
+    def _finished_or_drain(self, ref, running: dict, sched: Scheduler) -> Iterator[Outcome]:
+        """:meth:`_finished`; an outage stops the sweep, but only once the groups other
+        actors have already finished are yielded (committed: not run again)."""
+        try:
+            yield from self._finished(ref, running, sched)
+        except EndpointOutageError:
+            ready = self.ray.wait(list(running), num_returns=len(running), timeout=0)[0]
+            for other in ready if running else ():
+                with contextlib.suppress(EndpointOutageError):
+                    yield from self._finished(other, running, sched)
+            raise
 
     def _finished(self, ref, running: dict, sched: Scheduler) -> Iterator[Outcome]:
         a, r = running.pop(ref)
