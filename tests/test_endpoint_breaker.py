@@ -274,3 +274,41 @@ def test_an_outage_stops_ray_only_after_the_groups_other_actors_finished_are_yie
         for g, result, error in ex._finished_or_drain("down", running, sched):
             got.append((g.seed, result, error))
     assert got == [(1, {"seed": 1}, None)] and not running
+
+
+def test_a_ray_outage_beside_a_dead_actor_is_still_the_outage():
+    """Draining after an outage meets an actor that died with two groups: both go back to
+    the scheduler with the actor (its second ref raised KeyError, hiding the outage)."""
+    from benchmarks.executors import Job, RayExecutor, Running, Scheduler
+
+    groups = [Group("C0", (1.0, 0.5), "target_acquisition", s, ("nominal",)) for s in range(3)]
+    jobs = [Job((g,)) for g in groups]
+
+    class Ray:
+        class exceptions:
+            class RayActorError(Exception):
+                pass
+
+        def get(self, ref):
+            if ref == "down":
+                raise EndpointOutageError("ep unreachable")
+            raise self.exceptions.RayActorError("actor died")
+
+        def wait(self, refs, num_returns, timeout):
+            return [r for r in refs if r != "down"], []
+
+        def kill(self, actor):
+            pass
+
+    ex = RayExecutor.__new__(RayExecutor)
+    ex.ray, ex.llm, ex._load = Ray(), None, {"a1": {"down"}, "a2": {"x1", "x2"}}
+    ex._new_actor = lambda: None
+    sched = Scheduler(jobs, {}, workers=2)
+    running = {
+        "down": ("a1", Running(jobs[0], 0.0)),
+        "x1": ("a2", Running(jobs[1], 0.0)),
+        "x2": ("a2", Running(jobs[2], 0.0)),
+    }
+    with pytest.raises(EndpointOutageError, match="ep unreachable"):
+        list(ex._finished_or_drain("down", running, sched))
+    assert not running and sum(sched.deaths.values()) == 2  # both to run again

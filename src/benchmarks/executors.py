@@ -654,9 +654,10 @@ class RayExecutor:
             yield from self._finished(ref, running, sched)
         except EndpointOutageError:
             ready = self.ray.wait(list(running), num_returns=len(running), timeout=0)[0]
-            for other in ready if running else ():
-                with contextlib.suppress(EndpointOutageError):
-                    yield from self._finished(other, running, sched)
+            for other in ready:
+                if other in running:  # a dead actor's other refs went with it (_lost)
+                    with contextlib.suppress(EndpointOutageError):
+                        yield from self._finished(other, running, sched)
             raise
 
     def _finished(self, ref, running: dict, sched: Scheduler) -> Iterator[Outcome]:

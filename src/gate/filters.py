@@ -244,13 +244,33 @@ class LinearSafetyFilter(CounterfactualGate):
             return None
         # m0 + A (r − r0) ≥ 0  ⇔  −A r ≤ m0 − A r0
         G, h = -A[keep], b[keep] - A[keep] @ r0
-        solver = "daqp" if "daqp" in qpsolvers.available_solvers else "osqp"
+        exact = "daqp" in qpsolvers.available_solvers  # the [qp] extra: active-set, exact
+        opts = {} if exact else _OSQP_TIGHT
+        if not exact:  # OSQP takes CSC (else qpsolvers converts it, with a warning)
+            from scipy import sparse
+
+            G = sparse.csc_matrix(G)
         sol = qpsolvers.solve_qp(
-            2 * np.eye(2), -2 * r0, G, h, lb=np.zeros(2), ub=np.ones(2), solver=solver
+            2 * np.eye(2),
+            -2 * r0,
+            G,
+            h,
+            lb=np.zeros(2),
+            ub=np.ones(2),
+            solver="daqp" if exact else "osqp",
+            **opts,
         )
         if sol is None or not np.all(np.isfinite(sol)):
             return None
+        # what is executed must be admitted by this filter's own verdict (an iterative
+        # solver's answer can sit outside the polytope): else the substitute policy
+        if self._verdict(m0 + (A @ (sol - r0)).reshape(m0.shape)).violated:
+            return None
         return (float(sol[0]), float(sol[1]))
+
+
+#: OSQP, where daqp is not installed, at tolerances a 2-variable projection can afford
+_OSQP_TIGHT = {"eps_abs": 1e-10, "eps_rel": 1e-10, "polish": True, "max_iter": 100_000}
 
 
 #: ``NAME+suffix`` filters (the configurations' names: benchmarks.names.FILTER_NAMES)
