@@ -154,12 +154,15 @@ def test_every_constant_has_a_range_and_a_spread():
 
 def test_a_plant_drawn_per_episode_does_not_keep_a_model_each():
     """Each drawn plant solves its start on a column of its own; the process's shared models
-    (compiled code is cached per model) must not gain one per reset (0.12 MB each, forever)."""
+    (compiled code is cached per model) must not gain one per reset (0.12 MB each, forever),
+    nor the integrators of a start that had to let the plant settle keep theirs."""
     import gc
 
+    from columna_gym import simulator
     from columna_gym.column import get_model
     from columna_gym.env import ColumnAEnv
     from columna_gym.model import ColumnAModel
+    from columna_gym.operating_points import _plant_column, plant_start_state
 
     env = ColumnAEnv(
         op=(1.2, 0.55), submetric="disturbance_rejection", backend="pid", plant_params="random"
@@ -168,7 +171,11 @@ def test_a_plant_drawn_per_episode_does_not_keep_a_model_each():
     shared = get_model.cache_info().currsize
     for _ in range(12):
         env.reset()
+    rng = np.random.default_rng(0)
+    for _ in range(24):  # natural steady states at (0.8, 0.45): some settle by integration
+        plant_start_state(PlantParameters.draw(rng), (0.8, 0.45), "target_acquisition")
     gc.collect()
     live = sum(type(o) is ColumnAModel for o in gc.get_objects())  # no attribute access
     assert get_model.cache_info().currsize == shared
-    assert live <= shared + 8  # at most the drawn-plant columns' cache (8) alive
+    held = _plant_column.cache_info().currsize  # the drawn-plant columns' cache (at most 8)
+    assert live <= shared + held and len(simulator._CACHE) <= live

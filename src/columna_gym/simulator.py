@@ -23,6 +23,7 @@ import os
 import re
 import shutil
 import warnings
+import weakref
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Literal
@@ -71,7 +72,9 @@ def jit_available() -> bool:
     return shutil.which("gcc") is not None or shutil.which("cc") is not None
 
 
-_CACHE: dict[tuple, ca.Function] = {}
+#: integrators per model, then (settings, grid): weakly keyed, so a model drawn per episode
+#: goes with its column (the integrators hold no reference to it)
+_CACHE: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
 _JIT_FLAGS = ("-O2",)
 #: the JIT's source-file prefix: CasADi's integrators also write a copy of the generated source
 #: into the working directory, which :func:`cached_integrator` removes (this process's only)
@@ -202,10 +205,10 @@ class Simulator:
         }
 
     def _integrator(self, grid: tuple[float, ...]) -> ca.Function:
-        key = (self.model, self.settings, grid)  # the model itself: an id can be reused
-        fun = _CACHE.get(key)
+        mine = _CACHE.setdefault(self.model, {})
+        fun = mine.get((self.settings, grid))
         if fun is None:
-            fun = _CACHE[key] = self._build(list(grid))
+            fun = mine[(self.settings, grid)] = self._build(list(grid))
         return fun
 
     def _build(self, grid: list[float]) -> ca.Function:
