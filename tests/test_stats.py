@@ -144,6 +144,23 @@ def test_the_band_is_read_at_the_p95_of_the_per_op_upper_cis():
     assert r["band"] == "moderate"
 
 
+def test_an_unfinished_sweep_gets_no_upper_bound_rather_than_a_nan_band():
+    """One arm at one OP lacks seeds: a resample of only those gave NaN, and the band read
+    NaN as 'fails' / 'ambiguous'."""
+    recs = [
+        rec("C2", op, a, s, 1.0 + 0.1 * i + 0.01 * s)
+        for i, op in enumerate(GRID16)
+        for a in ARMS
+        for s in range(10)
+        if not (i == 0 and a == ARMS[0] and s >= 2)
+    ]
+    recs += [rec("C1", op, a, 0, 6.0) for op in GRID16 for a in ARMS]
+    r = bootstrap_ratio(recs, num="C2", den="C1", submetric="target_acquisition", B=500)
+    assert r["ratio_upper"] is None and "seeds missing" in r["ci_note"]
+    assert r["band"] == "strong (point only)"
+    assert outcome_class({"target_acquisition": r}) == "n/a (no CI)"
+
+
 def test_a_reference_that_never_finished_clears_nothing():
     c2 = [rec("C2", op, a, s, 1.0 + 0.1 * s) for op in GRID16 for a in ARMS for s in range(3)]
     failed = [rec("C0", op, a, 0, float("inf")) for op in GRID16 for a in ARMS]

@@ -80,8 +80,7 @@ class _Matrix:
             self.M[oi[(r["F"], r["zF"])], ai[r["scenario"]], si[r["seed"]]] = r["score"]
 
     def arm_means(self, idx=None) -> np.ndarray:
-        M = self.M if idx is None else self.M[:, :, idx]
-        return np.nanmean(M, axis=2)  # inf stays inf: a failed seed fails its arm
+        return seed_means(self.M if idx is None else self.M[:, :, idx])
 
     def finite_only(self, idx=None) -> tuple[float, int, int]:
         """The reference analyzer: OPs whose per-OP P95 is infinite are left out."""
@@ -112,11 +111,19 @@ class _Matrix:
 
             def p95(idx, axis=-1, M_op=M_op):
                 with np.errstate(invalid="ignore"):
-                    return np.percentile(np.nanmean(M_op[:, idx], axis=-1), 95, axis=0)
+                    return np.percentile(seed_means(M_op[:, idx]), 95, axis=0)
 
             if np.isfinite(p95(np.arange(len(self.seeds)))):
                 uppers.append(seed_bootstrap(len(self.seeds), p95, B=B, rng=rng)[1])
         return float(np.percentile(uppers, 95)) if uppers else float("inf")
+
+
+def seed_means(M: np.ndarray) -> np.ndarray:
+    """Means over the last axis (seeds) of the seeds that ran: +∞ stays +∞ (a failed seed
+    fails its arm), NaN where none ran (quietly: an unfinished sweep)."""
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)  # numpy's "mean of empty slice"
+        return np.nanmean(M, axis=-1)
 
 
 def seed_bootstrap(n_seeds: int, stat, *, B: int, rng) -> tuple[float, float]:
@@ -238,6 +245,8 @@ def bootstrap_ratio(
     lo, hi = seed_bootstrap(len(mn.seeds), stat, B=B, rng=np.random.default_rng(seed))
     upper = mn.upper_p95(B=B, seed=seed) / p_den
     note = f"all {len(mn.seeds)} seeds give the same value" if lo == hi else ""
+    if not math.isfinite(upper):  # a resample of only an arm's missing seeds: no bound
+        upper, note = None, "upper n/a: seeds missing at some OPs (an unfinished sweep?)"
     out.update(ratio_ci=[lo, hi], ratio_upper=upper, ci_note=note, B=B)
     out["band"] = _partial(band(out["ratio"], upper), out)
     return out
@@ -374,8 +383,10 @@ def outcome_class(ratios: dict, a: dict | None = None, c: dict | None = None) ->
         return f"Bucket B ({clear[0]})"
     if "ambiguous" in bands.values():
         return "ambiguous"
-    if any(b.endswith("(point only)") for b in bands.values()):
-        return "n/a (no CI: 1 seed)"
+    point = [r for r in ratios.values() if "(point only)" in r["band"]]
+    if point:
+        one_seed = all(r.get("ci_note") == ONE_SEED for r in point)
+        return "n/a (no CI: 1 seed)" if one_seed else "n/a (no CI)"
     if NO_REFERENCE in bands.values():
         return NO_REFERENCE
     return "does_not_clear"
