@@ -492,3 +492,21 @@ def test_openrouter_never_falls_back():
         base_url="https://openrouter.ai/api/v1", model="deepseek/deepseek-v4-flash", api_key=KEY
     )
     assert c.request_body([], reasoning=False)["provider"] == {"allow_fallbacks": False}
+
+
+def test_whole_float_token_counts_are_counts():
+    """A server (or a tape recorded from one) writing 12.0 bills 12 tokens: refusing it
+    would break the replay of such tapes; a fraction stays refused."""
+    from supervisors.llm.client import completion_from_json
+    from supervisors.llm.errors import MissingUsageError
+
+    reply = {"choices": [{"message": {"content": "{}"}, "finish_reason": "stop"}]}
+    done = completion_from_json(
+        {**reply, "usage": {"prompt_tokens": 12.0, "completion_tokens": 3}}, 0.1
+    )
+    assert (done.prompt_tokens, done.completion_tokens) == (12, 3)
+    assert type(done.prompt_tokens) is int
+    with pytest.raises(MissingUsageError):
+        completion_from_json(
+            {**reply, "usage": {"prompt_tokens": 12.5, "completion_tokens": 3}}, 0.1
+        )

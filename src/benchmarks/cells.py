@@ -6,7 +6,6 @@ arm to arm exactly as the reference's baselines did."""
 from __future__ import annotations
 
 import math
-import numbers
 import re
 from dataclasses import KW_ONLY, dataclass, replace
 
@@ -14,6 +13,7 @@ from columna_gym.conditions import ANALYZER, CONDITIONS, UnknownConditionError, 
 from columna_gym.operating_points import GRID_F, GRID_ZF, grid_points
 from columna_gym.scenarios import AGENT_ARMS, BASELINE_ARMS
 from columna_gym.spec import NOMINAL_OP, STEP_MIN, is_nominal, is_whole_steps
+from columna_gym.validation import is_count
 from supervisors.llm.families import Sampling
 
 from .configs import ARCHETYPE_NAMES, Config, get_config
@@ -237,12 +237,9 @@ def custom_suite(spec: str) -> tuple[list[tuple[float, float]], tuple[str, ...]]
 
 
 def _check_plan(seeds, first_seed, horizon_min) -> None:
-    def integer(v) -> bool:  # numpy's integers too, not a bool
-        return isinstance(v, numbers.Integral) and not isinstance(v, bool)
-
-    if not (integer(seeds) and seeds >= 1):
+    if not (is_count(seeds) and seeds >= 1):  # numpy's integers too, not a bool
         raise SweepSettingsError(f"seeds={seeds!r}: an integer >= 1")
-    if not (integer(first_seed) and first_seed >= 0):
+    if not (is_count(first_seed) and first_seed >= 0):
         raise SweepSettingsError(f"first_seed={first_seed!r}: an integer >= 0")
     if horizon_min is not None and not is_whole_steps(horizon_min):
         raise SweepSettingsError(

@@ -15,6 +15,7 @@ __all__ = [
     "check_fraction",
     "check_state",
     "check_time_grid",
+    "is_count",
     "is_finite_real",
     "state_problem",
     "unphysical_rows",
@@ -39,6 +40,11 @@ def unphysical_rows(X: np.ndarray) -> np.ndarray:
     comp, hold = X[..., :n], X[..., n:]
     outside = (comp < -COMPOSITION_TOL) | (comp > 1.0 + COMPOSITION_TOL)  # NaN: False
     return ~np.isfinite(X).all(axis=-1) | outside.any(axis=-1) | (hold <= 0.0).any(axis=-1)
+
+
+def is_count(v) -> bool:
+    """An integer (Python's or numpy's), not a bool: a count or an index of things."""
+    return isinstance(v, int | np.integer) and not isinstance(v, bool | np.bool_)
 
 
 def state_problem(arr: np.ndarray) -> str | None:

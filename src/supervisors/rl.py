@@ -31,7 +31,7 @@ from columna_gym.env import OBS_TARGET
 from columna_gym.errors import InvalidInputError
 from columna_gym.scenarios import AGENT_ARMS
 from columna_gym.spec import NOMINAL_OP, is_nominal
-from columna_gym.validation import is_finite_real
+from columna_gym.validation import is_count, is_finite_real
 from columna_gym.wrappers import (
     BOX_HIGH,
     BOX_LOW,
@@ -205,7 +205,7 @@ class RLTrainSettings:
     def _check_counts(self) -> None:
         for name in ("total_steps", "n_envs", "eval_every", "eval_episodes"):
             v = getattr(self, name)
-            if isinstance(v, bool) or not isinstance(v, int) or v < 1:
+            if not (is_count(v) and v >= 1):
                 raise RLSettingsError(f"{name}={v!r}: a whole number >= 1")
         for name in ("ops", "scenarios", "submetrics"):
             if not getattr(self, name):

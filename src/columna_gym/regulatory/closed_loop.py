@@ -31,7 +31,7 @@ from ..model import IDX_XB, IDX_YD, ColumnAModel
 from ..simulator import sundials_reason
 from ..spec import STEP_MIN
 from ..tolerances import is_whole
-from ..validation import is_finite_real
+from ..validation import is_count, is_finite_real
 
 __all__ = [
     "G_FIELDS",
@@ -128,11 +128,7 @@ class TickSettings:
                 "tick.dt_min",
                 f"{self.dt_min!r} min must be > 0 and divide the {STEP_MIN:g}-min step",
             )
-        if (
-            isinstance(self.substeps, bool)
-            or not isinstance(self.substeps, int)
-            or self.substeps < 1
-        ):
+        if not (is_count(self.substeps) and self.substeps >= 1):
             raise InvalidInputError("tick.substeps", f"{self.substeps!r}: a whole number >= 1")
         if self.method not in ("rk4", "cvodes"):
             raise InvalidInputError("tick.method", f"{self.method!r}: 'rk4' or 'cvodes'")

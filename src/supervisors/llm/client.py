@@ -25,6 +25,8 @@ from urllib.parse import urlparse
 
 import httpx
 
+from columna_gym.validation import is_count
+
 from .errors import (
     LLMEndpointUnreachableError,
     LLMRateLimitError,
@@ -525,14 +527,16 @@ def _choice(data) -> tuple[dict, dict, str]:
 
 
 def _token_counts(data) -> tuple[int, int]:
-    """``usage``'s prompt and completion tokens: non-negative integers (a bool, a float, a
-    string or a negative count is no count a bill can be made of)."""
+    """``usage``'s prompt and completion tokens: non-negative whole numbers (``12.0`` from a
+    server that writes floats is 12; a bool, a fraction, a string or a negative count is no
+    count a bill can be made of)."""
     usage = data.get("usage") if isinstance(data, dict) else None
     if not isinstance(usage, dict) or not {"prompt_tokens", "completion_tokens"} <= usage.keys():
         raise MissingUsageError("response has no usage.prompt_tokens/completion_tokens")
     tokens = tuple(usage[k] for k in ("prompt_tokens", "completion_tokens"))
-    if not all(isinstance(t, int) and not isinstance(t, bool) and t >= 0 for t in tokens):
+    whole = [is_count(t) or (isinstance(t, float) and t.is_integer()) for t in tokens]
+    if not (all(whole) and all(t >= 0 for t in tokens)):
         raise MissingUsageError(
             f"usage's token counts are not non-negative integers: {usage!r:.120}"
         )
-    return tokens
+    return int(tokens[0]), int(tokens[1])

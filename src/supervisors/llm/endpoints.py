@@ -19,7 +19,6 @@ where the request is made. Specs are validated before any cell runs.
 
 from __future__ import annotations
 
-import math
 import os
 import re
 import tomllib
@@ -27,6 +26,8 @@ from collections.abc import Mapping
 from dataclasses import asdict, dataclass, fields, replace
 from pathlib import Path
 from urllib.parse import urlparse
+
+from columna_gym.validation import is_count, is_finite_real
 
 from .errors import (
     EndpointConfigError,
@@ -137,9 +138,9 @@ class EndpointSpec:
                 f"top_p={p!r}"
             )
         for key in ("temperature", "top_p"):
-            if (v := getattr(self, key)) is not None and not _real(v):
+            if (v := getattr(self, key)) is not None and not is_finite_real(v):
                 raise EndpointConfigError(f"{where}: {key} must be a number, got {v!r}")
-        if budget is not None and (t is None or not _whole(budget)):
+        if budget is not None and (t is None or not is_count(budget)):
             raise EndpointConfigError(
                 f"{where}: reasoning_budget must be a whole number of tokens, given with "
                 f"temperature and top_p; got reasoning_budget={budget!r}, temperature={t!r}"
@@ -148,18 +149,18 @@ class EndpointSpec:
     def _check_limits(self, where: str) -> None:
         """Concurrency a whole number ≥ 1; rate and prices finite numbers (the rate > 0,
         prices ≥ 0): a string or NaN would fail only at the first request or the report."""
-        if not _whole(self.max_concurrency) or self.max_concurrency < 1:
+        if not is_count(self.max_concurrency) or self.max_concurrency < 1:
             raise EndpointConfigError(
                 f"{where}: max_concurrency must be a whole number ≥ 1, got {self.max_concurrency!r}"
             )
         rpm = self.requests_per_min
-        if rpm is not None and not (_real(rpm) and rpm > 0):
+        if rpm is not None and not (is_finite_real(rpm) and rpm > 0):
             raise EndpointConfigError(
                 f"{where}: requests_per_min must be a finite number > 0, got {rpm!r}"
             )
         for key in ("price_prompt_per_1m", "price_completion_per_1m"):
             v = getattr(self, key)
-            if v is not None and not (_real(v) and v >= 0):
+            if v is not None and not (is_finite_real(v) and v >= 0):
                 raise EndpointConfigError(
                     f"{where}: {key} must be a finite number ≥ 0 (USD per 1M tokens), got {v!r}"
                 )
@@ -198,15 +199,6 @@ class EndpointSpec:
         kw = dict(d)
         kw["replicas"] = tuple(kw.get("replicas") or ())
         return cls(**kw)
-
-
-def _real(v) -> bool:
-    """A finite int or float (not a bool, a string or NaN)."""
-    return isinstance(v, int | float) and not isinstance(v, bool) and math.isfinite(v)
-
-
-def _whole(v) -> bool:
-    return isinstance(v, int) and not isinstance(v, bool)
 
 
 #: an endpoint's name: it ends cell ids (``C2@name``), so file names
