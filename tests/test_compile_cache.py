@@ -149,7 +149,7 @@ def test_the_kernel_cache_is_keyed_by_the_cpu_target(tmp_path, monkeypatch):
     monkeypatch.setenv("COLUMNA_CACHE_DIR", str(tmp_path))
     cc = simd._compiler()
     here = simd.native_target(cc)
-    assert "march" in here  # the compiler's own expansion of -march=native
+    assert "march" in here or "target-cpu" in here  # gcc's or clang's expansion of native
     source = "int columna_answer(void) { return 42; }\n"
     assert simd.compile_shared(source).columna_answer() == 42
     monkeypatch.setattr(simd, "native_target", lambda cc: here + " -mno-avx2")

@@ -362,25 +362,38 @@ def test_file_limiter_rate(tmp_path):
 
 
 def test_a_queued_request_takes_its_rate_token_once_it_has_a_slot(tmp_path):
-    """Requests queued for a slot leave one per rate interval when slots free (a token taken
-    while queued let them out together)."""
+    """A request queued for a slot takes no rate token until it has one (a token taken
+    while queued let the queue out in a burst when slots freed). Ordered by events: no
+    clock."""
     import threading
 
-    lim = FileLimiter(max_concurrency=2, requests_per_min=300, root=tmp_path)  # 1 per 0.2 s
+    lim = FileLimiter(max_concurrency=2, requests_per_min=300, root=tmp_path)
     held = [lim.acquire(), lim.acquire()]  # both slots busy
-    started: list[float] = []
-    queued = [
-        threading.Thread(target=lambda: (lim.acquire(), started.append(time.monotonic())))
-        for _ in range(2)
-    ]
+    log: list[str] = []
+    waiting = threading.Semaphore(0)
+    wait_slot, wait_rate = lim._wait_slot, lim._wait_rate
+
+    def slot():
+        log.append("slot?")
+        waiting.release()
+        return wait_slot()
+
+    def rate():
+        log.append("rate")
+        return wait_rate()
+
+    lim._wait_slot, lim._wait_rate = slot, rate
+    queued = [threading.Thread(target=lim.acquire) for _ in range(2)]
     for t in queued:
         t.start()
-    time.sleep(1.0)  # long enough for queued requests to have taken their tokens early
+    for _ in queued:
+        assert waiting.acquire(timeout=60)  # both queued for a slot
+    assert "rate" not in log  # no token taken while queued
     for i in held:
         lim.release(i)
     for t in queued:
         t.join(60)
-    assert len(started) == 2 and started[1] - started[0] >= 0.1  # ≈ 0.2 s apart
+    assert log.count("rate") == 2 and log.index("rate") > log.index("slot?", 1)
 
 
 def test_spec_validation_rejects_nonsense():

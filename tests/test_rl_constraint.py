@@ -279,6 +279,6 @@ def test_settings_no_training_path_can_run_are_named(kw, what):
 def test_training_ops_refuse_a_margin_that_leaves_no_room():
     from supervisors.rl import training_ops
 
-    assert training_ops(48, seed=0) == training_ops(48, seed=0)  # the recipe's, seeded
+    assert len(set(training_ops(48, seed=0))) == 48  # the recipe's: room for 48
     with pytest.raises(RLSettingsError, match=r"margin=0\.2"):  # it looped forever
         training_ops(4, seed=0, margin=0.2)
