@@ -122,12 +122,7 @@ def main() -> None:
                 blocks(r) for c in cells for r in by[(spec + "+gate:hold_applied", c)]
             ),
             "rl_blocks_hold_applied_per_seed": {
-                sd: sum(
-                    blocks(r)
-                    for c in cells
-                    for r in by[(rl + "+gate:hold_applied", c)]
-                    if r["seed"] == sd
-                )
+                sd: sum(blocks(r) for c in cells for r in by[(rl_held, c)] if r["seed"] == sd)
                 for sd in sorted({r["seed"] for r in recs if canon(r["config"]) == rl_held})
             },
         }

@@ -158,10 +158,7 @@ def _rebuilt(err: dict) -> LLMError:
     cls = getattr(errors, str(err.get("class")), None)
     if not (isinstance(cls, type) and issubclass(cls, LLMError)):
         cls = LLMError
-    exc = cls.__new__(cls)
-    Exception.__init__(exc, err.get("message", ""))
-    exc.__dict__.update(err.get("fields") or {})
-    return exc
+    return errors.rebuilt(cls, (err.get("message", ""),), err.get("fields") or {})
 
 
 def _read_tape(path: Path) -> tuple[list[dict], int]:

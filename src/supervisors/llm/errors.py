@@ -64,14 +64,16 @@ class LLMServerError(LLMError):
         super().__init__(f"{message}: HTTP {status}: {self.body}")
 
     def __reduce__(self):  # keep the fields across processes (Ray, the local pool)
-        return (_rebuild_server_error, (type(self), self.args, self.__dict__))
+        return (rebuilt, (type(self), self.args, self.__dict__))
 
 
 class LLMRateLimitError(LLMServerError):
     """HTTP 429 (a retryable infrastructure failure for sweeps)."""
 
 
-def _rebuild_server_error(cls, args, state):
+def rebuilt(cls, args, state):
+    """An error of class ``cls`` with these ``args`` and fields, its ``__init__`` skipped (a
+    pickled one across processes, a recorded one on replay)."""
     exc = cls.__new__(cls)
     Exception.__init__(exc, *args)
     exc.__dict__.update(state)
