@@ -55,6 +55,26 @@ def test_the_linear_filter_is_linear_and_its_replacement_is_admissible():
     assert abs(proj[1] - 0.035) > 0.004 and proj[1] <= 0.03 + 1e-6
 
 
+@pytest.mark.parametrize("solvers", [["daqp"], ["osqp"]])
+def test_the_linear_filter_s_replacement_is_admitted_by_it_on_either_solver(solvers, monkeypatch):
+    """Without the [qp] extra the projection runs on OSQP: at its default tolerances its
+    answers broke the filter's own constraints by up to 2e-2 and were executed. Now tight,
+    and re-judged: what it returns, it admits, and it is daqp's answer."""
+    import qpsolvers
+
+    f = LinearSafetyFilter(_env(scenario="F_step_+20pct"))
+    f.reset(seed=0)
+    f.step(np.array([0.99, 0.01], np.float32))
+    base = f.env.unwrapped
+    monkeypatch.setattr(qpsolvers, "available_solvers", solvers)
+    for p in [(0.995, 0.01), (0.99, 0.04), (0.96, 0.002), (0.999, 0.05)]:
+        cf, proj = f.judge_proposal(base, p)
+        assert cf.violated and proj is not None
+        assert not f.judge_proposal(base, proj)[0].violated
+        if p == (0.999, 0.05):
+            assert proj == pytest.approx((0.989532, 0.029201), abs=2e-6)
+
+
 @pytest.mark.parametrize("mpc", ["paper_c1", "paper_agent"])
 def test_the_linear_filter_starts_from_the_mpc_s_memory(mpc):
     """Its first predicted move is the MPC's next one: under an episode's memory the

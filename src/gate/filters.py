@@ -246,12 +246,13 @@ class LinearSafetyFilter(CounterfactualGate):
         G, h = -A[keep], b[keep] - A[keep] @ r0
         exact = "daqp" in qpsolvers.available_solvers  # the [qp] extra: active-set, exact
         opts = {} if exact else _OSQP_TIGHT
-        if not exact:  # OSQP takes CSC (else qpsolvers converts it, with a warning)
+        P = 2 * np.eye(2)
+        if not exact:  # OSQP takes CSC (else qpsolvers converts them, with a warning)
             from scipy import sparse
 
-            G = sparse.csc_matrix(G)
+            P, G = sparse.csc_matrix(P), sparse.csc_matrix(G)
         sol = qpsolvers.solve_qp(
-            2 * np.eye(2),
+            P,
             -2 * r0,
             G,
             h,
@@ -270,7 +271,7 @@ class LinearSafetyFilter(CounterfactualGate):
 
 
 #: OSQP, where daqp is not installed, at tolerances a 2-variable projection can afford
-_OSQP_TIGHT = {"eps_abs": 1e-10, "eps_rel": 1e-10, "polish": True, "max_iter": 100_000}
+_OSQP_TIGHT = {"eps_abs": 1e-10, "eps_rel": 1e-10, "polishing": True, "max_iter": 100_000}
 
 
 #: ``NAME+suffix`` filters (the configurations' names: benchmarks.names.FILTER_NAMES)
