@@ -264,3 +264,40 @@ def test_a_sweep_behind_feedback_has_no_run_fatal_cell_and_the_report_says(tmp_p
     assert lev["resolved_by_revision"] == 30 and lev["llm_calls_per_cycle"] == 2.0
     md = (tmp_path / "report" / "report.md").read_text()
     assert "resolved by revision" in md and "| C3_v2+gate:feedback | 30 | 60 |" in md
+
+
+def test_a_supervisor_failing_to_revise_leaves_its_block_counted():
+    """The block was judged before the supervisor's revise raised: it is recorded (stopped
+    by 'error'), and the failed cell's record carries every decision its episode made."""
+    import types
+
+    from benchmarks.cells import Cell
+    from benchmarks.gate_stats import gate_counts
+    from benchmarks.work import _run_cell
+
+    class Reviser:
+        k = 0
+
+        def reset(self, seed=None, info=None):
+            self.k = 0
+
+        def act(self, obs, info):
+            return np.array([0.99, 0.01], np.float32)  # blocked on F −20 % from cycle 1
+
+        def revise(self, proposal, verdict):
+            raise TimeoutError("LLM timed out while revising")
+
+    env = CounterfactualGate(
+        gym.make("columna/ColumnA-v1", scenario="F_step_-20pct", mpc="paper_agent").unwrapped,
+        feedback=True,
+    )
+    cfg = types.SimpleNamespace(
+        supervisor_factory=lambda llm, owner: Reviser(), protocol="agent", endpoint=None
+    )
+    cell = Cell("C3_x", (1.0, 0.5), "F_step_-20pct", "nominal", 0)
+    rec, _ = _run_cell(env, cfg=cfg, cell=cell, llm=None, owner="g")
+    assert rec["status"] == "failed" and "TimeoutError" in rec["failure"]
+    assert [d.verdict for d in env.decisions] == ["admit", "block"]
+    assert env.decisions[-1].revision_stop == "error" and len(env.timings) == 2
+    assert [g["verdict"] for g in rec["gate"]] == ["admit", "block"]
+    assert gate_counts([rec])["blocks"] == env.summary()["blocks"] == 1

@@ -243,6 +243,7 @@ def _run_cell(env, *, cfg, cell, llm, owner: str):
         rec.update(
             steps=len(infos),
             cycle_wall_s=walls,
+            gate=_gate_rows(env, infos),  # the decisions made before it failed count too
             llm_cycles=_llm_log(sup),
             traceback=traceback.format_exc()[-2000:],
             **_llm_fields(sup, cfg),
@@ -256,6 +257,14 @@ def _run_cell(env, *, cfg, cell, llm, owner: str):
     if hasattr(env, "timings"):  # a filter: the wall time of each of its judgements (s)
         rec["decision_s"] = [s for ep, _t, s in env.timings if ep == env.episode]
     return rec, traj
+
+
+def _gate_rows(env, infos: list[dict]) -> list[dict]:
+    """A failed cell's gate decisions: every step's, and the failing step's own where the
+    gate recorded one (a supervisor raising inside the feedback loop) before it raised."""
+    rows = [i["gate"] for i in infos if "gate" in i]
+    mine = [d for d in getattr(env, "decisions", ()) if d.episode == env.episode]
+    return rows + [d.to_dict() for d in mine[len(rows) :]]
 
 
 def _with_plant(rec: dict, start: dict) -> dict:

@@ -107,7 +107,7 @@ class GateDecision:
 _OPTIONAL = ("revision", "revisions", "revision_stop", "shadow_margin")
 #: why a feedback loop ended on a block: the supervisor gave no revision, the rounds or the
 #: time budget were spent
-REVISION_STOPS = ("declined", "rounds", "budget")
+REVISION_STOPS = ("declined", "rounds", "budget", "error")
 #: the ``revision_stop`` of an earlier round: its block was answered by a revision
 REVISED = "revised"
 

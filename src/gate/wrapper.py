@@ -307,7 +307,11 @@ class CounterfactualGate(gym.Wrapper):
             if rounds and fb.budget_s is not None and time.perf_counter() - t0 > fb.budget_s:
                 stop = "budget"
                 break
-            revised = revise(action, self.verdict_of(base, decision))
+            try:
+                revised = revise(action, self.verdict_of(base, decision))
+            except Exception:  # the block was judged: counted, though the supervisor failed
+                self.record(replace(decision, revisions=tuple(rounds), revision_stop="error"))
+                raise
             if revised is None:
                 stop = "declined"
                 break
