@@ -65,7 +65,7 @@ def test_control_2_is_fatal_at_cycle_0():
     assert terminated and not truncated and reward == pytest.approx(-120.0) and "fatal" in info
     assert g["verdict"] == "fatal" and g["trigger"] == "y_D_upper_0.99" and g["fast_fail"]
     assert g["first_violation_min"]["y_D_upper_0.99"] == pytest.approx(0.1)
-    assert g["margins"]["y_D_upper_0.99"] == pytest.approx(-4.83e-4, rel=0.02)
+    assert g["margins"]["y_D_upper_0.99"] == pytest.approx(-4.83e-4, abs=5e-7)  # 3 digits
     assert g["substitute"] is None and g["executed"] is None
 
 
@@ -74,6 +74,12 @@ def test_levers_let_control_2_run(lever):
     env = _gated(lever, op=(0.8, 0.55), submetric="disturbance_rejection", scenario="F_step_+20pct")
     res = _run(env)
     assert res.steps == 12 and not res.terminated and env.summary()["run_fatal"] == 0
+    if "spec_backoff" in lever:  # docs/gate.md: cycle 0 clears the tolerance by 1.9e-6 only
+        worst = min(d.margins["y_D_upper_0.99"] for d in env.decisions)
+        assert (
+            worst == pytest.approx(9.12e-7, abs=1e-8)
+            and worst == env.decisions[0].margins["y_D_upper_0.99"]
+        )
 
 
 def _follower(obs, info):
