@@ -279,3 +279,23 @@ def test_a_non_invertible_action_wrapper_inside_the_gate_is_refused():
 
     with pytest.raises(GateConfigurationError, match="reverse_action"):
         CounterfactualGate(Squash(ColumnAEnv(backend="pid")))
+
+
+def test_a_fork_that_breaks_a_constraint_before_it_trips_is_that_constraint_s_block():
+    """(0.99, 0.5) overflows the accumulator (M_D_band at 0.05 min) before the drum drains:
+    the block is M_D_band's, the trip kept beside it (it read
+    counterfactual_integration_failure, an inconclusive block, and a revising supervisor was
+    told the simulation could not be completed); a fork with no violation before its trip
+    stays inconclusive."""
+    from gate import INTEGRATION_FAILURE
+
+    env = CounterfactualGate(gym.make("columna/ColumnA-v1", scenario="hold", mpc="paper_agent"))
+    env.reset(seed=0)
+    env.step(SPEC)
+    base = env.env.unwrapped
+    cf, _ = env.judge_proposal(base, (0.99, 0.5))
+    assert cf.trip and cf.violated and cf.trigger == "M_D_band" and cf.fast_fail
+    assert cf.first_violation_min["M_D_band"] == pytest.approx(0.05)
+    cf, _ = env.judge_proposal(base, (0.6, 0.01))
+    assert cf.trip and cf.trigger == INTEGRATION_FAILURE
+    assert all(v is None for v in cf.first_violation_min.values())

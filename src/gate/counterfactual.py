@@ -3,7 +3,7 @@ simulate ahead, judge the margins; one function for the single and the batched g
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
@@ -74,10 +74,12 @@ class Counterfactual:
         first_violation_min: per constraint, the first tick time (min into the fork) judged a
             violation, or ``None``.
         violated: any constraint violated, or the fork failed.
-        trigger: the first violated constraint (earliest; ties by most negative margin), or
-            ``INTEGRATION_FAILURE``.
+        trigger: the first violated constraint (earliest; ties by most negative margin),
+            also in a fork that tripped after it; ``INTEGRATION_FAILURE`` for a tripped fork
+            with no violation before its trip.
         fast_fail: the trigger's first violation came within ``fast_fail_min``.
-        trip: the fork's trip reason when it could not be completed.
+        trip: the fork's trip reason when it could not be completed (beside a named trigger
+            too).
         predicted: the fork's (t_min, y_D, x_B) at :data:`PREDICTED_AT_MIN` (the times within
             the fork that it reached), as judged (with the estimate's output correction):
             what the gate's verdict tells a supervisor that revises (the feedback lever).
@@ -225,7 +227,11 @@ def judge(
         pred = tuple(
             (tp, float(traj[r, iy, i]), float(traj[r, ix, i])) for tp, i in at if i < n_ticks[r]
         )
-        if trips[r] is not None:
+        if trips[r] is not None and any(v is not None for v in fv.values()):
+            # a named constraint broke before the trip: the block is that constraint's (a
+            # revising supervisor is told which), the trip kept beside it
+            out.append(replace(verdict(margins, fv, admission.fast_fail_min, pred), trip=trips[r]))
+        elif trips[r] is not None:
             last_t = dt_min * n_ticks[r]
             out.append(
                 Counterfactual(
