@@ -185,9 +185,19 @@ def test_bad_configuration():
         ({"tolerance": float("nan")}, "tolerance=nan"),  # NaN passed "< 0": no check at all
         ({"settling_band": float("inf")}, "settling_band"),
         ({"fast_fail_min": -5.0}, "fast_fail_min"),
+        # a NaN δ silently backed nothing off, inf made (-inf, -inf), True was δ = 1, and
+        # 0.02 collapsed every proposal to one point outside "strictly inside"
+        ({"spec_backoff": float("nan")}, "spec_backoff=nan"),
+        ({"spec_backoff": float("inf")}, "spec_backoff=inf"),
+        ({"spec_backoff": True}, "spec_backoff=True"),
+        ({"spec_backoff": 0.02}, "half its width"),
     ]:
         with pytest.raises(GateConfigurationError, match=match):
             CounterfactualGate(base, **kw)
+    from gate.policies import RecoverTowardSpec
+
+    with pytest.raises(GateConfigurationError, match="max_move"):  # substitutes of NaN
+        RecoverTowardSpec(max_move=float("nan"))
     with pytest.raises(GateConfigurationError, match="ColumnA"):
         CounterfactualGate(gym.make("CartPole-v1"))
 
@@ -299,3 +309,18 @@ def test_a_fork_that_breaks_a_constraint_before_it_trips_is_that_constraint_s_bl
     cf, _ = env.judge_proposal(base, (0.6, 0.01))
     assert cf.trip and cf.trigger == INTEGRATION_FAILURE
     assert all(v is None for v in cf.first_violation_min.values())
+
+
+def test_a_settling_window_only_ever_relaxes():
+    """A band below the tolerance made the window stricter than no window (control 2's
+    first violation moved from 0.10 to 0.05 min under settling_band=0)."""
+    from columna_gym.constraints import PAPER_ENVELOPE
+    from gate.counterfactual import Admission, violation_limits
+
+    t = 0.05 * np.arange(1, 601)
+    names = PAPER_ENVELOPE.names
+    plain = violation_limits(names, t, Admission())
+    for band in (0.0, 5e-7, 1e-3):
+        win = violation_limits(names, t, Admission(settling_min=30.0, settling_band=band))
+        assert np.all(win <= plain)
+        assert np.any(win < plain) == (band > Admission().tolerance)

@@ -184,7 +184,8 @@ def violation_limits(names, t: np.ndarray, admission: Admission) -> np.ndarray:
     limit = np.full((len(names), len(t)), -admission.tolerance)
     if admission.settling_min > 0:  # the settling window relaxes the purity bounds
         settle = np.array([n in admission.spec_constraints for n in names])
-        limit[np.ix_(settle, np.asarray(t) <= admission.settling_min)] = -admission.settling_band
+        window = np.ix_(settle, np.asarray(t) <= admission.settling_min)
+        limit[window] = np.minimum(limit[window], -admission.settling_band)  # relaxes only
     for name, tol in admission.tolerances:
         if name in names:
             k = names.index(name)

@@ -8,6 +8,9 @@ from typing import Any, Protocol, runtime_checkable
 import numpy as np
 
 from columna_gym.constraints import PAPER_ENVELOPE
+from columna_gym.validation import is_finite_real
+
+from .errors import GateConfigurationError
 
 __all__ = [
     "AUTO_BACKOFF",
@@ -45,11 +48,16 @@ class LastAccepted:
 
 @dataclass(frozen=True)
 class RecoverTowardSpec:
-    """Steer back toward the (backed-off) spec by at most ``max_move`` per cycle from the last
-    accepted setpoint, instead of holding a target a follower has ratcheted away."""
+    """Steer back toward the (backed-off) spec: the last accepted setpoint moved by at most
+    ``max_move`` (mole fraction) toward it, instead of holding a target a follower has
+    ratcheted away. A substitute is not accepted: a run of blocks repeats the same one."""
 
     max_move: float = 0.005
     name: str = "recover_toward_spec"
+
+    def __post_init__(self) -> None:
+        if not (is_finite_real(self.max_move) and self.max_move > 0):
+            raise GateConfigurationError(f"max_move={self.max_move!r}: a finite number > 0")
 
     def __call__(self, *, last_accepted, spec):
         if last_accepted is None:

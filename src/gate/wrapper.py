@@ -151,6 +151,11 @@ class CounterfactualGate(gym.Wrapper):
         self.substitute = substitute
         self.first_cycle = first_cycle
         (ylo, yhi), (xlo, xhi) = self.envelope.purity_box()
+        if spec_backoff is not None and spec_backoff >= min(yhi - ylo, xhi - xlo) / 2:
+            raise GateConfigurationError(
+                f"spec_backoff={spec_backoff!r}: δ must leave room strictly inside the purity "
+                f"box (y_D [{ylo:g}, {yhi:g}], x_B [{xlo:g}, {xhi:g}]): below half its width"
+            )
         self.backoff = (
             None
             if spec_backoff is None
@@ -716,10 +721,10 @@ def _checked_levers(
         )
     if spec_backoff == "auto":
         spec_backoff = AUTO_BACKOFF
-    if spec_backoff is not None and (isinstance(spec_backoff, str) or spec_backoff < 0):
+    if spec_backoff is not None and not (is_finite_real(spec_backoff) and spec_backoff >= 0):
         raise GateConfigurationError(
             f"spec_backoff={spec_backoff!r}; valid: None, 'auto' "
-            "or a non-negative δ in mole fraction"
+            "or a finite non-negative δ in mole fraction"
         )
     return substitute, spec_backoff
 
