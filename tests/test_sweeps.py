@@ -397,9 +397,12 @@ def test_the_ray_limiter_bounds_an_llm_sweep_on_the_cluster(ray_cluster, llm_ser
 
 
 @pytest.mark.integration
-def test_local_pool_kills_a_group_that_overruns_and_goes_on(tmp_path, monkeypatch):
+def test_local_pool_kills_a_group_that_overruns_and_goes_on(tmp_path, monkeypatch, capsys):
     """``--group-timeout 30`` through the CLI: a supervisor that never answers is killed at
-    the limit; the C0 groups beside it (well under a second each) finish."""
+    the limit; the C0 groups beside it (well under a second each) finish; the exit code says
+    cells are left for ``--retry-failed`` (SPEC §10: 0 only when every cell is done)."""
+    from benchmarks.cli import EXIT_RETRYABLE
+
     (tmp_path / "slowsup.py").write_text(
         "import threading\nimport numpy as np\n"
         "class Sleepy:\n"
@@ -417,7 +420,8 @@ def test_local_pool_kills_a_group_that_overruns_and_goes_on(tmp_path, monkeypatc
             *("--group-timeout", "30", "--out", str(tmp_path / "t"), "--no-progress"),
         ]
     )
-    assert rc == 0
+    assert rc == EXIT_RETRYABLE == 3
+    assert "5 cells of this plan failed on infrastructure" in capsys.readouterr().out
     recs = Store(tmp_path / "t").records()
     slow = [r for r in recs if r["config"].startswith("import:")]
     assert {r["failure_class"] for r in slow} == {"timeout"} and len(slow) == 5

@@ -8,7 +8,11 @@ import signal
 import sys
 from pathlib import Path
 
-__all__ = ["main"]
+__all__ = ["EXIT_RETRYABLE", "main"]
+
+#: ``run``'s exit code while cells of its plan failed on infrastructure (rerun them with
+#: ``--retry-failed``); 2 is a bad command or a file the CLI cannot write, 130/143 a signal
+EXIT_RETRYABLE = 3
 
 
 def _split(text: str | None) -> list[str]:
@@ -130,6 +134,12 @@ def _run(a) -> int:
         f"{res.failed_cells} failed cells, {res.llm_retries} LLM retries "
         f"({res.llm_wait_s:.1f} s waited), {res.wall_s:.1f} s -> {res.out}"
     )
+    if res.retryable_cells:  # SPEC §10: 0 only when every cell is done
+        print(
+            f"{res.retryable_cells} cells of this plan failed on infrastructure (timeout, "
+            "rate limit, 5xx, unreachable, worker died): rerun with --retry-failed"
+        )
+        return EXIT_RETRYABLE
     return 0
 
 

@@ -119,6 +119,9 @@ class SweepResult:
     skipped: list[str] = field(default_factory=list)
     corrupt: list[str] = field(default_factory=list)
     failed_cells: int = 0
+    #: the plan's stored cells that failed on infrastructure (``RETRYABLE``), whenever they
+    #: ran: what ``--retry-failed`` would rerun
+    retryable_cells: int = 0
     llm_retries: int = 0
     llm_wait_s: float = 0.0
     wall_s: float = 0.0
@@ -255,7 +258,15 @@ def run_sweep(
             _execute(todo, log, lambda: make_executor(executor, **ex_kw, llm=llm), on_start)
         finally:
             log.close(started=started, wall_s=time.perf_counter() - t0, executor=executor, llm=llm)
+    log.res.retryable_cells = _retryable(store, groups)
     return log.res
+
+
+def _retryable(store: Store, groups: list[Group]) -> int:
+    """The plan's stored cells whose failure is infrastructure's (``RETRYABLE``)."""
+    return sum(
+        r.get("failure_class") in RETRYABLE for g in groups for r in store.group_records(g.id)
+    )
 
 
 def _checked(suite: str, configs: list[str], *, seeds, endpoint, replay, **plan):
