@@ -56,3 +56,31 @@ def test_sets_refuse_what_cannot_be_read_as_one(sweeps, tmp_path):
     assert main(["report", str(sweeps / "a"), str(sweeps / "b")]) == 2
     assert main(["report", str(sweeps / "a"), str(sweeps / "b"), "--out", str(tmp_path / "r")]) == 0
     assert (tmp_path / "r" / "report.md").exists()
+
+
+def test_a_report_is_written_when_every_cell_failed_or_trajectories_are_missing(
+    tmp_path, monkeypatch, sweeps
+):
+    """The sweep one most needs a report for: every nominal cell failed (the log-scaled
+    figure raised on no positive value); and a stored group whose trajectories are gone
+    (the tray heatmap raised FileNotFoundError where the dashboard skips it)."""
+    import shutil
+
+    (tmp_path / "boomsup.py").write_text(
+        "class Boom:\n"
+        "    def reset(self, *, seed=None, info=None):\n"
+        "        pass\n"
+        "    def act(self, obs, info):\n"
+        "        raise RuntimeError('boom')\n"
+    )
+    monkeypatch.chdir(tmp_path)
+    monkeypatch.syspath_prepend(str(tmp_path))
+    run_sweep("nominal", configs=["import:boomsup:Boom"], out=tmp_path / "boom", workers=1)
+    assert all(r["status"] == "failed" for r in Store(tmp_path / "boom").records())
+    assert main(["report", str(tmp_path / "boom"), "--out", str(tmp_path / "r1")]) == 0
+    assert (tmp_path / "r1" / "per_scenario_iae.png").exists()
+    copy = tmp_path / "a"
+    shutil.copytree(sweeps / "a", copy)
+    for npz in (copy / "groups").glob("*.npz"):
+        npz.unlink()
+    assert main(["report", str(copy), "--out", str(tmp_path / "r2")]) == 0

@@ -57,6 +57,14 @@ def _seed0_runs(records: list[dict], arm: str) -> list[dict]:
     ]
 
 
+def _log_if_positive(ax) -> None:
+    """A log scale where the axis has a finite positive value to show (every cell failed:
+    no bar, and matplotlib refuses to log-scale nothing)."""
+    ys = [p.get_height() for p in ax.patches]
+    if any(math.isfinite(y) and y > 0 for y in ys):
+        ax.set_yscale("log")
+
+
 def per_scenario_iae(summary: dict, records: list[dict], out: Path) -> Path | None:
     table = summary["per_scenario"].get("nominal")
     if not table:
@@ -75,7 +83,7 @@ def per_scenario_iae(summary: dict, records: list[dict], out: Path) -> Path | No
         ax.bar(np.arange(len(_ARMS)) + i * width, vals, width, label=label)
     ax.set_xticks(np.arange(len(_ARMS)) + 0.4 - width / 2)
     ax.set_xticklabels(_ARM_NAMES, fontsize=8)
-    ax.set_yscale("log")
+    _log_if_positive(ax)
     ax.set_ylabel("IAE (mole fraction·min), median")
     ax.set_title("Nominal point: IAE per arm (C0/C1 against applied setpoints)", fontsize=9)
     ax.legend(fontsize=7, loc="upper left", bbox_to_anchor=(1.0, 1.0))
@@ -83,7 +91,7 @@ def per_scenario_iae(summary: dict, records: list[dict], out: Path) -> Path | No
     ax2.bar(range(len(configs)), [wc.get(c, {}).get("p95", np.nan) for c in configs])
     ax2.set_xticks(range(len(configs)))
     ax2.set_xticklabels(configs, rotation=60, fontsize=7, ha="right")
-    ax2.set_yscale("log")
+    _log_if_positive(ax2)
     ax2.set_ylabel("cycle wall clock P95 (s)")
     ax2.set_title("Supervisory cycle cost\n(Observer → end of plant step)", fontsize=8)
     return _save(fig, out, "per_scenario_iae.png")
@@ -208,15 +216,20 @@ def dashboard(store, records: list[dict], out: Path) -> Path | None:
         return None
     plt = _plt()
     fig, axes = plt.subplots(2, 2, figsize=(10, 6), sharex=True)
+    drawn = 0
     for r in rows:
         gid = group_id_of(r)
         try:
             tr = store.trajectory(gid, arm)
         except (FileNotFoundError, KeyError):
             continue
+        drawn += 1
         t = tr["t_min"]
         for ax, k in zip(axes.flat, ("y_D", "x_B", "LT", "VB"), strict=True):
             ax.plot(t, tr[k], label=r["config"])
+    if not drawn:  # no trajectory stored (a sweep run without them)
+        plt.close(fig)
+        return None
     axes[0, 0].axhline(0.99, color="k", lw=0.6, ls="--")
     axes[0, 1].axhline(0.01, color="k", lw=0.6, ls="--")
     for ax, lab in zip(axes.flat, ["y_D", "x_B", "LT (kmol/min)", "VB (kmol/min)"], strict=True):
@@ -234,7 +247,10 @@ def tray_heatmap(store, records: list[dict], out: Path) -> Path | None:
     arm = "F_step_-20pct"
     profiles = []
     for r in _seed0_runs(records, arm):
-        prof = store.trajectory(group_id_of(r), arm).get("tray_profile")
+        try:
+            prof = store.trajectory(group_id_of(r), arm).get("tray_profile")
+        except (FileNotFoundError, KeyError):  # a group stored without trajectories
+            continue
         if prof is not None:
             profiles.append((r["config"], prof))
     if not profiles:
