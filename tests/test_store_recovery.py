@@ -121,3 +121,41 @@ def test_an_unwritable_store_stops_with_one_line_and_resumes(tmp_path, capsys):
     groups.unlink()
     assert main([*args, "--out", str(out), "--no-progress"]) == 0
     assert len(Store(out).records()) == 10
+
+
+def test_a_rerun_whose_records_fail_to_write_leaves_its_group_undone(tmp_path, monkeypatch):
+    """A rerun writes its trajectories, then its records: the earlier records go first, so a
+    failure between the two (a full disk, a kill) never pairs them with the new archive."""
+    import numpy as np
+
+    from benchmarks import store as store_mod
+
+    st = Store.open(tmp_path, sweep=SWEEP)
+    st.commit("g", {"records": [{"cell_id": "a", "status": "failed"}], "traj": {}})
+    real = store_mod.atomic_write
+
+    def full_disk(path, data):
+        if path.suffix == ".json":
+            raise StoreWriteError(f"cannot write {path}: No space left on device")
+        real(path, data)
+
+    monkeypatch.setattr(store_mod, "atomic_write", full_disk)
+    with pytest.raises(StoreWriteError):
+        st.commit("g", {"records": [{"cell_id": "a"}], "traj": {"arm": {"y": np.arange(3.0)}}})
+    assert "g" not in st.done_ids()  # it runs again; the old record does not claim the archive
+
+
+def test_a_torn_run_log_and_a_corrupt_group_file_are_named_not_fatal(tmp_path, caplog):
+    from benchmarks.store import StoreCorruptError
+
+    st = Store.open(tmp_path, sweep=SWEEP)
+    st.log_run({"started": "a"})
+    with (tmp_path / "runs.jsonl").open("a") as fh:
+        fh.write('{"started": "2026-12-17T2')  # a disk that filled mid-append
+    st.log_run({"started": "b"})  # on a line of its own, not glued to the torn one
+    assert [r["started"] for r in st.runs()] == ["a", "b"]
+    assert "runs.jsonl:2 is torn" in caplog.text
+    st.commit("g", {"records": [{"cell_id": "a"}], "traj": {}})
+    (st.groups_dir / "g.json").write_text('[{"cell_id": "a"')
+    with pytest.raises(StoreCorruptError, match=r"g\.json is corrupt"):
+        st.records()

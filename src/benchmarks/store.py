@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import contextlib
 import json
+import logging
 import math
 import os
 import zipfile
@@ -51,6 +52,7 @@ def npz_bytes(arrays: dict[str, np.ndarray], *, level: int = NPZ_LEVEL) -> bytes
 __all__ = [
     "SCHEMA_VERSION",
     "Store",
+    "StoreCorruptError",
     "StoreVersionError",
     "StoreWriteError",
     "SweepSet",
@@ -70,6 +72,19 @@ class StoreVersionError(RuntimeError):
 
 class StoreWriteError(RuntimeError):
     """The store cannot be written (disk full, read-only directory, no permission)."""
+
+
+class StoreCorruptError(RuntimeError):
+    """A group file of the store does not parse (a resume moves it aside and reruns it)."""
+
+
+def _unlink(path: Path) -> None:
+    if not path.exists():  # nor its folder (the write that follows names that)
+        return
+    try:
+        path.unlink()
+    except OSError as exc:
+        raise StoreWriteError(f"cannot remove {path}: {exc.strerror or exc}") from None
 
 
 class SweepSetError(ValueError):
@@ -214,36 +229,50 @@ class Store:
         return done, corrupt
 
     def commit(self, group_id: str, result: dict) -> None:
-        """Trajectories first, then the records: the .json marks the group as done."""
+        """Trajectories first, then the records: the .json marks the group as done. A rerun
+        takes the earlier records out first, so that a write failing between the two never
+        pairs them with this run's trajectories (the group then runs again)."""
         traj = result.get("traj") or {}
         npz = self.groups_dir / f"{group_id}.npz"
+        _unlink(self.groups_dir / f"{group_id}.json")
         if traj:
             arrays = {f"{arm}|{k}": v for arm, d in traj.items() for k, v in d.items()}
             atomic_write(npz, npz_bytes(arrays))
         else:  # a rerun without trajectories: an earlier run's would pass for this one's
-            try:
-                npz.unlink(missing_ok=True)
-            except OSError as exc:
-                raise StoreWriteError(f"cannot remove {npz}: {exc.strerror or exc}") from None
+            _unlink(npz)
         body = json.dumps(json_safe(result["records"]), default=_json_default)
         atomic_write(self.groups_dir / f"{group_id}.json", body.encode())
 
     def log_run(self, entry: dict) -> None:
-        """Append one run of the sweep to ``runs.jsonl`` (fsync'd)."""
+        """Append one run of the sweep to ``runs.jsonl`` (fsync'd), on a line of its own
+        (after a line an earlier run left torn: a full disk, a kill)."""
         path = self.root / "runs.jsonl"
+        line = json.dumps(json_safe(entry), default=_json_default) + "\n"
         try:
-            with open(path, "a") as fh:
-                fh.write(json.dumps(json_safe(entry), default=_json_default) + "\n")
+            with open(path, "a+b") as fh:
+                if fh.tell() and (fh.seek(-1, os.SEEK_END), fh.read(1))[1] != b"\n":
+                    line = "\n" + line
+                fh.write(line.encode())
                 fh.flush()
                 os.fsync(fh.fileno())
         except OSError as exc:
             raise StoreWriteError(f"cannot write {path}: {exc.strerror or exc}") from None
 
     def runs(self) -> list[dict]:
+        """The sweep's runs, in order; a line left torn (a full disk, a kill mid-append) is
+        skipped with a warning: it is the log of a run, not a result."""
         path = self.root / "runs.jsonl"
         if not path.exists():
             return []
-        return [json.loads(line) for line in path.read_text().splitlines() if line.strip()]
+        out = []
+        for i, line in enumerate(path.read_text(errors="replace").splitlines()):
+            if not line.strip():
+                continue
+            try:
+                out.append(json.loads(line))
+            except ValueError:
+                logging.getLogger("columna.sweep").warning("%s:%d is torn: skipped", path, i + 1)
+        return out
 
     def group_records(self, group_id: str) -> list[dict]:
         """The records of one stored group ([] when it is not stored)."""
@@ -254,7 +283,13 @@ class Store:
         out = []
         self.manifest()  # a clear error for a non-sweep directory
         for p in sorted(self.groups_dir.glob("*.json")):
-            out.extend(_revive(json.loads(p.read_text())))
+            try:
+                out.extend(_revive(json.loads(p.read_text())))
+            except ValueError as exc:  # a resume moves it aside and reruns its group
+                raise StoreCorruptError(
+                    f"{p} is corrupt ({exc}); `columna-bench run` with the sweep's arguments "
+                    "moves it aside and reruns its group"
+                ) from None
         return out
 
     def trajectory(self, group_id: str, scenario: str) -> dict[str, np.ndarray]:
