@@ -628,3 +628,24 @@ def test_paired_order_runs_matched_cells_first():
     assert {(g.config, g.condition) for g in first} == {
         (c, k) for c in ("C0", "C1_agent_backend") for k in ("exact", "analyzer")
     }
+
+
+def test_a_store_resumes_under_any_spelling_of_its_plan(tmp_path):
+    """Another order, a name twice, the gate's other name, the suite's own conditions: the
+    same groups, so the same store (each was refused as 'another sweep')."""
+    from benchmarks.store import StoreVersionError
+
+    out = tmp_path / "s"
+    first = run_sweep("nominal", configs=["C0+gate", "C0"], out=out, horizon_min=10, workers=1)
+    assert len(first.ran) == 2
+    again = run_sweep(
+        "nominal",
+        configs=["C0", "C0+gate:paper", "C0"],
+        conditions=("exact",),
+        out=out,
+        horizon_min=10,
+        workers=1,
+    )
+    assert again.ran == [] and sorted(again.skipped) == sorted(first.ran)
+    with pytest.raises(StoreVersionError, match="another sweep"):  # another plan still is
+        run_sweep("nominal", configs=["C0"], out=out, horizon_min=10, workers=1)

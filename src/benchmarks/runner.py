@@ -18,8 +18,8 @@ from supervisors.llm.client import RetryPolicy
 from supervisors.llm.endpoints import EndpointSpec
 from supervisors.llm.limits import OutagePolicy
 
-from .cells import Group, default_seeds, paired_order, suite_groups
-from .configs import get_config
+from .cells import SUITE_CONDITIONS, Group, default_seeds, paired_order, suite_groups
+from .configs import UnknownConfigError, get_config
 from .llm import check_sampling, expand_configs, llm_runtime
 from .store import Store, StoreWriteError
 from .work import RETRYABLE, failed_record, run_group
@@ -250,7 +250,7 @@ def run_sweep(
         configs, endpoints=specs, outage=outage, ray_limiter=ray_limiter, **llm_kw
     ) as llm:
         groups, sweep = _plan(suite, configs=configs, seeds=seeds, llm=llm, **plan)
-        store = Store.open(out, sweep=sweep)
+        store = Store.open(out, sweep=sweep, same=same_sweep)
         todo, skipped, corrupt = _todo(store, groups, retry_failed=retry_failed)
         res = SweepResult(out=Path(out), skipped=skipped, corrupt=corrupt)
         log = _Log(store, res, progress, n=len(todo))
@@ -335,7 +335,26 @@ def _plan(
         sweep["horizon_min"] = horizon_min
     if first_seed:
         sweep["first_seed"] = first_seed
-    return groups, sweep
+    return groups, same_sweep(sweep)
+
+
+def _canonical(name: str) -> str:
+    try:
+        return get_config(name).name
+    except UnknownConfigError:  # a stored name this version no longer knows: as written
+        return name
+
+
+def same_sweep(sweep: dict) -> dict:
+    """A sweep's identity as one spelling: its configurations by canonical name, once each,
+    sorted (``C1_x1,C0``, ``C0,C1_x1,C0`` and ``X+gate:paper`` for ``X+gate`` plan the same
+    groups), and no ``conditions`` where they are the suite's own. Stores are compared in it,
+    their stored identity too, so a store written before reads as it always did."""
+    out = dict(sweep)
+    out["configs"] = sorted({_canonical(c) for c in sweep.get("configs", [])})
+    if tuple(out.get("conditions", ())) == SUITE_CONDITIONS.get(out["suite"], ("exact",)):
+        out.pop("conditions")
+    return out
 
 
 def _todo(store: Store, groups: list[Group], *, retry_failed: bool):

@@ -160,7 +160,9 @@ class Store:
         self.groups_dir = self.root / "groups"
 
     @classmethod
-    def open(cls, root: str | Path, *, sweep: dict) -> Store:
+    def open(cls, root: str | Path, *, sweep: dict, same=lambda s: s) -> Store:
+        """The store at ``root`` for ``sweep`` (created, or resumed where its manifest holds
+        that sweep; ``same``: the one spelling both identities are compared in)."""
         st = cls(root)
         man = st.root / "manifest.json"
         if man.exists():
@@ -171,7 +173,7 @@ class Store:
                     f"this version reads {SCHEMA_VERSION}: use another --out (nothing was "
                     "overwritten)"
                 )
-            if old.get("sweep") != sweep:
+            if old.get("sweep") is None or same(old["sweep"]) != same(sweep):
                 raise StoreVersionError(
                     f"{st.root} holds another sweep ({old.get('sweep')}); use another --out "
                     "(nothing was overwritten)"
