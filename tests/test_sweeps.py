@@ -649,3 +649,28 @@ def test_a_store_resumes_under_any_spelling_of_its_plan(tmp_path):
     assert again.ran == [] and sorted(again.skipped) == sorted(first.ran)
     with pytest.raises(StoreVersionError, match="another sweep"):  # another plan still is
         run_sweep("nominal", configs=["C0"], out=out, horizon_min=10, workers=1)
+
+
+def test_bad_command_lines_are_refused_in_one_line_before_anything_runs(
+    tmp_path, capsys, monkeypatch
+):
+    """A dry run checks what the run would (--workers -1 passed it); ',' names no config
+    (it ran the suite's default); --llm-groups 0 without an LLM config; an unreachable Ray
+    address (Ray retried it for minutes); perf's own entry point reads its flags."""
+    from benchmarks import perf
+    from benchmarks.executors import _reachable
+
+    for extra, what in [
+        (["--configs", "C0", "--workers", "-1", "--dry-run"], "workers=-1"),
+        (["--configs", ",", "--dry-run"], "names no configuration"),
+        (["--configs", "C0", "--llm-groups", "0", "--dry-run"], "llm_groups=0"),
+    ]:
+        assert main(["run", "nominal", *extra]) == 2
+        assert what in capsys.readouterr().err
+    with pytest.raises(ConnectionError, match="no Ray cluster answers at 127.0.0.1:1"):
+        _reachable("127.0.0.1:1")  # port 1: nothing listens
+    import sys
+
+    monkeypatch.setattr(sys, "argv", ["python -m benchmarks.perf", "--bogus-flag"])
+    with pytest.raises(SystemExit):
+        perf.main()  # the command line's flags: it parsed none and ran every case

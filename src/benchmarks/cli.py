@@ -96,11 +96,16 @@ def _llm_calls(groups) -> tuple[int, int]:
 def _run(a) -> int:
     from .cells import SUITE_CONFIGS
     from .llm import needs_llm
-    from .runner import check_supervisors, run_sweep
+    from .runner import check_executor, check_supervisors, run_sweep
 
+    if a.configs is not None and not _split(a.configs):  # "," ran the suite's default
+        raise ValueError(f"--configs {a.configs!r} names no configuration")
     configs = _split(a.configs) or list(SUITE_CONFIGS.get(a.suite, ("C0", "C1")))
     specs = None if a.replay else _endpoints(a)
     if a.dry_run:
+        check_executor(
+            a.executor, workers=a.workers, timeout_s=a.group_timeout, llm_groups=a.llm_groups
+        )
         check_supervisors(configs)
         if a.replay and needs_llm(configs):  # the groups the replay will run: its endpoints'
             from .llm import recorded_endpoints

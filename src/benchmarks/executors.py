@@ -496,6 +496,25 @@ class BatchedPool(LocalPool):
         return [Job(tuple(b), batched=True) for b in batches(vec)] + single
 
 
+def _reachable(address: str, timeout_s: float = 5.0) -> None:
+    """A ``host:port`` (or ``ray://host:port``) that accepts a connection, else one line:
+    Ray itself retries an unreachable GCS for minutes, printing warnings. ``auto`` and other
+    forms are left to Ray."""
+    import socket
+
+    hostport = address.removeprefix("ray://")
+    host, sep, port = hostport.rpartition(":")
+    if not sep or not port.isdigit():
+        return
+    try:
+        socket.create_connection((host.strip("[]"), int(port)), timeout=timeout_s).close()
+    except OSError as exc:
+        raise ConnectionError(
+            f"no Ray cluster answers at {address} ({exc.strerror or exc}); start one there "
+            "(`ray start --head`) or leave --address out to start one on this machine"
+        ) from None
+
+
 def init_ray(*, address: str | None = None, num_cpus: int | None = None):
     """Ray, connected to the cluster at ``address`` or to a local one started here (once per
     process: whatever first touches Ray — the limiter actors of a sweep at ``address`` — must
@@ -509,6 +528,7 @@ def init_ray(*, address: str | None = None, num_cpus: int | None = None):
         src = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))  # an editable src/
         path = os.pathsep.join([os.getcwd(), src])
         if address:  # a cluster started elsewhere: the path travels as the job's runtime env
+            _reachable(address)
             env = {"env_vars": {"PYTHONPATH": path}}
             ray.init(address=address, log_to_driver=False, runtime_env=env)
         else:

@@ -481,7 +481,7 @@ def main(argv: list[str] | None = None) -> int:
 
     ap = argparse.ArgumentParser(prog="columna-bench perf")
     add_arguments(ap)
-    return run(ap.parse_args(argv or []))
+    return run(ap.parse_args(argv))  # None: the command line's
 
 
 def run(a) -> int:

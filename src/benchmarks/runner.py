@@ -14,6 +14,7 @@ from pathlib import Path
 from types import SimpleNamespace
 
 from columna_gym.spec import NOMINAL_OP
+from columna_gym.validation import is_count, is_finite_real
 from supervisors.llm.client import RetryPolicy
 from supervisors.llm.endpoints import EndpointSpec
 from supervisors.llm.limits import OutagePolicy
@@ -64,13 +65,18 @@ def run_cell(
 EXECUTORS = ("local", "ray")
 
 
-def _check_executor(name: str, *, workers: int | None, timeout_s: float) -> None:
+def check_executor(
+    name: str, *, workers: int | None, timeout_s: float, llm_groups: int | None = None
+) -> None:
+    """The executor's settings, checked before anything starts (a dry run's too)."""
     if name not in EXECUTORS:
         raise ValueError(f"unknown executor {name!r}; valid: {', '.join(EXECUTORS)}")
-    if workers is not None and not (isinstance(workers, int) and workers >= 0):
+    if workers is not None and not (is_count(workers) and workers >= 0):
         raise ValueError(f"workers={workers!r}: an integer >= 1 (0 or None: every core)")
-    if not (isinstance(timeout_s, int | float) and timeout_s > 0):  # NaN fails too
+    if not (is_finite_real(timeout_s) and timeout_s > 0):
         raise ValueError(f"timeout_s={timeout_s!r}: positive seconds per group")
+    if llm_groups is not None and not (is_count(llm_groups) and llm_groups >= 1):
+        raise ValueError(f"llm_groups={llm_groups!r}: an integer >= 1")
 
 
 def make_executor(
@@ -90,7 +96,7 @@ def make_executor(
     flight per endpoint (default: the endpoint's ``max_concurrency``)."""
     from .executors import BatchedPool, LocalPool, RayExecutor
 
-    _check_executor(executor, workers=workers, timeout_s=timeout_s)
+    check_executor(executor, workers=workers, timeout_s=timeout_s, llm_groups=llm_groups)
     kw = {"timeout_s": timeout_s, "llm": llm, "llm_groups": llm_groups, "on_health": on_health}
     if executor == "ray":
         return RayExecutor(address=address, num_cpus=workers, **kw)
@@ -239,7 +245,7 @@ def run_sweep(
         "llm_groups": llm_groups,
         "on_health": on_health,
     }
-    _check_executor(executor, workers=workers, timeout_s=timeout_s)
+    check_executor(executor, workers=workers, timeout_s=timeout_s, llm_groups=llm_groups)
     plan = {"first_seed": first_seed, "horizon_min": horizon_min, "conditions": conditions}
     specs, seeds = _checked(suite, configs, seeds=seeds, endpoint=endpoint, replay=replay, **plan)
     started, t0 = datetime.now(UTC).isoformat(), time.perf_counter()
