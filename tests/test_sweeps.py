@@ -667,7 +667,7 @@ def test_bad_command_lines_are_refused_in_one_line_before_anything_runs(
     ]:
         assert main(["run", "nominal", *extra]) == 2
         assert what in capsys.readouterr().err
-    with pytest.raises(ConnectionError, match="no Ray cluster answers at 127.0.0.1:1"):
+    with pytest.raises(ConnectionError, match=r"no Ray cluster answers at 127\.0\.0\.1:1"):
         _reachable("127.0.0.1:1")  # port 1: nothing listens
     import sys
 
