@@ -11,7 +11,8 @@ from pathlib import Path
 __all__ = ["EXIT_RETRYABLE", "main"]
 
 #: ``run``'s exit code while cells of its plan failed on infrastructure (rerun them with
-#: ``--retry-failed``); 2 is a bad command or a file the CLI cannot write, 130/143 a signal
+#: ``--retry-failed``); 2 is a bad command, or a sweep stopped early (an outage past the
+#: maximum, a store it cannot write or read: the same command resumes), 130/143 a signal
 EXIT_RETRYABLE = 3
 
 

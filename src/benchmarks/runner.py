@@ -72,11 +72,11 @@ def check_executor(
     if name not in EXECUTORS:
         raise ValueError(f"unknown executor {name!r}; valid: {', '.join(EXECUTORS)}")
     if workers is not None and not (is_count(workers) and workers >= 0):
-        raise ValueError(f"workers={workers!r}: an integer >= 1 (0 or None: every core)")
+        raise ValueError(f"--workers / workers={workers!r}: an integer >= 0 (0: every core)")
     if not (is_finite_real(timeout_s) and timeout_s > 0):
-        raise ValueError(f"timeout_s={timeout_s!r}: positive seconds per group")
+        raise ValueError(f"--group-timeout / timeout_s={timeout_s!r}: positive seconds per group")
     if llm_groups is not None and not (is_count(llm_groups) and llm_groups >= 1):
-        raise ValueError(f"llm_groups={llm_groups!r}: an integer >= 1")
+        raise ValueError(f"--llm-groups / llm_groups={llm_groups!r}: an integer >= 1")
 
 
 def make_executor(
