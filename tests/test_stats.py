@@ -394,3 +394,22 @@ def test_without_exact_cells_the_conditions_are_not_pooled():
         c: t["C2"]["headline"]["target_acquisition"]["p95"] for c, t in out["conditions"].items()
     }
     assert heads == {"analyzer": 1.0, "robust": 10.0}
+
+
+def test_llm_usage_holds_a_cycle_with_its_revisions_against_the_period():
+    """The feedback lever logs each revision as a row under its cycle: counted as cycles of
+    their own they made a 300-s cycle read 100 s (a third of the period)."""
+    from benchmarks.usage import llm_usage
+
+    def row(cycle, s):
+        return {"cycle": cycle, "prompt_tokens": 200, "completion_tokens": 100, "latency_s": s}
+
+    rec = {
+        "prompt_tokens": 800,
+        "completion_tokens": 400,
+        "llm_cycles": [row(0, 100.0), row(0, 100.0), row(0, 100.0), row(1, 10.0)],
+    }
+    u = llm_usage([rec])
+    assert u["cycles"] == 2 and u["llm_s_per_cycle"]["max"] == 300.0
+    assert u["tokens_per_cycle"]["max"] == 900
+    assert u["llm_p95_fraction_of_period"] == pytest.approx(np.percentile([300, 10], 95) / 300)

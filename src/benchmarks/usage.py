@@ -5,7 +5,7 @@ from __future__ import annotations
 
 import numpy as np
 
-__all__ = ["llm_usage", "percentiles", "wallclock"]
+__all__ = ["llm_usage", "percentiles", "supervisory_cycles", "wallclock"]
 
 
 def wallclock(records) -> dict:
@@ -35,14 +35,28 @@ def percentiles(v) -> dict:
     }
 
 
+def supervisory_cycles(rows: list[dict]) -> list[dict]:
+    """A cell's LLM log as supervisory cycles: the gate's feedback revisions of a cycle are
+    logged as rows of their own under its ``cycle``, and summed into it here (tokens, LLM
+    seconds), so that a cycle's cost is held against the 5-min period whole."""
+    by: dict = {}
+    for i, c in enumerate(rows):
+        k = c.get("cycle", ("row", i))
+        t = by.setdefault(k, {"prompt_tokens": 0, "completion_tokens": 0, "latency_s": 0.0})
+        for f in t:
+            t[f] += c[f]
+    return list(by.values())
+
+
 def llm_usage(records, *, period_s: float = 300.0) -> dict:
-    """An LLM config's bill and pace: tokens per cycle, LLM seconds per cycle against the
-    5-min process period, requests, retries and the seconds they waited, and cost where the
-    endpoint has prices (``None`` otherwise: no price is made up)."""
+    """An LLM config's bill and pace: tokens per supervisory cycle (its revisions in it), LLM
+    seconds per cycle against the 5-min process period, requests, retries and the seconds
+    they waited, and cost where the endpoint has prices (``None`` otherwise: no price is
+    made up)."""
     rs = [r for r in records if "prompt_tokens" in r]
     if not rs:
         return {}
-    cycles = [c for r in rs for c in r.get("llm_cycles", [])]
+    cycles = [c for r in rs for c in supervisory_cycles(r.get("llm_cycles", []))]
     priced = [r["cost_usd"] for r in rs if r.get("cost_usd") is not None]
     lat = [c["latency_s"] for c in cycles]
     return {
