@@ -600,3 +600,19 @@ def test_selection_rule_fallback_and_tie_break():
     fail = [_doe_rec(B, s, 0.001, status="failed" if s == 0 else "done") for s in range(5)]
     sel = select_sampling(one + fail)
     assert sel.fallback and all(not s.passes for s in sel.settings)
+
+
+def test_a_doe_setting_counts_seeds_not_records():
+    """One seed recorded twice read as two seeds and passed; a NaN IAE was a mean of NaN
+    that the fallback could pick; the confirmation starts past the last seed run."""
+    from benchmarks.doe import select_sampling
+
+    A, B = "T=0.3_p=0.95_R=off", "T=0.6_p=0.95_R=off"
+    twice = [_doe_rec(A, 0, 0.001), _doe_rec(A, 0, 0.0011)]
+    late = [_doe_rec(B, s, 0.004 + 0.001 * s) for s in (3, 4)]
+    sel = select_sampling(twice + late)
+    a, b = sel.settings
+    assert (a.seeds, a.passes, a.ci_upper) == (1, False, None)
+    assert sel.chosen.sampling == B and (b.seeds, b.last_seed) == (2, 4)
+    nan = select_sampling([_doe_rec(A, s, float("nan")) for s in range(3)] + late)
+    assert nan.settings[0].failed == 3 and nan.chosen.sampling == B

@@ -304,11 +304,11 @@ def _doe_select(a) -> int:
         path = Path(a.write) if a.write else Path(a.dir) / "pinned_endpoint.toml"
         path.write_text(entry)
         print(f"endpoints-file entry [{a.name}]: {path}")
-    seeds = sel.chosen.seeds
+    nxt, seeds = sel.chosen.last_seed + 1, sel.chosen.seeds
     print(
         "confirm on the next seeds: columna-bench run "
         f"doe:{sel.chosen.sampling} --configs {sel.chosen.config} "
-        f"--first-seed {seeds} --seeds {seeds} --out {a.dir}-confirm (same endpoint flags)"
+        f"--first-seed {nxt} --seeds {seeds} --out {a.dir}-confirm (same endpoint flags)"
     )
     return 0
 

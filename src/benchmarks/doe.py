@@ -5,8 +5,10 @@ several seeds. Among the settings whose bootstrap-CI upper bound of the canonica
 0.01, whose supervisory-cycle wall clock P95 is below 60 s and whose completion tokens per
 cycle P95 are below 1000, the lowest mean IAE wins (ties: lower wall-clock P95, then the
 setting's id). If none passes, the lowest mean IAE wins and ``fallback`` is recorded.
-The bootstrap is the reference analyzer's: percentile, B = 1000, RNG seed 20260601, over
-seeds; a setting with fewer than two seeds has no CI and cannot pass.
+The bootstrap has the reference analyzer's settings (percentile, B = 1000, RNG seed
+20260601, over seeds), drawn by scipy's ``bootstrap`` with numpy's generator, not the
+analyzer's ``random.Random`` order statistics: within a few 1e-5 of the threshold the two can
+part. A setting with fewer than two distinct seeds has no CI and cannot pass.
 """
 
 from __future__ import annotations
@@ -54,6 +56,7 @@ class Setting:
     config: str
     sampling: str
     seeds: int
+    last_seed: int
     failed: int
     mean_iae: float
     ci_upper: float | None
@@ -111,9 +114,10 @@ def _key(name: str) -> ConfigName | None:
 
 def _setting(name: str, rs: list[dict], *, key: ConfigName, rule: Rule) -> Setting:
     iae = np.array([r["iae"] for r in rs], float)
-    failed = sum(r["status"] != "done" for r in rs)
+    seeds = sorted({r["seed"] for r in rs})
+    failed = sum(r["status"] != "done" or not math.isfinite(r["iae"]) for r in rs)  # NaN too
     mean = float(iae.mean()) if failed == 0 else float("inf")
-    up = _ci_upper(iae) if failed == 0 else None
+    up = _ci_upper(iae) if failed == 0 and len(seeds) >= 2 else None  # a seed twice is one
     toks = [c["completion_tokens"] for r in rs for c in r.get("llm_cycles", [])]
     # the report's percentiles; none measured: +inf, and the rule fails
     wall = wallclock(rs).get("p95", math.inf)
@@ -128,7 +132,8 @@ def _setting(name: str, rs: list[dict], *, key: ConfigName, rule: Rule) -> Setti
         id=name,
         config=replace(key, sampling=None, endpoint=None).format(),
         sampling=key.sampling.label,
-        seeds=len(rs),
+        seeds=len(seeds),
+        last_seed=max(seeds),
         failed=failed,
         mean_iae=mean,
         ci_upper=up,
