@@ -528,6 +528,9 @@ def test_a_sweep_plan_is_checked_before_anything_runs_and_each_group_runs_once(t
         suite_groups("custom:1.2/0.55:nominal", ["C0"])
     with pytest.raises(SweepSettingsError, match="share the id"):  # they print alike
         suite_groups("custom:1.2/0.55,1.2000001/0.55:target_acquisition", ["C0"])
+    # an oracle's forks replay the analyzers' future noise: off the exact column it foresees
+    with pytest.raises(SweepSettingsError, match="exact column only"):
+        suite_groups("nominal", ["ORACLE"], conditions=("analyzer",))
     # config RL has a policy per training seed (0-2): seed 3 failed every cell at run time
     assert len(suite_groups("nominal", ["RL", "RL+gate"], 3)) == 6
     with pytest.raises(SweepSettingsError, match=r"RL runs seeds \[0, 1, 2\] only"):

@@ -311,6 +311,8 @@ def suite_groups(
             # a seed draws the noise and the plant: every seed runs off the exact column
             n_seeds = seeds if (cfg.stochastic or cond != "exact") else 1
             _check_seeds(cfg, range(first_seed, first_seed + n_seeds))
+            if (why := cfg.runnable_condition(cond)) is not None:
+                raise SweepSettingsError(why)
             for op in ops:
                 nominal = is_nominal(op)
                 for sm in subs:

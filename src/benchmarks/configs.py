@@ -124,6 +124,17 @@ class Config:
             kw["mpc"] = mpc_preset(self.mpc, multiplier=self.mpc_multiplier)
         return kw
 
+    def runnable_condition(self, condition: str) -> str | None:
+        """Why this configuration cannot run under ``condition``, or None: an oracle plans on
+        forks of the env, which replay its analyzers' future noise, so off the exact column
+        it would foresee what no causal supervisor can (its headroom is the exact column's)."""
+        if self.supervisor.partition(":")[0] in ORACLES and condition != "exact":
+            return (
+                f"{self.name} plans on forks that replay the analyzers' future noise: it runs "
+                "on the exact column only"
+            )
+        return None
+
     def runnable_seeds(self) -> frozenset[int] | None:
         """The seeds this configuration can run (None: any): config RL acts with the policy
         of the cell's training seed, and has one per shipped seed."""
