@@ -202,3 +202,28 @@ def test_budget_sensitivity_is_the_change_of_the_oracles_headline_p95():
     # a variant that is the 100 (no default-budget oracle in the sweep) is checked
     alone = headroom(_records(iae, ["C1_agent_backend", "ORACLE_x2"]), B=50)
     assert set(alone["checked"]) == {"ORACLE_x2"} and not alone["beaten"]
+
+
+def test_a_cell_the_oracle_failed_or_never_ran_is_named():
+    """A config finishing where the oracle failed is the plainest beat, yet was left out
+    of ``beaten`` while counted as checked; a cell only one side ran vanished from the
+    pairing instead of being listed unpaired."""
+    ops = [(0.8, 0.45), (0.9, 0.475), (1.1, 0.525), (1.2, 0.55)]
+
+    def rec(config, op, iae, status="done"):
+        return {
+            **{"config": config, "F": op[0], "zF": op[1], "scenario": "F_step_+20pct"},
+            **{"submetric": "disturbance_rejection", "seed": 0, "status": status, "iae": iae},
+            "condition": "exact",
+        }
+
+    recs = [rec("C1_agent_backend", op, 1.0) for op in ops] + [rec("RL", op, 0.5) for op in ops]
+    recs += [rec("ORACLE", ops[0], math.inf, "failed"), rec("ORACLE", ops[1], 0.1)]
+    h = headroom(recs, B=200)
+    beaten = {(b["config"], b["cell"]) for b in h["beaten"]}
+    assert ("RL", "F=0.8 zF=0.45 F_step_+20pct disturbance_rejection") in beaten
+    assert all(b["by"] == math.inf for b in h["beaten"] if b["oracle_iae"] == math.inf)
+    (b,) = h["backends"].values()
+    why = {u["cell"]: u["why"] for u in b["unpaired"]}
+    assert why["F=1.2 zF=0.55 F_step_+20pct disturbance_rejection"] == "the oracle did not run it"
+    assert why["F=0.8 zF=0.45 F_step_+20pct disturbance_rejection"].startswith("the spec or")

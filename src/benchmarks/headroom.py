@@ -164,7 +164,11 @@ def _method(B: int) -> str:
 
 def _backend(records, oracle: str, ref: str, cfgs: dict, *, B: int) -> dict:
     spec, orc = cell_iae(records, ref), cell_iae(records, oracle)
-    cells, none, unpaired = {}, [], []
+    cells, none = {}, []
+    unpaired = [  # a cell one side never ran: no headroom measured there
+        {"cell": _label(k), "why": f"{'the oracle' if k in spec else 'the spec'} did not run it"}
+        for k in sorted(set(spec) ^ set(orc))
+    ]
     for k in sorted(set(spec) & set(orc)):
         s, o = _mean(spec[k]), _mean(orc[k])
         if not (math.isfinite(s) and math.isfinite(o)):
@@ -332,7 +336,8 @@ def oracle_beaten(records, oracle: str, cfgs: dict, *, gated_only: bool) -> dict
             checked[c] = checked.get(c, 0) + len(seeds)
             o = _mean(orc[k])
             for seed, v in sorted(seeds.items()):
-                if math.isfinite(o) and v < o - BEAT_REL * abs(o):
+                # a cell the oracle failed and the config finished: beaten outright
+                if (math.isfinite(v) and not math.isfinite(o)) or v < o - BEAT_REL * abs(o):
                     out.append(
                         {
                             "oracle": oracle,
@@ -341,7 +346,7 @@ def oracle_beaten(records, oracle: str, cfgs: dict, *, gated_only: bool) -> dict
                             "cell": _label(k),
                             "iae": v,
                             "oracle_iae": o,
-                            "by": (o - v) / o if o else math.inf,
+                            "by": (o - v) / o if o and math.isfinite(o) else math.inf,
                         }
                     )
     return {"beaten": out, "checked": checked}
