@@ -81,6 +81,26 @@ def test_the_oracle_needs_its_env_and_a_sane_budget():
         o.act(np.zeros(15, np.float32), {})
     with pytest.raises(ValueError, match="samples"):
         Oracle(samples=1)
+    for kw, what in [  # NaN admitted every margin, 2.7 steps were 2, a negative tolerance none
+        ({"tolerance": float("nan")}, "tolerance"),
+        ({"tolerance": -0.5}, "tolerance"),
+        ({"sigma": (float("nan"), 2e-3)}, "sigma"),
+        ({"plan_steps": 2.7}, "plan_steps"),
+    ]:
+        with pytest.raises(ValueError, match=what):
+            Oracle(**kw)
+
+
+def test_regime_and_constant_settings_refuse_values_that_switch_them_off():
+    from supervisors.fixed import ConstantSetpoint
+    from supervisors.hybrid import RegimeSettings
+
+    for kw in ({"start_offset": float("nan")}, {"handback_cycles": -1}, {"offset_cycles": 0}):
+        with pytest.raises(ValueError, match=next(iter(kw))):
+            RegimeSettings(**kw)
+    assert RegimeSettings().handback_cycles == 2  # the calibrated defaults pass
+    with pytest.raises(ValueError, match="setpoint"):
+        ConstantSetpoint((float("nan"), 2.0))
 
 
 def test_oracle_configurations_pair_with_the_fixed_spec_of_their_backend():

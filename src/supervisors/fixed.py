@@ -32,7 +32,10 @@ class ConstantSetpoint:
     """Always proposes the same pair (y_D, x_B)."""
 
     def __init__(self, setpoint: tuple[float, float] = SPEC, *, name: str = "constant") -> None:
-        self.setpoint = np.asarray(setpoint, dtype=np.float32)
+        sp = np.asarray(setpoint, dtype=np.float64)
+        if sp.shape != (2,) or not np.all(np.isfinite(sp)) or sp.min() < 0 or sp.max() > 1:
+            raise ValueError(f"setpoint={setpoint!r}: two mole fractions in [0, 1] (y_D, x_B)")
+        self.setpoint = sp.astype(np.float32)
         self.name = name
 
     def reset(self, *, seed: int | None = None, info: dict | None = None) -> None:

@@ -28,6 +28,7 @@ import numpy as np
 
 from columna_gym.env import OBS_INDEX
 from columna_gym.spec import SPEC
+from columna_gym.validation import is_count, is_finite_real
 
 __all__ = [
     "CALIBRATION",
@@ -74,6 +75,18 @@ class RegimeSettings:
     offset_cycles: int = 3
     handback_band: float = 2e-3
     handback_cycles: int = 2
+
+    def __post_init__(self) -> None:
+        for name in ("drift_threshold", "cond_threshold", "start_offset", "offset_band"):
+            v = getattr(self, name)
+            if not (is_finite_real(v) and v >= 0):  # NaN switched the detector off
+                raise ValueError(f"RegimeSettings.{name}={v!r}: a finite number >= 0")
+        if not (is_finite_real(self.handback_band) and self.handback_band >= 0):
+            raise ValueError(f"RegimeSettings.handback_band={self.handback_band!r}: >= 0")
+        for name in ("offset_cycles", "handback_cycles"):
+            v = getattr(self, name)
+            if not (is_count(v) and v >= 1):
+                raise ValueError(f"RegimeSettings.{name}={v!r}: a whole number >= 1")
 
 
 @lru_cache(maxsize=4096)

@@ -39,6 +39,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from columna_gym.spec import STEP_MIN
+from columna_gym.validation import is_count, is_finite_real
 from gate.counterfactual import PAPER_TOLERANCE
 
 from ._seeded import BOX_HIGH, BOX_LOW  # the practical box the search stays in
@@ -94,8 +95,15 @@ class Oracle:
         sigma: tuple[float, float] = (2e-3, 2e-3),
         tolerance: float = PAPER_TOLERANCE,
     ) -> None:
-        if plan_steps < 1 or samples < 2 or iterations < 0:
-            raise ValueError("plan_steps ≥ 1, samples ≥ 2 and iterations ≥ 0 are required")
+        counts = {"plan_steps": (plan_steps, 1), "samples": (samples, 2)}
+        counts["iterations"] = (iterations, 0)
+        for name, (v, least) in counts.items():
+            if not (is_count(v) and v >= least):  # 2.7 plan steps were silently 2
+                raise ValueError(f"Oracle {name}={v!r}: a whole number >= {least}")
+        if len(sigma) != 2 or not all(is_finite_real(v) and v > 0 for v in sigma):
+            raise ValueError(f"Oracle sigma={sigma!r}: two finite spreads > 0 (mole fraction)")
+        if not (is_finite_real(tolerance) and tolerance >= 0):  # NaN: every margin admitted
+            raise ValueError(f"Oracle tolerance={tolerance!r}: a finite number >= 0")
         self.safe, self.plan_steps = bool(safe), int(plan_steps)
         self.samples, self.iterations = int(samples), int(iterations)
         self.sigma, self.tolerance = np.asarray(sigma, float), float(tolerance)
