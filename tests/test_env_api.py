@@ -261,3 +261,42 @@ def test_ppo_learns_on_the_env(tmp_path):
     assert any(not torch.equal(a[k], b[k]) for k in a)
     after, _ = model.predict(obs, deterministic=True)
     assert after.shape == (2,) and not np.array_equal(after, before)
+
+
+def test_copies_keep_their_generator_spec_and_the_wrapper_its_constructor_args():
+    """Reading np_random_seed on a copy installed a fresh unseeded generator (the copy's
+    noise then parted from the original's); a deepcopy lost its spec; the action wrapper
+    failed check_env and could not be remade from its spec; a refused reset drew from the
+    generator; rendering switched matplotlib's backend for the whole process."""
+    import copy
+
+    from gymnasium.utils.env_checker import check_env
+
+    from columna_gym import Measurement
+
+    env = gym.make(columna_gym.ENV_ID, measurement=Measurement(noise_std=(1e-3, 1e-3)))
+    env.reset(seed=3)
+    twin = copy.deepcopy(env)
+    assert twin.unwrapped.np_random_seed == -1 and env.unwrapped.np_random_seed == 3
+    a = np.array([0.99, 0.01], np.float32)
+    assert np.array_equal(env.step(a)[0], twin.step(a)[0])  # the same noise draws
+    assert twin.spec is not None and twin.spec.id == env.spec.id
+    wrapped = NormalizedSetpointAction(make(), low=(0.96, 0.002))
+    check_env(wrapped.unwrapped)
+    with pytest.warns(UserWarning, match="different from the unwrapped"):  # it raised
+        check_env(wrapped, skip_render_check=True)
+    remade = gym.make(wrapped.spec)
+    assert np.array_equal(remade.low, wrapped.low)
+    single = make(op="random")
+    single.reset(seed=5)
+    drawn = single.unwrapped.rng_state()
+    with pytest.raises(InvalidInputError):
+        single.reset(options={"submetric": "bogus"})
+    assert single.unwrapped.rng_state() == drawn
+    import matplotlib  # a test dependency
+
+    before = matplotlib.get_backend()
+    shown = make(render_mode="rgb_array")
+    shown.reset(seed=0)
+    shown.step(a)
+    assert shown.render().ndim == 3 and matplotlib.get_backend() == before

@@ -317,6 +317,15 @@ class ColumnAEnv(gym.Env):
     horizon_min_arg = property(lambda self: self.core.horizon_min_arg)
 
     @property
+    def np_random_seed(self) -> int:
+        """Gymnasium's: the seed of the last seeded reset, -1 where the generator came
+        another way (a copy, a fork, a vector row); reading it never replaces a generator
+        that exists (Gymnasium's getter would, unseeded, for want of a seed)."""
+        if getattr(self, "_np_random_seed", None) is None and self.core.rngs[self.row] is not None:
+            return -1
+        return super().np_random_seed
+
+    @property
     def _np_random(self):  # Gymnasium's generator is the core's row 0
         return self.core.rngs[self.row]
 
@@ -367,7 +376,12 @@ class ColumnAEnv(gym.Env):
         super().reset(seed=seed)
         options = Columns.check_options(options)
         self.np_random  # noqa: B018 -- create the generator now, as the step draws from it
-        info = self.core.reset_row(self.row, options)
+        before = self.rng_state()
+        try:
+            info = self.core.reset_row(self.row, options)
+        except Exception:  # a refused reset draws nothing (as the vector env's)
+            self.core.rngs[self.row].bit_generator.state = before
+            raise
         self._ready = True
         self._history = []
         return self.core.observe(self.core_rows)[0], info
@@ -407,6 +421,7 @@ class ColumnAEnv(gym.Env):
             "state": self.get_state() if self._ready else None,
             "np_random": self.rng_state(),
             "history": list(self._history),
+            "spec": self.spec,
         }
 
     def __setstate__(self, d: dict) -> None:
@@ -418,6 +433,7 @@ class ColumnAEnv(gym.Env):
             gen.bit_generator.state = d["np_random"]
             self._np_random = gen
         self._history = d["history"]
+        self.spec = d.get("spec")
 
     # -- forking ---------------------------------------------------------------------------
     def get_state(self) -> EnvState:

@@ -10,9 +10,6 @@ __all__ = ["dashboard"]
 def dashboard(history: list[dict], *, op, scenario: str, horizon_min: float) -> np.ndarray:
     """An RGB image (H, W, 3) uint8 of y_D, x_B and LT, VB against time (needs matplotlib)."""
     try:
-        import matplotlib
-
-        matplotlib.use("Agg")
         from matplotlib.backends.backend_agg import FigureCanvasAgg
         from matplotlib.figure import Figure
     except ImportError as exc:  # pragma: no cover - depends on the install

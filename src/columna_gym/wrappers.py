@@ -48,7 +48,7 @@ def check_box(low, high) -> tuple[np.ndarray, np.ndarray]:
     return lo, hi
 
 
-class NormalizedSetpointAction(gym.ActionWrapper):
+class NormalizedSetpointAction(gym.ActionWrapper, gym.utils.RecordConstructorArgs):
     """Maps an action in [-1, 1]² affinely onto a practical setpoint sub-box.
 
     Args:
@@ -64,6 +64,7 @@ class NormalizedSetpointAction(gym.ActionWrapper):
         low: tuple[float, float] = BOX_LOW,
         high: tuple[float, float] = BOX_HIGH,
     ) -> None:
+        gym.utils.RecordConstructorArgs.__init__(self, low=low, high=high)  # its spec
         super().__init__(env)
         self.low, self.high = check_box(low, high)
         self.action_space = spaces.Box(-1.0, 1.0, shape=(2,), dtype=np.float32)
