@@ -145,3 +145,23 @@ def test_analyzer_and_plant_settings_of_the_wrong_type_get_named_errors():
     assert p.nominal and type(p.alpha) is float
     with pytest.raises(InvalidInputError, match=r"params\.qF"):
         PlantParameters(qF=True)
+
+
+@pytest.mark.parametrize("op", [(1.2, 0.55), "random"])
+def test_a_nominal_submetric_off_the_nominal_point_is_refused_at_construction(op):
+    """It constructed, then every reset raised; in the vector env the autoreset raised
+    mid-step, after other rows had advanced (their truncation lost)."""
+    import gymnasium as gym
+
+    import columna_gym
+
+    with pytest.raises(InvalidInputError, match="nominal point"):
+        columna_gym.ColumnAEnv(op=op, submetric="nominal")
+    with pytest.raises(InvalidInputError, match="nominal point"):
+        gym.make_vec(
+            columna_gym.ENV_ID,
+            num_envs=2,
+            vectorization_mode="vector_entry_point",
+            op=op,
+            submetric="nominal",
+        )

@@ -273,6 +273,14 @@ class Columns:
             bad = arr.shape != (2,) or not np.all(np.isfinite(arr))
             if bad or arr[0] <= 0 or not (0 < arr[1] < 1):
                 raise InvalidInputError("op", f"expected (F > 0, 0 < zF < 1), got {op!r}")
+        if sm == "nominal" and (isinstance(op, str) or not is_nominal(tuple(arr))):
+            # every reset (a vector row's autoreset too, mid-step) would raise
+            where = "a random op" if isinstance(op, str) else f"op={op!r}"
+            raise InvalidInputError(
+                "submetric",
+                f"'nominal' is the nominal point (1, 0.5) only, not {where}: use "
+                "'target_acquisition', 'disturbance_rejection' or 'random'",
+            )
 
     @staticmethod
     def check_options(options: dict | None, valid: tuple[str, ...] = RESET_KEYS) -> dict:
