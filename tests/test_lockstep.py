@@ -128,7 +128,7 @@ def _lockstep(c: dict, steps: int = 12) -> None:
                 so, sr, ste, sta, si = e.step(a[i])
             if mode == AutoresetMode.SAME_STEP and (ste or sta):
                 np.testing.assert_array_equal(so, info["final_obs"][i], err_msg=where)
-                _check_info(si, info["final_info"][i], where)
+                _check_info(si, _row_info(info["final_info"], i), where)
                 so, si = e.reset(options=opts[i])  # reset within the step
             np.testing.assert_array_equal(so, obs[i], err_msg=where)
             assert (sr, ste, sta) == (rew[i], term[i], trunc[i]), where

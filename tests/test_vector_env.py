@@ -170,7 +170,8 @@ def test_same_step_autoreset_reports_the_final_observation():
     s_obs, *_ = single.step(a[0])
     assert trunc.all() and info["_final_obs"].all()
     assert np.array_equal(info["final_obs"][0], s_obs)
-    assert info["final_info"][0]["t_min"] == 10.0
+    # Gymnasium's form: a batched dict with its masks, as SyncVectorEnv gives it
+    assert info["final_info"]["t_min"][0] == 10.0 and info["final_info"]["_t_min"].all()
     assert vec.t_min.tolist() == [0.0, 0.0]  # already reset
 
 

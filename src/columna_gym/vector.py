@@ -56,7 +56,7 @@ class ColumnAVectorEnv(VectorEnv):
     ``margin_<name>``, ``cost`` and ``cost_<name>``, ``trip``...), pairs as (N, 2) float
     arrays (in the reset info too: ``op``, ``feed``, ``target``), and ``trajectory`` as an
     (N, len(TRAJ_FIELDS), ticks) array in ``TRAJ_FIELDS`` order. ``final_info`` (SAME_STEP)
-    holds the single env's info dicts.
+    is batched the same way (Gymnasium's form), its rows the single env's final infos.
 
     ## Arguments
 
@@ -176,18 +176,22 @@ class ColumnAVectorEnv(VectorEnv):
         if not len(ended):
             return info
         n = self.num_envs
-        final_obs, final_info = np.empty(n, object), np.empty(n, object)
+        final_obs, rows = np.empty(n, object), []
         mask = np.zeros(n, bool)
         obs = self.core.observe(ended)
         dt = self.tick.dt_min
         for j, i in enumerate(ended):  # the final info as the single env gives it
             t0 = float(info["t_min"][i]) - STEP_MIN
-            row = {
-                k: info_value(k, v[i], t0=t0, dt_min=dt)
-                for k, v in info.items()
-                if not k.startswith("_") and info[f"_{k}"][i]
-            }
-            final_obs[i], final_info[i], mask[i] = obs[j].copy(), row, True
+            rows.append(
+                {
+                    k: info_value(k, v[i], t0=t0, dt_min=dt)
+                    for k, v in info.items()
+                    if not k.startswith("_") and info[f"_{k}"][i]
+                }
+            )
+            final_obs[i], mask[i] = obs[j].copy(), True
+        # Gymnasium's form (SyncVectorEnv's _add_info): a batched dict with its masks
+        final_info = stack_infos(rows, ended, n)
         reset = [self.core.reset_row(i, self._options[i]) for i in ended]
         for key in [k for k in info if k.startswith("_")]:
             info[key] = info[key] & ~mask  # an ended row carries its reset info only
