@@ -162,11 +162,39 @@ def test_a_persistent_offset_free_mpc_starts_its_estimate_afresh_at_a_reset():
     assert not np.any(c.w) and c.get_memory()[2] is None  # the estimate, afresh
 
 
+def test_a_reused_mpc_carries_its_move_within_an_operating_point_only():
+    """The move is a deviation from its controller's linearization: carried into another
+    OP's controller (another QP) it started that episode from a move it never made."""
+    from columna_gym.env import ColumnAEnv
+
+    env = ColumnAEnv(backend="mpc", mpc="paper_c1_reused", scenario="F_step_+20pct")
+    env.reset(seed=0)
+    env.step(np.array([0.99, 0.01], np.float32))
+    moved = env.controller.u_prev.copy()
+    assert np.any(moved)
+    env.reset(seed=0)  # the same OP and start: the same QP, the move carried
+    np.testing.assert_array_equal(env.controller.u_prev, moved)
+    env.reset(options={"op": (0.8, 0.45), "submetric": "target_acquisition"})
+    assert not np.any(env.controller.u_prev)
+
+
 @pytest.mark.parametrize(
     "bad",
-    [{"max_rate": 0.0}, {"max_rate": -0.01}, {"max_rate": float("nan")}, {"mv_bounds": (5, 1)}],
+    [
+        {"max_rate": 0.0},
+        {"max_rate": -0.01},
+        {"max_rate": float("nan")},
+        {"mv_bounds": (5, 1)},
+        {"horizon": 2.5},  # failed late in numpy
+        {"r": (-0.1, 0.1)},  # accepted: a negative move penalty
+        {"q": (float("nan"), 1e4)},
+        {"multiplier": float("nan")},
+        {"offset_free": True, "memory": "cycle"},  # the estimate never formed
+    ],
 )
 def test_bad_mpc_settings_are_named(bad):
-    """max_rate 0 meant no limiter and a negative one drove the setpoints away."""
-    with pytest.raises(RegulatoryBackendError, match=next(iter(bad))):
+    """max_rate 0 meant no limiter and a negative one drove the setpoints away; the others
+    passed, or failed late in scipy or numpy."""
+    match = "offset_free" if bad.get("memory") == "cycle" else next(iter(bad))
+    with pytest.raises(RegulatoryBackendError, match=match):
         MPCSettings(name="x", **bad)

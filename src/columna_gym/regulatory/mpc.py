@@ -27,7 +27,7 @@ import numpy as np
 from ..linear import Linearization, linearize
 from ..model import ColumnAModel
 from ..tolerances import is_whole
-from ..validation import is_finite_real
+from ..validation import is_count, is_finite_real
 from .base import RegulatoryBackendError
 from .batch_block import BlockResult, run_ticks
 from .closed_loop import (
@@ -119,9 +119,19 @@ class MPCSettings:
                 raise RegulatoryBackendError(
                     f"MPCSettings.{attr}={getattr(self, attr)!r}; valid: {', '.join(valid)}"
                 )
-        if self.sample_min <= 0 or self.horizon < 1 or self.multiplier <= 0:
-            raise RegulatoryBackendError(
-                "MPCSettings: sample_min, horizon and multiplier must be positive"
+        positive = {"sample_min": self.sample_min, "multiplier": self.multiplier}
+        if not all(is_finite_real(v) and v > 0 for v in positive.values()):
+            raise RegulatoryBackendError(f"MPCSettings: {positive} must be finite and > 0")
+        if not (is_count(self.horizon) and self.horizon >= 1):
+            raise RegulatoryBackendError(f"MPCSettings.horizon={self.horizon!r}: a whole N >= 1")
+        for name in ("q", "r"):
+            w = getattr(self, name)
+            if len(w) != 2 or not all(is_finite_real(v) and v >= 0 for v in w):
+                raise RegulatoryBackendError(f"MPCSettings.{name}={w!r}: two finite weights >= 0")
+        if self.offset_free and self.memory == "cycle":
+            raise RegulatoryBackendError(  # the estimate was cleared before it ever formed
+                "MPCSettings: offset_free=True needs memory 'episode' or 'persistent' (under "
+                "'cycle' the controller forgets its last prediction every 5-min cycle)"
             )
         rate = self.max_rate
         if rate is not None and not (is_finite_real(rate) and rate > 0):
@@ -494,8 +504,10 @@ class MPCBackend:
     ) -> None:
         old = self.controllers[i]
         ctrl = self.controllers[i] = self._controller_for(x0, mv0, feed)
-        if self.settings.memory == "persistent" and old is not None:
-            u_prev, _, _ = old.get_memory()  # the move; not the estimate across a reset
+        if self.settings.memory == "persistent" and old is not None and old.qp is ctrl.qp:
+            # the move (a deviation from this linearization: not carried to another OP's);
+            # not the estimate across a reset
+            u_prev, _, _ = old.get_memory()
             ctrl.set_memory((u_prev, np.zeros_like(ctrl.w), None))
         self.mv[i] = mv0
         self.z[i] = ControllerState(
