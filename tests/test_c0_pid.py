@@ -98,3 +98,21 @@ def test_simc_shootout_candidates():
         decoupler=((dec[0, 0], dec[0, 1]), (dec[1, 0], dec[1, 1])),
     )
     assert sum(_c0_iaes(simc_dec).values()) == pytest.approx(1.177608, rel=5e-3)
+
+
+@pytest.mark.parametrize(
+    "bad",
+    [
+        {"Kp": (float("nan"), 37.9)},  # LT = 0: y_D fell to 0.19 in 10 min
+        {"max_rate": float("nan")},  # the rate limiter silently off
+        {"detune": float("nan")},
+        {"mv_bounds": (10.0, 0.0)},
+        {"Ti": (0.0, 11.85)},  # ZeroDivisionError
+        {"Ti": (-1.0, 11.85)},
+        {"filter_tau_min": -0.03},
+    ],
+)
+def test_bad_pi_settings_are_named(bad):
+    with pytest.raises(ValueError, match=next(iter(bad))):
+        PISettings(**bad)
+    assert PISettings(Ti=(float("inf"), 11.85)).Ti[0] == float("inf")  # no integral action
