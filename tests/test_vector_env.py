@@ -338,3 +338,14 @@ def test_a_batched_sweep_under_analyzers_and_drawn_plants_writes_the_pool_s_reco
         assert r["score"] == b[k]["score"] or not (
             np.isfinite(r["score"]) or np.isfinite(b[k]["score"])
         )
+
+
+def test_the_vector_env_reports_each_row_s_seed_as_gymnasium_s_vector_envs_do():
+    """Sync/AsyncVectorEnv give the tuple of the sub-envs' seeds; this env gave one random
+    integer (Gymnasium's base made an unseeded generator for the batch)."""
+    vec = ColumnAVectorEnv(3, backend="pid")
+    assert vec.np_random_seed == (-1, -1, -1)
+    vec.reset(seed=4)
+    assert vec.np_random_seed == (4, 5, 6)
+    vec.reset(seed=[7, None, 9])
+    assert vec.np_random_seed == (7, 5, 9)

@@ -114,6 +114,7 @@ class ColumnAVectorEnv(VectorEnv):
         self.action_space = batch_space(self.single_action_space, self.num_envs)
         self.observation_space = batch_space(self.single_observation_space, self.num_envs)
         self._done = np.zeros(self.num_envs, bool)
+        self._row_seeds: list[int | None] = [None] * self.num_envs
         self._options: list[dict] = [{} for _ in range(self.num_envs)]
         self._ready = False
         self._views: list[ColumnAEnv] | None = None
@@ -237,6 +238,12 @@ class ColumnAVectorEnv(VectorEnv):
         return self.core.trip_penalty(self.core_rows)
 
     @property
+    def np_random_seed(self) -> tuple[int, ...]:
+        """Each row's seed of its last seeded reset (-1: none), as Sync/AsyncVectorEnv give
+        them; reading it creates no generator (Gymnasium's base would, for the batch)."""
+        return tuple(-1 if s is None else int(s) for s in self._row_seeds)
+
+    @property
     def done(self) -> np.ndarray:
         """The rows that finished at the last step (and reset at the next, ``NEXT_STEP``)."""
         return self._done.copy()
@@ -263,6 +270,9 @@ class ColumnAVectorEnv(VectorEnv):
             for i, g in zip(rows, rngs, strict=True):
                 self.core.rngs[i] = g
             raise
+        for i in rows:
+            if seeds[i] is not None:
+                self._row_seeds[i] = seeds[i]
         infos = []
         for i, start in zip(rows, starts, strict=True):
             self._options[i] = picked[i]  # an autoreset repeats the row's last explicit options
