@@ -227,3 +227,26 @@ def test_a_cell_the_oracle_failed_or_never_ran_is_named():
     why = {u["cell"]: u["why"] for u in b["unpaired"]}
     assert why["F=1.2 zF=0.55 F_step_+20pct disturbance_rejection"] == "the oracle did not run it"
     assert why["F=0.8 zF=0.45 F_step_+20pct disturbance_rejection"].startswith("the spec or")
+
+
+def test_the_summary_sums_the_captures_denominator_and_a_partial_config_says_so():
+    """A cell where the spec beats the oracle was summed in as negative headroom (2.2, not
+    the captures' 2.7); a config that skipped a paired cell was ranked beside the others
+    with nothing but its cell count to tell."""
+    ops = [(0.8, 0.45), (0.9, 0.475), (1.1, 0.525), (1.2, 0.55)]
+
+    def rec(config, op, iae):
+        return {
+            **{"config": config, "F": op[0], "zF": op[1], "scenario": "F_step_+20pct"},
+            **{"submetric": "disturbance_rejection", "seed": 0, "status": "done", "iae": iae},
+            "condition": "exact",
+        }
+
+    recs = [rec("C1_agent_backend", op, 1.0) for op in ops]
+    recs += [rec("ORACLE", op, 1.5 if i == 0 else 0.1) for i, op in enumerate(ops)]
+    recs += [rec("RL", op, 0.5) for op in (ops[0], *ops[2:])]  # skips a cell with headroom
+    (b,) = headroom(recs, B=200)["backends"].values()
+    summ = b["summary"]["disturbance_rejection"]
+    assert summ["headroom"] == pytest.approx(2.7) and summ["with_headroom"] == 3
+    row = b["configs"]["RL"]["disturbance_rejection"]
+    assert row["missing"] == 1 and "1 paired cells not run" in row["note"]

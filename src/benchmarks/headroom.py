@@ -207,12 +207,15 @@ def _label(k: Key) -> str:
 
 
 def _by_submetric(cells: dict, none: list[str]) -> dict:
-    """Per sub-metric: cells with headroom / all, Σ headroom, Σ headroom / Σ spec IAE."""
+    """Per sub-metric: cells with headroom / all, Σ headroom and Σ headroom / Σ spec IAE
+    over the cells with headroom (the captures' denominator: a cell where the spec beats
+    the oracle is listed as beaten, not summed in as negative headroom)."""
     out = {}
     for sm in sorted({k[3] for k in cells}):
         mine = {k: v for k, v in cells.items() if k[3] == sm}
-        h = sum(v["headroom"] for v in mine.values())
-        s = sum(v["spec"] for v in mine.values())
+        used = [v for k, v in mine.items() if _label(k) not in none]
+        h = sum(v["headroom"] for v in used)
+        s = sum(v["spec"] for v in used)
         out[sm] = {
             "cells": len(mine),
             "with_headroom": sum(_label(k) not in none for k in mine),
@@ -233,6 +236,9 @@ def capture(cells: dict, conf: dict, *, none: set[str], B: int) -> dict:
             "cells": len(keys),
             "used": len(use),
             "excluded_no_headroom": len(keys) - len(use),
+            # cells of the pairing this config never ran: its capture is over fewer cells
+            # than its neighbours' (ranked side by side, they would not compare like with like)
+            "missing": sum(k[3] == sm and k not in conf and _label(k) not in none for k in cells),
         }
         if not use:
             row.update(captured=None, score=None, ci=None, note="no headroom")
@@ -248,10 +254,17 @@ def capture(cells: dict, conf: dict, *, none: set[str], B: int) -> dict:
             ci=ci,
             score_ci=None if ci is None else [100 * ci[0], 100 * ci[1]],
             seeds=len({s for k in use for s in conf[k]}),
-            note="" if ci is not None else "n/a (one resample unit)",
+            note=_capture_note(ci, row["missing"]),
         )
         out[sm] = row
     return out
+
+
+def _capture_note(ci, missing: int) -> str:
+    notes = [] if ci is not None else ["n/a (one resample unit)"]
+    if missing:
+        notes.append(f"{missing} paired cells not run: over fewer cells than the others'")
+    return "; ".join(notes)
 
 
 def _pooled(cells: dict, conf: dict, use: list, idx=None) -> tuple[float, float, int]:
