@@ -19,6 +19,7 @@ __all__ = [
     "MIN_CLUSTERS",
     "cluster_ratio_ci",
     "mean_ci",
+    "seed_bootstrap",
 ]
 
 BOOTSTRAP_SEED = 20260602
@@ -76,3 +77,20 @@ def cluster_ratio_ci(
         )
     lo, hi = float(res.confidence_interval.low), float(res.confidence_interval.high)
     return None if not (np.isfinite(lo) and np.isfinite(hi)) else (lo, hi)
+
+
+def seed_bootstrap(n_seeds: int, stat, *, B: int, rng) -> tuple[float, float]:
+    """The 95 % percentile bootstrap CI of ``stat`` (seed indices (..., n) → values) over
+    ``n_seeds`` seeds, resampled with replacement (identical seeds: a zero-width CI)."""
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", sps.DegenerateDataWarning)
+        res = sps.bootstrap(
+            (np.arange(n_seeds),),
+            stat,
+            n_resamples=B,
+            vectorized=True,
+            method="percentile",
+            confidence_level=0.95,
+            rng=rng,
+        )
+    return float(res.confidence_interval.low), float(res.confidence_interval.high)

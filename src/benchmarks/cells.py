@@ -247,15 +247,6 @@ def _check_plan(seeds, first_seed, horizon_min) -> None:
         )
 
 
-def _check_seeds(cfg: Config, seeds: range) -> None:
-    runnable = cfg.runnable_seeds()
-    if runnable is not None and not set(seeds) <= runnable:
-        raise SweepSettingsError(
-            f"{cfg.name} runs seeds {sorted(runnable)} only (one policy per training seed); "
-            f"asked {seeds.start}..{seeds.stop - 1}"
-        )
-
-
 def _unique(groups: list[Group], suite: str) -> list[Group]:
     """The groups once each (a configuration named twice, or by two names of one, runs
     once); two groups of one id that differ (operating points that print alike) refused."""
@@ -310,8 +301,7 @@ def suite_groups(
         for cond in conditions:
             # a seed draws the noise and the plant: every seed runs off the exact column
             n_seeds = seeds if (cfg.stochastic or cond != "exact") else 1
-            _check_seeds(cfg, range(first_seed, first_seed + n_seeds))
-            if (why := cfg.runnable_condition(cond)) is not None:
+            if (why := cfg.cannot_run(cond, range(first_seed, first_seed + n_seeds))) is not None:
                 raise SweepSettingsError(why)
             for op in ops:
                 nominal = is_nominal(op)

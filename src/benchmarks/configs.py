@@ -124,24 +124,24 @@ class Config:
             kw["mpc"] = mpc_preset(self.mpc, multiplier=self.mpc_multiplier)
         return kw
 
-    def runnable_condition(self, condition: str) -> str | None:
-        """Why this configuration cannot run under ``condition``, or None: an oracle plans on
-        forks of the env, which replay its analyzers' future noise, so off the exact column
-        it would foresee what no causal supervisor can (its headroom is the exact column's)."""
+    def cannot_run(self, condition: str, seeds: range) -> str | None:
+        """Why this configuration cannot run these seeds under ``condition``, or None.
+        Config RL acts with the policy of the cell's training seed and has one per shipped
+        seed; an oracle plans on forks that replay the analyzers' future noise, so off the
+        exact column it would foresee what no causal supervisor can."""
         if self.supervisor.partition(":")[0] in ORACLES and condition != "exact":
             return (
                 f"{self.name} plans on forks that replay the analyzers' future noise: it runs "
                 "on the exact column only"
             )
-        return None
-
-    def runnable_seeds(self) -> frozenset[int] | None:
-        """The seeds this configuration can run (None: any): config RL acts with the policy
-        of the cell's training seed, and has one per shipped seed."""
         if self.supervisor == "rl":
             from supervisors.rl import SHIPPED_POLICIES
 
-            return frozenset(SHIPPED_POLICIES)
+            if not set(seeds) <= set(SHIPPED_POLICIES):
+                return (
+                    f"{self.name} runs seeds {sorted(SHIPPED_POLICIES)} only (one policy per "
+                    f"training seed); asked {seeds.start}..{seeds.stop - 1}"
+                )
         return None
 
     def supervisor_factory(self, llm=None, *, owner: str = ""):

@@ -18,15 +18,20 @@
 from __future__ import annotations
 
 import math
-import warnings
 from collections import defaultdict
 
 import numpy as np
-from scipy import stats as sps
 
 from gate.accounting import gate_accounting
 
-from .bootstrap import BOOTSTRAP_B, BOOTSTRAP_METHOD, BOOTSTRAP_SEED, CLUSTER_B, mean_ci
+from .bootstrap import (
+    BOOTSTRAP_B,
+    BOOTSTRAP_METHOD,
+    BOOTSTRAP_SEED,
+    CLUSTER_B,
+    mean_ci,
+    seed_bootstrap,
+)
 from .gate_stats import rate_cis
 
 __all__ = [
@@ -120,27 +125,11 @@ class _Matrix:
 
 def seed_means(M: np.ndarray) -> np.ndarray:
     """Means over the last axis (seeds) of the seeds that ran: +∞ stays +∞ (a failed seed
-    fails its arm), NaN where none ran (quietly: an unfinished sweep)."""
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore", RuntimeWarning)  # numpy's "mean of empty slice"
-        return np.nanmean(M, axis=-1)
-
-
-def seed_bootstrap(n_seeds: int, stat, *, B: int, rng) -> tuple[float, float]:
-    """The 95 % percentile bootstrap CI of ``stat`` (seed indices (..., n) → values) over
-    ``n_seeds`` seeds, resampled with replacement (identical seeds: a zero-width CI)."""
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore", sps.DegenerateDataWarning)
-        res = sps.bootstrap(
-            (np.arange(n_seeds),),
-            stat,
-            n_resamples=B,
-            vectorized=True,
-            method="percentile",
-            confidence_level=0.95,
-            rng=rng,
-        )
-    return float(res.confidence_interval.low), float(res.confidence_interval.high)
+    fails its arm), NaN where none ran (an unfinished sweep). nanmean's own arithmetic
+    (Σ / count), without its warning machinery on every bootstrap replicate."""
+    ran = np.count_nonzero(~np.isnan(M), axis=-1)
+    with np.errstate(invalid="ignore", divide="ignore"):  # 0 / 0: no seed ran, NaN
+        return np.nansum(M, axis=-1) / ran
 
 
 def p95_failure_aware(values) -> float:

@@ -77,12 +77,11 @@ class RegimeSettings:
     handback_cycles: int = 2
 
     def __post_init__(self) -> None:
-        for name in ("drift_threshold", "cond_threshold", "start_offset", "offset_band"):
+        bands = ("drift_threshold", "cond_threshold", "start_offset", "offset_band")
+        for name in (*bands, "handback_band"):
             v = getattr(self, name)
             if not (is_finite_real(v) and v >= 0):  # NaN switched the detector off
                 raise ValueError(f"RegimeSettings.{name}={v!r}: a finite number >= 0")
-        if not (is_finite_real(self.handback_band) and self.handback_band >= 0):
-            raise ValueError(f"RegimeSettings.handback_band={self.handback_band!r}: >= 0")
         for name in ("offset_cycles", "handback_cycles"):
             v = getattr(self, name)
             if not (is_count(v) and v >= 1):

@@ -95,11 +95,10 @@ class Oracle:
         sigma: tuple[float, float] = (2e-3, 2e-3),
         tolerance: float = PAPER_TOLERANCE,
     ) -> None:
-        counts = {"plan_steps": (plan_steps, 1), "samples": (samples, 2)}
-        counts["iterations"] = (iterations, 0)
-        for name, (v, least) in counts.items():
-            if not (is_count(v) and v >= least):  # 2.7 plan steps were silently 2
-                raise ValueError(f"Oracle {name}={v!r}: a whole number >= {least}")
+        least = {"plan_steps": 1, "samples": 2, "iterations": 0}
+        for name, v in zip(least, (plan_steps, samples, iterations), strict=True):
+            if not (is_count(v) and v >= least[name]):  # 2.7 plan steps were silently 2
+                raise ValueError(f"Oracle {name}={v!r}: a whole number >= {least[name]}")
         if len(sigma) != 2 or not all(is_finite_real(v) and v > 0 for v in sigma):
             raise ValueError(f"Oracle sigma={sigma!r}: two finite spreads > 0 (mole fraction)")
         if not (is_finite_real(tolerance) and tolerance >= 0):  # NaN: every margin admitted
