@@ -122,7 +122,8 @@ def test_dense_solver_through_qpsolvers_gives_the_same_controller():
 def test_offset_free_variants_remove_the_spec_on_bound_offset(preset):
     """What an engineer would use today: with a disturbance estimate the steady offset that
     puts y_D 6.3e-4 above its setpoint under F −20 % (paper_agent) disappears; ``modern`` also
-    samples every minute on the exact hold."""
+    samples every minute on the exact hold. (The filtered estimate, gain 0.2 a sample, has
+    it within 1e-6 after 3 h at 5-min samples: 2.7e-6 after 2 h.)"""
     import dataclasses
 
     import gymnasium as gym
@@ -133,14 +134,44 @@ def test_offset_free_variants_remove_the_spec_on_bound_offset(preset):
         else dataclasses.replace(mpc_preset("paper_c1"), offset_free=True)
     )
     env = gym.make(
-        "columna/ColumnA-v1", scenario="F_step_-20pct", mpc=s, horizon_min=120.0
+        "columna/ColumnA-v1", scenario="F_step_-20pct", mpc=s, horizon_min=180.0
     ).unwrapped
     env.reset(seed=0)
-    for _ in range(24):
+    for _ in range(36):
         *_, info = env.step(np.array([0.99, 0.01], np.float32))
     assert abs(info["y_D"] - 0.99) < 1e-6 and abs(info["x_B"] - 0.01) < 1e-6
     if preset == "modern":
         assert info["mpc_solves"] == 5  # five 1-min samples per 5-min step
+
+
+def test_an_offset_free_mpc_tracks_a_setpoint_change():
+    """``modern`` after a setpoint change from (0.99, 0.01): with the estimate taken whole
+    (gain 1) the loop fed its own model error back and drained a holdup at (0.98, 0.03); at
+    (0.985, 0.02) it cycled with the bottoms flow negative. The filtered estimate tracks."""
+    import dataclasses
+
+    from columna_gym.env import ColumnAEnv
+
+    def run(gain, sp):
+        s = dataclasses.replace(mpc_preset("modern"), estimate_gain=gain)
+        env = ColumnAEnv(backend="mpc", mpc=s, scenario="hold", horizon_min=120.0)
+        env.reset(seed=0)
+        out = []
+        for _ in range(24):
+            *_, term, _, info = env.step(np.array(sp, np.float32))
+            if term:
+                return out, info["trip"]
+            out.append((info["y_D"], info["x_B"], min(info["D"], info["B"])))
+        return np.array(out), None
+
+    for sp in [(0.98, 0.03), (0.985, 0.02)]:
+        traj, trip = run(mpc_preset("modern").estimate_gain, sp)
+        assert trip is None and np.all(traj[:, 2] > 0)
+        np.testing.assert_allclose(traj[-1, :2], sp, atol=1e-6)
+    _, trip = run(1.0, (0.98, 0.03))
+    assert trip is not None and "drained" in trip
+    traj, trip = run(1.0, (0.985, 0.02))
+    assert trip is None and np.ptp(traj[-6:, 1]) > 0.01 and np.any(traj[:, 2] < 0)
 
 
 def test_a_persistent_offset_free_mpc_starts_its_estimate_afresh_at_a_reset():
@@ -190,6 +221,9 @@ def test_a_reused_mpc_carries_its_move_within_an_operating_point_only():
         {"q": (float("nan"), 1e4)},
         {"multiplier": float("nan")},
         {"offset_free": True, "memory": "cycle"},  # the estimate never formed
+        {"estimate_gain": 0.0},  # the estimate never moved
+        {"estimate_gain": 1.5},
+        {"estimate_gain": float("nan")},
     ],
 )
 def test_bad_mpc_settings_are_named(bad):

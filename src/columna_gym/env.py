@@ -250,6 +250,10 @@ class ColumnAEnv(gym.Env):
       per machine), the same code bit for bit. The MPC's QPs are solved through
       ``LinearMPC.solve_rows``: a minimizer inside the MV box is taken exactly (before: OSQP's
       iterate, up to ~3e-7 from it in u); the pinned MPC figures hold at their tolerances.
+    * v1, offset-free estimate (opt-in only: ``offset_free=True``, the ``modern`` preset):
+      the disturbance estimate is filtered (``MPCSettings.estimate_gain`` 0.2); taken whole
+      it cycled or drained a holdup after a setpoint change. ``estimate_gain=1.0`` is the
+      estimate before. Defaults and the paper presets unchanged bit for bit.
     * v0: initial release.
     """
 

@@ -79,6 +79,11 @@ class MPCSettings:
             ``"cycle"`` a fresh controller every supervisory step (the paper's agent backend).
         offset_free: estimate a constant state disturbance from the one-step prediction
             error and add it to the model (removes the steady-state offset).
+        estimate_gain: the offset-free estimate's filter gain, w ← w + gain·(x − x̂), with
+            x̂ the one-step prediction including w; 1 takes the last prediction error whole.
+            Gain 1 puts the nonlinear plant in a limit cycle after a setpoint change (x_B
+            0.031 ↔ 0.009, bottoms flow negative); 0.2 was chosen by measurement (the env
+            manual, "The offset-free MPC").
         max_rate: setpoint rate limit in mole fraction/min, or ``None`` (targets as steps).
         solver: any ``qpsolvers`` solver name installed; ``solver_options`` are passed on
             (the defaults are OSQP's: pass ``solver_options=()`` with another solver). The
@@ -96,6 +101,7 @@ class MPCSettings:
     linearization: Literal["start", "nominal"] = "start"
     memory: Literal["episode", "persistent", "cycle"] = "episode"
     offset_free: bool = False
+    estimate_gain: float = 0.2
     max_rate: float | None = None
     solver: str = "osqp"
     solver_options: tuple[tuple[str, Any], ...] = (
@@ -133,6 +139,9 @@ class MPCSettings:
                 "MPCSettings: offset_free=True needs memory 'episode' or 'persistent' (under "
                 "'cycle' the controller forgets its last prediction every 5-min cycle)"
             )
+        g = self.estimate_gain
+        if not (is_finite_real(g) and 0 < g <= 1):
+            raise RegulatoryBackendError(f"MPCSettings.estimate_gain={g!r}: a gain in (0, 1]")
         rate = self.max_rate
         if rate is not None and not (is_finite_real(rate) and rate > 0):
             raise RegulatoryBackendError(  # 0 read as "no limiter", a negative one ran away
@@ -324,7 +333,8 @@ class LinearMPC:
         for j, ci in enumerate(ctrls):  # the disturbance estimate, per controller
             if ci.settings.offset_free and ci._last is not None:
                 px, pu, pd = ci._last
-                ci.w = dx[j] - (qp.Ad @ px + qp.Bu @ pu + qp.Bdd @ pd)
+                innovation = dx[j] - (qp.Ad @ px + qp.Bu @ pu + qp.Bdd @ pd + ci.w)
+                ci.w = ci.w + ci.settings.estimate_gain * innovation
         w = np.stack([c.w for c in ctrls])
         u_prev = np.stack([c.u_prev for c in ctrls])
         ysp = setpoint - lin.C @ lin.x_ss
