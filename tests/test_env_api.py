@@ -65,6 +65,23 @@ def test_set_state_and_fork_reproduce_bit_for_bit(backend):
         np.testing.assert_array_equal(r[4]["trajectory"]["y_D"], f[4]["trajectory"]["y_D"])
 
 
+def test_set_state_refuses_another_backends_state():
+    """An MPC's state loaded into a PI env became its integrators (and PI's into an MPC
+    env failed on unpacking); now a named error, the env unchanged."""
+    from columna_gym.regulatory import RegulatoryBackendError
+
+    envs = {b: make(backend=b).unwrapped for b in ("mpc", "pid")}
+    for e in envs.values():
+        e.reset(seed=0)
+    for mine, theirs in (("pid", "mpc"), ("mpc", "pid")):
+        before = envs[mine].get_state()
+        with pytest.raises(RegulatoryBackendError, match="another backend"):
+            envs[mine].set_state(envs[theirs].get_state())
+        after = envs[mine].get_state()
+        np.testing.assert_array_equal(after.x, before.x)
+        np.testing.assert_array_equal(after.backend[0], before.backend[0])
+
+
 def test_fork_never_changes_parent_and_holds_the_feed():
     env = make(scenario="F_step_+20pct").unwrapped
     env.reset(seed=0)

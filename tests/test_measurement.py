@@ -47,6 +47,26 @@ def test_noise_has_the_configured_std_and_the_plant_is_untouched():
     assert np.std(dx) == pytest.approx(5e-4, rel=0.05)
 
 
+def test_noisy_samples_stay_in_the_observation_space():
+    """x_B = 0.01 under σ = 5e-3: some samples fall below the space's −1e-3. The observation
+    is clipped to the space; ``info`` keeps the raw sample."""
+    env = ColumnAEnv(
+        backend="pid",
+        scenario="hold",
+        horizon_min=1500.0,
+        measurement=Measurement(noise_std=(2e-3, 5e-3)),
+    )
+    env.reset(seed=0)
+    raw = []
+    for _ in range(300):
+        obs, *_, info = env.step(SPEC)
+        assert env.observation_space.contains(obs), obs
+        raw.append(info["x_B_measured"])
+        if info["x_B_measured"] >= -1e-3:
+            assert obs[1] == np.float32(info["x_B_measured"])
+    assert sum(x < -1e-3 for x in raw) >= 2  # the clip was exercised
+
+
 def test_a_five_minute_dead_time_shows_the_previous_step_exactly():
     m = Measurement(dead_time_min=5.0)
     rows = _episode(m, op=(1.2, 0.55), submetric="target_acquisition")

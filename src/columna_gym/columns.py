@@ -67,6 +67,12 @@ V0_FAILURE_REWARD = -1e3
 _T = {name: i for i, name in enumerate(TRAJ_FIELDS)}
 
 
+# Physical bounds of the observation fields (``env.OBS_FIELDS``); a trip keeps the last
+# physical state, and analyzer samples are clipped to them, so observations stay inside.
+OBS_LOW = np.array([-1e-3, -1e-3, 0, 0, -100, -100, 0, 0, 0, 0, 0, 0, 0, 0, 0], np.float32)
+OBS_HIGH = np.array([1.001, 1.001, 10, 10, 100, 100, 10, 1, 10, 10, 1, 1, 1, 1, 1], np.float32)
+
+
 @dataclass(frozen=True, kw_only=True, eq=False)
 class EnvState:
     """Everything that evolves in one env (a row): see ``ColumnAEnv.get_state``."""
@@ -664,7 +670,8 @@ class Columns:
         obs = np.empty((len(rows), 15), np.float32)
         obs[:, 0], obs[:, 1] = x[:, IDX_YD], x[:, IDX_XB]
         for j in np.flatnonzero(self.sampled[rows]) if self.any_sampled else ():
-            obs[j, :2] = self.meas[rows[j]]
+            # a noisy sample can leave [0, 1]: clipped to the space (info keeps it raw)
+            obs[j, :2] = np.clip(self.meas[rows[j]], OBS_LOW[:2], OBS_HIGH[:2])
         obs[:, 2:6] = last[:, :4]
         obs[:, 6:8] = feed[:, :2]
         obs[:, 8], obs[:, 9] = x[:, IDX_MD], x[:, IDX_MB]
@@ -700,8 +707,8 @@ class Columns:
         )
 
     def set_state(self, i: int, state: EnvState) -> None:
+        self.backend.set_row(i, state.backend)  # first: it refuses another backend's state
         self.x[i] = state.x
-        self.backend.set_row(i, state.backend)
         self.k[i], self.scenarios[i] = state.step_index, state.scenario
         self.ops[i], self.submetrics[i] = state.op, state.submetric
         self.iae_total[i] = state.iae_total

@@ -16,6 +16,8 @@ from gymnasium import spaces
 from .column import ColumnA
 from .columns import (
     BACKENDS,
+    OBS_HIGH,
+    OBS_LOW,
     REWARD_CONTRACTS,
     STEP_MIN,
     TRIP_PENALTY_PER_MIN,
@@ -73,9 +75,6 @@ OBS_INDEX = {name: i for i, name in enumerate(OBS_FIELDS)}
 #: the measured (y_D, x_B) and the spec's target (y_D, x_B) pairs, as slices of an observation
 OBS_MEASURED = slice(OBS_INDEX["y_D"], OBS_INDEX["x_B"] + 1)
 OBS_TARGET = slice(OBS_INDEX["target_y_D"], OBS_INDEX["target_x_B"] + 1)
-# Physical bounds of OBS_FIELDS (a trip keeps the last physical state, so obs stay inside).
-OBS_LOW = np.array([-1e-3, -1e-3, 0, 0, -100, -100, 0, 0, 0, 0, 0, 0, 0, 0, 0], np.float32)
-OBS_HIGH = np.array([1.001, 1.001, 10, 10, 100, 100, 10, 1, 10, 10, 1, 1, 1, 1, 1], np.float32)
 
 
 @dataclass(frozen=True, kw_only=True, eq=False)
@@ -254,6 +253,9 @@ class ColumnAEnv(gym.Env):
       the disturbance estimate is filtered (``MPCSettings.estimate_gain`` 0.2); taken whole
       it cycled or drained a holdup after a setpoint change. ``estimate_gain=1.0`` is the
       estimate before. Defaults and the paper presets unchanged bit for bit.
+    * v1, observations: an analyzer sample outside the observation space (σ of 1e-3 or
+      more near a bound) is clipped to it in the observation; ``info`` keeps it raw, the
+      loops on analyzers read it raw. Exact measurement unchanged bit for bit.
     * v0: initial release.
     """
 

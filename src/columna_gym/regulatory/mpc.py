@@ -619,6 +619,10 @@ class MPCBackend:
         return (self.z[i].copy(), tuple(float(v) for v in self.mv[i]), mem, ctrl)
 
     def set_row(self, i: int, state: tuple) -> None:
+        if len(state) != 4:
+            raise RegulatoryBackendError(
+                "set_state: the state is another backend's (PI's); this env runs the MPC"
+            )
         z, mv, mem, ctrl = state
         self.z[i], self.mv[i] = np.asarray(z, float), mv
         own = self.controllers[i]

@@ -9,6 +9,7 @@ import numpy as np
 from ..model import IDX_XB, IDX_YD, ColumnAModel
 from ..params import ColumnAParameters
 from ..validation import is_finite_real
+from .base import RegulatoryBackendError
 from .batch_block import BlockResult, run_ticks
 from .closed_loop import (
     N_CONTROLLER,
@@ -174,6 +175,10 @@ class PIBackend:
         return (self.z[i].copy(),)
 
     def set_row(self, i: int, state: tuple) -> None:
+        if len(state) != 1:  # an MPC's (z, mv, memory, controller) loaded as PI integrators
+            raise RegulatoryBackendError(
+                "set_state: the state is another backend's (an MPC's); this env runs PI"
+            )
         self.z[i] = np.asarray(state[0], dtype=float)
 
 
