@@ -74,7 +74,7 @@ def test_cached_pre_stage_matches_spec(key):
     assert abs(op.VB_star - PRE_STAGE[key][1]) <= 1e-3
     x = op.pre_stage_state
     assert max(abs(x[40] - 0.99), abs(x[0] - 0.01)) <= 5e-4
-    assert 140 <= op.cond_pre_stage <= 152  # SPEC §2.5: 143–151 once on spec
+    assert 143 <= op.cond_pre_stage <= 151  # SPEC §2.5: about 143–151 once on spec
 
 
 def test_pre_stage_holdups_follow_the_level_law():

@@ -142,6 +142,40 @@ def test_lagrangian_cost_is_subtracted_and_the_multiplier_follows_the_cost():
     _, r, _, _, info = env.step(np.array([0.99, 0.01], np.float32))
     assert info["cost"] == 1.0  # off spec at the natural start: a margin is negative
     assert r == info["reward_env"] - 0.5 and info["lagrange_multiplier"] == 0.5
+    env.set_multiplier(2.0)
+    _, r, _, _, info = env.step(np.array([0.99, 0.01], np.float32))
+    assert info["cost"] == 1.0 and info["lagrange_multiplier"] == 2.0
+    assert r == info["reward_env"] - 2.0
+    nominal = LagrangianCost(gym.make("columna/ColumnA-v1", backend="pid"), multiplier=2.0)
+    nominal.reset(seed=0)
+    _, r, _, _, info = nominal.step(np.array([0.99, 0.01], np.float32))
+    assert info["cost"] == 0.0 and r == info["reward_env"]  # λ·cost, not λ
+
+    # the callback's dual ascent: λ ← max(0, λ + lr·(mean cost − limit)), pushed to the envs
+    from stable_baselines3 import PPO
+    from stable_baselines3.common.logger import configure
+    from stable_baselines3.common.vec_env import DummyVecEnv
+
+    from supervisors.rl import lagrange_callback
+
+    vec = DummyVecEnv([lambda: LagrangianCost(gym.make("columna/ColumnA-v1", backend="pid"))])
+    cb = lagrange_callback(lr=0.5, limit=0.25, init=0.1)
+    model = PPO("MlpPolicy", vec, n_steps=8, batch_size=8, device="cpu")
+    model.set_logger(configure(None, []))
+    cb.init_callback(model)
+    for costs in ([1.0, 0.0], [1.0, 1.0]):  # one rollout: mean cost 0.75
+        cb.locals = {"infos": [{"cost": c} for c in costs]}
+        cb.on_step()
+    cb.on_rollout_end()
+    assert cb.multiplier == pytest.approx(0.1 + 0.5 * (0.75 - 0.25))
+    assert vec.get_attr("multiplier") == [cb.multiplier]
+    cb.locals = {"infos": [{"cost": 0.0}]}
+    cb.on_step()
+    cb.on_rollout_end()  # 0.35 + 0.5·(0 − 0.25)
+    assert cb.multiplier == pytest.approx(0.225)
+    for _ in range(3):  # no cost: down by 0.125 a rollout, floored at 0
+        cb.on_rollout_end()
+    assert cb.multiplier == 0.0 and [h["lambda"] for h in cb.history][-1] == 0.0
 
 
 def _short(tmp_path, **kw):

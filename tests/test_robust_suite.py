@@ -64,7 +64,9 @@ def test_a_sweep_over_conditions_reports_each_on_its_own(tmp_path):
     assert gate["labelled"] == gate["proposals"] > 0
     # the paper's tables are on the exact column's cells only
     per = summary["per_scenario"]["disturbance_rejection"]
-    assert all(len(v) for v in per.values())
+    assert per and all(len(v) for v in per.values())
+    # one cell per (scenario, arm) at one seed: 2 if the analyzer's cells were pooled in
+    assert all(v["n"] == 1 for arms in per.values() for v in arms.values())
     md = (out / "report" / "report.md").read_text()
     assert "## Conditions" in md and "| analyzer | C1_agent_backend |" in md
 

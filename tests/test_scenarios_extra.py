@@ -89,13 +89,16 @@ def test_a_custom_scenario_follows_its_knots():
 
 def test_the_env_runs_a_custom_scenario_and_its_held_fork():
     env = ColumnAEnv(backend="pid", op=OP, submetric="disturbance_rejection")
-    env.reset(seed=0, options={"scenario": {"F": [[5, 1.2]], "name": "mine"}})
+    env.reset(seed=0, options={"scenario": {"F": [[5, 1.2], [30, 1.0]], "name": "mine"}})
     assert env.scenario.name == "mine"
     env.step(np.array([0.99, 0.01]))
     _, _, _, _, info = env.step(np.array([0.99, 0.01]))
     assert info["F"] == pytest.approx(1.32)
-    fork = env.fork(hold_disturbance=True)
-    assert fork.scenario.feed(100.0)[0] == pytest.approx(1.32)
+    # at 10 min: the held fork keeps F +20 % past the knot at 30 min, the env and an
+    # unheld fork go back to the OP's 1.1
+    assert env.fork(hold_disturbance=True).scenario.feed(100.0)[0] == pytest.approx(1.32)
+    assert env.scenario.feed(100.0)[0] == pytest.approx(1.1)
+    assert env.fork(hold_disturbance=False).scenario.feed(100.0)[0] == pytest.approx(1.1)
 
 
 @pytest.mark.parametrize(

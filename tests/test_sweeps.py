@@ -473,6 +473,7 @@ def test_report_writes_tables_json_and_figures(tmp_path):
     assert data["per_scenario"]["nominal"]["C0"]["F_step_+20pct"]["median"] == pytest.approx(
         0.331154, rel=5e-3
     )
+    assert {"per_scenario_iae.png", "dashboard.png"} <= set(summary["figures"])
     for name in summary["figures"]:
         assert (rep / name).stat().st_size > 5000
     assert (rep / "cells.parquet").exists()

@@ -178,4 +178,5 @@ def test_a_plant_drawn_per_episode_does_not_keep_a_model_each():
     live = sum(type(o) is ColumnAModel for o in gc.get_objects())  # no attribute access
     assert get_model.cache_info().currsize == shared
     held = _plant_column.cache_info().currsize  # the drawn-plant columns' cache (at most 8)
+    assert held <= 8  # 36 plants drawn: an unbounded cache would hold 24 here
     assert live <= shared + held and len(simulator._CACHE) <= live

@@ -152,8 +152,8 @@ def test_core_install_has_no_llama_cpp_and_no_torch(core):
     assert "columna-gym" in installed
     for heavy in ("torch", "llama-cpp-python", "stable-baselines3", "ray", "matplotlib"):
         assert heavy not in installed, heavy
-    # minutes at most, not the 6–15 min of the llama.cpp build
-    assert core["figures"]["install_s"] < 600, core["figures"]
+    # (the install's wall time is a reported figure, core["figures"]["install_s"], not a
+    # check: the list above already says no llama.cpp was built)
 
 
 def test_core_commands_run_from_the_installed_wheel(core):
