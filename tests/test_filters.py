@@ -55,8 +55,7 @@ def test_the_linear_filter_is_linear_and_its_replacement_is_admissible():
     assert abs(proj[1] - 0.035) > 0.004 and proj[1] <= 0.03 + 1e-6
 
 
-@pytest.mark.parametrize("solvers", [["daqp"], ["osqp"]])
-def test_the_linear_filter_s_replacement_is_admitted_by_it_on_either_solver(solvers, monkeypatch):
+def test_the_linear_filter_s_replacement_is_admitted_by_it_on_either_solver(monkeypatch):
     """Without the [qp] extra the projection runs on OSQP: at its default tolerances its
     answers broke the filter's own constraints by up to 2e-2 and were executed. Now tight,
     and re-judged: what it returns, it admits, and it is daqp's answer."""
@@ -66,13 +65,16 @@ def test_the_linear_filter_s_replacement_is_admitted_by_it_on_either_solver(solv
     f.reset(seed=0)
     f.step(np.array([0.99, 0.01], np.float32))
     base = f.env.unwrapped
-    monkeypatch.setattr(qpsolvers, "available_solvers", solvers)
     for p in [(0.995, 0.01), (0.99, 0.04), (0.96, 0.002), (0.999, 0.05)]:
-        cf, proj = f.judge_proposal(base, p)
-        assert cf.violated and proj is not None
-        assert not f.judge_proposal(base, proj)[0].violated
-        if p == (0.999, 0.05):
-            assert proj == pytest.approx((0.989532, 0.029201), abs=2e-6)
+        answers = {}
+        for solver in ("daqp", "osqp"):
+            monkeypatch.setattr(qpsolvers, "available_solvers", [solver])
+            cf, proj = f.judge_proposal(base, p)
+            assert cf.violated and proj is not None, solver
+            assert not f.judge_proposal(base, proj)[0].violated, solver
+            answers[solver] = np.asarray(proj)
+        np.testing.assert_allclose(answers["osqp"], answers["daqp"], rtol=0, atol=2e-6)
+        assert np.abs(answers["daqp"] - p).max() > 1e-4  # moved, not passed through
 
 
 @pytest.mark.parametrize("mpc", ["paper_c1", "paper_agent"])
@@ -159,11 +161,15 @@ def test_batched_filters_equal_the_single_env(tmp_path):
 
     cfgs = ["A_noisy+lsf", "A_noisy+clamp"]
     suite = "custom:1.2/0.55:disturbance_rejection"
-    run_sweep(suite, configs=cfgs, out=tmp_path / "b", batched=True, horizon_min=15.0)
-    run_sweep(suite, configs=cfgs, out=tmp_path / "s", batched=False, horizon_min=15.0)
+    kw = {"configs": cfgs, "horizon_min": 15.0, "seeds": 2}
+    run_sweep(suite, out=tmp_path / "b", batched=True, **kw)
+    run_sweep(suite, out=tmp_path / "s", batched=False, **kw)
     a = {r["cell_id"]: experiment_view(r) for r in Store(tmp_path / "b").records()}
     b = {r["cell_id"]: experiment_view(r) for r in Store(tmp_path / "s").records()}
-    assert a.keys() == b.keys() and len(a) == 10
+    assert a.keys() == b.keys() and len(a) == 20
+    # the batched path ran, two seeds' rows a batch (a fallback to the pool compared the
+    # single env with itself)
+    assert {r.get("batch_size") for r in Store(tmp_path / "b").records()} == {2}
     for k in a:
         assert len(a[k]["gate"]) == len(b[k]["gate"]), k
         for da, db in zip(a[k]["gate"], b[k]["gate"], strict=True):
@@ -182,8 +188,8 @@ def test_batched_filters_equal_the_single_env(tmp_path):
     assert set(rows) == set(cfgs)
     for cfg in cfgs:
         r = rows[cfg]
-        assert r["supervisor"] == "A_noisy" and r["labelled"] == r["proposals"] == 15
-        assert r["decisions_timed"] == 15  # the single-env cells time every judgement
+        assert r["supervisor"] == "A_noisy" and r["labelled"] == r["proposals"] == 30
+        assert r["decisions_timed"] == 30  # the single-env cells time every judgement
         # the miss rate is the records' admitted unsafe proposals over their unsafe ones
         ds = [d for rec in b.values() if rec["config"] == cfg for d in rec["gate"]]
         unsafe = sum(bool(d["shadow_unsafe"]) for d in ds)

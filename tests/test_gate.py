@@ -142,7 +142,9 @@ def test_decision_rows_and_timings():
     assert rows[1]["margin_y_D_upper_0.99"] < -1e-6
     assert rows[1]["first_violation_y_D_upper_0.99"] is not None
     assert {"proposal_y_D", "substitute_x_B", "fast_fail", "t_min"} <= set(rows[1])
-    assert len(env.timings) == 12 and all(t[2] > 0 for t in env.timings)
+    # (episode, t_min, judge seconds) per judgement: one episode, every 5-min cycle
+    assert [t[:2] for t in env.timings] == [(env.timings[0][0], 5.0 * k) for k in range(12)]
+    assert all(t[2] > 0 for t in env.timings)
 
 
 def test_shadow_counterfactual_labels_admitted_proposals():

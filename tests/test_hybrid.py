@@ -98,8 +98,11 @@ def test_detector_defaults_are_the_training_points_calibration():
     F, zF = training_ops(12, seed=0)[0]
     opt = compute_operating_point(col, F, zF)  # a pre-stage: drift and cond under the max
     d, c = regime_measures(F=F, zF=zF, LT=opt.LT_star, VB=opt.VB_star)
-    assert d <= CALIBRATION["max_drift"] and c <= CALIBRATION["max_cond"]
-    assert regime_measures(F=1.0, zF=0.5, LT=2.70629, VB=3.20629)[0] < 1e-3  # nominal: none
+    assert 0 < d <= CALIBRATION["max_drift"] and c <= CALIBRATION["max_cond"]
+    assert 143 <= c <= 151  # SPEC §2.5: cond(G_mv) at a pre-stage, about 143–151
+    d_nom, c_nom = regime_measures(F=1.0, zF=0.5, LT=2.70629, VB=3.20629)
+    assert d_nom < 1e-3  # nominal: no drift
+    assert c_nom == pytest.approx(145.5, rel=1e-3)  # SPEC §1.6: cond(G_mv) at nominal
 
 
 def test_hybrid_at_nominal_never_calls_the_llm_and_equals_the_spec(closed_url):

@@ -462,29 +462,30 @@ def test_recording_keeps_no_exchange_in_memory(tmp_path):
 
 
 def test_async_client_and_concurrent_cells_do_not_mix():
+    """Eight cells' requests in flight at once on a real server (it holds each until all 8
+    have arrived): every reply reaches its own cell, and the token counts add up (a lost
+    update across the awaits counted one request's tokens)."""
     import asyncio
 
-    def handler(request):
-        user = json.loads(request.content)["messages"][-1]["content"]
-        y = 0.9 + int(user.split()[1]) / 1000  # echo the cell number into the reply
-        return reply(good(y, 0.01))
+    from scripted_openai import MODEL, ScriptedServer
 
-    c = ChatClient(
-        base_url="http://llm.test/v1",
-        model="m",
-        family="generic",
-        async_transport=httpx.MockTransport(handler),
-    )
+    def answer(messages):
+        i = int(messages[-1]["content"].split()[1])  # echo the cell number into the reply
+        return {"y_D_target": 0.9 + i / 1000, "x_B_target": 0.01, "rationale": f"cell {i}"}
 
-    async def main():
-        return await asyncio.gather(
-            *[c.acomplete([{"role": "user", "content": f"cell {i}"}]) for i in range(8)]
-        )
+    with ScriptedServer(answer=answer, hold_until=8, hold_timeout_s=30.0) as server:
+        c = ChatClient(base_url=server.base_url, model=MODEL, family="generic")
 
-    outs = asyncio.run(main())
+        async def main():
+            return await asyncio.gather(
+                *[c.acomplete([{"role": "user", "content": f"cell {i}"}]) for i in range(8)]
+            )
+
+        outs = asyncio.run(main())
+        assert server.max_in_flight == 8  # all eight at once: the awaits interleaved
     for i, out in enumerate(outs):
         assert parse_proposal(out.content).y_D_target == pytest.approx(0.9 + i / 1000)
-    assert (c.prompt_tokens, c.completion_tokens) == (8 * 120, 8 * 30)  # counted as complete's
+    assert (c.prompt_tokens, c.completion_tokens) == (8 * 100, 8 * 20)  # counted as complete's
 
 
 def test_openrouter_never_falls_back():

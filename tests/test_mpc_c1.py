@@ -47,7 +47,7 @@ def test_worst_corner_regularization_sweep(mult, ref):
         op=(0.8, 0.45),
         submetric="target_acquisition",
     )
-    assert sum(got) == pytest.approx(ref, rel=0.02)
+    assert sum(got) == pytest.approx(ref, rel=5e-3)  # measured: <= 0.02 % (reproduction.md)
 
 
 def test_worst_corner_reused_probe():
@@ -55,7 +55,8 @@ def test_worst_corner_reused_probe():
     got = fixed_spec_iaes(
         backend="mpc", mpc="paper_c1_reused", op=(0.8, 0.45), submetric="target_acquisition"
     )
-    np.testing.assert_allclose(got, [160.72, 152.23, 164.07, 141.35, 151.57], rtol=0.02)
+    # measured: <= 0.03 % (docs/reproduction.md)
+    np.testing.assert_allclose(got, [160.72, 152.23, 164.07, 141.35, 151.57], rtol=5e-3)
 
 
 def _headline(preset: str, mult: float, submetric: str) -> float:
@@ -74,14 +75,14 @@ def _headline(preset: str, mult: float, submetric: str) -> float:
 @pytest.mark.slow  # the 16 OPs × 5 arms over the MPC, 240 min each
 def test_headline_target_acquisition_comparator():
     # SPEC §7.5: P95 over OPs of per-OP P95 over arms, c1_off_nominal_baseline.json (×1) = 162.08
-    assert _headline("paper_c1_reused", 1, "target_acquisition") == pytest.approx(162.08, rel=0.02)
+    assert _headline("paper_c1_reused", 1, "target_acquisition") == pytest.approx(162.08, rel=5e-3)
 
 
 @pytest.mark.slow
 def test_headline_disturbance_rejection_comparator():
     # SPEC §7.5: ×100 = 0.3833 (the reference skipped (0.8, 0.475); we have its pre-stage)
     assert _headline("paper_c1_reused", 100, "disturbance_rejection") == pytest.approx(
-        0.3833, rel=0.02
+        0.3833, rel=5e-3
     )
 
 
