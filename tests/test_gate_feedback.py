@@ -60,6 +60,22 @@ def server():
         yield s
 
 
+def test_the_prompt_reports_the_feed_the_cycle_runs_on():
+    """SPEC §5.2: the feed is read at the cycle's start; F +20 % at 5 min is cycle 1's.
+    The prompt read the last step's feed from ``info``: F = 1.000 at cycle 1, while the MPC
+    (and the gate's fork) ran that cycle on 1.2."""
+    import gymnasium as gym
+
+    with ScriptedServer() as s:
+        env = gym.make("columna/ColumnA-v1", scenario="F_step_+20pct", horizon_min=15.0)
+        sup = _llm(s)
+        sup.reset(seed=0)
+        rollout(env.unwrapped, sup.act, seed=0)
+        users = [m[-1]["content"] for m in s.prompts]
+    assert len(users) == 3
+    assert "F = 1.000" in users[0] and "F = 1.200" in users[1] and "F = 1.200" in users[2]
+
+
 def test_the_scripted_endpoint_is_fatal_behind_the_paper_gate(server):
     env = _env()
     res = _episode(env, _llm(server))

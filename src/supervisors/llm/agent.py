@@ -145,7 +145,10 @@ class LLMSupervisor:
 
     # -- Observer ----------------------------------------------------------------------------
     def observe(self, obs: np.ndarray, info: dict) -> dict:
-        """The report the prompt is built from: the MVs actually applied, not the start MVs."""
+        """The report the prompt is built from: the MVs actually applied, not the start MVs;
+        the feed at the cycle's start (SPEC §5.2: the cycle runs on it), from the
+        observation (``info``'s F and zF are the step's that just ended: the prompt read a
+        step disturbance one cycle after the MPC and the gate's fork had it)."""
         # what the analyzers report when the env has them (the true values stay in info)
         y_D = float(info.get("y_D_measured", info.get("y_D", obs[OBS_INDEX["y_D"]])))
         x_B = float(info.get("x_B_measured", info.get("x_B", obs[OBS_INDEX["x_B"]])))
@@ -156,8 +159,9 @@ class LLMSupervisor:
             "t_min": float(info.get("t_min", 0.0)),
             "y_D": y_D,
             "x_B": x_B,
-            **{k: float(info.get(k, obs[OBS_INDEX[k]])) for k in ("LT", "VB", "F", "zF")},
-            "qF": float(info.get("qF", 1.0)),
+            **{k: float(info.get(k, obs[OBS_INDEX[k]])) for k in ("LT", "VB")},
+            **{k: float(obs[OBS_INDEX[k]]) for k in ("F", "zF")},
+            "qF": float(info.get("qF", 1.0)),  # constant over an episode (Scenario.qF)
             "iae": float(info.get("iae_total", 0.0)),
         }
 
