@@ -76,6 +76,28 @@ def test_the_prompt_reports_the_feed_the_cycle_runs_on():
     assert "F = 1.000" in users[0] and "F = 1.200" in users[1] and "F = 1.200" in users[2]
 
 
+def test_escalations_are_counted_in_the_record_and_the_usage():
+    """SPEC §8.5: an escalation is logged and counted (as a gate block is); the records
+    kept it per cycle, but no count reached the report."""
+    from benchmarks import run_cell
+    from benchmarks.report import _llm_section
+    from benchmarks.usage import llm_usage
+
+    good = {"y_D_target": 0.99, "x_B_target": 0.01, "rationale": "spec"}
+    inverted = {"y_D_target": 0.01, "x_B_target": 0.99, "rationale": "inverted"}
+    calls = iter(range(100))
+    with ScriptedServer(answer=lambda m: good if next(calls) == 0 else inverted) as s:
+        endpoint = {"base_url": s.base_url, "model": MODEL, "family": "generic"}
+        rec = run_cell(
+            config="C2", scenario="F_step_+20pct", seed=0, horizon_min=15, endpoint=endpoint
+        )
+    assert rec.status == "done"
+    assert [c["escalated"] for c in rec.llm_cycles] == [False, True, True]
+    u = llm_usage([vars(rec)])
+    assert u["cycles"] == 3 and u["escalated_cycles"] == 2
+    assert "| 3 (2) |" in "\n".join(_llm_section({"C2": u}))
+
+
 def test_the_scripted_endpoint_is_fatal_behind_the_paper_gate(server):
     env = _env()
     res = _episode(env, _llm(server))

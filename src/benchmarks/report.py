@@ -579,7 +579,7 @@ def _llm_section(usage: dict) -> list[str]:
             [
                 cfg,
                 f"{', '.join(u['endpoint'])} / {', '.join(u['models'])}",
-                u["cycles"],
+                f"{u['cycles']} ({u['escalated_cycles']})",
                 f"{p(t, 'p50')} / {p(t, 'p95')}",
                 f"{p(lat, 'p50')} / {p(lat, 'p95')} / {p(lat, 'max')}",
                 u["requests"],
@@ -595,7 +595,7 @@ def _llm_section(usage: dict) -> list[str]:
         "endpoint file gives prices.",
         "",
         *_table(
-            "config | endpoint / model | cycles | tokens/cycle P50 / P95 | "
+            "config | endpoint / model | cycles (escalated) | tokens/cycle P50 / P95 | "
             "LLM s/cycle P50 / P95 / max | requests | retries (s waited) | cost per cell | "
             "cost total",
             rows,
