@@ -296,6 +296,8 @@ CONFIGS: dict[str, Config] = {
         # the LLM supervisor over the agents' MPC (and C2_pid over PI), ungated and gated
         _llm("C2", prompt="v1"),
         _llm("C2_v2", prompt="v2_disambiguated"),
+        # one PI controller for the episode, its limiter ramping between targets (the paper's
+        # "unmodified C0 stack"; the reference code re-seeded PIs at (L0, V0) every cycle)
         _llm("C2_pid", prompt="v1", backend="pid"),
         _llm("C3", prompt="v1", gated=True, twin="C2"),
         _llm("C3_v2", prompt="v2_disambiguated", gated=True, twin="C2_v2"),
