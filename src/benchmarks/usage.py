@@ -62,9 +62,8 @@ def llm_usage(records, *, period_s: float = 300.0) -> dict:
     return {
         "cells": len(rs),
         "cycles": len(cycles),
-        # SPEC §8.5: an escalation (the Critic's budget spent, the last accepted target
-        # re-emitted) is a counted safe-state transition, as a gate block is
-        # (a cycle's own row, revision 0, that re-emitted a target: not the gate's revisions)
+        # SPEC §8.5: an escalation (the last accepted target re-emitted) is counted, as a
+        # gate block is; a cycle's own row (revision 0), not the gate's revisions
         "escalated_cycles": sum(
             bool(c.get("escalated")) and not c.get("revision") and c.get("target") is not None
             for r in rs
