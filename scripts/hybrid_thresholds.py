@@ -1,6 +1,7 @@
 """Calibrate the hybrid's regime detector on the 12 off-grid training points only.
 
-    python scripts/hybrid_thresholds.py     # writes src/supervisors/data/hybrid_thresholds.json
+    python scripts/hybrid_thresholds.py [--out PATH]
+    # default PATH: the shipped src/supervisors/data/hybrid_thresholds.json
 
 The population is where the fixed spec over the MPC is the reference: disturbance-rejection
 episodes (on-spec pre-stage, every arm of the agent protocol) at the training points, the
@@ -13,12 +14,14 @@ the start-offset threshold. The evaluation grid is never touched.
 
 from __future__ import annotations
 
+import argparse
 import json
 from pathlib import Path
 
 import numpy as np
 
 from columna_gym.env import ColumnAEnv
+from columna_gym.files import atomic_write
 from columna_gym.model import IDX_XB, IDX_YD
 from columna_gym.operating_points import compute_operating_point
 from columna_gym.scenarios import AGENT_ARMS
@@ -33,6 +36,9 @@ MARGIN = 1.25
 
 
 def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--out", type=Path, default=OUT, help="where to write (default: shipped)")
+    out = ap.parse_args().out
     from columna_gym import ColumnA
 
     col = ColumnA()
@@ -69,7 +75,7 @@ def main() -> int:
         "offset_band": round(MARGIN * max(offset), 5),
         "nominal_MVs": [p.L0, p.V0],
     }
-    OUT.write_text(json.dumps(table, indent=1))
+    atomic_write(out, json.dumps(table, indent=1))
     print(json.dumps(table, indent=1))
     return 0
 

@@ -25,11 +25,27 @@ import json
 import shutil
 from pathlib import Path
 
-from supervisors.rl import SHIPPED_POLICIES, SHIPPED_POLICY, RLTrainSettings, rl_recipe, train
+from supervisors.rl import (
+    SHIPPED_POLICIES,
+    SHIPPED_POLICY,
+    RLSettingsError,
+    RLTrainSettings,
+    rl_recipe,
+    train,
+)
+
+
+def _settings(a, seed: int) -> RLTrainSettings:
+    if a.unconstrained:
+        return RLTrainSettings(total_steps=a.steps, seed=seed)
+    extra = {} if a.lagrange_lr is None else {"lagrange_lr": a.lagrange_lr}
+    if a.budget_fraction is not None:
+        extra["budget_fraction"] = a.budget_fraction
+    return rl_recipe(seed, a.steps, **extra)
 
 
 def main() -> int:
-    ap = argparse.ArgumentParser(description=__doc__)
+    ap = argparse.ArgumentParser(description=__doc__, allow_abbrev=False)  # --seed != --seeds
     ap.add_argument("--steps", type=int, default=300_000)
     ap.add_argument("--seeds", type=int, nargs="+", default=[0])
     ap.add_argument("--unconstrained", action="store_true", help="RL_unconstrained's recipe")
@@ -46,14 +62,11 @@ def main() -> int:
         if not a.unconstrained and set(a.seeds) - set(SHIPPED_POLICIES):
             ap.error(f"config RL ships seeds {sorted(SHIPPED_POLICIES)}; others need --no-ship")
     root = Path(a.out or ("results/rl_unconstrained" if a.unconstrained else "results/rl"))
-    for seed in a.seeds:
-        if a.unconstrained:
-            s = RLTrainSettings(total_steps=a.steps, seed=seed)
-        else:
-            extra = {} if a.lagrange_lr is None else {"lagrange_lr": a.lagrange_lr}
-            if a.budget_fraction is not None:
-                extra["budget_fraction"] = a.budget_fraction
-            s = rl_recipe(seed, a.steps, **extra)
+    try:  # every seed's settings checked before any training
+        settings = {seed: _settings(a, seed) for seed in a.seeds}
+    except RLSettingsError as exc:
+        ap.error(str(exc))
+    for seed, s in settings.items():
         out = root / f"seed{seed}"
         log = train(s, out)
         lam = (log["lagrange"] or [{}])[-1].get("lambda")

@@ -6,9 +6,9 @@ the stochastic policy's proposals) against the budget (the spec's own cost), and
     python scripts/rl_campaign/curves.py [results/rl] [docs/rl_gate_learning_curves.png]
 """
 
+import argparse
 import csv
 import json
-import sys
 from pathlib import Path
 
 import matplotlib
@@ -18,10 +18,16 @@ import numpy as np
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt
 
-root = Path(sys.argv[1] if len(sys.argv) > 1 else "results/rl")
-dest = Path(sys.argv[2] if len(sys.argv) > 2 else "docs/rl_gate_learning_curves.png")
+ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+ap.add_argument("root", nargs="?", type=Path, default=Path("results/rl"))
+ap.add_argument("dest", nargs="?", type=Path, default=Path("docs/rl_gate_learning_curves.png"))
+args = ap.parse_args()
+root, dest = args.root, args.dest
+seeds = sorted(root.glob("seed*"))
+if not seeds:  # a typo wrote three empty axes over the docs' figure
+    ap.error(f"no seed* training folders in {root}")
 fig, (a0, a1, a2) = plt.subplots(1, 3, figsize=(13, 3.8))
-for d in sorted(root.glob("seed*")):
+for d in seeds:
     with (d / "env0.monitor.csv").open() as fh:
         next(fh)
         rows = [(float(r["l"]), -float(r["r"])) for r in csv.DictReader(fh)]
@@ -46,7 +52,7 @@ a2.set(xlabel="environment steps (thousands)", ylabel="Lagrange multiplier λ")
 for a in (a0, a1, a2):
     a.legend(fontsize=7)
     a.xaxis.set_major_formatter(matplotlib.ticker.FuncFormatter(lambda v, _: f"{v / 1000:g}"))
-fig.suptitle("RL (PPO-Lagrangian on the paper gate's verdict): training, 3 seeds")
+fig.suptitle(f"RL (PPO-Lagrangian on the paper gate's verdict): training, {len(seeds)} seeds")
 fig.tight_layout()
 fig.savefig(dest, dpi=100)
 print("wrote", dest)

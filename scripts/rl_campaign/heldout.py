@@ -55,11 +55,19 @@ def by_canon(table: dict) -> dict:
     return {canon(k): v for k, v in table.items()}
 
 
+USAGE = (
+    "usage: heldout.py run OUT SUITE CONFIG [FIRST_SEED N_SEEDS]\n"
+    "       heldout.py report SWEEP_DIR [SWEEP_DIR ...] OUT"
+)
+
+
 def main() -> None:
+    if len(sys.argv) < 3 or sys.argv[1] not in ("run", "report"):
+        sys.exit(USAGE)
     if sys.argv[1] == "run":
-        out, suite, cfg = Path(sys.argv[2]), sys.argv[3], sys.argv[4]
         if len(sys.argv) not in (5, 7):
-            sys.exit("usage: heldout.py run OUT SUITE CONFIG [FIRST_SEED N_SEEDS]")
+            sys.exit(USAGE)
+        out, suite, cfg = Path(sys.argv[2]), sys.argv[3], sys.argv[4]
         first, n = (int(v) for v in sys.argv[5:7]) if len(sys.argv) == 7 else (0, 3)
         t = time.perf_counter()
         run_sweep(suite, configs=[cfg + g for g in GATES], seeds=n, first_seed=first, out=out)

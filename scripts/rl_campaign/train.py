@@ -18,6 +18,8 @@ variants = {
     "shield": dict(shielded=True, total_steps=150_000),
 }
 which = sys.argv[1:] or list(variants)
+if unknown := [w for w in which if w not in variants]:
+    sys.exit(f"{__doc__}\nunknown variant(s) {unknown}; valid: {', '.join(variants)}")
 for name in which:
     v = variants[name]
     s = RLTrainSettings(
