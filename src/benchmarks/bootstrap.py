@@ -73,7 +73,7 @@ def cluster_ratio_ci(
             vectorized=True,
             n_resamples=B,
             method="percentile",
-            random_state=np.random.default_rng(seed),
+            rng=np.random.default_rng(seed),
         )
     lo, hi = float(res.confidence_interval.low), float(res.confidence_interval.high)
     return None if not (np.isfinite(lo) and np.isfinite(hi)) else (lo, hi)

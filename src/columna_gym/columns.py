@@ -67,8 +67,30 @@ V0_FAILURE_REWARD = -1e3
 _T = {name: i for i, name in enumerate(TRAJ_FIELDS)}
 
 
-# Physical bounds of the observation fields (``env.OBS_FIELDS``); a trip keeps the last
-# physical state, and analyzer samples are clipped to them, so observations stay inside.
+OBS_FIELDS = (
+    "y_D",
+    "x_B",
+    "LT",
+    "VB",
+    "D",
+    "B",
+    "F",
+    "zF",
+    "M_D",
+    "M_B",
+    "sp_y_D",
+    "sp_x_B",
+    "target_y_D",
+    "target_x_B",
+    "t_frac",
+)
+#: each observation field's index in the observation vector
+OBS_INDEX = {name: i for i, name in enumerate(OBS_FIELDS)}
+#: the measured (y_D, x_B) and the spec's target (y_D, x_B) pairs, as slices of an observation
+OBS_MEASURED = slice(OBS_INDEX["y_D"], OBS_INDEX["x_B"] + 1)
+OBS_TARGET = slice(OBS_INDEX["target_y_D"], OBS_INDEX["target_x_B"] + 1)
+# Physical bounds of OBS_FIELDS; a trip keeps the last physical state, and analyzer samples
+# are clipped to them, so observations stay inside.
 OBS_LOW = np.array([-1e-3, -1e-3, 0, 0, -100, -100, 0, 0, 0, 0, 0, 0, 0, 0, 0], np.float32)
 OBS_HIGH = np.array([1.001, 1.001, 10, 10, 100, 100, 10, 1, 10, 10, 1, 1, 1, 1, 1], np.float32)
 

@@ -16,8 +16,12 @@ from gymnasium import spaces
 from .column import ColumnA
 from .columns import (
     BACKENDS,
+    OBS_FIELDS,
     OBS_HIGH,
+    OBS_INDEX,
     OBS_LOW,
+    OBS_MEASURED,
+    OBS_TARGET,
     REWARD_CONTRACTS,
     STEP_MIN,
     TRIP_PENALTY_PER_MIN,
@@ -52,29 +56,6 @@ __all__ = [
     "StepInfo",
     "make_backend",
 ]
-
-OBS_FIELDS = (
-    "y_D",
-    "x_B",
-    "LT",
-    "VB",
-    "D",
-    "B",
-    "F",
-    "zF",
-    "M_D",
-    "M_B",
-    "sp_y_D",
-    "sp_x_B",
-    "target_y_D",
-    "target_x_B",
-    "t_frac",
-)
-#: each observation field's index in the observation vector
-OBS_INDEX = {name: i for i, name in enumerate(OBS_FIELDS)}
-#: the measured (y_D, x_B) and the spec's target (y_D, x_B) pairs, as slices of an observation
-OBS_MEASURED = slice(OBS_INDEX["y_D"], OBS_INDEX["x_B"] + 1)
-OBS_TARGET = slice(OBS_INDEX["target_y_D"], OBS_INDEX["target_x_B"] + 1)
 
 
 @dataclass(frozen=True, kw_only=True, eq=False)
