@@ -5,7 +5,13 @@ import numpy as np
 import pytest
 
 import columna_gym  # noqa: F401  (registers the env)
-from columna_gym.regulatory import PISettings, TickSettings, simplified_decoupler
+from columna_gym.regulatory import (
+    PISettings,
+    RegulatoryBackendError,
+    RegulatorySettingsError,
+    TickSettings,
+    simplified_decoupler,
+)
 from columna_gym.rollout import rollout
 from columna_gym.scenarios import BASELINE_ARMS
 from supervisors import FixedSpec
@@ -113,6 +119,8 @@ def test_simc_shootout_candidates():
     ],
 )
 def test_bad_pi_settings_are_named(bad):
-    with pytest.raises(ValueError, match=next(iter(bad))):
+    """One error class for both backends' settings, a ValueError as before."""
+    with pytest.raises(RegulatorySettingsError, match=next(iter(bad))) as exc:
         PISettings(**bad)
+    assert isinstance(exc.value, ValueError) and isinstance(exc.value, RegulatoryBackendError)
     assert PISettings(Ti=(float("inf"), 11.85)).Ti[0] == float("inf")  # no integral action

@@ -4,7 +4,12 @@ import numpy as np
 import pytest
 
 from columna_gym.operating_points import grid_points
-from columna_gym.regulatory import MPCSettings, RegulatoryBackendError, mpc_preset
+from columna_gym.regulatory import (
+    MPCSettings,
+    RegulatoryBackendError,
+    RegulatorySettingsError,
+    mpc_preset,
+)
 from conftest import fixed_spec_iaes
 
 # SPEC §7.1, nominal, 60 min, fresh MPC per scenario (the regularization sweep), arms in order
@@ -231,5 +236,6 @@ def test_bad_mpc_settings_are_named(bad):
     """max_rate 0 meant no limiter and a negative one drove the setpoints away; the others
     passed, or failed late in scipy or numpy."""
     match = "offset_free" if bad.get("memory") == "cycle" else next(iter(bad))
-    with pytest.raises(RegulatoryBackendError, match=match):
+    with pytest.raises(RegulatorySettingsError, match=match) as exc:
         MPCSettings(name="x", **bad)
+    assert isinstance(exc.value, ValueError) and isinstance(exc.value, RegulatoryBackendError)

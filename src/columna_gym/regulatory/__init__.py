@@ -1,6 +1,6 @@
 """Regulatory backends: PI with relay autotuning, and linear MPC, over one compiled tick."""
 
-from .base import RegulatoryBackend, RegulatoryBackendError
+from .base import RegulatoryBackend, RegulatoryBackendError, RegulatorySettingsError
 from .closed_loop import TRAJ_FIELDS, TickSettings
 from .mpc import MPC_PRESETS, MPCBackend, MPCSettings, MPCSolveError, mpc_preset
 from .pid import C0_GAINS, PIBackend, PISettings
@@ -25,6 +25,7 @@ __all__ = [
     "PISettings",
     "RegulatoryBackend",
     "RegulatoryBackendError",
+    "RegulatorySettingsError",
     "RelayResult",
     "RelaySettings",
     "TickSettings",

@@ -9,11 +9,16 @@ import numpy as np
 from ..errors import ColumnaError
 from .batch_block import BlockResult
 
-__all__ = ["RegulatoryBackend", "RegulatoryBackendError"]
+__all__ = ["RegulatoryBackend", "RegulatoryBackendError", "RegulatorySettingsError"]
 
 
 class RegulatoryBackendError(ColumnaError):
     """An unknown backend or preset, or a backend that failed to construct or step."""
+
+
+class RegulatorySettingsError(RegulatoryBackendError, ValueError):
+    """A backend's settings (``PISettings``, ``MPCSettings``) out of their domain; a
+    ``ValueError`` too, as a bad value is."""
 
 
 class RegulatoryBackend(Protocol):

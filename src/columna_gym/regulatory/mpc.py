@@ -28,7 +28,7 @@ from ..linear import Linearization, linearize
 from ..model import ColumnAModel
 from ..tolerances import is_whole
 from ..validation import is_count, is_finite_real
-from .base import RegulatoryBackendError
+from .base import RegulatoryBackendError, RegulatorySettingsError
 from .batch_block import BlockResult, run_ticks
 from .closed_loop import (
     N_CONTROLLER,
@@ -122,34 +122,34 @@ class MPCSettings:
         }
         for attr, valid in checks.items():
             if getattr(self, attr) not in valid:
-                raise RegulatoryBackendError(
+                raise RegulatorySettingsError(
                     f"MPCSettings.{attr}={getattr(self, attr)!r}; valid: {', '.join(valid)}"
                 )
         positive = {"sample_min": self.sample_min, "multiplier": self.multiplier}
         if not all(is_finite_real(v) and v > 0 for v in positive.values()):
-            raise RegulatoryBackendError(f"MPCSettings: {positive} must be finite and > 0")
+            raise RegulatorySettingsError(f"MPCSettings: {positive} must be finite and > 0")
         if not (is_count(self.horizon) and self.horizon >= 1):
-            raise RegulatoryBackendError(f"MPCSettings.horizon={self.horizon!r}: a whole N >= 1")
+            raise RegulatorySettingsError(f"MPCSettings.horizon={self.horizon!r}: a whole N >= 1")
         for name in ("q", "r"):
             w = getattr(self, name)
             if len(w) != 2 or not all(is_finite_real(v) and v >= 0 for v in w):
-                raise RegulatoryBackendError(f"MPCSettings.{name}={w!r}: two finite weights >= 0")
+                raise RegulatorySettingsError(f"MPCSettings.{name}={w!r}: two finite weights >= 0")
         if self.offset_free and self.memory == "cycle":
-            raise RegulatoryBackendError(  # the estimate was cleared before it ever formed
+            raise RegulatorySettingsError(  # the estimate was cleared before it ever formed
                 "MPCSettings: offset_free=True needs memory 'episode' or 'persistent' (under "
                 "'cycle' the controller forgets its last prediction every 5-min cycle)"
             )
         g = self.estimate_gain
         if not (is_finite_real(g) and 0 < g <= 1):
-            raise RegulatoryBackendError(f"MPCSettings.estimate_gain={g!r}: a gain in (0, 1]")
+            raise RegulatorySettingsError(f"MPCSettings.estimate_gain={g!r}: a gain in (0, 1]")
         rate = self.max_rate
         if rate is not None and not (is_finite_real(rate) and rate > 0):
-            raise RegulatoryBackendError(  # 0 read as "no limiter", a negative one ran away
+            raise RegulatorySettingsError(  # 0 read as "no limiter", a negative one ran away
                 f"MPCSettings.max_rate={rate!r}: None or a finite rate > 0 (mole fraction/min)"
             )
         lo, hi = self.mv_bounds
         if not lo < hi:
-            raise RegulatoryBackendError(f"MPCSettings.mv_bounds={self.mv_bounds!r}: low < high")
+            raise RegulatorySettingsError(f"MPCSettings.mv_bounds={self.mv_bounds!r}: low < high")
 
     @property
     def r_effective(self) -> tuple[float, float]:

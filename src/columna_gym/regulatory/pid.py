@@ -9,7 +9,7 @@ import numpy as np
 from ..model import IDX_XB, IDX_YD, ColumnAModel
 from ..params import ColumnAParameters
 from ..validation import is_finite_real
-from .base import RegulatoryBackendError
+from .base import RegulatoryBackendError, RegulatorySettingsError
 from .batch_block import BlockResult, run_ticks
 from .closed_loop import (
     N_CONTROLLER,
@@ -57,25 +57,35 @@ class PISettings:
 
     def __post_init__(self) -> None:
         if self.bias not in ("start", "nominal"):
-            raise ValueError(f"PISettings.bias must be 'start' or 'nominal', got {self.bias!r}")
+            raise RegulatorySettingsError(
+                f"PISettings.bias must be 'start' or 'nominal', got {self.bias!r}"
+            )
         for name in ("max_rate", "detune"):  # NaN disabled the limiter / zeroed the MVs
             v = getattr(self, name)
             if not (is_finite_real(v) and v > 0):
-                raise ValueError(f"PISettings.{name}={v!r}: a finite number > 0")
+                raise RegulatorySettingsError(f"PISettings.{name}={v!r}: a finite number > 0")
         if not (is_finite_real(self.filter_tau_min) and self.filter_tau_min >= 0):
-            raise ValueError(f"PISettings.filter_tau_min={self.filter_tau_min!r}: >= 0 min")
+            raise RegulatorySettingsError(
+                f"PISettings.filter_tau_min={self.filter_tau_min!r}: >= 0 min"
+            )
         for name in ("Kp", "Kd"):
             v = getattr(self, name)
             if len(v) != 2 or not all(is_finite_real(k) for k in v):
-                raise ValueError(f"PISettings.{name}={v!r}: two finite gains")
+                raise RegulatorySettingsError(f"PISettings.{name}={v!r}: two finite gains")
         if len(self.Ti) != 2 or not all(_positive_time(t) for t in self.Ti):
             # inf: no integral action; 0 divided by zero, a negative one integrated backwards
-            raise ValueError(f"PISettings.Ti={self.Ti!r}: two times > 0 min (inf: no integral)")
+            raise RegulatorySettingsError(
+                f"PISettings.Ti={self.Ti!r}: two times > 0 min (inf: no integral)"
+            )
         lo, hi = self.mv_bounds
         if not (is_finite_real(lo) and is_finite_real(hi) and lo < hi):
-            raise ValueError(f"PISettings.mv_bounds={self.mv_bounds!r}: finite low < high")
+            raise RegulatorySettingsError(
+                f"PISettings.mv_bounds={self.mv_bounds!r}: finite low < high"
+            )
         if self.decoupler is not None and not np.all(np.isfinite(self.decoupler)):
-            raise ValueError(f"PISettings.decoupler={self.decoupler!r}: finite entries")
+            raise RegulatorySettingsError(
+                f"PISettings.decoupler={self.decoupler!r}: finite entries"
+            )
 
     def loop_params(self, params: ColumnAParameters) -> LoopParams:
         Kp = tuple(self.detune * k for k in self.Kp)
