@@ -22,9 +22,9 @@ from __future__ import annotations
 
 import argparse
 import json
-import shutil
 from pathlib import Path
 
+from columna_gym.files import atomic_write
 from supervisors.rl import (
     SHIPPED_POLICIES,
     SHIPPED_POLICY,
@@ -79,10 +79,7 @@ def main() -> int:
             continue
         dest = SHIPPED_POLICY if a.unconstrained else SHIPPED_POLICIES[seed]
         dest.parent.mkdir(parents=True, exist_ok=True)
-        shutil.copy(out / "model.zip", dest)
-        for side in (".policy.json", ".vecnorm.pkl"):
-            if (out / f"model{side}").exists():
-                shutil.copy(out / f"model{side}", dest.with_suffix(side))
+        _ship(out, dest)
         log["command"] = f"python scripts/train_rl_policy.py --steps {a.steps} --seeds {seed}" + (
             " --unconstrained" if a.unconstrained else ""
         )
@@ -90,9 +87,21 @@ def main() -> int:
             log["command"] += f" --lagrange-lr {a.lagrange_lr}"
         if a.budget_fraction is not None:
             log["command"] += f" --budget-fraction {a.budget_fraction}"
-        dest.with_suffix(".json").write_text(json.dumps(log, indent=1, default=list))
+        atomic_write(dest.with_suffix(".json"), json.dumps(log, indent=1, default=list))
         print(f"shipped {dest}", flush=True)
     return 0
+
+
+def _ship(out: Path, dest: Path) -> None:
+    """Copy a run's policy files over the shipped ones, each whole or not at all; a side file
+    the new run did not write is removed, never left beside a policy it does not belong to."""
+    atomic_write(dest, (out / "model.zip").read_bytes())
+    for side in (".policy.json", ".vecnorm.pkl"):
+        src, target = out / f"model{side}", dest.with_suffix(side)
+        if src.exists():
+            atomic_write(target, src.read_bytes())
+        else:
+            target.unlink(missing_ok=True)
 
 
 if __name__ == "__main__":

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import importlib.util
 import subprocess
 import sys
 from pathlib import Path
@@ -44,3 +45,25 @@ def test_train_rl_policy_refuses_before_training(tmp_path):
     out = tmp_path / "x"
     proc = _run("train_rl_policy.py", "--steps", "0", "--no-ship", "--out", str(out), cwd=tmp_path)
     assert proc.returncode == 2 and "total_steps=0" in proc.stderr and not out.exists()
+
+
+def test_shipping_a_policy_leaves_no_stale_side_file(tmp_path):
+    """A shipped policy is loaded with the observation normalization beside it: a new policy
+    trained without one left the old ``.vecnorm.pkl`` there, which the loader then applied."""
+    spec = importlib.util.spec_from_file_location(
+        "train_rl_policy", ROOT / "scripts" / "train_rl_policy.py"
+    )
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    run, ship = tmp_path / "run", tmp_path / "ship"
+    run.mkdir(), ship.mkdir()
+    (run / "model.zip").write_bytes(b"new policy")
+    (run / "model.policy.json").write_text("{}")
+    dest = ship / "ppo_seed0.zip"
+    dest.write_bytes(b"old policy")
+    dest.with_suffix(".vecnorm.pkl").write_bytes(b"old normalization")
+    mod._ship(run, dest)
+    assert dest.read_bytes() == b"new policy"
+    assert dest.with_suffix(".policy.json").read_text() == "{}"
+    assert not dest.with_suffix(".vecnorm.pkl").exists()
+    assert sorted(p.name for p in ship.iterdir()) == ["ppo_seed0.policy.json", "ppo_seed0.zip"]
