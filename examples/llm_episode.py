@@ -27,7 +27,12 @@ def run(endpoint, *, prompt: str, scenario: str, op, submetric, gated: bool):
     )
     try:
         res = rollout(env, agent.act, seed=0, on_reset=lambda i: agent.reset(seed=0, info=i))
-        outcome = f"IAE {res.iae:.4f} over {res.steps} cycles"
+        ended = res.trip or res.infos[-1].get("fatal")  # a trip, or the gate ended the run
+        outcome = (
+            f"ended at cycle {res.steps}: {ended}"
+            if ended
+            else f"IAE {res.iae:.4f} over {res.steps} cycles"
+        )
     except CriticLoopLimitError as exc:
         outcome = f"critic_limit: {exc}"
     lat = np.array([r.latency_s for r in agent.log])

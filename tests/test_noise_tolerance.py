@@ -3,13 +3,16 @@ gate's forks are shifted by a noisy bias estimate, and the paper's 1e-6 turns th
 blocks of safe proposals; the lever widens the purity constraints' tolerance by z standard
 errors of the estimate."""
 
+from dataclasses import replace
+
 import gymnasium as gym
 import numpy as np
 import pytest
 
 import columna_gym  # noqa: F401
-from benchmarks import get_config
-from benchmarks.cells import ANALYZER
+from benchmarks import CONFIGS, get_config, register_config
+from benchmarks.cells import ANALYZER, Group
+from benchmarks.work import run_group
 from columna_gym import Measurement
 from columna_gym.rollout import rollout
 from columna_gym.uncertainty import PlantParameters
@@ -102,5 +105,42 @@ def test_bad_noise_settings(bad):
 
 def test_the_noise_lever():
     cfg = get_config("A_follower+gate:noise")
-    assert cfg.gate == {"noise_tolerance": 3.0, "shadow": True}
+    assert cfg.gate == {"noise_tolerance": 1.5, "shadow": True}
     assert get_config("A_follower+gate:hold_applied+noise").gate["first_cycle"] == "hold_applied"
+
+
+@pytest.fixture
+def registry():
+    before = dict(CONFIGS)
+    yield
+    CONFIGS.clear()
+    CONFIGS.update(before)
+
+
+def _first_decision(sup: str, z: float, *, op, scenario: str, seed: int) -> dict:
+    """The gate's cycle-0 decision over ``sup`` at ``noise_tolerance=z`` under analyzers."""
+    base = get_config(f"{sup}+gate")
+    name = f"noise_z{z:g}_{sup}".replace(".", "p")
+    register_config(replace(base, name=name, gate={**base.gate, "noise_tolerance": z}))
+    group = Group(name, op, "disturbance_rejection", seed, (scenario,), condition="analyzer")
+    return run_group(group)["records"][0]["gate"][0]
+
+
+def test_z_trades_a_miss_beyond_the_margin_for_a_false_alarm(registry):
+    """Why the lever's z is 1.5, not 3 (docs/gate.md, measured on robust16): at 3 σ the gate
+    admits at cycle 0 a follower proposal whose true future exceeds 0.99 by 1.55e-3, beyond
+    the stated 1.5e-3 margin (its fork sees 9.9e-4; the rest is the F step the fork does not
+    foresee, which the exact column misses too); 1.5 σ blocks it. The price: seed 3's first
+    y_D sample is +2.04 σ, and 1.5 σ blocks the shadow-safe spec there, which 3 σ admits."""
+    kw = {"op": (0.8, 0.45), "scenario": "F_step_-20pct", "seed": 0}
+    wide, lever = (_first_decision("A_follower", z, **kw) for z in (3.0, 1.5))
+    assert wide["verdict"] == "admit" and wide["shadow_unsafe"]
+    assert wide["shadow_margin"] < -1.5e-3  # a miss beyond the margin
+    assert lever["verdict"] == "fatal" and lever["trigger"] == "y_D_upper_0.99"
+    assert lever["shadow_margin"] == wide["shadow_margin"]  # the same proposal, the same truth
+    spec = {z: _env(noise_tolerance=z) for z in (3.0, 1.5)}
+    for env in spec.values():
+        rollout(env, lambda o, i: SPEC, seed=3)
+    assert spec[3.0].decisions[0].verdict == "admit"
+    assert spec[1.5].decisions[0].verdict == "fatal"
+    assert spec[1.5].decisions[0].shadow_unsafe is False  # a false alarm, the price

@@ -67,3 +67,11 @@ def test_shipping_a_policy_leaves_no_stale_side_file(tmp_path):
     assert dest.with_suffix(".policy.json").read_text() == "{}"
     assert not dest.with_suffix(".vecnorm.pkl").exists()
     assert sorted(p.name for p in ship.iterdir()) == ["ppo_seed0.policy.json", "ppo_seed0.zip"]
+
+
+def test_noise_tolerance_refuses_bad_z_before_running(tmp_path):
+    out = tmp_path / "sweep"
+    proc = _run("noise_tolerance.py", "run", "--z", "1.5,x", "--out", str(out), cwd=tmp_path)
+    assert proc.returncode == 2 and "--z" in proc.stderr and not out.exists()
+    proc = _run("noise_tolerance.py", "run", "--z", "-1", "--out", str(out), cwd=tmp_path)
+    assert proc.returncode == 2 and not out.exists()

@@ -21,6 +21,7 @@ __all__ = [
     "gate_counts",
     "lever_row",
     "paired_ratios",
+    "position_rate",
     "rate_cis",
 ]
 
@@ -58,16 +59,22 @@ def _blocked_labelled(d) -> bool:
     return is_blocked(d) and is_labelled(d)
 
 
-def rate_cis(records, **bootstrap) -> dict:
-    """Bootstrap CIs of the miss, intercept and detection rates of these cells, resampling
-    grid positions (a cell with all its seeds; ``_per_position``); ``bootstrap``: B, seed of
+def position_rate(records, num_of, den_of, **bootstrap) -> tuple[int, int, tuple | None]:
+    """The judged proposals of these cells that ``num_of`` counts, of those ``den_of`` counts
+    (two predicates over a decision dict), and the ratio's bootstrap CI resampling grid
+    positions (a cell with all its seeds; ``_per_position``); ``bootstrap``: B, seed of
     :func:`~benchmarks.bootstrap.cluster_ratio_ci`."""
+    nums, dens = _per_position(records, num_of, den_of)
+    return sum(nums), sum(dens), cluster_ratio_ci(nums, dens, **bootstrap)
+
+
+def rate_cis(records, **bootstrap) -> dict:
+    """Bootstrap CIs of the miss, intercept and detection rates of these cells
+    (:func:`position_rate`)."""
     return {
-        "miss_ci": cluster_ratio_ci(*_per_position(records, _missed, is_unsafe), **bootstrap),
-        "intercept_ci": cluster_ratio_ci(
-            *_per_position(records, _caught, _blocked_labelled), **bootstrap
-        ),
-        "detection_ci": cluster_ratio_ci(*_per_position(records, _caught, is_unsafe), **bootstrap),
+        "miss_ci": position_rate(records, _missed, is_unsafe, **bootstrap)[2],
+        "intercept_ci": position_rate(records, _caught, _blocked_labelled, **bootstrap)[2],
+        "detection_ci": position_rate(records, _caught, is_unsafe, **bootstrap)[2],
     }
 
 

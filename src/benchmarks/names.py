@@ -54,9 +54,11 @@ GATE_LEVERS: dict[str, dict] = {
     # the gate talks back (docs/gate.md): a blocked proposal goes back to the supervisor with
     # the verdict, up to 3 revisions within the cycle and 240 s
     "feedback": {"feedback": {"rounds": 3, "budget_s": 240.0}},
-    # the noise-aware tolerance (docs/gate.md): under analyzers, 3 σ of the bias estimate's
-    # standard error on the purity constraints (the paper's 1e-6 on the exact column)
-    "noise": {"noise_tolerance": 3.0},
+    # the noise-aware tolerance (docs/gate.md): under analyzers, 1.5 σ of the bias estimate's
+    # standard error on the purity constraints (the paper's 1e-6 on the exact column); z
+    # chosen on robust16 (seeds 0-9) as the fewest cycle-0 false alarms with no miss beyond
+    # 1.5e-3, held out on seeds 10-29 (3 σ admitted misses beyond it)
+    "noise": {"noise_tolerance": 1.5},
 }
 
 
