@@ -13,7 +13,9 @@ once per endpoint as ``C2@name`` (the endpoint is then part of the cell id).
 
 from __future__ import annotations
 
+import dataclasses
 import functools
+import hashlib
 import importlib
 from dataclasses import dataclass, field, replace
 from typing import Any
@@ -33,6 +35,10 @@ __all__ = [
     "register_config",
     "registered",
 ]
+
+
+#: the fields that label a configuration and change none of its records
+_LABEL_FIELDS = ("name", "role", "same_backend_reference", "ungated_twin", "batchable")
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -87,6 +93,19 @@ class Config:
     def key(self) -> ConfigName:
         """The name's parts (:class:`~benchmarks.names.ConfigName`)."""
         return ConfigName.parse(self.name)
+
+    @property
+    def settings_digest(self) -> str:
+        """12 hex digits of the settings, every field but the labels (``_LABEL_FIELDS``): a
+        sweep's store records them, so a configuration whose settings changed under its name
+        (a lever's value, a configuration registered again) does not resume a store of the
+        old ones."""
+        fields = [
+            (f.name, getattr(self, f.name))
+            for f in dataclasses.fields(self)
+            if f.name not in _LABEL_FIELDS
+        ]
+        return hashlib.sha256(repr(fields).encode()).hexdigest()[:12]
 
     @property
     def uses_llm(self) -> bool:

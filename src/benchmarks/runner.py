@@ -22,7 +22,7 @@ from supervisors.llm.limits import OutagePolicy
 from .cells import SUITE_CONDITIONS, Group, default_seeds, paired_order, suite_groups
 from .configs import UnknownConfigError, get_config
 from .llm import check_sampling, expand_configs, llm_runtime
-from .store import Store, StoreWriteError
+from .store import Store, StoreVersionError, StoreWriteError
 from .work import RETRYABLE, failed_record, run_group
 
 __all__ = [
@@ -256,7 +256,7 @@ def run_sweep(
         configs, endpoints=specs, outage=outage, ray_limiter=ray_limiter, **llm_kw
     ) as llm:
         groups, sweep = _plan(suite, configs=configs, seeds=seeds, llm=llm, **plan)
-        store = Store.open(out, sweep=sweep, same=same_sweep)
+        store = Store.open(out, sweep=_as_stored(out, sweep), same=same_sweep)
         todo, skipped, corrupt = _todo(store, groups, retry_failed=retry_failed)
         res = SweepResult(out=Path(out), skipped=skipped, corrupt=corrupt)
         log = _Log(store, res, progress, n=len(todo))
@@ -266,6 +266,27 @@ def run_sweep(
             log.close(started=started, wall_s=time.perf_counter() - t0, executor=executor, llm=llm)
     log.res.retryable_cells = _retryable(store, groups)
     return log.res
+
+
+def _as_stored(out, sweep: dict) -> dict:
+    """``sweep`` compared as the store at ``out`` was written: without settings where it
+    recorded none (written before they were); a configuration whose settings changed under
+    its name since is refused by name."""
+    try:
+        old = Store(out).manifest().get("sweep") or {}
+    except StoreVersionError:  # a new store (or no sweep directory: ``Store.open`` says)
+        return sweep
+    if "settings" not in old:
+        return {k: v for k, v in sweep.items() if k != "settings"}
+    before, now = same_sweep(old)["settings"], sweep["settings"]
+    changed = sorted(c for c in before.keys() & now.keys() if before[c] != now[c])
+    if changed:
+        raise StoreVersionError(
+            f"{out} holds cells of {', '.join(changed)} under other settings of the same "
+            "name (a lever's value, a configuration registered again, changed since): use "
+            "another --out (nothing was overwritten)"
+        )
+    return sweep
 
 
 def _retryable(store: Store, groups: list[Group]) -> int:
@@ -333,6 +354,7 @@ def _plan(
     kw = {"horizon_min": horizon_min, "first_seed": first_seed, "conditions": conditions}
     groups = suite_groups(suite, configs, seeds, **kw)
     sweep = {"suite": suite, "configs": configs, "seeds": seeds}
+    sweep["settings"] = {c: get_config(c).settings_digest for c in configs}
     if llm is not None:
         sweep["models"] = llm.identity()
     if conditions is not None:
@@ -358,6 +380,8 @@ def same_sweep(sweep: dict) -> dict:
     their stored identity too, so a store written before reads as it always did."""
     out = dict(sweep)
     out["configs"] = sorted({_canonical(c) for c in sweep.get("configs", [])})
+    if "settings" in sweep:
+        out["settings"] = dict(sorted((_canonical(c), d) for c, d in sweep["settings"].items()))
     if tuple(out.get("conditions", ())) == SUITE_CONDITIONS.get(out["suite"], ("exact",)):
         out.pop("conditions")
     return out
