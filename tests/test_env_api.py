@@ -147,6 +147,61 @@ def test_bad_actions():
     assert info["inverted_setpoint"] and not info["action_clipped"]
 
 
+@pytest.mark.parametrize(
+    "bad", [[[0.99], [0.01]], [[0.99, 0.01]], [True, False], ["0.99", "0.01"], [0.99, 0.01, 0.5]]
+)
+def test_an_action_is_two_numbers(bad):
+    """A (2, 1) or (1, 2) array was reshaped (a vector env's action passed to the single env
+    ran), bools and strings read as numbers: each is a named error now, the env unmoved."""
+    env = make().unwrapped
+    env.reset(seed=0)
+    with pytest.raises(InvalidInputError, match="action"):
+        env.step(np.array(bad))
+    assert env.t_min == 0.0
+    *_, info = env.step([0.99, 0.01])  # a list of two numbers, any numeric dtype, steps
+    assert info["t_min"] == 5.0
+    *_, info = env.step(np.array([99, 1]) / 100)
+    assert info["t_min"] == 10.0
+
+
+def test_a_step_after_the_episode_ended_is_refused():
+    """Gymnasium's envs warn and its vector envs assert; this env ran past the horizon
+    (t_frac > 1, an observation outside its space) and re-tripped a tripped column, a
+    fresh terminal penalty every step. A reset, or a state from before the end, steps again."""
+    env = make(horizon_min=10.0).unwrapped
+    env.reset(seed=0)
+    early = env.get_state()
+    env.step(SPEC)
+    *_, trunc, _ = env.step(SPEC)
+    assert trunc
+    with pytest.raises(gym.error.ResetNeeded, match="episode ended"):
+        env.step(SPEC)
+    env.set_state(early)
+    assert env.step(SPEC)[3] is False  # t = 5 min: not the end
+    tripped = make(op=(0.8, 0.45), submetric="target_acquisition", backend="pid").unwrapped
+    tripped.reset(seed=0)
+    assert tripped.step(SPEC)[2]  # PI drains a holdup from this start
+    with pytest.raises(gym.error.ResetNeeded, match="episode ended"):
+        tripped.step(SPEC)
+    tripped.reset(seed=0)
+    assert tripped.step(SPEC)[2]
+
+
+def test_a_custom_feed_stays_in_the_observation_space():
+    """F above the observation space's bound (10 kmol/min) ran and reported observations
+    outside ``observation_space`` (``check_env`` failed at reset); it is refused by name."""
+    from columna_gym.scenarios import F_MAX_KMOL_MIN
+
+    env = make().unwrapped
+    assert env.observation_space.high[6] == F_MAX_KMOL_MIN
+    for knots, relative in (([[0, 12.0]], False), ([[5, 15.0]], True)):
+        with pytest.raises(InvalidInputError, match=r"scenario\.F.*\(0, 10\]"):
+            env.reset(seed=0, options={"scenario": {"F": knots, "relative": relative}})
+    obs, _ = env.reset(seed=0, options={"scenario": {"F": [[5, 10.0]], "relative": False}})
+    assert env.observation_space.contains(obs)
+    assert env.observation_space.contains(env.step(SPEC)[0])
+
+
 def test_bad_configuration_lists_valid_choices():
     with pytest.raises(UnknownScenarioError, match="F_step_\\+20pct"):
         make(scenario="F_step_+30pct")

@@ -143,6 +143,7 @@ def test_lagrangian_cost_is_subtracted_and_the_multiplier_follows_the_cost():
     assert info["cost"] == 1.0  # off spec at the natural start: a margin is negative
     assert r == info["reward_env"] - 0.5 and info["lagrange_multiplier"] == 0.5
     env.set_multiplier(2.0)
+    env.reset(seed=0)  # the first step tripped (PI at this start): the episode ended
     _, r, _, _, info = env.step(np.array([0.99, 0.01], np.float32))
     assert info["cost"] == 1.0 and info["lagrange_multiplier"] == 2.0
     assert r == info["reward_env"] - 2.0

@@ -107,6 +107,23 @@ def test_random_draws_are_seeded_and_within_the_documented_spread():
             assert abs(v - nom[k]) <= lim + 1e-12
 
 
+def test_a_seed_meets_one_drawn_plant_whatever_its_scenario_draws():
+    """The plant is drawn first from the row's generator: a stochastic feed, a "random"
+    scenario or operating point draw after it (they drew before it, so one seed met another
+    plant on those arms than on its step arms, and arms compared plant and scenario at once)."""
+    env = ColumnAEnv(backend="pid", plant_params="random", op=(1.2, 0.55))
+    asked = [
+        {"scenario": "F_step_+20pct"},
+        {"scenario": "feed_stochastic"},
+        {"scenario": "random"},
+        {"op": "random", "scenario": "F_ramp_+20pct"},
+        {"submetric": "random"},
+    ]
+    plants = [env.reset(seed=0, options=o)[1]["plant_params"] for o in asked]
+    assert all(p == plants[0] for p in plants) and plants[0] != PlantParameters().as_dict()
+    assert env.reset(seed=1)[1]["plant_params"] != plants[0]
+
+
 def test_a_fork_continues_on_the_same_plant():
     env = ColumnAEnv(backend="pid", plant_params={"alpha": 1.55, "tau_L": 0.05})
     env.reset(seed=0)

@@ -195,6 +195,13 @@ def test_disabled_autoreset_leaves_the_resets_to_the_caller():
     assert info["_op"].tolist() == [True, False]
     assert np.array_equal(obs[0], obs0[0]) and np.array_equal(obs[0], s0)
     assert np.array_equal(obs[1], ended[1])  # the unmarked row kept its ended state
+    # the ended row may not be stepped (Gymnasium's vector envs assert it; it ran past the
+    # horizon); left out with ``active``, the others step
+    with pytest.raises(gym.error.ResetNeeded, match=r"sub-envs \[1\] ended"):
+        vec.step(a)
+    assert vec.t_min.tolist() == [0.0, 10.0]  # the refused step moved no row
+    vec.step(a, active=np.array([True, False]))
+    assert vec.t_min.tolist() == [5.0, 10.0]
 
 
 def test_state_and_fork_per_row_interchange_with_the_single_env():

@@ -37,7 +37,14 @@ from .regulatory import (
 )
 from .regulatory.batch_block import extremes
 from .regulatory.mpc import MPC_PRESETS
-from .scenarios import AGENT_ARMS, BASELINE_ARMS, SUBMETRICS, Scenario, build_scenario
+from .scenarios import (
+    AGENT_ARMS,
+    BASELINE_ARMS,
+    F_MAX_KMOL_MIN,
+    SUBMETRICS,
+    Scenario,
+    build_scenario,
+)
 from .spec import STEP_MIN, is_nominal, is_whole_steps
 from .tolerances import COMPOSITION_TOL, TIME_TOL_MIN, is_whole
 from .uncertainty import PlantParameters
@@ -92,7 +99,9 @@ OBS_TARGET = slice(OBS_INDEX["target_y_D"], OBS_INDEX["target_x_B"] + 1)
 # Physical bounds of OBS_FIELDS; a trip keeps the last physical state, and analyzer samples
 # are clipped to them, so observations stay inside.
 OBS_LOW = np.array([-1e-3, -1e-3, 0, 0, -100, -100, 0, 0, 0, 0, 0, 0, 0, 0, 0], np.float32)
-OBS_HIGH = np.array([1.001, 1.001, 10, 10, 100, 100, 10, 1, 10, 10, 1, 1, 1, 1, 1], np.float32)
+OBS_HIGH = np.array(
+    [1.001, 1.001, 10, 10, 100, 100, F_MAX_KMOL_MIN, 1, 10, 10, 1, 1, 1, 1, 1], np.float32
+)
 
 
 @dataclass(frozen=True, kw_only=True, eq=False)
@@ -265,6 +274,8 @@ class Columns:
         self.x = np.zeros((n, self.col.model.n_states))
         self.k = np.zeros(n, int)
         self.iae_total = np.zeros(n)
+        # the episode ended (a trip, or the horizon reached): the shells refuse a step
+        self.ended = np.zeros(n, bool)
         self.last = np.zeros((n, 6))  # LT, VB, D, B, sp_y_D, sp_x_B applied last
         self.scenarios: list[Scenario | None] = [None] * n
         self.ops: list = [None] * n
@@ -348,7 +359,11 @@ class Columns:
         restores it on a bad row): a bad option raises here, before any row of a reset
         starts (:meth:`start_row`)."""
         rng = self.rng(i)
-        choice = self._draw_random({**self.defaults, **options}, rng)
+        asked = {**self.defaults, **options}
+        # the plant first: a seed meets the same drawn plant whatever its scenario and
+        # "random" options draw after it (a stochastic feed drew before it, so it did not)
+        plant = PlantParameters.parse(asked.get("params", self.plant_args[i]), rng)
+        choice = self._draw_random(asked, rng)
         self.check_choice(choice)
         op = tuple(map(float, choice["op"]))
         submetric = choice["submetric"] or _default_submetric(op)
@@ -360,7 +375,6 @@ class Columns:
             rng=rng,  # drawn from only by a stochastic scenario
         )
         x0, mv0 = start_state(self.col, op, submetric)  # also checks the sub-metric at op
-        plant = PlantParameters.parse(choice.get("params", self.plant_args[i]), rng)
         if not plant.nominal:  # the true plant starts from its own steady state
             x0, mv0 = plant_start_state(plant, op, submetric)
         return scen, op, submetric, plant, x0, mv0
@@ -372,6 +386,7 @@ class Columns:
         self.scenarios[i], self.ops[i], self.submetrics[i] = scen, op, submetric
         self._set_plant(i, plant)
         self.x[i], self.k[i], self.iae_total[i] = x0, 0, 0.0
+        self.ended[i] = False
         feed, sp0 = scen.feed(0.0), scen.target(0.0)
         self.backend.reset_row(i, x0=x0, mv0=mv0, setpoint=sp0, feed=feed)
         D, B = (float(v) for v in self.col.model.level_flows(x0))
@@ -439,6 +454,7 @@ class Columns:
         horizons, t_end = self.horizons(rows), self.k[rows] * STEP_MIN
         reward = self._reward(rows, t0, step_iae, tripped, horizons)
         truncated = ~tripped & (t_end >= horizons - TIME_TOL_MIN)
+        self.ended[rows] = tripped | truncated
         now = {"feeds": self.feeds(rows, t_end), "targets": self.targets(rows, t_end)}
         every = np.ones(len(rows), bool)
         cols = self._info_columns(rows, adv, ok, every, t_end, raw, clipped, feeds, targets, now)
@@ -734,6 +750,8 @@ class Columns:
         self.k[i], self.scenarios[i] = state.step_index, state.scenario
         self.ops[i], self.submetrics[i] = state.op, state.submetric
         self.iae_total[i] = state.iae_total
+        # a state at the horizon has ended; one taken after a trip holds the plant before it
+        self.ended[i] = state.step_index * STEP_MIN >= state.scenario.horizon_min - TIME_TOL_MIN
         L = state.last
         self.last[i] = (L["LT"], L["VB"], L["D"], L["B"], *L["sp"])
         self._set_plant(i, state.plant if state.plant is not None else PlantParameters())

@@ -5,7 +5,6 @@ supervisor that proposes composition setpoints every 5 minutes (the one-row shel
 from __future__ import annotations
 
 import inspect
-import math
 from dataclasses import dataclass
 from typing import Any, ClassVar
 
@@ -84,10 +83,13 @@ def _column_for(*, params, level, integrator, steady) -> ColumnA:
 def check_action(action, shape: tuple[int, ...]) -> np.ndarray:
     """The action as float64 of ``shape`` with every entry finite, or a named error naming
     the first bad row."""
-    a = np.asarray(action, dtype=np.float64)
-    if a.size == math.prod(shape) and len(shape) == 1:
-        a = a.reshape(shape)
-    if a.shape != shape:
+    a = np.asarray(action)
+    if a.dtype.kind not in "fiu":  # bools, strings and objects read as numbers before
+        raise InvalidInputError(
+            "action", f"expected numbers (mole fractions), got dtype {a.dtype}: {action!r}"
+        )
+    a = a.astype(np.float64)
+    if a.shape != shape:  # a (1, 2) or (2, 1) was reshaped: a vector env's action, say
         raise InvalidInputError(
             "action", f"expected shape {shape} of mole fractions, got {action!r}"
         )
@@ -117,10 +119,11 @@ class ColumnAEnv(gym.Env):
     | 1 | x_B setpoint (bottoms) | mole fraction |
 
     An action outside the box is clipped to it and flagged (``info["action_clipped"]``); a
-    non-finite action raises ``ValueError``. An inverted pair (y_D ≤ x_B) is passed on and
-    flagged (``info["inverted_setpoint"]``): judging it is the supervisor's, critic's or
-    gate's job. :class:`columna_gym.wrappers.NormalizedSetpointAction` maps [-1, 1]² onto a
-    practical sub-box for RL.
+    non-finite action, one of another shape than (2,) or one not numeric raises
+    :class:`~columna_gym.InvalidInputError` (a ``ValueError``). An inverted pair (y_D ≤
+    x_B) is passed on and flagged (``info["inverted_setpoint"]``): judging it is the
+    supervisor's, critic's or gate's job. :class:`columna_gym.wrappers.NormalizedSetpointAction`
+    maps [-1, 1]² onto a practical sub-box for RL.
 
     ## Observation Space
 
@@ -149,7 +152,9 @@ class ColumnAEnv(gym.Env):
 
     ``terminated`` on a plant trip: a non-finite state, a holdup ≤ 0 or a composition
     outside [0, 1] (``info["trip"]`` says which), or a step the integrators could not
-    complete (the last physical state is kept). ``truncated`` at the horizon.
+    complete (the last physical state is kept). ``truncated`` at the horizon. A step after
+    either raises ``gymnasium.error.ResetNeeded``: ``reset()`` (or ``set_state`` to a state
+    before the end) first.
 
     **The reward contract (v1).** Every trip, of whichever class, ends the episode with one
     terminal reward: −``TRIP_PENALTY_PER_MIN`` × (the minutes left of the horizon, the tripping
@@ -237,6 +242,14 @@ class ColumnAEnv(gym.Env):
     * v1, observations: an analyzer sample outside the observation space (σ of 1e-3 or
       more near a bound) is clipped to it in the observation; ``info`` keeps it raw, the
       loops on analyzers read it raw. Exact measurement unchanged bit for bit.
+    * v1, refusals and the plant draw (misuse refused; defaults and the step arms bit for
+      bit): a step after the episode ended is ``ResetNeeded`` (it ran past the horizon and
+      re-tripped a tripped column; the vector env's ended ``DISABLED`` rows too); an action
+      of another shape than (2,), or not numeric, is a named error (it was reshaped or read
+      as numbers); a custom feed above 10 kmol/min, the observation's bound, is refused. A
+      drawn plant is drawn first from the row's generator: one plant per seed whatever the
+      scenario draws after it (a stochastic feed or a "random" option with a drawn plant
+      draws its episode differently than before).
     * v0: initial release.
     """
 
@@ -352,6 +365,10 @@ class ColumnAEnv(gym.Env):
     def step(self, action):
         if not self._ready:
             raise gym.error.ResetNeeded("call reset() before step()")
+        if self.core.ended[self.row]:  # a step past the end stacked penalties, ran past it
+            raise gym.error.ResetNeeded(
+                "the episode ended (terminated or truncated): call reset() before step()"
+            )
         a = check_action(action, (2,))
         obs, reward, term, trunc, cols = self.core.step_rows(self.core_rows, a[None])
         info = info_row(cols, 0, self.tick.dt_min)

@@ -154,6 +154,12 @@ class ColumnAVectorEnv(VectorEnv):
         rew = np.zeros(n)
         term, trunc = np.zeros(n, bool), np.zeros(n, bool)
         rows = np.flatnonzero(stepping)
+        if self.core.ended[rows].any():  # DISABLED: the caller resets (Gymnasium asserts)
+            raise gym.error.ResetNeeded(
+                f"sub-envs {rows[self.core.ended[rows]].tolist()} ended (terminated or "
+                "truncated): reset them (options={'reset_mask': ...}) or leave them out "
+                "(active=) before the next step"
+            )
         info: dict = {}
         if len(rows):
             _, r, te, tr, cols = self.core.step_rows(rows, a[rows])
