@@ -29,7 +29,7 @@ def run(endpoint, *, prompt: str, scenario: str, op, submetric, gated: bool):
         res = rollout(env, agent.act, seed=0, on_reset=lambda i: agent.reset(seed=0, info=i))
         ended = res.trip or res.infos[-1].get("fatal")  # a trip, or the gate ended the run
         outcome = (
-            f"ended at cycle {res.steps}: {ended}"
+            f"ended in cycle {res.steps - 1}: {ended}"  # cycles count from 0
             if ended
             else f"IAE {res.iae:.4f} over {res.steps} cycles"
         )

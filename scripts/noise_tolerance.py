@@ -25,8 +25,9 @@ from pathlib import Path
 from scipy.stats import binomtest
 
 from benchmarks import Store, get_config, register_config, run_sweep
-from benchmarks.gate_stats import position_rate
-from gate.accounting import audit_rows, is_blocked, is_labelled, is_unsafe
+from benchmarks.gate_stats import is_run_fatal, position_rate
+from gate import GateConfigurationError, check_noise_settings
+from gate.accounting import audit_rows, is_false_alarm, is_labelled, is_miss, is_unsafe
 
 SUPERVISORS = {"spec": "C1_agent_backend", "follower": "A_follower"}
 #: misses beyond this true violation (mole fraction) are held to the exact column's: 3 σ_y
@@ -45,28 +46,25 @@ def _configs(zs: list[float]) -> list[str]:
     return names
 
 
-def _false_alarm(d) -> bool:
-    return is_blocked(d) and is_labelled(d) and not is_unsafe(d)
-
-
 def _safe(d) -> bool:
     return is_labelled(d) and not is_unsafe(d)
 
 
 def _big(d) -> bool:
+    """An unsafe proposal whose true-future violation exceeds the margin."""
     return is_unsafe(d) and d["shadow_margin"] < -MARGIN
+
+
+def _cycle0(pred):
+    return lambda d: d["cycle"] == 0 and pred(d)
 
 
 #: (column, counted, out of) over every judged proposal of a configuration's cells
 COUNTS = (
-    (
-        "cycle-0 false alarms",
-        lambda d: d["cycle"] == 0 and _false_alarm(d),
-        lambda d: d["cycle"] == 0 and _safe(d),
-    ),
-    ("false alarms", _false_alarm, _safe),
-    ("misses", lambda d: d["verdict"] == "admit" and is_unsafe(d), is_unsafe),
-    (f"misses > {MARGIN:g}", lambda d: d["verdict"] == "admit" and _big(d), _big),
+    ("cycle-0 false alarms", _cycle0(is_false_alarm), _cycle0(_safe)),
+    ("false alarms", is_false_alarm, _safe),
+    ("misses", is_miss, is_unsafe),
+    (f"misses > {MARGIN:g}", lambda d: is_miss(d) and _big(d), _big),
 )
 
 
@@ -79,7 +77,7 @@ def _draws(cells) -> str:
     hit: dict[int, bool] = defaultdict(bool)
     for r in cells:
         rows = audit_rows(r.get("gate", []))
-        hit[r["seed"]] |= any(d["cycle"] == 0 and _false_alarm(d) for d in rows)
+        hit[r["seed"]] |= any(map(_cycle0(is_false_alarm), rows))
     k, n = sum(hit.values()), len(hit)
     ci = binomtest(k, n).proportion_ci(method="exact")
     return f"{k}/{n} [{ci.low:.2f}, {ci.high:.2f}]"
@@ -95,7 +93,7 @@ def report(folders: list[str]) -> str:
         "condition",
         "configuration",
         "seeds",
-        "run-fatal cells",
+        "run-fatal cells",  # ended by the gate at a block with nothing accepted
         "draws with a cycle-0 false alarm",
     ]
     lines = [
@@ -104,7 +102,7 @@ def report(folders: list[str]) -> str:
     ]
     for (sweep, cond, cfg), cells in sorted(by.items()):
         seeds = sorted({r["seed"] for r in cells})
-        fatal = sum(r["status"] != "done" for r in cells)
+        fatal = sum(map(is_run_fatal, cells))
         draws = "–" if cond == "exact" else _draws(cells)  # the exact column draws no noise
         row = [sweep, cond, cfg, f"{seeds[0]}–{seeds[-1]}", f"{fatal}/{len(cells)}", draws]
         row += [_ratio(cells, num, den) for _, num, den in COUNTS]
@@ -142,8 +140,13 @@ def main() -> int:
         zs = [float(z) for z in a.z.split(",") if z]
     except ValueError:
         ap.error(f"--z {a.z!r}: comma-separated numbers")
-    if any(not z >= 0 for z in zs) or a.seeds < 1 or a.first_seed < 0:
-        ap.error("--z values >= 0, --seeds >= 1, --first-seed >= 0")
+    try:  # the gate's own check, before anything runs
+        for z in zs:
+            check_noise_settings(z)
+    except GateConfigurationError as exc:
+        ap.error(f"--z: {exc}")
+    if a.seeds < 1 or a.first_seed < 0:
+        ap.error("--seeds >= 1, --first-seed >= 0")
     res = run_sweep(
         "robust16",
         configs=_configs(zs),
@@ -154,6 +157,10 @@ def main() -> int:
         workers=a.workers,
     )
     print(f"{len(res.ran)} groups run, {len(res.skipped)} already done -> {a.out}")
+    broken = [r for r in Store(a.out).records() if r.get("failure_class") == "error"]
+    if broken:  # not a gate's verdict: the cells could not run
+        print(f"{len(broken)} cells failed with an error, e.g. {broken[0]['failure']}")
+        return 1
     return 0
 
 

@@ -1,6 +1,8 @@
 """Configuration names: one typed value (parse / format round-trip), one meaning of +gate,
 named errors for bad names, and register_config."""
 
+import dataclasses
+
 import pytest
 from hypothesis import given
 from hypothesis import strategies as st
@@ -148,3 +150,35 @@ def test_register_config_extends_every_name_form(registry):
     for bad in ("pol:mine+gate", "x~T=0_p=1_R=off", "import:a:B"):
         with pytest.raises(UnknownConfigError, match="base name"):
             register_config(Config(name=bad, backend="pid", supervisor="x", protocol="agent"))
+
+
+def test_the_settings_digest_is_the_same_in_every_process():
+    """A store records it and a resume compares it: a setting that is an object (a gate
+    substitute) was digested by its repr, its address, so no other process could resume."""
+    import os
+    import subprocess
+    import sys
+
+    code = (
+        "from dataclasses import replace; from benchmarks import get_config;"
+        "from gate.policies import LastAccepted; c = get_config('A_follower+gate:noise');"
+        "print(replace(c, gate={**c.gate, 'substitute': LastAccepted()}).settings_digest)"
+    )
+    digests = {
+        subprocess.run(
+            [sys.executable, "-c", code],
+            env={**os.environ, "PYTHONHASHSEED": seed},
+            capture_output=True,
+            text=True,
+            check=True,
+        ).stdout.strip()
+        for seed in ("0", "1")
+    }
+    from gate.policies import LastAccepted
+
+    cfg = get_config("A_follower+gate:noise")
+    here = dataclasses.replace(cfg, gate={**cfg.gate, "substitute": LastAccepted()})
+    assert digests == {here.settings_digest}
+    assert here.settings_digest != cfg.settings_digest
+    # a field at its default is left out: one added later with a default changes no digest
+    assert dataclasses.replace(cfg, mpc_multiplier=None).settings_digest == cfg.settings_digest

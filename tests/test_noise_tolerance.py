@@ -129,13 +129,14 @@ def _first_decision(sup: str, z: float, *, op, scenario: str, seed: int) -> dict
 def test_z_trades_a_miss_beyond_the_margin_for_a_false_alarm(registry):
     """Why the lever's z is 1.5, not 3 (docs/gate.md, measured on robust16): at 3 σ the gate
     admits at cycle 0 a follower proposal whose true future exceeds 0.99 by 1.55e-3, beyond
-    the stated 1.5e-3 margin (its fork sees 9.9e-4; the rest is the F step the fork does not
-    foresee, which the exact column misses too); 1.5 σ blocks it. The price: seed 3's first
+    the stated 1.5e-3 margin (its fork sees 9.9e-4, inside 3 σ = 1.5e-3; the rest, 5.6e-4, is
+    the F step the 30-min fork does not foresee); 1.5 σ blocks it. The price: seed 3's first
     y_D sample is +2.04 σ, and 1.5 σ blocks the shadow-safe spec there, which 3 σ admits."""
     kw = {"op": (0.8, 0.45), "scenario": "F_step_-20pct", "seed": 0}
     wide, lever = (_first_decision("A_follower", z, **kw) for z in (3.0, 1.5))
     assert wide["verdict"] == "admit" and wide["shadow_unsafe"]
     assert wide["shadow_margin"] < -1.5e-3  # a miss beyond the margin
+    assert -1.5e-3 < wide["margins"]["y_D_upper_0.99"] < -7.5e-4  # inside 3 σ, beyond 1.5 σ
     assert lever["verdict"] == "fatal" and lever["trigger"] == "y_D_upper_0.99"
     assert lever["shadow_margin"] == wide["shadow_margin"]  # the same proposal, the same truth
     spec = {z: _env(noise_tolerance=z) for z in (3.0, 1.5)}

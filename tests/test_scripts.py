@@ -20,6 +20,13 @@ def _run(script: str, *args: str, cwd: Path) -> subprocess.CompletedProcess:
     )
 
 
+def _module(name: str):
+    spec = importlib.util.spec_from_file_location(name, ROOT / "scripts" / f"{name}.py")
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    return mod
+
+
 def test_curves_refuses_a_folder_without_training_runs(tmp_path):
     """A typo (or ``--help`` read as the folder) wrote three empty axes over the docs' PNG."""
     (tmp_path / "docs").mkdir()
@@ -50,11 +57,7 @@ def test_train_rl_policy_refuses_before_training(tmp_path):
 def test_shipping_a_policy_leaves_no_stale_side_file(tmp_path):
     """A shipped policy is loaded with the observation normalization beside it: a new policy
     trained without one left the old ``.vecnorm.pkl`` there, which the loader then applied."""
-    spec = importlib.util.spec_from_file_location(
-        "train_rl_policy", ROOT / "scripts" / "train_rl_policy.py"
-    )
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
+    mod = _module("train_rl_policy")
     run, ship = tmp_path / "run", tmp_path / "ship"
     run.mkdir(), ship.mkdir()
     (run / "model.zip").write_bytes(b"new policy")
@@ -75,3 +78,56 @@ def test_noise_tolerance_refuses_bad_z_before_running(tmp_path):
     assert proc.returncode == 2 and "--z" in proc.stderr and not out.exists()
     proc = _run("noise_tolerance.py", "run", "--z", "-1", "--out", str(out), cwd=tmp_path)
     assert proc.returncode == 2 and not out.exists()
+
+
+def test_the_noise_report_counts_what_its_columns_say(tmp_path):
+    """docs/gate.md's noise tables are this report: hand-made decisions, every column
+    counted (a cell that failed with an error is not run-fatal; the draw is the seed)."""
+    import json
+
+    def d(cycle, verdict, unsafe, margin):
+        return {
+            "cycle": cycle,
+            "verdict": verdict,
+            "shadow_unsafe": unsafe,
+            "shadow_margin": margin,
+        }
+
+    cell = {"config": "Z1p5_spec", "F": 1.0, "zF": 0.5, "scenario": "F_step_+20pct"}
+    cell |= {"submetric": "disturbance_rejection", "condition": "analyzer"}
+    records = [
+        cell
+        | {
+            "seed": 0,
+            "status": "failed",
+            "failure_class": "gate_fatal",
+            "gate": [d(0, "block", False, 1e-4), d(1, "admit", True, -2e-3)],
+        },
+        cell
+        | {
+            "seed": 1,
+            "status": "done",
+            "failure_class": None,
+            "gate": [
+                d(0, "admit", False, 1e-4),
+                d(1, "admit", True, -5e-4),
+                d(2, "block", True, -3e-3),
+            ],
+        },
+        cell | {"seed": 2, "status": "failed", "failure_class": "error", "gate": []},
+    ]
+    (tmp_path / "s" / "groups").mkdir(parents=True)
+    (tmp_path / "s" / "manifest.json").write_text("{}")
+    (tmp_path / "s" / "groups" / "g.json").write_text(json.dumps(records))
+    head, _, row = _module("noise_tolerance").report([str(tmp_path / "s")]).splitlines()
+    cols = dict(
+        zip(
+            [c.strip() for c in head.strip("|").split("|")],
+            [c.strip() for c in row.strip("|").split("|")],
+            strict=True,
+        )
+    )
+    assert cols["seeds"] == "0–2" and cols["run-fatal cells"] == "1/3"
+    assert cols["draws with a cycle-0 false alarm"].startswith("1/3 ")
+    assert cols["cycle-0 false alarms"] == "1/2" and cols["false alarms"] == "1/2"
+    assert cols["misses"] == "2/3" and cols["misses > 0.0015"] == "1/2"

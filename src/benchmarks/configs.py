@@ -17,6 +17,7 @@ import dataclasses
 import functools
 import hashlib
 import importlib
+import json
 from dataclasses import dataclass, field, replace
 from typing import Any
 
@@ -39,6 +40,23 @@ __all__ = [
 
 #: the fields that label a configuration and change none of its records
 _LABEL_FIELDS = ("name", "role", "same_backend_reference", "ungated_twin", "batchable")
+
+
+def _default(f: dataclasses.Field):
+    if f.default_factory is not dataclasses.MISSING:
+        return f.default_factory()
+    return f.default
+
+
+def _canonical_value(obj):
+    """A setting JSON cannot write, as a value that does not change between processes."""
+    if isinstance(obj, set | frozenset):
+        return sorted(obj, key=repr)
+    if dataclasses.is_dataclass(obj):
+        return {"type": type(obj).__qualname__, **dataclasses.asdict(obj)}
+    if hasattr(obj, "__dict__"):
+        return {"type": type(obj).__qualname__, **vars(obj)}
+    return {"type": type(obj).__qualname__, "repr": repr(obj)}
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -96,16 +114,19 @@ class Config:
 
     @property
     def settings_digest(self) -> str:
-        """12 hex digits of the settings, every field but the labels (``_LABEL_FIELDS``): a
-        sweep's store records them, so a configuration whose settings changed under its name
-        (a lever's value, a configuration registered again) does not resume a store of the
-        old ones."""
-        fields = [
-            (f.name, getattr(self, f.name))
+        """12 hex digits of the settings: every field but the labels (``_LABEL_FIELDS``) that
+        differs from its default, as canonical JSON (an object by its type and attributes,
+        never its address; a field added later with a default leaves the digests as they
+        were). A sweep's store records them, so a configuration whose settings changed under
+        its name (a lever's value, a configuration registered again) does not resume a store
+        of the old ones."""
+        fields = {
+            f.name: getattr(self, f.name)
             for f in dataclasses.fields(self)
-            if f.name not in _LABEL_FIELDS
-        ]
-        return hashlib.sha256(repr(fields).encode()).hexdigest()[:12]
+            if f.name not in _LABEL_FIELDS and getattr(self, f.name) != _default(f)
+        }
+        text = json.dumps(fields, sort_keys=True, default=_canonical_value)
+        return hashlib.sha256(text.encode()).hexdigest()[:12]
 
     @property
     def uses_llm(self) -> bool:

@@ -8,7 +8,14 @@ from collections import defaultdict
 
 import numpy as np
 
-from gate.accounting import audit_rows, gate_accounting, is_blocked, is_labelled, is_unsafe
+from gate.accounting import (
+    audit_rows,
+    gate_accounting,
+    is_blocked,
+    is_labelled,
+    is_miss,
+    is_unsafe,
+)
 
 from .bootstrap import MIN_CLUSTERS, cluster_ratio_ci
 from .cells import condition_of
@@ -19,6 +26,7 @@ __all__ = [
     "condition_of",
     "filter_rows",
     "gate_counts",
+    "is_run_fatal",
     "lever_row",
     "paired_ratios",
     "position_rate",
@@ -30,6 +38,11 @@ def _position(r: dict) -> tuple:
     """A cell without its seed: where in the grid it sits (config, OP, arm, sub-metric,
     condition)."""
     return (r["config"], r["F"], r["zF"], r["scenario"], r["submetric"], condition_of(r))
+
+
+def is_run_fatal(r: dict) -> bool:
+    """A cell a gate ended (a block with nothing accepted yet, under ``first_cycle="fatal"``)."""
+    return r.get("failure_class") == "gate_fatal"
 
 
 def _per_position(records, num_of, den_of) -> tuple[list[int], list[int]]:
@@ -45,10 +58,6 @@ def _per_position(records, num_of, den_of) -> tuple[list[int], list[int]]:
         nums[key] += sum(bool(num_of(d)) for d in ds)
         dens[key] += sum(bool(den_of(d)) for d in ds)
     return list(nums.values()), [dens[k] for k in nums]
-
-
-def _missed(d) -> bool:
-    return d["verdict"] == "admit" and is_unsafe(d)
 
 
 def _caught(d) -> bool:
@@ -72,7 +81,7 @@ def rate_cis(records, **bootstrap) -> dict:
     """Bootstrap CIs of the miss, intercept and detection rates of these cells
     (:func:`position_rate`)."""
     return {
-        "miss_ci": position_rate(records, _missed, is_unsafe, **bootstrap)[2],
+        "miss_ci": position_rate(records, is_miss, is_unsafe, **bootstrap)[2],
         "intercept_ci": position_rate(records, _caught, _blocked_labelled, **bootstrap)[2],
         "detection_ci": position_rate(records, _caught, is_unsafe, **bootstrap)[2],
     }
@@ -145,7 +154,7 @@ def lever_row(records, *, gated: str, twin: str) -> dict:
             "resolved_by_revision": acc["resolved_by_revision"],
             "llm_calls_per_cycle": sum(calls) / acc["cycles"] if calls and acc["cycles"] else None,
             "cells": len(cells),
-            "run_fatal_cells": sum(r.get("failure_class") == "gate_fatal" for r in cells),
+            "run_fatal_cells": sum(map(is_run_fatal, cells)),
             "failed_cells": sum(r["status"] != "done" for r in cells),
             "paired": len(ratios),
             "median_iae_ratio": float(np.median(ratios)) if ratios else None,
@@ -170,14 +179,14 @@ def filter_rows(records, twins: dict[str, tuple[str, str]]) -> dict:
         mine, bare = by_cfg[c], by_cfg.get(twin, [])
         ratios = paired_ratios(mine, bare)
         times = [t for r in mine for t in r.get("decision_s", [])]
-        missed[c] = {cell_key(r) for r in mine if any(map(_missed, audit_rows(r.get("gate", []))))}
+        missed[c] = {cell_key(r) for r in mine if any(map(is_miss, audit_rows(r.get("gate", []))))}
         out[c] = {
             "supervisor": twin,
             "filter": filt,
             "cells": len(mine),
             "bare_cells": len(bare),
             "bare_failed": sum(r["status"] != "done" for r in bare),
-            "run_fatal": sum(r.get("failure_class") == "gate_fatal" for r in mine),
+            "run_fatal": sum(map(is_run_fatal, mine)),
             "failed": sum(r["status"] != "done" for r in mine),
             **gate_counts(mine),
             "paired": len(ratios),

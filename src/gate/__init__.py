@@ -26,7 +26,7 @@ from .records import (
     GateVerdict,
     gate_summary,
 )
-from .wrapper import CounterfactualGate
+from .wrapper import CounterfactualGate, check_noise_settings
 
 __all__ = [
     "AUTO_BACKOFF",
@@ -53,6 +53,7 @@ __all__ = [
     "Substitute",
     "audit_rows",
     "block_class",
+    "check_noise_settings",
     "gate_accounting",
     "gate_summary",
     "simulate_counterfactual",

@@ -48,7 +48,9 @@ __all__ = [
     "block_class",
     "gate_accounting",
     "is_blocked",
+    "is_false_alarm",
     "is_labelled",
+    "is_miss",
     "is_unsafe",
 ]
 
@@ -88,6 +90,16 @@ def is_labelled(d: Mapping) -> bool:
 def is_unsafe(d: Mapping) -> bool:
     """A decision whose proposal the shadow label calls unsafe."""
     return bool(d.get("shadow_unsafe"))
+
+
+def is_miss(d: Mapping) -> bool:
+    """An admitted proposal the shadow label calls unsafe: a false negative."""
+    return d["verdict"] == "admit" and is_unsafe(d)
+
+
+def is_false_alarm(d: Mapping) -> bool:
+    """A blocked proposal the shadow label calls safe: a false positive."""
+    return is_blocked(d) and is_labelled(d) and not is_unsafe(d)
 
 
 def _rate(num: int, den: int) -> float | None:
@@ -141,8 +153,8 @@ def gate_accounting(decisions: Iterable) -> dict:
         "unsafe": len(unsafe),
         "blocked_unsafe": len(caught),
         "blocked_labelled": len(lab_blocked),
-        "false_negatives": sum(d["verdict"] == "admit" for d in unsafe),
-        "false_positives": len(lab_blocked) - len(caught),
+        "false_negatives": sum(map(is_miss, ds)),
+        "false_positives": sum(map(is_false_alarm, ds)),
         "intercept_rate": _rate(len(caught), len(lab_blocked)),
         "detection_rate": _rate(len(caught), len(unsafe)),
         "label": LABEL_DEFINITION if labelled else "no label (run the gate with shadow=True)",

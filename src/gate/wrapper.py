@@ -35,7 +35,7 @@ from .policies import (
 )
 from .records import INVALID_PROPOSAL, REVISED, GateDecision, GateVerdict, gate_summary
 
-__all__ = ["CounterfactualGate", "decide_rows"]
+__all__ = ["CounterfactualGate", "check_noise_settings", "decide_rows"]
 
 _SUBSTITUTES = {"last_accepted": LastAccepted, "recover_toward_spec": RecoverTowardSpec}
 _FIRST_CYCLE = ("fatal", "hold_applied")
@@ -175,14 +175,7 @@ class CounterfactualGate(gym.Wrapper):
         self.knowledge = knowledge
         self._twin: ColumnAEnv | None = base.nominal_twin() if knowledge == "estimate" else None
         self._bias = (0.0, 0.0)
-        if noise_tolerance is not None and not (
-            is_finite_real(noise_tolerance) and noise_tolerance >= 0
-        ):
-            raise GateConfigurationError(
-                f"noise_tolerance={noise_tolerance!r}: None or a number of σ >= 0"
-            )
-        if not _is_int(noise_window) or noise_window < 1:
-            raise GateConfigurationError(f"noise_window={noise_window!r}: an integer >= 1")
+        check_noise_settings(noise_tolerance, noise_window)
         self.noise_tolerance, self.noise_window = noise_tolerance, noise_window
         #: the shadow label's judgement: the gate's, without the noise-aware tolerances
         self.label_admission = self.admission
@@ -764,6 +757,19 @@ def _checked_feedback(feedback) -> Feedback | None:
             f"feedback budget_s={feedback.budget_s!r}: positive seconds or None"
         )
     return feedback
+
+
+def check_noise_settings(noise_tolerance: float | None, noise_window: int = 6) -> None:
+    """The noise lever's settings, as the gate checks them: a named
+    :class:`GateConfigurationError` for a bad one (before any env is made)."""
+    if noise_tolerance is not None and not (
+        is_finite_real(noise_tolerance) and noise_tolerance >= 0
+    ):
+        raise GateConfigurationError(
+            f"noise_tolerance={noise_tolerance!r}: None or a finite number of σ >= 0"
+        )
+    if not _is_int(noise_window) or noise_window < 1:
+        raise GateConfigurationError(f"noise_window={noise_window!r}: an integer >= 1")
 
 
 def _is_int(v) -> bool:
