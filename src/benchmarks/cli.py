@@ -337,7 +337,12 @@ def _run_parser(r: argparse.ArgumentParser) -> None:
     r.add_argument("--first-seed", type=int, default=0, help="seeds run from here (default 0)")
     r.add_argument("--executor", default="local", choices=["local", "ray"])
     r.add_argument("--address", default=None, help="Ray cluster address (ray start --head)")
-    r.add_argument("--workers", type=int, default=None, help="worker processes / Ray actors")
+    r.add_argument(
+        "--workers",
+        type=int,
+        default=None,
+        help="worker processes / Ray actors (default, or 0: one per core)",
+    )
     r.add_argument(
         "--group-timeout",
         "--cell-timeout",
