@@ -116,6 +116,8 @@ def test_simc_shootout_candidates():
         {"Ti": (0.0, 11.85)},  # ZeroDivisionError
         {"Ti": (-1.0, 11.85)},
         {"filter_tau_min": -0.03},
+        {"bias": "zero"},
+        {"decoupler": ((float("nan"), 0.0), (0.0, 1.0))},
     ],
 )
 def test_bad_pi_settings_are_named(bad):

@@ -180,5 +180,18 @@ def test_the_settings_digest_is_the_same_in_every_process():
     here = dataclasses.replace(cfg, gate={**cfg.gate, "substitute": LastAccepted()})
     assert digests == {here.settings_digest}
     assert here.settings_digest != cfg.settings_digest
+
+    class Other:  # another substitute with the same (no) attributes: its type tells them apart
+        pass
+
+    other = dataclasses.replace(cfg, gate={**cfg.gate, "substitute": Other()})
+    assert other.settings_digest != here.settings_digest
+
     # a field at its default is left out: one added later with a default changes no digest
-    assert dataclasses.replace(cfg, mpc_multiplier=None).settings_digest == cfg.settings_digest
+    @dataclasses.dataclass(frozen=True, kw_only=True)
+    class Wider(Config):
+        notes: str | None = None
+
+    fields = {f.name: getattr(cfg, f.name) for f in dataclasses.fields(cfg)}
+    assert Wider(**fields).settings_digest == cfg.settings_digest
+    assert Wider(**fields, notes="x").settings_digest != cfg.settings_digest

@@ -160,8 +160,10 @@ def test_an_action_is_two_numbers(bad):
     assert env.t_min == 0.0
     *_, info = env.step([0.99, 0.01])  # a list of two numbers, any numeric dtype, steps
     assert info["t_min"] == 5.0
-    *_, info = env.step(np.array([99, 1]) / 100)
+    *_, info = env.step(np.array([0.99, 0.01], np.float32))
     assert info["t_min"] == 10.0
+    *_, info = env.step(np.array([1, 0]))  # integers: the box's corner
+    assert info["t_min"] == 15.0 and info["setpoint_requested"] == (1.0, 0.0)
 
 
 def test_a_step_after_the_episode_ended_is_refused():
@@ -174,6 +176,11 @@ def test_a_step_after_the_episode_ended_is_refused():
     env.step(SPEC)
     *_, trunc, _ = env.step(SPEC)
     assert trunc
+    with pytest.raises(gym.error.ResetNeeded, match="episode ended"):
+        env.step(SPEC)
+    end = env.get_state()
+    env.reset(seed=0)
+    env.set_state(end)  # a state at the horizon has ended too
     with pytest.raises(gym.error.ResetNeeded, match="episode ended"):
         env.step(SPEC)
     env.set_state(early)

@@ -230,6 +230,9 @@ def test_a_reused_mpc_carries_its_move_within_an_operating_point_only():
         {"estimate_gain": 0.0},  # the estimate never moved
         {"estimate_gain": 1.5},
         {"estimate_gain": float("nan")},
+        {"memory": "forever"},
+        {"discretization": "euler"},
+        {"linearization": "end"},
     ],
 )
 def test_bad_mpc_settings_are_named(bad):

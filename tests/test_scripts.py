@@ -76,13 +76,15 @@ def test_noise_tolerance_refuses_bad_z_before_running(tmp_path):
     out = tmp_path / "sweep"
     proc = _run("noise_tolerance.py", "run", "--z", "1.5,x", "--out", str(out), cwd=tmp_path)
     assert proc.returncode == 2 and "--z" in proc.stderr and not out.exists()
-    proc = _run("noise_tolerance.py", "run", "--z", "-1", "--out", str(out), cwd=tmp_path)
-    assert proc.returncode == 2 and not out.exists()
+    for bad in ("-1", "inf"):  # the gate's own check (the script's let inf through)
+        proc = _run("noise_tolerance.py", "run", "--z", bad, "--out", str(out), cwd=tmp_path)
+        assert proc.returncode == 2 and "noise_tolerance=" in proc.stderr and not out.exists()
 
 
 def test_the_noise_report_counts_what_its_columns_say(tmp_path):
     """docs/gate.md's noise tables are this report: hand-made decisions, every column
-    counted (a cell that failed with an error is not run-fatal; the draw is the seed)."""
+    counted. A cell that failed with an error is not run-fatal; a draw is a seed, not a cell;
+    the cycle-0 columns count cycle 0 only; an unlabelled block is no false alarm."""
     import json
 
     def d(cycle, verdict, unsafe, margin):
@@ -93,28 +95,34 @@ def test_the_noise_report_counts_what_its_columns_say(tmp_path):
             "shadow_margin": margin,
         }
 
-    cell = {"config": "Z1p5_spec", "F": 1.0, "zF": 0.5, "scenario": "F_step_+20pct"}
-    cell |= {"submetric": "disturbance_rejection", "condition": "analyzer"}
+    def cell(seed, scenario, failure, *gate):
+        return {
+            "config": "Z1p5_spec",
+            "F": 1.0,
+            "zF": 0.5,
+            "scenario": scenario,
+            "submetric": "disturbance_rejection",
+            "condition": "analyzer",
+            "seed": seed,
+            "status": "done" if failure is None else "failed",
+            "failure_class": failure,
+            "gate": list(gate),
+        }
+
+    up, down = "F_step_+20pct", "F_step_-20pct"
     records = [
-        cell
-        | {
-            "seed": 0,
-            "status": "failed",
-            "failure_class": "gate_fatal",
-            "gate": [d(0, "block", False, 1e-4), d(1, "admit", True, -2e-3)],
-        },
-        cell
-        | {
-            "seed": 1,
-            "status": "done",
-            "failure_class": None,
-            "gate": [
-                d(0, "admit", False, 1e-4),
-                d(1, "admit", True, -5e-4),
-                d(2, "block", True, -3e-3),
-            ],
-        },
-        cell | {"seed": 2, "status": "failed", "failure_class": "error", "gate": []},
+        cell(0, up, "gate_fatal", d(0, "block", False, 1e-4), d(1, "admit", True, -2e-3)),
+        cell(0, down, None, d(0, "block", False, 1e-4), d(1, "block", None, None)),
+        cell(
+            1,
+            up,
+            None,
+            d(0, "admit", False, 1e-4),
+            d(1, "admit", True, -5e-4),
+            d(2, "block", True, -3e-3),
+            d(3, "block", False, 2e-4),
+        ),
+        cell(2, up, "error"),
     ]
     (tmp_path / "s" / "groups").mkdir(parents=True)
     (tmp_path / "s" / "manifest.json").write_text("{}")
@@ -123,11 +131,33 @@ def test_the_noise_report_counts_what_its_columns_say(tmp_path):
     cols = dict(
         zip(
             [c.strip() for c in head.strip("|").split("|")],
-            [c.strip() for c in row.strip("|").split("|")],
+            [c.strip().split(" ")[0] for c in row.strip("|").split("|")],  # counts, no CIs
             strict=True,
         )
     )
-    assert cols["seeds"] == "0–2" and cols["run-fatal cells"] == "1/3"
-    assert cols["draws with a cycle-0 false alarm"].startswith("1/3 ")
-    assert cols["cycle-0 false alarms"] == "1/2" and cols["false alarms"] == "1/2"
+    assert cols["seeds"] == "0–2" and cols["run-fatal cells"] == "1/4"
+    assert cols["draws with a cycle-0 false alarm"] == "1/3"  # seed 0's two cells: one draw
+    assert cols["cycle-0 false alarms"] == "2/3" and cols["false alarms"] == "3/4"
     assert cols["misses"] == "2/3" and cols["misses > 0.0015"] == "1/2"
+
+
+def test_the_noise_run_fails_when_cells_could_not_run(tmp_path, monkeypatch):
+    """A configuration error is a failed cell, not a gate's verdict: the run says so and
+    exits 1 (it exited 0 over 160 such cells)."""
+    import json
+    from types import SimpleNamespace
+
+    mod = _module("noise_tolerance")
+    out = tmp_path / "s"
+
+    def fake_sweep(*_, out, **__):
+        out = Path(out)
+        (out / "groups").mkdir(parents=True)
+        (out / "manifest.json").write_text("{}")
+        broken = {"config": "Z1p5_spec", "failure_class": "error", "failure": "boom"}
+        (out / "groups" / "g.json").write_text(json.dumps([broken]))
+        return SimpleNamespace(ran=["g"], skipped=[])
+
+    monkeypatch.setattr(mod, "run_sweep", fake_sweep)
+    monkeypatch.setattr(sys, "argv", ["noise_tolerance.py", "run", "--z", "1.5", "--out", str(out)])
+    assert mod.main() == 1

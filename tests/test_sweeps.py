@@ -674,7 +674,10 @@ def test_a_configuration_whose_settings_changed_under_its_name_does_not_resume(t
         assert sorted(run_sweep("nominal", **kw).skipped) == sorted(first.ran)  # resumed
         other = replace(mine, mpc_multiplier=2.0)
         assert other.settings_digest != mine.settings_digest
-        assert replace(mine, role="reference").settings_digest == mine.settings_digest
+        labels = {"role": "supervisor", "batchable": not mine.batchable, "ungated_twin": "x"}
+        assert mine.role != "supervisor"  # each label changed, the digest not
+        relabelled = replace(mine, same_backend_reference="y", **labels)
+        assert relabelled.settings_digest == mine.settings_digest
         register_config(other, replace=True)
         with pytest.raises(StoreVersionError, match="cells of mine under other settings"):
             run_sweep("nominal", **kw)
