@@ -128,7 +128,8 @@ class ColumnAEnv(gym.Env):
     ## Observation Space
 
     ``Box(low, high, (15,), float32)`` at the end of the step (``OBS_FIELDS``; physical
-    bounds, e.g. compositions in [0, 1], MVs in [0, 10] kmol/min):
+    bounds, e.g. y_D and x_B in [−0.001, 1.001], zF in [0, 1], MVs and F in [0, 10]
+    kmol/min):
 
     | index | observation | unit |
     |---|---|---|
