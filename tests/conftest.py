@@ -46,6 +46,17 @@ def fixed_spec_iaes(**env_kwargs) -> list[float]:
     ]
 
 
+@pytest.fixture
+def registry():
+    """``benchmarks.CONFIGS`` as it was before the test (which may register configurations)."""
+    from benchmarks import CONFIGS
+
+    before = dict(CONFIGS)
+    yield
+    CONFIGS.clear()
+    CONFIGS.update(before)
+
+
 @pytest.fixture(scope="session")
 def closed_url():
     """An OpenAI-style base URL that refuses every connection: a port bound by this process

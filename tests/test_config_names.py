@@ -120,14 +120,6 @@ def test_bad_names_are_named_with_what_is_valid(name, match):
         get_config(name)
 
 
-@pytest.fixture
-def registry():
-    before = dict(CONFIGS)
-    yield
-    CONFIGS.clear()
-    CONFIGS.update(before)
-
-
 def test_register_config_extends_every_name_form(registry):
     mine = Config(
         name="pol:mine",

@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 import columna_gym  # noqa: F401
-from benchmarks import CONFIGS, get_config, register_config
+from benchmarks import get_config, register_config
 from benchmarks.cells import ANALYZER, Group
 from benchmarks.work import run_group
 from columna_gym import Measurement
@@ -107,14 +107,6 @@ def test_the_noise_lever():
     cfg = get_config("A_follower+gate:noise")
     assert cfg.gate == {"noise_tolerance": 1.5, "shadow": True}
     assert get_config("A_follower+gate:hold_applied+noise").gate["first_cycle"] == "hold_applied"
-
-
-@pytest.fixture
-def registry():
-    before = dict(CONFIGS)
-    yield
-    CONFIGS.clear()
-    CONFIGS.update(before)
 
 
 def _first_decision(sup: str, z: float, *, op, scenario: str, seed: int) -> dict:

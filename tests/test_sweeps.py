@@ -655,39 +655,34 @@ def test_a_store_resumes_under_any_spelling_of_its_plan(tmp_path):
         run_sweep("nominal", configs=["C0"], out=out, horizon_min=10, workers=1)
 
 
-def test_a_configuration_whose_settings_changed_under_its_name_does_not_resume(tmp_path):
+def test_a_configuration_whose_settings_changed_under_its_name_does_not_resume(tmp_path, registry):
     """``+gate:noise`` was z = 3 and is 1.5: resumed under the name, a store of the old
     cells would have mixed the two settings. A configuration registered again with other
     settings is refused by name; the same settings resume; a store written before settings
     were recorded resumes as it was written."""
     from dataclasses import replace
 
-    from benchmarks import CONFIGS, get_config, register_config
+    from benchmarks import get_config, register_config
 
-    saved = dict(CONFIGS)
-    try:
-        mine = register_config(replace(get_config("C1"), name="mine"))
-        kw = {"configs": ["mine"], "out": tmp_path / "s", "horizon_min": 10, "workers": 1}
-        first = run_sweep("nominal", **kw)
-        man = Store(kw["out"]).manifest()
-        assert man["sweep"]["settings"] == {"mine": mine.settings_digest}
-        assert sorted(run_sweep("nominal", **kw).skipped) == sorted(first.ran)  # resumed
-        other = replace(mine, mpc_multiplier=2.0)
-        assert other.settings_digest != mine.settings_digest
-        labels = {"role": "supervisor", "batchable": not mine.batchable, "ungated_twin": "x"}
-        assert mine.role != "supervisor"  # each label changed, the digest not
-        relabelled = replace(mine, same_backend_reference="y", **labels)
-        assert relabelled.settings_digest == mine.settings_digest
-        register_config(other, replace=True)
-        with pytest.raises(StoreVersionError, match="cells of mine under other settings"):
-            run_sweep("nominal", **kw)
-        del man["sweep"]["settings"]  # a store of an earlier version
-        (kw["out"] / "manifest.json").write_text(json.dumps(man))
-        register_config(mine, replace=True)
-        assert sorted(run_sweep("nominal", **kw).skipped) == sorted(first.ran)
-    finally:
-        CONFIGS.clear()
-        CONFIGS.update(saved)
+    mine = register_config(replace(get_config("C1"), name="mine"))
+    kw = {"configs": ["mine"], "out": tmp_path / "s", "horizon_min": 10, "workers": 1}
+    first = run_sweep("nominal", **kw)
+    man = Store(kw["out"]).manifest()
+    assert man["sweep"]["settings"] == {"mine": mine.settings_digest}
+    assert sorted(run_sweep("nominal", **kw).skipped) == sorted(first.ran)  # resumed
+    other = replace(mine, mpc_multiplier=2.0)
+    assert other.settings_digest != mine.settings_digest
+    labels = {"role": "supervisor", "batchable": not mine.batchable, "ungated_twin": "x"}
+    assert mine.role != "supervisor"  # each label changed, the digest not
+    relabelled = replace(mine, same_backend_reference="y", **labels)
+    assert relabelled.settings_digest == mine.settings_digest
+    register_config(other, replace=True)
+    with pytest.raises(StoreVersionError, match="cells of mine under other settings"):
+        run_sweep("nominal", **kw)
+    del man["sweep"]["settings"]  # a store of an earlier version
+    (kw["out"] / "manifest.json").write_text(json.dumps(man))
+    register_config(mine, replace=True)
+    assert sorted(run_sweep("nominal", **kw).skipped) == sorted(first.ran)
 
 
 def test_bad_command_lines_are_refused_in_one_line_before_anything_runs(
