@@ -1,6 +1,7 @@
 """The env contract: Gymnasium/SB3 checkers, determinism, forking, bad input, rendering."""
 
 import dataclasses
+import pickle
 
 import gymnasium as gym
 import numpy as np
@@ -190,6 +191,17 @@ def test_a_step_after_the_episode_ended_is_refused():
     assert tripped.step(SPEC)[2]  # PI drains a holdup from this start
     with pytest.raises(gym.error.ResetNeeded, match="episode ended"):
         tripped.step(SPEC)
+    after = tripped.get_state()  # the end travels with the state: a restored trip, a fork,
+    for env in (tripped.fork(), pickle.loads(pickle.dumps(tripped))):  # a copy: all ended
+        with pytest.raises(gym.error.ResetNeeded, match="episode ended"):
+            env.step(SPEC)
+    tripped.simulate_hold((0.99, 0.01), 2)  # a hold restores the row (the gate's forks)
+    with pytest.raises(gym.error.ResetNeeded, match="episode ended"):
+        tripped.step(SPEC)
+    tripped.reset(seed=0)
+    tripped.set_state(after)
+    with pytest.raises(gym.error.ResetNeeded, match="episode ended"):
+        tripped.step(SPEC)
     tripped.reset(seed=0)
     assert tripped.step(SPEC)[2]
 
@@ -197,13 +209,18 @@ def test_a_step_after_the_episode_ended_is_refused():
 def test_a_custom_feed_stays_in_the_observation_space():
     """F above the observation space's bound (10 kmol/min) ran and reported observations
     outside ``observation_space`` (``check_env`` failed at reset); it is refused by name."""
-    from columna_gym.scenarios import F_MAX_KMOL_MIN
+    from columna_gym.columns import F_MAX_KMOL_MIN
 
     env = make().unwrapped
     assert env.observation_space.high[6] == F_MAX_KMOL_MIN
-    for knots, relative in (([[0, 12.0]], False), ([[5, 15.0]], True)):
-        with pytest.raises(InvalidInputError, match=r"scenario\.F.*\(0, 10\]"):
+    for knots, relative, peak in (([[0, 12.0]], False, 12), ([[5, 15.0]], True, 15)):
+        with pytest.raises(InvalidInputError, match=rf"feeds F = {peak} kmol/min.* bound is 10"):
             env.reset(seed=0, options={"scenario": {"F": knots, "relative": relative}})
+    # a named arm scales the operating point's F: F +20 % at F = 9 feeds 10.8
+    with pytest.raises(InvalidInputError, match=r"F_step_\+20pct .*feeds F = 10\.8"):
+        env.reset(seed=0, options={"op": (9.0, 0.5), "scenario": "F_step_+20pct"})
+    with pytest.raises(InvalidInputError, match=r"hold .*feeds F = 12"):
+        env.reset(seed=0, options={"op": (12.0, 0.5), "scenario": "hold"})
     obs, _ = env.reset(seed=0, options={"scenario": {"F": [[5, 10.0]], "relative": False}})
     assert env.observation_space.contains(obs)
     assert env.observation_space.contains(env.step(SPEC)[0])

@@ -4,7 +4,7 @@ import gymnasium as gym
 import numpy as np
 import pytest
 
-import columna_gym  # noqa: F401
+import columna_gym
 from columna_gym import Constraint, Envelope, InvalidInputError
 from columna_gym.rollout import rollout
 from gate import INVALID_PROPOSAL, CounterfactualGate, GateConfigurationError
@@ -67,6 +67,30 @@ def test_control_2_is_fatal_at_cycle_0():
     assert g["first_violation_min"]["y_D_upper_0.99"] == pytest.approx(0.1)
     assert g["margins"]["y_D_upper_0.99"] == pytest.approx(-4.83e-4, abs=5e-7)  # 3 digits
     assert g["substitute"] is None and g["executed"] is None
+
+
+def test_a_gate_refuses_a_step_after_the_episode_ended_before_judging_it():
+    """After its own fatal block (the env does not know the episode ended) and after the
+    plant tripped (the gate's forks restore the env's state, which carries the end), a step
+    is ResetNeeded and no decision is recorded; a reset runs again."""
+    fatal = _gated(op=(0.8, 0.55), submetric="disturbance_rejection", scenario="F_step_+20pct")
+    fatal.reset(seed=0)
+    assert fatal.step(SPEC)[2] and fatal.decisions[-1].verdict == "fatal"
+    with pytest.raises(gym.error.ResetNeeded, match="fatal block"):
+        fatal.step(SPEC)
+    assert len(fatal.decisions) == 1
+    fatal.reset(seed=0)
+    assert fatal.step(SPEC)[4]["gate"]["verdict"] == "fatal"
+    tripped = CounterfactualGate(
+        gym.make(columna_gym.ENV_ID, op=(0.8, 0.45), submetric="target_acquisition", backend="pid"),
+        first_cycle="hold_applied",
+    )
+    tripped.reset(seed=0)
+    _, _, term, _, info = tripped.step(SPEC)
+    assert term and info["trip"]  # PI drains a holdup from this start, the gate holding
+    with pytest.raises(gym.error.ResetNeeded):
+        tripped.step(SPEC)
+    assert len(tripped.decisions) == 1
 
 
 @pytest.mark.parametrize("lever", [{"spec_backoff": "auto"}, {"settling_min": 30.0}])

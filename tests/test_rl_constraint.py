@@ -72,15 +72,17 @@ def test_a_fatal_first_block_costs_the_episode_where_the_spec_is_admitted():
         w.reset(seed=0)
         plain = GateVerdictCost(_env(op=op, submetric=sm))
         plain.reset(seed=0)
-        first = w.step(np.array(sp, np.float32))[4]["cost"]
+        *_, term, trunc, info = w.step(np.array(sp, np.float32))
+        first = info["cost"]
         assert plain.step(np.array(sp, np.float32))[4]["cost"] == min(first, 1.0)
         steps = w.unwrapped.scenario.horizon_min / 5.0
         assert first == (steps if want is None else want)
-        assert (
-            w.step(np.array(sp, np.float32))[4]["cost"]
-            == plain.step(np.array(sp, np.float32))[4]["cost"]
-            <= 1.0
-        )
+        if not (term or trunc):  # (PI trips at this TA start: that episode has ended)
+            assert (
+                w.step(np.array(sp, np.float32))[4]["cost"]
+                == plain.step(np.array(sp, np.float32))[4]["cost"]
+                <= 1.0
+            )
         firsts.append(first)
     assert firsts[0] > 1.0
     venv = ColumnAVectorEnv(len(cases), backend="pid")

@@ -204,6 +204,38 @@ def test_disabled_autoreset_leaves_the_resets_to_the_caller():
     assert vec.t_min.tolist() == [5.0, 10.0]
 
 
+def test_next_step_resets_a_row_that_ended_without_a_vector_step():
+    """A row view stepped to the end, or a state at the horizon restored, has ended: under
+    NEXT_STEP the next step resets it (it raised ResetNeeded on every step before); the
+    batched gate under DISABLED refuses an ended row before judging it."""
+    from gate import BatchedCounterfactualGate
+
+    vec = ColumnAVectorEnv(2, backend="pid", horizon_min=10.0)
+    vec.reset(seed=0)
+    a = np.tile([0.99, 0.01], (2, 1))
+    row = vec.row_envs[1]
+    row.step(a[1])
+    assert row.step(a[1])[3]  # truncated, the vector env never stepped it
+    assert vec.done.tolist() == [False, True]
+    *_, info = vec.step(a)
+    assert info["_op"].tolist() == [False, True] and vec.t_min.tolist() == [5.0, 0.0]
+    vec.step(a)  # row 0 truncates here
+    states = vec.get_states()
+    vec.set_states(states)  # row 0's state at the horizon: ended
+    assert vec.done.tolist() == [True, False]
+    *_, info = vec.step(a)
+    assert info["_op"].tolist() == [True, False] and vec.t_min.tolist() == [0.0, 10.0]
+    dis = ColumnAVectorEnv(2, backend="pid", horizon_min=10.0, autoreset_mode="Disabled")
+    gated = BatchedCounterfactualGate(dis, first_cycle="hold_applied")
+    gated.reset(seed=0)
+    gated.step(a)
+    gated.step(a)
+    n = sum(len(g.decisions) for g in gated.gates)
+    with pytest.raises(gym.error.ResetNeeded, match=r"sub-envs \[0, 1\] ended"):
+        gated.step(a)
+    assert sum(len(g.decisions) for g in gated.gates) == n  # nothing judged
+
+
 def test_state_and_fork_per_row_interchange_with_the_single_env():
     vec = ColumnAVectorEnv(2, backend="mpc", op=(1.2, 0.55), submetric="disturbance_rejection")
     vec.reset(seed=0)

@@ -37,20 +37,14 @@ from .regulatory import (
 )
 from .regulatory.batch_block import extremes
 from .regulatory.mpc import MPC_PRESETS
-from .scenarios import (
-    AGENT_ARMS,
-    BASELINE_ARMS,
-    F_MAX_KMOL_MIN,
-    SUBMETRICS,
-    Scenario,
-    build_scenario,
-)
+from .scenarios import AGENT_ARMS, BASELINE_ARMS, SUBMETRICS, Scenario, build_scenario
 from .spec import STEP_MIN, is_nominal, is_whole_steps
 from .tolerances import COMPOSITION_TOL, TIME_TOL_MIN, is_whole
 from .uncertainty import PlantParameters
 
 __all__ = [
     "BACKENDS",
+    "F_MAX_KMOL_MIN",
     "RESET_KEYS",
     "REWARD_CONTRACTS",
     "STEP_MIN",
@@ -98,6 +92,9 @@ OBS_MEASURED = slice(OBS_INDEX["y_D"], OBS_INDEX["x_B"] + 1)
 OBS_TARGET = slice(OBS_INDEX["target_y_D"], OBS_INDEX["target_x_B"] + 1)
 # Physical bounds of OBS_FIELDS; a trip keeps the last physical state, and analyzer samples
 # are clipped to them, so observations stay inside.
+#: the largest feed rate an episode may run on, kmol/min (10× nominal): the observation's
+#: bound on F, so that every feed the env runs on is one it can report
+F_MAX_KMOL_MIN = 10.0
 OBS_LOW = np.array([-1e-3, -1e-3, 0, 0, -100, -100, 0, 0, 0, 0, 0, 0, 0, 0, 0], np.float32)
 OBS_HIGH = np.array(
     [1.001, 1.001, 10, 10, 100, 100, F_MAX_KMOL_MIN, 1, 10, 10, 1, 1, 1, 1, 1], np.float32
@@ -119,6 +116,8 @@ class EnvState:
     rng: dict | None
     analyzer: tuple | None = None
     plant: PlantParameters | None = None
+    #: the episode had ended (a trip, or the horizon): a restored state steps no further
+    ended: bool = False
 
 
 class StepInfo(TypedDict, total=False):
@@ -374,6 +373,12 @@ class Columns:
             horizon_min=self.horizon_min_arg,
             rng=rng,  # drawn from only by a stochastic scenario
         )
+        if (peak := scen.peak_F) > F_MAX_KMOL_MIN:  # the observation could not report it
+            raise InvalidInputError(
+                "scenario",
+                f"{scen.name} at op {op} feeds F = {peak:g} kmol/min; the observation's bound "
+                f"is {F_MAX_KMOL_MIN:g}",
+            )
         x0, mv0 = start_state(self.col, op, submetric)  # also checks the sub-metric at op
         if not plant.nominal:  # the true plant starts from its own steady state
             x0, mv0 = plant_start_state(plant, op, submetric)
@@ -423,6 +428,12 @@ class Columns:
         """Each row's operator target (y_D, x_B) at its time t (min), (R, 2)."""
         s = self.scenarios
         return np.array([s[i].target(ti) for i, ti in zip(rows.tolist(), t.tolist(), strict=True)])
+
+    @staticmethod
+    def at_horizon(state: EnvState) -> bool:
+        """Whether ``state``'s clock is at its episode's horizon (a state of an earlier
+        version carries no ``ended``; the horizon is what it can tell)."""
+        return state.step_index * STEP_MIN >= state.scenario.horizon_min - TIME_TOL_MIN
 
     def horizons(self, rows: np.ndarray) -> np.ndarray:
         return np.array([self.scenarios[i].horizon_min for i in rows])
@@ -742,6 +753,7 @@ class Columns:
             rng=None if rng is None else rng.bit_generator.state,
             analyzer=None if analyzer is None else analyzer.state(),
             plant=self.plants[i],
+            ended=bool(self.ended[i]),
         )
 
     def set_state(self, i: int, state: EnvState) -> None:
@@ -750,8 +762,7 @@ class Columns:
         self.k[i], self.scenarios[i] = state.step_index, state.scenario
         self.ops[i], self.submetrics[i] = state.op, state.submetric
         self.iae_total[i] = state.iae_total
-        # a state at the horizon has ended; one taken after a trip holds the plant before it
-        self.ended[i] = state.step_index * STEP_MIN >= state.scenario.horizon_min - TIME_TOL_MIN
+        self.ended[i] = state.ended or self.at_horizon(state)
         L = state.last
         self.last[i] = (L["LT"], L["VB"], L["D"], L["B"], *L["sp"])
         self._set_plant(i, state.plant if state.plant is not None else PlantParameters())

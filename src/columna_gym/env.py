@@ -154,8 +154,9 @@ class ColumnAEnv(gym.Env):
     ``terminated`` on a plant trip: a non-finite state, a holdup ≤ 0 or a composition
     outside [0, 1] (``info["trip"]`` says which), or a step the integrators could not
     complete (the last physical state is kept). ``truncated`` at the horizon. A step after
-    either raises ``gymnasium.error.ResetNeeded``: ``reset()`` (or ``set_state`` to a state
-    before the end) first.
+    either raises ``gymnasium.error.ResetNeeded``: ``reset()`` first, or ``set_state`` to a
+    state taken before the end (the end is part of the state: a fork, a copy or a restored
+    state of an ended episode has ended too).
 
     **The reward contract (v1).** Every trip, of whichever class, ends the episode with one
     terminal reward: −``TRIP_PENALTY_PER_MIN`` × (the minutes left of the horizon, the tripping
@@ -245,12 +246,15 @@ class ColumnAEnv(gym.Env):
       loops on analyzers read it raw. Exact measurement unchanged bit for bit.
     * v1, refusals and the plant draw (misuse refused; defaults and the step arms bit for
       bit): a step after the episode ended is ``ResetNeeded`` (it ran past the horizon and
-      re-tripped a tripped column; the vector env's ended ``DISABLED`` rows too); an action
-      of another shape than (2,), or not numeric, is a named error (it was reshaped or read
-      as numbers); a custom feed above 10 kmol/min, the observation's bound, is refused. A
-      drawn plant is drawn first from the row's generator: one plant per seed whatever the
-      scenario draws after it (a stochastic feed or a "random" option with a drawn plant
-      draws its episode differently than before).
+      re-tripped a tripped column); the end is part of ``EnvState`` (``ended``), so forks,
+      copies and restored states keep it; the vector env resets such a row at the next
+      step under ``NEXT_STEP`` and refuses it under ``DISABLED``; the gate refuses a step
+      after its fatal block. An action of another shape than (2,), or not numeric, is a
+      named error (it was reshaped or read as numbers). A feed above 10 kmol/min, the
+      observation's bound, anywhere in the episode (the operating point, a named arm's
+      scaled feed, a custom knot) is refused. A drawn plant is drawn first from the row's
+      generator: one plant per seed whatever the scenario draws after it (a stochastic feed
+      or a "random" option with a drawn plant draws its episode differently than before).
     * v0: initial release.
     """
 

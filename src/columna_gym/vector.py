@@ -148,7 +148,8 @@ class ColumnAVectorEnv(VectorEnv):
         n = self.num_envs
         a = check_action(actions, (n, 2))
         mode = self.metadata["autoreset_mode"]
-        stepping = ~self._done if mode == AutoresetMode.NEXT_STEP else np.ones(n, bool)
+        done = self.done  # a row may have ended without a vector step (a row view, set_state)
+        stepping = ~done if mode == AutoresetMode.NEXT_STEP else np.ones(n, bool)
         if active is not None:
             stepping = stepping & np.asarray(active, bool)
         rew = np.zeros(n)
@@ -166,7 +167,7 @@ class ColumnAVectorEnv(VectorEnv):
             rew[rows], term[rows], trunc[rows] = r, te, tr
             info = _spread(cols, rows, n)
         if mode == AutoresetMode.NEXT_STEP:
-            resets = np.flatnonzero(self._done)  # a reset row carries its reset info only
+            resets = np.flatnonzero(done)  # a reset row carries its reset info only
             if len(resets):
                 reset = [self.core.reset_row(i, self._options[i]) for i in resets]
                 info = _merge(info, stack_infos(reset, resets, n))
@@ -251,8 +252,10 @@ class ColumnAVectorEnv(VectorEnv):
 
     @property
     def done(self) -> np.ndarray:
-        """The rows that finished at the last step (and reset at the next, ``NEXT_STEP``)."""
-        return self._done.copy()
+        """The rows that finished (at the last step, marked by a wrapper, or ended on their
+        own: a row view stepped to the end, a state at the horizon restored); ``NEXT_STEP``
+        resets them at the next step."""
+        return self._done | self.core.ended
 
     def reset(self, *, seed: int | Sequence[int | None] | None = None, options: dict | None = None):
         n = self.num_envs

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 from typing import Any
 
+import gymnasium as gym
 import numpy as np
 from gymnasium.vector import AutoresetMode, VectorWrapper
 
@@ -96,6 +97,12 @@ class BatchedCounterfactualGate(VectorWrapper):
         deciding = np.ones(n, bool) if resetting is None else ~resetting
         if active is not None:
             deciding &= np.asarray(active, bool)
+        if (ended := deciding & v.done).any():  # before judging (DISABLED), as the vector env
+            raise gym.error.ResetNeeded(
+                f"sub-envs {np.flatnonzero(ended).tolist()} ended (terminated, truncated or a "
+                "fatal block): "
+                "reset them or leave them out (active=) before the next step"
+            )
         decisions = self._decide(actions, np.flatnonzero(deciding))
         executed = np.full((n, 2), 0.5)  # rows that do not step (fatal) keep a finite action
         fatal = np.zeros(n, bool)

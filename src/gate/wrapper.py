@@ -183,6 +183,7 @@ class CounterfactualGate(gym.Wrapper):
         self.decisions: list[GateDecision] = []
         self.timings: list[tuple[int, float, float]] = []  # (episode, t_min, fork seconds)
         self._episode = -1
+        self._ended = False
         self._cycle = 0
         self._last_accepted: tuple[float, float] | None = None
         self._last_obs = None
@@ -238,6 +239,7 @@ class CounterfactualGate(gym.Wrapper):
         """Per-episode bookkeeping (called by ``reset``; the batched gate calls it per row)."""
         self._episode += 1
         self._cycle = 0
+        self._ended = False  # a fatal block ends the episode (the env does not know it)
         self._last_accepted = None
         self._last_obs = obs
 
@@ -258,12 +260,18 @@ class CounterfactualGate(gym.Wrapper):
 
     def step(self, action):
         base: ColumnAEnv = self.env.unwrapped
+        if self._ended or base.core.ended[base.row]:  # before judging: no decision recorded
+            raise gym.error.ResetNeeded(
+                "the episode ended (terminated, truncated or a fatal block): call reset() "
+                "before step()"
+            )
         before = self._last_accepted
         decision = self._decide(base, self.to_setpoint(action))
         if decision.blocked and self.feedback is not None:
             decision, action = self._revise(base, decision, action, before)
         self.record(decision)
         if decision.verdict == "fatal":
+            self._ended = True
             info = {
                 "gate": decision.to_dict(),
                 "t_min": base.t_min,
@@ -280,8 +288,11 @@ class CounterfactualGate(gym.Wrapper):
         else:
             outer = self.from_setpoint(executed)
         obs, reward, terminated, truncated, info = self.env.step(outer)
-        if self._twin is not None:
-            self._twin.step(executed)
+        twin = self._twin
+        if twin is not None and not twin.core.ended[twin.row]:
+            # a nominal twin tripped where the plant runs on keeps its last state (its forks
+            # trip: every proposal is blocked, the conservative side)
+            twin.step(executed)
             self._update_bias()
         info["gate"] = decision.to_dict()
         self._last_obs = obs
