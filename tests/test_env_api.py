@@ -208,18 +208,18 @@ def test_a_step_after_the_episode_ended_is_refused():
 
 def test_a_custom_feed_stays_in_the_observation_space():
     """F above the observation space's bound (10 kmol/min) ran and reported observations
-    outside ``observation_space`` (``check_env`` failed at reset); it is refused by name."""
-    from columna_gym.columns import F_MAX_KMOL_MIN
+    outside ``observation_space`` (``check_env`` failed at reset): a custom knot or an
+    operating point above it is refused by name, before anything runs."""
+    from columna_gym.scenarios import F_MAX_KMOL_MIN
 
     env = make().unwrapped
     assert env.observation_space.high[6] == F_MAX_KMOL_MIN
-    for knots, relative, peak in (([[0, 12.0]], False, 12), ([[5, 15.0]], True, 15)):
-        with pytest.raises(InvalidInputError, match=rf"feeds F = {peak} kmol/min.* bound is 10"):
+    for knots, relative in (([[0, 12.0]], False), ([[5, 15.0]], True)):
+        with pytest.raises(InvalidInputError, match=r"scenario\.F.*\(0, 10\]"):
             env.reset(seed=0, options={"scenario": {"F": knots, "relative": relative}})
-    # a named arm scales the operating point's F: F +20 % at F = 9 feeds 10.8
-    with pytest.raises(InvalidInputError, match=r"F_step_\+20pct .*feeds F = 10\.8"):
-        env.reset(seed=0, options={"op": (9.0, 0.5), "scenario": "F_step_+20pct"})
-    with pytest.raises(InvalidInputError, match=r"hold .*feeds F = 12"):
+    with pytest.raises(InvalidInputError, match=r"scenario\.F.*\(0, 10\]"):
+        make(scenario={"F": [[0, 12.0]], "relative": False})  # at construction
+    with pytest.raises(InvalidInputError, match=r"^op:.*F <= 10"):
         env.reset(seed=0, options={"op": (12.0, 0.5), "scenario": "hold"})
     obs, _ = env.reset(seed=0, options={"scenario": {"F": [[5, 10.0]], "relative": False}})
     assert env.observation_space.contains(obs)

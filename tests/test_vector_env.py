@@ -234,6 +234,16 @@ def test_next_step_resets_a_row_that_ended_without_a_vector_step():
     with pytest.raises(gym.error.ResetNeeded, match=r"sub-envs \[0, 1\] ended"):
         gated.step(a)
     assert sum(len(g.decisions) for g in gated.gates) == n  # nothing judged
+    # a fatal block's mark survives a step that leaves the row out (DISABLED rewrote it)
+    dis = ColumnAVectorEnv(2, mpc="paper_agent", autoreset_mode="Disabled")
+    gated = BatchedCounterfactualGate(dis)
+    opts = {"op": (0.8, 0.55), "submetric": "disturbance_rejection", "scenario": "F_step_+20pct"}
+    gated.reset(seed=0, options=opts)
+    assert gated.step(a)[2].all()  # control 2: fatal at cycle 0 on both rows
+    gated.step(a, active=np.array([False, False]))
+    with pytest.raises(gym.error.ResetNeeded, match="fatal block"):
+        gated.step(a)
+    assert [len(g.decisions) for g in gated.gates] == [1, 1]
 
 
 def test_state_and_fork_per_row_interchange_with_the_single_env():

@@ -37,7 +37,14 @@ from .regulatory import (
 )
 from .regulatory.batch_block import extremes
 from .regulatory.mpc import MPC_PRESETS
-from .scenarios import AGENT_ARMS, BASELINE_ARMS, SUBMETRICS, Scenario, build_scenario
+from .scenarios import (
+    AGENT_ARMS,
+    BASELINE_ARMS,
+    F_MAX_KMOL_MIN,
+    SUBMETRICS,
+    Scenario,
+    build_scenario,
+)
 from .spec import STEP_MIN, is_nominal, is_whole_steps
 from .tolerances import COMPOSITION_TOL, TIME_TOL_MIN, is_whole
 from .uncertainty import PlantParameters
@@ -92,9 +99,6 @@ OBS_MEASURED = slice(OBS_INDEX["y_D"], OBS_INDEX["x_B"] + 1)
 OBS_TARGET = slice(OBS_INDEX["target_y_D"], OBS_INDEX["target_x_B"] + 1)
 # Physical bounds of OBS_FIELDS; a trip keeps the last physical state, and analyzer samples
 # are clipped to them, so observations stay inside.
-#: the largest feed rate an episode may run on, kmol/min (10× nominal): the observation's
-#: bound on F, so that every feed the env runs on is one it can report
-F_MAX_KMOL_MIN = 10.0
 OBS_LOW = np.array([-1e-3, -1e-3, 0, 0, -100, -100, 0, 0, 0, 0, 0, 0, 0, 0, 0], np.float32)
 OBS_HIGH = np.array(
     [1.001, 1.001, 10, 10, 100, 100, F_MAX_KMOL_MIN, 1, 10, 10, 1, 1, 1, 1, 1], np.float32
@@ -309,8 +313,12 @@ class Columns:
             except (TypeError, ValueError):
                 arr = np.full(1, np.nan)  # not two numbers
             bad = arr.shape != (2,) or not np.all(np.isfinite(arr))
-            if bad or arr[0] <= 0 or not (0 < arr[1] < 1):
-                raise InvalidInputError("op", f"expected (F > 0, 0 < zF < 1), got {op!r}")
+            if bad or not (0 < arr[0] <= F_MAX_KMOL_MIN) or not (0 < arr[1] < 1):
+                raise InvalidInputError(
+                    "op",
+                    f"expected (0 < F <= {F_MAX_KMOL_MIN:g} kmol/min, the observation's bound; "
+                    f"0 < zF < 1), got {op!r}",
+                )
         if sm == "nominal" and (isinstance(op, str) or not is_nominal(tuple(arr))):
             # every reset (a vector row's autoreset too, mid-step) would raise
             where = "a random op" if isinstance(op, str) else f"op={op!r}"
@@ -373,12 +381,6 @@ class Columns:
             horizon_min=self.horizon_min_arg,
             rng=rng,  # drawn from only by a stochastic scenario
         )
-        if (peak := scen.peak_F) > F_MAX_KMOL_MIN:  # the observation could not report it
-            raise InvalidInputError(
-                "scenario",
-                f"{scen.name} at op {op} feeds F = {peak:g} kmol/min; the observation's bound "
-                f"is {F_MAX_KMOL_MIN:g}",
-            )
         x0, mv0 = start_state(self.col, op, submetric)  # also checks the sub-metric at op
         if not plant.nominal:  # the true plant starts from its own steady state
             x0, mv0 = plant_start_state(plant, op, submetric)

@@ -250,11 +250,12 @@ class ColumnAEnv(gym.Env):
       copies and restored states keep it; the vector env resets such a row at the next
       step under ``NEXT_STEP`` and refuses it under ``DISABLED``; the gate refuses a step
       after its fatal block. An action of another shape than (2,), or not numeric, is a
-      named error (it was reshaped or read as numbers). A feed above 10 kmol/min, the
-      observation's bound, anywhere in the episode (the operating point, a named arm's
-      scaled feed, a custom knot) is refused. A drawn plant is drawn first from the row's
-      generator: one plant per seed whatever the scenario draws after it (a stochastic feed
-      or a "random" option with a drawn plant draws its episode differently than before).
+      named error (it was reshaped or read as numbers). An operating point or a custom
+      knot above 10 kmol/min, the observation's bound, is refused (a named arm moves F by
+      20 % at most, so an op above 8.3 kmol/min still feeds past it). A drawn plant is
+      drawn first from the row's generator: one plant per seed whatever the scenario draws
+      after it (a stochastic feed or a "random" option with a drawn plant draws its episode
+      differently than before).
     * v0: initial release.
     """
 

@@ -29,6 +29,7 @@ __all__ = [
     "BASELINE_ARMS",
     "CANONICAL_ARMS",
     "EXTRA_SCENARIOS",
+    "F_MAX_KMOL_MIN",
     "PROTOCOLS",
     "SCENARIO_NAMES",
     "SPEC",
@@ -141,13 +142,6 @@ class Scenario:
         return self.target_pre if t_min < self.onset_min else self.target_post
 
     @property
-    def peak_F(self) -> float:
-        """The largest feed rate of the schedule, kmol/min (linear knots peak at a knot)."""
-        if self.profile is not None:
-            return max(self.op[0], *self.profile.F)
-        return max(self.op[0], self.feed_post[0]) if np.isfinite(self.onset_min) else self.op[0]
-
-    @property
     def constant_feed(self) -> bool:
         """Whether the feed never changes (a held scenario, or one with no disturbance)."""
         return self.profile is None and (
@@ -258,6 +252,9 @@ def _extra_profile(
 
 
 _CUSTOM_KEYS = ("name", "F", "zF", "target", "interp", "relative")
+#: the largest feed rate an operating point or a custom knot may set, kmol/min (10× nominal):
+#: the observation's bound on F (a named arm moves F by 20 % at most around its op)
+F_MAX_KMOL_MIN = 10.0
 
 
 def _check_protocol(protocol) -> None:
@@ -321,8 +318,10 @@ def custom_scenario(
         knots = [(t, v * (base if rel else 1.0)) for t, v in _knots(spec.get(key, []), key, 2)]
         chans[key] = [(0.0, base), *knots] if not knots or knots[0][0] > 0 else knots
     for t, v in chans["F"]:
-        if not (math.isfinite(v) and v > 0):
-            raise InvalidInputError("scenario.F", f"F = {v!r} at t = {t:g} min must be > 0")
+        if not (math.isfinite(v) and 0 < v <= F_MAX_KMOL_MIN):
+            raise InvalidInputError(
+                "scenario.F", f"F = {v!r} at t = {t:g} min not in (0, {F_MAX_KMOL_MIN:g}] kmol/min"
+            )
     for t, v in chans["zF"]:
         if not (math.isfinite(v) and 0 < v < 1):
             raise InvalidInputError("scenario.zF", f"zF = {v!r} at t = {t:g} min not in (0, 1)")

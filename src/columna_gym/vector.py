@@ -175,8 +175,8 @@ class ColumnAVectorEnv(VectorEnv):
         elif mode == AutoresetMode.SAME_STEP:
             info = self._reset_ended(np.flatnonzero(term | trunc), info)
             self._done[:] = False
-        else:
-            self._done = term | trunc
+        else:  # DISABLED: a row left out keeps its mark (a fatal block's, say) until reset
+            self._done = (self._done & ~stepping) | term | trunc
         return self.core.observe(np.arange(n)), rew, term, trunc, info
 
     def _reset_ended(self, ended: np.ndarray, info: dict) -> dict:
