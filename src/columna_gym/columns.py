@@ -105,6 +105,11 @@ OBS_HIGH = np.array(
 )
 
 
+def at_horizon(t_min, horizon_min):
+    """Whether the clock (min; arrays too) has reached the horizon: the episode truncates."""
+    return t_min >= horizon_min - TIME_TOL_MIN
+
+
 @dataclass(frozen=True, kw_only=True, eq=False)
 class EnvState:
     """Everything that evolves in one env (a row): see ``ColumnAEnv.get_state``."""
@@ -431,12 +436,6 @@ class Columns:
         s = self.scenarios
         return np.array([s[i].target(ti) for i, ti in zip(rows.tolist(), t.tolist(), strict=True)])
 
-    @staticmethod
-    def at_horizon(state: EnvState) -> bool:
-        """Whether ``state``'s clock is at its episode's horizon (a state of an earlier
-        version carries no ``ended``; the horizon is what it can tell)."""
-        return state.step_index * STEP_MIN >= state.scenario.horizon_min - TIME_TOL_MIN
-
     def horizons(self, rows: np.ndarray) -> np.ndarray:
         return np.array([self.scenarios[i].horizon_min for i in rows])
 
@@ -466,7 +465,7 @@ class Columns:
         self._commit(rows, adv, ok, tripped, step_iae, track)
         horizons, t_end = self.horizons(rows), self.k[rows] * STEP_MIN
         reward = self._reward(rows, t0, step_iae, tripped, horizons)
-        truncated = ~tripped & (t_end >= horizons - TIME_TOL_MIN)
+        truncated = ~tripped & at_horizon(t_end, horizons)
         self.ended[rows] = tripped | truncated
         now = {"feeds": self.feeds(rows, t_end), "targets": self.targets(rows, t_end)}
         every = np.ones(len(rows), bool)
@@ -764,7 +763,10 @@ class Columns:
         self.k[i], self.scenarios[i] = state.step_index, state.scenario
         self.ops[i], self.submetrics[i] = state.op, state.submetric
         self.iae_total[i] = state.iae_total
-        self.ended[i] = state.ended or self.at_horizon(state)
+        # a state of an earlier version carries no ``ended``: the horizon is what it tells
+        self.ended[i] = state.ended or bool(
+            at_horizon(state.step_index * STEP_MIN, state.scenario.horizon_min)
+        )
         L = state.last
         self.last[i] = (L["LT"], L["VB"], L["D"], L["B"], *L["sp"])
         self._set_plant(i, state.plant if state.plant is not None else PlantParameters())

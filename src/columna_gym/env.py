@@ -53,6 +53,7 @@ __all__ = [
     "EnvState",
     "HoldResult",
     "StepInfo",
+    "episode_ended",
     "make_backend",
 ]
 
@@ -78,6 +79,21 @@ def _column_for(*, params, level, integrator, steady) -> ColumnA:
     if key not in _COLUMNS:
         _COLUMNS[key] = ColumnA(params=params, level=level, integrator=integrator, steady=steady)
     return _COLUMNS[key]
+
+
+def episode_ended(rows=None) -> gym.error.ResetNeeded:
+    """The refusal of a step after the episode ended (of ``rows``, a vector env's), for the
+    env shells and the gates alike."""
+    if rows is None:
+        return gym.error.ResetNeeded(
+            "the episode ended (terminated, truncated or a gate's fatal block): call reset() "
+            "before step()"
+        )
+    return gym.error.ResetNeeded(
+        f"sub-envs {[int(i) for i in rows]} ended (terminated, truncated or a gate's fatal "
+        "block): reset them (options={'reset_mask': ...}) or leave them out (active=) before "
+        "the next step"
+    )
 
 
 def check_action(action, shape: tuple[int, ...]) -> np.ndarray:
@@ -372,9 +388,7 @@ class ColumnAEnv(gym.Env):
         if not self._ready:
             raise gym.error.ResetNeeded("call reset() before step()")
         if self.core.ended[self.row]:  # a step past the end stacked penalties, ran past it
-            raise gym.error.ResetNeeded(
-                "the episode ended (terminated or truncated): call reset() before step()"
-            )
+            raise episode_ended()
         a = check_action(action, (2,))
         obs, reward, term, trunc, cols = self.core.step_rows(self.core_rows, a[None])
         info = info_row(cols, 0, self.tick.dt_min)

@@ -14,7 +14,7 @@ from gymnasium.vector import AutoresetMode, VectorEnv
 from gymnasium.vector.utils import batch_space
 
 from .columns import RESET_KEYS, STEP_MIN, Columns, EnvState, info_value
-from .env import ENV_DEFAULTS, ColumnAEnv, check_action
+from .env import ENV_DEFAULTS, ColumnAEnv, check_action, episode_ended
 from .errors import InvalidInputError
 
 __all__ = ["ColumnAVectorEnv", "ForkRows"]
@@ -156,11 +156,7 @@ class ColumnAVectorEnv(VectorEnv):
         term, trunc = np.zeros(n, bool), np.zeros(n, bool)
         rows = np.flatnonzero(stepping)
         if self.core.ended[rows].any():  # DISABLED: the caller resets (Gymnasium asserts)
-            raise gym.error.ResetNeeded(
-                f"sub-envs {rows[self.core.ended[rows]].tolist()} ended (terminated or "
-                "truncated): reset them (options={'reset_mask': ...}) or leave them out "
-                "(active=) before the next step"
-            )
+            raise episode_ended(rows[self.core.ended[rows]])
         info: dict = {}
         if len(rows):
             _, r, te, tr, cols = self.core.step_rows(rows, a[rows])

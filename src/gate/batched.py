@@ -4,10 +4,10 @@ from __future__ import annotations
 
 from typing import Any
 
-import gymnasium as gym
 import numpy as np
 from gymnasium.vector import AutoresetMode, VectorWrapper
 
+from columna_gym.env import episode_ended
 from columna_gym.vector import ColumnAVectorEnv
 
 from .errors import GateConfigurationError
@@ -98,11 +98,7 @@ class BatchedCounterfactualGate(VectorWrapper):
         if active is not None:
             deciding &= np.asarray(active, bool)
         if (ended := deciding & v.done).any():  # before judging (DISABLED), as the vector env
-            raise gym.error.ResetNeeded(
-                f"sub-envs {np.flatnonzero(ended).tolist()} ended (terminated, truncated or a "
-                "fatal block): "
-                "reset them or leave them out (active=) before the next step"
-            )
+            raise episode_ended(np.flatnonzero(ended))
         decisions = self._decide(actions, np.flatnonzero(deciding))
         executed = np.full((n, 2), 0.5)  # rows that do not step (fatal) keep a finite action
         fatal = np.zeros(n, bool)

@@ -10,7 +10,7 @@ import gymnasium as gym
 import numpy as np
 
 from columna_gym import Envelope
-from columna_gym.env import STEP_MIN, ColumnAEnv
+from columna_gym.env import STEP_MIN, ColumnAEnv, episode_ended
 from columna_gym.protocols import ForkableEnv
 from columna_gym.spec import is_whole_steps
 from columna_gym.validation import is_finite_real
@@ -261,10 +261,7 @@ class CounterfactualGate(gym.Wrapper):
     def step(self, action):
         base: ColumnAEnv = self.env.unwrapped
         if self._ended or base.core.ended[base.row]:  # before judging: no decision recorded
-            raise gym.error.ResetNeeded(
-                "the episode ended (terminated, truncated or a fatal block): call reset() "
-                "before step()"
-            )
+            raise episode_ended()
         before = self._last_accepted
         decision = self._decide(base, self.to_setpoint(action))
         if decision.blocked and self.feedback is not None:
